@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constraints import StageConstraints, limits_vector
+from .constraints import JointBox, StageConstraints, limits_vector
 from .model.forward import ForwardModel
+from .model.statics import no_slip_margin_of
 from .model.functions import BedModel
 from .params import Limits, Patient
-from .smoothing import joint_limit_arrays
 
 ROW_TOLERANCE = 1e-3
 """A normalised limit row may exceed zero by this much (0.1 % of the limit) before it
@@ -106,7 +106,7 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     T = np.asarray(out[4]).T
     stat = model.statics(p_rep[:, 2], p_rep[:, 3], pv, beta1=beta)
     margin = stat.margin
-    margin_fos = mu_eff * (np.pi - p_rep[:, 3]) - np.abs(stat.log_ratio)
+    margin_fos = no_slip_margin_of(p_rep[:, 3], stat.log_ratio, mu_eff)
     violations = []
     for j, name in enumerate(stage.names):
         if name in task_rows_skip:
@@ -116,15 +116,14 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
         if G[worst, j] > tol:
             violations.append({"limit": name, "excess": float(G[worst, j]),
                                "t_s": float(t[worst])})
-    vmax, amax, _ = joint_limit_arrays(limits)
-    names_q = ("theta1", "theta2", "gamma1", "gamma2")
-    for j in range(4):
-        for arr, lim_j, what in ((qdot, vmax, "rate"), (qddot, amax, "acc")):
-            excess = np.max(np.abs(arr[:, j])) / lim_j[j] - 1
-            if excess > ROW_TOLERANCE:
-                worst = int(np.argmax(np.abs(arr[:, j])))
-                violations.append({"limit": f"{names_q[j]}_{what}", "excess": float(excess),
-                                   "t_s": float(t[worst])})
+    # the sampled profile against the joint box (the NLP's joint rows, evaluated on the
+    # smoothed samples themselves rather than at the knots)
+    joint_names, GJ = JointBox(limits).rows(q, qdot, qddot)
+    for j, name in enumerate(joint_names):
+        worst = int(np.argmax(GJ[:, j]))
+        if GJ[worst, j] > ROW_TOLERANCE:
+            violations.append({"limit": name, "excess": float(GJ[worst, j]),
+                               "t_s": float(t[worst])})
     if max_slip > 0:
         violations.append({"limit": "slip", "excess": float(max_slip), "t_s": float("nan")})
     dev = p_rep - p_planned

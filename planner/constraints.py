@@ -15,7 +15,7 @@ parameters: changing a limit re-uses the built solver.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from .model import kinematics as kin
 from .model import statics as st
 from .model import trajectory as tr
-from .params import Bed, Limits
+from .params import GRAVITY, Bed, Limits
 
 LIMIT_FIELDS = tuple(f.name for f in fields(Limits))
 """Order of the limit vector given to :func:`stage_constraints`."""
@@ -68,7 +68,7 @@ def stage_constraints(p, pdot, pacc, beta1, patient, mu_eff, sheet, lim, bed: Be
     q, qdot, geo = tr.joint_motion(p, pdot, beta1, sheet, patient, bed)
     tau, T = tr.motor_torques(p, beta1, geo, patient, bed)
     alpha = p[3]
-    weight = patient[2] * 9.81
+    weight = patient[2] * GRAVITY
     tightening = lim[len(LIMIT_FIELDS)]
     rows: list = []
     names: list[str] = []
@@ -85,13 +85,8 @@ def stage_constraints(p, pdot, pacc, beta1, patient, mu_eff, sheet, lim, bed: Be
         add(f"tension_{i + 1}", 1 - T[i] / (MIN_TENSION_FRACTION * weight))
     add("alpha_min", 1 - alpha / _lim(lim, "alpha_min"))
     add("alpha_max", alpha / _lim(lim, "alpha_max") - 1)
-    for i in range(2):
-        add(f"theta_min_{i + 1}", 1 - q[i] / _lim(lim, "theta_min"))
-        add(f"theta_max_{i + 1}", q[i] / _lim(lim, "theta_max") - 1)
-    for i, kind in ((0, "theta"), (1, "theta"), (2, "gamma"), (3, "gamma")):
-        side = 1 + i % 2
-        for sgn, tag in ((1, "+"), (-1, "-")):
-            add(f"{kind}_rate_{side}{tag}", sgn * qdot[i] / _lim(lim, f"{kind}_rate") - 1)
+    for name, expr in joint_range_rows(q, lim) + joint_rate_rows(qdot, lim):
+        add(name, expr)
     for i in range(2):
         for sgn, tag in ((1, "+"), (-1, "-")):
             add(f"arm_torque_{i + 1}{tag}", sgn * tau[i] / _lim(lim, "arm_torque") - 1)
@@ -115,21 +110,154 @@ def stage_constraints(p, pdot, pacc, beta1, patient, mu_eff, sheet, lim, bed: Be
     return ca.vertcat(*rows), names, {"q": q, "qdot": qdot, "tau": tau, "T": T}
 
 
-JOINT_ACC_NAMES = tuple(f"{k}_acc_{s}{t}" for k in ("theta", "gamma") for s in (1, 2) for t in "+-")
+JOINTS = (("theta", 1), ("theta", 2), ("gamma", 1), ("gamma", 2))
+"""The joints of ``q = (theta1, theta2, gamma1, gamma2)``: kind and side."""
+
+
+def joint_range_rows(q, lim) -> list[tuple[str, object]]:
+    """The arm joint ranges ``theta_min <= theta_i <= theta_max`` as rows ``<= 0``:
+    ``theta_min_i: 1 - theta_i / theta_min``, ``theta_max_i: theta_i / theta_max - 1``.
+
+    ``q`` is indexable by joint (a CasADi 4-vector, or a ``(4, n)`` array of samples) and
+    ``lim`` the vector of :func:`limits_vector` (symbolic in the NLP, numeric elsewhere).
+    The rollers turn without end stops (their sheet is limited by ``sheet_on_roller_i``).
+    """
+    rows = []
+    for i in range(2):
+        rows.append((f"theta_min_{i + 1}", 1 - q[i] / _lim(lim, "theta_min")))
+        rows.append((f"theta_max_{i + 1}", q[i] / _lim(lim, "theta_max") - 1))
+    return rows
+
+
+def _signed_rows(values, lim, what: str) -> list[tuple[str, object]]:
+    rows = []
+    for i, (kind, side) in enumerate(JOINTS):
+        for sgn, tag in ((1, "+"), (-1, "-")):
+            rows.append((f"{kind}_{what}_{side}{tag}", sgn * values[i] / _lim(lim, f"{kind}_{what}") - 1))
+    return rows
+
+
+def joint_rate_rows(qdot, lim) -> list[tuple[str, object]]:
+    """Joint speeds ``|qdot_i| <= theta_rate`` (arms) or ``gamma_rate`` (rollers) [rad/s],
+    two rows each, ``+-qdot_i / limit - 1 <= 0``, named ``theta_rate_1+`` ... ``gamma_rate_2-``.
+    Same argument conventions as :func:`joint_range_rows`."""
+    return _signed_rows(qdot, lim, "rate")
+
+
+def joint_acc_rows(qddot, lim) -> list[tuple[str, object]]:
+    """Joint accelerations ``|qddot_i| <= theta_acc`` or ``gamma_acc`` [rad/s^2], named
+    ``theta_acc_1+`` ... ``gamma_acc_2-``. Same conventions as :func:`joint_rate_rows`."""
+    return _signed_rows(qddot, lim, "acc")
+
+
+def joint_jerk_rows(qdddot, lim) -> list[tuple[str, object]]:
+    """Joint jerks ``|qdddot_i| <= joint_jerk`` [rad/s^3] (the smoothing's limit), named
+    ``joint_jerk_1+`` for theta1 ... ``joint_jerk_4-`` for gamma2."""
+    rows = []
+    for i in range(4):
+        for sgn, tag in ((1, "+"), (-1, "-")):
+            rows.append((f"joint_jerk_{i + 1}{tag}", sgn * qdddot[i] / _lim(lim, "joint_jerk") - 1))
+    return rows
+
+
+JOINT_ACC_NAMES = tuple(name for name, _ in joint_acc_rows(np.zeros(4), np.ones(len(LIMIT_FIELDS) + 1)))
 
 
 def joint_acceleration_rows(qdot_a, qdot_b, h, lim):
     """Joint accelerations over an interval of ``h`` seconds, ``|qdot_b - qdot_a| / h <=
-    theta_acc`` (arms) or ``gamma_acc`` (rollers), as rows ``<= 0`` named
-    :data:`JOINT_ACC_NAMES`. The NLP limits the mean acceleration of every interval; the
-    executor limits each control tick's change of the commanded rate the same way."""
-    acc = (qdot_b - qdot_a) / h
-    rows = []
-    for i, kind in enumerate(("theta", "theta", "gamma", "gamma")):
-        for sgn in (1, -1):
-            rows.append(sgn * acc[i] / _lim(lim, f"{kind}_acc") - 1)
-    # order: theta_1, theta_2, gamma_1, gamma_2 each (+, -)
-    return ca.vertcat(*rows)
+    theta_acc`` (arms) or ``gamma_acc`` (rollers): :func:`joint_acc_rows` of the mean
+    acceleration, rows ``<= 0`` named :data:`JOINT_ACC_NAMES`. The NLP limits the mean
+    acceleration of every interval; the executor limits each control tick's change of the
+    commanded rate the same way (:meth:`JointBox.tick_bounds`)."""
+    return ca.vertcat(*(expr for _, expr in joint_acc_rows((qdot_b - qdot_a) / h, lim)))
+
+
+@dataclass(frozen=True)
+class JointBox:
+    """The joint limits of one :class:`~planner.params.Limits`, as numbers, for the views
+    that are not the NLP: the plan checker's sampled profile, the tick QP's box, the
+    executor's violation count, the supervisor's test, ruckig's limits and the virtual bed's
+    motors. Every row is :func:`joint_range_rows`, :func:`joint_rate_rows`,
+    :func:`joint_acc_rows` or :func:`joint_jerk_rows`, evaluated with the numbers of
+    :func:`limits_vector`: nothing about a joint limit is written anywhere else.
+
+    ``vmax``, ``amax``, ``jmax``: per joint ``(theta1, theta2, gamma1, gamma2)`` speed
+    [rad/s], acceleration [rad/s^2] and jerk [rad/s^3] limits; ``theta_min``,
+    ``theta_max``: the arm range [rad].
+    """
+
+    limits: Limits
+    vmax: np.ndarray = field(init=False, repr=False, compare=False)
+    amax: np.ndarray = field(init=False, repr=False, compare=False)
+    jmax: np.ndarray = field(init=False, repr=False, compare=False)
+    theta_min: float = field(init=False, repr=False, compare=False)
+    theta_max: float = field(init=False, repr=False, compare=False)
+    _vec: np.ndarray = field(init=False, repr=False, compare=False)
+    _affine_cache: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        lim = self.limits
+        object.__setattr__(self, "_vec", limits_vector(lim))
+        object.__setattr__(self, "_affine_cache", {})
+        object.__setattr__(self, "vmax", np.array([lim.theta_rate] * 2 + [lim.gamma_rate] * 2))
+        object.__setattr__(self, "amax", np.array([lim.theta_acc] * 2 + [lim.gamma_acc] * 2))
+        object.__setattr__(self, "jmax", np.full(4, lim.joint_jerk))
+        object.__setattr__(self, "theta_min", lim.theta_min)
+        object.__setattr__(self, "theta_max", lim.theta_max)
+
+    def _affine(self, which: tuple[bool, bool, bool]):
+        """``(names, C, d)`` of the rows of the selected inputs (``q``, ``qdot``, ``qddot``):
+        every joint row is affine, so evaluating the definitions at zero and at the unit
+        vectors gives them exactly."""
+        key = which
+        cache = self._affine_cache
+        if key not in cache:
+            lim = self._vec
+            fns = [fn for fn, sel in zip((joint_range_rows, joint_rate_rows, joint_acc_rows), which) if sel]
+            names = [name for fn in fns for name, _ in fn(np.zeros(4), lim)]
+
+            def evaluate(x):          # x: (4 * len(fns),) -> rows
+                return np.array([float(v) for k, fn in enumerate(fns)
+                                 for _, v in fn(x[4 * k:4 * k + 4], lim)])
+
+            n_in = 4 * len(fns)
+            d = evaluate(np.zeros(n_in))
+            C = np.column_stack([evaluate(np.eye(n_in)[j]) - d for j in range(n_in)])
+            cache[key] = (names, C, d)
+        return cache[key]
+
+    def rows(self, q=None, qdot=None, qddot=None) -> tuple[list[str], np.ndarray]:
+        """The rows for samples ``q``, ``qdot``, ``qddot`` (each ``(n, 4)`` or ``(4,)``, any
+        may be None to skip its rows): ``(names, G)`` with ``G`` of shape ``(n, rows)``.
+
+        Evaluated as ``G = d + C x`` with ``C, d`` taken once from :func:`joint_range_rows`,
+        :func:`joint_rate_rows` and :func:`joint_acc_rows` (each is affine), so the control
+        tick pays one matrix product."""
+        given = [a for a in (q, qdot, qddot) if a is not None]
+        names, C, d = self._affine(tuple(a is not None for a in (q, qdot, qddot)))
+        x = np.hstack([np.atleast_2d(np.asarray(a, float)) for a in given])
+        return names, x @ C.T + d
+
+    def worst(self, q=None, qdot=None, qddot=None) -> tuple[str, float]:
+        """The most violated row and its value (``> 0`` is a violation)."""
+        names, G = self.rows(q, qdot, qddot)
+        j = int(np.argmax(np.max(G, axis=0)))
+        return names[j], float(np.max(G[:, j]))
+
+    def violated(self, q=None, qdot=None, qddot=None, tolerance: float = 0.0) -> bool:
+        """True when any row exceeds ``tolerance`` (a fraction of its limit)."""
+        return self.worst(q, qdot, qddot)[1] > tolerance
+
+    def tick_bounds(self, q_prev: np.ndarray, v_prev: np.ndarray, dt: float):
+        """Bounds ``(lo, hi)`` [rad] on the next command ``q`` one tick of ``dt`` seconds
+        after ``q_prev`` with rate ``v_prev``: the rows of :meth:`rows` at ``q``, ``v = (q -
+        q_prev) / dt``, ``a = (v - v_prev) / dt`` are all ``<= 0`` exactly when ``lo <= q <=
+        hi`` (each row is linear in ``q``). The arm range applies to the arms only."""
+        lo = np.maximum(q_prev - self.vmax * dt, q_prev + (v_prev - self.amax * dt) * dt)
+        hi = np.minimum(q_prev + self.vmax * dt, q_prev + (v_prev + self.amax * dt) * dt)
+        lo[:2] = np.maximum(lo[:2], self.theta_min)
+        hi[:2] = np.minimum(hi[:2], self.theta_max)
+        return lo, hi
 
 
 @dataclass

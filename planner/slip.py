@@ -1,7 +1,7 @@
 """The no-slip limit of an airborne elliptical cylinder (thesis 2.C, Fig. 2.5, Table 2.1).
 
 Everything here is a search over the model's no-slip margin
-``g = mu_eff (pi - alpha) - |ln(T1/T2)|`` (:func:`planner.model.statics.no_slip_margin`),
+``g = mu_eff (pi - alpha) - |ln(T1/T2)|`` (:func:`planner.model.statics.no_slip_margin_of`),
 which depends on the shape only through the aspect ratio a/b: the cylinder is scaled to
 ``b = 1``. ``mu_eff = mu / FoS``.
 """
@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import DataError, ParameterError
 from .model.functions import BedModel
+from .model.statics import no_slip_margin_of
 from .params import Patient
 
 PHI_GRID_STEP_DEG = 0.25
@@ -74,11 +75,11 @@ class _PhiMaxSearch:
         self.alphas = np.atleast_1d(np.asarray(alpha, dtype=float)).ravel()
         self.phis = np.radians(np.arange(0.0, PHI_SEARCH_MAX_DEG + 1e-9, PHI_GRID_STEP_DEG))
         P, A = np.meshgrid(self.phis, self.alphas)
-        self.abs_log_ratio = np.abs(_model().statics(P, A, self.pat).log_ratio)
-        self.wrap = np.pi - A
+        self.log_ratio = _model().statics(P, A, self.pat).log_ratio
+        self.alpha_grid = A
 
     def solve(self, mu_eff: float) -> np.ndarray:
-        g = mu_eff * self.wrap - self.abs_log_ratio
+        g = no_slip_margin_of(self.alpha_grid, self.log_ratio, mu_eff)
         out = np.full(self.alphas.shape, np.nan)
         lo = np.zeros(self.alphas.shape)
         hi = np.zeros(self.alphas.shape)
@@ -114,10 +115,9 @@ def alpha_max(aspect: float, mus, phi, fos: float = 1.0) -> np.ndarray:
     alphas = np.radians(np.arange(ALPHA_GRID_STEP_DEG, 180.0 - 1e-9, ALPHA_GRID_STEP_DEG))
     P, A = np.meshgrid(phis, alphas, indexing="ij")
     s = model.statics(P, A, pat, mu_eff=1.0)
-    wrap = np.pi - A
     out = np.full((mus.size, phis.size), np.nan)
     for i, me in enumerate(mu_effs):
-        g = me * wrap - np.abs(s.log_ratio)
+        g = no_slip_margin_of(A, s.log_ratio, me)
         lo = np.full(phis.size, np.nan)
         hi = np.full(phis.size, np.nan)
         for j in range(phis.size):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
+from .constraints import JointBox
 from .errors import CradleError
 from .params import Limits
 
@@ -69,19 +70,12 @@ class SmoothProfile:
         return t, q, qd, qa
 
 
-def joint_limit_arrays(limits: Limits):
-    """Per-joint (theta1, theta2, gamma1, gamma2) speed, acceleration and jerk limits."""
-    vmax = np.array([limits.theta_rate] * 2 + [limits.gamma_rate] * 2)
-    amax = np.array([limits.theta_acc] * 2 + [limits.gamma_acc] * 2)
-    jmax = np.full(4, limits.joint_jerk)
-    return vmax, amax, jmax
-
-
 def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
            limits: Limits) -> SmoothProfile:
     """Chain ruckig segments through the knots ``q`` (N+1, 4) with rates ``qdot`` and
     accelerations ``qddot`` at times ``knot_t`` [s]."""
-    vmax, amax, jmax = joint_limit_arrays(limits)
+    box = JointBox(limits)
+    vmax, amax, jmax = box.vmax, box.amax, box.jmax
     # The chain follows the NLP's profile only if ruckig cannot take a very different,
     # high-jerk route between knots: cap each joint's jerk near the knots' own jerk.
     knot_jerk = np.max(np.abs(np.diff(qddot, axis=0)) / np.diff(knot_t)[:, None], axis=0)

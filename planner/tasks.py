@@ -17,7 +17,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .errors import ParameterError
-from .params import Limits, Patient, Bed
+from .model.ellipse import lowest_point_height
+from .params import Bed, Limits, Patient
 
 KINDS = ("turn", "supine", "recenter", "transfer", "recenter+turn")
 SIDES = ("left", "right")
@@ -87,8 +88,9 @@ class TaskSpec:
 
 def hang_height(patient: Patient, bed: Bed, limits: Limits, phi: float) -> float:
     """Centre height that hangs the body just clear of the mattress at inclination ``phi``
-    [m]: ``mattress + sqrt(a^2 sin^2 phi + b^2 cos^2 phi) + 1.5 clearance``."""
-    low = math.sqrt((patient.a * math.sin(phi)) ** 2 + (patient.b * math.cos(phi)) ** 2)
+    [m]: ``mattress + sqrt(a^2 sin^2 phi + b^2 cos^2 phi) + 1.5 clearance`` (the lowest
+    point, :func:`planner.model.ellipse.lowest_point_height`)."""
+    low = float(lowest_point_height(patient.a, patient.b, phi))
     return bed.mattress_y + low + LIFT_CLEARANCE_FACTOR * limits.clearance
 
 

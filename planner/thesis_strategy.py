@@ -75,13 +75,12 @@ import numpy as np
 
 from .checker import check_samples
 from .errors import WorkspaceError
+from .constraints import JointBox
 from .params import Limits, Patient
-from .smoothing import joint_limit_arrays, smooth
+from .saturation import SATURATION
+from .smoothing import smooth
 from .tasks import Task, hang_height
 
-SATURATION = np.array([1e-3, 1e-3, 0.05, 0.05])
-"""The thesis's saturation (3.17) of a pose step: 1 mm on ``x_c, y_c`` [m], 0.05 rad on
-``phi, alpha`` [rad]."""
 HOLD_MARGIN = 0.01
 """No-slip margin with FoS [-] the held alpha must keep at every phi of the tilt."""
 PHI_GRID = 121
@@ -339,7 +338,8 @@ def phase_time_law(dp_dsigma: np.ndarray, dq_dsigma: np.ndarray, limits: Limits)
     ``com_acc`` [m/s^2]). So ``|c_dot| = |dc/dsigma| sigma_dot <= f v_max,c`` and likewise
     for the accelerations up to the curvature term ``c'' sigma_dot^2``, which the headroom
     ``1 - f`` covers (it is a few % of the limits at these rates)."""
-    vq, aq, jq = joint_limit_arrays(limits)
+    box = JointBox(limits)
+    vq, aq, jq = box.vmax, box.amax, box.jmax
     f = LIMIT_FRACTION
     m = PATH_DERIVATIVE_MARGIN
     D = [m * np.max(np.abs(dq_dsigma[:, i])) for i in range(4)]
@@ -358,7 +358,7 @@ def step_bounds(dp: np.ndarray, dq: np.ndarray, limits: Limits, rate_hz: float) 
     """Least duration of each step [s] by its rate limits alone: the largest of
     ``|dq_i| / qdot_max_i`` (``theta_rate``, ``gamma_rate`` [rad/s]), ``|dphi| / phi_rate``,
     ``|(dx_c, dy_c)| / com_speed`` [m / (m/s)] and one control period ``1 / rate_hz``."""
-    vq, _, _ = joint_limit_arrays(limits)
+    vq = JointBox(limits).vmax
     return np.max(np.column_stack([np.abs(dq) / vq, np.abs(dp[:, 2]) / limits.phi_rate,
                                    np.hypot(dp[:, 0], dp[:, 1]) / limits.com_speed,
                                    np.full(len(dp), 1.0 / rate_hz)]), axis=1)

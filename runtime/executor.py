@@ -23,12 +23,13 @@ from typing import Callable
 
 import numpy as np
 
-from planner.constraints import limits_vector
-from planner.model.ellipse import half_width
+from planner.constraints import JointBox, limits_vector
 from planner.model.functions import BedModel
+from planner.model.statics import no_slip_margin_of
 from planner.params import Bed, Limits, Patient
 from planner.planfile import fingerprint, plan_objects
-from planner.smoothing import CONTROL_RATE_HZ, joint_limit_arrays
+from planner.saturation import saturate
+from planner.smoothing import CONTROL_RATE_HZ
 
 from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
@@ -36,14 +37,15 @@ from .recorder import FlightRecorder
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start
 from .tick_model import build_tick_function
 
-SATURATION = np.array([0.001, 0.001, 0.05, 0.05])
-"""(3.17): the error is saturated at 1 mm (x_c, y_c) and 0.05 rad (phi, alpha)."""
 CORRECTION_GAIN = 0.05
 """Fraction of the saturated error corrected per tick (an integral gain of 5/s at 100 Hz;
 measured on the demo scenario: 0.15 and 0.4 ring against the acceleration limits)."""
 SETTLE_S = 2.0
 """Time the executor keeps correcting at the plan's final pose [s]."""
 MODES = ("qp", "open", "thesis")
+LIMIT_TOLERANCE = 2e-6
+"""A command counts as a limit violation when a joint row exceeds this fraction of its limit
+(rounding of the commanded steps stays below it)."""
 STARTUP_WAIT_S = 1.0
 """How long the executor waits for the first tracker and encoder data [s]."""
 
@@ -81,13 +83,13 @@ class Executor:
         self.model = model if model is not None and model.bed == self.bed else BedModel(self.bed)
         self.tick_fn, self.row_names = build_tick_function(self.bed)
         self.qp = TickQP(self.row_names)
-        self.supervisor = Supervisor(self.limits, self.bed.width, supervisor)
+        self.supervisor = Supervisor(self.limits, supervisor)
         self.mount = tracker_mount or (0.0, self.patient.b)
         self.sheet = np.asarray(doc["sheet"], float)
         s = doc["samples"]
         self.t_ref, self.p_ref, self.q_ref, self.qd_ref = s["t"], s["p"], s["q"], s["qdot"]
         self.lim = limits_vector(self.limits)
-        self.vmax, self.amax, _ = joint_limit_arrays(self.limits)
+        self.box = JointBox(self.limits)
         self.log_path = Path(log_path) if log_path else None
         self.progress = progress or (lambda m: None)
         self.failed_qp: list[dict] = []
@@ -105,7 +107,9 @@ class Executor:
         return lerp(self.p_ref), lerp(self.q_ref), qd
 
     def measure(self, beta_guess: float):
-        """Measured pose, beta1, dq/dp and the QP rows from the latest sensor data."""
+        """The latest sensor data ``(tracker, encoders, m)`` with ``m = (p, beta1, J = dq/dp,
+        g, G, log_ratio, edge_distance)`` (None without data): the measured pose, the QP rows
+        and their derivative, ``ln(T1/T2)`` and the distance to the nearer bed edge [m]."""
         tr = self.device.read_tracker()
         enc = self.device.read_encoders()
         if tr is None or enc is None:
@@ -116,7 +120,7 @@ class Executor:
         alpha = float(out[0])
         p = np.array([meas[0], meas[1], meas[2], alpha])
         return tr, enc, (p, float(out[1]), np.asarray(out[2]), np.asarray(out[3]).ravel(),
-                         np.asarray(out[4]))
+                         np.asarray(out[4]), float(out[5]), float(np.min(np.asarray(out[6]))))
 
     def run(self) -> ExecutionResult:
         """Run the plan to its end (plus :data:`SETTLE_S`) or to a controlled stop. The
@@ -164,8 +168,7 @@ class Executor:
         last_progress = wall0
         margin_est = None
         n_dev_faults = 0
-        mu_true_cfg = self.patient.mu
-        mu_eff = self.patient.mu / self.limits.factor_of_safety
+        mu_cfg = self.patient.mu
         try:
             for k in range(1, n_total + 1):
                 t = k * dt
@@ -184,20 +187,16 @@ class Executor:
                 if tr is None or enc is None:
                     faults.append("no tracker data" if tr is None else "no encoder data")
                 if m is not None:
-                    p_meas, beta, J, g0, G = m
-                    # the no-slip row is ln(T1/T2) - mu_eff (pi - alpha): recover ln(T1/T2) and
-                    # judge it with the configured mu (no factor of safety)
-                    wrap = np.pi - p_meas[3]
-                    log_ratio = g0[0] + mu_eff * wrap
-                    margin_est = mu_true_cfg * wrap - abs(log_ratio)
+                    p_meas, beta, J, g0, G, log_ratio, edge_distance = m
+                    # judged with the configured mu (no factor of safety)
+                    margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
                 if stop is None:
                     if m is not None and self.mode != "open":
-                        e_sat = np.clip(p_ref - p_meas, -SATURATION, SATURATION)
+                        e_sat = saturate(p_ref - p_meas)
                         J_pq = np.linalg.inv(J)
                         if self.mode == "qp":
                             sol = self.qp.solve(J_pq, e_sat, CORRECTION_GAIN, q_ref + corr, enc.q,
-                                                cmd_prev, v_prev, dt, self.vmax, self.amax,
-                                                (self.limits.theta_min, self.limits.theta_max), g0, G)
+                                                cmd_prev, v_prev, dt, self.box, g0, G)
                             qp_status, qp_time = sol.status, sol.solve_time_s
                             correction_step = sol.dq   # on failure: the hold, inside the box
                             if not sol.found:
@@ -213,8 +212,7 @@ class Executor:
                         t_start + t, tr.t if tr else None, enc.t if enc else None, cmd_prev,
                         enc.q if enc else None, margin_est,
                         (p_ref - p_meas) if m is not None else None,
-                        p_meas[0] if m is not None else None,
-                        float(half_width(self.patient.a, self.patient.b, p_meas[2])) if m is not None else None)
+                        edge_distance if m is not None else None)
                     if reason:
                         halt_reason = reason
                         stop = ControlledStop(self.limits, cmd_prev, v_prev, a_prev, reason)
@@ -259,10 +257,8 @@ class Executor:
         return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall), log)
 
     def _violates(self, q, v, a) -> bool:
-        tol = 1e-6
-        return bool(np.any(q[:2] < self.limits.theta_min - tol) or np.any(q[:2] > self.limits.theta_max + tol)
-                    or np.any(np.abs(v) > self.vmax * (1 + 1e-6) + tol)
-                    or np.any(np.abs(a) > self.amax * (1 + 1e-6) + tol))
+        """The command breaks the joint box by more than :data:`LIMIT_TOLERANCE`."""
+        return self.box.violated(q, v, a, tolerance=LIMIT_TOLERANCE)
 
     def _summary(self, log, tick_times, violations, halt_reason, wall) -> dict:
         last = log[-1]

@@ -8,6 +8,7 @@ the desired actuator angles "till the difference goes to zero", 3.1.2 C).
     subject to theta_min <= q_cmd_theta <= theta_max                   (joint ranges)
                |q_cmd - q_cmd_prev| <= v_max dt                         (joint speeds)
                |(q_cmd - q_cmd_prev)/dt - v_prev| <= a_max dt            (accelerations)
+                   (the joint box: :meth:`planner.constraints.JointBox.tick_bounds`)
                g0 + G J_pq (q_cmd - q_meas) <= max(g0, 0)                (no slip, torques,
                                                                          alpha, clearance, edges)
 
@@ -27,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+
+from planner.constraints import JointBox
 
 ERROR_WEIGHTS = np.array([1e3, 1e3, 20.0, 20.0]) ** 2
 """W: 1 mm of centre error weighs as 0.05 rad of phi or of alpha (alpha keeps the no-slip
@@ -87,10 +90,10 @@ class TickQP:
 
     def solve(self, J_pq: np.ndarray, error: np.ndarray, gain: float, base: np.ndarray,
               q_meas: np.ndarray, cmd_prev: np.ndarray, v_prev: np.ndarray, dt: float,
-              vmax: np.ndarray, amax: np.ndarray, theta_range: tuple[float, float],
-              g0: np.ndarray, G: np.ndarray) -> TickSolution:
+              box: JointBox, g0: np.ndarray, G: np.ndarray) -> TickSolution:
         """Pose one tick's QP (see the module docstring) and solve it. ``base`` is
-        ``q_ref + c`` [rad]."""
+        ``q_ref + c`` [rad]; ``box`` the joint limits (:meth:`planner.constraints.JointBox.tick_bounds`
+        gives the range, speed and acceleration rows as bounds on this tick's command)."""
         W = np.diag(ERROR_WEIGHTS)
         ns = len(self.soft)
         P = np.zeros((self.nx, self.nx))
@@ -98,10 +101,8 @@ class TickQP:
         P[4:, 4:] = SLACK_WEIGHT * np.eye(ns)
         qv = np.zeros(self.nx)
         qv[:4] = -gain * (J_pq.T @ W @ error)
-        lo = np.maximum(cmd_prev - vmax * dt, cmd_prev + (v_prev - amax * dt) * dt) - base
-        hi = np.minimum(cmd_prev + vmax * dt, cmd_prev + (v_prev + amax * dt) * dt) - base
-        lo[:2] = np.maximum(lo[:2], theta_range[0] - base[:2])
-        hi[:2] = np.minimum(hi[:2], theta_range[1] - base[:2])
+        lo, hi = box.tick_bounds(cmd_prev, v_prev, dt)
+        lo, hi = lo - base, hi - base
         GJ = G @ J_pq
         row_u = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
         A = np.zeros((4 + ns + self.n_rows, self.nx))

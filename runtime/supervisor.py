@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
+from planner.constraints import JointBox
 from planner.errors import CradleError
 from planner.params import Limits
-from planner.smoothing import joint_limit_arrays
 
 
 class PlanRefused(CradleError):
@@ -77,11 +77,10 @@ def check_start(doc: dict, patient_fp: str, p_measured: np.ndarray,
 class Supervisor:
     """Per-tick checks; :meth:`check` returns the reason of the first breach, or None."""
 
-    def __init__(self, limits: Limits, bed_width: float, cfg: SupervisorConfig | None = None):
+    def __init__(self, limits: Limits, cfg: SupervisorConfig | None = None):
         self.cfg = cfg or SupervisorConfig()
         self.limits = limits
-        self.bed_width = bed_width
-        self.vmax, self.amax, self.jmax = joint_limit_arrays(limits)
+        self.box = JointBox(limits)
         self.stop_requested: str | None = None
 
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -89,8 +88,10 @@ class Supervisor:
 
     def check(self, t: float, tracker_t: float | None, encoder_t: float | None,
               q_cmd: np.ndarray, q_meas: np.ndarray | None, margin: float | None,
-              pose_error: np.ndarray | None, x_c: float | None,
-              half_width: float | None) -> str | None:
+              pose_error: np.ndarray | None, edge_distance: float | None) -> str | None:
+        """``margin``: the estimated no-slip margin with the configured mu [-];
+        ``pose_error``: plan minus measured pose; ``edge_distance``: the body's distance
+        from the nearer bed edge [m] (:func:`planner.model.trajectory.edge_distances`)."""
         c = self.cfg
         if self.stop_requested:
             return self.stop_requested
@@ -109,12 +110,9 @@ class Supervisor:
             if d > c.max_pose_error_m or abs(pose_error[2]) > c.max_pose_error_rad:
                 return (f"tracking error {1e3 * d:.0f} mm, {math.degrees(abs(pose_error[2])):.1f} deg "
                         "from the plan (is the patient slipping?)")
-        if x_c is not None and half_width is not None:
-            edge = self.bed_width / 2 - (abs(x_c) + half_width)
-            if edge < c.min_edge_distance:
-                return f"patient {1e3 * edge:.0f} mm from the bed edge"
-        if np.any(q_cmd[:2] < self.limits.theta_min - c.limit_tolerance) or np.any(
-                q_cmd[:2] > self.limits.theta_max + c.limit_tolerance):
+        if edge_distance is not None and edge_distance < c.min_edge_distance:
+            return f"patient {1e3 * edge_distance:.0f} mm from the bed edge"
+        if self.box.violated(q=q_cmd, tolerance=c.limit_tolerance):
             return "arm command outside the joint range"
         return None
 
@@ -124,7 +122,8 @@ class ControlledStop:
     interface), then a hold at the position where it came to rest."""
 
     def __init__(self, limits: Limits, q: np.ndarray, v: np.ndarray, a: np.ndarray, reason: str):
-        vmax, amax, jmax = joint_limit_arrays(limits)
+        box = JointBox(limits)
+        vmax, amax, jmax = box.vmax, box.amax, box.jmax
         inp = InputParameter(4)
         inp.control_interface = ControlInterface.Velocity
         inp.current_position = q

@@ -16,6 +16,7 @@ import casadi as ca
 from planner.constraints import LIMIT_FIELDS, stage_constraints
 from planner.model import kinematics as kin
 from planner.model import statics as st
+from planner.model import trajectory as tr
 from planner.params import Bed
 
 QP_ROWS = ("no_slip_+", "no_slip_-", "arm_torque_1+", "arm_torque_1-", "arm_torque_2+",
@@ -27,8 +28,10 @@ BETA_NEWTON_STEPS = 3
 
 def build_tick_function(bed: Bed) -> tuple[ca.Function, list[str]]:
     """``tick(meas[3], q[4], beta_guess, pat[6], mu_eff, sheet[2], lim) ->
-    (alpha, beta1, J = dq/dp [4x4], g [k], G = dg/dp [k x 4])`` (only the arm angles of
-    ``q`` are used)."""
+    (alpha, beta1, J = dq/dp [4x4], g [k], G = dg/dp [k x 4], log_ratio, edges[2])`` (only
+    the arm angles of ``q`` are used); ``log_ratio`` is ``ln(T1/T2)`` [-] for the no-slip
+    margin (:func:`planner.model.statics.no_slip_margin_of`), ``edges`` the distances from
+    the body to the left and right bed edges [m] (:func:`planner.model.trajectory.edge_distances`)."""
     meas = ca.SX.sym("meas", 3)
     qm = ca.SX.sym("q", 4)
     theta = qm[0:2]
@@ -56,11 +59,13 @@ def build_tick_function(bed: Bed) -> tuple[ca.Function, list[str]]:
     G = ca.jacobian(gs, p) + ca.mtimes(ca.jacobian(gs, b1), dbeta)
     qv, _ = kin.joint_angles(p, b1, sheet, pat, bed)
     J = ca.jacobian(qv, p) + ca.mtimes(ca.jacobian(qv, b1), dbeta)
-    inner = ca.Function("inner", [p, b1, pat, mu_eff, sheet, lim], [J, gs, G])
+    lr = st.log_tension_ratio(p[3], b1)
+    edges = tr.edge_distances(p, pat, bed)
+    inner = ca.Function("inner", [p, b1, pat, mu_eff, sheet, lim], [J, gs, G, lr, edges])
     pe = ca.vertcat(meas[0], meas[1], meas[2], alpha)
-    Jv, gv, Gv = inner(pe, beta, pat, mu_eff, sheet, lim)
+    Jv, gv, Gv, lrv, ev = inner(pe, beta, pat, mu_eff, sheet, lim)
     fn = ca.Function("tick", [meas, qm, bguess, pat, mu_eff, sheet, lim],
-                     [alpha, beta, Jv, gv, Gv],
+                     [alpha, beta, Jv, gv, Gv, lrv, ev],
                      ["meas", "q", "beta_guess", "pat", "mu_eff", "sheet", "lim"],
-                     ["alpha", "beta1", "J", "g", "G"])
+                     ["alpha", "beta1", "J", "g", "G", "log_ratio", "edges"])
     return fn.expand(), list(QP_ROWS)

@@ -101,9 +101,18 @@ def no_slip_inequalities(alpha, beta1, mu_eff):
     return ca.vertcat(lr - wrap, -lr - wrap)
 
 
+def no_slip_margin_of(alpha, log_ratio, mu_eff):
+    """Two-sided no-slip margin from the tension ratio, ``g = mu_eff (pi - alpha) -
+    |ln(T1/T2)|`` [-] (model notes; thesis (2.44) two-sided); slip when ``g < 0``.
+
+    The one definition of the margin: CasADi expressions or NumPy arrays alike. ``mu_eff``
+    is ``mu / FoS`` for the margin with the factor of safety, ``mu`` without it."""
+    return mu_eff * wrap_angle_of_contact(alpha) - abs(log_ratio)
+
+
 def no_slip_margin(alpha, beta1, mu_eff):
-    """Two-sided no-slip margin ``g = mu_eff (pi - alpha) - |ln(T1/T2)|`` [-]; slip when < 0."""
-    return mu_eff * wrap_angle_of_contact(alpha) - ca.fabs(log_tension_ratio(alpha, beta1))
+    """:func:`no_slip_margin_of` at the equilibrium ``beta1`` [-]; slip when < 0."""
+    return no_slip_margin_of(alpha, log_tension_ratio(alpha, beta1), mu_eff)
 
 
 def closed_form_candidates(phi, alpha, a, b):

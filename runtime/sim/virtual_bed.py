@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.constraints import JointBox
 from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
 from planner.params import Limits, Patient
-from planner.smoothing import joint_limit_arrays
 
 from ..interface import EncoderSample, TrackerSample
 from .motors import ServoMotors
@@ -44,8 +44,8 @@ class VirtualBed:
         self.sheet = model.reference_sheet(self.p_true, self.patient, limits)
         q0 = model.inverse_kinematics(self.p_true, self.sheet, self.patient, limits)
         self.beta1 = float(model.solve_beta1(self.p_true[2], self.p_true[3], self.patient))
-        vmax, amax, _ = joint_limit_arrays(limits)
-        self.motors = ServoMotors(q0, MOTOR_LIMIT_FACTOR * vmax, MOTOR_LIMIT_FACTOR * amax,
+        box = JointBox(limits)
+        self.motors = ServoMotors(q0, MOTOR_LIMIT_FACTOR * box.vmax, MOTOR_LIMIT_FACTOR * box.amax,
                                   scenario.motor_lag_s, scenario.encoder_counts)
         mount = scenario.tracker_mount or (0.0, planned_patient.b)
         self.tracker = SimTracker(scenario.tracker_rate_hz, scenario.tracker_latency_s,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from planner.planfile import plan_objects
-from planner.smoothing import joint_limit_arrays
+from planner.constraints import JointBox
 from runtime.cli import execute_on_sim
 from runtime.executor import SETTLE_S
 from runtime.sim.scenario import Disturbance, Scenario
@@ -75,7 +75,7 @@ def test_demo_run_covers_plan_and_settling(demo_qp, plan_doc):
 def test_demo_commands_within_limits(demo_qp, plan_doc):
     """What the summary counts, recomputed from the logged commands."""
     limits = plan_objects(plan_doc)[2]
-    vmax, amax, _ = joint_limit_arrays(limits)
+    vmax, amax = JointBox(limits).vmax, JointBox(limits).amax
     q = np.array([r["q_cmd"] for r in demo_qp.log])
     assert np.all(q[:, :2] >= limits.theta_min - 1e-6)
     assert np.all(q[:, :2] <= limits.theta_max + 1e-6)

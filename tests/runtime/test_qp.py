@@ -10,12 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.params import Limits
-from planner.smoothing import joint_limit_arrays
+from planner.constraints import JointBox
 from runtime.qp import ERROR_WEIGHTS, REGULARISATION, SOFT_ROWS, TickQP
 from runtime.tick_model import QP_ROWS
 
 LIM = Limits()
-VMAX, AMAX, _ = joint_limit_arrays(LIM)
+BOX = JointBox(LIM)
+VMAX, AMAX = BOX.vmax, BOX.amax
 THETA = (LIM.theta_min, LIM.theta_max)
 DT = 0.01
 K = len(QP_ROWS)
@@ -63,8 +64,7 @@ def _random_state(seed: int, g_scale: float, near_edge: bool, violated: bool = T
 def test_qp_never_commands_outside_the_limits(qp, seed, g_scale, gain, near_edge, violated):
     J_pq, error, base, q_meas, cmd_prev, v_prev, g0, G = _random_state(seed, g_scale, near_edge,
                                                                        violated)
-    sol = qp.solve(J_pq, error, gain, base, q_meas, cmd_prev, v_prev, DT, VMAX, AMAX, THETA,
-                   g0, G)
+    sol = qp.solve(J_pq, error, gain, base, q_meas, cmd_prev, v_prev, DT, BOX, g0, G)
     dq = sol.dq
     assert dq.shape == (4,) and np.all(np.isfinite(dq))
     assert isinstance(sol.status, str) and sol.status
@@ -94,7 +94,7 @@ def _quiet_state():
     J_pq = np.diag([0.3, 0.3, 0.5, 0.5])
     base = np.array([1.5, 1.6, 0.0, 0.0])
     return dict(J_pq=J_pq, base=base, q_meas=base.copy(), cmd_prev=base.copy(),
-                v_prev=np.zeros(4), dt=DT, vmax=VMAX, amax=AMAX, theta_range=THETA,
+                v_prev=np.zeros(4), dt=DT, box=BOX,
                 g0=np.full(K, -1.0), G=np.zeros((K, 4)))
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from planner.params import Limits, Patient
 from planner.planfile import fingerprint, plan_objects
-from planner.smoothing import joint_limit_arrays
+from planner.constraints import JointBox
 from runtime.executor import SETTLE_S
 from runtime.sim.scenario import Scenario
 from runtime.supervisor import (ControlledStop, PlanRefused, Supervisor, SupervisorConfig,
@@ -108,7 +108,7 @@ def test_stop_never_releases_the_sheet(name, stop_runs, plan_doc):
     """Through the stop the roller commands move without a jump (at most the speed limit
     per tick), end where the stop brought them to rest, and the rollers are held there."""
     _, bed, res = stop_runs(name)
-    vmax, _, _ = joint_limit_arrays(plan_objects(plan_doc)[2])
+    vmax = JointBox(plan_objects(plan_doc)[2]).vmax
     log = res.log
     k = _first_stop(log)
     q = np.array([r["q_cmd"] for r in log])
@@ -138,7 +138,7 @@ def test_controlled_stop_respects_the_joint_limits(name, stop_runs, plan_doc):
     The stop should start one tick in (``stop.at(t - stop_t0 + dt)``)."""
     _, _, res = stop_runs(name)
     limits = plan_objects(plan_doc)[2]
-    vmax, amax, _ = joint_limit_arrays(limits)
+    vmax, amax = JointBox(limits).vmax, JointBox(limits).amax
     q = np.array([r["q_cmd"] for r in res.log])
     k = _first_stop(res.log)
     v = np.diff(q[k - 3:], axis=0) / DT
@@ -216,13 +216,13 @@ def test_check_start_tolerances(plan_doc):
 # ------------------------------------------------------------------ Supervisor.check alone
 @pytest.fixture
 def sup():
-    return Supervisor(Limits(), 0.9)
+    return Supervisor(Limits())
 
 
 def _ok_args():
     q = np.array([1.0, 2.0, 0.5, -0.5])
     return dict(t=10.0, tracker_t=9.95, encoder_t=9.99, q_cmd=q, q_meas=q.copy(), margin=0.1,
-                pose_error=np.zeros(4), x_c=0.0, half_width=0.2)
+                pose_error=np.zeros(4), edge_distance=0.25)
 
 
 def test_supervisor_passes_a_good_tick(sup):
@@ -240,7 +240,7 @@ def test_supervisor_passes_a_good_tick(sup):
     (dict(q_meas=np.array([1.0 + math.radians(3.5), 2.0, 0.5, -0.5])), "following error on joint 1"),
     (dict(q_meas=np.array([1.0, 2.0, 0.5, -0.5 - math.radians(50)])), "following error on joint 4"),
     (dict(margin=-0.01), "no-slip margin"),
-    (dict(x_c=0.24), "bed edge"),
+    (dict(edge_distance=0.01), "bed edge"),
     (dict(q_cmd=np.array([math.radians(170), 2.0, 0.5, -0.5]),
           q_meas=np.array([math.radians(170), 2.0, 0.5, -0.5])), "joint range"),
 ])
@@ -264,7 +264,8 @@ def test_stop_request_comes_first(sup):
 # ------------------------------------------------------------------ ControlledStop alone
 def test_controlled_stop_decelerates_within_limits_to_a_hold():
     limits = Limits()
-    vmax, amax, jmax = joint_limit_arrays(limits)
+    box = JointBox(limits)
+    vmax, amax, jmax = box.vmax, box.amax, box.jmax
     q0 = np.array([1.0, 2.0, -3.0, 4.0])
     v0 = np.array([0.8, -0.5, 0.9, -0.6]) * vmax
     a0 = np.array([0.3, 0.0, -0.5, 0.2]) * amax

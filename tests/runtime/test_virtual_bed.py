@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner.planfile import plan_objects
-from planner.smoothing import joint_limit_arrays
+from planner.constraints import JointBox
 from runtime.interface import TrackerSample, chest_to_centre
 from runtime.sim.motors import ServoMotors
 from runtime.sim.scenario import Disturbance, Scenario
@@ -99,7 +99,7 @@ def test_virtual_bed_starts_at_rest_where_the_plan_starts(plan_doc, sim_model, s
     res = bed.motors.resolution
     assert np.all(np.abs(enc.q - bed.motors.q) <= res / 2 + 1e-12)
     # the motors' own limits are above the planning limits (headroom for the servo)
-    vmax, amax, _ = joint_limit_arrays(plan_objects(plan_doc)[2])
+    vmax, amax = JointBox(plan_objects(plan_doc)[2]).vmax, JointBox(plan_objects(plan_doc)[2]).amax
     assert np.allclose(bed.motors.vmax, MOTOR_LIMIT_FACTOR * vmax)
     assert np.allclose(bed.motors.amax, MOTOR_LIMIT_FACTOR * amax)
     # no tracker record before its latency has passed
