@@ -10,7 +10,7 @@ import math
 from planner import planfile
 from planner.planning import Planner
 from planner.tasks import Task
-from runtime.cli import execute_on_sim
+from runtime.virtual_run import execute_on_virtual_bed
 from runtime.sim.scenario import Scenario
 
 
@@ -23,7 +23,7 @@ def run(planner: Planner | None = None) -> dict:
     print(f"{'mode':8} {'final mm':>9} {'final deg':>9} {'slip mm':>8} {'violations':>10} "
           f"{'halted':>7} {'tick p50 ms':>11} {'tick p99 ms':>11} {'x real time':>11}  halt reason")
     for mode in ("qp", "open", "thesis"):
-        s = execute_on_sim(doc, Scenario.demo(), mode).summary
+        s = execute_on_virtual_bed(doc, Scenario.demo(), mode).summary
         rows[mode] = s
         print(f"{mode:8} {s['final_error_mm']:9.3f} {s['final_error_deg']:9.3f} "
               f"{s['max_slip_mm']:8.3f} {s['limit_violations']:10d} {str(s['halted']):>7} "

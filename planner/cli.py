@@ -1,69 +1,21 @@
-"""The ``cradle`` command line.
+"""The planner's ``cradle`` commands: ``slip-limit``, ``slip-curve``, ``compare-table``,
+``plan``, ``check``, ``show``.
 
-Every error a user can cause ends in one line on stderr and an exit code:
-2 for bad arguments or files, 3 for a request the bed cannot do, 4 for an invalid plan;
-never a traceback (set ``CRADLE_DEBUG=1`` to see one for an internal error).
+:func:`add_commands` adds them to a parser (the whole ``cradle`` command is assembled in
+:mod:`runtime.cli`); :func:`main` runs the planner's commands alone. Errors and exit codes:
+:mod:`planner.commandline`.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-import os
 import sys
-import traceback
 from pathlib import Path
 
-from .errors import CradleError, DataError, ParameterError
-
-EXIT_INTERNAL = 70
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error as one line and exit code 2."""
-
-    def error(self, message):  # noqa: D401 - argparse API
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _floats(text: str) -> list[float]:
-    """Parse ``0.1,0.2,...,0.9`` style lists: values, or a start,next,...,end progression."""
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    if "..." in parts:
-        i = parts.index("...")
-        if i < 2 or i != len(parts) - 2:
-            raise argparse.ArgumentTypeError(f"{text!r}: write a progression as a,b,...,z")
-        a, b, z = float(parts[i - 2]), float(parts[i - 1]), float(parts[-1])
-        step = b - a
-        if step <= 0 or z < b:
-            raise argparse.ArgumentTypeError(f"{text!r}: the progression must increase")
-        n = int(round((z - a) / step))
-        values = [float(p) for p in parts[: i - 2]] + [round(a + k * step, 12) for k in range(n + 1)]
-    else:
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"{text!r} must list finite numbers")
-    return values
-
-
-def _number(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return v
-
-
-def _emit(obj, as_json: bool, text: str) -> None:
-    print(json.dumps(obj, indent=2) if as_json else text)
-
+from .commandline import emit, floats, number, progress, run, top_parser, write_csv
+from .errors import ParameterError
 
 # ---------------------------------------------------------------------------- commands
 def cmd_slip_limit(args) -> int:
@@ -76,7 +28,7 @@ def cmd_slip_limit(args) -> int:
     text = (f"no slip up to phi = {value:.3f} deg at alpha = {args.alpha_deg:g} deg "
             f"(a/b = {args.aspect:g}, mu = {args.mu:g}, FoS = {args.fos:g})" if value is not None
             else f"no slip for any phi up to {slip.PHI_SEARCH_MAX_DEG} deg")
-    _emit({"phi_max_deg": value}, args.json, text)
+    emit({"phi_max_deg": value}, args.json, text)
     return 0
 
 
@@ -91,22 +43,11 @@ def cmd_slip_curve(args) -> int:
     out = plots.slip_curve_figure(phi_deg, np.array(args.mu), alpha, args.aspect, args.fos,
                                   args.output, table=table)
     if args.csv:
-        _write_csv(Path(args.csv), ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
+        write_csv(Path(args.csv), ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
                    [[float(p)] + [None if math.isnan(alpha[i, j]) else round(float(alpha[i, j]), 6)
                                   for i in range(len(args.mu))] for j, p in enumerate(phi_deg)])
     print(f"wrote {out}" + (f" and {args.csv}" if args.csv else ""))
     return 0
-
-
-def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            w.writerows(rows)
-    except OSError as exc:
-        raise DataError(f"cannot write {path}: {exc}", hint="choose a writable path") from None
 
 
 def _table_text(result: dict) -> str:
@@ -126,7 +67,7 @@ def cmd_compare_table(args) -> int:
     from . import slip
 
     result = slip.compare_table()
-    _emit(result, args.json, _table_text(result))
+    emit(result, args.json, _table_text(result))
     return 0
 
 
@@ -139,10 +80,6 @@ def _load_params(args):
     if args.fos is not None:
         limits = limits.replace(factor_of_safety=args.fos)
     return patient, bed, limits
-
-
-def _progress(msg: str) -> None:
-    print(f"  ... {msg}", file=sys.stderr, flush=True)
 
 
 def cmd_plan(args) -> int:
@@ -160,7 +97,7 @@ def cmd_plan(args) -> int:
         print(f"planning {kind} ({args.strategy}) for a {patient.mass:g} kg patient, "
               f"a = {patient.a:g} m, b = {patient.b:g} m, mu = {patient.mu:g}, FoS = "
               f"{limits.factor_of_safety:g}", file=sys.stderr)
-    planner = Planner(bed, n_intervals=args.knots, progress=_progress)
+    planner = Planner(bed, n_intervals=args.knots, progress=progress)
     result = planner.plan(task, patient, limits, strategy=args.strategy)
     out = planfile.save(result.doc, args.output)
     s = result.summary
@@ -192,7 +129,7 @@ def cmd_check(args) -> int:
 
     doc = planfile.load(args.plan)
     report = check_document(doc).to_dict()
-    _emit(report, args.json, _report_text(report, args.plan))
+    emit(report, args.json, _report_text(report, args.plan))
     return 0 if report["valid"] else 4
 
 
@@ -210,32 +147,28 @@ def cmd_show(args) -> int:
 
 
 # ---------------------------------------------------------------------------- parser
-def build_parser() -> argparse.ArgumentParser:
-    """The planner's commands; :func:`runtime.cli.full_parser` adds the runtime's."""
-    parser = _Parser(prog="cradle", description="Software of the robotic rehabilitation bed.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    parser.subparsers = sub
-    sub.required = True
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Add the planner's commands to the sub-parser action ``sub``."""
 
     p = sub.add_parser("slip-limit", help="largest inclination before slip at one alpha",
                        description="Largest inclination phi of an airborne elliptical cylinder "
                                    "before it slips on the sheet, at segment angle alpha.")
-    p.add_argument("--aspect", type=_number, required=True, help="aspect ratio a/b (>= 1)")
-    p.add_argument("--mu", type=_number, required=True, help="sheet friction coefficient (> 0)")
-    p.add_argument("--alpha-deg", type=_number, required=True,
+    p.add_argument("--aspect", type=number, required=True, help="aspect ratio a/b (>= 1)")
+    p.add_argument("--mu", type=number, required=True, help="sheet friction coefficient (> 0)")
+    p.add_argument("--alpha-deg", type=number, required=True,
                    help="angle between the sheet segments [deg], in (0, 180)")
-    p.add_argument("--fos", type=_number, default=1.0, help="factor of safety dividing mu (>= 1, default 1)")
+    p.add_argument("--fos", type=number, default=1.0, help="factor of safety dividing mu (>= 1, default 1)")
     p.add_argument("--json", action="store_true", help='print {"phi_max_deg": ...}')
     p.set_defaults(func=cmd_slip_limit)
 
     p = sub.add_parser("slip-curve", help="Fig. 2.5: largest permissible alpha against phi",
                        description="Draw the largest permissible alpha against phi, one curve "
                                    "per mu (the thesis's Fig. 2.5).")
-    p.add_argument("--aspect", type=_number, default=2.9, help="aspect ratio a/b (default 2.9)")
-    p.add_argument("--mu", type=_floats, default=[0.1 * k for k in range(1, 10)],
+    p.add_argument("--aspect", type=number, default=2.9, help="aspect ratio a/b (default 2.9)")
+    p.add_argument("--mu", type=floats, default=[0.1 * k for k in range(1, 10)],
                    help="friction coefficients, e.g. 0.1,0.2,...,0.9 (the default)")
-    p.add_argument("--fos", type=_number, default=1.0, help="factor of safety (default 1)")
-    p.add_argument("--phi-step-deg", type=_number, default=1.0, help="phi resolution [deg]")
+    p.add_argument("--fos", type=number, default=1.0, help="factor of safety (default 1)")
+    p.add_argument("--phi-step-deg", type=number, default=1.0, help="phi resolution [deg]")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--csv", help="also write the curves as CSV")
     p.set_defaults(func=cmd_slip_curve)
@@ -255,13 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "to the middle of the bed; transfer: sideways by --dx, level")
     p.add_argument("--side", choices=["left", "right"], default="left",
                    help="left: towards roller 1 (world -x, phi > 0); right: the other way")
-    p.add_argument("--angle-deg", type=_number, help="turn angle, or the tilt supine starts from [deg] (default 30)")
-    p.add_argument("--dx", type=_number, help="transfer shift [m] (+ is towards the right edge)")
-    p.add_argument("--from-x", type=_number, default=0.0, help="where the patient lies at the start [m]")
+    p.add_argument("--angle-deg", type=number, help="turn angle, or the tilt supine starts from [deg] (default 30)")
+    p.add_argument("--dx", type=number, help="transfer shift [m] (+ is towards the right edge)")
+    p.add_argument("--from-x", type=number, default=0.0, help="where the patient lies at the start [m]")
     p.add_argument("--patient", help="patient TOML (a, b, mass, mu, com_offset)")
     p.add_argument("--bed", help="bed TOML (pivot1, pivot2, arm1, arm2, roller1, roller2, ...)")
     p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
-    p.add_argument("--fos", type=_number, help="factor of safety on mu (default 1.5)")
+    p.add_argument("--fos", type=number, help="factor of safety on mu (default 1.5)")
     p.add_argument("--strategy", choices=["optimal", "thesis"], default="optimal")
     p.add_argument("--knots", type=int, default=100, help="NLP intervals (default 100)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
@@ -285,33 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=int, default=10, help="animation frames per second")
     p.set_defaults(func=cmd_show)
 
-    return parser
 
-
-def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
-    """Run the CLI (``parser`` defaults to the full one, runtime commands included)."""
-    if parser is None:
-        try:
-            from runtime.cli import full_parser
-        except ImportError:  # pragma: no cover - planner installed alone
-            parser = build_parser()
-        else:
-            parser = full_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except CradleError as exc:
-        print(f"cradle {args.command}: error: {exc.one_line()}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print(f"cradle {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # an internal error: one line, traceback on request
-        if os.environ.get("CRADLE_DEBUG"):
-            traceback.print_exc()
-        print(f"cradle {args.command}: internal error: {type(exc).__name__}: {exc} "
-              "(set CRADLE_DEBUG=1 for a traceback and report it)", file=sys.stderr)
-        return EXIT_INTERNAL
+def main(argv: list[str] | None = None) -> int:
+    """The planner's commands alone (``cradle`` itself is :func:`runtime.cli.main`)."""
+    parser, sub = top_parser()
+    add_commands(sub)
+    return run(parser, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

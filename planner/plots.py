@@ -9,7 +9,8 @@ import numpy as np
 from .errors import DataError
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the non-interactive Agg backend (imported on first use)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,7 +19,8 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: str | Path) -> Path:
+def save_figure(fig, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` (PNG) and close it; a :class:`DataError` if it cannot."""
     out = Path(path)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -26,7 +28,7 @@ def _save(fig, path: str | Path) -> Path:
     except (OSError, ValueError) as exc:
         raise DataError(f"cannot write {out}: {exc}", hint="choose a writable .png path") from None
     finally:
-        _pyplot().close(fig)
+        pyplot().close(fig)
     return out
 
 
@@ -34,7 +36,7 @@ def slip_curve_figure(phi_deg: np.ndarray, mus: np.ndarray, alpha_deg: np.ndarra
                       aspect: float, fos: float, path: str | Path,
                       table: list | None = None) -> Path:
     """Fig. 2.5: maximum permissible alpha against phi, one curve per mu (degrees)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 5.2))
     cmap = plt.get_cmap("viridis")
     for i, mu in enumerate(mus):
@@ -52,12 +54,12 @@ def slip_curve_figure(phi_deg: np.ndarray, mus: np.ndarray, alpha_deg: np.ndarra
     ax.set_ylim(0, 185)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def table_comparison_figure(result: dict, path: str | Path) -> Path:
     """The model's largest inclination against Table 2.1, at the measured and fitted mu."""
-    plt = _pyplot()
+    plt = pyplot()
     rows = result["rows"]
     alpha = [r["alpha_deg"] for r in rows]
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
@@ -72,4 +74,4 @@ def table_comparison_figure(result: dict, path: str | Path) -> Path:
     ax.set_title(f"Incipient slip, elliptical cylinder a/b = {result['aspect']}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError, ParameterError
-from .plots import _pyplot, _save
+from .plots import pyplot, save_figure
 
 GIF_SIZE_IN = (8.0, 5.0)
 """Size of an animation frame [inch]; at :data:`GIF_DPI` that is 800 x 500 pixels."""
@@ -77,7 +77,7 @@ def _header(doc: dict) -> str:
 # ------------------------------------------------------------------------- figure
 def plan_figure(doc: dict, path: str | Path) -> Path:
     """One PNG of the plan against time (see the module docstring); returns its path."""
-    plt = _pyplot()
+    plt = pyplot()
     s = doc["samples"]
     t = np.asarray(s["t"], float)
     p = np.asarray(s["p"], float)
@@ -147,7 +147,7 @@ def plan_figure(doc: dict, path: str | Path) -> Path:
     fig.suptitle(f"Plan: {_header(doc)}", fontsize=13,
                  color="black" if summary.get("valid") else "darkred")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ------------------------------------------------------------------------- animation
@@ -284,7 +284,7 @@ def _gif_writer(fps: int):
 
 
 def _render(doc: dict, scene: _Scene, outfile: str, fps: int) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     fig = plt.figure(figsize=GIF_SIZE_IN, dpi=GIF_DPI)
     try:
         _draw_frames(doc, scene, fig, outfile, fps)

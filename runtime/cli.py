@@ -1,242 +1,33 @@
-"""The runtime's commands (``cradle execute``, ``cradle demo``), added to the planner's CLI.
-
-The console script ``cradle`` runs :func:`main`: the full parser, the same error handling
-(one line on stderr, an exit code, never a traceback).
+"""The ``cradle`` command: the planner's commands (:mod:`planner.cli`) and the runtime's
+(:mod:`runtime.commands`) under one parser, run with the shared error handling of
+:func:`planner.commandline.run` (one line on stderr and an exit code, never a traceback).
+The console script ``cradle`` is :func:`main`.
 """
 
 from __future__ import annotations
 
-import json
-import math
 import sys
-from pathlib import Path
 
-from planner.cli import _emit, _progress, build_parser
-from planner.cli import main as planner_main
+from planner import cli as planner_cli
+from planner.commandline import Parser, run, top_parser
 
-SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations",
-                "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
-                "realtime_factor")
+from . import commands as runtime_commands
+from .commands import SUMMARY_KEYS
 
-
-def _summary_text(s: dict) -> str:
-    state = f"HALTED ({s['halt_reason']})" if s["halted"] else "completed"
-    return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "
-            f"{s['final_error_deg']:.2f} deg, slip {s['max_slip_mm']:.3f} mm, "
-            f"{s['limit_violations']} limit violations, {s['ticks']} ticks, tick "
-            f"p50 {s['tick_p50_ms']:.3f} ms / p99 {s['tick_p99_ms']:.3f} ms, "
-            f"{s['realtime_factor']:.1f}x real time")
+__all__ = ["SUMMARY_KEYS", "build_parser", "main"]
 
 
-def execute_on_sim(doc: dict, scenario, mode: str = "qp", log_path=None, progress=None):
-    """Run ``doc`` on the virtual bed under ``scenario``; returns the ExecutionResult."""
-    from planner.model.functions import BedModel
-    from planner.planfile import plan_objects
-
-    from .executor import Executor
-    from .sim.virtual_bed import VirtualBed
-
-    patient, bed, limits = plan_objects(doc)
-    model = BedModel(bed)
-    device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
-    return Executor(doc, device, model=model, mode=mode, log_path=log_path,
-                    progress=progress).run()
-
-
-def cmd_execute(args) -> int:
-    from planner import planfile
-    from planner.errors import ParameterError
-
-    from .sim.scenario import Scenario
-
-    if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
-        from .serial_bed import execute_on_serial
-
-        if not (args.tracker and args.motors):
-            raise ParameterError("--motors" if args.tracker else "--tracker", None,
-                                 "the serial bed needs both --tracker and --motors")
-        if args.scenario:
-            raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
-                                 "give it to cradle emulate")
-        result = execute_on_serial(planfile.load(args.plan), args.tracker, args.motors,
-                                   args.mode, args.log, None if args.json else _progress)
-        s = {k: result.summary[k] for k in SUMMARY_KEYS}
-        _emit(s, args.json, _summary_text(s))
-        return 5 if s["halted"] else 0
-    if args.bed != "sim":
-        raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
-    doc = planfile.load(args.plan)
-    scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
-    result = execute_on_sim(doc, scenario, args.mode, args.log,
-                            None if args.json else _progress)
-    s = {k: result.summary[k] for k in SUMMARY_KEYS}
-    _emit(s, args.json, _summary_text(s))
-    return 5 if s["halted"] else 0
-
-
-def cmd_emulate(args) -> int:
-    from .emulate import serve
-
-    return serve(args.scenario, args.plan)
-
-
-def cmd_demo(args) -> int:
-    from planner import planfile
-    from planner.planning import Planner
-    from planner.show import plan_figure
-    from planner.tasks import Task
-
-    from .plots import execution_figure
-    from .sim.scenario import Scenario
-
-    out = Path(args.output_dir)
-    say = (lambda m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
-    say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "
-        "b = 0.11 m, mu = 0.2, FoS 1.5), then execute it on the virtual bed")
-    planner = Planner(progress=None if args.json else _progress)
-    result = planner.plan(Task("turn", "left", math.radians(30.0)))
-    s = result.summary
-    plan_path = planfile.save(result.doc, out / "plan.json")
-    say(f"plan: {'VALID' if s['valid'] else 'INVALID'}, {s['duration_s']:.2f} s, no-slip margin "
-        f"with FoS >= {s['min_margin_with_fos']:.3f}; saved to {plan_path}")
-    scenario = Scenario.demo()
-    say("virtual bed: the true patient is 10 % larger and its friction 10 % lower than planned; "
-        "tracker noise 0.5 mm / 0.1 deg, 20 ms latency; the patient is pushed mid-turn "
-        "(a 6 N m pulse from t = 3 s to 4 s)")
-    doc = planfile.load(plan_path)
-    run = execute_on_sim(doc, scenario, "qp", out / "run.jsonl", None if args.json else _progress)
-    summary = {k: run.summary[k] for k in SUMMARY_KEYS}
-    plan_figure(doc, out / "plan.png")
-    execution_figure(run.log, run.summary, out / "execution.png",
-                     title="30-degree left turn on the virtual bed:")
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(_summary_text(summary))
-        print(f"pictures: {out / 'plan.png'}, {out / 'execution.png'}; per-tick log: {out / 'run.jsonl'}")
-    return 5 if summary["halted"] else 0
-
-
-def cmd_replay(args) -> int:
-    import numpy as np
-
-    from .plots import execution_figure
-    from .recorder import read_log
-
-    log = read_log(args.log)
-    last = log[-1]
-    end = np.asarray(last.get("p_true") or last["p_meas"] or last["p_ref"], float)
-    ref = np.asarray(last["p_ref"], float)
-    reason = next((r["halt_reason"] for r in log if r.get("halt_reason")), None)
-    summary = {"halted": reason is not None, "halt_reason": reason,
-               "final_error_mm": float(1e3 * np.hypot(*(end[:2] - ref[:2]))),
-               "final_error_deg": float(np.degrees(abs(end[2] - ref[2]))),
-               "max_slip_mm": float(1e3 * max(r.get("slip_total", 0.0) or 0.0 for r in log))}
-    out = execution_figure(log, summary, args.output, title=f"replay of {args.log}:")
-    print(f"wrote {out} ({len(log)} ticks, {log[-1]['t']:.2f} s"
-          + (f", halted: {reason}" if reason else "") + ")")
-    return 0
-
-
-def cmd_schedule(args) -> int:
-    import signal
-
-    from planner.errors import ParameterError
-    from planner.params import Limits, Patient
-
-    from .schedule import Schedule, ScheduleRunner
-    from .sim.scenario import Scenario
-
-    if args.bed != "sim":
-        raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
-    schedule = Schedule.from_toml(args.schedule)
-    patient = Patient.from_toml(args.patient) if args.patient else Patient()
-    limits = Limits.from_toml(args.limits) if args.limits else Limits()
-    scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
-    runner = ScheduleRunner(schedule, patient, limits, scenario, args.time_scale, args.log_dir,
-                            progress=None if args.json else _progress)
-    previous = {sig: signal.signal(sig, lambda *_: runner.request_stop())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        report = runner.run()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    d = report.to_dict()
-    text = (f"schedule {'stopped on request' if d['stopped'] else 'HALTED: ' + str(d['halt_reason']) if d['halted'] else 'completed'}"
-            f" after {d['bed_time_h']:.2f} h of bed time: {d['turns_done']} of {d['turns_due']} turns "
-            f"done ({d['overdue']} overdue), {d['recenterings']} re-centrings, max slip "
-            f"{d['max_slip_mm']:.3f} mm, {d['limit_violations']} limit violations, "
-            f"{d['log_lines']} log lines in {args.log_dir}")
-    _emit(d, args.json, text)
-    return 5 if d["halted"] else 0
-
-
-def full_parser():
-    """The planner's parser with ``execute`` and ``demo`` added."""
-    parser = build_parser()
-    sub = parser.subparsers
-    p = sub.add_parser("execute", help="execute a plan on the bed (the virtual bed: --bed sim)",
-                       description="Track a plan with the OSQP correction each tick under the "
-                                   "safety supervisor. Exit 0 when it completes, 5 when it "
-                                   "ended in a controlled stop, 4 if the plan was refused.")
-    p.add_argument("plan", help="plan file")
-    p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed); "
-                   "serial (implied by --tracker/--motors)")
-    p.add_argument("--tracker", help="serial port of the tracker (with --motors: the real "
-                   "bed, or cradle emulate)")
-    p.add_argument("--motors", help="serial port of the motor controller")
-    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
-    p.add_argument("--mode", choices=["qp", "open", "thesis"], default="qp",
-                   help="qp: this closed loop; open: the plan fed forward; thesis: inverse Jacobian")
-    p.add_argument("--log", help="per-tick JSON-lines log to write")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(func=cmd_execute)
-
-    p = sub.add_parser("emulate", help="serve the virtual bed on two serial ports",
-                       description="Run the virtual bed in real time behind the tracker's "
-                                   "and the motor controller's serial protocols on two "
-                                   "pseudo-terminals; print 'tracker=PATH motors=PATH' first, "
-                                   "serve until SIGINT or SIGTERM (SIGUSR1 pulls the tracker "
-                                   "cable, SIGUSR2 silences the controller).")
-    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
-    p.add_argument("--plan", help="plan file: the patient hangs at its start (default: the "
-                                  "default turn's start)")
-    p.set_defaults(func=cmd_emulate)
-
-    p = sub.add_parser("schedule", help="run a repeating turning programme",
-                       description="Plan and execute a repeating programme of positions and "
-                                   "dwell times (thesis 3.1.2 C), watching the patient during "
-                                   "each dwell. SIGINT or SIGTERM end it cleanly.")
-    p.add_argument("schedule", help="schedule TOML: duration_h, [[step]] position, angle_deg, dwell_min")
-    p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed)")
-    p.add_argument("--time-scale", type=float, default=600.0,
-                   help="bed time runs this many times faster than the wall clock (default 600)")
-    p.add_argument("--patient", help="patient TOML")
-    p.add_argument("--limits", help="limits TOML")
-    p.add_argument("--scenario", help="virtual-bed scenario TOML")
-    p.add_argument("--log-dir", default="schedule-logs", help="folder for plans and logs")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.set_defaults(func=cmd_schedule)
-
-    p = sub.add_parser("replay", help="draw what happened in a run from its log",
-                       description="Draw a flight-recorder log (cradle execute --log).")
-    p.add_argument("log", help="JSON-lines log")
-    p.add_argument("-o", "--output", required=True, help="PNG to write")
-    p.set_defaults(func=cmd_replay)
-
-    p = sub.add_parser("demo", help="the main job on the virtual bed",
-                       description="Plan a 30-degree left turn for the default patient and "
-                                   "execute it on the virtual bed with sensor noise, a 10 % "
-                                   "mismatch and a push mid-turn; write pictures.")
-    p.add_argument("--output-dir", default="demo-output", help="folder for the pictures and log")
-    p.add_argument("--json", action="store_true", help="print the execution summary as JSON")
-    p.set_defaults(func=cmd_demo)
+def build_parser() -> Parser:
+    """Every ``cradle`` command."""
+    parser, sub = top_parser()
+    planner_cli.add_commands(sub)
+    runtime_commands.add_commands(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    return planner_main(argv, parser=full_parser())
+    """Run ``cradle`` with ``argv`` (default: the process's arguments); the exit code."""
+    return run(build_parser(), argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.plots import _pyplot, _save
+from planner.plots import pyplot, save_figure
 
 
 def execution_figure(log: list[dict], summary: dict, path: str | Path, title: str = "") -> Path:
     """Four panels against time: x_c, y_c [mm]; phi, alpha [deg] (planned, measured, true);
     the joint corrections [deg]; the no-slip margins (estimated, true)."""
-    plt = _pyplot()
+    plt = pyplot()
     t = np.array([r["t"] for r in log])
     ref = np.array([r["p_ref"] for r in log])
     meas = np.array([r["p_meas"] if r["p_meas"] is not None else [np.nan] * 4 for r in log])
@@ -61,4 +61,4 @@ def execution_figure(log: list[dict], summary: dict, path: str | Path, title: st
     for row in ax:
         for a in row:
             a.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from planner import slip
-from planner.cli import _floats, main
+from runtime.cli import main  # the whole cradle command
+from planner.commandline import floats
 
 CRADLE = Path(sys.executable).with_name("cradle")
 
@@ -105,9 +106,9 @@ def test_help_exits_0(command, capsys):
 
 
 def test_floats_progression():
-    assert _floats("0.1,0.2,...,0.9") == pytest.approx([0.1 * k for k in range(1, 10)], abs=1e-12)
-    assert _floats("0.5, 1.5") == [0.5, 1.5]
-    assert _floats("0.05,0.1,0.2,...,0.4") == pytest.approx([0.05, 0.1, 0.2, 0.3, 0.4])
+    assert floats("0.1,0.2,...,0.9") == pytest.approx([0.1 * k for k in range(1, 10)], abs=1e-12)
+    assert floats("0.5, 1.5") == [0.5, 1.5]
+    assert floats("0.05,0.1,0.2,...,0.4") == pytest.approx([0.05, 0.1, 0.2, 0.3, 0.4])
 
 
 def test_slip_curve_writes_png_and_csv(tmp_path, capsys):

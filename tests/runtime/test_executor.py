@@ -12,7 +12,7 @@ import pytest
 
 from planner.planfile import plan_objects
 from planner.constraints import JointBox
-from runtime.cli import execute_on_sim
+from runtime.virtual_run import execute_on_virtual_bed
 from runtime.executor import SETTLE_S
 from runtime.sim.scenario import Disturbance, Scenario
 
@@ -22,27 +22,27 @@ SHIFT = Scenario(disturbances=(Disturbance("com_shift", t_start=2.0, shift_m=0.0
 
 @pytest.fixture(scope="module")
 def demo_qp(plan_doc):
-    return execute_on_sim(plan_doc, Scenario.demo(), "qp")
+    return execute_on_virtual_bed(plan_doc, Scenario.demo(), "qp")
 
 
 @pytest.fixture(scope="module")
 def demo_open(plan_doc):
-    return execute_on_sim(plan_doc, Scenario.demo(), "open")
+    return execute_on_virtual_bed(plan_doc, Scenario.demo(), "open")
 
 
 @pytest.fixture(scope="module")
 def demo_thesis(plan_doc):
-    return execute_on_sim(plan_doc, Scenario.demo(), "thesis")
+    return execute_on_virtual_bed(plan_doc, Scenario.demo(), "thesis")
 
 
 @pytest.fixture(scope="module")
 def shift_qp(plan_doc):
-    return execute_on_sim(plan_doc, SHIFT, "qp")
+    return execute_on_virtual_bed(plan_doc, SHIFT, "qp")
 
 
 @pytest.fixture(scope="module")
 def shift_open(plan_doc):
-    return execute_on_sim(plan_doc, SHIFT, "open")
+    return execute_on_virtual_bed(plan_doc, SHIFT, "open")
 
 
 def test_demo_scenario_meets_the_spec_in_qp_mode(demo_qp):

@@ -1,0 +1,218 @@
+"""The runtime's ``cradle`` commands: ``execute``, ``emulate``, ``schedule``, ``replay``,
+``demo``. :func:`add_commands` adds them to a parser; :mod:`runtime.cli` assembles the
+whole command. Errors and exit codes: :mod:`planner.commandline`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from planner.commandline import emit, progress
+
+SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations",
+                "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
+                "realtime_factor")
+
+
+def _summary_text(s: dict) -> str:
+    state = f"HALTED ({s['halt_reason']})" if s["halted"] else "completed"
+    return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "
+            f"{s['final_error_deg']:.2f} deg, slip {s['max_slip_mm']:.3f} mm, "
+            f"{s['limit_violations']} limit violations, {s['ticks']} ticks, tick "
+            f"p50 {s['tick_p50_ms']:.3f} ms / p99 {s['tick_p99_ms']:.3f} ms, "
+            f"{s['realtime_factor']:.1f}x real time")
+
+
+def cmd_execute(args) -> int:
+    from planner import planfile
+
+    from .virtual_run import execute_on_virtual_bed
+    from planner.errors import ParameterError
+
+    from .sim.scenario import Scenario
+
+    if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
+        from .serial_bed import execute_on_serial
+
+        if not (args.tracker and args.motors):
+            raise ParameterError("--motors" if args.tracker else "--tracker", None,
+                                 "the serial bed needs both --tracker and --motors")
+        if args.scenario:
+            raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
+                                 "give it to cradle emulate")
+        result = execute_on_serial(planfile.load(args.plan), args.tracker, args.motors,
+                                   args.mode, args.log, None if args.json else progress)
+        s = {k: result.summary[k] for k in SUMMARY_KEYS}
+        emit(s, args.json, _summary_text(s))
+        return 5 if s["halted"] else 0
+    if args.bed != "sim":
+        raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
+    doc = planfile.load(args.plan)
+    scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
+    result = execute_on_virtual_bed(doc, scenario, args.mode, args.log,
+                            None if args.json else progress)
+    s = {k: result.summary[k] for k in SUMMARY_KEYS}
+    emit(s, args.json, _summary_text(s))
+    return 5 if s["halted"] else 0
+
+
+def cmd_emulate(args) -> int:
+    from .emulate import serve
+
+    return serve(args.scenario, args.plan)
+
+
+def cmd_demo(args) -> int:
+    from planner import planfile
+    from planner.planning import Planner
+    from planner.show import plan_figure
+    from planner.tasks import Task
+
+    from .plots import execution_figure
+    from .sim.scenario import Scenario
+    from .virtual_run import execute_on_virtual_bed
+
+    out = Path(args.output_dir)
+    say = (lambda m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "
+        "b = 0.11 m, mu = 0.2, FoS 1.5), then execute it on the virtual bed")
+    planner = Planner(progress=None if args.json else progress)
+    result = planner.plan(Task("turn", "left", math.radians(30.0)))
+    s = result.summary
+    plan_path = planfile.save(result.doc, out / "plan.json")
+    say(f"plan: {'VALID' if s['valid'] else 'INVALID'}, {s['duration_s']:.2f} s, no-slip margin "
+        f"with FoS >= {s['min_margin_with_fos']:.3f}; saved to {plan_path}")
+    scenario = Scenario.demo()
+    say("virtual bed: the true patient is 10 % larger and its friction 10 % lower than planned; "
+        "tracker noise 0.5 mm / 0.1 deg, 20 ms latency; the patient is pushed mid-turn "
+        "(a 6 N m pulse from t = 3 s to 4 s)")
+    doc = planfile.load(plan_path)
+    run = execute_on_virtual_bed(doc, scenario, "qp", out / "run.jsonl", None if args.json else progress)
+    summary = {k: run.summary[k] for k in SUMMARY_KEYS}
+    plan_figure(doc, out / "plan.png")
+    execution_figure(run.log, run.summary, out / "execution.png",
+                     title="30-degree left turn on the virtual bed:")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(_summary_text(summary))
+        print(f"pictures: {out / 'plan.png'}, {out / 'execution.png'}; per-tick log: {out / 'run.jsonl'}")
+    return 5 if summary["halted"] else 0
+
+
+def cmd_replay(args) -> int:
+    import numpy as np
+
+    from .plots import execution_figure
+    from .recorder import read_log
+
+    log = read_log(args.log)
+    last = log[-1]
+    end = np.asarray(last.get("p_true") or last["p_meas"] or last["p_ref"], float)
+    ref = np.asarray(last["p_ref"], float)
+    reason = next((r["halt_reason"] for r in log if r.get("halt_reason")), None)
+    summary = {"halted": reason is not None, "halt_reason": reason,
+               "final_error_mm": float(1e3 * np.hypot(*(end[:2] - ref[:2]))),
+               "final_error_deg": float(np.degrees(abs(end[2] - ref[2]))),
+               "max_slip_mm": float(1e3 * max(r.get("slip_total", 0.0) or 0.0 for r in log))}
+    out = execution_figure(log, summary, args.output, title=f"replay of {args.log}:")
+    print(f"wrote {out} ({len(log)} ticks, {log[-1]['t']:.2f} s"
+          + (f", halted: {reason}" if reason else "") + ")")
+    return 0
+
+
+def cmd_schedule(args) -> int:
+    import signal
+
+    from planner.errors import ParameterError
+    from planner.params import Limits, Patient
+
+    from .schedule import Schedule, ScheduleRunner
+    from .sim.scenario import Scenario
+
+    if args.bed != "sim":
+        raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
+    schedule = Schedule.from_toml(args.schedule)
+    patient = Patient.from_toml(args.patient) if args.patient else Patient()
+    limits = Limits.from_toml(args.limits) if args.limits else Limits()
+    scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
+    runner = ScheduleRunner(schedule, patient, limits, scenario, args.time_scale, args.log_dir,
+                            progress=None if args.json else progress)
+    previous = {sig: signal.signal(sig, lambda *_: runner.request_stop())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        report = runner.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    d = report.to_dict()
+    text = (f"schedule {'stopped on request' if d['stopped'] else 'HALTED: ' + str(d['halt_reason']) if d['halted'] else 'completed'}"
+            f" after {d['bed_time_h']:.2f} h of bed time: {d['turns_done']} of {d['turns_due']} turns "
+            f"done ({d['overdue']} overdue), {d['recenterings']} re-centrings, max slip "
+            f"{d['max_slip_mm']:.3f} mm, {d['limit_violations']} limit violations, "
+            f"{d['log_lines']} log lines in {args.log_dir}")
+    emit(d, args.json, text)
+    return 5 if d["halted"] else 0
+
+
+def add_commands(sub) -> None:
+    """Add the runtime's commands to the sub-parser action ``sub``."""
+    p = sub.add_parser("execute", help="execute a plan on the bed (the virtual bed: --bed sim)",
+                       description="Track a plan with the OSQP correction each tick under the "
+                                   "safety supervisor. Exit 0 when it completes, 5 when it "
+                                   "ended in a controlled stop, 4 if the plan was refused.")
+    p.add_argument("plan", help="plan file")
+    p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed); "
+                   "serial (implied by --tracker/--motors)")
+    p.add_argument("--tracker", help="serial port of the tracker (with --motors: the real "
+                   "bed, or cradle emulate)")
+    p.add_argument("--motors", help="serial port of the motor controller")
+    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
+    p.add_argument("--mode", choices=["qp", "open", "thesis"], default="qp",
+                   help="qp: this closed loop; open: the plan fed forward; thesis: inverse Jacobian")
+    p.add_argument("--log", help="per-tick JSON-lines log to write")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_execute)
+
+    p = sub.add_parser("emulate", help="serve the virtual bed on two serial ports",
+                       description="Run the virtual bed in real time behind the tracker's "
+                                   "and the motor controller's serial protocols on two "
+                                   "pseudo-terminals; print 'tracker=PATH motors=PATH' first, "
+                                   "serve until SIGINT or SIGTERM (SIGUSR1 pulls the tracker "
+                                   "cable, SIGUSR2 silences the controller).")
+    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
+    p.add_argument("--plan", help="plan file: the patient hangs at its start (default: the "
+                                  "default turn's start)")
+    p.set_defaults(func=cmd_emulate)
+
+    p = sub.add_parser("schedule", help="run a repeating turning programme",
+                       description="Plan and execute a repeating programme of positions and "
+                                   "dwell times (thesis 3.1.2 C), watching the patient during "
+                                   "each dwell. SIGINT or SIGTERM end it cleanly.")
+    p.add_argument("schedule", help="schedule TOML: duration_h, [[step]] position, angle_deg, dwell_min")
+    p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed)")
+    p.add_argument("--time-scale", type=float, default=600.0,
+                   help="bed time runs this many times faster than the wall clock (default 600)")
+    p.add_argument("--patient", help="patient TOML")
+    p.add_argument("--limits", help="limits TOML")
+    p.add_argument("--scenario", help="virtual-bed scenario TOML")
+    p.add_argument("--log-dir", default="schedule-logs", help="folder for plans and logs")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=cmd_schedule)
+
+    p = sub.add_parser("replay", help="draw what happened in a run from its log",
+                       description="Draw a flight-recorder log (cradle execute --log).")
+    p.add_argument("log", help="JSON-lines log")
+    p.add_argument("-o", "--output", required=True, help="PNG to write")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("demo", help="the main job on the virtual bed",
+                       description="Plan a 30-degree left turn for the default patient and "
+                                   "execute it on the virtual bed with sensor noise, a 10 % "
+                                   "mismatch and a push mid-turn; write pictures.")
+    p.add_argument("--output-dir", default="demo-output", help="folder for the pictures and log")
+    p.add_argument("--json", action="store_true", help="print the execution summary as JSON")
+    p.set_defaults(func=cmd_demo)

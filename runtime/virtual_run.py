@@ -1,0 +1,30 @@
+"""A plan executed on the virtual bed: the executor over a fresh
+:class:`~runtime.sim.virtual_bed.VirtualBed` whose true patient, sensors and disturbances
+come from a :class:`~runtime.sim.scenario.Scenario`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+from planner.model.functions import BedModel
+from planner.planfile import plan_objects
+
+from .executor import ExecutionResult, Executor
+from .sim.scenario import Scenario
+from .sim.virtual_bed import VirtualBed
+
+
+def execute_on_virtual_bed(plan, scenario: Scenario | None = None, mode: str = "qp",
+                           log_path: str | Path | None = None,
+                           progress: Callable[[str], None] | None = None) -> ExecutionResult:
+    """Run ``plan`` (a plan document) on the virtual bed under ``scenario`` (default: the
+    nominal one), with the executor in ``mode`` (``qp``, ``open`` or ``thesis``); the
+    per-tick log goes to ``log_path`` when given."""
+    doc = plan
+    scenario = scenario if scenario is not None else Scenario()
+    patient, bed, limits = plan_objects(doc)
+    model = BedModel(bed)
+    device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
+    return Executor(doc, device, model=model, mode=mode, log_path=log_path,
+                    progress=progress).run()
