@@ -65,12 +65,45 @@ class Task:
 
     @property
     def sign(self) -> float:
+        """+1 for a left turn (phi > 0), -1 for a right one."""
         return 1.0 if self.side == "left" else -1.0
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def turn(cls, side: str = "left", angle_deg: float = 30.0, x_start: float = 0.0) -> Task:
+        """Roll onto ``side`` by ``angle_deg`` degrees, in place at ``x_start`` [m]."""
+        return cls("turn", side, _radians("angle_deg", angle_deg), 0.0, x_start)
+
+    @classmethod
+    def supine(cls, side: str = "left", angle_deg: float = 30.0, x_start: float = 0.0) -> Task:
+        """Back to supine from a turn onto ``side`` by ``angle_deg`` degrees."""
+        return cls("supine", side, _radians("angle_deg", angle_deg), 0.0, x_start)
+
+    @classmethod
+    def recenter(cls, x_start: float) -> Task:
+        """To the middle of the bed from ``x_start`` [m], level."""
+        return cls("recenter", x_start=x_start)
+
+    @classmethod
+    def transfer(cls, dx: float, x_start: float = 0.0) -> Task:
+        """Sideways by ``dx`` [m] (+ towards the right edge), level."""
+        return cls("transfer", dx=dx, x_start=x_start)
+
+    @classmethod
+    def recenter_turn(cls, side: str, angle_deg: float, x_start: float) -> Task:
+        """To the middle of the bed from ``x_start`` [m] while turning onto ``side``."""
+        return cls("recenter+turn", side, _radians("angle_deg", angle_deg), 0.0, x_start)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["angle_deg"] = math.degrees(self.angle)
         return d
+
+
+def _radians(name: str, deg) -> float:
+    if isinstance(deg, bool) or not isinstance(deg, (int, float)) or not math.isfinite(deg):
+        raise ParameterError(name, deg, "must be a finite number of degrees")
+    return math.radians(deg)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import gc
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -27,6 +26,7 @@ from planner.constraints import JointBox, limits_vector
 from planner.model.functions import BedModel
 from planner.model.statics import no_slip_margin_of
 from planner.params import Bed, Limits, Patient
+from planner.plan import Plan, as_document
 from planner.planfile import fingerprint, plan_objects
 from planner.saturation import saturate
 from planner.smoothing import CONTROL_RATE_HZ
@@ -34,6 +34,7 @@ from planner.smoothing import CONTROL_RATE_HZ
 from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
 from .recorder import FlightRecorder
+from .run_result import ExecutionResult
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start
 from .tick_model import build_tick_function
 
@@ -50,18 +51,10 @@ STARTUP_WAIT_S = 1.0
 """How long the executor waits for the first tracker and encoder data [s]."""
 
 
-@dataclass
-class ExecutionResult:
-    """Summary of a run (the fields of ``cradle execute --json``) and the per-tick log."""
-
-    summary: dict
-    log: list[dict] = field(repr=False, default_factory=list)
-
-
 class Executor:
     """Runs one plan on one bed device."""
 
-    def __init__(self, doc: dict, device: BedDevice, patient: Patient | None = None,
+    def __init__(self, plan: Plan | dict, device: BedDevice, patient: Patient | None = None,
                  bed: Bed | None = None, limits: Limits | None = None, mode: str = "qp",
                  rate_hz: float = CONTROL_RATE_HZ, supervisor: SupervisorConfig | None = None,
                  tracker_mount: tuple[float, float] | None = None,
@@ -72,6 +65,7 @@ class Executor:
             from planner.errors import ParameterError
 
             raise ParameterError("mode", mode, f"must be one of {', '.join(MODES)}")
+        doc = as_document(plan)
         plan_patient, plan_bed, plan_limits = plan_objects(doc)
         self.doc = doc
         self.device = device

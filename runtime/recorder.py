@@ -24,13 +24,15 @@ SYNC_INTERVAL_S = 1.0
 """How often the log is forced to the disk (fsync) while running [s]."""
 
 
-def _clean(obj):
+def clean_record(obj):
+    """``obj`` as plain JSON: arrays as lists, NumPy scalars as Python ones, non-finite
+    numbers as null."""
     if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
+        return {k: clean_record(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [clean_record(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
+        return clean_record(obj.tolist())
     if isinstance(obj, (float, np.floating)):
         v = float(obj)
         return v if math.isfinite(v) else None
@@ -56,7 +58,7 @@ class FlightRecorder:
         self.lines = 0
 
     def append(self, record: dict) -> None:
-        self._fh.write(json.dumps(_clean(record), separators=(",", ":")) + "\n")
+        self._fh.write(json.dumps(clean_record(record), separators=(",", ":")) + "\n")
         self.lines += 1
         now = time.monotonic()
         if now - self._last_sync >= SYNC_INTERVAL_S:

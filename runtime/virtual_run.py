@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 from planner.model.functions import BedModel
+from planner.plan import Plan, as_document
 from planner.planfile import plan_objects
 
 from .executor import ExecutionResult, Executor
@@ -15,13 +16,13 @@ from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
 
-def execute_on_virtual_bed(plan, scenario: Scenario | None = None, mode: str = "qp",
+def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, mode: str = "qp",
                            log_path: str | Path | None = None,
                            progress: Callable[[str], None] | None = None) -> ExecutionResult:
-    """Run ``plan`` (a plan document) on the virtual bed under ``scenario`` (default: the
+    """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual bed under ``scenario`` (default: the
     nominal one), with the executor in ``mode`` (``qp``, ``open`` or ``thesis``); the
     per-tick log goes to ``log_path`` when given."""
-    doc = plan
+    doc = as_document(plan)
     scenario = scenario if scenario is not None else Scenario()
     patient, bed, limits = plan_objects(doc)
     model = BedModel(bed)

@@ -1,0 +1,67 @@
+"""What a run leaves: its summary (the fields of ``cradle execute --json``) and its
+per-tick log, saved and loaded as one JSON document."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from planner.errors import DataError
+
+from .recorder import clean_record
+
+RUN_KIND = "cradle-run"
+RUN_SCHEMA_VERSION = 1
+
+
+@dataclass
+class ExecutionResult:
+    """``summary``: final error [mm, deg], slip [mm], limit violations, halt reason, tick
+    times [ms] ...; ``log``: one record per control tick (see :mod:`runtime.recorder`)."""
+
+    summary: dict
+    log: list[dict] = field(repr=False, default_factory=list)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the run as one JSON document, atomically (a crash leaves the old file or
+        none, never half of one); the path."""
+        out = Path(path)
+        doc = {"kind": RUN_KIND, "schema_version": RUN_SCHEMA_VERSION,
+               "summary": clean_record(self.summary), "log": [clean_record(r) for r in self.log]}
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+            with os.fdopen(fd, "w") as fh:
+                json.dump(doc, fh, separators=(",", ":"))
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, out)
+        except OSError as exc:
+            raise DataError(f"cannot write the run {out}: {exc}", hint="choose a writable path") from None
+        return out
+
+    @classmethod
+    def load(cls, path: str | Path) -> ExecutionResult:
+        """Read a run saved by :meth:`save`."""
+        p = Path(path)
+        try:
+            doc = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise DataError(f"run file not found: {p}", hint="check the path") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(f"cannot read the run {p}: {exc}", hint="check the file") from None
+        if not (isinstance(doc, dict) and doc.get("kind") == RUN_KIND
+                and doc.get("schema_version") == RUN_SCHEMA_VERSION
+                and isinstance(doc.get("summary"), dict) and isinstance(doc.get("log"), list)
+                and all(isinstance(r, dict) for r in doc["log"])):
+            raise DataError(f"{p} is not a saved cradle run (schema {RUN_SCHEMA_VERSION})",
+                            hint="save runs with ExecutionResult.save; logs of cradle execute "
+                                 "--log are read by cradle replay")
+        return cls(doc["summary"], doc["log"])
+
+
+RunResult = ExecutionResult
+"""The public name of a run's result."""
