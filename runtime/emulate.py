@@ -43,7 +43,7 @@ from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
 from planner.params import Bed, Limits, Patient
 
-from .drivers.flock_of_birds import Calibration
+from .drivers.bird_calibration import Calibration
 from .emulators.motor_emulator import FaultInjection, MotorControllerEmulator
 from .emulators.tracker_emulator import TrackerEmulator
 from .sim.scenario import Scenario

@@ -42,7 +42,8 @@ import serial
 
 from planner.errors import CradleError
 
-from .drivers.flock_of_birds import Calibration, FlockOfBirdsDriver, TrackerError
+from .drivers.bird_calibration import Calibration
+from .drivers.flock_of_birds import FlockOfBirdsDriver, TrackerError
 from .drivers.motor_controller import (DEFAULT_BAUDRATE, DEFAULT_RETRIES, DEFAULT_TIMEOUT_S,
                                        CommandRejected, ControllerUnavailable,
                                        MotorControllerDriver)
@@ -67,7 +68,7 @@ class SerialBed:
     """The bed on two serial ports; see the module docstring.
 
     ``tracker_port``, ``motors_port``: device paths. ``calibration``: the tracker's
-    sensor-to-bed transform (a :class:`~runtime.drivers.flock_of_birds.Calibration` or
+    sensor-to-bed transform (a :class:`~runtime.drivers.bird_calibration.Calibration` or
     its dict; default the identity). ``tracker_latency_s`` is subtracted from the records'
     arrival times. ``motor_timeout_s`` and ``motor_retries``: the controller driver's
     reply timeout and resends. ``progress`` is told about faults as they happen.

@@ -1,41 +1,12 @@
 """Driver of the 6-axis pulsed-DC magnetic tracker on the upper chest (thesis 3.1.2 A):
 an Ascension Flock of Birds, one bird in stand-alone mode on RS-232, POSITION/ANGLES output.
 
-Commands (single ASCII bytes from the host, no reply unless stated)
-------------------------------------------------------------------
-============  ======  ====================================================================
-``'Y'``       0x59    POSITION/ANGLES: select the 12-byte record below as the output
-``'B'``       0x42    POINT: send one record now (also ends STREAM)
-``'@'``       0x40    STREAM: send records continuously, at the measurement rate, until
-                      ``'B'`` or another command arrives
-============  ======  ====================================================================
-
-The POSITION/ANGLES record (12 bytes = six 16-bit words)
---------------------------------------------------------
-Each word is sent least-significant byte first; every byte carries seven data bits
-(bits 0-6) and a phasing bit (bit 7, 0x80) that is set on the record's first byte only::
-
-    byte:   0     1     2     3     4     5     6     7     8     9     10    11
-    word:   X LS  X MS  Y LS  Y MS  Z LS  Z MS  Az LS Az MS El LS El MS Ro LS Ro MS
-    bit 7:  1     0     0     0     0     0     0     0     0     0     0     0
-
-A word is rebuilt as ``(((MS & 0x7F) << 7) | (LS & 0x7F)) << 2``, read as a signed 16-bit
-two's-complement value ``v`` (its two low bits are always zero: 14 significant bits).
-
-* positions X, Y, Z [inches] = ``v * full_scale / 32768``; ``full_scale`` is 36 in for the
-  standard range, 72 in for the extended range; resolution ``full_scale / 8192``
-  (0.0044 in = 0.11 mm at 36 in);
-* angles [degrees] = ``v * 180 / 32768``, resolution 180 / 8192 = 0.022 deg, in the order
-  azimuth (rotation about Z, +-180), elevation (about Y, +-90), roll (about X, +-180).
-
-The record carries no checksum: the phasing bit finds the record boundaries (a byte lost,
-doubled or with its phasing bit flipped is detected, see :class:`RecordDecoder`), but a
-flipped *data* bit cannot be detected by this protocol at all.
+The commands and the record are described in :mod:`runtime.drivers.bird_codec`.
 
 Frames and units of this module: the sensor frame is the transmitter's (inches, degrees);
-:class:`Calibration` maps it to the bed frame of :class:`~runtime.interface.TrackerSample`
-(metres, radians). Timestamps are :func:`time.monotonic` seconds at the arrival of a
-record, less an optional fixed latency.
+:class:`~runtime.drivers.bird_calibration.Calibration` maps it to the bed frame of
+:class:`~runtime.interface.TrackerSample` (metres, radians). Timestamps are
+:func:`time.monotonic` seconds at the arrival of a record, less an optional fixed latency.
 
 Lines: nothing here sets RTS or DTR (a pseudo-terminal has no modem lines and rejects the
 ioctls). On the real Flock an asserted RTS holds the bird in reset, so when the driver
@@ -48,8 +19,7 @@ from __future__ import annotations
 import math
 import select
 import time
-from dataclasses import dataclass, field
-from typing import Iterable, Mapping
+from typing import Mapping
 
 import serial
 
@@ -62,31 +32,12 @@ except ImportError:  # not POSIX
 from planner.errors import CradleError, ParameterError
 
 from ..interface import TrackerSample
-
-CMD_POSITION_ANGLES = b"Y"
-"""0x59: select POSITION/ANGLES output."""
-CMD_POINT = b"B"
-"""0x42: one record on request (also ends STREAM)."""
-CMD_STREAM = b"@"
-"""0x40: continuous records until POINT or another command."""
-
-RECORD_SIZE = 12
-"""Bytes in a POSITION/ANGLES record."""
-PHASING_BIT = 0x80
-"""Bit 7: set on the first byte of a record, clear on all the others."""
-FULL_SCALES_IN = (36.0, 72.0)
-"""Position full scales [in]: standard and extended range."""
-ANGLE_SCALE_DEG = 180.0
-"""Angle full scale [deg]."""
-COUNTS = 8192
-"""Significant steps of a half range (14-bit words: -8192 ... 8191)."""
-INCH = 0.0254
-"""Metres per inch."""
+from .bird_calibration import Calibration
+from .bird_codec import (CMD_POINT, CMD_POSITION_ANGLES, CMD_STREAM, BirdRecord,
+                         RecordDecoder, check_full_scale)
 
 _IO_ERRORS = (serial.SerialException, OSError, ValueError, _TermiosError)
 """What a failing port raises (pyserial, the OS, a closed descriptor, termios)."""
-
-
 
 MAX_JUMP_M = 0.02
 """Largest plausible change of the sensor position between two records [m] (the body moves
@@ -95,7 +46,6 @@ MAX_JUMP_RAD = math.radians(5.0)
 """Largest plausible change of the inclination between two records [rad]."""
 JUMP_WINDOW_S = 0.1
 """Records further apart than this are not compared [s]."""
-
 
 
 class TrackerError(CradleError):
@@ -125,334 +75,6 @@ class TrackerTimeout(TrackerError):
                          hint="check the tracker's baud rate, output mode and power")
 
 
-# --------------------------------------------------------------------------------------
-# Record encoding and decoding
-
-
-def _check_full_scale(full_scale_in: float) -> float:
-    fs = float(full_scale_in)
-    if fs not in FULL_SCALES_IN:
-        raise ParameterError("full_scale_in", full_scale_in, "must be 36 (standard range) "
-                             "or 72 (extended range) inches")
-    return fs
-
-
-def _counts(name: str, value: float, scale: float, wrap: bool) -> int:
-    """``value`` as a signed 14-bit count of ``scale / 8192``."""
-    value = float(value)
-    if not math.isfinite(value):
-        raise ParameterError(name, value, "must be finite")
-    if wrap:
-        value = (value + scale) % (2.0 * scale) - scale
-    n = round(value / scale * COUNTS)
-    if wrap and n == COUNTS:
-        n = -COUNTS  # +180 deg is -180 deg
-    if not -COUNTS <= n < COUNTS:
-        raise ParameterError(name, value, f"outside the range +-{scale:g} of the record")
-    return n
-
-
-def encode_position_angles(x_in: float, y_in: float, z_in: float, az_deg: float,
-                           el_deg: float, roll_deg: float, full_scale_in: float = 36) -> bytes:
-    """The 12-byte POSITION/ANGLES record of a pose in the sensor frame.
-
-    Positions [in] must lie in ``[-full_scale_in, full_scale_in)`` (else
-    :class:`~planner.errors.ParameterError`); angles [deg] are wrapped into [-180, 180).
-    Values are rounded to the record's resolution (``full_scale_in / 8192`` in,
-    ``180 / 8192`` deg). The phasing bit is set on byte 0 only.
-    """
-    fs = _check_full_scale(full_scale_in)
-    counts = [_counts("x_in", x_in, fs, False), _counts("y_in", y_in, fs, False),
-              _counts("z_in", z_in, fs, False), _counts("az_deg", az_deg, ANGLE_SCALE_DEG, True),
-              _counts("el_deg", el_deg, ANGLE_SCALE_DEG, True),
-              _counts("roll_deg", roll_deg, ANGLE_SCALE_DEG, True)]
-    out = bytearray()
-    for n in counts:
-        w = n & 0x3FFF  # the 14 significant bits of the 16-bit word (v >> 2)
-        out.append(w & 0x7F)
-        out.append((w >> 7) & 0x7F)
-    out[0] |= PHASING_BIT
-    return bytes(out)
-
-
-def _word(ls: int, ms: int) -> int:
-    v = (((ms & 0x7F) << 7) | (ls & 0x7F)) << 2
-    return v - 0x10000 if v & 0x8000 else v
-
-
-@dataclass(frozen=True)
-class BirdRecord:
-    """One decoded POSITION/ANGLES record in the sensor frame: position [in], angles [deg].
-
-    ``raw`` is the 12 bytes it came from; ``t`` the arrival time [s] when known (not part of
-    the comparison: two records are equal when their bytes are).
-    """
-
-    x_in: float
-    y_in: float
-    z_in: float
-    azimuth_deg: float
-    elevation_deg: float
-    roll_deg: float
-    raw: bytes
-    t: float | None = field(default=None, compare=False)
-
-
-def decode_record(raw: bytes, full_scale_in: float = 36, t: float | None = None) -> BirdRecord:
-    """Decode one 12-byte record (the framing is not checked here: see
-    :class:`RecordDecoder`)."""
-    fs = _check_full_scale(full_scale_in)
-    raw = bytes(raw)
-    if len(raw) != RECORD_SIZE:
-        raise ParameterError("raw", raw, f"a record has {RECORD_SIZE} bytes")
-    v = [_word(raw[2 * i], raw[2 * i + 1]) for i in range(6)]
-    p = fs / 32768.0
-    a = ANGLE_SCALE_DEG / 32768.0
-    return BirdRecord(v[0] * p, v[1] * p, v[2] * p, v[3] * a, v[4] * a, v[5] * a, raw, t)
-
-
-class RecordDecoder:
-    """Incremental framing and decoding of a POSITION/ANGLES byte stream.
-
-    :meth:`feed` takes bytes as they arrive, in any split, and returns the records it can
-    vouch for. A record is accepted only when it has exactly 12 bytes between two phasing
-    bytes: it is *confirmed* by the phasing byte that starts the next record, or by
-    :meth:`flush` once the line has gone quiet after its 12th byte (the caller knows the
-    timing; a POINT reply has no successor). Thus:
-
-    * a phasing byte inside a record (a lost byte, or a data byte whose phasing bit flipped)
-      drops the partial record;
-    * a byte without the phasing bit where a record should start (the phasing byte lost or
-      flipped, noise, start-up in mid-stream) is skipped until the next phasing byte;
-    * a 13th byte before the next phasing byte (a doubled byte) drops the record.
-
-    Each such loss of phase counts once in :attr:`resyncs`; :attr:`discarded_bytes` counts
-    the bytes thrown away. Caught, so that no record built from bytes of two records or
-    from a shifted record is returned: any number of doubled bytes, and any isolated fault
-    (a byte lost, doubled, or with its phasing bit flipped). Not caught (the protocol has
-    no checksum): two or more faults within about one record that cancel out in the count
-    of bytes between two phasing bytes (a lost *and* a doubled byte in the same record;
-    the phasing bit set on a record's last byte *and* the next record's first byte lost),
-    and a flipped data bit. :meth:`feed` never raises on bytes.
-    """
-
-    def __init__(self, full_scale_in: float = 36):
-        self.full_scale_in = _check_full_scale(full_scale_in)
-        self.resyncs = 0
-        self.discarded_bytes = 0
-        self.records = 0
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget any partial or unconfirmed record (the counters stay)."""
-        self._buf = bytearray()
-        self._collecting = False
-        self._pending: bytes | None = None
-        self._pending_t: float | None = None
-        self._hunt_counted = False
-
-    @property
-    def pending_t(self) -> float | None:
-        """Arrival time of a complete record that waits for confirmation, else None."""
-        return self._pending_t if self._pending is not None else None
-
-    @property
-    def has_pending(self) -> bool:
-        """True if a complete 12-byte record waits for confirmation."""
-        return self._pending is not None
-
-    def _emit(self, out: list[BirdRecord]) -> None:
-        out.append(decode_record(self._pending, self.full_scale_in, self._pending_t))
-        self.records += 1
-        self._pending = None
-        self._pending_t = None
-
-    def feed(self, data: Iterable[int], t: float | None = None) -> list[BirdRecord]:
-        """Take bytes that arrived at time ``t`` [s]; return the records they confirm, in
-        order (each stamped with the time its 12th byte arrived)."""
-        if isinstance(data, int):
-            raise TypeError("feed() takes bytes, not an int")
-        out: list[BirdRecord] = []
-        for b in bytes(data):
-            if b & PHASING_BIT:
-                if self._pending is not None:
-                    self._emit(out)
-                elif self._collecting:
-                    self.resyncs += 1  # phasing byte inside a record
-                    self.discarded_bytes += len(self._buf)
-                self._buf = bytearray((b,))
-                self._collecting = True
-                self._hunt_counted = False
-            elif self._pending is not None:
-                self.resyncs += 1  # a 13th byte: the record was too long
-                self.discarded_bytes += RECORD_SIZE + 1
-                self._pending = None
-                self._pending_t = None
-                self._hunt_counted = True
-            elif self._collecting:
-                self._buf.append(b)
-                if len(self._buf) == RECORD_SIZE:
-                    self._pending = bytes(self._buf)
-                    self._pending_t = t
-                    self._buf = bytearray()
-                    self._collecting = False
-            else:
-                self.discarded_bytes += 1  # no record open: skip to the next phasing byte
-                if not self._hunt_counted:
-                    self.resyncs += 1
-                    self._hunt_counted = True
-        return out
-
-    def flush(self) -> list[BirdRecord]:
-        """Accept the complete record that waits for confirmation, if any: call when the line
-        has been quiet after its 12th byte (no doubled byte can follow any more)."""
-        out: list[BirdRecord] = []
-        if self._pending is not None:
-            self._emit(out)
-        return out
-
-
-# --------------------------------------------------------------------------------------
-# Calibration: sensor frame -> bed frame
-
-_AXES = ("x", "y", "z")
-_ANGLES = ("azimuth", "elevation", "roll")
-
-
-def _wrap(a: float) -> float:
-    """Angle wrapped into [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _parse_axis(name: str, spec) -> tuple[str, float]:
-    s = str(spec).strip().lower()
-    sign = 1.0
-    if s and s[0] in "+-":
-        sign = -1.0 if s[0] == "-" else 1.0
-        s = s[1:]
-    if s not in _AXES:
-        raise ParameterError(name, spec, "must be one of x, y, z, optionally signed ('-z')")
-    return s, sign
-
-
-@dataclass(frozen=True)
-class Calibration:
-    """The transform from the tracker's sensor frame to the bed frame.
-
-    The bed plane is spanned by two of the transmitter's axes, ``plane_axes`` (each
-    optionally signed, e.g. ``("x", "-z")``), giving in-plane coordinates ``(u, v)`` [m];
-    the bed position is ``(x, y) = R(rotation) (u, v) + translation`` [m, rad]. The body
-    inclination is ``phi = phi_sign * angle + phi_offset`` [rad], wrapped into [-pi, pi),
-    where ``angle`` is the sensor angle ``phi_angle`` (``"azimuth"``, ``"elevation"`` or
-    ``"roll"``) in radians. The default is the identity with phi from the azimuth (the
-    rotation about Z, normal to the x-y plane).
-
-    As stored in the bed configuration (:meth:`from_dict` / :meth:`to_dict`)::
-
-        {"plane_axes": ["x", "y"], "rotation": 0.0, "translation": [0.0, 0.0],
-         "phi_angle": "azimuth", "phi_sign": 1, "phi_offset": 0.0}
-    """
-
-    plane_axes: tuple[str, str] = ("x", "y")
-    rotation: float = 0.0
-    translation: tuple[float, float] = (0.0, 0.0)
-    phi_angle: str = "azimuth"
-    phi_sign: int = 1
-    phi_offset: float = 0.0
-
-    def __post_init__(self):
-        axes = self.plane_axes
-        if isinstance(axes, (str, bytes)) or not isinstance(axes, Iterable):
-            raise ParameterError("plane_axes", axes, "needs a list of two sensor axes")
-        axes = tuple(axes)
-        if len(axes) != 2:
-            raise ParameterError("plane_axes", self.plane_axes, "needs two sensor axes")
-        (a, sa), (b, sb) = (_parse_axis("plane_axes", axes[0]),
-                            _parse_axis("plane_axes", axes[1]))
-        if a == b:
-            raise ParameterError("plane_axes", self.plane_axes, "the two axes must differ")
-        object.__setattr__(self, "plane_axes", (("-" if sa < 0 else "") + a,
-                                                ("-" if sb < 0 else "") + b))
-        for name in ("rotation", "phi_offset"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ParameterError(name, v, "must be a finite number [rad]")
-            object.__setattr__(self, name, float(v))
-        tr = self.translation
-        try:
-            if isinstance(tr, (str, bytes)):
-                raise TypeError
-            tr = tuple(float(x) for x in tr)
-        except (TypeError, ValueError):
-            raise ParameterError("translation", self.translation, "needs two numbers [m]") from None
-        if len(tr) != 2 or not all(math.isfinite(x) for x in tr):
-            raise ParameterError("translation", self.translation, "needs two finite numbers [m]")
-        object.__setattr__(self, "translation", tr)
-        if self.phi_angle not in _ANGLES:
-            raise ParameterError("phi_angle", self.phi_angle,
-                                 f"must be one of {', '.join(_ANGLES)}")
-        if self.phi_sign not in (1, -1) or isinstance(self.phi_sign, bool):
-            raise ParameterError("phi_sign", self.phi_sign, "must be 1 or -1")
-        object.__setattr__(self, "phi_sign", int(self.phi_sign))
-
-    @classmethod
-    def from_dict(cls, d: Mapping | None) -> Calibration:
-        """From the bed configuration's dict (missing keys take the defaults; unknown keys
-        are refused)."""
-        if d is None:
-            return cls()
-        if not isinstance(d, Mapping):
-            raise ParameterError("tracker calibration", d, "must be a table of keys")
-        known = {"plane_axes", "rotation", "translation", "phi_angle", "phi_sign", "phi_offset"}
-        extra = set(d) - known
-        if extra:
-            raise ParameterError("tracker calibration", sorted(extra),
-                                 f"unknown keys (known: {', '.join(sorted(known))})")
-        return cls(**dict(d))
-
-    def to_dict(self) -> dict:
-        """The dict :meth:`from_dict` reads."""
-        return {"plane_axes": list(self.plane_axes), "rotation": self.rotation,
-                "translation": list(self.translation), "phi_angle": self.phi_angle,
-                "phi_sign": self.phi_sign, "phi_offset": self.phi_offset}
-
-    def _axes(self) -> tuple[tuple[str, float], tuple[str, float]]:
-        return (_parse_axis("plane_axes", self.plane_axes[0]),
-                _parse_axis("plane_axes", self.plane_axes[1]))
-
-    def to_bed(self, rec: BirdRecord) -> tuple[float, float, float]:
-        """Bed-frame ``(x, y, phi)`` [m, m, rad] of a record."""
-        pos = {"x": rec.x_in, "y": rec.y_in, "z": rec.z_in}
-        (a, sa), (b, sb) = self._axes()
-        u, v = sa * pos[a] * INCH, sb * pos[b] * INCH
-        c, s = math.cos(self.rotation), math.sin(self.rotation)
-        x = c * u - s * v + self.translation[0]
-        y = s * u + c * v + self.translation[1]
-        ang = {"azimuth": rec.azimuth_deg, "elevation": rec.elevation_deg,
-               "roll": rec.roll_deg}[self.phi_angle]
-        return x, y, _wrap(self.phi_sign * math.radians(ang) + self.phi_offset)
-
-    def to_sensor(self, x: float, y: float, phi: float, out_of_plane_in: float = 0.0
-                  ) -> tuple[float, float, float, float, float, float]:
-        """The inverse: sensor-frame ``(x_in, y_in, z_in, az_deg, el_deg, roll_deg)`` of a
-        bed-frame pose; the third axis reads ``out_of_plane_in`` [in], the two angles not
-        mapped to phi read 0."""
-        dx, dy = x - self.translation[0], y - self.translation[1]
-        c, s = math.cos(self.rotation), math.sin(self.rotation)
-        u, v = c * dx + s * dy, -s * dx + c * dy
-        (a, sa), (b, sb) = self._axes()
-        pos = {k: float(out_of_plane_in) for k in _AXES}
-        pos[a] = sa * u / INCH
-        pos[b] = sb * v / INCH
-        ang = {k: 0.0 for k in _ANGLES}
-        ang[self.phi_angle] = math.degrees(_wrap(self.phi_sign * (phi - self.phi_offset)))
-        return (pos["x"], pos["y"], pos["z"], ang["azimuth"], ang["elevation"], ang["roll"])
-
-
-# --------------------------------------------------------------------------------------
-# The driver
-
-
 class FlockOfBirdsDriver:
     """One Flock of Birds in stand-alone mode over RS-232 (pyserial), POSITION/ANGLES.
 
@@ -470,7 +92,7 @@ class FlockOfBirdsDriver:
     def __init__(self, port: str | serial.Serial, full_scale_in: float = 36,
                  calibration: Calibration | Mapping | None = None, timeout: float = 0.5,
                  baudrate: int = 115200, guard_s: float = 0.005, latency_s: float = 0.0):
-        self.full_scale_in = _check_full_scale(full_scale_in)
+        self.full_scale_in = check_full_scale(full_scale_in)
         if isinstance(calibration, Calibration):
             self.calibration = calibration
         else:

@@ -17,7 +17,8 @@ from planner import planfile
 from planner.params import Bed, Limits, Patient
 from planner.planfile import plan_objects
 from planner.tasks import Task, task_spec
-from runtime.drivers.flock_of_birds import INCH, FlockOfBirdsDriver, TrackerLost
+from runtime.drivers.bird_calibration import INCH
+from runtime.drivers.flock_of_birds import FlockOfBirdsDriver, TrackerLost
 from runtime.drivers.motor_controller import ControllerUnavailable, MotorControllerDriver
 from runtime.emulate import BedEmulator, default_start
 from runtime.sim.scenario import Disturbance, Scenario

@@ -14,8 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.errors import CradleError, ParameterError
-from runtime.drivers.flock_of_birds import (INCH, Calibration, FlockOfBirdsDriver,
-                                            TrackerLost, decode_record)
+from runtime.drivers.bird_calibration import INCH, Calibration
+from runtime.drivers.bird_codec import decode_record
+from runtime.drivers.flock_of_birds import FlockOfBirdsDriver, TrackerLost
 from runtime.emulators.tracker_emulator import TrackerEmulator
 
 CAL = Calibration.from_dict(dict(plane_axes=["x", "-z"], rotation=0.3,
