@@ -216,26 +216,20 @@ class BedEmulator:
             self._settle(now)
 
     def _settle(self, now: float) -> None:
-        plant, sc = self.plant, self.scenario
+        """One physics step at :func:`time.monotonic` ``now`` [s]: the virtual bed settles
+        the body for the joints the motors have now (:meth:`VirtualBed.settle`)."""
         with self.controller.lock:
-            q = plant.motors.q.copy()
+            q = self.plant.motors.q.copy()
             if self.t0 is None and self.controller.enabled:
                 self.t0 = now
         t = 0.0 if self.t0 is None else now - self.t0
         with self._body_lock:
-            pv = plant.patient.vector()
-            pv[4:6] = sc.offset_at(t, plant.p_true[2], plant.patient.mass)
             try:
-                res = plant.forward.solve(q, plant.sheet, pv, plant.p_true, plant.beta1)
+                self.plant.settle(t, q)
             except Exception as exc:  # the body stays where it was; counted, reported
                 if len(self.physics_errors) < 100:
                     self.physics_errors.append(f"t = {t:.3f} s: {type(exc).__name__}: {exc}")
                 return
-            plant.p_true, plant.beta1, plant.sheet = res.p, res.beta1, res.sheet
-            plant.t = t
-            plant.slip_total += abs(res.slip)
-            plant.max_step_slip = max(plant.max_step_slip, abs(res.slip))
-            plant.margin_true = res.margin
             self._record_pose(now)
             self.physics_steps += 1
 

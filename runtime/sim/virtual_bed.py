@@ -66,7 +66,7 @@ class VirtualBed:
         while self.t + MOTOR_STEP_S <= t + 1e-12:
             self.motors.step(MOTOR_STEP_S)
             self.t += MOTOR_STEP_S
-        self._settle_body()
+        self.settle(self.t)
         self.tracker.update(self.t, self.p_true)
 
     def fast_forward(self, t: float) -> None:
@@ -75,7 +75,7 @@ class VirtualBed:
         self.motors.hold()
         self.motors.v[:] = 0.0
         self.t = max(self.t, t)
-        self._settle_body()
+        self.settle(self.t)
         self.tracker.next_t = max(self.tracker.next_t, self.t)
         self.tracker.pending.clear()
         self.tracker.latest = None      # nothing measured during the jump is delivered
@@ -99,10 +99,21 @@ class VirtualBed:
         self.motors.hold()
 
     # --------------------------------------------------------------- physics
-    def _settle_body(self) -> None:
+    def settle(self, t: float, q: np.ndarray | None = None) -> None:
+        """Settle the quasi-static body at scenario time ``t`` [s] for the joints ``q``
+        (``(theta1, theta2, gamma1, gamma2)`` [rad]; default: the motors' present joints),
+        with the scenario's disturbances in force at ``t``, starting from the present pose.
+
+        Updates the true pose :attr:`p_true`, ``beta1``, the sheet, :attr:`slip_total` and
+        ``max_step_slip`` (by ``|slip|`` [m] of this step) and ``margin_true``, and sets the
+        clock :attr:`t` to ``t``; the motors and the simulated tracker are not touched. If
+        the forward model raises, nothing changes and the exception propagates.
+        """
+        q = self.motors.q if q is None else q
         pv = self.patient.vector()
-        pv[4:6] = self.scenario.offset_at(self.t, self.p_true[2], self.patient.mass)
-        res = self.forward.solve(self.motors.q, self.sheet, pv, self.p_true, self.beta1)
+        pv[4:6] = self.scenario.offset_at(t, self.p_true[2], self.patient.mass)
+        res = self.forward.solve(q, self.sheet, pv, self.p_true, self.beta1)
+        self.t = t
         self.p_true, self.beta1, self.sheet = res.p, res.beta1, res.sheet
         self.slip_total += abs(res.slip)
         self.max_step_slip = max(self.max_step_slip, abs(res.slip))
