@@ -5,10 +5,11 @@ of :class:`~runtime.interface.TrackerSample` (metres, radians).
 With the in-plane sensor coordinates ``(u, v) = (s_a * a, s_b * b) * INCH`` [m] of the two
 signed ``plane_axes`` ``a``, ``b``::
 
-    (x, y) = R(rotation) (u, v) + translation            [m]
+    (x, y) = R(rotation) (u, v) + translation             [m]
     phi    = wrap(phi_sign * radians(angle) + phi_offset)  [rad], wrapped into [-pi, pi)
 
-where ``angle`` [deg] is the sensor angle named by ``phi_angle``.
+where ``angle`` [deg] is the sensor angle named by ``phi_angle``. See
+``docs/tracker-protocol.md`` for the sensor frame.
 """
 
 from __future__ import annotations

@@ -1,39 +1,15 @@
-"""The Flock of Birds record codec: the command bytes, the POSITION/ANGLES record, its
-encoding and an incremental framing decoder.
+"""The Flock of Birds wire format (``docs/tracker-protocol.md``): the command bytes and the
+12-byte POSITION/ANGLES record, its encoding and an incremental decoder that finds the
+record boundaries by the phasing bit.
 
-Commands (single ASCII bytes from the host, no reply unless stated)
-------------------------------------------------------------------
-============  ======  ====================================================================
-``'Y'``       0x59    POSITION/ANGLES: select the 12-byte record below as the output
-``'B'``       0x42    POINT: send one record now (also ends STREAM)
-``'@'``       0x40    STREAM: send records continuously, at the measurement rate, until
-                      ``'B'`` or another command arrives
-============  ======  ====================================================================
-
-The POSITION/ANGLES record (12 bytes = six 16-bit words)
---------------------------------------------------------
-Each word is sent least-significant byte first; every byte carries seven data bits
-(bits 0-6) and a phasing bit (bit 7, 0x80) that is set on the record's first byte only::
-
-    byte:   0     1     2     3     4     5     6     7     8     9     10    11
-    word:   X LS  X MS  Y LS  Y MS  Z LS  Z MS  Az LS Az MS El LS El MS Ro LS Ro MS
-    bit 7:  1     0     0     0     0     0     0     0     0     0     0     0
-
-A word is rebuilt as ``(((MS & 0x7F) << 7) | (LS & 0x7F)) << 2``, read as a signed 16-bit
-two's-complement value ``v`` (its two low bits are always zero: 14 significant bits).
-
-* positions X, Y, Z [inches] = ``v * full_scale / 32768``; ``full_scale`` is 36 in for the
-  standard range, 72 in for the extended range; resolution ``full_scale / 8192``
-  (0.0044 in = 0.11 mm at 36 in);
-* angles [degrees] = ``v * 180 / 32768``, resolution 180 / 8192 = 0.022 deg, in the order
-  azimuth (rotation about Z, +-180), elevation (about Y, +-90), roll (about X, +-180).
-
-The record carries no checksum: the phasing bit finds the record boundaries (a byte lost,
-doubled or with its phasing bit flipped is detected, see :class:`RecordDecoder`), but a
-flipped *data* bit cannot be detected by this protocol at all.
-
-Everything here is in the sensor frame (the transmitter's: inches, degrees); times are
-seconds.
+The record is six 16-bit words (X, Y, Z, azimuth, elevation, roll), each sent LS byte
+first as two 7-bit bytes; bit 7 (:data:`PHASING_BIT`) is set on byte 0 only. A word is
+rebuilt as ``v = (((MS & 0x7F) << 7) | (LS & 0x7F)) << 2``, read as signed 16-bit (14
+significant bits). Positions [in] are ``v * full_scale_in / 32768`` (``full_scale_in``
+36 or 72 in; resolution ``full_scale_in / 8192``), angles [deg] ``v * 180 / 32768``
+(resolution 180 / 8192 deg). There is no checksum: the framing catches lost and doubled
+bytes and flipped phasing bits, not a flipped data bit. Everything here is in the sensor
+frame, in inches and degrees; times are seconds.
 """
 
 from __future__ import annotations

@@ -1,17 +1,14 @@
-"""Driver of the 6-axis pulsed-DC magnetic tracker on the upper chest (thesis 3.1.2 A):
-an Ascension Flock of Birds, one bird in stand-alone mode on RS-232, POSITION/ANGLES output.
+"""Driver of the 6-axis pulsed-DC magnetic tracker on the upper chest (thesis 3.1.2 A): an
+Ascension Flock of Birds, one bird in stand-alone mode on RS-232 (8N1, RTS de-asserted),
+POSITION/ANGLES output. The protocol is described in ``docs/tracker-protocol.md``; the
+record codec is :mod:`runtime.drivers.bird_codec`, the sensor-to-bed transform
+:mod:`runtime.drivers.bird_calibration`.
 
-The commands and the record are described in :mod:`runtime.drivers.bird_codec`.
-
-Frames and units of this module: the sensor frame is the transmitter's (inches, degrees);
-:class:`~runtime.drivers.bird_calibration.Calibration` maps it to the bed frame of
-:class:`~runtime.interface.TrackerSample` (metres, radians). Timestamps are
-:func:`time.monotonic` seconds at the arrival of a record, less an optional fixed latency.
-
-Lines: nothing here sets RTS or DTR (a pseudo-terminal has no modem lines and rejects the
-ioctls). On the real Flock an asserted RTS holds the bird in reset, so when the driver
-opens the port itself it asks pyserial for RTS de-asserted (pyserial applies the line
-states while opening and ignores the refusal of a pseudo-terminal).
+Samples are :class:`~runtime.interface.TrackerSample` in the bed frame (metres, radians),
+stamped with :func:`time.monotonic` seconds at the arrival of the record, less an
+optional fixed latency. Streamed records pass a plausibility gate (:data:`MAX_JUMP_M`,
+:data:`MAX_JUMP_RAD` within :data:`JUMP_WINDOW_S`): the record has no checksum.
+Every failure of the tracker or its port raises a :class:`TrackerError`.
 """
 
 from __future__ import annotations
