@@ -14,9 +14,8 @@ enabled the caller's control loop must send SET_TARGETS or HEARTBEAT at least ev
 50 ms, or the controller's 100 ms watchdog stops and holds the motors (then only a new
 :meth:`MotorControllerDriver.enable` lets them move again).
 
-Lines: nothing here touches RTS or DTR (a pseudo-terminal has no modem lines and rejects
-the ioctls with OSError; pyserial's own open ignores that refusal). A port that hangs up
-(read or write fails with :class:`serial.SerialException` / OSError) raises
+Lines: nothing here touches RTS or DTR (``docs/protocol.md``, section 1). A port that
+hangs up (read or write fails with :class:`serial.SerialException` / OSError) raises
 :class:`ControllerUnavailable` at once, without retries.
 """
 
