@@ -70,16 +70,19 @@ def test_every_task_plans_and_checks_valid(planner, task):
         assert final[2] == pytest.approx(task.sign * task.angle, abs=1e-6)
 
 
-def test_heavier_wider_patient_plans_or_names_the_limit(planner):
+def test_heavier_wider_patient_turns_30_degrees_valid(planner):
+    """A 120 kg patient with a wider chest (a = 0.22 m, b = 0.13 m) still turns 30 degrees:
+    the plan is valid with a non-negative no-slip margin under the factor of safety, and
+    its tensions carry the heavier weight."""
     heavy = Patient(a=0.22, b=0.13, mass=120.0)
-    try:
-        result = planner.plan(Task("turn", "left", 30 * DEG), heavy)
-    except PlanInfeasible as exc:
-        assert exc.binding and all(isinstance(n, str) for n in exc.binding)
-    else:
-        assert result.summary["valid"] is True
-        # tensions scale with the weight: more than the default patient's
-        assert result.summary["max_tension_n"] > 75 * 9.81 / 2
+    result = planner.plan(Task("turn", "left", 30 * DEG), heavy)
+    s = result.summary
+    assert s["valid"] is True, result.report.violations
+    assert result.report.violations == []
+    assert s["min_margin_with_fos"] >= 0.0
+    assert s["final_phi_deg"] == pytest.approx(30.0, abs=1e-6)
+    # tensions scale with the weight: more than half of this patient's weight on a side
+    assert s["max_tension_n"] > 120 * 9.81 / 2
 
 
 def test_turn_beyond_friction_reports_largest_angle():
