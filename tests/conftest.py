@@ -91,3 +91,12 @@ def turn_plan_file(turn_plan, tmp_path_factory):
     from planner import planfile
 
     return planfile.save(turn_plan.doc, tmp_path_factory.mktemp("plans") / "turn.json")
+
+
+@pytest.fixture(scope="session")
+def plan_doc(turn_plan_file) -> dict:
+    """The saved default turn, loaded (arrays as numpy), as ``cradle show`` and the
+    executor read it."""
+    from planner import planfile
+
+    return planfile.load(turn_plan_file)

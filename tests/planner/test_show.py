@@ -13,27 +13,11 @@ from planner.cli import main
 from planner.errors import DataError, ParameterError
 from planner.model.functions import BedModel
 from planner.params import Bed, Patient
-from planner.planning import Planner
 from planner.show import (GIF_DPI, GIF_SIZE_IN, _Scene, frame_indices, plan_animation,
                           plan_figure, task_label)
-from planner.tasks import Task
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 GIF_PIXELS = (int(GIF_SIZE_IN[0] * GIF_DPI), int(GIF_SIZE_IN[1] * GIF_DPI))
-
-
-@pytest.fixture(scope="module")
-def plan_path(tmp_path_factory):
-    """One real plan (turn left 30 deg), saved and re-loaded as `cradle show` reads it."""
-    result = Planner().plan(Task("turn", "left", math.radians(30)))
-    path = tmp_path_factory.mktemp("show") / "plan.json"
-    planfile.save(result.doc, path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def doc(plan_path):
-    return planfile.load(plan_path)
 
 
 def test_frame_indices():
@@ -51,8 +35,8 @@ def test_task_label():
         "transfer +100 mm from x = -50 mm"
 
 
-def test_plan_figure(doc, tmp_path):
-    out = plan_figure(doc, tmp_path / "sub" / "plan.png")
+def test_plan_figure(plan_doc, tmp_path):
+    out = plan_figure(plan_doc, tmp_path / "sub" / "plan.png")
     assert out == tmp_path / "sub" / "plan.png"
     data = out.read_bytes()
     assert data[:8] == PNG_MAGIC
@@ -62,21 +46,21 @@ def test_plan_figure(doc, tmp_path):
     assert 1000 < w < 2000 and 900 < h < 1600      # 12 x 10 in at 120 dpi, cropped tight
 
 
-def test_scene_geometry_matches_the_plan(doc):
+def test_scene_geometry_matches_the_plan(plan_doc):
     """What the GIF draws is the model's geometry: rollers where the plan's arm angles put
     them, the sheet from E1 through B1, around the body's lower side, B2 to E2."""
-    n = doc["samples"]["t"].size
+    n = plan_doc["samples"]["t"].size
     idx = frame_indices(n, 6)
-    scene = _Scene(doc, idx)
-    bed = Bed.from_mapping(doc["bed"])
-    q = doc["samples"]["q"][idx]
+    scene = _Scene(plan_doc, idx)
+    bed = Bed.from_mapping(plan_doc["bed"])
+    q = plan_doc["samples"]["q"][idx]
     for i, (pivot, arm) in enumerate(((bed.pivot1, bed.arm1), (bed.pivot2, bed.arm2))):
         expect = np.array(pivot) + arm * np.c_[np.cos(q[:, i]), np.sin(q[:, i])]
         np.testing.assert_allclose(scene.R[:, :, i], expect, atol=1e-5)
         # E_i lies on roller i's circle
         dist = np.linalg.norm(scene.E[:, :, i] - scene.R[:, :, i], axis=1)
         np.testing.assert_allclose(dist, (bed.roller1, bed.roller2)[i], atol=1e-9)
-    patient = Patient.from_mapping(doc["patient"])
+    patient = Patient.from_mapping(plan_doc["patient"])
     for k in range(idx.size):
         path = scene.sheet_path(k)
         np.testing.assert_allclose(path[:, 0], scene.E[k, :, 0])
@@ -100,12 +84,12 @@ def test_scene_geometry_matches_the_plan(doc):
     assert y0 < bed.mattress_y and y1 > scene.R[:, 1, :].max()
 
 
-def test_plan_animation(doc, tmp_path):
-    out = plan_animation(doc, tmp_path / "plan.gif", fps=5, max_frames=7)
+def test_plan_animation(plan_doc, tmp_path):
+    out = plan_animation(plan_doc, tmp_path / "plan.gif", fps=5, max_frames=7)
     assert out == tmp_path / "plan.gif"
     assert out.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     with Image.open(out) as im:
-        assert im.n_frames == min(7, doc["samples"]["t"].size) == 7
+        assert im.n_frames == min(7, plan_doc["samples"]["t"].size) == 7
         assert im.size == GIF_PIXELS == (800, 500)
         assert im.info["duration"] == 200          # 1000 / fps ms
         first = np.asarray(im.convert("RGB"), dtype=int)
@@ -115,49 +99,49 @@ def test_plan_animation(doc, tmp_path):
     assert not list(tmp_path.glob(".plan.gif.*"))     # no temporary file left
 
 
-def test_animation_single_frame_is_the_end(doc, tmp_path):
-    out = plan_animation(doc, tmp_path / "end.gif", max_frames=1)
+def test_animation_single_frame_is_the_end(plan_doc, tmp_path):
+    out = plan_animation(plan_doc, tmp_path / "end.gif", max_frames=1)
     with Image.open(out) as im:
         assert im.n_frames == 1
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5])
-def test_animation_refuses_bad_fps(doc, tmp_path, bad):
+def test_animation_refuses_bad_fps(plan_doc, tmp_path, bad):
     with pytest.raises(ParameterError):
-        plan_animation(doc, tmp_path / "x.gif", fps=bad, max_frames=2)
+        plan_animation(plan_doc, tmp_path / "x.gif", fps=bad, max_frames=2)
     assert not (tmp_path / "x.gif").exists()
 
 
-def test_unwritable_paths_raise_data_error(doc):
+def test_unwritable_paths_raise_data_error(plan_doc):
     with pytest.raises(DataError):
-        plan_figure(doc, "/proc/forbidden.png")
+        plan_figure(plan_doc, "/proc/forbidden.png")
     with pytest.raises(DataError):
-        plan_animation(doc, "/proc/forbidden.gif", max_frames=2)
+        plan_animation(plan_doc, "/proc/forbidden.gif", max_frames=2)
 
 
-def test_cli_show(plan_path, tmp_path, capsys):
+def test_cli_show(turn_plan_file, tmp_path, capsys):
     png, gif = tmp_path / "cli.png", tmp_path / "cli.gif"
-    assert main(["show", str(plan_path), "-o", str(png), "--gif", str(gif), "--fps", "20"]) == 0
+    assert main(["show", str(turn_plan_file), "-o", str(png), "--gif", str(gif), "--fps", "20"]) == 0
     out = capsys.readouterr().out
     assert f"wrote {png}" in out and str(gif) in out
     assert png.read_bytes()[:8] == PNG_MAGIC
-    n = planfile.load(plan_path)["samples"]["t"].size
+    n = planfile.load(turn_plan_file)["samples"]["t"].size
     with Image.open(gif) as im:
         assert im.n_frames == min(120, n)
         assert im.size == GIF_PIXELS
 
 
-def test_cli_show_unwritable(plan_path, capsys):
-    assert main(["show", str(plan_path), "-o", "/proc/forbidden.png"]) == DataError.exit_code
+def test_cli_show_unwritable(turn_plan_file, capsys):
+    assert main(["show", str(turn_plan_file), "-o", "/proc/forbidden.png"]) == DataError.exit_code
     assert "cannot write /proc/forbidden.png" in capsys.readouterr().err
 
 
-def test_model_geometry_signature(doc):
+def test_model_geometry_signature(plan_doc):
     """The contract show.py relies on: geometry() gives 2x2 B, R, E; statics() psi arrays."""
-    model = BedModel(Bed.from_mapping(doc["bed"]))
-    patient = Patient.from_mapping(doc["patient"])
-    g = model.geometry(doc["samples"]["p"][0], np.asarray(doc["sheet"]), patient)
+    model = BedModel(Bed.from_mapping(plan_doc["bed"]))
+    patient = Patient.from_mapping(plan_doc["patient"])
+    g = model.geometry(plan_doc["samples"]["p"][0], np.asarray(plan_doc["sheet"]), patient)
     assert {k: v.shape for k, v in g.items()} == {"B": (2, 2), "R": (2, 2), "E": (2, 2)}
-    st = model.statics(doc["samples"]["p"][:3, 2], doc["samples"]["p"][:3, 3], patient)
+    st = model.statics(plan_doc["samples"]["p"][:3, 2], plan_doc["samples"]["p"][:3, 3], patient)
     assert st.psi1.shape == st.psi2.shape == (3,)
     assert np.all(st.psi1 < -math.pi / 2) and np.all(st.psi2 > -math.pi / 2)

@@ -12,7 +12,7 @@ import pytest
 from planner import planfile
 from planner.checker import check_document
 from planner.params import Limits, Patient
-from planner.planning import PlanInfeasible, Planner
+from planner.planning import PlanInfeasible
 from planner.smoothing import CONTROL_RATE_HZ
 from planner.tasks import Task
 from planner.thesis_strategy import (HOLD_MARGIN, PHASE_CODES, SATURATION, hold_alpha, phases,
@@ -22,18 +22,14 @@ TURN = Task("turn", "left", math.radians(30.0))
 
 
 @pytest.fixture(scope="module")
-def planner() -> Planner:
-    return Planner()
-
-
-@pytest.fixture(scope="module")
 def thesis(planner):
     return planner.plan(TURN, Patient(), Limits(), strategy="thesis")
 
 
 @pytest.fixture(scope="module")
-def optimal(planner):
-    return planner.plan(TURN, Patient(), Limits(), strategy="optimal")
+def optimal(turn_plan):
+    """The optimal strategy's plan of the same turn (tests/conftest.py plans it once)."""
+    return turn_plan
 
 
 def test_plan_is_valid(thesis):
@@ -53,7 +49,7 @@ def test_slower_than_the_optimal_strategy(thesis, optimal):
     assert thesis.summary["duration_s"] > optimal.summary["duration_s"]
 
 
-def test_alpha_held_during_the_tilt(thesis):
+def test_alpha_held_during_the_tilt(thesis, planner):
     k = thesis.doc["knots"]
     tilt = np.nonzero(k["phase"] == PHASE_CODES["tilt"])[0]
     assert tilt.size > 5
@@ -65,7 +61,7 @@ def test_alpha_held_during_the_tilt(thesis):
     assert np.all(np.diff(first[:, 3]) < 0)
     assert np.max(np.abs(first[:, :3] - k["p"][0, :3])) == 0.0
     # the held alpha keeps the no-slip margin with FoS at every phi of the tilt ...
-    pl = Planner()
+    pl = planner
     phis = np.linspace(0.0, TURN.angle, 61)
     patient, limits = Patient(), Limits()
     mu_eff = patient.mu / limits.factor_of_safety

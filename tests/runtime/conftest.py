@@ -1,23 +1,16 @@
-"""Fixtures of the runtime tests: the default 30-degree left turn loaded as the executor
-sees it, one model and forward model for the virtual beds, and a factory that puts an
-executor on a fresh virtual bed (each execution of the 6.8 s plan takes about a second:
-the test modules share their runs in module-scoped fixtures)."""
+"""Fixtures of the runtime tests: one model and forward model for the virtual beds, and a
+factory that puts an executor on a fresh virtual bed (each execution of the 6.8 s plan takes
+about a second: the test modules share their runs in module-scoped fixtures). The default
+30-degree left turn loaded as the executor sees it, ``plan_doc``, is in tests/conftest.py."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from planner import planfile
 from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
 from planner.planfile import plan_objects
-
-
-@pytest.fixture(scope="session")
-def plan_doc(turn_plan_file) -> dict:
-    """The saved default turn, loaded (arrays as numpy)."""
-    return planfile.load(turn_plan_file)
 
 
 @pytest.fixture(scope="session")
