@@ -1,12 +1,14 @@
 # make demo: the main job on the virtual bed.  make test: the whole test suite.
-# Both create .venv with python3 and install the project into it when it is missing or
+# make test-fast: the suite without the tests marked slow, stopping at the first failure.
+# make lint: ruff on everything, mypy on the core (planner/model, constraints, params, errors).
+# Each creates .venv with python3 and install the project into it when it is missing or
 # stale (pyproject.toml newer than the stamp).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,8 +19,17 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/cradle demo
 
+# make test does not depend on lint yet: the sources under planner/ and runtime/ still have
+# ruff and mypy findings; the lead adds lint here once they are clean.
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -x -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
