@@ -104,25 +104,35 @@ def run() -> dict:
     nlp._warm_solver()  # build excluded
     warm = nlp.solve(params2, sol.raw["w"], warm=sol.raw)
     print(f"NLP build (once per bed)            {build:8.3f} s   ({nlp.n_w} variables)")
-    print(f"cold solve, build excluded          {cold:8.3f} s   ({sol.iterations} iterations, {sol.status}) target < 0.3 s")
+    print(f"cold solve, build excluded          {cold:8.3f} s   ({sol.iterations} iterations, "
+          f"{sol.status}) target < 0.3 s")
     print(f"cold solve, build included          {build + cold:8.3f} s")
-    print(f"warm re-solve, another patient      {warm.solve_time_s:8.3f} s   ({warm.iterations} iterations, {warm.status}) target < 0.1 s")
+    print(f"warm re-solve, another patient      {warm.solve_time_s:8.3f} s   ({warm.iterations} iterations, "
+          f"{warm.status}) target < 0.1 s")
 
     result = planner.plan(task, patient, limits)
     s = result.summary
     lb = phi_lower_bound(task.angle, limits)
     thesis = planner.plan(task, patient, limits, strategy="thesis").summary
-    print(f"smoothed plan duration              {s['duration_s']:8.3f} s   (NLP {sol.duration:.3f} s, {s['attempts']} attempt(s))")
-    print(f"lower bound (ruckig, phi alone)     {lb:8.3f} s   ratio {s['duration_s'] / lb:.3f} (target <= 1.15)")
-    print(f"thesis strategy duration            {thesis['duration_s']:8.3f} s   ratio {s['duration_s'] / thesis['duration_s']:.3f} (target < 0.7), thesis plan valid: {thesis['valid']}")
-    print(f"min margin with FoS (smoothed)      {s['min_margin_with_fos']:8.4f}     (target >= 0); without FoS {s['min_margin']:.4f}")
+    print(f"smoothed plan duration              {s['duration_s']:8.3f} s   (NLP {sol.duration:.3f} s, "
+          f"{s['attempts']} attempt(s))")
+    print(f"lower bound (ruckig, phi alone)     {lb:8.3f} s   ratio {s['duration_s'] / lb:.3f} "
+          f"(target <= 1.15)")
+    print(f"thesis strategy duration            {thesis['duration_s']:8.3f} s   ratio "
+          f"{s['duration_s'] / thesis['duration_s']:.3f} (target < 0.7), "
+          f"thesis plan valid: {thesis['valid']}")
+    print(f"min margin with FoS (smoothed)      {s['min_margin_with_fos']:8.4f}     (target >= 0); "
+          f"without FoS {s['min_margin']:.4f}")
 
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
-    print(f"SLSQP + finite differences, 20 knots {r20['time_s']:8.3f} s   ({r20['iterations']} iterations, {r20['message']}); "
+    print(f"SLSQP + finite differences, 20 knots {r20['time_s']:8.3f} s   ({r20['iterations']} iterations, "
+          f"{r20['message']}); "
           f"IPOPT same NLP {r20['ipopt_time_s']:.3f} s; ratio {r20['time_s'] / r20['ipopt_time_s']:.0f}x")
     r100 = slsqp_solve(planner, task, patient, limits, SLSQP_BUDGET_S)
-    print(f"SLSQP + finite differences, 100 knots {r100['time_s']:7.3f} s   ({r100['iterations']} iterations, {r100['message']}); "
+    print(f"SLSQP + finite differences, 100 knots {r100['time_s']:7.3f} s   "
+          f"({r100['iterations']} iterations, "
+          f"{r100['message']}); "
           f"IPOPT {r100['ipopt_time_s']:.3f} s; ratio >= {r100['time_s'] / r100['ipopt_time_s']:.0f}x")
     return {"build_s": build, "cold_s": cold, "warm_s": warm.solve_time_s,
             "duration_s": s["duration_s"], "lower_bound_s": lb,

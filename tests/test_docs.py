@@ -134,7 +134,8 @@ def test_model_quotes_the_table_2_1_comparison():
 
 @pytest.mark.parametrize("doc", [MODEL, SAFETY], ids=["model", "safety"])
 def test_paths_named_in_the_documents_exist(doc):
-    names = set(re.findall(r"`((?:planner|runtime|tests|notebooks|docs)/[\w./-]+\.(?:py|ipynb|md|csv|png))", doc.read_text()))
+    names = set(re.findall(r"`((?:planner|runtime|tests|notebooks|docs)/[\w./-]+\.(?:py|ipynb|md|csv|png))",
+                           doc.read_text()))
     names |= set(re.findall(r"\]\(((?!https?:)[\w./-]+\.(?:png|md))\)", doc.read_text()))
     missing = sorted(n for n in names if not ((ROOT / n).exists() or (doc.parent / n).exists()))
     assert not missing, f"{doc.name} names files that do not exist: {', '.join(missing)}"

@@ -11,8 +11,13 @@ import numpy as np
 import pytest
 
 from planner import slip
-from planner.constraints import (JOINT_ACC_NAMES, LIMIT_FIELDS, StageConstraints,
-                                 joint_acceleration_rows, limits_vector)
+from planner.constraints import (
+    JOINT_ACC_NAMES,
+    LIMIT_FIELDS,
+    StageConstraints,
+    joint_acceleration_rows,
+    limits_vector,
+)
 from planner.model.kinematics import workspace_min_discriminant
 from planner.params import Limits
 
@@ -178,8 +183,9 @@ def test_joint_range_rows_cross_via_a_pose(rows, p0, limits, model, patient, she
     q_ik = model.inverse_kinematics(p, sheet, patient)
     np.testing.assert_allclose(q, q_ik, atol=1e-12)
     assert q[0] > limits.theta_max and q[1] < limits.theta_min
-    assert g["theta_max_1"] == pytest.approx(q_ik[0] / limits.theta_max - 1, abs=1e-12) and g["theta_max_1"] > 0
-    assert g["theta_min_2"] == pytest.approx(1 - q_ik[1] / limits.theta_min, abs=1e-12) and g["theta_min_2"] > 0
+    assert g["theta_max_1"] == pytest.approx(q_ik[0] / limits.theta_max - 1, abs=1e-12)
+    assert g["theta_min_2"] == pytest.approx(1 - q_ik[1] / limits.theta_min, abs=1e-12)
+    assert g["theta_max_1"] > 0 and g["theta_min_2"] > 0
     assert g["theta_min_1"] < 0 and g["theta_max_2"] < 0
 
 

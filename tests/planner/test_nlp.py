@@ -12,8 +12,15 @@ import pytest
 
 from planner.constraints import LIMIT_FIELDS, StageConstraints, limits_vector
 from planner.errors import CradleError, ParameterError
-from planner.nlp import (PARAMETER_LAYOUT, STATE, RepositioningNLP, Weights, nlp_parameters,
-                         pack_nlp_params, triple_integrator_step)
+from planner.nlp import (
+    PARAMETER_LAYOUT,
+    STATE,
+    RepositioningNLP,
+    Weights,
+    nlp_parameters,
+    pack_nlp_params,
+    triple_integrator_step,
+)
 from planner.tasks import Task, task_spec
 
 DEG = math.pi / 180

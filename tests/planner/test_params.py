@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.errors import (CradleError, DataError, ParameterError, SolverError,
-                            WorkspaceError)
+from planner.errors import CradleError, DataError, ParameterError, SolverError, WorkspaceError
 from planner.params import Bed, Limits, Patient, check_alpha, check_finite_array
 
 NAN = float("nan")

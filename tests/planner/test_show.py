@@ -13,8 +13,7 @@ from planner.cli import main
 from planner.errors import DataError, ParameterError
 from planner.model.functions import BedModel
 from planner.params import Bed, Patient
-from planner.show import (GIF_DPI, GIF_SIZE_IN, _Scene, frame_indices, plan_animation,
-                          plan_figure, task_label)
+from planner.show import GIF_DPI, GIF_SIZE_IN, _Scene, frame_indices, plan_animation, plan_figure, task_label
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 GIF_PIXELS = (int(GIF_SIZE_IN[0] * GIF_DPI), int(GIF_SIZE_IN[1] * GIF_DPI))

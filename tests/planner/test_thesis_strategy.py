@@ -15,8 +15,7 @@ from planner.params import Limits, Patient
 from planner.planning import PlanInfeasible
 from planner.smoothing import CONTROL_RATE_HZ
 from planner.tasks import Task
-from planner.thesis_strategy import (HOLD_MARGIN, PHASE_CODES, SATURATION, hold_alpha, phases,
-                                     step_bounds)
+from planner.thesis_strategy import HOLD_MARGIN, PHASE_CODES, SATURATION, hold_alpha, phases, step_bounds
 
 TURN = Task("turn", "left", math.radians(30.0))
 

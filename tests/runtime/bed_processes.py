@@ -54,7 +54,7 @@ def stop_emulate(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10
     except subprocess.TimeoutExpired:
         proc.kill()
         out, err = proc.communicate()
-        raise AssertionError(f"no exit within {timeout} s after {sig!r}: {err}")
+        raise AssertionError(f"no exit within {timeout} s after {sig!r}: {err}") from None
     return proc.returncode, time.monotonic() - t0, out, err
 
 

@@ -12,7 +12,6 @@ import time
 import numpy as np
 import pytest
 
-from bed_processes import final_state, kill_quietly, start_emulate, stop_emulate
 from planner import planfile
 from planner.params import Bed, Limits, Patient
 from planner.planfile import plan_objects
@@ -21,6 +20,8 @@ from runtime.drivers.flock_of_birds import INCH, FlockOfBirdsDriver, TrackerLost
 from runtime.drivers.motor_controller import ControllerUnavailable, MotorControllerDriver
 from runtime.emulate import BedEmulator, default_start
 from runtime.sim.scenario import Disturbance, Scenario
+
+from bed_processes import final_state, kill_quietly, start_emulate, stop_emulate
 
 POS_TOL = 36 / 8192 * INCH        # one step of the tracker's position word [m]
 PHI_TOL = math.radians(180 / 8192)

@@ -20,13 +20,21 @@ import time
 import numpy as np
 import pytest
 
-from bed_processes import (execute_args, final_state, kill_quietly, read_log, run_execute,
-                           start_emulate, stop_emulate)
 from planner.planfile import plan_objects
 from runtime.cli import main
 from runtime.emulate import BedEmulator
 from runtime.executor import SETTLE_S
 from runtime.serial_bed import SerialBed
+
+from bed_processes import (
+    execute_args,
+    final_state,
+    kill_quietly,
+    read_log,
+    run_execute,
+    start_emulate,
+    stop_emulate,
+)
 
 TICK = 0.01
 RETRIES_S = 4 * 0.02            # the motor driver's 4 attempts of 20 ms

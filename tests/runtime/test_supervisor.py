@@ -16,8 +16,7 @@ from planner.planfile import fingerprint, plan_objects
 from planner.smoothing import joint_limit_arrays
 from runtime.executor import SETTLE_S
 from runtime.sim.scenario import Scenario
-from runtime.supervisor import (ControlledStop, PlanRefused, Supervisor, SupervisorConfig,
-                                check_start)
+from runtime.supervisor import ControlledStop, PlanRefused, Supervisor, SupervisorConfig, check_start
 
 DT = 0.01
 

@@ -253,8 +253,8 @@ def test_frictionless_inclinations_against_root_search(a, b):
         d = 2 * b + frac * (2 * a - 2 * b)
         got = S.frictionless_inclinations(d, a, b)
         assert len(got) == 2
-        r1 = brentq(lambda p: gap(p) - d, 0.0, math.pi / 2, xtol=1e-15, rtol=1e-15)
-        r2 = brentq(lambda p: gap(p) - d, math.pi / 2, math.pi, xtol=1e-15, rtol=1e-15)
+        r1 = brentq(lambda p, d=d: gap(p) - d, 0.0, math.pi / 2, xtol=1e-15, rtol=1e-15)
+        r2 = brentq(lambda p, d=d: gap(p) - d, math.pi / 2, math.pi, xtol=1e-15, rtol=1e-15)
         assert got[0] == pytest.approx(r1, abs=1e-9)
         assert got[1] == pytest.approx(r2, abs=1e-9)
         assert got[0] + got[1] == pytest.approx(math.pi, abs=1e-12)

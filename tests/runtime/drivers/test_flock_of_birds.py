@@ -15,10 +15,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.errors import CradleError, ParameterError
-from runtime.drivers.flock_of_birds import (INCH, PHASING_BIT, RECORD_SIZE, BirdRecord,
-                                            Calibration, FlockOfBirdsDriver, RecordDecoder,
-                                            TrackerError, TrackerLost, TrackerTimeout,
-                                            decode_record, encode_position_angles)
+from runtime.drivers.flock_of_birds import (
+    INCH,
+    PHASING_BIT,
+    RECORD_SIZE,
+    BirdRecord,
+    Calibration,
+    FlockOfBirdsDriver,
+    RecordDecoder,
+    TrackerError,
+    TrackerLost,
+    TrackerTimeout,
+    decode_record,
+    encode_position_angles,
+)
 
 FS = (36.0, 72.0)
 

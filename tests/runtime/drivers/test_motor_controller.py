@@ -17,8 +17,12 @@ import pytest
 import serial
 
 from planner.errors import CradleError, ParameterError
-from runtime.drivers.motor_controller import (CommandRejected, ControllerUnavailable,
-                                              EncoderReading, MotorControllerDriver)
+from runtime.drivers.motor_controller import (
+    CommandRejected,
+    ControllerUnavailable,
+    EncoderReading,
+    MotorControllerDriver,
+)
 from runtime.drivers.motor_protocol import NackReason
 from runtime.emulators.motor_emulator import FaultInjection, MotorControllerEmulator
 from runtime.sim.motors import ServoMotors

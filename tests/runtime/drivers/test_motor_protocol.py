@@ -11,13 +11,36 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from runtime.drivers import motor_protocol as mp
-from runtime.drivers.motor_protocol import (ESC, MAX_PAYLOAD, SOF, Ack, Command, Disable,
-                                            Enable, Encoders, EncodeError, Frame,
-                                            FrameDecoder, FrameError, Heartbeat, MessageError,
-                                            Nack, NackReason, ReadEncoders, ReadStatus,
-                                            SetTargets, StateFlag, Status, Stop,
-                                            crc16_ccitt_false, decode, decode_frame,
-                                            decode_message, encode_frame, encode_message)
+from runtime.drivers.motor_protocol import (
+    ESC,
+    MAX_PAYLOAD,
+    SOF,
+    Ack,
+    Command,
+    Disable,
+    Enable,
+    EncodeError,
+    Encoders,
+    Frame,
+    FrameDecoder,
+    FrameError,
+    Heartbeat,
+    MessageError,
+    Nack,
+    NackReason,
+    ReadEncoders,
+    ReadStatus,
+    SetTargets,
+    StateFlag,
+    Status,
+    Stop,
+    crc16_ccitt_false,
+    decode,
+    decode_frame,
+    decode_message,
+    encode_frame,
+    encode_message,
+)
 
 
 def hexbytes(s: str) -> bytes:

@@ -12,11 +12,28 @@ import numpy as np
 import pytest
 import serial
 
-from runtime.drivers.motor_protocol import (Ack, Command, Disable, Enable, Encoders, FaultBit,
-                                            FrameDecoder, Heartbeat, Nack, NackReason,
-                                            ReadEncoders, ReadStatus, SetTargets, StateFlag,
-                                            Status, Stop, decode_message, encode_frame,
-                                            encode_message)
+from planner.errors import ParameterError
+from runtime.drivers.motor_protocol import (
+    Ack,
+    Command,
+    Disable,
+    Enable,
+    Encoders,
+    FaultBit,
+    FrameDecoder,
+    Heartbeat,
+    Nack,
+    NackReason,
+    ReadEncoders,
+    ReadStatus,
+    SetTargets,
+    StateFlag,
+    Status,
+    Stop,
+    decode_message,
+    encode_frame,
+    encode_message,
+)
 from runtime.emulators.motor_emulator import FaultInjection, MotorControllerEmulator
 from runtime.sim.motors import ServoMotors
 
@@ -81,7 +98,7 @@ def test_start_and_stop_are_clean(motors):
     fds_before = len(os.listdir("/proc/self/fd"))
     e = MotorControllerEmulator(motors)
     with pytest.raises(RuntimeError):
-        e.slave_path
+        _ = e.slave_path
     with e:
         assert e.running
         assert os.path.exists(e.slave_path) and e.slave_path.startswith("/dev/pts/")
@@ -232,9 +249,9 @@ def test_fault_injection_corrupts_bytes(host, emu):
     assert emu.stats.injected["tx_flip"] > 50
     assert 5 < answered < 95                               # about (1-0.05)^30 answered
     assert host.dec.errors > 0
-    with pytest.raises(Exception):
+    with pytest.raises(ParameterError):
         FaultInjection(drop=1.5)
-    with pytest.raises(Exception):
+    with pytest.raises(ParameterError):
         FaultInjection(direction="up")
 
 

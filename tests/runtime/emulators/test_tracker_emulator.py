@@ -14,8 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.errors import CradleError, ParameterError
-from runtime.drivers.flock_of_birds import (INCH, Calibration, FlockOfBirdsDriver,
-                                            TrackerLost, decode_record)
+from runtime.drivers.flock_of_birds import INCH, Calibration, FlockOfBirdsDriver, TrackerLost, decode_record
 from runtime.emulators.tracker_emulator import TrackerEmulator
 
 CAL = Calibration.from_dict(dict(plane_axes=["x", "-z"], rotation=0.3,
@@ -205,7 +204,7 @@ def test_start_stop_are_clean():
     before = threading.active_count()
     em = TrackerEmulator(Pose(), rate_hz=100.0)
     with pytest.raises(RuntimeError):
-        em.slave_path
+        _ = em.slave_path
     em.start()
     path = em.slave_path
     assert path.startswith("/dev/")
