@@ -85,6 +85,7 @@ def test_heavier_wider_patient_turns_30_degrees_valid(planner):
     assert s["max_tension_n"] > 120 * 9.81 / 2
 
 
+@pytest.mark.slow
 def test_turn_beyond_friction_reports_largest_angle():
     """On a slippery sheet a 45-degree turn is infeasible; the error names the no-slip
     limit and the largest angle, which the whole pipeline confirmed (40 intervals here to

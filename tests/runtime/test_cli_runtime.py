@@ -47,6 +47,7 @@ def json_run(turn_plan_file, tmp_path_factory):
     return code, out, err, log
 
 
+@pytest.mark.slow
 def test_execute_json_summary(json_run, turn_plan_file):
     code, out, err, _ = json_run
     assert code == 0, err
@@ -65,6 +66,7 @@ def test_execute_json_summary(json_run, turn_plan_file):
     assert data["tick_p99_ms"] >= data["tick_p50_ms"]
 
 
+@pytest.mark.slow
 def test_execute_log_has_one_json_line_per_tick(json_run):
     _, out, _, log = json_run
     ticks = json.loads(out)["ticks"]
@@ -83,6 +85,7 @@ def test_execute_log_has_one_json_line_per_tick(json_run):
     assert {r["state"] for r in records} == {"tracking"}
 
 
+@pytest.mark.slow
 def test_execute_halted_exits_5_with_text_summary(turn_plan_file, tmp_path):
     """A tracker at 5 Hz is stale after 0.1 s: a controlled stop, exit 5, and the text
     summary says so."""

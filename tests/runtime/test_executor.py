@@ -45,6 +45,7 @@ def shift_open(plan_doc):
     return execute_on_sim(plan_doc, SHIFT, "open")
 
 
+@pytest.mark.slow
 def test_demo_scenario_meets_the_spec_in_qp_mode(demo_qp):
     s = demo_qp.summary
     assert s["mode"] == "qp"
@@ -55,6 +56,7 @@ def test_demo_scenario_meets_the_spec_in_qp_mode(demo_qp):
     assert s["limit_violations"] == 0
 
 
+@pytest.mark.slow
 def test_demo_run_covers_plan_and_settling(demo_qp, plan_doc):
     log, s = demo_qp.log, demo_qp.summary
     dt = 0.01
@@ -72,6 +74,7 @@ def test_demo_run_covers_plan_and_settling(demo_qp, plan_doc):
     assert s["final_error_deg"] == pytest.approx(math.degrees(abs(err[2])), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_demo_commands_within_limits(demo_qp, plan_doc):
     """What the summary counts, recomputed from the logged commands."""
     limits = plan_objects(plan_doc)[2]
@@ -85,6 +88,7 @@ def test_demo_commands_within_limits(demo_qp, plan_doc):
     assert np.all(np.abs(a) <= amax * (1 + 1e-6) + 1e-6)
 
 
+@pytest.mark.slow
 def test_failed_qps_are_logged_as_faults(demo_qp):
     """A failed tick QP is answered by the hold and shows in the tick's faults; the summary
     counts them."""
@@ -95,6 +99,7 @@ def test_failed_qps_are_logged_as_faults(demo_qp):
     assert sum(r["qp"] == "solved" for r in demo_qp.log) > 0.9 * len(demo_qp.log)
 
 
+@pytest.mark.slow
 def test_open_loop_is_clearly_worse_on_the_demo(demo_qp, demo_open):
     qp, op = demo_qp.summary, demo_open.summary
     assert op["mode"] == "open" and op["halted"] is False
@@ -108,6 +113,7 @@ def test_open_loop_is_clearly_worse_on_the_demo(demo_qp, demo_open):
     assert all(r["qp"] == "-" for r in demo_open.log)
 
 
+@pytest.mark.slow
 def test_thesis_loop_is_accurate_but_breaks_the_joint_limits(demo_qp, demo_thesis):
     """The inverse-Jacobian loop corrects as well, without limits: what the QP adds."""
     th = demo_thesis.summary
@@ -116,6 +122,7 @@ def test_thesis_loop_is_accurate_but_breaks_the_joint_limits(demo_qp, demo_thesi
     assert demo_qp.summary["limit_violations"] == 0
 
 
+@pytest.mark.slow
 def test_persistent_shift_is_brought_back(shift_qp):
     s = shift_qp.summary
     assert s["halted"] is False
@@ -127,6 +134,7 @@ def test_persistent_shift_is_brought_back(shift_qp):
     assert np.max(np.abs(c - c[0])) > 1e-3
 
 
+@pytest.mark.slow
 def test_persistent_shift_open_loop_is_worse(shift_qp, shift_open):
     qp, op = shift_qp.summary, shift_open.summary
     # measured: 16 mm / 2.9 deg open loop, < 0.001 mm with the QP

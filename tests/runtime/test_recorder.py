@@ -39,6 +39,7 @@ def test_truncated_last_line_is_ignored_but_corruption_is_not(tmp_path):
         read_log(tmp_path / "missing.jsonl")
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_a_parsable_fresh_log(turn_plan_file, tmp_path):
     log = tmp_path / "run.jsonl"
     proc = subprocess.Popen([str(CRADLE), "execute", str(turn_plan_file), "--bed", "sim",

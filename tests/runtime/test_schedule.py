@@ -24,6 +24,7 @@ def short_run(planner, tmp_path_factory):
     return runner.run(), logs
 
 
+@pytest.mark.slow
 def test_short_programme_completes_without_slip_or_violations(short_run):
     report, logs = short_run
     assert report.turns_due == 5 and report.turns_done == 5
@@ -40,6 +41,7 @@ def test_short_programme_completes_without_slip_or_violations(short_run):
     assert read_log(logs / "schedule.jsonl")[-1]["end"] is True
 
 
+@pytest.mark.slow
 def test_drifting_patient_is_noticed_during_the_dwell(planner, tmp_path):
     """A persistent 3 cm shift of the centre of mass during a dwell moves the body 3.5 cm
     off the centre line (and tilts it by about 10 degrees): the dwell watch notices and

@@ -214,6 +214,7 @@ def test_execute_on_missing_ports_is_one_line(turn_plan_file, emulator, tmp_path
 
 
 # ------------------------------------------------------------------ end to end
+@pytest.mark.slow
 def test_execute_turn_through_ptys(turn_plan_file, plan_doc):
     """The default turn, the whole loop through the OS's serial layer: completes (exit 0)
     in real time; the measured and the true final pose within 3 mm and 1 deg of the goal;
@@ -261,6 +262,7 @@ moment_nm = 6.0
 """
 
 
+@pytest.mark.slow
 def test_execute_turn_through_ptys_on_the_demo_scenario(turn_plan_file, plan_doc, tmp_path):
     """``cradle emulate --scenario``: the demo's mismatch (10 % larger patient, 10 % less
     friction), tracker noise and a push mid-turn, through the serial layer: the closed
@@ -291,6 +293,7 @@ def start_execute(plan, emu, log):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_tracker_cable_pulled_mid_turn(turn_plan_file, emulator, tmp_path):
     """The tracker's pty hung up 3 s into the turn: a controlled stop within two ticks,
     exit 5, the reason in the log; the motors are stopped by the host (no watchdog trip)."""
@@ -323,6 +326,7 @@ def test_tracker_cable_pulled_mid_turn(turn_plan_file, emulator, tmp_path):
     assert max(abs(x) for x in v) < 1e-3
 
 
+@pytest.mark.slow
 def test_controller_silent_mid_turn(turn_plan_file, emulator, tmp_path):
     """The controller stops answering 3 s into the turn: the driver gives up after its
     bounded retries (4 x 20 ms), the run ends in a controlled stop (exit 5) with the reason
@@ -362,6 +366,7 @@ def test_controller_silent_mid_turn(turn_plan_file, emulator, tmp_path):
     assert WATCHDOG_S <= trip < WATCHDOG_S + 0.03
 
 
+@pytest.mark.slow
 def test_killed_executor_is_stopped_by_the_watchdog(turn_plan_file, emulator, tmp_path):
     """SIGKILL to the executor mid-turn: the emulated controller's watchdog holds the
     motors within 100 ms (+ a margin) of the last command; they decelerate (within the

@@ -74,6 +74,7 @@ def _first_stop(log):
     return next(i for i, r in enumerate(log) if r["state"] == "stopping")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(STOPS))
 def test_breach_ends_in_controlled_stop_with_reason(name, stop_runs, plan_doc):
     _, _, res = stop_runs(name)
@@ -93,6 +94,7 @@ def test_breach_ends_in_controlled_stop_with_reason(name, stop_runs, plan_doc):
     assert s["ticks"] == len(log) < n_full   # ended early, not at the plan's end
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(STOPS))
 def test_joints_come_to_rest_after_a_stop(name, stop_runs):
     _, bed, res = stop_runs(name)
@@ -102,6 +104,7 @@ def test_joints_come_to_rest_after_a_stop(name, stop_runs):
     assert bed.motors.holding
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(STOPS))
 def test_stop_never_releases_the_sheet(name, stop_runs, plan_doc):
     """Through the stop the roller commands move without a jump (at most the speed limit
@@ -125,6 +128,7 @@ def test_stop_never_releases_the_sheet(name, stop_runs, plan_doc):
     assert np.allclose(bed.motors.q[2:], rest, atol=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", MOVING)
 def test_controlled_stop_respects_the_joint_limits(name, stop_runs, plan_doc):
     """A controlled stop is a jerk-limited deceleration: no command of the stop exceeds
@@ -149,6 +153,7 @@ def test_controlled_stop_respects_the_joint_limits(name, stop_runs, plan_doc):
     assert res.summary["limit_violations"] == 0
 
 
+@pytest.mark.slow
 def test_much_lower_friction_is_caught_by_the_supervisor(make_run):
     """A patient on a sheet with half the planned friction (below mu / FoS) slides: the
     supervisor ends that in a controlled stop. The margin it estimates uses the configured
