@@ -100,3 +100,11 @@ def plan_doc(turn_plan_file) -> dict:
     from planner import planfile
 
     return planfile.load(turn_plan_file)
+
+
+@pytest.fixture(scope="session")
+def table_comparison() -> dict:
+    """:func:`planner.slip.compare_table` (the model against Table 2.1), computed once."""
+    from planner import slip
+
+    return slip.compare_table()

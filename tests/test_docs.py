@@ -112,11 +112,9 @@ def test_the_required_hazards_are_in_the_table(hazard_rows):
     assert not missing, f"docs/safety.md's hazard table lost the hazards: {', '.join(missing)}"
 
 
-def test_model_quotes_the_table_2_1_comparison():
-    from planner.slip import compare_table
-
+def test_model_quotes_the_table_2_1_comparison(table_comparison):
     text = MODEL.read_text()
-    result = compare_table()
+    result = table_comparison
     quoted = {
         "RMS at the measured mu": f"{result['rms_deg_at_measured_mu']:.3f} deg",
         "fitted mu": f"fitted_mu = {result['fitted_mu']}",

@@ -123,8 +123,8 @@ def test_load_table():
 
 
 @pytest.fixture(scope="module")
-def comparison():
-    return slip.compare_table()
+def comparison(table_comparison):
+    return table_comparison
 
 
 def test_compare_table(comparison):
