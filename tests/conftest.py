@@ -91,3 +91,20 @@ def turn_plan_file(turn_plan, tmp_path_factory):
     from planner import planfile
 
     return planfile.save(turn_plan.doc, tmp_path_factory.mktemp("plans") / "turn.json")
+
+
+@pytest.fixture(scope="session")
+def plan_doc(turn_plan_file) -> dict:
+    """The saved default turn, loaded (arrays as numpy), as ``cradle show`` and the
+    executor read it."""
+    from planner import planfile
+
+    return planfile.load(turn_plan_file)
+
+
+@pytest.fixture(scope="session")
+def table_comparison() -> dict:
+    """:func:`planner.slip.compare_table` (the model against Table 2.1), computed once."""
+    from planner import slip
+
+    return slip.compare_table()

@@ -112,11 +112,9 @@ def test_the_required_hazards_are_in_the_table(hazard_rows):
     assert not missing, f"docs/safety.md's hazard table lost the hazards: {', '.join(missing)}"
 
 
-def test_model_quotes_the_table_2_1_comparison():
-    from planner.slip import compare_table
-
+def test_model_quotes_the_table_2_1_comparison(table_comparison):
     text = MODEL.read_text()
-    result = compare_table()
+    result = table_comparison
     quoted = {
         "RMS at the measured mu": f"{result['rms_deg_at_measured_mu']:.3f} deg",
         "fitted mu": f"fitted_mu = {result['fitted_mu']}",
@@ -134,7 +132,8 @@ def test_model_quotes_the_table_2_1_comparison():
 
 @pytest.mark.parametrize("doc", [MODEL, SAFETY], ids=["model", "safety"])
 def test_paths_named_in_the_documents_exist(doc):
-    names = set(re.findall(r"`((?:planner|runtime|tests|notebooks|docs)/[\w./-]+\.(?:py|ipynb|md|csv|png))", doc.read_text()))
+    names = set(re.findall(r"`((?:planner|runtime|tests|notebooks|docs)/[\w./-]+\.(?:py|ipynb|md|csv|png))",
+                           doc.read_text()))
     names |= set(re.findall(r"\]\(((?!https?:)[\w./-]+\.(?:png|md))\)", doc.read_text()))
     missing = sorted(n for n in names if not ((ROOT / n).exists() or (doc.parent / n).exists()))
     assert not missing, f"{doc.name} names files that do not exist: {', '.join(missing)}"

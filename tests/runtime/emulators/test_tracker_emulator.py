@@ -206,7 +206,7 @@ def test_start_stop_are_clean():
     before = threading.active_count()
     em = TrackerEmulator(Pose(), rate_hz=100.0)
     with pytest.raises(RuntimeError):
-        em.slave_path
+        _ = em.slave_path
     em.start()
     path = em.slave_path
     assert path.startswith("/dev/")
