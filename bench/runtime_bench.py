@@ -10,8 +10,8 @@ import math
 from planner import planfile
 from planner.planning import Planner
 from planner.tasks import Task
-from runtime.virtual_run import execute_on_virtual_bed
 from runtime.sim.scenario import Scenario
+from runtime.virtual_run import execute_on_virtual_bed
 
 
 def run(planner: Planner | None = None) -> dict:

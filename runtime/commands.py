@@ -28,11 +28,10 @@ def _summary_text(s: dict) -> str:
 
 def cmd_execute(args) -> int:
     from planner import planfile
-
-    from .virtual_run import execute_on_virtual_bed
     from planner.errors import ParameterError
 
     from .sim.scenario import Scenario
+    from .virtual_run import execute_on_virtual_bed
 
     if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
         from .serial_bed import execute_on_serial
@@ -149,7 +148,9 @@ def cmd_schedule(args) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     d = report.to_dict()
-    text = (f"schedule {'stopped on request' if d['stopped'] else 'HALTED: ' + str(d['halt_reason']) if d['halted'] else 'completed'}"
+    state = ("stopped on request" if d["stopped"] else
+             f"HALTED: {d['halt_reason']}" if d["halted"] else "completed")
+    text = (f"schedule {state}"
             f" after {d['bed_time_h']:.2f} h of bed time: {d['turns_done']} of {d['turns_due']} turns "
             f"done ({d['overdue']} overdue), {d['recenterings']} re-centrings, max slip "
             f"{d['max_slip_mm']:.3f} mm, {d['limit_violations']} limit violations, "

@@ -17,8 +17,8 @@ from __future__ import annotations
 import gc
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -60,7 +60,7 @@ class Executor:
                  tracker_mount: tuple[float, float] | None = None,
                  model: BedModel | None = None, log_path: str | Path | None = None,
                  progress: Callable[[str], None] | None = None,
-                 tick_hook: Callable[["Executor", float], None] | None = None):
+                 tick_hook: Callable[[Executor, float], None] | None = None):
         if mode not in MODES:
             from planner.errors import ParameterError
 
@@ -195,8 +195,8 @@ class Executor:
                             correction_step = sol.dq   # on failure: the hold, inside the box
                             if not sol.found:
                                 faults.append(f"qp {sol.status}: correction held")
-                                self.failed_qp.append({"t": t, "status": sol.status,
-                                                       "problem": {k2: v.tolist() for k2, v in self.qp.problem().items()}})
+                                problem = {k2: v.tolist() for k2, v in self.qp.problem().items()}
+                                self.failed_qp.append({"t": t, "status": sol.status, "problem": problem})
                         else:  # thesis: dq = J^-1 sat(e), no limits, no margin
                             correction_step = CORRECTION_GAIN * (J @ e_sat)
                     corr = corr + correction_step
@@ -210,7 +210,7 @@ class Executor:
                     if reason:
                         halt_reason = reason
                         stop = ControlledStop(self.limits, cmd_prev, v_prev, a_prev, reason)
-                        stop_t0 = t - dt   # the stop starts from the last command: this tick is its first step
+                        stop_t0 = t - dt   # starts from the last command: this tick is its first step
                         self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
                 if stop is not None:
                     q_cmd, qd_cmd = stop.at(t - stop_t0)

@@ -19,15 +19,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from planner import planfile
 from planner.errors import CradleError, ParameterError
-from planner.model.ellipse import half_width
+from planner.model.trajectory import edge_distances
 from planner.params import Limits, Patient, read_toml
 from planner.planning import Planner
 from planner.tasks import Task
@@ -75,7 +75,7 @@ class Schedule:
     duration: float = 24 * 3600.0
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "Schedule":
+    def from_toml(cls, path: str | Path) -> Schedule:
         """``duration_h = 24`` and ``[[step]] position = "left", angle_deg = 30, dwell_min = 30``."""
         data = read_toml(path, "schedule file")
         steps = []
@@ -96,7 +96,7 @@ class Schedule:
         return cls(tuple(steps), hours * 3600.0)
 
     @classmethod
-    def thesis(cls) -> "Schedule":
+    def thesis(cls) -> Schedule:
         """The thesis's example: 30 minutes each on the back, the left and the right."""
         return cls((Step("supine", math.radians(30), 1800.0), Step("left", math.radians(30), 1800.0),
                     Step("right", math.radians(30), 1800.0)))
@@ -212,10 +212,12 @@ class ScheduleRunner:
             self.bed.fast_forward(t)
             self._pace(wall0)
             x = self._measured_x()
-            hw = float(half_width(self.patient.a, self.patient.b, self.bed.p_true[2]))
-            near_edge = self.planner.bed.width / 2 - (abs(x) + hw) < 2 * self.limits.edge_margin
+            pose = np.array([x, 0.0, self.bed.p_true[2], 0.0])
+            edges = np.asarray(edge_distances(pose, self.patient.vector(), self.planner.bed))
+            near_edge = float(np.min(edges)) < 2 * self.limits.edge_margin
             if abs(x) > RECENTER_DRIFT_M or near_edge:
-                self.progress(f"patient drifted to x = {x:+.3f} m at {self.bed.now() / 3600:.2f} h: re-centring")
+                self.progress(f"patient drifted to x = {x:+.3f} m at {self.bed.now() / 3600:.2f} h: "
+                              "re-centring")
                 report.recenterings += 1
                 side, angle = self.position, self.angle
                 if side != "supine" and not self._move(

@@ -24,8 +24,9 @@ sees getting stale: ``tracker_timeout_s``, ``encoder_timeout_s``). Pass
 :meth:`SerialBed.tick_hook` to the executor (``Executor(..., tick_hook=bed.tick_hook)``, as
 :func:`execute_on_serial` does) and the first fault also requests a controlled stop from
 the executor's supervisor at once, with the fault as the halt reason (in the log): the
-stop starts in the tick the fault is seen in, or the next one. A controller that failed (unavailable, or refused for any reason but
-OUT_OF_RANGE: watchdog tripped, stopped, fault) is not commanded again in this run: it
+stop starts in the tick the fault is seen in, or the next one. A controller that failed
+(unavailable, or refused for any reason but OUT_OF_RANGE: watchdog tripped, stopped,
+fault) is not commanded again in this run: it
 holds the joints by itself (its watchdog at the latest 100 ms after the last accepted
 request); :meth:`~SerialBed.hold` still tries one STOP.
 """
@@ -34,8 +35,8 @@ from __future__ import annotations
 
 import select
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Callable, Mapping
 
 import numpy as np
 import serial
@@ -44,9 +45,14 @@ from planner.errors import CradleError
 
 from .drivers.bird_calibration import Calibration
 from .drivers.flock_of_birds import FlockOfBirdsDriver, TrackerError
-from .drivers.motor_controller import (DEFAULT_BAUDRATE, DEFAULT_RETRIES, DEFAULT_TIMEOUT_S,
-                                       CommandRejected, ControllerUnavailable,
-                                       MotorControllerDriver)
+from .drivers.motor_controller import (
+    DEFAULT_BAUDRATE,
+    DEFAULT_RETRIES,
+    DEFAULT_TIMEOUT_S,
+    CommandRejected,
+    ControllerUnavailable,
+    MotorControllerDriver,
+)
 from .drivers.motor_protocol import NackReason
 from .interface import EncoderSample, TrackerSample
 

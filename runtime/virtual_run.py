@@ -4,8 +4,8 @@ come from a :class:`~runtime.sim.scenario.Scenario`."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from planner.model.functions import BedModel
 from planner.plan import Plan, as_document
@@ -19,9 +19,9 @@ from .sim.virtual_bed import VirtualBed
 def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, mode: str = "qp",
                            log_path: str | Path | None = None,
                            progress: Callable[[str], None] | None = None) -> ExecutionResult:
-    """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual bed under ``scenario`` (default: the
-    nominal one), with the executor in ``mode`` (``qp``, ``open`` or ``thesis``); the
-    per-tick log goes to ``log_path`` when given."""
+    """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual
+    bed under ``scenario`` (default: the nominal one), with the executor in ``mode``
+    (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given."""
     doc = as_document(plan)
     scenario = scenario if scenario is not None else Scenario()
     patient, bed, limits = plan_objects(doc)

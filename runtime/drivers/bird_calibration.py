@@ -15,8 +15,8 @@ where ``angle`` [deg] is the sensor angle named by ``phi_angle``. See
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping
 
 from planner.errors import ParameterError
 

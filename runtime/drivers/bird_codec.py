@@ -15,8 +15,8 @@ frame, in inches and degrees; times are seconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable
 
 from planner.errors import ParameterError
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import select
 import time
-from typing import Mapping
+from collections.abc import Mapping
 
 import serial
 
@@ -30,8 +30,14 @@ from planner.errors import CradleError, ParameterError
 
 from ..interface import TrackerSample
 from .bird_calibration import Calibration
-from .bird_codec import (CMD_POINT, CMD_POSITION_ANGLES, CMD_STREAM, BirdRecord,
-                         RecordDecoder, check_full_scale)
+from .bird_codec import (
+    CMD_POINT,
+    CMD_POSITION_ANGLES,
+    CMD_STREAM,
+    BirdRecord,
+    RecordDecoder,
+    check_full_scale,
+)
 
 _IO_ERRORS = (serial.SerialException, OSError, ValueError, _TermiosError)
 """What a failing port raises (pyserial, the OS, a closed descriptor, termios)."""

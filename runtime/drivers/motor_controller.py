@@ -32,10 +32,29 @@ import serial
 
 from planner.errors import CradleError, ParameterError
 
-from .motor_protocol import (INT32_MAX, PER_RAD, RETRYABLE_NACKS, Ack, Command, Disable,
-                             Enable, Encoders, FrameDecoder, Heartbeat, Message, MessageError,
-                             Nack, NackReason, ReadEncoders, ReadStatus, SetTargets, Status,
-                             Stop, encode_message, decode_message)
+from .motor_protocol import (
+    INT32_MAX,
+    PER_RAD,
+    RETRYABLE_NACKS,
+    Ack,
+    Command,
+    Disable,
+    Enable,
+    Encoders,
+    FrameDecoder,
+    Heartbeat,
+    Message,
+    MessageError,
+    Nack,
+    NackReason,
+    ReadEncoders,
+    ReadStatus,
+    SetTargets,
+    Status,
+    Stop,
+    decode_message,
+    encode_message,
+)
 
 DEFAULT_BAUDRATE = 1_000_000
 """Line rate of the controller [baud] (a SET_TARGETS frame takes 0.4 ms)."""

@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
-from typing import Callable, ClassVar
+from typing import ClassVar
 
 from planner.errors import CradleError
 
@@ -82,7 +83,7 @@ class MessageError(ProtocolError):
     """A frame with a valid CRC whose command is unknown or whose payload has the wrong
     length; ``reason`` is the :class:`NackReason` a controller answers with."""
 
-    def __init__(self, cmd: int, reason: "NackReason", detail: str):
+    def __init__(self, cmd: int, reason: NackReason, detail: str):
         self.cmd = cmd
         self.reason = reason
         super().__init__(f"invalid motor-controller message 0x{cmd:02X}: {detail}")
@@ -398,7 +399,7 @@ class Message:
         return b""
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "Message":
+    def unpack(cls, payload: bytes) -> Message:
         return cls()
 
     @property
@@ -466,7 +467,7 @@ class SetTargets(Message):
                                *(to_urad(f"qdot_ff[{i}]", x) for i, x in enumerate(self.qdot_ff)))
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "SetTargets":
+    def unpack(cls, payload: bytes) -> SetTargets:
         v = _S_TARGETS.unpack(payload)
         return cls(tuple(x / PER_RAD for x in v[:4]), tuple(x / PER_RAD for x in v[4:]))
 
@@ -486,7 +487,7 @@ class Ack(Message):
         return bytes([_u8("cmd", int(self.cmd))])
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "Ack":
+    def unpack(cls, payload: bytes) -> Ack:
         return cls(payload[0])
 
     def __str__(self) -> str:
@@ -506,7 +507,7 @@ class Nack(Message):
         return bytes([_u8("cmd", int(self.cmd)), _u8("reason", int(self.reason))])
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "Nack":
+    def unpack(cls, payload: bytes) -> Nack:
         return cls(payload[0], payload[1])
 
     def __str__(self) -> str:
@@ -539,7 +540,7 @@ class Encoders(Message):
         return _S_ENCODERS.pack(self.t_us, *(to_urad(f"q[{i}]", x) for i, x in enumerate(self.q)))
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "Encoders":
+    def unpack(cls, payload: bytes) -> Encoders:
         v = _S_ENCODERS.unpack(payload)
         return cls(v[0], tuple(x / PER_RAD for x in v[1:]))
 
@@ -596,7 +597,7 @@ class Status(Message):
             raise EncodeError(f"status field out of range ({e})") from None
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "Status":
+    def unpack(cls, payload: bytes) -> Status:
         return cls(*_S_STATUS.unpack(payload))
 
 

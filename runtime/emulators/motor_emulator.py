@@ -38,11 +38,30 @@ import numpy as np
 
 from planner.errors import ParameterError
 
-from ..drivers.motor_protocol import (WATCHDOG_S, Ack, BadFrame, Command, Disable, Enable,
-                                      Encoders, FrameDecoder, Frame, Heartbeat, Message,
-                                      MessageError, Nack, NackReason, ReadEncoders,
-                                      ReadStatus, SetTargets, StateFlag, Status, Stop,
-                                      decode_message, encode_message)
+from ..drivers.motor_protocol import (
+    WATCHDOG_S,
+    Ack,
+    BadFrame,
+    Command,
+    Disable,
+    Enable,
+    Encoders,
+    Frame,
+    FrameDecoder,
+    Heartbeat,
+    Message,
+    MessageError,
+    Nack,
+    NackReason,
+    ReadEncoders,
+    ReadStatus,
+    SetTargets,
+    StateFlag,
+    Status,
+    Stop,
+    decode_message,
+    encode_message,
+)
 
 DEFAULT_Q_MIN = (0.0, 0.0, -50.0, -50.0)
 """Lower joint limits of the emulated controller [rad]: arms 0, rollers about -8 turns."""

@@ -6,8 +6,9 @@ The emulator answers the POSITION/ANGLES protocol (``'Y'``, ``'B'`` POINT, ``'@'
 ``docs/tracker-protocol.md``, :mod:`runtime.drivers.bird_codec`) from a callable that gives
 the true sensor pose ``(x, y, phi)`` in the bed frame [m, m, rad]; it converts the pose to
 the sensor frame with the inverse of the driver's
-:class:`~runtime.drivers.bird_calibration.Calibration` and encodes it in inches and degrees. It can corrupt the line (bytes dropped, doubled,
-phasing bit flipped, data bit flipped) and hang up.
+:class:`~runtime.drivers.bird_calibration.Calibration` and encodes it in inches and
+degrees. It can corrupt the line (bytes dropped, doubled, phasing bit flipped, data bit
+flipped) and hang up.
 """
 
 from __future__ import annotations
@@ -21,13 +22,19 @@ import threading
 import time
 import tty
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 from planner.errors import ParameterError
 
 from ..drivers.bird_calibration import Calibration
-from ..drivers.bird_codec import (CMD_POINT, CMD_POSITION_ANGLES, CMD_STREAM, FULL_SCALES_IN,
-                                  PHASING_BIT, encode_position_angles)
+from ..drivers.bird_codec import (
+    CMD_POINT,
+    CMD_POSITION_ANGLES,
+    CMD_STREAM,
+    FULL_SCALES_IN,
+    PHASING_BIT,
+    encode_position_angles,
+)
 
 Pose = Callable[[], "tuple[float, float, float]"]
 """The true sensor pose ``(x [m], y [m], phi [rad])`` in the bed frame, now."""

@@ -136,7 +136,7 @@ class Scenario:
         return (self.com_offset[0] + c * dx, self.com_offset[1] - s * dx)
 
     @classmethod
-    def demo(cls) -> "Scenario":
+    def demo(cls) -> Scenario:
         """The demo's scenario: sensor noise, 10 % mismatch in the patient's dimensions and
         friction, a perturbation of the orientation mid-turn."""
         return cls(a_factor=1.1, b_factor=1.1, mu_factor=0.9, tracker_noise_pos_m=0.0005,
@@ -145,7 +145,7 @@ class Scenario:
                                              moment_nm=6.0),))
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "Scenario":
+    def from_toml(cls, path: str | Path) -> Scenario:
         data = read_toml(path, "scenario file")
         def num(section, key, value, kind=float):
             if isinstance(value, bool) or not isinstance(value, (int, float)):

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from planner import slip
-from runtime.cli import main  # the whole cradle command
 from planner.commandline import floats
+from runtime.cli import main  # the whole cradle command
 
 CRADLE = Path(sys.executable).with_name("cradle")
 

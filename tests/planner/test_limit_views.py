@@ -15,9 +15,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.constraints import (JOINT_ACC_NAMES, JointBox, StageConstraints, joint_acc_rows,
-                                 joint_acceleration_rows, joint_range_rows, joint_rate_rows,
-                                 limits_vector)
+from planner.constraints import (
+    JOINT_ACC_NAMES,
+    JointBox,
+    StageConstraints,
+    joint_acc_rows,
+    joint_acceleration_rows,
+    joint_range_rows,
+    joint_rate_rows,
+    limits_vector,
+)
 from planner.model import statics as S
 from planner.params import Bed, Limits
 from runtime.supervisor import Supervisor
@@ -102,8 +109,8 @@ def test_supervisor_and_executor_tests_are_the_rows(seed):
 def test_one_margin_for_casadi_and_numpy(seed):
     rng = np.random.default_rng(seed)
     alpha, lr, mu = rng.uniform(0.3, 2.5), rng.normal() * 0.3, rng.uniform(0.05, 0.6)
-    a, l, m = ca.SX.sym("a"), ca.SX.sym("l"), ca.SX.sym("m")
-    fn = ca.Function("g", [a, l, m], [S.no_slip_margin_of(a, l, m)])
+    a, r, m = ca.SX.sym("a"), ca.SX.sym("r"), ca.SX.sym("m")
+    fn = ca.Function("g", [a, r, m], [S.no_slip_margin_of(a, r, m)])
     assert float(fn(alpha, lr, mu)) == pytest.approx(float(S.no_slip_margin_of(alpha, lr, mu)), abs=1e-15)
     assert float(S.no_slip_margin_of(alpha, lr, mu)) == pytest.approx(mu * (np.pi - alpha) - abs(lr))
 

@@ -13,11 +13,10 @@ from planner import planfile
 from planner.checker import check_document
 from planner.params import Limits, Patient
 from planner.planning import PlanInfeasible
+from planner.saturation import SATURATION
 from planner.smoothing import CONTROL_RATE_HZ
 from planner.tasks import Task
-from planner.saturation import SATURATION
-from planner.thesis_strategy import (HOLD_MARGIN, PHASE_CODES, hold_alpha, phases,
-                                     step_bounds)
+from planner.thesis_strategy import HOLD_MARGIN, PHASE_CODES, hold_alpha, phases, step_bounds
 
 TURN = Task("turn", "left", math.radians(30.0))
 

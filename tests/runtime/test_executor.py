@@ -10,11 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from planner.planfile import plan_objects
 from planner.constraints import JointBox
-from runtime.virtual_run import execute_on_virtual_bed
+from planner.planfile import plan_objects
 from runtime.executor import SETTLE_S
 from runtime.sim.scenario import Disturbance, Scenario
+from runtime.virtual_run import execute_on_virtual_bed
 
 SHIFT = Scenario(disturbances=(Disturbance("com_shift", t_start=2.0, shift_m=0.01),))
 """A patient who moves 1 cm (world-horizontal) at t = 2 s and stays there."""

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.params import Limits
 from planner.constraints import JointBox
+from planner.params import Limits
 from runtime.qp import ERROR_WEIGHTS, REGULARISATION, SOFT_ROWS, TickQP
 from runtime.tick_model import QP_ROWS
 

@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from planner.constraints import JointBox
 from planner.params import Limits, Patient
 from planner.planfile import fingerprint, plan_objects
-from planner.constraints import JointBox
 from runtime.executor import SETTLE_S
 from runtime.sim.scenario import Scenario
 from runtime.supervisor import ControlledStop, PlanRefused, Supervisor, SupervisorConfig, check_start
@@ -141,7 +141,7 @@ def test_controlled_stop_respects_the_joint_limits(name, stop_runs, plan_doc):
     The stop should start one tick in (``stop.at(t - stop_t0 + dt)``)."""
     _, _, res = stop_runs(name)
     limits = plan_objects(plan_doc)[2]
-    vmax, amax = JointBox(limits).vmax, JointBox(limits).amax
+    amax = JointBox(limits).amax
     q = np.array([r["q_cmd"] for r in res.log])
     k = _first_stop(res.log)
     v = np.diff(q[k - 3:], axis=0) / DT
@@ -269,7 +269,7 @@ def test_stop_request_comes_first(sup):
 def test_controlled_stop_decelerates_within_limits_to_a_hold():
     limits = Limits()
     box = JointBox(limits)
-    vmax, amax, jmax = box.vmax, box.amax, box.jmax
+    vmax, amax = box.vmax, box.amax
     q0 = np.array([1.0, 2.0, -3.0, 4.0])
     v0 = np.array([0.8, -0.5, 0.9, -0.6]) * vmax
     a0 = np.array([0.3, 0.0, -0.5, 0.2]) * amax

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.planfile import plan_objects
 from planner.constraints import JointBox
+from planner.planfile import plan_objects
 from runtime.interface import TrackerSample, chest_to_centre
 from runtime.sim.motors import ServoMotors
 from runtime.sim.scenario import Disturbance, Scenario

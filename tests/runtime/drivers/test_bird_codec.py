@@ -11,8 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.errors import ParameterError
-from runtime.drivers.bird_codec import (PHASING_BIT, RECORD_SIZE, RecordDecoder, decode_record,
-                                        encode_position_angles)
+from runtime.drivers.bird_codec import (
+    PHASING_BIT,
+    RECORD_SIZE,
+    RecordDecoder,
+    decode_record,
+    encode_position_angles,
+)
 
 FS = (36.0, 72.0)
 

@@ -15,8 +15,7 @@ import serial
 from planner.errors import CradleError, ParameterError
 from runtime.drivers.bird_calibration import Calibration
 from runtime.drivers.bird_codec import decode_record, encode_position_angles
-from runtime.drivers.flock_of_birds import (FlockOfBirdsDriver, TrackerError, TrackerLost,
-                                            TrackerTimeout)
+from runtime.drivers.flock_of_birds import FlockOfBirdsDriver, TrackerError, TrackerLost, TrackerTimeout
 
 CAL = dict(plane_axes=["x", "-z"], rotation=0.3, translation=[0.2, -0.1], phi_angle="roll",
            phi_sign=-1, phi_offset=0.1)
