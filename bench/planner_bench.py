@@ -19,6 +19,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from planner.guess import initial_guess
 from planner.params import Limits, Patient
 from planner.planning import Planner
 from planner.tasks import Task
@@ -37,7 +38,7 @@ def slsqp_solve(planner: Planner, task: Task, patient: Patient, limits: Limits, 
 
     nlp = planner.nlp
     sol_ref, spec, sheet, params = planner.solve_nlp(task, patient, limits)
-    w0 = planner._guess(spec, patient, limits)
+    w0 = initial_guess(planner.model, nlp, spec, patient, limits)
     x, p, g = nlp._nlp_def["x"], nlp._nlp_def["p"], nlp._nlp_def["g"]
     f_fn = ca.Function("f", [x, p], [nlp._nlp_def["f"]])
     # rows that depend on no variable (the goal rows of components the task leaves free,

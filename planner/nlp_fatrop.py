@@ -39,7 +39,7 @@ and rest (=). Variable bounds: ``beta1_k`` in (pi/2 + 1e-3, 3 pi/2 - 1e-3) at ev
 ``0.5 <= T_0 <= 600``.
 
 :meth:`FatropRepositioningNLP.from_ipopt_layout` converts a decision vector of
-:class:`RepositioningNLP` (e.g. :meth:`planner.planning.Planner._guess`) and
+:class:`RepositioningNLP` (e.g. :func:`planner.guess.initial_guess`) and
 :meth:`to_ipopt_layout` converts back, so :meth:`solve` takes the same initial guess and
 returns a :class:`planner.nlp.NLPSolution` in the same layout.
 
@@ -260,7 +260,7 @@ class FatropRepositioningNLP:
     # ------------------------------------------------------------------ solve
     def solve(self, params: np.ndarray, w0: np.ndarray, ipopt_layout: bool = True) -> NLPSolution:
         """Solve from the initial guess ``w0`` (a :class:`RepositioningNLP` decision vector
-        such as :meth:`planner.planning.Planner._guess`, unless ``ipopt_layout`` is False).
+        such as :func:`planner.guess.initial_guess`, unless ``ipopt_layout`` is False).
         The result's ``raw['w']`` is in the :class:`RepositioningNLP` layout,
         ``raw['w_stage']`` in the stage-wise one."""
         params = np.asarray(params, float).ravel()

@@ -23,13 +23,16 @@ import numpy as np
 
 from .checker import CheckReport, check_samples
 from .constraints import StageConstraints, limits_vector
-from .errors import CradleError, WorkspaceError
+from .document import build_document
+from .errors import ParameterError, WorkspaceError
+from .feasibility import (PlanInfeasible, RestChecks, binding_rows, confirm_largest_turn,
+                          largest_nlp_turn)
+from .guess import SAFE_ALPHA_MARGIN, initial_guess, safe_alpha, safe_alpha_path
 from .model import trajectory as tr
 from .model.forward import ForwardModel
 from .model.functions import BedModel
 from .nlp import NLPSolution, RepositioningNLP, Weights, triple_integrator_step
 from .params import Bed, Limits, Patient
-from .planfile import fingerprint
 from .smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
 from .tasks import Task, TaskSpec, task_spec
 
@@ -40,35 +43,6 @@ SLIP_TIGHTENING_STEP = 0.002
 (the smoothed plan typically misses the NLP's active no-slip bound by ~1e-8)."""
 RATE_TIGHTENING = 0.95
 """Factor on the rate and acceleration limits at each re-plan that failed on another row."""
-SAFE_ALPHA_MARGIN = 0.02
-"""No-slip margin with FoS [-] demanded of the alpha a turned patient is assumed held at."""
-INFEASIBLE_TOL = 1e-4
-"""A normalised row above this at IPOPT's final point counts as binding (violated)."""
-ANGLE_SEARCH_STEPS = 6
-"""Bisection steps for the largest feasible turn angle."""
-VERIFY_BACKOFFS = 4
-"""Attempts (each 3 % smaller) to confirm the largest turn with the whole pipeline."""
-
-
-class PlanInfeasible(CradleError):
-    """No plan satisfies every limit. ``binding`` names the limits that could not be met;
-    ``largest_angle`` [rad] is, for a turn, the largest angle that can be planned under the
-    same limits (None when not searched or nothing is feasible)."""
-
-    exit_code = 3
-
-    def __init__(self, what: str, binding: list[str], largest_angle: float | None = None):
-        self.binding = binding
-        self.largest_angle = largest_angle
-        msg = f"{what} is infeasible; binding limits: {', '.join(binding) or 'unknown'}"
-        hint = ""
-        if largest_angle is not None:
-            hint = f"the largest turn that can be planned under the same limits is {math.degrees(largest_angle):.1f} deg"
-        elif what.startswith("turn"):
-            hint = "no turn at all can be planned under these limits"
-        super().__init__(msg, hint=hint or "relax the limits or change the request")
-
-
 @dataclass
 class PlanResult:
     """A finished plan: the document to save (``doc``), the checker's ``report``, the NLP
@@ -102,7 +76,7 @@ class Planner:
         self.n_intervals = n_intervals
         self.progress = progress or (lambda msg: None)
         self._nlp: RepositioningNLP | None = None
-        self._last: NLPSolution | None = None
+        self.rest = RestChecks(self.bed, self.model, self.stage)
         self._searching = False
         pdot, pacc = ca.SX.sym("pdot", 4), ca.SX.sym("pacc", 4)
         p, b, pat = ca.SX.sym("p", 4), ca.SX.sym("b"), ca.SX.sym("pat", 6)
@@ -119,13 +93,13 @@ class Planner:
     # ------------------------------------------------------------------ helpers
     def safe_alpha(self, phi: float, patient: Patient, limits: Limits,
                    margin: float = SAFE_ALPHA_MARGIN) -> float:
-        """Largest alpha in [alpha_min, alpha_max] whose no-slip margin with FoS at ``phi``
-        is at least ``margin`` [rad]; alpha_min if none is."""
-        alphas = np.linspace(limits.alpha_max, limits.alpha_min, 151)
-        g = self.model.statics(np.full_like(alphas, phi), alphas, patient,
-                               mu_eff=patient.mu / limits.factor_of_safety).margin
-        ok = np.nonzero(g >= margin)[0]
-        return float(alphas[ok[0]]) if ok.size else float(limits.alpha_min)
+        """:func:`planner.guess.safe_alpha` for this bed [rad]."""
+        return safe_alpha(self.model, phi, patient, limits, margin)
+
+    def safe_alpha_path(self, phi: np.ndarray, patient: Patient, limits: Limits,
+                        margin: float = SAFE_ALPHA_MARGIN) -> np.ndarray:
+        """:func:`planner.guess.safe_alpha_path` for this bed [rad]."""
+        return safe_alpha_path(self.model, phi, patient, limits, margin)
 
     def _spec(self, task: Task, patient: Patient, limits: Limits) -> TaskSpec:
         start_alpha = None
@@ -133,115 +107,20 @@ class Planner:
             start_alpha = self.safe_alpha(task.sign * task.angle, patient, limits)
         return task_spec(task, patient, self.bed, limits, start_alpha)
 
-    def safe_alpha_path(self, phi: np.ndarray, patient: Patient, limits: Limits,
-                        margin: float = SAFE_ALPHA_MARGIN) -> np.ndarray:
-        """:meth:`safe_alpha` at each inclination of ``phi`` (vectorised) [rad]."""
-        alphas = np.linspace(limits.alpha_max, limits.alpha_min, 76)
-        P, A = np.meshgrid(phi, alphas, indexing="ij")
-        g = self.model.statics(P, A, patient, mu_eff=patient.mu / limits.factor_of_safety).margin
-        ok = g >= margin
-        first = np.where(ok.any(axis=1), ok.argmax(axis=1), len(alphas) - 1)
-        return alphas[first]
-
     def _guess(self, spec: TaskSpec, patient: Patient, limits: Limits, stretch: float = 1.0,
                safe_path: bool = False):
-        """Initial guess: minimum-jerk interpolation from the start to a guessed goal (alpha
-        at the goal: the statically safe alpha there), duration from the comfort limits
-        (peak rate 1.875 d/T, acceleration 5.77 d/T^2, jerk 60 d/T^3) times ``stretch``.
-        With ``safe_path`` alpha follows the statically safe alpha of each phi instead, so
-        the guess itself respects no-slip (more robust near the friction limit, slower on
-        easy tasks)."""
-        N = self.n_intervals
-        goal = spec.p_start.copy()
-        m = spec.goal_mask.astype(bool)
-        goal[m] = spec.p_goal[m]
-        d = goal - spec.p_start
-        dphi, dxy = abs(d[2]), math.hypot(d[0], d[1])
-        T = max(1.875 * dphi / limits.phi_rate, math.sqrt(5.77 * dphi / limits.phi_acc),
-                (60 * dphi / limits.phi_jerk) ** (1 / 3), 1.875 * dxy / limits.com_speed,
-                math.sqrt(5.77 * dxy / limits.com_acc), 2.0) * 1.1 * stretch
-        tau = np.linspace(0.0, 1.0, N + 1)
-        s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
-        X = np.zeros((N + 1, 12))
-        if not m[3]:
-            d[3] = max(self.safe_alpha(goal[2], patient, limits, margin=0.05), spec.alpha_min) - spec.p_start[3]
-        X[:, 0:4] = spec.p_start + np.outer(s, d)
-        safe = np.maximum(self.safe_alpha_path(X[:, 2], patient, limits), spec.alpha_min)
-        if not safe_path:
-            pass
-        elif not m[3]:
-            X[:, 3] = np.minimum(safe, np.maximum(spec.p_start[3], safe[-1]))
-            X[0, 3] = spec.p_start[3]
-        else:
-            X[:, 3] = np.minimum(X[:, 3], np.maximum(safe, spec.alpha_min))
-            X[0, 3], X[-1, 3] = spec.p_start[3], spec.p_goal[3]
-        t = tau * T
-        X[:, 4:8] = np.gradient(X[:, 0:4], t, axis=0)
-        X[:, 8:12] = np.gradient(X[:, 4:8], t, axis=0)
-        X[[0, -1], 4:12] = 0.0
-        B = self.model.solve_beta1(X[:, 2], X[:, 3], patient)
-        U = np.diff(X[:, 8:12], axis=0) / (T / N)
-        return self.nlp.pack(X, U, B, T)
+        return initial_guess(self.model, self.nlp, spec, patient, limits, stretch, safe_path)
 
     def _check_start(self, spec: TaskSpec, patient: Patient, limits: Limits, sheet) -> None:
-        """Refuse a start pose that already breaks a limit (nothing can be planned from it)."""
-        pv = patient.vector()
-        b1 = float(self.model.solve_beta1(spec.p_start[2], spec.p_start[3], pv))
-        g = np.asarray(self.stage.fn(spec.p_start, np.zeros(4), np.zeros(4), b1, pv,
-                                     patient.mu / limits.factor_of_safety, sheet,
-                                     limits_vector(limits))[0]).ravel()
-        bad = [n for n, v in zip(self.stage.names, g) if v > INFEASIBLE_TOL]
-        if bad:
-            raise PlanInfeasible("the start pose", bad)
+        self.rest.check_start(spec, patient, limits, sheet)
 
     def rest_rows(self, p, patient: Patient, limits: Limits, sheet) -> np.ndarray:
-        """The stage rows (:func:`planner.constraints.stage_constraints`) at rest at pose ``p``."""
-        pv = patient.vector()
-        b1 = float(self.model.solve_beta1(p[2], p[3], pv))
-        return np.asarray(self.stage.fn(p, np.zeros(4), np.zeros(4), b1, pv,
-                                        patient.mu / limits.factor_of_safety, sheet,
-                                        limits_vector(limits))[0]).ravel()
+        """:meth:`planner.feasibility.RestChecks.rest_rows`."""
+        return self.rest.rest_rows(p, patient, limits, sheet)
 
     def max_transfer_shift(self, task: Task, patient: Patient, limits: Limits) -> tuple[float, list[str]]:
-        """Largest shift [m] in the direction of ``task.dx`` that the bed geometry allows for a
-        level transfer (phi = 0, alpha in [90, 100] deg, hung just clear): the farthest
-        centre for which some alpha keeps every rest row of the stage constraints satisfied.
-        Returns the signed shift and the rows that stop it."""
-        spec = task_spec(task, patient, self.bed, limits)
-        sheet = self.model.reference_sheet(spec.p_start, patient, limits)
-        direction = 1.0 if task.dx >= 0 else -1.0
-        alphas = np.linspace(spec.alpha_min, limits.alpha_max, 6)
-
-        def feasible(shift):
-            worst_rows = None
-            for a in alphas:
-                p = np.array([spec.p_start[0] + direction * shift, spec.p_start[1], 0.0, a])
-                try:
-                    g = self.rest_rows(p, patient, limits, sheet)
-                except CradleError:
-                    continue
-                if np.all(g <= 0):
-                    return True, []
-                bad = [n for n, v in zip(self.stage.names, g) if v > 0]
-                if worst_rows is None or len(bad) < len(worst_rows):
-                    worst_rows = bad
-            return False, worst_rows or ["workspace"]
-
-        step, shift, stop = 0.01, 0.0, []
-        while shift < self.bed.width:
-            ok, rows = feasible(shift + step)
-            if not ok:
-                stop = rows
-                break
-            shift += step
-        lo, hi = shift, shift + step
-        for _ in range(12):
-            mid = 0.5 * (lo + hi)
-            ok, rows = feasible(mid)
-            lo, hi = (mid, hi) if ok else (lo, mid)
-            if not ok:
-                stop = rows
-        return direction * lo, stop
+        """:meth:`planner.feasibility.RestChecks.max_transfer_shift` [m]."""
+        return self.rest.max_transfer_shift(task, patient, limits)
 
     # ------------------------------------------------------------------ optimal strategy
     def solve_nlp(self, task: Task, patient: Patient, limits: Limits,
@@ -266,109 +145,38 @@ class Planner:
         return sol, spec, sheet, params
 
     def binding_rows(self, sol: NLPSolution, spec: TaskSpec) -> list[str]:
-        """Names of the limits violated at the solver's final point, worst first."""
-        worst = sol.g_stage.max(axis=0)
-        order = np.argsort(-worst)
-        names = [sol.names[i] for i in order if worst[i] > INFEASIBLE_TOL]
-        goal_gap = np.abs(spec.goal_mask * (sol.x[-1, :4] - spec.p_goal))
-        if np.any(goal_gap > 1e-4):
-            names.append("goal not reached")
-        if not names:
-            names.append(f"none violated at the solver's last point ({sol.status})")
-        return names[:4]
+        """:func:`planner.feasibility.binding_rows`."""
+        return binding_rows(sol, spec)
 
     def goal_rest_rows(self, task: Task, patient: Patient, limits: Limits, angle: float):
-        """Can the body rest at the end of a turn by ``angle``? The goal pose hung just
-        clear, for the best alpha in [alpha_min, alpha_max]: returns ``(feasible, rows)``
-        with the rows violated at the best alpha (a static necessary condition: no motion
-        can end where the body cannot even hang)."""
-        spec = task_spec(Task(task.kind, task.side, angle, task.dx, task.x_start), patient,
-                         self.bed, limits)
-        sheet = self.model.reference_sheet(spec.p_start, patient, limits)
-        best = None
-        for a in np.linspace(limits.alpha_min, limits.alpha_max, 41):
-            p = np.array([spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0],
-                          spec.p_goal[1], spec.p_goal[2], a])
-            try:
-                g = self.rest_rows(p, patient, limits, sheet)
-            except CradleError:
-                continue
-            bad = [(v, n) for n, v in zip(self.stage.names, g) if v > 0]
-            if not bad:
-                return True, []
-            if best is None or max(bad)[0] < max(best)[0]:
-                best = bad
-        return False, [n for _, n in sorted(best or [(1.0, "workspace")], reverse=True)]
+        """:meth:`planner.feasibility.RestChecks.goal_rest_rows`."""
+        return self.rest.goal_rest_rows(task, patient, limits, angle)
 
     def static_turn_limit(self, task: Task, patient: Patient, limits: Limits) -> float:
-        """Largest angle [rad] up to ``task.angle`` at which the body can rest at the goal
-        (:meth:`goal_rest_rows`), by bisection; 0 if none."""
-        if self.goal_rest_rows(task, patient, limits, task.angle)[0]:
-            return task.angle
-        lo, hi = 0.0, task.angle
-        for _ in range(14):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.goal_rest_rows(task, patient, limits, mid)[0] else (lo, mid)
-        return lo
+        """:meth:`planner.feasibility.RestChecks.static_turn_limit` [rad]."""
+        return self.rest.static_turn_limit(task, patient, limits)
 
     def largest_turn(self, task: Task, patient: Patient, limits: Limits,
                      weights: Weights = Weights()) -> float | None:
         """Largest turn angle [rad] up to ``task.angle`` that can be planned under the same
         limits: a candidate from :meth:`_largest_nlp_turn`, confirmed by the whole pipeline
-        (NLP, smoothing, check and re-plans), backing off by 3 % until it plans valid."""
+        (:func:`planner.feasibility.confirm_largest_turn`). None while a search is running
+        (the confirming plans do not search again)."""
         if self._searching:
             return None
         self._searching = True
         try:
-            angle = self._largest_nlp_turn(task, patient, limits, weights)
-            for _ in range(VERIFY_BACKOFFS):
-                if angle is None:
-                    return None
-                try:
-                    result = self.plan(Task(task.kind, task.side, angle, task.dx, task.x_start),
-                                       patient, limits, weights=weights)
-                    if result.summary["valid"]:
-                        return angle
-                except PlanInfeasible:
-                    pass
-                angle *= 0.97
-            return None
+            return confirm_largest_turn(
+                self._largest_nlp_turn(task, patient, limits, weights),
+                lambda t: self.plan(t, patient, limits, weights=weights).summary["valid"], task)
         finally:
             self._searching = False
 
     def _largest_nlp_turn(self, task: Task, patient: Patient, limits: Limits,
                           weights: Weights = Weights(), upper: float | None = None) -> float | None:
-        """Largest turn angle [rad] up to ``upper`` (default ``task.angle``) whose NLP
-        solves: the static limit first, then bisection with the NLP below it."""
-        upper = task.angle if upper is None else upper
-        upper = min(upper, self.static_turn_limit(task, patient, limits))
-        if upper <= 0:
-            return None
-        try:
-            sol, *_ = self.solve_nlp(Task(task.kind, task.side, upper, task.dx, task.x_start),
-                                     patient, limits, weights)
-            if sol.success:
-                self.progress(f"largest turn search: {math.degrees(upper):.1f} deg feasible")
-                return upper
-        except PlanInfeasible:
-            pass
-        lo, hi = 0.0, upper
-        best = None
-        for _ in range(ANGLE_SEARCH_STEPS):
-            mid = 0.5 * (lo + hi) if best is not None or lo > 0 else 0.5 * hi
-            try:
-                sol, *_ = self.solve_nlp(Task(task.kind, task.side, mid, task.dx, task.x_start),
-                                         patient, limits, weights)
-                ok = sol.success
-            except PlanInfeasible:
-                ok = False
-            if ok:
-                best, lo = mid, mid
-            else:
-                hi = mid
-            self.progress(f"largest turn search: {math.degrees(mid):.1f} deg "
-                          f"{'feasible' if ok else 'infeasible'}")
-        return best
+        return largest_nlp_turn(
+            lambda t: self.solve_nlp(t, patient, limits, weights)[0].success,
+            self.static_turn_limit(task, patient, limits), task, upper, self.progress)
 
     def plan(self, task: Task, patient: Patient | None = None, limits: Limits | None = None,
              strategy: str = "optimal", weights: Weights = Weights(),
@@ -382,8 +190,6 @@ class Planner:
 
             return plan_thesis(self, task, patient, limits, rate_hz)
         if strategy != "optimal":
-            from .errors import ParameterError
-
             raise ParameterError("strategy", strategy, "must be optimal or thesis")
         tightening = 0.0
         nlp_limits = limits
@@ -414,7 +220,6 @@ class Planner:
                 raise PlanInfeasible(f"{task.kind} by {math.degrees(task.angle):.1f} deg"
                                      if task.kind in ("turn", "recenter+turn", "supine")
                                      else task.kind, binding, largest)
-            self._last = sol
             t0 = time.perf_counter()
             self.progress("smoothing the joint profiles (ruckig)")
             knots = self.joint_knots(sol, patient, sheet)
@@ -502,46 +307,3 @@ def _tighten(limits: Limits, violations: list[dict]) -> Limits:
         if f is not None:
             factors[f] = min(factors[f], 1.0 / (1.0 + v["excess"] + 0.01))
     return limits.replace(**{n: getattr(limits, n) * factors[n] for n in TIGHTENABLE})
-
-
-def build_document(task: Task, patient: Patient, bed: Bed, limits: Limits, strategy: str,
-                   sheet, knots: dict, samples, report: CheckReport, solve_time_s: float,
-                   iterations: int, pd=None, pa=None, jerk=None) -> dict:
-    """The plan document (see :mod:`planner.planfile`) with its summary."""
-    t, p, q, qd, qa = samples
-    duration = float(t[-1])
-    if pd is None:
-        pd = np.gradient(p, t, axis=0)
-    if pa is None:
-        pa = np.gradient(pd, t, axis=0)
-    if jerk is None:
-        jerk = np.gradient(pa, t, axis=0)
-    summary = {
-        "task": task.kind, "strategy": strategy, "duration_s": duration,
-        "solve_time_s": float(solve_time_s), "iterations": int(iterations),
-        "min_margin": report.min_margin, "min_margin_with_fos": report.min_margin_with_fos,
-        "peak_phi_rate_deg_s": float(np.degrees(np.max(np.abs(pd[:, 2])))),
-        "peak_phi_acc_deg_s2": float(np.degrees(np.max(np.abs(pa[:, 2])))),
-        "peak_phi_jerk_deg_s3": float(np.degrees(np.max(np.abs(jerk[:, 2])))),
-        "max_tension_n": report.max_tension_n, "valid": bool(report.valid),
-        "final_p": [float(v) for v in p[-1]],
-        "final_phi_deg": float(np.degrees(p[-1, 2])),
-        "limits": {"phi_rate_deg_s": math.degrees(limits.phi_rate),
-                   "phi_acc_deg_s2": math.degrees(limits.phi_acc),
-                   "phi_jerk_deg_s3": math.degrees(limits.phi_jerk),
-                   "com_speed_m_s": limits.com_speed, "com_acc_m_s2": limits.com_acc,
-                   "factor_of_safety": limits.factor_of_safety},
-    }
-    return {
-        "patient": patient.to_dict(), "bed": bed.to_dict(), "limits": limits.to_dict(),
-        "mu": patient.mu, "fos": limits.factor_of_safety, "task": task.to_dict(),
-        "strategy": strategy, "fingerprint": fingerprint(patient, bed), "sheet": list(sheet),
-        "knots": {k: np.asarray(v) for k, v in knots.items()},
-        "samples": {"t": t, "p": p, "q": q, "qdot": qd, "qddot": qa,
-                    "margin": report.margin_per_sample, "margin_with_fos": report.margin_fos_per_sample,
-                    "tension": report.tensions, "p_replayed": report.p_replayed},
-        "summary": summary, "check": report.to_dict(),
-    }
-
-
-

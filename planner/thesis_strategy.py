@@ -74,7 +74,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checker import check_samples
+from .document import build_document
 from .errors import WorkspaceError
+from .feasibility import PlanInfeasible
 from .params import Limits, Patient
 from .smoothing import joint_limit_arrays, smooth
 from .tasks import Task, hang_height
@@ -461,7 +463,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     ``q_jacobian`` ((3.18) integrated), ``sigma`` (path parameter, in the phase of the step
     ending there) and ``phase`` (:data:`PHASE_CODES`).
     """
-    from .planning import PlanInfeasible, PlanResult, build_document
+    from .planning import PlanResult
 
     bed, model = planner.bed, planner.model
     spec = planner._spec(task, patient, limits)

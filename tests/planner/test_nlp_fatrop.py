@@ -9,6 +9,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from planner.guess import initial_guess
 from planner.nlp_fatrop import FatropRepositioningNLP
 from planner.params import Limits, Patient
 from planner.tasks import Task
@@ -20,7 +21,7 @@ def turn_ipopt(planner):
     task, patient, limits = Task("turn", "left", math.radians(30.0)), Patient(), Limits()
     sol, spec, _, params = planner.solve_nlp(task, patient, limits)
     assert sol.success
-    return sol, spec, params, planner._guess(spec, patient, limits)
+    return sol, spec, params, initial_guess(planner.model, planner.nlp, spec, patient, limits)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,230 @@
+"""Can a request be planned at all, and if not, what stops it and what can be planned.
+
+Static necessary conditions on rest poses (a motion cannot start or end where the body
+cannot even hang at rest), the limits binding at an unconverged NLP's last point, and the
+searches for the largest transfer shift and the largest turn angle. Every row is one of
+the stage constraints :func:`planner.constraints.stage_constraints`, normalised so that
+``g <= 0`` is feasible.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from .constraints import StageConstraints, limits_vector
+from .errors import CradleError
+from .params import Bed, Limits, Patient
+from .tasks import Task, TaskSpec, task_spec
+
+INFEASIBLE_TOL = 1e-4
+"""A normalised row above this at IPOPT's final point counts as binding (violated)."""
+ANGLE_SEARCH_STEPS = 6
+"""Bisection steps for the largest feasible turn angle."""
+VERIFY_BACKOFFS = 4
+"""Attempts (each 3 % smaller) to confirm the largest turn with the whole pipeline."""
+VERIFY_BACKOFF_FACTOR = 0.97
+"""Factor on the candidate angle after each attempt that did not plan valid."""
+TURN_STATIC_BISECTIONS = 14
+"""Bisection steps for the largest angle at which the body can rest at a turn's goal."""
+SHIFT_SCAN_STEP = 0.01
+"""Scan step [m] of the largest transfer shift before bisection."""
+SHIFT_BISECTIONS = 12
+"""Bisection steps of the largest transfer shift (to ``SHIFT_SCAN_STEP / 2^12`` m)."""
+
+
+class PlanInfeasible(CradleError):
+    """No plan satisfies every limit. ``binding`` names the limits that could not be met;
+    ``largest_angle`` [rad] is, for a turn, the largest angle that can be planned under the
+    same limits (None when not searched or nothing is feasible)."""
+
+    exit_code = 3
+
+    def __init__(self, what: str, binding: list[str], largest_angle: float | None = None):
+        self.binding = binding
+        self.largest_angle = largest_angle
+        msg = f"{what} is infeasible; binding limits: {', '.join(binding) or 'unknown'}"
+        hint = ""
+        if largest_angle is not None:
+            hint = f"the largest turn that can be planned under the same limits is {math.degrees(largest_angle):.1f} deg"
+        elif what.startswith("turn"):
+            hint = "no turn at all can be planned under these limits"
+        super().__init__(msg, hint=hint or "relax the limits or change the request")
+
+
+class RestChecks:
+    """The stage rows at rest (``pdot = pacc = 0``) for one bed: ``model`` a
+    :class:`planner.model.functions.BedModel`, ``stage`` its
+    :class:`planner.constraints.StageConstraints`."""
+
+    def __init__(self, bed: Bed, model, stage: StageConstraints):
+        self.bed, self.model, self.stage = bed, model, stage
+
+    def rest_rows(self, p, patient: Patient, limits: Limits, sheet) -> np.ndarray:
+        """The stage rows at rest at pose ``p`` (``x_c, y_c`` [m], ``phi, alpha`` [rad]),
+        ``beta1`` from the statics, ``mu_eff = mu / FoS``."""
+        pv = patient.vector()
+        b1 = float(self.model.solve_beta1(p[2], p[3], pv))
+        return np.asarray(self.stage.fn(p, np.zeros(4), np.zeros(4), b1, pv,
+                                        patient.mu / limits.factor_of_safety, sheet,
+                                        limits_vector(limits))[0]).ravel()
+
+    def check_start(self, spec: TaskSpec, patient: Patient, limits: Limits, sheet) -> None:
+        """Refuse a start pose that already breaks a limit (a row above
+        :data:`INFEASIBLE_TOL`): nothing can be planned from it. Raises
+        :class:`PlanInfeasible`."""
+        g = self.rest_rows(spec.p_start, patient, limits, sheet)
+        bad = [n for n, v in zip(self.stage.names, g) if v > INFEASIBLE_TOL]
+        if bad:
+            raise PlanInfeasible("the start pose", bad)
+
+    def max_transfer_shift(self, task: Task, patient: Patient, limits: Limits) -> tuple[float, list[str]]:
+        """Largest shift [m] in the direction of ``task.dx`` that the bed geometry allows for a
+        level transfer (phi = 0, alpha in [90, 100] deg, hung just clear): the farthest
+        centre for which some alpha keeps every rest row satisfied (a scan in
+        :data:`SHIFT_SCAN_STEP`, then bisection). Returns the signed shift and the rows
+        that stop it."""
+        spec = task_spec(task, patient, self.bed, limits)
+        sheet = self.model.reference_sheet(spec.p_start, patient, limits)
+        direction = 1.0 if task.dx >= 0 else -1.0
+        alphas = np.linspace(spec.alpha_min, limits.alpha_max, 6)
+
+        def feasible(shift):
+            worst_rows = None
+            for a in alphas:
+                p = np.array([spec.p_start[0] + direction * shift, spec.p_start[1], 0.0, a])
+                try:
+                    g = self.rest_rows(p, patient, limits, sheet)
+                except CradleError:
+                    continue
+                if np.all(g <= 0):
+                    return True, []
+                bad = [n for n, v in zip(self.stage.names, g) if v > 0]
+                if worst_rows is None or len(bad) < len(worst_rows):
+                    worst_rows = bad
+            return False, worst_rows or ["workspace"]
+
+        step, shift, stop = SHIFT_SCAN_STEP, 0.0, []
+        while shift < self.bed.width:
+            ok, rows = feasible(shift + step)
+            if not ok:
+                stop = rows
+                break
+            shift += step
+        lo, hi = shift, shift + step
+        for _ in range(SHIFT_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            ok, rows = feasible(mid)
+            lo, hi = (mid, hi) if ok else (lo, mid)
+            if not ok:
+                stop = rows
+        return direction * lo, stop
+
+    def goal_rest_rows(self, task: Task, patient: Patient, limits: Limits, angle: float):
+        """Can the body rest at the end of a turn by ``angle`` [rad]? The goal pose hung just
+        clear, for the best of 41 alphas in [alpha_min, alpha_max]: returns
+        ``(feasible, rows)`` with the rows violated at the best alpha, worst first."""
+        spec = task_spec(Task(task.kind, task.side, angle, task.dx, task.x_start), patient,
+                         self.bed, limits)
+        sheet = self.model.reference_sheet(spec.p_start, patient, limits)
+        best = None
+        for a in np.linspace(limits.alpha_min, limits.alpha_max, 41):
+            p = np.array([spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0],
+                          spec.p_goal[1], spec.p_goal[2], a])
+            try:
+                g = self.rest_rows(p, patient, limits, sheet)
+            except CradleError:
+                continue
+            bad = [(v, n) for n, v in zip(self.stage.names, g) if v > 0]
+            if not bad:
+                return True, []
+            if best is None or max(bad)[0] < max(best)[0]:
+                best = bad
+        return False, [n for _, n in sorted(best or [(1.0, "workspace")], reverse=True)]
+
+    def static_turn_limit(self, task: Task, patient: Patient, limits: Limits) -> float:
+        """Largest angle [rad] up to ``task.angle`` at which the body can rest at the goal
+        (:meth:`goal_rest_rows`), by :data:`TURN_STATIC_BISECTIONS` bisection steps; 0 if
+        none."""
+        if self.goal_rest_rows(task, patient, limits, task.angle)[0]:
+            return task.angle
+        lo, hi = 0.0, task.angle
+        for _ in range(TURN_STATIC_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if self.goal_rest_rows(task, patient, limits, mid)[0] else (lo, mid)
+        return lo
+
+
+def binding_rows(sol, spec: TaskSpec) -> list[str]:
+    """Names of the limits violated (above :data:`INFEASIBLE_TOL`) at the solver's final
+    point ``sol`` (a :class:`planner.nlp.NLPSolution`), worst first, at most 4; "goal not
+    reached" when an imposed goal component misses by more than 1e-4."""
+    worst = sol.g_stage.max(axis=0)
+    order = np.argsort(-worst)
+    names = [sol.names[i] for i in order if worst[i] > INFEASIBLE_TOL]
+    goal_gap = np.abs(spec.goal_mask * (sol.x[-1, :4] - spec.p_goal))
+    if np.any(goal_gap > 1e-4):
+        names.append("goal not reached")
+    if not names:
+        names.append(f"none violated at the solver's last point ({sol.status})")
+    return names[:4]
+
+
+def turn_to(task: Task, angle: float) -> Task:
+    """``task`` with its angle replaced by ``angle`` [rad]."""
+    return Task(task.kind, task.side, angle, task.dx, task.x_start)
+
+
+def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: Task,
+                     upper: float | None = None,
+                     progress: Callable[[str], None] = lambda msg: None) -> float | None:
+    """Largest turn angle [rad] up to ``upper`` (default ``task.angle``) and
+    ``static_limit`` (:meth:`RestChecks.static_turn_limit`) whose NLP solves
+    (``solves(task)`` True; a :class:`PlanInfeasible` counts as False): the upper bound
+    first, then :data:`ANGLE_SEARCH_STEPS` bisection steps below it; None if none solves."""
+    upper = task.angle if upper is None else upper
+    upper = min(upper, static_limit)
+    if upper <= 0:
+        return None
+
+    def ok(angle):
+        try:
+            return solves(turn_to(task, angle))
+        except PlanInfeasible:
+            return False
+
+    if ok(upper):
+        progress(f"largest turn search: {math.degrees(upper):.1f} deg feasible")
+        return upper
+    lo, hi = 0.0, upper
+    best = None
+    for _ in range(ANGLE_SEARCH_STEPS):
+        mid = 0.5 * (lo + hi) if best is not None or lo > 0 else 0.5 * hi
+        good = ok(mid)
+        if good:
+            best, lo = mid, mid
+        else:
+            hi = mid
+        progress(f"largest turn search: {math.degrees(mid):.1f} deg "
+                 f"{'feasible' if good else 'infeasible'}")
+    return best
+
+
+def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], bool],
+                         task: Task) -> float | None:
+    """The largest turn [rad] that the whole pipeline plans valid (``plans_valid(task)``;
+    a :class:`PlanInfeasible` counts as False), starting from ``candidate`` and backing off
+    by :data:`VERIFY_BACKOFF_FACTOR` at most :data:`VERIFY_BACKOFFS` times; None if none."""
+    angle = candidate
+    for _ in range(VERIFY_BACKOFFS):
+        if angle is None:
+            return None
+        try:
+            if plans_valid(turn_to(task, angle)):
+                return angle
+        except PlanInfeasible:
+            pass
+        angle *= VERIFY_BACKOFF_FACTOR
+    return None

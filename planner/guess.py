@@ -1,0 +1,99 @@
+"""The NLP's initial guess, and the statically safe sheet angle it is built on.
+
+A guess is a minimum-jerk interpolation ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` [-] from
+the start pose to a guessed goal, over a duration from the comfort limits (the peak rate,
+acceleration and jerk of that profile are ``1.875 d/T``, ``5.77 d/T^2`` and ``60 d/T^3``
+for a distance ``d``). The safe alpha is the largest sheet angle whose no-slip margin with
+the factor of safety, ``mu/FoS (pi - alpha) - |ln(T1/T2)|`` [-] (thesis 2.B, 2.C), is at
+least a margin at the body's inclination.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import Limits, Patient
+from .tasks import TaskSpec
+
+SAFE_ALPHA_MARGIN = 0.02
+"""No-slip margin with FoS [-] demanded of the alpha a turned patient is assumed held at."""
+GUESS_ALPHA_MARGIN = 0.05
+"""No-slip margin with FoS [-] of the alpha the guess ends at when the goal leaves it free."""
+
+
+def safe_alpha(model, phi: float, patient: Patient, limits: Limits,
+               margin: float = SAFE_ALPHA_MARGIN) -> float:
+    """Largest alpha [rad] in [alpha_min, alpha_max] (151 candidates) whose no-slip margin
+    with FoS at inclination ``phi`` [rad] is at least ``margin`` [-]; alpha_min if none is.
+    ``model`` is a :class:`planner.model.functions.BedModel`."""
+    alphas = np.linspace(limits.alpha_max, limits.alpha_min, 151)
+    g = model.statics(np.full_like(alphas, phi), alphas, patient,
+                      mu_eff=patient.mu / limits.factor_of_safety).margin
+    ok = np.nonzero(g >= margin)[0]
+    return float(alphas[ok[0]]) if ok.size else float(limits.alpha_min)
+
+
+def safe_alpha_path(model, phi: np.ndarray, patient: Patient, limits: Limits,
+                    margin: float = SAFE_ALPHA_MARGIN) -> np.ndarray:
+    """:func:`safe_alpha` at each inclination of ``phi`` [rad] (vectorised, 76 candidate
+    alphas) [rad]."""
+    alphas = np.linspace(limits.alpha_max, limits.alpha_min, 76)
+    P, A = np.meshgrid(phi, alphas, indexing="ij")
+    g = model.statics(P, A, patient, mu_eff=patient.mu / limits.factor_of_safety).margin
+    ok = g >= margin
+    first = np.where(ok.any(axis=1), ok.argmax(axis=1), len(alphas) - 1)
+    return alphas[first]
+
+
+def initial_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
+                  stretch: float = 1.0, safe_path: bool = False) -> np.ndarray:
+    """The NLP's initial guess ``w0`` (packed by ``nlp.pack``) for ``spec``.
+
+    Poses ``p(tau) = p_start + s(tau) (p_goal - p_start)`` on ``nlp.N + 1`` knots; free goal
+    components keep the start's value except alpha, which ends at the statically safe alpha
+    of the goal's phi (:data:`GUESS_ALPHA_MARGIN`, at least ``spec.alpha_min``). Duration
+    [s]::
+
+        T = 1.1 stretch max(1.875 dphi / phi_rate, sqrt(5.77 dphi / phi_acc),
+                            (60 dphi / phi_jerk)^(1/3), 1.875 dxy / com_speed,
+                            sqrt(5.77 dxy / com_acc), 2 s)
+
+    with ``dphi`` [rad] and ``dxy`` [m] the distances to go. With ``safe_path`` alpha
+    follows the statically safe alpha of each phi (:func:`safe_alpha_path`) instead, so the
+    guess itself respects no-slip. Rates and accelerations by finite differences (zero at
+    the ends), ``beta1`` from the statics, jerk ``U`` from the accelerations' differences.
+    """
+    N = nlp.N
+    goal = spec.p_start.copy()
+    m = spec.goal_mask.astype(bool)
+    goal[m] = spec.p_goal[m]
+    d = goal - spec.p_start
+    dphi, dxy = abs(d[2]), math.hypot(d[0], d[1])
+    T = max(1.875 * dphi / limits.phi_rate, math.sqrt(5.77 * dphi / limits.phi_acc),
+            (60 * dphi / limits.phi_jerk) ** (1 / 3), 1.875 * dxy / limits.com_speed,
+            math.sqrt(5.77 * dxy / limits.com_acc), 2.0) * 1.1 * stretch
+    tau = np.linspace(0.0, 1.0, N + 1)
+    s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    X = np.zeros((N + 1, 12))
+    if not m[3]:
+        d[3] = max(safe_alpha(model, goal[2], patient, limits, margin=GUESS_ALPHA_MARGIN),
+                   spec.alpha_min) - spec.p_start[3]
+    X[:, 0:4] = spec.p_start + np.outer(s, d)
+    safe = np.maximum(safe_alpha_path(model, X[:, 2], patient, limits), spec.alpha_min)
+    if not safe_path:
+        pass
+    elif not m[3]:
+        X[:, 3] = np.minimum(safe, np.maximum(spec.p_start[3], safe[-1]))
+        X[0, 3] = spec.p_start[3]
+    else:
+        X[:, 3] = np.minimum(X[:, 3], np.maximum(safe, spec.alpha_min))
+        X[0, 3], X[-1, 3] = spec.p_start[3], spec.p_goal[3]
+    t = tau * T
+    X[:, 4:8] = np.gradient(X[:, 0:4], t, axis=0)
+    X[:, 8:12] = np.gradient(X[:, 4:8], t, axis=0)
+    X[[0, -1], 4:12] = 0.0
+    B = model.solve_beta1(X[:, 2], X[:, 3], patient)
+    U = np.diff(X[:, 8:12], axis=0) / (T / N)
+    return nlp.pack(X, U, B, T)
