@@ -1,4 +1,4 @@
-"""The thesis's sequential strategy (planner.thesis_strategy): 3.2's alpha-then-tilt scheme
+"""The thesis's sequential strategy (planner.strategies.thesis): 3.2's alpha-then-tilt scheme
 stepped by the controller of (3.17)-(3.18), smoothed, checked and saved like an optimal
 plan, on a 30-degree left turn of the default patient under the default limits."""
 
@@ -14,9 +14,9 @@ from planner.checker import check_document
 from planner.params import Limits, Patient
 from planner.planning import PlanInfeasible, Planner
 from planner.smoothing import CONTROL_RATE_HZ
+from planner.strategies.thesis import (HOLD_MARGIN, PHASE_CODES, SATURATION, hold_alpha,
+                                      phases, step_bounds)
 from planner.tasks import Task
-from planner.thesis_strategy import (HOLD_MARGIN, PHASE_CODES, SATURATION, hold_alpha, phases,
-                                     step_bounds)
 
 TURN = Task("turn", "left", math.radians(30.0))
 
@@ -133,7 +133,7 @@ def test_saves_and_loads(thesis, tmp_path):
 def test_phase_order_for_supine(planner):
     """Supine: alpha to the held value, tilt back at held alpha, then open alpha (3.2)."""
     patient, limits = Patient(), Limits()
-    spec = planner._spec(Task("supine", "left", math.radians(30.0)), patient, limits)
+    spec = planner.context.spec(Task("supine", "left", math.radians(30.0)), patient, limits)
     hold, failing = hold_alpha(planner.model, patient, limits, spec.p_start[2], 0.0)
     assert failing is None
     names = [ph.name for ph in phases(spec, hold)]

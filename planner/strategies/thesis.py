@@ -21,15 +21,15 @@ rate of the outputs, ``pdot``, "so as to ensure the comfort of the patient" (3.1
 Here that scheme is planned offline under the very limits the optimal strategy obeys and
 then smoothed (:func:`planner.smoothing.smooth`), replayed and checked
 (:func:`planner.checker.check_samples`) and saved exactly like an optimal plan
-(:func:`planner.planning.build_document`):
+(:func:`planner.document.build_document`):
 
-1. Start and goal from the task (:meth:`planner.planning.Planner._spec`); goal components
+1. Start and goal from the task (:meth:`planner.strategies.PlanContext.spec`); goal components
    the task leaves free keep the start's value, except alpha, which ends held.
 2. ``alpha_hold`` [rad] (:func:`hold_alpha`): the largest alpha in ``[alpha_min,
    alpha_max]`` (``alpha_min`` the task's: 90 deg for the level tasks, as 3.2's transfer
    "kept at around 100 deg") whose no-slip margin with the factor of safety,
    ``mu/FoS (pi - alpha) - |ln(T1/T2)|`` [-], is at least :data:`HOLD_MARGIN` at every phi
-   of the tilt. None: :class:`planner.planning.PlanInfeasible` naming the no-slip row.
+   of the tilt. None: :class:`planner.feasibility.PlanInfeasible` naming the no-slip row.
 3. Phases (:func:`phases`): ``alpha`` (alpha from the start's value to ``alpha_hold`` at
    constant ``x_c, y_c, phi``), ``tilt`` (phi, and ``x_c`` as the goal requires, at
    constant ``alpha_hold``, ``y_c`` following :func:`planner.tasks.hang_height` so that the
@@ -73,13 +73,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checker import check_samples
-from .document import build_document
-from .errors import WorkspaceError
-from .feasibility import PlanInfeasible
-from .params import Limits, Patient
-from .smoothing import joint_limit_arrays, smooth
-from .tasks import Task, hang_height
+from ..checker import check_samples
+from ..document import build_document
+from ..errors import WorkspaceError
+from ..feasibility import PlanInfeasible
+from ..nlp import Weights
+from ..params import Limits, Patient
+from ..smoothing import joint_limit_arrays, smooth
+from ..tasks import Task, hang_height
+from . import PlanContext, PlanResult
 
 SATURATION = np.array([1e-3, 1e-3, 0.05, 0.05])
 """The thesis's saturation (3.17) of a pose step: 1 mm on ``x_c, y_c`` [m], 0.05 rad on
@@ -403,7 +405,7 @@ def planned_pose(profile, t: np.ndarray, sub_t: np.ndarray, sub_step: np.ndarray
     """The plan's pose at the sample times ``t`` (n, 4).
 
     Segment j of the ruckig chain maps linearly in time onto interval j of the time law
-    (as :meth:`planner.planning.Planner.planned_pose` maps a segment onto its NLP
+    (as :func:`planner.strategies.optimal.planned_pose` maps a segment onto its NLP
     interval): the elapsed fraction ``tau`` of the segment gives the law time
     ``t_j + tau (t_{j+1} - t_j)`` and so the path parameter ``sigma`` (``law_state``);
     interval j lies in step k, and the planned pose is the waypoints' linear
@@ -429,29 +431,29 @@ def planned_pose(profile, t: np.ndarray, sub_t: np.ndarray, sub_step: np.ndarray
     return knot_p[k] + lam[:, None] * (knot_p[k + 1] - knot_p[k])
 
 
-def _joint_states(planner, P, Pd, Pa, sheet, patient, limits):
+def _joint_states(context: PlanContext, P, Pd, Pa, sheet, patient, limits):
     """Exact inverse kinematics ``q``, ``J = dq/dp``, ``qdot = J pdot`` (3.18) and
     ``qddot`` (chain rule, :func:`planner.model.trajectory.joint_acceleration`) at poses
     ``P`` with rates ``Pd`` and accelerations ``Pa``."""
-    model, pv = planner.model, patient.vector()
+    model, pv = context.model, patient.vector()
     Q = np.array([model.inverse_kinematics(p, sheet, patient, limits) for p in P])
     Js = np.array([model.jacobian_q_p(p, sheet, patient) for p in P])
     B = model.solve_beta1(P[:, 2], P[:, 3], patient)
     Qd = np.einsum("kij,kj->ki", Js, Pd)
-    Qa = np.array([np.asarray(planner._qacc(P[i], Pd[i], Pa[i], B[i], pv)).ravel()
+    Qa = np.array([np.asarray(context.qacc(P[i], Pd[i], Pa[i], B[i], pv)).ravel()
                    for i in range(len(P))])
     return Q, Js, B, Qd, Qa
 
 
 # ---------------------------------------------------------------------------- the plan
-def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: float):
+def plan_thesis(context: PlanContext, task: Task, patient: Patient, limits: Limits, rate_hz: float):
     """Plan ``task`` with the thesis's sequential strategy (3.2), stepped by its controller
     ((3.17), (3.18)); smoothed, checked and documented like the optimal strategy.
 
     ``rate_hz`` [Hz] is the sampling (control) rate. Returns a
-    :class:`planner.planning.PlanResult` (``nlp`` None, one attempt; ``timings`` with
+    :class:`planner.strategies.PlanResult` (``nlp`` None, one attempt; ``timings`` with
     ``stepping_s``, ``smooth_s``, ``check_s``). Raises
-    :class:`planner.planning.PlanInfeasible` when no alpha keeps the no-slip margin along
+    :class:`planner.feasibility.PlanInfeasible` when no alpha keeps the no-slip margin along
     the tilt, an arm cannot reach a stepped pose, or the start pose breaks a limit.
 
     The summary's ``solve_time_s`` is the wall time of the stepping (3.17)-(3.18) with the
@@ -463,10 +465,8 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     ``q_jacobian`` ((3.18) integrated), ``sigma`` (path parameter, in the phase of the step
     ending there) and ``phase`` (:data:`PHASE_CODES`).
     """
-    from .planning import PlanResult
-
-    bed, model = planner.bed, planner.model
-    spec = planner._spec(task, patient, limits)
+    bed, model = context.bed, context.model
+    spec = context.spec(task, patient, limits)
     what = (f"{task.kind} by {math.degrees(task.angle):.1f} deg (thesis strategy)"
             if task.kind in ("turn", "recenter+turn", "supine")
             else f"{task.kind} (thesis strategy)")
@@ -474,7 +474,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
         sheet = model.reference_sheet(spec.p_start, patient, limits)
     except WorkspaceError as exc:
         raise PlanInfeasible(what, [f"workspace_{exc.arm}"]) from None
-    planner._check_start(spec, patient, limits if spec.alpha_min == limits.alpha_min
+    context.rest.check_start(spec, patient, limits if spec.alpha_min == limits.alpha_min
                          else limits.replace(alpha_min=spec.alpha_min), sheet)
     mask = np.asarray(spec.goal_mask).astype(bool)
     phi_goal = spec.p_goal[2] if mask[2] else spec.p_start[2]
@@ -482,7 +482,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
                                      alpha_lo=spec.alpha_min)
     if alpha_hold is None:
         raise PlanInfeasible(what, [failing])
-    planner.progress(f"thesis strategy: alpha held at {math.degrees(alpha_hold):.2f} deg")
+    context.progress(f"thesis strategy: alpha held at {math.degrees(alpha_hold):.2f} deg")
 
     # ---- stepping (3.17), exact IK and the Jacobian steps (3.18)
     t0 = time.perf_counter()
@@ -506,7 +506,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     Q_jac = jacobian_steps(Js, P, Q[0])
     stepping_s = time.perf_counter() - t0
     drift = float(np.max(np.abs(Q_jac - Q)))
-    planner.progress(f"thesis strategy: {n_steps} steps in {len(plist)} phases, "
+    context.progress(f"thesis strategy: {n_steps} steps in {len(plist)} phases, "
                      f"Jacobian drift {drift:.2e} rad")
 
     # ---- timing: one time law per phase, at least one control period per step
@@ -561,7 +561,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     Pds[[0, -1]] = 0.0
     Pas[[0, -1]] = 0.0
     try:
-        Qs, _, Bs, Qds, Qas = _joint_states(planner, Ps, Pds, Pas, sheet, patient, limits)
+        Qs, _, Bs, Qds, Qas = _joint_states(context, Ps, Pds, Pas, sheet, patient, limits)
     except WorkspaceError as exc:
         raise PlanInfeasible(what, [f"workspace_{exc.arm}"]) from None
     wp_idx = np.searchsorted(sub_t, law_t)
@@ -569,16 +569,16 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     # ---- smoothing, planned pose and check
     timings = {"stepping_s": stepping_s}
     t1 = time.perf_counter()
-    planner.progress(f"smoothing the joint profiles (ruckig, {len(sub_t)} knots)")
+    context.progress(f"smoothing the joint profiles (ruckig, {len(sub_t)} knots)")
     profile = smooth(sub_t, Qs, Qds, Qas, limits)
     t, q, qd, qa = profile.sample(rate_hz)
     p_plan = planned_pose(profile, t, sub_t, sub_step, law_state, P, sig_from, sig_to)
     timings["smooth_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    planner.progress(f"checking: replaying {len(t)} samples through the forward model")
+    context.progress(f"checking: replaying {len(t)} samples through the forward model")
     skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)
     report = check_samples(model, patient, limits, sheet, t, q, qd, qa, p_plan,
-                           planner.forward, planner.stage, task_rows_skip=skip)
+                           context.forward, context.stage, task_rows_skip=skip)
     timings["check_s"] = time.perf_counter() - t1
 
     codes = np.array([PHASE_CODES[plist[i].name]
@@ -598,3 +598,14 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     s["min_step_s"] = float(np.min(np.diff(law_t)))
     s["smoothing_knots"] = int(len(sub_t))
     return PlanResult(doc, report, None, 1, timings)
+
+
+class ThesisStrategy:
+    """The thesis's sequential strategy (:func:`plan_thesis`), registered as ``thesis``;
+    it has no objective, so ``weights`` are ignored."""
+
+    name = "thesis"
+
+    def plan(self, context: PlanContext, task: Task, patient: Patient, limits: Limits,
+             rate_hz: float, weights: Weights | None = None) -> PlanResult:
+        return plan_thesis(context, task, patient, limits, rate_hz)

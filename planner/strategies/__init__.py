@@ -1,0 +1,107 @@
+"""The planning strategies' common interface: what a strategy plans with, and what it returns.
+
+A strategy turns a task into a checked plan document::
+
+    strategy.plan(context, task, patient, limits, rate_hz, weights=None) -> PlanResult
+
+``context`` (:class:`PlanContext`) holds what every strategy needs for one bed: the model
+(:class:`planner.model.functions.BedModel`), its forward model, the stage constraints, the
+rest checks (:class:`planner.feasibility.RestChecks`), the NLP (built on first use), the
+joint acceleration function and the task specification. ``rate_hz`` [Hz] is the sampling
+(control) rate; ``weights`` the NLP objective's weights (:class:`planner.nlp.Weights`), for
+the strategies that have an objective.
+
+The strategies themselves live in :mod:`planner.strategies.optimal` (the minimum-time NLP)
+and :mod:`planner.strategies.thesis` (the thesis's sequential scheme, 3.2); they are
+registered by name in :data:`planner.planning.STRATEGIES`. This module imports neither.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import casadi as ca
+
+from ..checker import CheckReport
+from ..constraints import StageConstraints
+from ..feasibility import RestChecks
+from ..guess import safe_alpha
+from ..model import trajectory as tr
+from ..model.forward import ForwardModel
+from ..model.functions import BedModel
+from ..nlp import NLPSolution, RepositioningNLP, Weights
+from ..params import Bed, Limits, Patient
+from ..tasks import Task, TaskSpec, task_spec
+
+
+@dataclass
+class PlanResult:
+    """A finished plan: the document to save (``doc``), the checker's ``report``, the NLP
+    solution (``nlp``, None for a strategy without an NLP) and the attempts made;
+    ``timings`` [s] of the pipeline's stages."""
+
+    doc: dict
+    report: CheckReport
+    nlp: NLPSolution | None
+    attempts: int
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def summary(self) -> dict:
+        return self.doc["summary"]
+
+
+class PlanContext:
+    """Everything a strategy plans with for one bed (``bed``, default :class:`Bed`).
+
+    ``model``, ``forward`` and ``stage`` are built here; ``nlp`` (``n_intervals``
+    intervals) on first use and then re-used for every patient, task and limit set.
+    ``progress(msg)`` reports what is being done. ``qacc(p, pdot, pacc, beta1, patient)``
+    is the joint acceleration ``qddot`` [rad/s^2] by the chain rule
+    (:func:`planner.model.trajectory.joint_acceleration`; ``p`` 4 pose, ``pdot`` [m/s,
+    rad/s], ``pacc`` [m/s^2, rad/s^2], ``beta1`` [rad], ``patient`` the 6-vector of
+    :meth:`planner.params.Patient.vector`)."""
+
+    def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
+                 progress: Callable[[str], None] | None = None):
+        self.bed = bed or Bed()
+        self.model = BedModel(self.bed)
+        self.forward = ForwardModel(self.model)
+        self.stage = StageConstraints(self.bed)
+        self.rest = RestChecks(self.bed, self.model, self.stage)
+        self.n_intervals = n_intervals
+        self.progress = progress or (lambda msg: None)
+        self._nlp: RepositioningNLP | None = None
+        pdot, pacc = ca.SX.sym("pdot", 4), ca.SX.sym("pacc", 4)
+        p, b, pat = ca.SX.sym("p", 4), ca.SX.sym("b"), ca.SX.sym("pat", 6)
+        self.qacc = ca.Function("qacc", [p, pdot, pacc, b, pat],
+                                [tr.joint_acceleration(p, pdot, pacc, b, pat, self.bed)])
+
+    @property
+    def nlp(self) -> RepositioningNLP:
+        """The NLP for this bed, built once (a few seconds)."""
+        if self._nlp is None:
+            self.progress(f"building the NLP for this bed ({self.n_intervals} intervals, once)")
+            self._nlp = RepositioningNLP(self.bed, self.n_intervals)
+        return self._nlp
+
+    def spec(self, task: Task, patient: Patient, limits: Limits) -> TaskSpec:
+        """Start and goal of ``task`` (:func:`planner.tasks.task_spec`); a supine task starts
+        held at the statically safe alpha of its tilt (:func:`planner.guess.safe_alpha`)."""
+        start_alpha = None
+        if task.kind == "supine":
+            start_alpha = safe_alpha(self.model, task.sign * task.angle, patient, limits)
+        return task_spec(task, patient, self.bed, limits, start_alpha)
+
+
+class Strategy(Protocol):
+    """A planning strategy, registered under ``name``."""
+
+    name: str
+
+    def plan(self, context: PlanContext, task: Task, patient: Patient, limits: Limits,
+             rate_hz: float, weights: Weights | None = None) -> PlanResult:
+        """Plan ``task``: smoothed, replayed and checked, as a plan document. Raises
+        :class:`planner.feasibility.PlanInfeasible`."""
+        ...

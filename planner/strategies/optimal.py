@@ -1,0 +1,238 @@
+"""The optimal strategy: a minimum-time NLP under every limit, smoothed, checked, re-planned.
+
+    task -> start/goal (PlanContext.spec) -> NLP (planner.nlp) -> joint knots through the
+    model -> ruckig chain (planner.smoothing) -> replay check (planner.checker) -> document
+
+If the smoothed plan fails its check, the NLP is solved again with tightened margins (an
+extra no-slip margin of :data:`SLIP_TIGHTENING_STEP` if the margin failed, the rate-type
+limits lowered by :func:`tighten` if another row failed), at most :data:`MAX_REPLANS`
+times. An infeasible request raises :class:`planner.feasibility.PlanInfeasible` naming the
+binding limits and, for a turn, the largest angle that can be planned (:func:`largest_turn`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..checker import check_samples
+from ..constraints import limits_vector
+from ..document import build_document
+from ..errors import WorkspaceError
+from ..feasibility import (PlanInfeasible, binding_rows, confirm_largest_turn,
+                           largest_nlp_turn)
+from ..guess import initial_guess
+from ..nlp import NLPSolution, Weights, triple_integrator_step
+from ..params import Limits, Patient
+from ..smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
+from ..tasks import Task
+from . import PlanContext, PlanResult
+
+MAX_REPLANS = 2
+"""How many times a plan that fails its check is re-planned with tightened margins."""
+SLIP_TIGHTENING_STEP = 0.002
+"""Extra no-slip margin [-] demanded at each re-plan that failed on the no-slip margin
+(the smoothed plan typically misses the NLP's active no-slip bound by ~1e-8)."""
+RATE_TIGHTENING = 0.95
+"""Factor on the rate and acceleration limits at each re-plan that failed on another row."""
+TIGHTENABLE = ("theta_rate", "theta_acc", "gamma_rate", "gamma_acc", "phi_rate", "phi_acc",
+               "phi_jerk", "com_speed", "com_acc")
+"""The rate-type :class:`planner.params.Limits` fields a re-plan may lower."""
+SLIP_ROWS = {"no_slip_+", "no_slip_-", "slip"}
+"""Checker rows answered by a larger no-slip margin rather than lower rates."""
+TURNS = ("turn", "recenter+turn")
+"""Tasks for which an infeasible request reports the largest angle that can be planned."""
+
+
+class OptimalStrategy:
+    """The minimum-time NLP strategy (:func:`plan_optimal`), registered as ``optimal``."""
+
+    name = "optimal"
+
+    def plan(self, context: PlanContext, task: Task, patient: Patient, limits: Limits,
+             rate_hz: float, weights: Weights | None = None) -> PlanResult:
+        return plan_optimal(context, task, patient, limits, rate_hz,
+                            Weights() if weights is None else weights)
+
+
+def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits,
+              weights: Weights = Weights(), slip_tightening: float = 0.0):
+    """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
+
+    The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
+    the solve starts from :func:`planner.guess.initial_guess` and, if it fails, once more
+    from a 1.3 times slower guess whose alpha follows the statically safe alpha.
+    ``slip_tightening`` [-] is an extra no-slip margin. Raises
+    :class:`planner.feasibility.PlanInfeasible` when an arm cannot reach the start."""
+    spec = context.spec(task, patient, limits)
+    try:
+        sheet = context.model.reference_sheet(spec.p_start, patient, limits)
+    except WorkspaceError as exc:
+        raise PlanInfeasible(f"{task.kind} from x = {spec.p_start[0]:.3f} m",
+                             [f"workspace_{exc.arm}"]) from None
+    nlp_limits = limits if spec.alpha_min == limits.alpha_min else limits.replace(
+        alpha_min=spec.alpha_min)
+    context.rest.check_start(spec, patient, nlp_limits, sheet)
+    nlp = context.nlp
+    params = nlp.pack_params(
+        patient.vector(), patient.mu / limits.factor_of_safety, sheet,
+        limits_vector(nlp_limits, slip_tightening), spec.p_start, spec.p_goal,
+        spec.goal_mask, spec.phi_abs_max, weights.vector())
+    sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits))
+    if not sol.success:          # a second guess: alpha following the no-slip-safe alpha
+        sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
+                                              1.3, safe_path=True))
+    return sol, spec, sheet, params
+
+
+def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Limits,
+                 weights: Weights = Weights()) -> float | None:
+    """Largest turn angle [rad] up to ``task.angle`` that can be planned under the same
+    limits: a candidate whose NLP solves (:func:`planner.feasibility.largest_nlp_turn`, below
+    the static limit :meth:`planner.feasibility.RestChecks.static_turn_limit`), confirmed by
+    the whole pipeline (:func:`planner.feasibility.confirm_largest_turn`; the confirming
+    plans do not search again). None if nothing can be planned."""
+    candidate = largest_nlp_turn(
+        lambda t: solve_nlp(context, t, patient, limits, weights)[0].success,
+        context.rest.static_turn_limit(task, patient, limits), task, progress=context.progress)
+    return confirm_largest_turn(
+        candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
+                                          search=False).summary["valid"], task)
+
+
+def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Limits,
+                 rate_hz: float | None = None, weights: Weights = Weights(),
+                 search: bool = True) -> PlanResult:
+    """Plan ``task`` for ``patient`` under ``limits``, sampled at ``rate_hz`` [Hz] (default
+    :data:`planner.smoothing.CONTROL_RATE_HZ`): NLP, smoothing, check and re-plans.
+
+    A transfer beyond :meth:`planner.feasibility.RestChecks.max_transfer_shift` and a turn
+    whose goal cannot be rested at are refused before any solve. With ``search`` an
+    infeasible turn reports :func:`largest_turn`. Returns a :class:`PlanResult` (summary
+    with ``attempts``, ``solver_status`` and, for a transfer, ``max_shift_m`` [m]; timings
+    ``nlp_s``, ``smooth_s``, ``check_s`` [s]). Raises :class:`PlanInfeasible`."""
+    rate_hz = CONTROL_RATE_HZ if rate_hz is None else rate_hz
+    progress = context.progress
+    tightening = 0.0
+    nlp_limits = limits
+    timings = {"nlp_s": 0.0, "smooth_s": 0.0, "check_s": 0.0}
+    max_shift = None
+    largest = (lambda lim: largest_turn(context, task, patient, lim, weights)) if search \
+        else (lambda lim: None)
+    if task.kind == "transfer":
+        max_shift, stop = context.rest.max_transfer_shift(task, patient, limits)
+        progress(f"largest level shift the bed allows: {max_shift:+.3f} m ({', '.join(stop)})")
+        if abs(task.dx) > abs(max_shift):
+            raise PlanInfeasible(f"transfer by {task.dx:+.3f} m (largest shift the bed "
+                                 f"geometry allows: {max_shift:+.3f} m)", stop)
+    if task.kind in TURNS:
+        ok, rows = context.rest.goal_rest_rows(task, patient, limits, task.angle)
+        if not ok:
+            if search:
+                progress("the goal pose itself breaks a limit: searching the largest turn")
+            raise PlanInfeasible(f"{task.kind} by {math.degrees(task.angle):.1f} deg", rows,
+                                 largest(limits))
+    for attempt in range(1, MAX_REPLANS + 2):
+        progress(f"solving the NLP (attempt {attempt})")
+        sol, spec, sheet, _ = solve_nlp(context, task, patient, nlp_limits, weights, tightening)
+        timings["nlp_s"] += sol.solve_time_s
+        if not sol.success:
+            binding = binding_rows(sol, spec)
+            found = None
+            if task.kind in TURNS:
+                if search:
+                    progress("infeasible: searching the largest turn that can be planned")
+                found = largest(nlp_limits)
+            raise PlanInfeasible(f"{task.kind} by {math.degrees(task.angle):.1f} deg"
+                                 if task.kind in (*TURNS, "supine") else task.kind,
+                                 binding, found)
+        t0 = time.perf_counter()
+        progress("smoothing the joint profiles (ruckig)")
+        knots = joint_knots(context, sol, patient, sheet)
+        profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits)
+        t, q, qd, qa = profile.sample(rate_hz)
+        p_plan, pd_plan, pa_plan, jerk_plan = planned_pose(sol, profile, t)
+        timings["smooth_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        progress(f"checking: replaying {len(t)} samples through the forward model")
+        skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)
+        report = check_samples(context.model, patient, limits, sheet, t, q, qd, qa, p_plan,
+                               context.forward, context.stage, task_rows_skip=skip)
+        timings["check_s"] += time.perf_counter() - t0
+        if report.valid or attempt > MAX_REPLANS:
+            break
+        failed = ", ".join(f"{v['limit']} +{v['excess']:.2g}" for v in report.violations)
+        progress(f"check failed ({failed}; margin with FoS {report.min_margin_with_fos:.2g});"
+                 " re-planning with tightened margins")
+        failed_rows = {v["limit"] for v in report.violations}
+        if failed_rows & SLIP_ROWS or report.min_margin_with_fos < 0:
+            tightening += SLIP_TIGHTENING_STEP
+        if failed_rows - SLIP_ROWS:
+            nlp_limits = tighten(nlp_limits, report.violations)
+    doc = build_document(task, patient, context.bed, limits, "optimal", sheet, knots,
+                         (t, p_plan, q, qd, qa), report,
+                         solve_time_s=timings["nlp_s"], iterations=sol.iterations,
+                         pd=pd_plan, pa=pa_plan, jerk=jerk_plan)
+    doc["summary"]["attempts"] = attempt
+    if max_shift is not None:
+        doc["summary"]["max_shift_m"] = max_shift
+    doc["summary"]["solver_status"] = sol.status
+    return PlanResult(doc, report, sol, attempt, timings)
+
+
+# ---------------------------------------------------------------------------- post-processing
+def joint_knots(context: PlanContext, sol: NLPSolution, patient: Patient, sheet) -> dict:
+    """Joint states at the NLP's knots, through the model: ``q`` [rad] by the inverse
+    kinematics, ``qdot = J pdot`` (3.18) [rad/s] and ``qddot`` [rad/s^2] by the chain rule
+    (``context.qacc``; no finite differences)."""
+    pv = patient.vector()
+    n = sol.x.shape[0]
+    P, Pd, Pa = sol.x[:, 0:4].T, sol.x[:, 4:8].T, sol.x[:, 8:12].T
+    tile = lambda v: np.tile(np.asarray(v)[:, None], (1, n))  # noqa: E731
+    q = np.asarray(context.model.ik.map(n)(P, sol.beta1, tile(sheet), tile(pv))[0]).T
+    out = context.stage.fn.map(n)(P, Pd, Pa, sol.beta1, tile(pv), np.zeros(n), tile(sheet),
+                                  tile(limits_vector(Limits())))
+    qd = np.asarray(out[2]).T
+    qa = np.asarray(context.qacc.map(n)(P, Pd, Pa, sol.beta1, tile(pv))).T
+    return {"t": sol.t, "p": sol.x[:, 0:4], "pdot": sol.x[:, 4:8], "pacc": sol.x[:, 8:12],
+            "beta1": sol.beta1, "q": q, "qdot": qd, "qddot": qa}
+
+
+def planned_pose(sol: NLPSolution, profile: SmoothProfile, t: np.ndarray):
+    """The NLP's pose (and its rate, acceleration and jerk) at the sample times ``t`` [s]:
+    ruckig segment i is mapped linearly onto NLP interval i, ``tau = (t - t_i) / (t_{i+1} -
+    t_i) h`` with ``h = T / N``, and the triple integrator
+    (:func:`planner.nlp.triple_integrator_step`) evaluated exactly there with the
+    interval's jerk. Returns ``(p, pdot, pacc, jerk)``, each (n, 4)."""
+    h = sol.duration / (len(sol.t) - 1)
+    idx = np.clip(np.searchsorted(profile.t_knots, t, side="right") - 1, 0, len(sol.jerk) - 1)
+    seg = profile.t_knots[idx + 1] - profile.t_knots[idx]
+    tau = (t - profile.t_knots[idx]) / np.where(seg > 0, seg, 1.0) * h
+    tau = np.clip(tau, 0.0, h)
+    X = sol.x[idx]
+    j = sol.jerk[idx]
+    p, pd, pa = triple_integrator_step(X[:, 0:4], X[:, 4:8], X[:, 8:12], j, tau[:, None])
+    return p, pd, pa, j
+
+
+def limit_field(row: str) -> str | None:
+    """The :class:`Limits` field behind a checker row name (``phi_acc+``, ``theta_rate_1-``,
+    ``gamma2_acc`` ...), if it is a rate-type limit (:data:`TIGHTENABLE`)."""
+    base = row.rstrip("+-").rstrip("_0123456789")
+    base = base.replace("theta1", "theta").replace("theta2", "theta").replace(
+        "gamma1", "gamma").replace("gamma2", "gamma")
+    return base if base in TIGHTENABLE else None
+
+
+def tighten(limits: Limits, violations: list[dict]) -> Limits:
+    """Lower the rate-type limits for a re-plan: each violated one by its measured excess,
+    ``1 / (1 + excess + 0.01)``, and all of them by :data:`RATE_TIGHTENING` when another
+    row failed (the smaller factor wins)."""
+    factors = {n: RATE_TIGHTENING for n in TIGHTENABLE}
+    for v in violations:
+        f = limit_field(v["limit"])
+        if f is not None:
+            factors[f] = min(factors[f], 1.0 / (1.0 + v["excess"] + 0.01))
+    return limits.replace(**{n: getattr(limits, n) * factors[n] for n in TIGHTENABLE})
