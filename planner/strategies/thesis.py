@@ -72,10 +72,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from ..checker import check_samples
 from ..document import build_document
-from ..errors import WorkspaceError
+from ..errors import CradleError, WorkspaceError
 from ..feasibility import PlanInfeasible
 from ..nlp import Weights
 from ..params import Limits, Patient
@@ -257,75 +258,88 @@ def jacobian_steps(jacobians: np.ndarray, poses: np.ndarray, q0: np.ndarray) -> 
 
 
 # ---------------------------------------------------------------------------- timing
+class TimeLawError(CradleError):
+    """ruckig could not compute a phase's time law: ``result`` is its code."""
+
+    exit_code = 3
+
+    def __init__(self, result: str):
+        self.result = result
+        super().__init__(f"ruckig could not compute the thesis strategy's time law: {result}",
+                         hint="check the limits (every rate, acceleration and jerk limit "
+                              "must be positive)")
+
+
 @dataclass(frozen=True)
 class TimeLaw:
-    """Time-optimal rest-to-rest move ``s(t)`` of ``length`` under ``|v| <= vmax``,
-    ``|a| <= amax``, ``|j| <= jmax`` (the seven-phase S-curve: jerk up, constant
-    acceleration, jerk down, cruise, and the mirror image). Units: those of ``length``
-    per s, s^2, s^3."""
+    """Time-optimal rest-to-rest move ``s(t)`` from 0 to ``length`` under ``|v| <= vmax``,
+    ``|a| <= amax``, ``|j| <= jmax``: ruckig's one-degree-of-freedom ``trajectory`` (the
+    seven-phase S-curve: jerk up, constant acceleration, jerk down, cruise, and the mirror
+    image), run ``scale`` times slower, ``s(t) = s_ruckig(t / scale)``. Units: those of
+    ``length`` per s, s^2, s^3."""
 
     length: float
-    durations: tuple
-    jerks: tuple
+    trajectory: Trajectory
+    scale: float = 1.0
 
     @classmethod
     def rest_to_rest(cls, length: float, vmax: float, amax: float, jmax: float) -> "TimeLaw":
-        def ramp(v):  # jerk time, constant-acceleration time, distance to reach v from rest
-            tj = min(amax / jmax, math.sqrt(v / jmax))
-            ta = max(0.0, v / (jmax * tj) - tj) if tj > 0 else 0.0
-            return tj, ta, v * (2 * tj + ta) / 2
-
-        v = vmax
-        tj, ta, s_ramp = ramp(v)
-        if 2 * s_ramp > length:  # the cruise speed is not reached: the largest v that fits
-            lo, hi = 0.0, vmax
-            for _ in range(100):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if 2 * ramp(mid)[2] <= length else (lo, mid)
-            v = lo
-            tj, ta, s_ramp = ramp(v)
-        tv = max(0.0, (length - 2 * s_ramp) / v)
-        return cls(length, (tj, ta, tj, tv, tj, ta, tj),
-                   (jmax, 0.0, -jmax, 0.0, -jmax, 0.0, jmax))
+        inp = InputParameter(1)
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+        inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [vmax], [amax], [jmax]
+        traj = Trajectory(1)
+        try:
+            result = Ruckig(1).calculate(inp, traj)
+        except RuntimeError as exc:  # ruckig raises on invalid input
+            raise TimeLawError(str(exc)) from None
+        if result not in (Result.Working, Result.Finished):
+            raise TimeLawError(str(result))
+        return cls(float(length), traj)
 
     def slowed(self, r: float) -> "TimeLaw":
         """The same move ``r`` times slower: ``s(t / r)`` (rates / r, accelerations / r^2,
         jerks / r^3)."""
-        return TimeLaw(self.length, tuple(d * r for d in self.durations),
-                       tuple(j / r ** 3 for j in self.jerks))
+        return TimeLaw(self.length, self.trajectory, self.scale * r)
 
     @property
     def duration(self) -> float:
-        return float(sum(self.durations))
+        return float(self.trajectory.duration * self.scale)
+
+    @property
+    def durations(self) -> tuple:
+        """The durations of the profile's seven constant-jerk phases [s]."""
+        return tuple(d * self.scale for d in self.trajectory.profiles[0][0].t)
+
+    @property
+    def jerks(self) -> tuple:
+        """The jerk of each phase (``length`` per s^3)."""
+        return tuple(j / self.scale ** 3 for j in self.trajectory.profiles[0][0].j)
 
     def state(self, t):
         """``(s, sdot, sddot)`` at times ``t`` [s] (clipped to the move)."""
         t = np.clip(np.asarray(t, float), 0.0, self.duration)
-        s, v, a = np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)
-        t0, x0, v0, a0 = 0.0, 0.0, 0.0, 0.0
-        for d, j in zip(self.durations, self.jerks):
-            sel = (t >= t0) & (t <= t0 + d)
-            tau = t[sel] - t0
-            s[sel] = x0 + v0 * tau + a0 * tau ** 2 / 2 + j * tau ** 3 / 6
-            v[sel] = v0 + a0 * tau + j * tau ** 2 / 2
-            a[sel] = a0 + j * tau
-            x0, v0, a0 = (x0 + v0 * d + a0 * d ** 2 / 2 + j * d ** 3 / 6,
-                          v0 + a0 * d + j * d ** 2 / 2, a0 + j * d)
-            t0 += d
-        # the closed form ends at length up to rounding; pin the end exactly
+        r = self.scale
+        out = np.array([[v[0] for v in self.trajectory.at_time(x / r)] for x in t.ravel()])
+        out = out.reshape(t.shape + (3,)) if out.size else np.zeros(t.shape + (3,))
+        s, v, a = out[..., 0], out[..., 1] / r, out[..., 2] / r ** 2
+        # the profile ends at length up to rounding; pin the end exactly
         s = np.where(t >= self.duration, self.length, np.minimum(s, self.length))
         return s, v, a
 
     def time_at(self, s) -> np.ndarray:
-        """Inverse of ``s(t)`` [s] (bisection on the monotone ``s(t)``)."""
+        """Inverse of ``s(t)`` [s]: ruckig's first time at position ``s`` (``s(t)`` is
+        monotone), 0 at the start and ``duration`` at the end."""
         s = np.clip(np.asarray(s, float), 0.0, self.length)
-        lo, hi = np.zeros_like(s), np.full_like(s, self.duration)
-        for _ in range(70):
-            mid = 0.5 * (lo + hi)
-            below = self.state(mid)[0] < s
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        t = 0.5 * (lo + hi)
-        return np.where(s >= self.length, self.duration, np.where(s <= 0, 0.0, t))
+        first = self.trajectory.get_first_time_at_position
+        t = np.array([0.0 if x <= 0 else self.duration if x >= self.length else
+                      _or(first(0, float(x)), self.trajectory.duration) * self.scale
+                      for x in s.ravel()]).reshape(s.shape)
+        return t
+
+
+def _or(value, default):
+    return default if value is None else value
 
 
 def phase_time_law(dp_dsigma: np.ndarray, dq_dsigma: np.ndarray, limits: Limits) -> TimeLaw:

@@ -14,8 +14,8 @@ from planner.checker import check_document
 from planner.params import Limits, Patient
 from planner.planning import PlanInfeasible, Planner
 from planner.smoothing import CONTROL_RATE_HZ
-from planner.strategies.thesis import (HOLD_MARGIN, PHASE_CODES, SATURATION, hold_alpha,
-                                      phases, step_bounds)
+from planner.strategies.thesis import (HOLD_MARGIN, PHASE_CODES, SATURATION, TimeLaw,
+                                      hold_alpha, phases, step_bounds)
 from planner.tasks import Task
 
 TURN = Task("turn", "left", math.radians(30.0))
@@ -149,3 +149,24 @@ def test_no_alpha_holds_raises(planner):
         planner.plan(TURN, Patient(com_offset=(0.03, -0.02)), Limits(), strategy="thesis")
     assert "thesis strategy" in str(info.value)
     assert info.value.binding in (["no_slip_-"], ["no_slip_+"])
+
+
+@pytest.mark.parametrize("vmax", [0.3, 10.0])  # cruising, and a move too short to cruise
+def test_time_law_is_a_limited_rest_to_rest_move(vmax):
+    """ruckig's rest-to-rest S-curve: at rest at both ends, within the limits, time_at
+    inverts s(t), and slowed(r) runs the same move r times slower."""
+    law = TimeLaw.rest_to_rest(1.0, vmax, 0.5, 2.0)
+    t = np.linspace(0.0, law.duration, 401)
+    s, v, a = law.state(t)
+    assert s[0] == 0.0 and s[-1] == 1.0 and np.all(np.diff(s) >= 0)
+    assert abs(v[0]) + abs(v[-1]) + abs(a[0]) + abs(a[-1]) < 1e-12
+    assert np.max(np.abs(v)) <= vmax * (1 + 1e-9) and np.max(np.abs(a)) <= 0.5 * (1 + 1e-9)
+    assert max(abs(j) for j in law.jerks) <= 2.0 * (1 + 1e-9)
+    assert sum(law.durations) == pytest.approx(law.duration)
+    inner = t[20:-20]
+    assert np.allclose(law.time_at(law.state(inner)[0]), inner, atol=1e-6)
+    slow = law.slowed(2.0)
+    assert slow.duration == pytest.approx(2.0 * law.duration)
+    s2, v2, a2 = slow.state(2.0 * t)
+    assert np.allclose(s2, s, atol=1e-12) and np.allclose(v2, v / 2, atol=1e-12)
+    assert np.allclose(a2, a / 4, atol=1e-12)
