@@ -33,8 +33,7 @@ from . import PlanContext, PlanResult
 MAX_REPLANS = 2
 """How many times a plan that fails its check is re-planned with tightened margins."""
 SLIP_TIGHTENING_STEP = 0.002
-"""Extra no-slip margin [-] demanded at each re-plan that failed on the no-slip margin
-(the smoothed plan typically misses the NLP's active no-slip bound by ~1e-8)."""
+"""Extra no-slip margin [-] demanded at each re-plan that failed on the no-slip margin."""
 RATE_TIGHTENING = 0.95
 """Factor on the rate and acceleration limits at each re-plan that failed on another row."""
 TIGHTENABLE = ("theta_rate", "theta_acc", "gamma_rate", "gamma_acc", "phi_rate", "phi_acc",

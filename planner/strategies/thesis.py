@@ -1,68 +1,50 @@
-"""The thesis's own sequential repositioning strategy, for comparison with the optimal NLP.
+"""The thesis's own sequential repositioning strategy (3.2), for comparison with the optimal NLP.
 
-Thesis 3.2: "The general strategy used consisted of first changing alpha (without
-inclining the body further) so as to ensure no slip. Then the angle alpha was held
-constant and the body was repositioned as desired." The motion comes from the
-patient-level controller of 3.1: the difference between the desired and the current
-pose is saturated,
+Thesis 3.2: first change alpha (without inclining the body further) so as to ensure no
+slip, then hold alpha constant and reposition the body. The motion comes from the
+patient-level controller of 3.1: the difference between the desired and the current pose
+is saturated,
 
     sat(s) = s if |s| <= s_max,  +-s_max otherwise                                  (3.17)
 
 with ``s_max`` = 1 mm for ``x_c, y_c`` [m] and 0.05 rad for ``phi, alpha`` [rad], and the
-saturated pose step is mapped to joint steps by what the thesis calls the inverse
-Jacobian, ``J = dq/dp`` of (2.71)-(2.72) (:meth:`planner.model.functions.BedModel.jacobian_q_p`;
-rows theta1, theta2 [rad], gamma1, gamma2 [rad]; columns x_c, y_c [m], phi, alpha [rad]):
+saturated pose step is mapped to joint steps by ``J = dq/dp`` of (2.71)-(2.72)
+(:meth:`planner.model.functions.BedModel.jacobian_q_p`; rows theta1, theta2, gamma1,
+gamma2 [rad]; columns x_c, y_c [m], phi, alpha [rad]), updated at each new pose (3.1.1):
 
     dq = J(p) dp,        qdot = J(p) pdot                                           (3.18)
 
-with the Jacobian updated at the new pose after each step (3.1.1). The controller sets the
-rate of the outputs, ``pdot``, "so as to ensure the comfort of the patient" (3.18).
-
-Here that scheme is planned offline under the very limits the optimal strategy obeys and
-then smoothed (:func:`planner.smoothing.smooth`), replayed and checked
-(:func:`planner.checker.check_samples`) and saved exactly like an optimal plan
+The scheme is planned offline under the limits the optimal strategy obeys, smoothed
+(:func:`planner.smoothing.smooth`), replayed and checked
+(:func:`planner.checker.check_samples`) and saved like an optimal plan
 (:func:`planner.document.build_document`):
 
-1. Start and goal from the task (:meth:`planner.strategies.PlanContext.spec`); goal components
-   the task leaves free keep the start's value, except alpha, which ends held.
+1. Start and goal from the task (:meth:`planner.strategies.PlanContext.spec`); free goal
+   components keep the start's value, except alpha, which ends held.
 2. ``alpha_hold`` [rad] (:func:`hold_alpha`): the largest alpha in ``[alpha_min,
-   alpha_max]`` (``alpha_min`` the task's: 90 deg for the level tasks, as 3.2's transfer
-   "kept at around 100 deg") whose no-slip margin with the factor of safety,
+   alpha_max]`` whose no-slip margin with the factor of safety,
    ``mu/FoS (pi - alpha) - |ln(T1/T2)|`` [-], is at least :data:`HOLD_MARGIN` at every phi
-   of the tilt. None: :class:`planner.feasibility.PlanInfeasible` naming the no-slip row.
-3. Phases (:func:`phases`): ``alpha`` (alpha from the start's value to ``alpha_hold`` at
-   constant ``x_c, y_c, phi``), ``tilt`` (phi, and ``x_c`` as the goal requires, at
-   constant ``alpha_hold``, ``y_c`` following :func:`planner.tasks.hang_height` so that the
-   body hangs just clear of the mattress) and, when the goal imposes alpha (supine),
-   ``alpha_final`` (alpha from ``alpha_hold`` to the goal's alpha at the goal's pose).
+   of the tilt; none: :class:`planner.feasibility.PlanInfeasible` naming the no-slip row.
+3. Phases (:func:`phases`): ``alpha`` (alpha to ``alpha_hold`` at constant ``x_c, y_c,
+   phi``), ``tilt`` (phi, and ``x_c`` as the goal requires, at ``alpha_hold``, ``y_c =
+   hang_height(phi)``, :func:`planner.tasks.hang_height`) and, when the goal imposes alpha
+   (supine), ``alpha_final``.
 4. Stepping (:func:`step_phase`, :func:`jacobian_steps`): (3.17), then (3.18). The
    waypoint joints are the exact inverse kinematics of the stepped poses; the
-   Jacobian-integrated joints are kept as ``knots["q_jacobian"]`` and their largest
-   difference from the exact ones is ``summary["jacobian_drift_rad"]`` (the error of the
-   thesis's open-loop assumption that the body moved by exactly ``dp``; about 0.09 rad,
-   almost all on the rollers, for a 30-degree turn).
-5. Timing (:class:`TimeLaw`, :func:`phase_time_law`): the output rate ``pdot`` that (3.18)
-   sets is one jerk-limited rest-to-rest profile ``sigma(t)`` per phase along the phase's
-   path ``p(sigma)``, slow enough for every rate, acceleration and jerk limit of the
-   joints, of phi and of the centre; the motion stops at each phase change. Each
-   waypoint's time comes from it; its rate and acceleration from the chain rule,
-   ``pdot = p' sigma_dot``, ``pacc = p'' sigma_dot^2 + p' sigma_ddot``, ``qdot = J pdot``
-   (3.18) and ``qddot`` by :func:`planner.model.trajectory.joint_acceleration`. Every step
-   also keeps the per-step bounds ``|dq_i| / qdot_max_i``, ``|dphi| / phi_rate``,
-   ``|(dx_c, dy_c)| / com_speed`` and one control period (:func:`step_bounds`; the law is
-   slowed down if a step would break one).
-6. Smoothing: the ruckig chain runs through the waypoints and through intermediate knots
-   on the same time law (:func:`substep_times`, :data:`SUBSTEP_S`), sampled at the
-   control rate. Simpler waypoint states were tried and fail the check on the 30-degree
-   turn: the mean of the adjacent steps' mean joint rates with zero accelerations drops
-   the chain's jerk limit to its floor, so ruckig stretches the 10 s motion to 157 s and
-   leaves the path (deviation 99 mm); with finite-difference accelerations it takes the
-   right time but ramps each step bang-cruise-bang, 3.4 times ``phi_acc``; the law's
-   states only at the waypoints (steps up to 1.4 s long) still give 3.5 times
-   ``phi_acc``.
-7. The planned pose at the samples (:func:`planned_pose`): segment j of the chain mapped
-   onto interval j of the time law, the waypoints interpolated linearly by the law's path
-   parameter.
+   Jacobian-integrated joints are ``knots["q_jacobian"]``, their largest difference from
+   the exact ones ``summary["jacobian_drift_rad"]`` [rad].
+5. Timing (:class:`TimeLaw`, :func:`phase_time_law`): one jerk-limited rest-to-rest profile
+   ``sigma(t)`` (ruckig) per phase along the phase's path ``p(sigma)``, within every rate,
+   acceleration and jerk limit of the joints, of phi and of the centre; rest at each phase
+   change. Waypoint rates and accelerations by the chain rule, ``pdot = p' sigma_dot``,
+   ``pacc = p'' sigma_dot^2 + p' sigma_ddot``, ``qdot = J pdot`` (3.18), ``qddot`` by
+   :func:`planner.model.trajectory.joint_acceleration`. Each step lasts at least
+   :func:`step_bounds` (the law is slowed down otherwise).
+6. Smoothing: the ruckig chain runs through the waypoints and intermediate knots on the
+   same time law (:func:`substep_times`, :data:`SUBSTEP_S`), sampled at the control rate.
+7. The planned pose at the samples (:func:`planned_pose`).
+
+Why the scheme is timed and smoothed this way, and what was tried: ``docs/strategies.md``.
 """
 
 from __future__ import annotations
@@ -211,16 +193,13 @@ def step_phase(phase: Phase, patient: Patient, bed, limits: Limits):
 
     From the current pose ``p = p(sigma)`` the next is ``p + dp`` with
     ``dp = sat(p(sigma') - p)`` (3.17), ``sigma'`` the farthest point of the phase's path
-    the saturation does not clip (bisection). On a straight path (the alpha phases) this
-    is exactly ``dp = sat(p_target - p)`` with ``p_target`` the phase's end. On the tilt
-    path it keeps ``x_c``, ``y_c`` and ``phi`` in step so that ``y_c`` follows the hang
-    height: a component-wise ``sat(p_goal - p)`` would turn phi by 0.05 rad while ``y_c``
-    may rise only 1 mm, and the body would sink onto the mattress (``hang_height`` rises
-    up to 67 mm/rad at 30 deg). The end is taken when it lies within the saturation up to
-    a relative 1e-9 (rounding); a remainder of less than :data:`MIN_STEP_FRACTION` of a
-    step after a full step is shared with it (two steps half-way along the rest of the
-    path), so no step is a sliver that would need less than a control period. Returns
-    ``(poses, sigmas)`` after each step; the last is the phase's end exactly.
+    the saturation does not clip (bisection, :data:`BISECTION_STEPS`). On a straight path
+    (the alpha phases) this is ``dp = sat(p_target - p)``; on the tilt path it keeps
+    ``x_c``, ``y_c`` and ``phi`` in step so that ``y_c`` follows the hang height. The end
+    is taken when it lies within the saturation up to a relative 1e-9; a remainder of less
+    than :data:`MIN_STEP_FRACTION` of a step after a full step is shared with it (two steps
+    half-way along the rest of the path). Returns ``(poses, sigmas)`` after each step; the
+    last is the phase's end exactly.
     """
     at = lambda s: phase.at(s, patient, bed, limits)  # noqa: E731
     ratio = lambda s0, s1: float(np.max(np.abs(at(s1) - at(s0)) / SATURATION))  # noqa: E731
@@ -384,12 +363,8 @@ def step_bounds(dp: np.ndarray, dq: np.ndarray, limits: Limits, rate_hz: float) 
 
 SUBSTEP_S = 0.025
 """Longest interval [s] between the knots given to the ruckig chain: a step is subdivided
-on its time law so that the chain follows the law. The chain's jerk limit is one per
-joint for the whole plan (:func:`planner.smoothing.smooth`), set by the fastest part (the
-alpha phase's rollers), so over a long interval ruckig bangs its jerk and the replayed
-phi acceleration overshoots the law's: measured on a 60 degree turn, 11 % above
-``phi_acc`` with 0.05 s, 18 % (30 degrees) with 0.1 s, and 5.05 deg/s^2 (law 4.8,
-limit 6) with 0.025 s."""
+on its time law so that the chain, whose jerk limit is one per joint for the whole plan
+(:func:`planner.smoothing.smooth`), follows the law (see ``docs/strategies.md``)."""
 
 
 def substep_times(law_t: np.ndarray, switch_t: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -416,7 +391,7 @@ def substep_times(law_t: np.ndarray, switch_t: np.ndarray, rate_hz: float) -> np
 def planned_pose(profile, t: np.ndarray, sub_t: np.ndarray, sub_step: np.ndarray,
                  law_state, knot_p: np.ndarray, sigma_from: np.ndarray,
                  sigma_to: np.ndarray) -> np.ndarray:
-    """The plan's pose at the sample times ``t`` (n, 4).
+    """The plan's pose at the sample times ``t`` [s] (n, 4).
 
     Segment j of the ruckig chain maps linearly in time onto interval j of the time law
     (as :func:`planner.strategies.optimal.planned_pose` maps a segment onto its NLP
@@ -424,15 +399,9 @@ def planned_pose(profile, t: np.ndarray, sub_t: np.ndarray, sub_step: np.ndarray
     ``t_j + tau (t_{j+1} - t_j)`` and so the path parameter ``sigma`` (``law_state``);
     interval j lies in step k, and the planned pose is the waypoints' linear
     interpolation ``p_k + lam (p_{k+1} - p_k)``, ``lam = (sigma - sigma_k) / (sigma_{k+1} -
-    sigma_k)``. Taking ``lam = tau`` over a whole step instead would plan a body that moves
-    uniformly inside each step while the time law (and the joints, which follow it)
-    accelerates from rest over the first 0.05 rad step of a phase: a timing mismatch of
-    up to half a step (1.4 deg) that is no deviation of the executed motion from the
-    planned poses. The straight line between waypoints differs from the path the joints
-    follow (``y_c = hang_height(phi)``) by at most ``(a^2 - b^2) / b * dphi^2 / 8`` (0.06 mm
-    for the default patient on the first 0.05 rad tilt step, where the hang height is
-    most curved); the forward-model replay of the smoothed joints must stay within 2 mm
-    and 0.5 deg of these poses.
+    sigma_k)``. The straight line between waypoints differs from the path the joints
+    follow (``y_c = hang_height(phi)``) by at most ``(a^2 - b^2) / b * dphi^2 / 8`` [m]
+    (``a, b`` the body's semi-axes [m], ``dphi`` the step [rad]).
     """
     n_seg = len(sub_t) - 1
     j = np.clip(np.searchsorted(profile.t_knots, t, side="right") - 1, 0, n_seg - 1)
