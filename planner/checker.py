@@ -17,8 +17,8 @@ import numpy as np
 
 from .constraints import JointBox, StageConstraints, limits_vector
 from .model.forward import ForwardModel
-from .model.statics import no_slip_margin_of
 from .model.functions import BedModel
+from .model.statics import no_slip_margin_of
 from .params import Limits, Patient
 
 ROW_TOLERANCE = 1e-3

@@ -17,6 +17,7 @@ from pathlib import Path
 from .commandline import emit, floats, number, progress, run, top_parser, write_csv
 from .errors import ParameterError
 
+
 # ---------------------------------------------------------------------------- commands
 def cmd_slip_limit(args) -> int:
     from . import slip
@@ -188,7 +189,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "to the middle of the bed; transfer: sideways by --dx, level")
     p.add_argument("--side", choices=["left", "right"], default="left",
                    help="left: towards roller 1 (world -x, phi > 0); right: the other way")
-    p.add_argument("--angle-deg", type=number, help="turn angle, or the tilt supine starts from [deg] (default 30)")
+    p.add_argument("--angle-deg", type=number,
+                   help="turn angle, or the tilt supine starts from [deg] (default 30)")
     p.add_argument("--dx", type=number, help="transfer shift [m] (+ is towards the right edge)")
     p.add_argument("--from-x", type=number, default=0.0, help="where the patient lies at the start [m]")
     p.add_argument("--patient", help="patient TOML (a, b, mass, mu, com_offset)")

@@ -110,7 +110,8 @@ def load(path: str | Path) -> dict:
         raise DataError(f"{p} is not a complete JSON plan (truncated or corrupted at line "
                         f"{exc.lineno}, column {exc.colno})", hint="re-create it with cradle plan") from None
     if not isinstance(doc, dict):
-        raise DataError(f"{p} is not a plan (top level is not an object)", hint="re-create it with cradle plan")
+        raise DataError(f"{p} is not a plan (top level is not an object)",
+                        hint="re-create it with cradle plan")
     missing = [k for k in REQUIRED if k not in doc]
     if missing:
         raise DataError(f"{p} is not a valid plan: missing {', '.join(missing)}",

@@ -68,7 +68,8 @@ def table_comparison_figure(result: dict, path: str | Path) -> Path:
             label=f"model, mu = {result['measured_mu']} (RMS {result['rms_deg_at_measured_mu']:.2f} deg)")
     if "fitted_rows" in result:
         ax.plot(alpha, result["fitted_rows"], "g--",
-                label=f"model, fitted mu = {result['fitted_mu']} (RMS {result['rms_deg_at_fitted_mu']:.2f} deg)")
+                label=f"model, fitted mu = {result['fitted_mu']} "
+                      f"(RMS {result['rms_deg_at_fitted_mu']:.2f} deg)")
     ax.set_xlabel("angle between the sheet segments alpha [deg]")
     ax.set_ylabel("largest inclination before slip phi [deg]")
     ax.set_title(f"Incipient slip, elliptical cylinder a/b = {result['aspect']}")

@@ -138,7 +138,8 @@ def task_spec(task: Task, patient: Patient, bed: Bed, limits: Limits,
         phig = s * task.angle
         goal = [task.x_start, hang_height(patient, bed, limits, phig), phig, 0.0]
         mask = [1, 1, 1, 0]      # turn in place
-        return TaskSpec(np.array(p0), np.array(goal), np.array(mask, float), math.radians(85), limits.alpha_min)
+        return TaskSpec(np.array(p0), np.array(goal), np.array(mask, float), math.radians(85),
+                        limits.alpha_min)
     if task.kind == "supine":
         phi0 = s * task.angle
         a0 = amax if start_alpha is None else start_alpha

@@ -1,68 +1,50 @@
-"""The thesis's own sequential repositioning strategy, for comparison with the optimal NLP.
+"""The thesis's own sequential repositioning strategy (3.2), for comparison with the optimal NLP.
 
-Thesis 3.2: "The general strategy used consisted of first changing alpha (without
-inclining the body further) so as to ensure no slip. Then the angle alpha was held
-constant and the body was repositioned as desired." The motion comes from the
-patient-level controller of 3.1: the difference between the desired and the current
-pose is saturated,
+Thesis 3.2: first change alpha (without inclining the body further) so as to ensure no
+slip, then hold alpha constant and reposition the body. The motion comes from the
+patient-level controller of 3.1: the difference between the desired and the current pose
+is saturated,
 
     sat(s) = s if |s| <= s_max,  +-s_max otherwise                                  (3.17)
 
 with ``s_max`` = 1 mm for ``x_c, y_c`` [m] and 0.05 rad for ``phi, alpha`` [rad], and the
-saturated pose step is mapped to joint steps by what the thesis calls the inverse
-Jacobian, ``J = dq/dp`` of (2.71)-(2.72) (:meth:`planner.model.functions.BedModel.jacobian_q_p`;
-rows theta1, theta2 [rad], gamma1, gamma2 [rad]; columns x_c, y_c [m], phi, alpha [rad]):
+saturated pose step is mapped to joint steps by ``J = dq/dp`` of (2.71)-(2.72)
+(:meth:`planner.model.functions.BedModel.jacobian_q_p`; rows theta1, theta2, gamma1,
+gamma2 [rad]; columns x_c, y_c [m], phi, alpha [rad]), updated at each new pose (3.1.1):
 
     dq = J(p) dp,        qdot = J(p) pdot                                           (3.18)
 
-with the Jacobian updated at the new pose after each step (3.1.1). The controller sets the
-rate of the outputs, ``pdot``, "so as to ensure the comfort of the patient" (3.18).
+The scheme is planned offline under the limits the optimal strategy obeys, smoothed
+(:func:`planner.smoothing.smooth`), replayed and checked
+(:func:`planner.checker.check_samples`) and saved like an optimal plan
+(:func:`planner.document.build_document`):
 
-Here that scheme is planned offline under the very limits the optimal strategy obeys and
-then smoothed (:func:`planner.smoothing.smooth`), replayed and checked
-(:func:`planner.checker.check_samples`) and saved exactly like an optimal plan
-(:func:`planner.planning.build_document`):
-
-1. Start and goal from the task (:meth:`planner.planning.Planner._spec`); goal components
-   the task leaves free keep the start's value, except alpha, which ends held.
+1. Start and goal from the task (:meth:`planner.strategies.PlanContext.spec`); free goal
+   components keep the start's value, except alpha, which ends held.
 2. ``alpha_hold`` [rad] (:func:`hold_alpha`): the largest alpha in ``[alpha_min,
-   alpha_max]`` (``alpha_min`` the task's: 90 deg for the level tasks, as 3.2's transfer
-   "kept at around 100 deg") whose no-slip margin with the factor of safety,
+   alpha_max]`` whose no-slip margin with the factor of safety,
    ``mu/FoS (pi - alpha) - |ln(T1/T2)|`` [-], is at least :data:`HOLD_MARGIN` at every phi
-   of the tilt. None: :class:`planner.planning.PlanInfeasible` naming the no-slip row.
-3. Phases (:func:`phases`): ``alpha`` (alpha from the start's value to ``alpha_hold`` at
-   constant ``x_c, y_c, phi``), ``tilt`` (phi, and ``x_c`` as the goal requires, at
-   constant ``alpha_hold``, ``y_c`` following :func:`planner.tasks.hang_height` so that the
-   body hangs just clear of the mattress) and, when the goal imposes alpha (supine),
-   ``alpha_final`` (alpha from ``alpha_hold`` to the goal's alpha at the goal's pose).
+   of the tilt; none: :class:`planner.feasibility.PlanInfeasible` naming the no-slip row.
+3. Phases (:func:`phases`): ``alpha`` (alpha to ``alpha_hold`` at constant ``x_c, y_c,
+   phi``), ``tilt`` (phi, and ``x_c`` as the goal requires, at ``alpha_hold``, ``y_c =
+   hang_height(phi)``, :func:`planner.tasks.hang_height`) and, when the goal imposes alpha
+   (supine), ``alpha_final``.
 4. Stepping (:func:`step_phase`, :func:`jacobian_steps`): (3.17), then (3.18). The
    waypoint joints are the exact inverse kinematics of the stepped poses; the
-   Jacobian-integrated joints are kept as ``knots["q_jacobian"]`` and their largest
-   difference from the exact ones is ``summary["jacobian_drift_rad"]`` (the error of the
-   thesis's open-loop assumption that the body moved by exactly ``dp``; about 0.09 rad,
-   almost all on the rollers, for a 30-degree turn).
-5. Timing (:class:`TimeLaw`, :func:`phase_time_law`): the output rate ``pdot`` that (3.18)
-   sets is one jerk-limited rest-to-rest profile ``sigma(t)`` per phase along the phase's
-   path ``p(sigma)``, slow enough for every rate, acceleration and jerk limit of the
-   joints, of phi and of the centre; the motion stops at each phase change. Each
-   waypoint's time comes from it; its rate and acceleration from the chain rule,
-   ``pdot = p' sigma_dot``, ``pacc = p'' sigma_dot^2 + p' sigma_ddot``, ``qdot = J pdot``
-   (3.18) and ``qddot`` by :func:`planner.model.trajectory.joint_acceleration`. Every step
-   also keeps the per-step bounds ``|dq_i| / qdot_max_i``, ``|dphi| / phi_rate``,
-   ``|(dx_c, dy_c)| / com_speed`` and one control period (:func:`step_bounds`; the law is
-   slowed down if a step would break one).
-6. Smoothing: the ruckig chain runs through the waypoints and through intermediate knots
-   on the same time law (:func:`substep_times`, :data:`SUBSTEP_S`), sampled at the
-   control rate. Simpler waypoint states were tried and fail the check on the 30-degree
-   turn: the mean of the adjacent steps' mean joint rates with zero accelerations drops
-   the chain's jerk limit to its floor, so ruckig stretches the 10 s motion to 157 s and
-   leaves the path (deviation 99 mm); with finite-difference accelerations it takes the
-   right time but ramps each step bang-cruise-bang, 3.4 times ``phi_acc``; the law's
-   states only at the waypoints (steps up to 1.4 s long) still give 3.5 times
-   ``phi_acc``.
-7. The planned pose at the samples (:func:`planned_pose`): segment j of the chain mapped
-   onto interval j of the time law, the waypoints interpolated linearly by the law's path
-   parameter.
+   Jacobian-integrated joints are ``knots["q_jacobian"]``, their largest difference from
+   the exact ones ``summary["jacobian_drift_rad"]`` [rad].
+5. Timing (:class:`TimeLaw`, :func:`phase_time_law`): one jerk-limited rest-to-rest profile
+   ``sigma(t)`` (ruckig) per phase along the phase's path ``p(sigma)``, within every rate,
+   acceleration and jerk limit of the joints, of phi and of the centre; rest at each phase
+   change. Waypoint rates and accelerations by the chain rule, ``pdot = p' sigma_dot``,
+   ``pacc = p'' sigma_dot^2 + p' sigma_ddot``, ``qdot = J pdot`` (3.18), ``qddot`` by
+   :func:`planner.model.trajectory.joint_acceleration`. Each step lasts at least
+   :func:`step_bounds` (the law is slowed down otherwise).
+6. Smoothing: the ruckig chain runs through the waypoints and intermediate knots on the
+   same time law (:func:`substep_times`, :data:`SUBSTEP_S`), sampled at the control rate.
+7. The planned pose at the samples (:func:`planned_pose`).
+
+Why the scheme is timed and smoothed this way, and what was tried: ``docs/strategies.md``.
 """
 
 from __future__ import annotations
@@ -72,14 +54,19 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Trajectory
 
-from .checker import check_samples
-from .errors import WorkspaceError
-from .constraints import JointBox
-from .params import Limits, Patient
-from .saturation import SATURATION
-from .smoothing import smooth
-from .tasks import Task, hang_height
+from ..checker import check_samples
+from ..constraints import JointBox
+from ..document import build_document
+from ..errors import CradleError, WorkspaceError
+from ..feasibility import PlanInfeasible
+from ..nlp import Weights
+from ..params import Limits, Patient
+from ..saturation import SATURATION
+from ..smoothing import smooth
+from ..tasks import Task, hang_height
+from . import PlanContext, PlanResult
 
 HOLD_MARGIN = 0.01
 """No-slip margin with FoS [-] the held alpha must keep at every phi of the tilt."""
@@ -205,16 +192,13 @@ def step_phase(phase: Phase, patient: Patient, bed, limits: Limits):
 
     From the current pose ``p = p(sigma)`` the next is ``p + dp`` with
     ``dp = sat(p(sigma') - p)`` (3.17), ``sigma'`` the farthest point of the phase's path
-    the saturation does not clip (bisection). On a straight path (the alpha phases) this
-    is exactly ``dp = sat(p_target - p)`` with ``p_target`` the phase's end. On the tilt
-    path it keeps ``x_c``, ``y_c`` and ``phi`` in step so that ``y_c`` follows the hang
-    height: a component-wise ``sat(p_goal - p)`` would turn phi by 0.05 rad while ``y_c``
-    may rise only 1 mm, and the body would sink onto the mattress (``hang_height`` rises
-    up to 67 mm/rad at 30 deg). The end is taken when it lies within the saturation up to
-    a relative 1e-9 (rounding); a remainder of less than :data:`MIN_STEP_FRACTION` of a
-    step after a full step is shared with it (two steps half-way along the rest of the
-    path), so no step is a sliver that would need less than a control period. Returns
-    ``(poses, sigmas)`` after each step; the last is the phase's end exactly.
+    the saturation does not clip (bisection, :data:`BISECTION_STEPS`). On a straight path
+    (the alpha phases) this is ``dp = sat(p_target - p)``; on the tilt path it keeps
+    ``x_c``, ``y_c`` and ``phi`` in step so that ``y_c`` follows the hang height. The end
+    is taken when it lies within the saturation up to a relative 1e-9; a remainder of less
+    than :data:`MIN_STEP_FRACTION` of a step after a full step is shared with it (two steps
+    half-way along the rest of the path). Returns ``(poses, sigmas)`` after each step; the
+    last is the phase's end exactly.
     """
     at = lambda s: phase.at(s, patient, bed, limits)  # noqa: E731
     ratio = lambda s0, s1: float(np.max(np.abs(at(s1) - at(s0)) / SATURATION))  # noqa: E731
@@ -252,75 +236,88 @@ def jacobian_steps(jacobians: np.ndarray, poses: np.ndarray, q0: np.ndarray) -> 
 
 
 # ---------------------------------------------------------------------------- timing
+class TimeLawError(CradleError):
+    """ruckig could not compute a phase's time law: ``result`` is its code."""
+
+    exit_code = 3
+
+    def __init__(self, result: str):
+        self.result = result
+        super().__init__(f"ruckig could not compute the thesis strategy's time law: {result}",
+                         hint="check the limits (every rate, acceleration and jerk limit "
+                              "must be positive)")
+
+
 @dataclass(frozen=True)
 class TimeLaw:
-    """Time-optimal rest-to-rest move ``s(t)`` of ``length`` under ``|v| <= vmax``,
-    ``|a| <= amax``, ``|j| <= jmax`` (the seven-phase S-curve: jerk up, constant
-    acceleration, jerk down, cruise, and the mirror image). Units: those of ``length``
-    per s, s^2, s^3."""
+    """Time-optimal rest-to-rest move ``s(t)`` from 0 to ``length`` under ``|v| <= vmax``,
+    ``|a| <= amax``, ``|j| <= jmax``: ruckig's one-degree-of-freedom ``trajectory`` (the
+    seven-phase S-curve: jerk up, constant acceleration, jerk down, cruise, and the mirror
+    image), run ``scale`` times slower, ``s(t) = s_ruckig(t / scale)``. Units: those of
+    ``length`` per s, s^2, s^3."""
 
     length: float
-    durations: tuple
-    jerks: tuple
+    trajectory: Trajectory
+    scale: float = 1.0
 
     @classmethod
-    def rest_to_rest(cls, length: float, vmax: float, amax: float, jmax: float) -> "TimeLaw":
-        def ramp(v):  # jerk time, constant-acceleration time, distance to reach v from rest
-            tj = min(amax / jmax, math.sqrt(v / jmax))
-            ta = max(0.0, v / (jmax * tj) - tj) if tj > 0 else 0.0
-            return tj, ta, v * (2 * tj + ta) / 2
+    def rest_to_rest(cls, length: float, vmax: float, amax: float, jmax: float) -> TimeLaw:
+        inp = InputParameter(1)
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+        inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [vmax], [amax], [jmax]
+        traj = Trajectory(1)
+        try:
+            result = Ruckig(1).calculate(inp, traj)
+        except RuntimeError as exc:  # ruckig raises on invalid input
+            raise TimeLawError(str(exc)) from None
+        if result not in (Result.Working, Result.Finished):
+            raise TimeLawError(str(result))
+        return cls(float(length), traj)
 
-        v = vmax
-        tj, ta, s_ramp = ramp(v)
-        if 2 * s_ramp > length:  # the cruise speed is not reached: the largest v that fits
-            lo, hi = 0.0, vmax
-            for _ in range(100):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if 2 * ramp(mid)[2] <= length else (lo, mid)
-            v = lo
-            tj, ta, s_ramp = ramp(v)
-        tv = max(0.0, (length - 2 * s_ramp) / v)
-        return cls(length, (tj, ta, tj, tv, tj, ta, tj),
-                   (jmax, 0.0, -jmax, 0.0, -jmax, 0.0, jmax))
-
-    def slowed(self, r: float) -> "TimeLaw":
+    def slowed(self, r: float) -> TimeLaw:
         """The same move ``r`` times slower: ``s(t / r)`` (rates / r, accelerations / r^2,
         jerks / r^3)."""
-        return TimeLaw(self.length, tuple(d * r for d in self.durations),
-                       tuple(j / r ** 3 for j in self.jerks))
+        return TimeLaw(self.length, self.trajectory, self.scale * r)
 
     @property
     def duration(self) -> float:
-        return float(sum(self.durations))
+        return float(self.trajectory.duration * self.scale)
+
+    @property
+    def durations(self) -> tuple:
+        """The durations of the profile's seven constant-jerk phases [s]."""
+        return tuple(d * self.scale for d in self.trajectory.profiles[0][0].t)
+
+    @property
+    def jerks(self) -> tuple:
+        """The jerk of each phase (``length`` per s^3)."""
+        return tuple(j / self.scale ** 3 for j in self.trajectory.profiles[0][0].j)
 
     def state(self, t):
         """``(s, sdot, sddot)`` at times ``t`` [s] (clipped to the move)."""
         t = np.clip(np.asarray(t, float), 0.0, self.duration)
-        s, v, a = np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)
-        t0, x0, v0, a0 = 0.0, 0.0, 0.0, 0.0
-        for d, j in zip(self.durations, self.jerks):
-            sel = (t >= t0) & (t <= t0 + d)
-            tau = t[sel] - t0
-            s[sel] = x0 + v0 * tau + a0 * tau ** 2 / 2 + j * tau ** 3 / 6
-            v[sel] = v0 + a0 * tau + j * tau ** 2 / 2
-            a[sel] = a0 + j * tau
-            x0, v0, a0 = (x0 + v0 * d + a0 * d ** 2 / 2 + j * d ** 3 / 6,
-                          v0 + a0 * d + j * d ** 2 / 2, a0 + j * d)
-            t0 += d
-        # the closed form ends at length up to rounding; pin the end exactly
+        r = self.scale
+        out = np.array([[v[0] for v in self.trajectory.at_time(x / r)] for x in t.ravel()])
+        out = out.reshape(t.shape + (3,)) if out.size else np.zeros(t.shape + (3,))
+        s, v, a = out[..., 0], out[..., 1] / r, out[..., 2] / r ** 2
+        # the profile ends at length up to rounding; pin the end exactly
         s = np.where(t >= self.duration, self.length, np.minimum(s, self.length))
         return s, v, a
 
     def time_at(self, s) -> np.ndarray:
-        """Inverse of ``s(t)`` [s] (bisection on the monotone ``s(t)``)."""
+        """Inverse of ``s(t)`` [s]: ruckig's first time at position ``s`` (``s(t)`` is
+        monotone), 0 at the start and ``duration`` at the end."""
         s = np.clip(np.asarray(s, float), 0.0, self.length)
-        lo, hi = np.zeros_like(s), np.full_like(s, self.duration)
-        for _ in range(70):
-            mid = 0.5 * (lo + hi)
-            below = self.state(mid)[0] < s
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        t = 0.5 * (lo + hi)
-        return np.where(s >= self.length, self.duration, np.where(s <= 0, 0.0, t))
+        first = self.trajectory.get_first_time_at_position
+        t = np.array([0.0 if x <= 0 else self.duration if x >= self.length else
+                      _or(first(0, float(x)), self.trajectory.duration) * self.scale
+                      for x in s.ravel()]).reshape(s.shape)
+        return t
+
+
+def _or(value, default):
+    return default if value is None else value
 
 
 def phase_time_law(dp_dsigma: np.ndarray, dq_dsigma: np.ndarray, limits: Limits) -> TimeLaw:
@@ -366,12 +363,8 @@ def step_bounds(dp: np.ndarray, dq: np.ndarray, limits: Limits, rate_hz: float) 
 
 SUBSTEP_S = 0.025
 """Longest interval [s] between the knots given to the ruckig chain: a step is subdivided
-on its time law so that the chain follows the law. The chain's jerk limit is one per
-joint for the whole plan (:func:`planner.smoothing.smooth`), set by the fastest part (the
-alpha phase's rollers), so over a long interval ruckig bangs its jerk and the replayed
-phi acceleration overshoots the law's: measured on a 60 degree turn, 11 % above
-``phi_acc`` with 0.05 s, 18 % (30 degrees) with 0.1 s, and 5.05 deg/s^2 (law 4.8,
-limit 6) with 0.025 s."""
+on its time law so that the chain, whose jerk limit is one per joint for the whole plan
+(:func:`planner.smoothing.smooth`), follows the law (see ``docs/strategies.md``)."""
 
 
 def substep_times(law_t: np.ndarray, switch_t: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -398,23 +391,17 @@ def substep_times(law_t: np.ndarray, switch_t: np.ndarray, rate_hz: float) -> np
 def planned_pose(profile, t: np.ndarray, sub_t: np.ndarray, sub_step: np.ndarray,
                  law_state, knot_p: np.ndarray, sigma_from: np.ndarray,
                  sigma_to: np.ndarray) -> np.ndarray:
-    """The plan's pose at the sample times ``t`` (n, 4).
+    """The plan's pose at the sample times ``t`` [s] (n, 4).
 
     Segment j of the ruckig chain maps linearly in time onto interval j of the time law
-    (as :meth:`planner.planning.Planner.planned_pose` maps a segment onto its NLP
+    (as :func:`planner.strategies.optimal.planned_pose` maps a segment onto its NLP
     interval): the elapsed fraction ``tau`` of the segment gives the law time
     ``t_j + tau (t_{j+1} - t_j)`` and so the path parameter ``sigma`` (``law_state``);
     interval j lies in step k, and the planned pose is the waypoints' linear
     interpolation ``p_k + lam (p_{k+1} - p_k)``, ``lam = (sigma - sigma_k) / (sigma_{k+1} -
-    sigma_k)``. Taking ``lam = tau`` over a whole step instead would plan a body that moves
-    uniformly inside each step while the time law (and the joints, which follow it)
-    accelerates from rest over the first 0.05 rad step of a phase: a timing mismatch of
-    up to half a step (1.4 deg) that is no deviation of the executed motion from the
-    planned poses. The straight line between waypoints differs from the path the joints
-    follow (``y_c = hang_height(phi)``) by at most ``(a^2 - b^2) / b * dphi^2 / 8`` (0.06 mm
-    for the default patient on the first 0.05 rad tilt step, where the hang height is
-    most curved); the forward-model replay of the smoothed joints must stay within 2 mm
-    and 0.5 deg of these poses.
+    sigma_k)``. The straight line between waypoints differs from the path the joints
+    follow (``y_c = hang_height(phi)``) by at most ``(a^2 - b^2) / b * dphi^2 / 8`` [m]
+    (``a, b`` the body's semi-axes [m], ``dphi`` the step [rad]).
     """
     n_seg = len(sub_t) - 1
     j = np.clip(np.searchsorted(profile.t_knots, t, side="right") - 1, 0, n_seg - 1)
@@ -427,29 +414,29 @@ def planned_pose(profile, t: np.ndarray, sub_t: np.ndarray, sub_step: np.ndarray
     return knot_p[k] + lam[:, None] * (knot_p[k + 1] - knot_p[k])
 
 
-def _joint_states(planner, P, Pd, Pa, sheet, patient, limits):
+def _joint_states(context: PlanContext, P, Pd, Pa, sheet, patient, limits):
     """Exact inverse kinematics ``q``, ``J = dq/dp``, ``qdot = J pdot`` (3.18) and
     ``qddot`` (chain rule, :func:`planner.model.trajectory.joint_acceleration`) at poses
     ``P`` with rates ``Pd`` and accelerations ``Pa``."""
-    model, pv = planner.model, patient.vector()
+    model, pv = context.model, patient.vector()
     Q = np.array([model.inverse_kinematics(p, sheet, patient, limits) for p in P])
     Js = np.array([model.jacobian_q_p(p, sheet, patient) for p in P])
     B = model.solve_beta1(P[:, 2], P[:, 3], patient)
     Qd = np.einsum("kij,kj->ki", Js, Pd)
-    Qa = np.array([np.asarray(planner._qacc(P[i], Pd[i], Pa[i], B[i], pv)).ravel()
+    Qa = np.array([np.asarray(context.qacc(P[i], Pd[i], Pa[i], B[i], pv)).ravel()
                    for i in range(len(P))])
     return Q, Js, B, Qd, Qa
 
 
 # ---------------------------------------------------------------------------- the plan
-def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: float):
+def plan_thesis(context: PlanContext, task: Task, patient: Patient, limits: Limits, rate_hz: float):
     """Plan ``task`` with the thesis's sequential strategy (3.2), stepped by its controller
     ((3.17), (3.18)); smoothed, checked and documented like the optimal strategy.
 
     ``rate_hz`` [Hz] is the sampling (control) rate. Returns a
-    :class:`planner.planning.PlanResult` (``nlp`` None, one attempt; ``timings`` with
+    :class:`planner.strategies.PlanResult` (``nlp`` None, one attempt; ``timings`` with
     ``stepping_s``, ``smooth_s``, ``check_s``). Raises
-    :class:`planner.planning.PlanInfeasible` when no alpha keeps the no-slip margin along
+    :class:`planner.feasibility.PlanInfeasible` when no alpha keeps the no-slip margin along
     the tilt, an arm cannot reach a stepped pose, or the start pose breaks a limit.
 
     The summary's ``solve_time_s`` is the wall time of the stepping (3.17)-(3.18) with the
@@ -461,10 +448,8 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     ``q_jacobian`` ((3.18) integrated), ``sigma`` (path parameter, in the phase of the step
     ending there) and ``phase`` (:data:`PHASE_CODES`).
     """
-    from .planning import PlanInfeasible, PlanResult, build_document
-
-    bed, model = planner.bed, planner.model
-    spec = planner._spec(task, patient, limits)
+    bed, model = context.bed, context.model
+    spec = context.spec(task, patient, limits)
     what = (f"{task.kind} by {math.degrees(task.angle):.1f} deg (thesis strategy)"
             if task.kind in ("turn", "recenter+turn", "supine")
             else f"{task.kind} (thesis strategy)")
@@ -472,7 +457,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
         sheet = model.reference_sheet(spec.p_start, patient, limits)
     except WorkspaceError as exc:
         raise PlanInfeasible(what, [f"workspace_{exc.arm}"]) from None
-    planner._check_start(spec, patient, limits if spec.alpha_min == limits.alpha_min
+    context.rest.check_start(spec, patient, limits if spec.alpha_min == limits.alpha_min
                          else limits.replace(alpha_min=spec.alpha_min), sheet)
     mask = np.asarray(spec.goal_mask).astype(bool)
     phi_goal = spec.p_goal[2] if mask[2] else spec.p_start[2]
@@ -480,7 +465,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
                                      alpha_lo=spec.alpha_min)
     if alpha_hold is None:
         raise PlanInfeasible(what, [failing])
-    planner.progress(f"thesis strategy: alpha held at {math.degrees(alpha_hold):.2f} deg")
+    context.progress(f"thesis strategy: alpha held at {math.degrees(alpha_hold):.2f} deg")
 
     # ---- stepping (3.17), exact IK and the Jacobian steps (3.18)
     t0 = time.perf_counter()
@@ -504,7 +489,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     Q_jac = jacobian_steps(Js, P, Q[0])
     stepping_s = time.perf_counter() - t0
     drift = float(np.max(np.abs(Q_jac - Q)))
-    planner.progress(f"thesis strategy: {n_steps} steps in {len(plist)} phases, "
+    context.progress(f"thesis strategy: {n_steps} steps in {len(plist)} phases, "
                      f"Jacobian drift {drift:.2e} rad")
 
     # ---- timing: one time law per phase, at least one control period per step
@@ -559,7 +544,7 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     Pds[[0, -1]] = 0.0
     Pas[[0, -1]] = 0.0
     try:
-        Qs, _, Bs, Qds, Qas = _joint_states(planner, Ps, Pds, Pas, sheet, patient, limits)
+        Qs, _, Bs, Qds, Qas = _joint_states(context, Ps, Pds, Pas, sheet, patient, limits)
     except WorkspaceError as exc:
         raise PlanInfeasible(what, [f"workspace_{exc.arm}"]) from None
     wp_idx = np.searchsorted(sub_t, law_t)
@@ -567,16 +552,16 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     # ---- smoothing, planned pose and check
     timings = {"stepping_s": stepping_s}
     t1 = time.perf_counter()
-    planner.progress(f"smoothing the joint profiles (ruckig, {len(sub_t)} knots)")
+    context.progress(f"smoothing the joint profiles (ruckig, {len(sub_t)} knots)")
     profile = smooth(sub_t, Qs, Qds, Qas, limits)
     t, q, qd, qa = profile.sample(rate_hz)
     p_plan = planned_pose(profile, t, sub_t, sub_step, law_state, P, sig_from, sig_to)
     timings["smooth_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    planner.progress(f"checking: replaying {len(t)} samples through the forward model")
+    context.progress(f"checking: replaying {len(t)} samples through the forward model")
     skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)
     report = check_samples(model, patient, limits, sheet, t, q, qd, qa, p_plan,
-                           planner.forward, planner.stage, task_rows_skip=skip)
+                           context.forward, context.stage, task_rows_skip=skip)
     timings["check_s"] = time.perf_counter() - t1
 
     codes = np.array([PHASE_CODES[plist[i].name]
@@ -596,3 +581,14 @@ def plan_thesis(planner, task: Task, patient: Patient, limits: Limits, rate_hz: 
     s["min_step_s"] = float(np.min(np.diff(law_t)))
     s["smoothing_knots"] = int(len(sub_t))
     return PlanResult(doc, report, None, 1, timings)
+
+
+class ThesisStrategy:
+    """The thesis's sequential strategy (:func:`plan_thesis`), registered as ``thesis``;
+    it has no objective, so ``weights`` are ignored."""
+
+    name = "thesis"
+
+    def plan(self, context: PlanContext, task: Task, patient: Patient, limits: Limits,
+             rate_hz: float, weights: Weights | None = None) -> PlanResult:
+        return plan_thesis(context, task, patient, limits, rate_hz)
