@@ -19,38 +19,24 @@ registered by name in :data:`planner.planning.STRATEGIES`. This module imports n
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import casadi as ca
 
-from ..checker import CheckReport
 from ..constraints import StageConstraints
 from ..feasibility import RestChecks
 from ..guess import safe_alpha
 from ..model import trajectory as tr
 from ..model.forward import ForwardModel
 from ..model.functions import BedModel
-from ..nlp import NLPSolution, RepositioningNLP, Weights
+from ..nlp import RepositioningNLP, Weights
 from ..params import Bed, Limits, Patient
+from ..plan import Plan
 from ..tasks import Task, TaskSpec, task_spec
 
-
-@dataclass
-class PlanResult:
-    """A finished plan: the document to save (``doc``), the checker's ``report``, the NLP
-    solution (``nlp``, None for a strategy without an NLP) and the attempts made;
-    ``timings`` [s] of the pipeline's stages."""
-
-    doc: dict
-    report: CheckReport
-    nlp: NLPSolution | None
-    attempts: int
-    timings: dict = field(default_factory=dict)
-
-    @property
-    def summary(self) -> dict:
-        return self.doc["summary"]
+PlanResult = Plan
+"""What a strategy returns: a :class:`planner.plan.Plan` (document, report, NLP solution,
+attempts, timings)."""
 
 
 class PlanContext:
