@@ -1,4 +1,4 @@
-# make demo: the main job on the virtual bed.  make test: the whole test suite.
+# make demo: the main job on the virtual bed.  make test: lint, then the whole test suite.
 # make test-fast: the suite without the tests marked slow, stopping at the first failure.
 # make lint: ruff on everything, mypy on the core (planner/model, constraints, params, errors).
 # Each creates .venv with python3 and install the project into it when it is missing or
@@ -19,9 +19,8 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/cradle demo
 
-# make test does not depend on lint yet: the sources under planner/ and runtime/ still have
-# ruff and mypy findings; the lead adds lint here once they are clean.
-test: $(STAMP)
+# make test: the linters first (ruff on everything, mypy on the core), then every test.
+test: lint
 	$(BIN)/python -m pytest -q
 
 test-fast: $(STAMP)

@@ -16,6 +16,7 @@ parameters: changing a limit re-uses the built solver.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -114,7 +115,7 @@ JOINTS = (("theta", 1), ("theta", 2), ("gamma", 1), ("gamma", 2))
 """The joints of ``q = (theta1, theta2, gamma1, gamma2)``: kind and side."""
 
 
-def joint_range_rows(q, lim) -> list[tuple[str, object]]:
+def joint_range_rows(q, lim) -> list[tuple[str, Any]]:
     """The arm joint ranges ``theta_min <= theta_i <= theta_max`` as rows ``<= 0``:
     ``theta_min_i: 1 - theta_i / theta_min``, ``theta_max_i: theta_i / theta_max - 1``.
 
@@ -129,7 +130,7 @@ def joint_range_rows(q, lim) -> list[tuple[str, object]]:
     return rows
 
 
-def _signed_rows(values, lim, what: str) -> list[tuple[str, object]]:
+def _signed_rows(values, lim, what: str) -> list[tuple[str, Any]]:
     rows = []
     for i, (kind, side) in enumerate(JOINTS):
         for sgn, tag in ((1, "+"), (-1, "-")):
@@ -137,20 +138,20 @@ def _signed_rows(values, lim, what: str) -> list[tuple[str, object]]:
     return rows
 
 
-def joint_rate_rows(qdot, lim) -> list[tuple[str, object]]:
+def joint_rate_rows(qdot, lim) -> list[tuple[str, Any]]:
     """Joint speeds ``|qdot_i| <= theta_rate`` (arms) or ``gamma_rate`` (rollers) [rad/s],
     two rows each, ``+-qdot_i / limit - 1 <= 0``, named ``theta_rate_1+`` ... ``gamma_rate_2-``.
     Same argument conventions as :func:`joint_range_rows`."""
     return _signed_rows(qdot, lim, "rate")
 
 
-def joint_acc_rows(qddot, lim) -> list[tuple[str, object]]:
+def joint_acc_rows(qddot, lim) -> list[tuple[str, Any]]:
     """Joint accelerations ``|qddot_i| <= theta_acc`` or ``gamma_acc`` [rad/s^2], named
     ``theta_acc_1+`` ... ``gamma_acc_2-``. Same conventions as :func:`joint_rate_rows`."""
     return _signed_rows(qddot, lim, "acc")
 
 
-def joint_jerk_rows(qdddot, lim) -> list[tuple[str, object]]:
+def joint_jerk_rows(qdddot, lim) -> list[tuple[str, Any]]:
     """Joint jerks ``|qdddot_i| <= joint_jerk`` [rad/s^3] (the smoothing's limit), named
     ``joint_jerk_1+`` for theta1 ... ``joint_jerk_4-`` for gamma2."""
     rows = []
@@ -234,7 +235,7 @@ class JointBox:
         :func:`joint_rate_rows` and :func:`joint_acc_rows` (each is affine), so the control
         tick pays one matrix product."""
         given = [a for a in (q, qdot, qddot) if a is not None]
-        names, C, d = self._affine(tuple(a is not None for a in (q, qdot, qddot)))
+        names, C, d = self._affine((q is not None, qdot is not None, qddot is not None))
         x = np.hstack([np.atleast_2d(np.asarray(a, float)) for a in given])
         return names, x @ C.T + d
 

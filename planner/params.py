@@ -74,7 +74,7 @@ class _Params:
 
         Unknown keys are refused so that a misspelt key is never silently ignored.
         """
-        names = {f.name for f in fields(cls)}
+        names = {f.name for f in fields(cls)}  # type: ignore[arg-type]  # subclasses are dataclasses
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
             if key.endswith("_deg") and key[:-4] in cls._angle_fields:
@@ -94,7 +94,7 @@ class _Params:
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary of the fields (SI units)."""
         out = {}
-        for f in fields(self):
+        for f in fields(self):  # type: ignore[arg-type]
             v = getattr(self, f.name)
             out[f.name] = list(v) if isinstance(v, tuple) else v
         return out
@@ -106,7 +106,7 @@ class _Params:
 
     def replace(self, **changes):
         """A copy with some fields changed (validated again)."""
-        return dataclasses.replace(self, **changes)
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
 
 @dataclass(frozen=True)

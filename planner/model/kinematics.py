@@ -33,6 +33,8 @@ The time derivative of this balance is the velocity constraint (2.55)–(2.66)
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
@@ -68,7 +70,7 @@ def side_geometry(p, beta1, patient, bed: Bed):
     centre = ca.vertcat(xc, yc)
     beta2 = beta1 - alpha
     psi1, psi2 = contact_angles(phi, alpha, beta1, patient)
-    out = {"beta": (beta1, beta2), "psi": (psi1, psi2), "n": [], "B": [], "disc": [],
+    out: dict[str, Any] = {"beta": (beta1, beta2), "psi": (psi1, psi2), "n": [], "B": [], "disc": [],
            "L": [], "R": [], "E": [], "theta": []}
     pivots = (ca.DM(bed.pivot1), ca.DM(bed.pivot2))
     arms = (bed.arm1, bed.arm2)
@@ -199,7 +201,7 @@ def thesis_segment_directions(xc, yc, phi, theta1, theta2, patient, bed: Bed):
         xp = d[0] * c + d[1] * s
         yp = -d[0] * s + d[1] * c
         root = ca.sqrt(ca.fmax((xp * yp) ** 2 - (yp ** 2 - b ** 2) * (xp ** 2 - a ** 2), 0))
-        chosen = None
+        chosen: Any = None
         for sign in (1.0, -1.0):
             m = (xp * yp + sign * root) / (xp ** 2 - a ** 2)          # (3.10), (3.11)
             ang = ca.atan(m)                                           # body-frame direction
