@@ -79,8 +79,15 @@ def save(doc: dict, path: str | Path) -> Path:
     doc["schema_version"] = SCHEMA_VERSION
     doc["units"] = UNITS
     doc["sha256"] = content_hash(doc)
+    return write_atomically(path, json.dumps(doc, indent=1, sort_keys=True, allow_nan=False), "plan")
+
+
+def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder, fsync'ed and
+    renamed: a crash leaves the old file or none, never half of one. A :class:`DataError`
+    naming ``what`` if it cannot be written."""
     out = Path(path)
-    text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False)
+    tmp = None
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
@@ -90,7 +97,9 @@ def save(doc: dict, path: str | Path) -> Path:
             os.fsync(fh.fileno())
         os.replace(tmp, out)
     except OSError as exc:
-        raise DataError(f"cannot write plan {out}: {exc}", hint="choose a writable path") from None
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+        raise DataError(f"cannot write {what} {out}: {exc}", hint="choose a writable path") from None
     return out
 
 

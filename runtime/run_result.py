@@ -4,12 +4,11 @@ per-tick log, saved and loaded as one JSON document."""
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from planner.errors import DataError
+from planner.planfile import write_atomically
 
 from .recorder import clean_record
 
@@ -28,20 +27,9 @@ class ExecutionResult:
     def save(self, path: str | Path) -> Path:
         """Write the run as one JSON document, atomically (a crash leaves the old file or
         none, never half of one); the path."""
-        out = Path(path)
         doc = {"kind": RUN_KIND, "schema_version": RUN_SCHEMA_VERSION,
                "summary": clean_record(self.summary), "log": [clean_record(r) for r in self.log]}
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-            with os.fdopen(fd, "w") as fh:
-                json.dump(doc, fh, separators=(",", ":"))
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, out)
-        except OSError as exc:
-            raise DataError(f"cannot write the run {out}: {exc}", hint="choose a writable path") from None
-        return out
+        return write_atomically(path, json.dumps(doc, separators=(",", ":")), "run")
 
     @classmethod
     def load(cls, path: str | Path) -> ExecutionResult:
