@@ -80,14 +80,14 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     slip_total = 0.0
     max_slip = 0.0
     cur_sheet = np.asarray(sheet, float).copy()
-    guess = p_planned[0]
+    guess, guess_beta1 = p_planned[0], None   # each sample starts from the previous one
     for i in range(n):
-        res = forward.solve(q[i], cur_sheet, pv, guess)
+        res = forward.solve(q[i], cur_sheet, pv, guess, guess_beta1)
         p_rep[i], beta[i] = res.p, res.beta1
         cur_sheet = res.sheet
         slip_total += abs(res.slip)
         max_slip = max(max_slip, slip_total)
-        guess = res.p
+        guess, guess_beta1 = res.p, res.beta1
     # rates of the replayed body from the joint rates: pdot = J^-1 qdot
     J = model.jac_q_p.map(n)(p_rep.T, beta, np.tile(cur_sheet[:, None], (1, n)),
                              np.tile(pv[:, None], (1, n)))

@@ -80,14 +80,29 @@ class ForwardModel:
     def solve(self, q, sheet, patient: Patient | np.ndarray, guess_p,
               guess_beta1: float | None = None) -> ForwardResult:
         """Pose for joints ``q`` [rad] and sheet state ``sheet`` [m], starting from
-        ``guess_p`` (the previous pose). The patient's ``mu`` is the true friction."""
+        ``guess_p`` (the previous pose) and ``guess_beta1`` [rad] (the previous step's
+        beta1; None: solved for ``guess_p`` by the bracketed bisection of
+        :meth:`BedModel.solve_beta1`). A warm start outside the bracket
+        ``(pi/2, pi/2 + alpha)`` or whose Newton fails falls back to the bisection. The
+        patient's ``mu`` is the true friction."""
         pv = _patient_vector(patient)
         q = check_finite_array(q, "q")
         sheet = check_finite_array(sheet, "sheet")
         p0 = _check_pose(guess_p)
-        b0 = float(self.model.solve_beta1(p0[2], p0[3], pv)) if guess_beta1 is None else guess_beta1
-        z = np.concatenate([p0, [b0, 0.0]])
-        z, it, extra = self._newton(lambda zz: self._stick(zz, q, sheet, pv), z, 5, "forward model")
+        stick = lambda zz: self._stick(zz, q, sheet, pv)  # noqa: E731
+        warm = guess_beta1 is not None and math.isfinite(guess_beta1) and \
+            math.pi / 2 < guess_beta1 < math.pi / 2 + p0[3]
+        z = None
+        if warm:       # the previous step's beta1: no bisection; fall back to it on failure
+            try:
+                z, it, extra = self._newton(stick, np.concatenate([p0, [guess_beta1, 0.0]]), 5,
+                                            "forward model")
+            except SolverError:
+                z = None
+        if z is None:
+            b0 = float(self.model.solve_beta1(p0[2], p0[3], pv))
+            z, it, extra = self._newton(stick, np.concatenate([p0, [b0, 0.0]]), 5,
+                                        "forward model")
         margin, log_ratio = float(np.ravel(extra[0])[0]), float(np.ravel(extra[1])[0])
         if margin >= 0.0:
             return ForwardResult(z[:4].copy(), float(z[4]), sheet.copy(), 0.0, False, margin, it)

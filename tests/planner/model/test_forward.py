@@ -51,6 +51,22 @@ def test_forward_from_a_nearby_guess(model, forward, patient, p0, sheet):
     assert res.iterations > 0
 
 
+@pytest.mark.parametrize("beta_offset", [0.0, 0.02, -0.3, 5.0, float("nan")])
+def test_forward_with_a_beta1_guess_matches_the_cold_start(model, forward, patient, sheet,
+                                                            beta_offset):
+    """The previous step's beta1 as the start (the checker's replay) gives the same pose as
+    the bisection; a guess outside the bracket or that fails falls back to the bisection."""
+    p = np.array([0.02, 0.14, math.radians(8), math.radians(90)])
+    q = model.inverse_kinematics(p, sheet, patient)
+    guess = p + np.array([0.002, -0.001, 0.01, -0.01])
+    cold = forward.solve(q, sheet, patient, guess_p=guess)
+    b0 = float(model.solve_beta1(guess[2], guess[3], patient)) + beta_offset
+    warm = forward.solve(q, sheet, patient, guess_p=guess, guess_beta1=b0)
+    assert warm.p == pytest.approx(cold.p, abs=1e-10)
+    assert warm.beta1 == pytest.approx(cold.beta1, abs=1e-10)
+    assert warm.slipped is cold.slipped is False
+
+
 # ------------------------------------------------------------------ slip
 SLIP_POSE = np.array([0.0, 0.15, math.radians(40), math.radians(100)])
 
