@@ -53,21 +53,40 @@ class SmoothProfile:
     segments: list
     duration: float
 
-    def sample(self, rate_hz: float = CONTROL_RATE_HZ):
-        """``(t, q, qdot, qddot)`` at ``rate_hz``, the last sample exactly at the end."""
-        n = int(np.floor(self.duration * rate_hz + 1e-9))
+    def sample(self, rate_hz: float = CONTROL_RATE_HZ, time_scale: float = 1.0):
+        """``(t, q, qdot, qddot)`` at ``rate_hz``, the last sample exactly at the end.
+
+        With ``time_scale`` ``s >= 1`` the profile is played ``s`` times slower: the
+        samples are at ``t = k / rate_hz`` on ``[0, s T]`` and are the profile's state at
+        ``t / s``, ``q(t / s)``, ``qdot(t / s) / s``, ``qddot(t / s) / s^2`` (its jerk is
+        ``/ s^3``): the same path, every rate divided by ``s``, every acceleration by ``s^2``.
+        """
+        s = float(time_scale)
+        if not (np.isfinite(s) and s > 0):
+            raise ValueError(f"time_scale must be a finite number > 0, not {time_scale!r}")
+        duration = s * self.duration
+        n = int(np.floor(duration * rate_hz + 1e-9))
         t = np.arange(n + 1) / rate_hz
-        if t[-1] < self.duration - 1e-9:
-            t = np.append(t, self.duration)
+        if t[-1] < duration - 1e-9:
+            t = np.append(t, duration)
         q, qd, qa = (np.zeros((t.size, 4)) for _ in range(3))
         k = 0
-        for i, ti in enumerate(t):
+        for i, ti in enumerate(self.original_time(t, s)):
             while k < len(self.segments) - 1 and ti > self.t_knots[k + 1]:
                 k += 1
             pos, vel, acc = self.segments[k].at_time(min(max(ti - self.t_knots[k], 0.0),
                                                          self.segments[k].duration))
             q[i], qd[i], qa[i] = pos, vel, acc
-        return t, q, qd, qa
+        return t, q, qd / s, qa / s ** 2
+
+    def original_time(self, t: np.ndarray, time_scale: float = 1.0) -> np.ndarray:
+        """The profile's own time ``t / s`` [s] of the samples at ``t`` of a profile played
+        with ``time_scale`` ``s`` (:meth:`sample`), the last one exactly ``duration``."""
+        tau = np.asarray(t, float) / float(time_scale)
+        if tau.size and abs(tau[-1] - self.duration) < 1e-9:
+            tau = tau.copy()
+            tau[-1] = self.duration
+        return np.minimum(tau, self.duration)
 
 
 def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,

@@ -3,11 +3,16 @@
     task -> start/goal (PlanContext.spec) -> NLP (planner.nlp) -> joint knots through the
     model -> ruckig chain (planner.smoothing) -> replay check (planner.checker) -> document
 
-If the smoothed plan fails its check, the NLP is solved again with tightened margins (an
-extra no-slip margin of :data:`SLIP_TIGHTENING_STEP` if the margin failed, the rate-type
-limits lowered by :func:`tighten` if another row failed), at most :data:`MAX_REPLANS`
-times. An infeasible request raises :class:`planner.feasibility.PlanInfeasible` naming the
-binding limits and, for a turn, the largest angle that can be planned (:func:`largest_turn`).
+The smoothed profile is played uniformly slower by the time scale ``s >= 1`` of
+:func:`time_scale` (the model is quasi-static: slowing keeps the path and every pose-only
+row, and divides rates by ``s``, accelerations by ``s^2``, jerks by ``s^3``), so ruckig's
+overshoot between knots never exceeds a rate-type limit. If the smoothed plan fails its
+check on a model row (slip, no-slip margin, deviation from the plan, a pose row), the NLP
+is solved again with tightened margins (an extra no-slip margin of
+:data:`SLIP_TIGHTENING_STEP` if the margin failed, the rate-type limits lowered by
+:func:`tighten` if another row failed), at most :data:`MAX_REPLANS` times. An
+infeasible request raises :class:`planner.feasibility.PlanInfeasible` naming the binding
+limits and, for a turn, the largest angle that can be planned (:func:`largest_turn`).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import time
 import numpy as np
 
 from ..checker import check_samples
-from ..constraints import limits_vector
+from ..constraints import JointBox, limits_vector
 from ..document import build_document
 from ..errors import WorkspaceError
 from ..feasibility import PlanInfeasible, binding_rows, confirm_largest_turn, largest_nlp_turn
@@ -38,6 +43,18 @@ RATE_TIGHTENING = 0.95
 TIGHTENABLE = ("theta_rate", "theta_acc", "gamma_rate", "gamma_acc", "phi_rate", "phi_acc",
                "phi_jerk", "com_speed", "com_acc")
 """The rate-type :class:`planner.params.Limits` fields a re-plan may lower."""
+NO_SLIP_MARGIN = 1e-4
+"""No-slip margin [-] the first NLP solve already keeps: the checker gives the no-slip
+rows no tolerance, and an NLP solved to its constraint tolerance (~1e-8) with the no-slip
+row active would otherwise fail its check by that much and be re-planned."""
+TIME_SCALE_MARGIN = 0.01
+"""``eps`` of :func:`time_scale`: the slowed profile stays this fraction inside its
+rate-type limits."""
+MAX_RESCALES = 2
+"""Times a profile whose check still finds a rate-type excess after :func:`time_scale`
+is slowed further by the measured excess (no new NLP solve)."""
+RESCALE_MARGIN = 0.002
+"""... with this extra fraction."""
 SLIP_ROWS = {"no_slip_+", "no_slip_-", "slip"}
 """Checker rows answered by a larger no-slip margin rather than lower rates."""
 TURNS = ("turn", "recenter+turn")
@@ -113,7 +130,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
     ``nlp_s``, ``smooth_s``, ``check_s`` [s]). Raises :class:`PlanInfeasible`."""
     rate_hz = CONTROL_RATE_HZ if rate_hz is None else rate_hz
     progress = context.progress
-    tightening = 0.0
+    tightening = NO_SLIP_MARGIN
     nlp_limits = limits
     timings = {"nlp_s": 0.0, "smooth_s": 0.0, "check_s": 0.0}
     max_shift = None
@@ -151,14 +168,27 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         knots = joint_knots(context, sol, patient, sheet)
         profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits)
         t, q, qd, qa = profile.sample(rate_hz)
-        p_plan, pd_plan, pa_plan, jerk_plan = planned_pose(sol, profile, t)
+        p_plan, _, _, jerk_plan = planned_pose(sol, profile, t)
+        scale = time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q, qd, qa,
+                                       jerk_plan))
         timings["smooth_s"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        progress(f"checking: replaying {len(t)} samples through the forward model")
         skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)
-        report = check_samples(context.model, patient, limits, sheet, t, q, qd, qa, p_plan,
-                               context.forward, context.stage, task_rows_skip=skip)
-        timings["check_s"] += time.perf_counter() - t0
+        for _ in range(MAX_RESCALES + 1):
+            t0 = time.perf_counter()
+            t, q, qd, qa = profile.sample(rate_hz, scale)
+            p_plan, pd_plan, pa_plan, jerk_plan = scaled_planned_pose(sol, profile, t, scale)
+            timings["smooth_s"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            progress(f"checking: replaying {len(t)} samples through the forward model"
+                     f" (time scale {scale:.4f})")
+            report = check_samples(context.model, patient, limits, sheet, t, q, qd, qa, p_plan,
+                                   context.forward, context.stage, task_rows_skip=skip)
+            timings["check_s"] += time.perf_counter() - t0
+            excess = [v["excess"] for v in report.violations if limit_field(v["limit"])]
+            if not excess or len(excess) < len(report.violations):
+                break    # nothing rate-type left, or a genuine failure: slowing cannot help
+            # not expected (the scale has a margin): slow down by the measured excess
+            scale *= 1.0 + max(excess) + RESCALE_MARGIN
         if report.valid or attempt > MAX_REPLANS:
             break
         failed = ", ".join(f"{v['limit']} +{v['excess']:.2g}" for v in report.violations)
@@ -174,6 +204,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                          solve_time_s=timings["nlp_s"], iterations=sol.iterations,
                          pd=pd_plan, pa=pa_plan, jerk=jerk_plan)
     doc["summary"]["attempts"] = attempt
+    doc["summary"]["time_scale"] = scale
     if max_shift is not None:
         doc["summary"]["max_shift_m"] = max_shift
     doc["summary"]["solver_status"] = sol.status
@@ -213,6 +244,75 @@ def planned_pose(sol: NLPSolution, profile: SmoothProfile, t: np.ndarray):
     j = sol.jerk[idx]
     p, pd, pa = triple_integrator_step(X[:, 0:4], X[:, 4:8], X[:, 8:12], j, tau[:, None])
     return p, pd, pa, j
+
+
+def rate_ratios(context: PlanContext, patient: Patient, limits: Limits, sheet, t: np.ndarray,
+                p: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
+                jerk: np.ndarray | None = None) -> dict:
+    """The largest ratio to its limit of each rate-type quantity on the samples ``t`` [s]
+    of a smoothed profile (``q``, ``qdot``, ``qddot``, each (n, 4)) whose planned pose is
+    ``p`` (n, 4) with jerk ``jerk`` (n, 4; the NLP's interval jerk, :func:`planned_pose`):
+    ``{"rate": r_v, "acc": r_a, "jerk": r_j}`` [-] (1 is at the limit).
+
+    As the checker judges them (:func:`planner.checker.check_samples`): the joint rates and
+    accelerations against :class:`planner.constraints.JointBox`, the joint jerk (finite
+    difference of ``qddot``) against ``joint_jerk``; the body's rate ``pdot = J^-1 qdot``
+    with ``J = dq/dp`` at the planned pose (the replayed pose is within
+    :data:`planner.checker.MAX_DEVIATION_M` of it) and its acceleration the finite
+    difference of ``pdot``, against ``phi_rate``, ``com_speed``, ``phi_acc`` and
+    ``com_acc``; the planned phi jerk against ``phi_jerk``. (The checker does not judge a
+    jerk of the replayed body; a second finite difference of ``pdot`` would not be one.)"""
+    model = context.model
+    pv = patient.vector()
+    n = len(t)
+    beta = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], pv), float).ravel()
+    J = np.asarray(model.jac_q_p.map(n)(p.T, beta, np.tile(np.asarray(sheet)[:, None], (1, n)),
+                                        np.tile(pv[:, None], (1, n))))
+    pdot = np.array([np.linalg.solve(J[:, 4 * i:4 * i + 4], qdot[i]) for i in range(n)])
+    grad = (lambda y: np.gradient(y, t, axis=0)) if n > 2 else np.zeros_like  # noqa: E731
+    pacc = grad(pdot)
+    qjerk = grad(qddot)
+    phi_jerk = 0.0 if jerk is None else float(np.max(np.abs(jerk[:, 2]))) / limits.phi_jerk
+    box = JointBox(limits)
+    return {
+        "rate": max(float(np.max(np.abs(qdot) / box.vmax)),
+                    float(np.max(np.abs(pdot[:, 2]))) / limits.phi_rate,
+                    float(np.max(np.hypot(pdot[:, 0], pdot[:, 1]))) / limits.com_speed),
+        "acc": max(float(np.max(np.abs(qddot) / box.amax)),
+                   float(np.max(np.abs(pacc[:, 2]))) / limits.phi_acc,
+                   float(np.max(np.hypot(pacc[:, 0], pacc[:, 1]))) / limits.com_acc),
+        "jerk": max(float(np.max(np.abs(qjerk) / box.jmax)), phi_jerk),
+    }
+
+
+def time_scale(ratios: dict, margin: float = TIME_SCALE_MARGIN) -> float:
+    """The uniform time scale ``s`` [-] that brings every rate-type quantity inside its
+    limit: ``s = max(1, r_v (1 + eps), sqrt(r_a (1 + eps)), cbrt(r_j (1 + eps)))`` with the
+    ratios of :func:`rate_ratios` and ``eps = margin``.
+
+    Why it is inside the limits: the model is quasi-static, so the pose, the tensions,
+    torques, no-slip margin, clearance and edges depend on ``q`` (and the sheet) only, never
+    on how fast ``q`` is traversed. Playing the profile ``s`` times slower, ``q_s(t) =
+    q(t / s)``, keeps the path and every pose-only row, and gives ``qdot_s = qdot / s``,
+    ``qddot_s = qddot / s^2``, ``qdddot_s = qdddot / s^3``; the body's ``pdot = J(p)^-1
+    qdot`` scales the same way at the same pose. So each rate ratio becomes ``r_v / s <=
+    1 / (1 + eps)``, each acceleration ratio ``r_a / s^2 <= 1 / (1 + eps)`` and each jerk
+    ratio ``r_j / s^3 <= 1 / (1 + eps)``: inside the limits by ``eps``, which covers the
+    measurement (planned instead of replayed pose, the samples of the slower profile
+    falling between the measured ones). ``s = 1`` when nothing exceeds its limit by more
+    than ``1 / (1 + eps)``."""
+    e = 1.0 + margin
+    return float(max(1.0, ratios["rate"] * e, math.sqrt(ratios["acc"] * e),
+                     math.pow(ratios["jerk"] * e, 1.0 / 3.0)))
+
+
+def scaled_planned_pose(sol: NLPSolution, profile: SmoothProfile, t: np.ndarray,
+                        scale: float = 1.0):
+    """:func:`planned_pose` of a profile played with time scale ``scale`` ``s``
+    (:meth:`planner.smoothing.SmoothProfile.sample`): the pose at ``t / s`` with its rate
+    ``/ s``, acceleration ``/ s^2`` and jerk ``/ s^3``."""
+    p, pd, pa, j = planned_pose(sol, profile, profile.original_time(t, scale))
+    return p, pd / scale, pa / scale ** 2, j / scale ** 3
 
 
 def limit_field(row: str) -> str | None:

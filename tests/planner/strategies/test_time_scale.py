@@ -1,0 +1,103 @@
+"""The time-scaled smoothing of the optimal strategy: a uniformly slower ruckig profile
+meets every rate-type limit on its samples, keeps the path (every pose-only row), and the
+turns plan valid in one NLP solve."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.checker import ROW_TOLERANCE
+from planner.constraints import JointBox
+from planner.params import Limits, Patient
+from planner.smoothing import CONTROL_RATE_HZ, smooth
+from planner.strategies.optimal import joint_knots, planned_pose, scaled_planned_pose, solve_nlp, time_scale
+from planner.tasks import Task
+
+
+def test_time_scale_equation():
+    assert time_scale({"rate": 0.5, "acc": 0.5, "jerk": 0.5}) == 1.0
+    assert time_scale({"rate": 1.2, "acc": 0.0, "jerk": 0.0}, 0.0) == pytest.approx(1.2)
+    assert time_scale({"rate": 0.0, "acc": 1.21, "jerk": 0.0}, 0.0) == pytest.approx(1.1)
+    assert time_scale({"rate": 0.0, "acc": 0.0, "jerk": 1.331}, 0.0) == pytest.approx(1.1)
+    s = time_scale({"rate": 1.0, "acc": 1.1, "jerk": 1.0}, 0.01)
+    assert s == pytest.approx(math.sqrt(1.1 * 1.01))
+
+
+@pytest.fixture(scope="module")
+def turn30(planner):
+    """The NLP of the default 30-degree turn, its knots and smoothed profile."""
+    ctx = planner.context
+    patient, limits = Patient(), Limits()
+    sol, _, sheet, _ = solve_nlp(ctx, Task.turn("left", 30), patient, limits)
+    assert sol.success
+    knots = joint_knots(ctx, sol, patient, sheet)
+    profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], limits)
+    return sol, profile
+
+
+def test_time_scaling_keeps_the_path(turn30):
+    """The slower profile at time ``s t`` is the original at ``t``: same joints and same
+    planned pose (so every pose-only row is unchanged), rates / s, accelerations / s^2,
+    jerk / s^3; its last sample is exactly at the end."""
+    sol, profile = turn30
+    s = 1.07
+    t, q, qd, qa = profile.sample(CONTROL_RATE_HZ)
+    ts, qs, qds, qas = profile.sample(CONTROL_RATE_HZ, s)
+    assert ts[-1] == pytest.approx(s * profile.duration, abs=1e-12)
+    assert qs[-1] == pytest.approx(q[-1], abs=1e-12)
+    # evaluate the original at the scaled samples' own times
+    tau = profile.original_time(ts, s)
+    assert tau[-1] == profile.duration
+    p, pd, pa, j = planned_pose(sol, profile, tau)
+    ps, pds, pas, js = scaled_planned_pose(sol, profile, ts, s)
+    assert np.array_equal(ps, p)
+    assert pds == pytest.approx(pd / s, abs=1e-12)
+    assert pas == pytest.approx(pa / s ** 2, abs=1e-12)
+    assert js == pytest.approx(j / s ** 3, abs=1e-12)
+    for i in range(0, len(ts), 37):
+        k = int(np.clip(np.searchsorted(profile.t_knots, tau[i], side="left") - 1, 0,
+                        len(profile.segments) - 1))
+        pos, vel, acc = profile.segments[k].at_time(
+            min(max(tau[i] - profile.t_knots[k], 0.0), profile.segments[k].duration))
+        assert qs[i] == pytest.approx(pos, abs=1e-9)
+        assert qds[i] == pytest.approx(np.asarray(vel) / s, abs=1e-9)
+        assert qas[i] == pytest.approx(np.asarray(acc) / s ** 2, abs=1e-9)
+    # the unscaled sampling is unchanged by the new argument
+    assert np.array_equal(profile.sample(CONTROL_RATE_HZ, 1.0)[1], q)
+
+
+@pytest.mark.parametrize("deg", [10, 30, 60])
+def test_time_scaled_turn_meets_every_rate_limit_in_one_attempt(planner, deg):
+    """The plan is valid in one NLP solve and its samples meet every JointBox row and the
+    body's phi_rate, phi_acc, com_speed and com_acc rows as the checker computes them
+    (``pdot = J^-1 qdot`` at the replayed pose, its finite-difference acceleration)."""
+    limits = Limits()
+    patient = Patient()
+    result = planner.plan(Task.turn("left", deg), patient, limits)
+    s = result.summary
+    assert s["valid"] is True and s["attempts"] == 1, result.report.violations
+    assert s["time_scale"] >= 1.0
+    smp = result.doc["samples"]
+    t, q, qd, qa = (np.asarray(smp[k]) for k in ("t", "q", "qdot", "qddot"))
+    assert t[-1] == pytest.approx(s["duration_s"])
+    assert np.allclose(np.diff(t)[:-1], 1.0 / CONTROL_RATE_HZ)
+    _, G = JointBox(limits).rows(q, qd, qa)
+    assert np.max(G) <= ROW_TOLERANCE
+    model = planner.model
+    pv = patient.vector()
+    p_rep = np.asarray(smp["p_replayed"])
+    n = len(t)
+    beta = np.asarray(model.solve_beta1(p_rep[:, 2], p_rep[:, 3], pv)).ravel()
+    J = np.asarray(model.jac_q_p.map(n)(p_rep.T, beta,
+                                        np.tile(np.asarray(result.doc["sheet"])[:, None], (1, n)),
+                                        np.tile(pv[:, None], (1, n))))
+    pdot = np.array([np.linalg.solve(J[:, 4 * i:4 * i + 4], qd[i]) for i in range(n)])
+    pacc = np.gradient(pdot, t, axis=0)
+    tol = 1 + ROW_TOLERANCE
+    assert np.max(np.abs(pdot[:, 2])) <= tol * limits.phi_rate
+    assert np.max(np.abs(pacc[:, 2])) <= tol * limits.phi_acc
+    assert np.max(np.hypot(pdot[:, 0], pdot[:, 1]) ** 2) <= tol * limits.com_speed ** 2
+    assert np.max(np.hypot(pacc[:, 0], pacc[:, 1]) ** 2) <= tol * limits.com_acc ** 2
