@@ -66,8 +66,13 @@ class PlanContext:
                                 [tr.joint_acceleration(p, pdot, pacc, b, pat, self.bed)])
 
     @property
+    def nlp_built(self) -> bool:
+        """Whether :attr:`nlp` has been built (a plan that builds it reports the build time)."""
+        return self._nlp is not None
+
+    @property
     def nlp(self) -> RepositioningNLP:
-        """The NLP for this bed, built once (a few seconds)."""
+        """The NLP for this bed, built once (a few seconds; its ``build_time_s`` [s])."""
         if self._nlp is None:
             self.progress(f"building the NLP for this bed ({self.n_intervals} intervals, once)")
             self._nlp = RepositioningNLP(self.bed, self.n_intervals)

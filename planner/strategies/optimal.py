@@ -73,13 +73,15 @@ class OptimalStrategy:
 
 
 def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits,
-              weights: Weights = Weights(), slip_tightening: float = 0.0):
+              weights: Weights = Weights(), slip_tightening: float = 0.0,
+              solves: list | None = None):
     """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
 
     The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
     the solve starts from :func:`planner.guess.initial_guess` and, if it fails, once more
     from a 1.3 times slower guess whose alpha follows the statically safe alpha.
-    ``slip_tightening`` [-] is an extra no-slip margin. Raises
+    ``slip_tightening`` [-] is an extra no-slip margin. Each IPOPT solve appends its
+    ``(iterations, solve_time_s)`` to ``solves`` when given. Raises
     :class:`planner.feasibility.PlanInfeasible` when an arm cannot reach the start."""
     spec = context.spec(task, patient, limits)
     try:
@@ -96,9 +98,13 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         limits_vector(nlp_limits, slip_tightening), spec.p_start, spec.p_goal,
         spec.goal_mask, spec.phi_abs_max, weights.vector())
     sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits))
+    if solves is not None:
+        solves.append((sol.iterations, sol.solve_time_s))
     if not sol.success:          # a second guess: alpha following the no-slip-safe alpha
         sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
                                               1.3, safe_path=True))
+        if solves is not None:
+            solves.append((sol.iterations, sol.solve_time_s))
     return sol, spec, sheet, params
 
 
@@ -125,9 +131,14 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
 
     A transfer beyond :meth:`planner.feasibility.RestChecks.max_transfer_shift` and a turn
     whose goal cannot be rested at are refused before any solve. With ``search`` an
-    infeasible turn reports :func:`largest_turn`. Returns a :class:`PlanResult` (summary
-    with ``attempts``, ``solver_status`` and, for a transfer, ``max_shift_m`` [m]; timings
-    ``nlp_s``, ``smooth_s``, ``check_s`` [s]). Raises :class:`PlanInfeasible`."""
+    infeasible turn reports :func:`largest_turn`. Returns a :class:`PlanResult`; its
+    summary has ``attempts`` (NLP solves of the plan, each smoothed and checked: 1 plus
+    the re-plans), ``build_time_s`` (the NLP build [s], 0 if it was already built),
+    ``iterations`` and ``solve_time_s`` [s] (totals over the attempts, with
+    ``iterations_per_attempt`` and ``solve_time_s_per_attempt``; an attempt whose first
+    guess failed counts both IPOPT solves), ``time_scale`` (the ``s`` of
+    :func:`time_scale`), ``solver_status`` and, for a transfer, ``max_shift_m`` [m]; its
+    timings are ``nlp_s``, ``smooth_s``, ``check_s`` [s]. Raises :class:`PlanInfeasible`."""
     rate_hz = CONTROL_RATE_HZ if rate_hz is None else rate_hz
     progress = context.progress
     tightening = NO_SLIP_MARGIN
@@ -149,10 +160,16 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                 progress("the goal pose itself breaks a limit: searching the largest turn")
             raise PlanInfeasible(f"{task.kind} by {math.degrees(task.angle):.1f} deg", rows,
                                  largest(limits))
+    built = context.nlp_built
+    iterations, solve_times = [], []
     for attempt in range(1, MAX_REPLANS + 2):
         progress(f"solving the NLP (attempt {attempt})")
-        sol, spec, sheet, _ = solve_nlp(context, task, patient, nlp_limits, weights, tightening)
-        timings["nlp_s"] += sol.solve_time_s
+        solves: list = []
+        sol, spec, sheet, _ = solve_nlp(context, task, patient, nlp_limits, weights, tightening,
+                                        solves)
+        iterations.append(int(sum(n for n, _ in solves)))
+        solve_times.append(float(sum(dt for _, dt in solves)))
+        timings["nlp_s"] += solve_times[-1]
         if not sol.success:
             binding = binding_rows(sol, spec)
             found = None
@@ -201,10 +218,13 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
             nlp_limits = tighten(nlp_limits, report.violations)
     doc = build_document(task, patient, context.bed, limits, "optimal", sheet, knots,
                          (t, p_plan, q, qd, qa), report,
-                         solve_time_s=timings["nlp_s"], iterations=sol.iterations,
+                         solve_time_s=sum(solve_times), iterations=sum(iterations),
                          pd=pd_plan, pa=pa_plan, jerk=jerk_plan)
-    doc["summary"]["attempts"] = attempt
-    doc["summary"]["time_scale"] = scale
+    doc["summary"].update({
+        "attempts": attempt,
+        "build_time_s": 0.0 if built else float(context.nlp.build_time_s),
+        "iterations_per_attempt": iterations, "solve_time_s_per_attempt": solve_times,
+        "time_scale": scale})
     if max_shift is not None:
         doc["summary"]["max_shift_m"] = max_shift
     doc["summary"]["solver_status"] = sol.status
