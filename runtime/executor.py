@@ -35,7 +35,7 @@ from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
 from .recorder import FlightRecorder
 from .run_result import ExecutionResult
-from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start
+from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
 from .tick_model import build_tick_function
 
 CORRECTION_GAIN = 0.05
@@ -117,9 +117,15 @@ class Executor:
                          np.asarray(out[4]), float(out[5]), float(np.min(np.asarray(out[6]))))
 
     def run(self) -> ExecutionResult:
-        """Run the plan to its end (plus :data:`SETTLE_S`) or to a controlled stop. The
-        cyclic garbage collector is paused during the loop (a full collection of the model's
-        symbolic objects takes milliseconds: a missed tick); it runs again afterwards."""
+        """Run the plan to its end (plus :data:`SETTLE_S`) or to a controlled stop. First,
+        before waiting for sensor data and before anything moves, the plan is replayed
+        through the forward model with its own limits (:func:`~runtime.supervisor.verify_plan`:
+        :class:`~runtime.supervisor.PlanRefused` if anything fails, whatever the file's
+        flags say). The cyclic garbage collector is paused during the loop (a full
+        collection of the model's symbolic objects takes milliseconds: a missed tick); it
+        runs again afterwards."""
+        self.progress("replaying the plan through the forward model")
+        verify_plan(self.doc, self.model)
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()

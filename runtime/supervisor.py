@@ -5,12 +5,16 @@ Checks: tracker and encoder freshness; following error between commanded and mea
 joints; the estimated no-slip margin; the pose error against the plan (a patient who slips
 on a sheet more slippery than configured); the patient's distance from the bed edges; the joint
 limits of the command (enforced again here even if the plan is bad); an external stop
-request. Before anything moves, :func:`check_start` refuses a plan made for another patient
-or bed, or whose start is far from where the patient is measured to be.
+request. Before anything moves, :func:`verify_plan` replays the plan's joints through the
+forward model with the plan's own patient, bed and limits and refuses anything that fails
+(whatever the file's flags say), and :func:`check_start` refuses a plan made for another
+patient or bed, or whose start is far from where the patient is measured to be.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import dataclass
 
@@ -20,6 +24,11 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 from planner.constraints import JointBox
 from planner.errors import CradleError
 from planner.params import Limits
+
+_VERIFIED: dict[str, str | None] = {}
+"""Replay verdicts of this process, by the SHA-256 of the document's content computed here
+(never the file's own hash): a document replayed once is not replayed again."""
+_VERIFIED_MAX = 32
 
 
 class PlanRefused(CradleError):
@@ -52,6 +61,56 @@ class SupervisorConfig:
     start_tolerance_m: float = 0.01
     start_tolerance_rad: float = math.radians(3.0)
     limit_tolerance: float = 1e-6
+
+
+def _replay_verdict(doc: dict, model=None) -> str | None:
+    """Replay ``doc`` (:func:`planner.checker.check_document`): None if it passes, else why
+    not (the failed rows, each with its excess and time)."""
+    from planner.checker import check_document
+
+    try:
+        rep = check_document(doc, model)
+    except CradleError as exc:        # e.g. a joint state outside the workspace
+        return f"its joints cannot be replayed ({exc.message})"
+    except (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError) as exc:
+        return f"its joints cannot be replayed ({type(exc).__name__}: {exc})"
+    if rep.valid:
+        return None
+    rows = []
+    for v in rep.violations:
+        at = "" if not math.isfinite(v["t_s"]) else f" at t = {v['t_s']:.2f} s"
+        unit = " m" if v["limit"] == "slip" else ""
+        rows.append(f"{v['limit']} (excess {v['excess']:.3g}{unit}{at})")
+    if rep.min_margin_with_fos < 0:
+        rows.append(f"no-slip margin with FoS {rep.min_margin_with_fos:.3f} < 0")
+    return "failed rows: " + "; ".join(rows)
+
+
+def _digest(doc: dict) -> str:
+    """SHA-256 of the document's whole content (NumPy arrays as lists), computed here."""
+    def plain(o):
+        return o.tolist() if hasattr(o, "tolist") else repr(o)
+
+    blob = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=plain)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def verify_plan(doc: dict, model=None) -> None:
+    """Replay the plan's sampled joints through the forward model with the plan's own
+    patient, bed and limits and raise :class:`PlanRefused`, naming the failed rows, if
+    anything fails: slip, a limit row, the deviation from the planned pose. The file's
+    ``summary``/``check`` flags are never read: they are not a reason to move. ``model``: a
+    :class:`~planner.model.functions.BedModel` to reuse (used only if its bed is the
+    plan's). Verdicts are kept per content digest (computed here) for this process."""
+    key = _digest(doc)
+    if key not in _VERIFIED:
+        if len(_VERIFIED) >= _VERIFIED_MAX:
+            _VERIFIED.clear()
+        _VERIFIED[key] = _replay_verdict(doc, model)
+    verdict = _VERIFIED[key]
+    if verdict is not None:
+        raise PlanRefused("the plan fails its replay through the forward model (the file's "
+                          f"flags are not trusted): {verdict}")
 
 
 def check_start(doc: dict, patient_fp: str, p_measured: np.ndarray,

@@ -97,6 +97,28 @@ def test_execute_halted_exits_5_with_text_summary(turn_plan_file, tmp_path):
     assert len(out.strip().split("\n")) == 1
 
 
+@pytest.mark.slow
+def test_execute_plan_failing_its_replay_exits_4(turn_plan_file, tmp_path):
+    """A plan whose samples were edited to slip, marked valid and re-hashed (so it loads):
+    cradle execute replays it, refuses it with exit 4 naming the failed rows, and nothing
+    moved (no tick was logged)."""
+    import numpy as np
+
+    doc = planfile.load(turn_plan_file)
+    ramp = np.linspace(0.0, 1.0, len(doc["samples"]["q"]))
+    doc["samples"]["q"][:, 2] -= 3.0 * ramp
+    doc["samples"]["q"][:, 3] -= 3.0 * ramp
+    doc["summary"]["valid"] = True
+    doc["check"]["valid"] = True
+    bad = planfile.save(doc, tmp_path / "slips.json")
+    assert planfile.load(bad)["summary"]["valid"] is True    # loads: the hash matches
+    log = tmp_path / "run.jsonl"
+    code, out, err = _run(["execute", str(bad), "--bed", "sim", "--log", str(log), "--json"])
+    _one_line_error(code, out, err, 4, "replay")
+    assert "failed rows" in err and "slip" in err
+    assert not log.exists() or log.read_text() == ""
+
+
 def test_execute_real_bed_is_refused(turn_plan_file):
     code, out, err = _run(["execute", str(turn_plan_file), "--bed", "real", "--json"])
     _one_line_error(code, out, err, 2, "--bed")

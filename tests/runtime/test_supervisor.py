@@ -291,6 +291,33 @@ def test_controlled_stop_decelerates_within_limits_to_a_hold():
     assert np.all(np.sign(end - q0) == np.sign(v0))
 
 
+def _slipping(plan_doc, factor=3.0):
+    """The default plan with roller samples that make the patient slip (roller 1 pays out
+    sheet while roller 2 hauls it in), its flags still saying VALID."""
+    import copy
+
+    bad = copy.deepcopy(plan_doc)
+    ramp = np.linspace(0.0, 1.0, len(bad["samples"]["q"]))
+    bad["samples"]["q"][:, 2] -= factor * ramp
+    bad["samples"]["q"][:, 3] -= factor * ramp
+    bad["summary"]["valid"] = True
+    return bad
+
+
+def test_plan_failing_its_replay_is_refused_whatever_its_flags(make_run, plan_doc):
+    """The executor replays the plan itself: a plan that slips is refused (exit 4), naming
+    the failed rows, though its summary says valid; the device got no command."""
+    bad = _slipping(plan_doc)
+    ex, bed = make_run(doc=bad)
+    q0 = bed.motors.q.copy()
+    with pytest.raises(PlanRefused, match="replay") as info:
+        ex.run()
+    assert info.value.exit_code == 4
+    assert "slip" in info.value.reason or "no_slip" in info.value.reason
+    assert np.array_equal(bed.motors.q, q0)
+    assert np.array_equal(bed.motors.v, np.zeros(4))
+
+
 def test_an_invalid_plan_is_refused(make_run, plan_doc):
     """A plan whose check failed is never executed, whatever else is right about it."""
     import copy
