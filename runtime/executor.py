@@ -47,6 +47,9 @@ MODES = ("qp", "open", "thesis")
 LIMIT_TOLERANCE = 2e-6
 """A command counts as a limit violation when a joint row exceeds this fraction of its limit
 (rounding of the commanded steps stays below it)."""
+VELOCITY_WINDOW = 2
+"""A controlled stop starts from the measured velocity: the encoders' difference over this
+many readings (at 100 Hz and 16384 counts a turn: 20 ms, a quantisation of 1.1 deg/s)."""
 STARTUP_WAIT_S = 1.0
 """How long the executor waits for the first tracker and encoder data [s]."""
 
@@ -157,9 +160,10 @@ class Executor:
         # bumpless start: the first command is where the joints are; the plan's gamma are
         # relative to the start anyway (the sheet's state on the bed is not known absolutely)
         corr = q_meas0 - self.q_ref[0]
-        cmd_prev, v_prev, a_prev = q_meas0.copy(), np.zeros(4), np.zeros(4)
+        cmd_prev, v_prev = q_meas0.copy(), np.zeros(4)
         n_plan = int(round(self.t_ref[-1] / dt))
         n_total = n_plan + int(round(SETTLE_S / dt))
+        enc_hist: list[tuple[float, np.ndarray]] = [(enc.t, q_meas0.copy())]
         stop: ControlledStop | None = None
         stop_t0 = 0.0
         halt_reason = None
@@ -177,6 +181,9 @@ class Executor:
                     self.tick_hook(self, t)
                 c0 = time.perf_counter()
                 tr, enc, m = self.measure(beta)
+                if enc is not None and (not enc_hist or enc.t > enc_hist[-1][0]):
+                    enc_hist.append((enc.t, enc.q.copy()))
+                    del enc_hist[:-(VELOCITY_WINDOW + 1)]
                 p_ref, q_ref, qd_ref = self.reference(t)
                 qp_status, qp_time, correction_step = "-", 0.0, np.zeros(4)
                 faults: list[str] = []
@@ -215,8 +222,13 @@ class Executor:
                         edge_distance if m is not None else None)
                     if reason:
                         halt_reason = reason
-                        stop = ControlledStop(self.limits, cmd_prev, v_prev, a_prev, reason)
-                        stop_t0 = t - dt   # starts from the last command: this tick is its first step
+                        q0, v0 = self._stop_start(enc, enc_hist, cmd_prev, v_prev, t_start + t)
+                        stop = ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
+                        stop_t0 = t - dt   # this tick is the stop's first step
+                        # the stop's commands are judged (limits, logged rate) from its own
+                        # start, the measured state: the set point's move from the last
+                        # command back onto the measured joints is not a motion of the joints
+                        cmd_prev, v_prev = q0, v0
                         self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
                 if stop is not None:
                     q_cmd, qd_cmd = stop.at(t - stop_t0)
@@ -243,7 +255,7 @@ class Executor:
                 log.append(rec)
                 if recorder:
                     recorder.append(rec)
-                cmd_prev, v_prev, a_prev = q_cmd, v_cmd, a_cmd
+                cmd_prev, v_prev = q_cmd, v_cmd
                 if time.perf_counter() - last_progress > 2.0:
                     last_progress = time.perf_counter()
                     self.progress(f"t = {t:5.2f} s of {n_total * dt:.2f} s")
@@ -255,6 +267,21 @@ class Executor:
                 recorder.close()
         wall = time.perf_counter() - wall0
         return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall), log)
+
+    def _stop_start(self, enc, enc_hist, cmd_prev, v_prev, now: float):
+        """Where a controlled stop starts: the measured joints and their measured velocity
+        (the encoders' difference over the last :data:`VELOCITY_WINDOW` readings), so that
+        a stop after a following error does not first drive the joints back towards a far
+        command. Without a fresh encoder reading (stale encoders: younger than the
+        supervisor's ``encoder_timeout_s``, and two readings to difference) the joints'
+        state is not known and the stop starts from the last command, as commanded."""
+        fresh = (enc is not None and len(enc_hist) >= 2
+                 and now - enc.t <= self.supervisor.cfg.encoder_timeout_s)
+        if not fresh:
+            return cmd_prev.copy(), v_prev.copy()
+        (t0, q0), (t1, q1) = enc_hist[0], enc_hist[-1]
+        v = (q1 - q0) / max(t1 - t0, 1e-9)
+        return enc.q.copy(), np.clip(v, -self.box.vmax, self.box.vmax)
 
     def _violates(self, q, v, a) -> bool:
         """The command breaks the joint box by more than :data:`LIMIT_TOLERANCE`."""

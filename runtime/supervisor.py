@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from planner.constraints import JointBox
 from planner.errors import CradleError
@@ -178,7 +178,12 @@ class Supervisor:
 
 class ControlledStop:
     """A jerk-limited deceleration of the command to zero speed (ruckig, velocity
-    interface), then a hold at the position where it came to rest."""
+    interface, limits from :class:`~planner.constraints.JointBox`), then a hold at the
+    position where it came to rest. The executor starts it from the measured joints and
+    their measured velocity with zero acceleration, so each joint only decelerates. Each
+    joint stops as soon as its limits allow (no time synchronisation: a joint is not kept
+    moving to end with a faster one), so it travels at most ``v^2 / (2 a_max) + |v| a_max /
+    (2 j_max)`` (``|v| sqrt(|v| / j_max)`` below ``a_max^2 / j_max``) from speed ``v``."""
 
     def __init__(self, limits: Limits, q: np.ndarray, v: np.ndarray, a: np.ndarray, reason: str):
         box = JointBox(limits)
@@ -193,6 +198,7 @@ class ControlledStop:
         inp.max_velocity = vmax
         inp.max_acceleration = amax
         inp.max_jerk = jmax
+        inp.synchronization = Synchronization.No
         self.traj = Trajectory(4)
         res = Ruckig(4).calculate(inp, self.traj)
         self.ok = res in (Result.Working, Result.Finished)

@@ -14,7 +14,7 @@ import pytest
 from planner.constraints import JointBox
 from planner.params import Limits, Patient
 from planner.planfile import fingerprint, plan_objects
-from runtime.executor import SETTLE_S
+from runtime.executor import SETTLE_S, VELOCITY_WINDOW
 from runtime.sim.scenario import Scenario
 from runtime.supervisor import ControlledStop, PlanRefused, Supervisor, SupervisorConfig, check_start
 
@@ -108,13 +108,15 @@ def test_joints_come_to_rest_after_a_stop(name, stop_runs):
 @pytest.mark.parametrize("name", list(STOPS))
 def test_stop_never_releases_the_sheet(name, stop_runs, plan_doc):
     """Through the stop the roller commands move without a jump (at most the speed limit
-    per tick), end where the stop brought them to rest, and the rollers are held there."""
+    per tick, from the measured joints where the stop starts), end where the stop brought
+    them to rest, and the rollers are held there."""
     _, bed, res = stop_runs(name)
     vmax = JointBox(plan_objects(plan_doc)[2]).vmax
     log = res.log
     k = _first_stop(log)
     q = np.array([r["q_cmd"] for r in log])
-    seg = q[max(k - 1, 0):]
+    # from the stop's start: the measured joints (not the last command)
+    seg = np.vstack([log[k]["q_meas"], q[k:]])
     gamma_steps = np.abs(np.diff(seg[:, 2:], axis=0))
     assert np.all(gamma_steps <= vmax[2:] * DT * (1 + 1e-6) + 1e-9)
     rest = q[-1, 2:]
@@ -134,22 +136,79 @@ def test_controlled_stop_respects_the_joint_limits(name, stop_runs, plan_doc):
     """A controlled stop is a jerk-limited deceleration: no command of the stop exceeds
     the speed or acceleration limits, so the executor counts no limit violation.
 
-    BUG (runtime.executor): on the tick of the breach the stop is sampled at
-    ``stop.at(t - stop_t0) = stop.at(0)``, which is ``cmd_prev`` itself: the command
-    stands still for one tick and then resumes the previous speed, an acceleration spike of
-    about ``v_prev / dt`` (about 20x the limit) down and up, counted as 2 limit violations.
-    The stop should start one tick in (``stop.at(t - stop_t0 + dt)``)."""
+    The stop starts from the measured state (the joints and their velocity, the encoders'
+    difference over the last two ticks, :data:`runtime.executor.VELOCITY_WINDOW`), no
+    longer from the last command: its commands are judged from that start. (The set
+    point's move from the last command back onto the measured joints is not a motion.)"""
     _, _, res = stop_runs(name)
     limits = plan_objects(plan_doc)[2]
-    amax = JointBox(limits).amax
-    q = np.array([r["q_cmd"] for r in res.log])
-    k = _first_stop(res.log)
-    v = np.diff(q[k - 3:], axis=0) / DT
+    box = JointBox(limits)
+    log = res.log
+    k = _first_stop(log)
+    qm = np.array([r["q_meas"] for r in log[k - VELOCITY_WINDOW:k + 1]])
+    q_start = qm[-1]
+    v_start = np.clip((qm[-1] - qm[0]) / (VELOCITY_WINDOW * DT), -box.vmax, box.vmax)
+    q = np.vstack([q_start, np.array([r["q_cmd"] for r in log[k:]])])
+    v = np.vstack([v_start, np.diff(q, axis=0) / DT])
     a = np.diff(v, axis=0) / DT
-    ratio = np.max(np.abs(a) / amax)
-    assert ratio <= 1 + 1e-5, (f"peak commanded |a| / amax = {ratio:.1f} around the first "
-                               f"stopping tick (t = {res.log[k]['t']:.2f} s), "
+    assert np.all(np.abs(v) <= box.vmax * (1 + 1e-6) + 1e-9)
+    ratio = np.max(np.abs(a) / box.amax)
+    assert ratio <= 1 + 1e-5, (f"peak commanded |a| / amax = {ratio:.1f} in the stop from "
+                               f"t = {log[k]['t']:.2f} s, "
                                f"{res.summary['limit_violations']} limit violations")
+    assert res.summary["limit_violations"] == 0
+
+
+def _stopping_distance(v, box):
+    """How far a joint at speed ``|v|`` travels in the fastest jerk-limited stop from zero
+    acceleration that the joint box allows [rad]."""
+    v = np.abs(v)
+    a, j = box.amax, box.jmax
+    short = v < a * a / j
+    return np.where(short, v * np.sqrt(v / j), v * v / (2 * a) + v * a / (2 * j))
+
+
+@pytest.mark.slow
+def test_stop_after_a_following_error_starts_from_the_measured_joints(make_run, plan_doc):
+    """Motor 1 stalls at t = 2 s and is free again the moment the supervisor decides to
+    stop (the worst case for a stop that starts from the last command: measured 11.7 deg of
+    travel of arm 1 back towards its far command, 4.6 / 10.0 / 52.1 deg on the others).
+    Started from the measured joints and velocity, each joint travels after the decision at
+    most what the limits imply from its measured speed (the jerk-limited stopping distance,
+    plus one tick and the servo's lag at that speed, plus the speed's quantisation), the stalled arm
+    does not move, and the bed ends at rest holding."""
+    limits = plan_objects(plan_doc)[2]
+    box = JointBox(limits)
+    decided = []
+
+    def hook(ex, t):
+        if t >= 2.0 and not decided:
+            ex.device.motors.vmax[0] = 0.0
+
+    def progress(msg):
+        if msg.startswith("controlled stop") and not decided:
+            decided.append(msg)
+            bed.motors.vmax[0] = bed.motors.vmax[1]   # the motor is free again
+
+    ex, bed = make_run(tick_hook=hook, progress=progress)
+    res = ex.run()
+    assert "following error on joint 1" in res.summary["halt_reason"]
+    log = res.log
+    k = _first_stop(log)
+    qm = np.array([r["q_meas"] for r in log])
+    v_meas = (qm[k] - qm[k - 2]) / (2 * DT)
+    travel = np.max(np.abs(qm[k:] - qm[k]), axis=0)
+    lag = 0.03                                    # the virtual servo's lag [s]
+    v_hi = np.abs(v_meas) + 2 * math.pi / 16384 / (2 * DT)   # + the encoders' quantisation
+    bound = _stopping_distance(v_hi, box) + v_hi * (DT + lag) + math.radians(0.05)
+    assert np.all(travel <= bound), (np.degrees(travel), np.degrees(bound))
+    assert travel[0] < math.radians(0.1)          # was 11.7 deg from the last command
+    assert np.all(travel[:2] < math.radians(3.0))
+    # it ends at rest, holding, the command on the measured joints
+    qc = np.array([r["q_cmd"] for r in log])
+    assert np.all(np.abs(np.diff(qc[-6:], axis=0)) < 1e-9)
+    assert np.all(np.abs(qc[-1] - qm[-1]) < math.radians(0.05))
+    assert bed.motors.holding
     assert res.summary["limit_violations"] == 0
 
 
