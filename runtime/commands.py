@@ -27,6 +27,15 @@ def _summary_text(s: dict) -> str:
 
 
 def cmd_execute(args) -> int:
+    """SIGINT and SIGTERM during the run are the operator's stop
+    (:mod:`runtime.operator_stop`): a controlled stop, exit 5."""
+    from .operator_stop import OperatorStop
+
+    with OperatorStop(None if args.json else progress) as operator:
+        return _execute(args, operator)
+
+
+def _execute(args, operator) -> int:
     from planner import planfile
     from planner.errors import ParameterError
 
@@ -43,7 +52,8 @@ def cmd_execute(args) -> int:
             raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
                                  "give it to cradle emulate")
         result = execute_on_serial(planfile.load(args.plan), args.tracker, args.motors,
-                                   args.mode, args.log, None if args.json else progress)
+                                   args.mode, args.log, None if args.json else progress,
+                                   tick_hook=operator.tick_hook)
         s = {k: result.summary[k] for k in SUMMARY_KEYS}
         emit(s, args.json, _summary_text(s))
         return 5 if s["halted"] else 0
@@ -52,7 +62,8 @@ def cmd_execute(args) -> int:
     doc = planfile.load(args.plan)
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
     result = execute_on_virtual_bed(doc, scenario, args.mode, args.log,
-                            None if args.json else progress)
+                                    None if args.json else progress,
+                                    tick_hook=operator.tick_hook)
     s = {k: result.summary[k] for k in SUMMARY_KEYS}
     emit(s, args.json, _summary_text(s))
     return 5 if s["halted"] else 0
@@ -162,9 +173,13 @@ def cmd_schedule(args) -> int:
 def add_commands(sub) -> None:
     """Add the runtime's commands to the sub-parser action ``sub``."""
     p = sub.add_parser("execute", help="execute a plan on the bed (the virtual bed: --bed sim)",
-                       description="Track a plan with the OSQP correction each tick under the "
-                                   "safety supervisor. Exit 0 when it completes, 5 when it "
-                                   "ended in a controlled stop, 4 if the plan was refused.")
+                       description="Replay the plan through the forward model (refused, exit "
+                                   "4, if anything fails, whatever its flags say), then track "
+                                   "it with the OSQP correction each tick under the safety "
+                                   "supervisor. SIGINT or SIGTERM is the operator's stop: a "
+                                   "controlled stop to a hold. Exit 0 when it completes, 5 "
+                                   "when it ended in a controlled stop, 4 if the plan was "
+                                   "refused.")
     p.add_argument("plan", help="plan file")
     p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed); "
                    "serial (implied by --tracker/--motors)")

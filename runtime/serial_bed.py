@@ -62,6 +62,13 @@ MAX_WAKEUPS_PER_WAIT = 200
 """A guard in :meth:`SerialBed.wait_until`: after this many wake-ups of the tracker's
 port within one wait (a port that keeps reporting readiness without data), sleep."""
 
+REST_TOLERANCE = 1e-4
+"""The joints count as at rest when none moved more than this [rad] ..."""
+REST_WINDOW_S = 0.05
+"""... over this long [s]."""
+REST_TIMEOUT_S = 3.0
+"""Longest wait for the joints to come to rest before the drives are disabled [s]."""
+
 
 class BedPortError(CradleError):
     """A port of the bed cannot be opened (nothing has moved): a bad ``--tracker`` or
@@ -251,13 +258,36 @@ class SerialBed:
                 self.motors_ok = False
                 self._fault("motors", exc)
 
+    def wait_at_rest(self, timeout_s: float = REST_TIMEOUT_S) -> bool:
+        """Read the encoders until the joints have moved less than :data:`REST_TOLERANCE`
+        over :data:`REST_WINDOW_S` (True), or ``timeout_s`` passed / the controller fails
+        (False)."""
+        end = time.monotonic() + timeout_s
+        ref = None
+        while time.monotonic() < end and self.motors_ok:
+            try:
+                q = np.asarray(self.motors.read_encoders().q, float)
+            except _IO:
+                return False
+            now = time.monotonic()
+            if ref is None or np.max(np.abs(q - ref[1])) > REST_TOLERANCE:
+                ref = (now, q)
+            elif now - ref[0] >= REST_WINDOW_S:
+                return True
+            time.sleep(0.005)
+        return False
+
     def close(self) -> None:
         """End the tracker's stream and close both ports; the drives are disabled (brakes
-        on, the sheet held) if they were enabled and still answer. Idempotent, never
+        on, the sheet held) if they were enabled and still answer, only once the joints are
+        at rest (:meth:`wait_at_rest`; after :data:`REST_TIMEOUT_S` at the latest: the
+        controller's STOP has been decelerating them meanwhile). Idempotent, never
         raises."""
         if self.closed:
             return
         if self.enabled and self.motors_ok:
+            if not self.wait_at_rest():
+                self.progress("the joints did not come to rest before the drives were disabled")
             try:
                 self.motors.disable()
             except _IO:
@@ -280,21 +310,25 @@ class SerialBed:
 
 def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str = "qp",
                       log_path: str | Path | None = None,
-                      progress: Callable[[str], None] | None = None, **bed_kwargs):
+                      progress: Callable[[str], None] | None = None,
+                      tick_hook: Callable | None = None, **bed_kwargs):
     """Run ``doc`` on the bed at ``tracker_port`` and ``motors_port`` (the real bed, or
     ``cradle emulate``); returns the ExecutionResult (``summary["device_faults"]``: the
-    faults :class:`SerialBed` saw). The ports are closed at the end, whatever happens."""
+    faults :class:`SerialBed` saw). ``tick_hook`` is called after the bed's own (an
+    operator's stop: :mod:`runtime.operator_stop`). The ports are closed at the end,
+    whatever happens."""
     from planner.model.functions import BedModel
     from planner.planfile import plan_objects
 
     from .executor import Executor
+    from .operator_stop import chain
 
     _, bed, _ = plan_objects(doc)
     model = BedModel(bed)
     device = SerialBed(tracker_port, motors_port, progress=progress, **bed_kwargs)
     try:
         executor = Executor(doc, device, model=model, mode=mode, log_path=log_path,
-                            progress=progress, tick_hook=device.tick_hook)
+                            progress=progress, tick_hook=chain(device.tick_hook, tick_hook))
         result = executor.run()
     finally:
         device.close()

@@ -18,14 +18,17 @@ from .sim.virtual_bed import VirtualBed
 
 def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, mode: str = "qp",
                            log_path: str | Path | None = None,
-                           progress: Callable[[str], None] | None = None) -> ExecutionResult:
+                           progress: Callable[[str], None] | None = None,
+                           tick_hook: Callable[[Executor, float], None] | None = None
+                           ) -> ExecutionResult:
     """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual
     bed under ``scenario`` (default: the nominal one), with the executor in ``mode``
-    (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given."""
+    (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given;
+    ``tick_hook`` is the executor's (an operator's stop: :mod:`runtime.operator_stop`)."""
     doc = as_document(plan)
     scenario = scenario if scenario is not None else Scenario()
     patient, bed, limits = plan_objects(doc)
     model = BedModel(bed)
     device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
     return Executor(doc, device, model=model, mode=mode, log_path=log_path,
-                    progress=progress).run()
+                    progress=progress, tick_hook=tick_hook).run()

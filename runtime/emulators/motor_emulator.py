@@ -162,6 +162,8 @@ class MotorControllerEmulator:
         self.tripped_at: float | None = None
         """:func:`time.monotonic` of the last watchdog trip."""
         self._enabled = False
+        self.speed_at_disable: float | None = None
+        """The largest joint speed when DISABLE arrived [rad/s] (None before one)."""
         self._tripped = False
         self._stopped = False
         self._holding = True
@@ -441,6 +443,7 @@ class MotorControllerEmulator:
             self._hold()
             return Ack(cmd)
         if isinstance(msg, Disable):
+            self.speed_at_disable = float(np.max(np.abs(self.motors.v)))
             self._enabled = False
             self._hold()
             return Ack(cmd)

@@ -165,3 +165,72 @@ def test_execute_help():
     code, out, err = _run(["execute", "--help"])
     assert code == 0
     assert "--bed" in out and "--scenario" in out and "--log" in out
+
+
+def _operator_signals(plan, log, signals, after_ticks=150):
+    """``cradle execute plan --bed sim --log log --json`` as a subprocess, sent ``signals``
+    back to back once ``after_ticks`` ticks are logged (1.5 s into the turn, the joints
+    move): ``(exit code, summary or None, stderr, records)``. (The virtual bed runs faster
+    than real time: its whole stop takes milliseconds of wall time, so a second signal
+    50 ms later would come after the run; that case is tested on the serial bed, in real
+    time: ``tests/runtime/test_serial_bed.py``.)"""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bed_processes import CRADLE, kill_quietly, read_log
+
+    proc = subprocess.Popen([CRADLE, "execute", str(plan), "--bed", "sim", "--log", str(log),
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and proc.poll() is None:
+            if os.path.exists(log) and log.read_text().count("\n") >= after_ticks:
+                break
+            time.sleep(0.002)
+        for name in signals:
+            proc.send_signal(getattr(signal, name))
+        out, err = proc.communicate(timeout=60.0)
+    finally:
+        kill_quietly(proc)
+    try:
+        summary = json.loads(out)
+    except json.JSONDecodeError:
+        summary = None
+    return proc.returncode, summary, err, read_log(log)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signals", [("SIGINT",), ("SIGTERM",), ("SIGINT", "SIGINT")],
+                         ids=["sigint", "sigterm", "two_sigints"])
+def test_execute_signal_is_an_operator_stop(turn_plan_file, tmp_path, signals):
+    """SIGINT or SIGTERM during cradle execute is the operator's stop: a controlled stop
+    (a second Ctrl-C does not skip it), the reason in the summary and the log, exit 5 (not
+    130), and the bed ends at rest: the last records are "stopping" and command no speed."""
+    import numpy as np
+
+    code, summary, err, recs = _operator_signals(turn_plan_file, tmp_path / "run.jsonl",
+                                                 signals)
+    assert code == 5, err
+    assert "Traceback" not in err
+    reason = f"operator stop ({signals[0]})"
+    assert summary["halted"] is True and summary["halt_reason"] == reason
+    states = [r["state"] for r in recs]
+    k = states.index("stopping")
+    assert k >= 150 and all(s == "stopping" for s in states[k:])   # it moved, then stopped
+    assert all(r["halt_reason"] == reason for r in recs[k:])
+    q = np.array([r["q_cmd"] for r in recs])
+    assert np.all(np.abs(q[-1] - q[-2]) < 1e-9)                    # zero commanded speed
+    # the stop ran to its end: it lasted as long as the planned deceleration (+ 0.2 s)
+    assert recs[-1]["t"] - recs[k]["t"] > 0.2
+
+
+def test_execute_restores_the_signal_handlers(turn_plan_file, tmp_path):
+    import signal
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    code, _, _ = _run(["execute", str(tmp_path / "missing.json")])
+    assert code == 2
+    assert {s: signal.getsignal(s) for s in before} == before

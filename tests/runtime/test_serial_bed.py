@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import math
 import subprocess
 import time
@@ -403,3 +404,37 @@ def test_killed_executor_is_stopped_by_the_watchdog(turn_plan_file, emulator, tm
     assert c.holding and c.stats.watchdog_trips == 1
     assert all(v <= 1.01 * v_moving for t, v in trace if t > trip_after_kill)
     assert slow < trip_after_kill + 0.4 and rest < 1.2
+
+
+@pytest.mark.slow
+def test_sigint_is_an_operator_stop_on_the_serial_bed(turn_plan_file, emulator, tmp_path):
+    """Two SIGINTs 50 ms apart to cradle execute on the serial bed mid-turn: the controlled
+    stop runs to its end (the second does not skip it; exit 5, the reason in the summary
+    and the log, the last commands at rest), and the drives are disabled only once the
+    joints are at rest; the host stopped them (no watchdog trip)."""
+    import signal as _signal
+
+    emu = emulator
+    log = tmp_path / "run.jsonl"
+    proc = start_execute(turn_plan_file, emu, log)
+    try:
+        wait_for(lambda: set_targets(emu) >= 150, 30.0, "150 ticks")
+        proc.send_signal(_signal.SIGINT)
+        time.sleep(0.05)
+        proc.send_signal(_signal.SIGINT)
+        out, err = proc.communicate(timeout=20.0)
+    finally:
+        kill_quietly(proc)
+    assert proc.returncode == 5, err
+    summary = json.loads(out)
+    assert summary["halt_reason"] == "operator stop (SIGINT)"
+    recs = read_log(log)
+    assert recs[-1]["state"] == "stopping"
+    assert recs[-1]["halt_reason"] == "operator stop (SIGINT)"
+    q = np.array([r["q_cmd"] for r in recs])
+    assert np.all(np.abs(q[-1] - q[-2]) < 1e-9)
+    k = next(i for i, r in enumerate(recs) if r["state"] == "stopping")
+    assert recs[-1]["t"] - recs[k]["t"] > 0.2          # the stop ran on past the 2nd SIGINT
+    c = emu.controller
+    assert not c.watchdog_tripped
+    assert c.speed_at_disable is not None and c.speed_at_disable < 1e-3

@@ -1,0 +1,67 @@
+"""SIGINT and SIGTERM as the operator's stop during ``cradle execute``.
+
+:class:`OperatorStop` installs handlers for both signals (a context manager: the previous
+handlers are restored on exit). The first signal asks the executor's supervisor for a
+controlled stop, ``request_stop("operator stop (SIGINT)")``, at the next tick (through
+:meth:`OperatorStop.tick_hook`, or at once once a tick has bound the supervisor); the run
+then ends like any other controlled stop: a jerk-limited deceleration from the measured
+joints to a hold, the reason in the log and the summary, exit 5. Further signals during
+the stop are noted and ignored: they never skip or shorten it (no ``KeyboardInterrupt``
+is raised). A signal before the first tick (while the plan is replayed or the sensors
+are awaited) stops the run at its first tick, before the joints have moved.
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Callable
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class OperatorStop:
+    """See the module docstring. ``progress`` is told about each signal."""
+
+    def __init__(self, progress: Callable[[str], None] | None = None):
+        self.progress = progress or (lambda m: None)
+        self.reason: str | None = None
+        self.signals: list[str] = []
+        self._supervisor = None
+        self._previous: dict = {}
+
+    def _handler(self, signum, frame) -> None:
+        name = signal.Signals(signum).name
+        self.signals.append(name)
+        if self.reason is None:
+            self.reason = f"operator stop ({name})"
+            self.progress(f"{name}: operator stop requested, stopping the bed")
+            if self._supervisor is not None:
+                self._supervisor.request_stop(self.reason)
+        else:
+            self.progress(f"{name}: the controlled stop is already under way")
+
+    def tick_hook(self, executor, t: float) -> None:
+        """For ``Executor(tick_hook=...)``: binds the supervisor and passes a pending stop."""
+        self._supervisor = executor.supervisor
+        if self.reason is not None and executor.supervisor.stop_requested is None:
+            executor.supervisor.request_stop(self.reason)
+
+    def __enter__(self) -> OperatorStop:
+        self._previous = {sig: signal.signal(sig, self._handler) for sig in SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+
+def chain(*hooks):
+    """One tick hook calling each of ``hooks`` (None skipped) in order."""
+    hooks = tuple(h for h in hooks if h is not None)
+
+    def hook(executor, t):
+        for h in hooks:
+            h(executor, t)
+
+    return hook
