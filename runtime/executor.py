@@ -17,6 +17,7 @@ from __future__ import annotations
 import gc
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -308,5 +309,7 @@ class Executor:
             "tick_p99_ms": float(np.percentile(tt, 99)),
             "realtime_factor": float(ticks * self.dt / wall) if wall > 0 else float("inf"),
             "qp_failures": len(self.failed_qp),
+            "qp_failures_by_status": dict(Counter(str(f["status"]) for f in self.failed_qp)),
+            "tracker_records_lost": int(getattr(self.device, "tracker_records_lost", 0)),
         }
 

@@ -148,6 +148,13 @@ class SerialBed:
         f = self.faults[0]
         return f"{f['device']} fault: {f['message']}"
 
+    @property
+    def tracker_records_lost(self) -> int:
+        """Tracker records lost so far: the decoder's losses of phase (a dropped, doubled
+        or flipped byte costs the record it was in) plus the records the plausibility gate
+        dropped."""
+        return int(self.tracker.decoder.resyncs) + int(self.tracker.implausible)
+
     def tick_hook(self, executor, t: float) -> None:
         """For ``Executor(tick_hook=...)``: binds the executor's supervisor, whose stop is
         then requested as soon as a fault is seen (a fault before the first tick: now).

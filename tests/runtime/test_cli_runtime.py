@@ -15,7 +15,8 @@ from runtime.cli import SUMMARY_KEYS, main
 from runtime.executor import SETTLE_S
 
 FIELDS = {"final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations", "halted",
-          "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms", "realtime_factor"}
+          "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms", "realtime_factor",
+          "qp_failures", "qp_failures_by_status", "tracker_records_lost"}
 
 
 def _run(argv):
@@ -64,6 +65,11 @@ def test_execute_json_summary(json_run, turn_plan_file):
     for k in ("tick_p50_ms", "tick_p99_ms", "realtime_factor"):
         assert isinstance(data[k], float) and math.isfinite(data[k]) and data[k] > 0
     assert data["tick_p99_ms"] >= data["tick_p50_ms"]
+    # faults visible: the failed QPs by OSQP status, the tracker's lost records
+    by_status = data["qp_failures_by_status"]
+    assert isinstance(by_status, dict) and sum(by_status.values()) == data["qp_failures"]
+    assert "solved" not in by_status
+    assert data["tracker_records_lost"] == 0          # the virtual bed's tracker loses none
 
 
 @pytest.mark.slow

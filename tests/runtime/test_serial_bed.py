@@ -438,3 +438,22 @@ def test_sigint_is_an_operator_stop_on_the_serial_bed(turn_plan_file, emulator, 
     c = emu.controller
     assert not c.watchdog_tripped
     assert c.speed_at_disable is not None and c.speed_at_disable < 1e-3
+
+
+@pytest.mark.slow
+def test_lost_tracker_records_are_counted_in_the_summary(turn_plan_file, emulator, tmp_path):
+    """A noisy tracker line (bytes dropped, doubled, phasing bits flipped): the driver
+    resynchronises, the run completes, and the --json summary counts the records lost
+    (at least one; a fault can cost two records: the one it hit and, when the phase is
+    found again only at the next phasing byte or the plausibility gate drops the next,
+    that one too; and the stream may start or end mid-record)."""
+    emu = emulator
+    emu.tracker.set_faults(p_drop=0.002, p_dup=0.001, p_flip=0.001)
+    code, s, err, _ = run_execute(turn_plan_file, emu.tracker_path, emu.motors_path)
+    assert code == 0, err
+    tr = emu.tracker
+    injected = tr.bytes_dropped + tr.bytes_flipped + tr.bytes_duplicated + tr.overruns
+    print(f"\ntracker faults injected {injected}, records lost {s['tracker_records_lost']} "
+          f"of {tr.records_sent}")
+    assert 1 <= s["tracker_records_lost"] <= 2 * injected + 2
+    assert "qp_failures_by_status" in s
