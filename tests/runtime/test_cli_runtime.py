@@ -15,7 +15,8 @@ from runtime.cli import SUMMARY_KEYS, main
 from runtime.executor import SETTLE_S
 
 FIELDS = {"final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations", "halted",
-          "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms", "realtime_factor"}
+          "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms", "realtime_factor",
+          "qp_failures", "qp_failures_by_status", "tracker_records_lost"}
 
 
 def _run(argv):
@@ -64,6 +65,11 @@ def test_execute_json_summary(json_run, turn_plan_file):
     for k in ("tick_p50_ms", "tick_p99_ms", "realtime_factor"):
         assert isinstance(data[k], float) and math.isfinite(data[k]) and data[k] > 0
     assert data["tick_p99_ms"] >= data["tick_p50_ms"]
+    # faults visible: the failed QPs by OSQP status, the tracker's lost records
+    by_status = data["qp_failures_by_status"]
+    assert isinstance(by_status, dict) and sum(by_status.values()) == data["qp_failures"]
+    assert "solved" not in by_status
+    assert data["tracker_records_lost"] == 0          # the virtual bed's tracker loses none
 
 
 @pytest.mark.slow
@@ -95,6 +101,28 @@ def test_execute_halted_exits_5_with_text_summary(turn_plan_file, tmp_path):
     assert code == 5, err
     assert out.startswith("execution HALTED (tracker stale)")
     assert len(out.strip().split("\n")) == 1
+
+
+@pytest.mark.slow
+def test_execute_plan_failing_its_replay_exits_4(turn_plan_file, tmp_path):
+    """A plan whose samples were edited to slip, marked valid and re-hashed (so it loads):
+    cradle execute replays it, refuses it with exit 4 naming the failed rows, and nothing
+    moved (no tick was logged)."""
+    import numpy as np
+
+    doc = planfile.load(turn_plan_file)
+    ramp = np.linspace(0.0, 1.0, len(doc["samples"]["q"]))
+    doc["samples"]["q"][:, 2] -= 3.0 * ramp
+    doc["samples"]["q"][:, 3] -= 3.0 * ramp
+    doc["summary"]["valid"] = True
+    doc["check"]["valid"] = True
+    bad = planfile.save(doc, tmp_path / "slips.json")
+    assert planfile.load(bad)["summary"]["valid"] is True    # loads: the hash matches
+    log = tmp_path / "run.jsonl"
+    code, out, err = _run(["execute", str(bad), "--bed", "sim", "--log", str(log), "--json"])
+    _one_line_error(code, out, err, 4, "replay")
+    assert "failed rows" in err and "slip" in err
+    assert not log.exists() or log.read_text() == ""
 
 
 def test_execute_real_bed_is_refused(turn_plan_file):
@@ -143,3 +171,72 @@ def test_execute_help():
     code, out, err = _run(["execute", "--help"])
     assert code == 0
     assert "--bed" in out and "--scenario" in out and "--log" in out
+
+
+def _operator_signals(plan, log, signals, after_ticks=150):
+    """``cradle execute plan --bed sim --log log --json`` as a subprocess, sent ``signals``
+    back to back once ``after_ticks`` ticks are logged (1.5 s into the turn, the joints
+    move): ``(exit code, summary or None, stderr, records)``. (The virtual bed runs faster
+    than real time: its whole stop takes milliseconds of wall time, so a second signal
+    50 ms later would come after the run; that case is tested on the serial bed, in real
+    time: ``tests/runtime/test_serial_bed.py``.)"""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bed_processes import CRADLE, kill_quietly, read_log
+
+    proc = subprocess.Popen([CRADLE, "execute", str(plan), "--bed", "sim", "--log", str(log),
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and proc.poll() is None:
+            if os.path.exists(log) and log.read_text().count("\n") >= after_ticks:
+                break
+            time.sleep(0.002)
+        for name in signals:
+            proc.send_signal(getattr(signal, name))
+        out, err = proc.communicate(timeout=60.0)
+    finally:
+        kill_quietly(proc)
+    try:
+        summary = json.loads(out)
+    except json.JSONDecodeError:
+        summary = None
+    return proc.returncode, summary, err, read_log(log)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signals", [("SIGINT",), ("SIGTERM",), ("SIGINT", "SIGINT")],
+                         ids=["sigint", "sigterm", "two_sigints"])
+def test_execute_signal_is_an_operator_stop(turn_plan_file, tmp_path, signals):
+    """SIGINT or SIGTERM during cradle execute is the operator's stop: a controlled stop
+    (a second Ctrl-C does not skip it), the reason in the summary and the log, exit 5 (not
+    130), and the bed ends at rest: the last records are "stopping" and command no speed."""
+    import numpy as np
+
+    code, summary, err, recs = _operator_signals(turn_plan_file, tmp_path / "run.jsonl",
+                                                 signals)
+    assert code == 5, err
+    assert "Traceback" not in err
+    reason = f"operator stop ({signals[0]})"
+    assert summary["halted"] is True and summary["halt_reason"] == reason
+    states = [r["state"] for r in recs]
+    k = states.index("stopping")
+    assert k >= 150 and all(s == "stopping" for s in states[k:])   # it moved, then stopped
+    assert all(r["halt_reason"] == reason for r in recs[k:])
+    q = np.array([r["q_cmd"] for r in recs])
+    assert np.all(np.abs(q[-1] - q[-2]) < 1e-9)                    # zero commanded speed
+    # the stop ran to its end: it lasted as long as the planned deceleration (+ 0.2 s)
+    assert recs[-1]["t"] - recs[k]["t"] > 0.2
+
+
+def test_execute_restores_the_signal_handlers(turn_plan_file, tmp_path):
+    import signal
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    code, _, _ = _run(["execute", str(tmp_path / "missing.json")])
+    assert code == 2
+    assert {s: signal.getsignal(s) for s in before} == before
