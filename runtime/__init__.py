@@ -13,8 +13,7 @@ Names are imported on first use.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from planner.lazy import lazy_exports
 
 _EXPORTS = {
     "execute_on_virtual_bed": "runtime.virtual_run", "Scenario": "runtime.sim.scenario",
@@ -24,11 +23,4 @@ _EXPORTS = {
 }
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    """Import a public name from its module on first use (PEP 562)."""
-    if name in _EXPORTS:
-        value = getattr(import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'runtime' has no attribute {name!r}")
+__getattr__ = lazy_exports("runtime", _EXPORTS, globals())
