@@ -75,7 +75,11 @@ def cmd_compare_table(args) -> int:
 def _load_params(args):
     from .params import Bed, Limits, Patient
 
-    patient = Patient.from_toml(args.patient) if args.patient else Patient()
+    patient = Patient()
+    if args.patient:
+        from .patient_profile import load_patient
+
+        patient, args.patient_identity = load_patient(args.patient)
     bed = Bed.from_toml(args.bed) if args.bed else Bed()
     limits = Limits.from_toml(args.limits) if args.limits else Limits()
     if args.fos is not None:
@@ -100,6 +104,9 @@ def cmd_plan(args) -> int:
               f"{limits.factor_of_safety:g}", file=sys.stderr)
     planner = Planner(bed, n_intervals=args.knots, progress=progress)
     result = planner.plan(task, patient, limits, strategy=args.strategy)
+    identity = getattr(args, "patient_identity", None)
+    if identity is not None:
+        result.doc["patient_id"] = identity.id
     out = planfile.save(result.doc, args.output)
     s = result.summary
     if args.json:
@@ -193,7 +200,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="turn angle, or the tilt supine starts from [deg] (default 30)")
     p.add_argument("--dx", type=number, help="transfer shift [m] (+ is towards the right edge)")
     p.add_argument("--from-x", type=number, default=0.0, help="where the patient lies at the start [m]")
-    p.add_argument("--patient", help="patient TOML (a, b, mass, mu, com_offset)")
+    p.add_argument("--patient", help="patient file: a profile (id, chest_width_cm, "
+                   "chest_depth_cm, mass_kg, mu, mu_source; examples/patient-adult.toml) or "
+                   "the SI file (a, b, mass, mu, com_offset)")
     p.add_argument("--bed", help="bed TOML (pivot1, pivot2, arm1, arm2, roller1, roller2, ...)")
     p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
     p.add_argument("--fos", type=number, help="factor of safety on mu (default 1.5)")

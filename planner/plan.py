@@ -68,6 +68,11 @@ class Plan:
         return Patient.from_mapping(self.doc["patient"], "patient")
 
     @property
+    def patient_id(self) -> str | None:
+        """The id of the patient profile the plan was made for (None if made without one)."""
+        return self.doc.get("patient_id")
+
+    @property
     def bed(self) -> Bed:
         return Bed.from_mapping(self.doc["bed"], "bed")
 

@@ -4,6 +4,8 @@ Layout (schema version 1), SI units inside (``units`` says so):
 
     schema_version, units, patient, bed, limits, mu, fos, task, strategy,
     fingerprint            SHA-256 of the patient and bed parameters (who and where)
+    patient_id             optional: the id of the patient profile the plan was made for
+                           (planner.patient_profile); plans without it still load
     sheet                  sheet state at the start [m] (gamma = 0 there)
     knots                  the NLP's knots: t, p, pdot, pacc, beta1, q, qdot
     samples                at the control rate: t, p, q, qdot, qddot, margin, margin_with_fos,
