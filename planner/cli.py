@@ -80,7 +80,7 @@ def _load_params(args):
         from .patient_profile import load_patient
 
         patient, args.patient_identity = load_patient(args.patient)
-    bed = Bed.from_toml(args.bed) if args.bed else Bed()
+    bed = Bed.from_toml(args.bed) if args.bed else getattr(args, "bed_params", None) or Bed()
     limits = Limits.from_toml(args.limits) if args.limits else Limits()
     if args.fos is not None:
         limits = limits.replace(factor_of_safety=args.fos)

@@ -20,8 +20,13 @@ __all__ = ["SUMMARY_KEYS", "build_parser", "main"]
 def build_parser() -> Parser:
     """Every ``cradle`` command."""
     parser, sub = top_parser()
+    parser.add_argument("--config", metavar="FILE",
+                        help="the bed's configuration (default: ./cradle.toml, then "
+                             "$XDG_CONFIG_HOME/cradle/cradle.toml or ~/.config/cradle/cradle.toml)")
     planner_cli.add_commands(sub)
     runtime_commands.add_commands(sub)
+    plan = sub.choices["plan"]
+    plan.set_defaults(func=runtime_commands.with_bed_config(plan.get_default("func")))
     return parser
 
 

@@ -43,6 +43,17 @@ def _execute(args, operator) -> int:
     from .sim.scenario import Scenario
     from .virtual_run import execute_on_virtual_bed
 
+    cfg, patient = _configured_patient(args)
+    doc = planfile.load(args.plan)
+    if patient is not None:      # refused before any device is opened, nothing moves
+        from .supervisor import check_patient
+
+        check_patient(doc, patient[0], cfg.bed if cfg.bed_configured else None,
+                      patient[1].id if patient[1] is not None else None)
+    log = args.log or _default_log(cfg, args.plan)
+    if args.tracker or args.motors or args.bed == "serial":   # ports not given: configured
+        args.tracker = args.tracker or cfg.serial.tracker
+        args.motors = args.motors or cfg.serial.motors
     if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
         from .serial_bed import execute_on_serial
 
@@ -52,22 +63,68 @@ def _execute(args, operator) -> int:
         if args.scenario:
             raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
                                  "give it to cradle emulate")
-        result = execute_on_serial(planfile.load(args.plan), args.tracker, args.motors,
-                                   args.mode, args.log, None if args.json else progress,
-                                   tick_hook=operator.tick_hook)
+        result = execute_on_serial(doc, args.tracker, args.motors,
+                                   args.mode, log, None if args.json else progress,
+                                   tick_hook=operator.tick_hook,
+                                   patient=patient[0] if patient else None,
+                                   supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
+                                   calibration=cfg.tracker.calibration,
+                                   full_scale_in=cfg.tracker.full_scale_in,
+                                   tracker_latency_s=cfg.tracker.latency_s,
+                                   **cfg.serial.bed_kwargs())
         s = {k: result.summary[k] for k in SUMMARY_KEYS}
         emit(s, args.json, _summary_text(s))
         return 5 if s["halted"] else 0
     if args.bed != "sim":
         raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
-    doc = planfile.load(args.plan)
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
-    result = execute_on_virtual_bed(doc, scenario, args.mode, args.log,
+    result = execute_on_virtual_bed(doc, scenario, args.mode, log,
                                     None if args.json else progress,
-                                    tick_hook=operator.tick_hook)
+                                    tick_hook=operator.tick_hook,
+                                    patient=patient[0] if patient else None,
+                                    supervisor=cfg.supervisor)
     s = {k: result.summary[k] for k in SUMMARY_KEYS}
     emit(s, args.json, _summary_text(s))
     return 5 if s["halted"] else 0
+
+
+def _configured_patient(args):
+    """The bed's configuration (``cradle --config``, :meth:`runtime.config.BedConfig.load`)
+    and the patient on the bed: ``--patient``, else the configured current patient, as
+    ``(Patient, identity or None)``; None when neither is given."""
+    from planner.patient_profile import load_patient
+
+    from .config import BedConfig
+
+    cfg = BedConfig.load(getattr(args, "config", None))
+    path = getattr(args, "patient", None) or cfg.patient
+    return cfg, (load_patient(path) if path else None)
+
+
+def with_bed_config(func):
+    """``func`` (``cradle plan``) taking the configured current patient and the configured
+    bed geometry (:mod:`runtime.config`) when ``--patient`` / ``--bed`` are not given."""
+    def planned(args):
+        from .config import BedConfig
+
+        cfg = BedConfig.load(getattr(args, "config", None))
+        if args.patient is None and cfg.patient is not None:
+            args.patient = str(cfg.patient)
+        if args.bed is None and cfg.bed_configured:
+            args.bed_params = cfg.bed
+        return func(args)
+
+    return planned
+
+
+def _default_log(cfg, plan_path) -> Path | None:
+    """A per-run log in the configured log folder (None without one)."""
+    if cfg.log_folder is None:
+        return None
+    import time
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return cfg.log_folder / f"{Path(plan_path).stem}-{stamp}.jsonl"
 
 
 def cmd_emulate(args) -> int:
@@ -190,7 +247,11 @@ def add_commands(sub) -> None:
     p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
     p.add_argument("--mode", choices=["qp", "open", "thesis"], default="qp",
                    help="qp: this closed loop; open: the plan fed forward; thesis: inverse Jacobian")
-    p.add_argument("--log", help="per-tick JSON-lines log to write")
+    p.add_argument("--log", help="per-tick JSON-lines log to write (default: a new file in "
+                   "the configured log_folder, if any)")
+    p.add_argument("--patient", help="the patient on the bed: a patient profile or SI patient "
+                   "file (default: the configured current patient); a plan made for another "
+                   "patient or bed is refused, exit 4, naming what differs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_execute)
 

@@ -318,12 +318,15 @@ class SerialBed:
 def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str = "qp",
                       log_path: str | Path | None = None,
                       progress: Callable[[str], None] | None = None,
-                      tick_hook: Callable | None = None, **bed_kwargs):
+                      tick_hook: Callable | None = None, *, patient=None, supervisor=None,
+                      tracker_mount: tuple[float, float] | None = None, **bed_kwargs):
     """Run ``doc`` on the bed at ``tracker_port`` and ``motors_port`` (the real bed, or
     ``cradle emulate``); returns the ExecutionResult (``summary["device_faults"]``: the
     faults :class:`SerialBed` saw). ``tick_hook`` is called after the bed's own (an
-    operator's stop: :mod:`runtime.operator_stop`). The ports are closed at the end,
-    whatever happens."""
+    operator's stop: :mod:`runtime.operator_stop`). ``patient`` (the patient on the bed,
+    default the plan's), ``supervisor`` (a :class:`~runtime.supervisor.SupervisorConfig`) and
+    ``tracker_mount`` [m] go to the executor, ``bed_kwargs`` to :class:`SerialBed`. The ports
+    are closed at the end, whatever happens."""
     from planner.model.functions import BedModel
     from planner.planfile import plan_objects
 
@@ -334,8 +337,10 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
     model = BedModel(bed)
     device = SerialBed(tracker_port, motors_port, progress=progress, **bed_kwargs)
     try:
-        executor = Executor(doc, device, model=model, mode=mode, log_path=log_path,
-                            progress=progress, tick_hook=chain(device.tick_hook, tick_hook))
+        executor = Executor(doc, device, patient=patient, model=model, mode=mode,
+                            log_path=log_path, progress=progress,
+                            tick_hook=chain(device.tick_hook, tick_hook),
+                            supervisor=supervisor, tracker_mount=tracker_mount)
         result = executor.run()
     finally:
         device.close()

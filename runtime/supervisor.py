@@ -133,6 +133,46 @@ def check_start(doc: dict, patient_fp: str, p_measured: np.ndarray,
                           f"{math.degrees(cfg.start_tolerance_rad):.0f} deg)")
 
 
+_MEASUREMENTS = (("a", "chest_width_cm", 200.0), ("b", "chest_depth_cm", 200.0),
+                 ("mass", "mass_kg", 1.0), ("mu", "mu", 1.0))
+
+
+def plan_differences(doc: dict, patient, bed=None, patient_id: str | None = None) -> list[str]:
+    """What differs between the patient and bed a plan was made for and ``patient`` (a
+    :class:`planner.params.Patient`), ``bed`` (a :class:`planner.params.Bed`, None: not
+    compared) and ``patient_id`` (None, or a plan without one: not compared): one phrase
+    each, in the clinician's units for the measurements. Empty when they agree."""
+    out = []
+    plan_id = doc.get("patient_id")
+    if patient_id is not None and plan_id is not None and plan_id != patient_id:
+        out.append(f"patient id: the plan is for {plan_id!r}, the patient is {patient_id!r}")
+    planned = doc["patient"]
+    here = patient.to_dict()
+    for key, label, scale in _MEASUREMENTS:
+        if not math.isclose(planned[key], here[key], rel_tol=1e-9, abs_tol=1e-12):
+            out.append(f"{label}: plan {scale * planned[key]:g}, patient {scale * here[key]:g}")
+    if not np.allclose(planned["com_offset"], here["com_offset"], rtol=0, atol=1e-12):
+        out.append("com_offset_cm: plan {}, patient {}".format(
+            [round(100 * v, 6) for v in planned["com_offset"]],
+            [round(100 * v, 6) for v in here["com_offset"]]))
+    if bed is not None:
+        mine = bed.to_dict()
+        keys = [k for k, v in doc["bed"].items()
+                if not np.allclose(v, mine[k], rtol=1e-9, atol=1e-12)]
+        if keys:
+            out.append("the bed: " + ", ".join(f"{k} plan {doc['bed'][k]}, this bed {mine[k]}"
+                                               for k in keys))
+    return out
+
+
+def check_patient(doc: dict, patient, bed=None, patient_id: str | None = None) -> None:
+    """Refuse, with :class:`PlanRefused` naming what differs (:func:`plan_differences`), a
+    plan made for another patient or bed than the one on the bed."""
+    diff = plan_differences(doc, patient, bed, patient_id)
+    if diff:
+        raise PlanRefused("the plan was made for another patient or bed: " + "; ".join(diff))
+
+
 class Supervisor:
     """Per-tick checks; :meth:`check` returns the reason of the first breach, or None."""
 

@@ -8,27 +8,34 @@ from collections.abc import Callable
 from pathlib import Path
 
 from planner.model.functions import BedModel
+from planner.params import Patient
 from planner.plan import Plan, as_document
 from planner.planfile import plan_objects
 
 from .executor import ExecutionResult, Executor
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
+from .supervisor import SupervisorConfig
 
 
 def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, mode: str = "qp",
                            log_path: str | Path | None = None,
                            progress: Callable[[str], None] | None = None,
-                           tick_hook: Callable[[Executor, float], None] | None = None
-                           ) -> ExecutionResult:
+                           tick_hook: Callable[[Executor, float], None] | None = None,
+                           patient: Patient | None = None,
+                           supervisor: SupervisorConfig | None = None) -> ExecutionResult:
     """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual
     bed under ``scenario`` (default: the nominal one), with the executor in ``mode``
     (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given;
-    ``tick_hook`` is the executor's (an operator's stop: :mod:`runtime.operator_stop`)."""
+    ``tick_hook`` is the executor's (an operator's stop: :mod:`runtime.operator_stop`).
+    ``patient``: the patient on the bed (default: the plan's), the executor's configured
+    patient and the virtual bed's nominal one (its start check refuses a plan made for
+    another); ``supervisor``: the supervisor's thresholds."""
     doc = as_document(plan)
     scenario = scenario if scenario is not None else Scenario()
-    patient, bed, limits = plan_objects(doc)
+    plan_patient, bed, limits = plan_objects(doc)
+    patient = patient or plan_patient
     model = BedModel(bed)
     device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
-    return Executor(doc, device, model=model, mode=mode, log_path=log_path,
-                    progress=progress, tick_hook=tick_hook).run()
+    return Executor(doc, device, patient=patient, model=model, mode=mode, log_path=log_path,
+                    progress=progress, tick_hook=tick_hook, supervisor=supervisor).run()

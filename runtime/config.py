@@ -1,0 +1,250 @@
+"""The bed's configuration: one file, ``cradle.toml``, for one bed in the ward.
+
+Found, first match wins (:meth:`BedConfig.load`):
+
+1. the file given with ``cradle --config FILE``;
+2. ``cradle.toml`` in the working directory;
+3. ``$XDG_CONFIG_HOME/cradle/cradle.toml`` (``~/.config/cradle/cradle.toml`` when
+   ``XDG_CONFIG_HOME`` is not set).
+
+Without any, every value is its default (the nominal bed, no ports, no current patient).
+Layout (every key optional; unknown keys are refused, naming the table)::
+
+    patient = "patients/current.toml"  # the current patient: a profile (relative to this file)
+    log_folder = "logs"                # where execution logs go (relative to this file)
+
+    [bed]                              # the geometry: planner.params.Bed fields, SI units
+    pivot1 = [-0.55, 0.25]             #   (angles may be given as <name>_deg)
+    arm1 = 0.6
+
+    [serial]
+    tracker = "/dev/ttyUSB0"           # the tracker's port
+    tracker_baud = 115200
+    motors = "/dev/ttyUSB1"            # the motor controller's port
+    motors_baud = 115200
+    motor_timeout_s = 0.05             # reply timeout [s]
+    motor_retries = 2
+
+    [tracker]
+    full_scale_in = 36                 # the bird's position range: 36 or 72 inches
+    latency_s = 0.0                    # subtracted from the records' arrival times [s]
+    mount = [0.0, 0.11]                # the sensor on the chest, body frame [m]
+    [tracker.calibration]              # runtime.drivers.bird_calibration.Calibration
+    plane_axes = ["x", "y"]
+
+    [supervisor]                       # runtime.supervisor.SupervisorConfig fields
+    max_pose_error_m = 0.015           #   (angles [rad], or <name>_deg / <name minus _rad>_deg)
+    start_tolerance_deg = 3.0
+
+Relative paths are taken relative to the file's folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from planner.errors import DataError, ParameterError
+from planner.params import Bed, read_toml
+
+from .drivers.bird_calibration import Calibration
+from .supervisor import SupervisorConfig
+
+FILE_NAME = "cradle.toml"
+TOP_KEYS = ("patient", "log_folder", "bed", "serial", "tracker", "supervisor")
+TRACKER_RANGES_IN = (36, 72)
+"""The bird's position ranges [in]."""
+
+
+def search_paths(cwd: Path | None = None, env: Mapping[str, str] | None = None) -> list[Path]:
+    """Where :meth:`BedConfig.load` looks when no file is given, in order."""
+    env = os.environ if env is None else env
+    base = env.get("XDG_CONFIG_HOME") or str(Path(env.get("HOME", "~")).expanduser() / ".config")
+    return [(cwd or Path.cwd()) / FILE_NAME, Path(base) / "cradle" / FILE_NAME]
+
+
+def _table(data: Mapping, key: str, source: str) -> Mapping:
+    value = data.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"{source}.{key}", value, "must be a table ([" + key + "])")
+    return value
+
+
+def _refuse_unknown(table: Mapping, known, where: str) -> None:
+    for key in table:
+        if key not in known:
+            raise ParameterError(f"{where}.{key}", table[key],
+                                 f"unknown key; known keys: {', '.join(sorted(known))}")
+
+
+def _int(name: str, value, lo: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ParameterError(name, value, f"must be a whole number >= {lo}")
+    return value
+
+
+def _float(name: str, value, lo: float = 0.0) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ParameterError(name, value, "must be a finite number")
+    if value < lo:
+        raise ParameterError(name, value, f"must be >= {lo:g}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class SerialConfig:
+    """The serial ports and their rates (None: not configured)."""
+
+    tracker: str | None = None
+    tracker_baud: int = 115200
+    motors: str | None = None
+    motors_baud: int = 115200
+    motor_timeout_s: float | None = None
+    motor_retries: int | None = None
+
+    @classmethod
+    def from_mapping(cls, d: Mapping, where: str) -> SerialConfig:
+        names = [f.name for f in fields(cls)]
+        _refuse_unknown(d, names, where)
+        out: dict[str, Any] = {}
+        for key in ("tracker", "motors"):
+            if key in d:
+                if not isinstance(d[key], str) or not d[key]:
+                    raise ParameterError(f"{where}.{key}", d[key], "must be a device path")
+                out[key] = d[key]
+        for key in ("tracker_baud", "motors_baud"):
+            if key in d:
+                out[key] = _int(f"{where}.{key}", d[key], 300)
+        if "motor_timeout_s" in d:
+            out["motor_timeout_s"] = _float(f"{where}.motor_timeout_s", d["motor_timeout_s"], 1e-3)
+        if "motor_retries" in d:
+            out["motor_retries"] = _int(f"{where}.motor_retries", d["motor_retries"], 0)
+        return cls(**out)
+
+    def bed_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of :class:`runtime.serial_bed.SerialBed` for the rates."""
+        kw: dict[str, Any] = {"tracker_baudrate": self.tracker_baud,
+                              "motor_baudrate": self.motors_baud}
+        if self.motor_timeout_s is not None:
+            kw["motor_timeout_s"] = self.motor_timeout_s
+        if self.motor_retries is not None:
+            kw["motor_retries"] = self.motor_retries
+        return kw
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """The tracker: its range ``full_scale_in`` [in], ``latency_s`` [s], ``mount`` on the
+    chest in the body frame [m] (None: on the chest's top, ``(0, b)``) and its
+    ``calibration``."""
+
+    full_scale_in: int = 36
+    latency_s: float = 0.0
+    mount: tuple[float, float] | None = None
+    calibration: Calibration = field(default_factory=Calibration)
+
+    @classmethod
+    def from_mapping(cls, d: Mapping, where: str) -> TrackerConfig:
+        _refuse_unknown(d, [f.name for f in fields(cls)], where)
+        out: dict[str, Any] = {}
+        if "full_scale_in" in d:
+            if d["full_scale_in"] not in TRACKER_RANGES_IN or isinstance(d["full_scale_in"], bool):
+                raise ParameterError(f"{where}.full_scale_in", d["full_scale_in"],
+                                     "must be 36 or 72 (the bird's position range in inches)")
+            out["full_scale_in"] = int(d["full_scale_in"])
+        if "latency_s" in d:
+            out["latency_s"] = _float(f"{where}.latency_s", d["latency_s"])
+        if "mount" in d:
+            m = d["mount"]
+            if not isinstance(m, list) or len(m) != 2:
+                raise ParameterError(f"{where}.mount", m, "must be [x, y] in metres")
+            out["mount"] = (_float(f"{where}.mount[0]", m[0], -math.inf),
+                            _float(f"{where}.mount[1]", m[1], -math.inf))
+        if "calibration" in d:
+            try:
+                out["calibration"] = Calibration.from_dict(d["calibration"])
+            except ParameterError as exc:
+                raise ParameterError(f"{where}.calibration.{exc.name}", exc.value,
+                                     exc.reason) from None
+        return cls(**out)
+
+
+def _supervisor(d: Mapping, where: str) -> SupervisorConfig:
+    names = {f.name for f in fields(SupervisorConfig)}
+    angles = {"following_error_arm", "following_error_roller", "max_pose_error_rad",
+              "start_tolerance_rad"}
+    deg_keys = {(n[:-4] if n.endswith("_rad") else n) + "_deg": n for n in angles}
+    _refuse_unknown(d, names | set(deg_keys), where)
+    kw: dict[str, float] = {}
+    for key, value in d.items():
+        if key in deg_keys:
+            kw[deg_keys[key]] = math.radians(_float(f"{where}.{key}", value, -math.inf))
+        else:
+            kw[key] = _float(f"{where}.{key}", value, -math.inf)
+    return SupervisorConfig(**kw)
+
+
+@dataclass(frozen=True)
+class BedConfig:
+    """One bed's configuration (see the module's docstring). ``path``: the file it was read
+    from (None: the defaults)."""
+
+    bed: Bed = field(default_factory=Bed)
+    serial: SerialConfig = field(default_factory=SerialConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    patient: Path | None = None
+    log_folder: Path | None = None
+    path: Path | None = None
+    bed_configured: bool = False
+    """Whether the file has a ``[bed]`` table (then plans are checked against it)."""
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = FILE_NAME,
+                     folder: Path | None = None) -> BedConfig:
+        """Build from the file's table; relative paths are taken relative to ``folder``."""
+        _refuse_unknown(data, TOP_KEYS, source)
+        folder = folder or Path.cwd()
+
+        def path_of(key: str) -> Path | None:
+            if key not in data:
+                return None
+            if not isinstance(data[key], str) or not data[key]:
+                raise ParameterError(f"{source}.{key}", data[key], "must be a path")
+            p = Path(data[key]).expanduser()
+            return p if p.is_absolute() else folder / p
+
+        bed_table = _table(data, "bed", source)
+        return cls(
+            bed=Bed.from_mapping(bed_table, f"{source}.bed"),
+            serial=SerialConfig.from_mapping(_table(data, "serial", source), f"{source}.serial"),
+            tracker=TrackerConfig.from_mapping(_table(data, "tracker", source), f"{source}.tracker"),
+            supervisor=_supervisor(_table(data, "supervisor", source), f"{source}.supervisor"),
+            patient=path_of("patient"), log_folder=path_of("log_folder"),
+            bed_configured="bed" in data)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, cwd: Path | None = None,
+             env: Mapping[str, str] | None = None) -> BedConfig:
+        """The configuration from ``path``, else the first file of :func:`search_paths`,
+        else the defaults. A given file that does not exist is a :class:`DataError`."""
+        if path is not None:
+            found = Path(path)
+            if not found.is_file():
+                raise DataError(f"configuration file not found: {found}",
+                                hint="check the path given with --config")
+        else:
+            found = next((p for p in search_paths(cwd, env) if p.is_file()), None)  # type: ignore[assignment]
+            if found is None:
+                return cls()
+        cfg = cls.from_mapping(read_toml(found, "configuration file"), found.name,
+                               found.resolve().parent)
+        return dataclasses.replace(cfg, path=found)
+
+
+__all__ = ["BedConfig", "SerialConfig", "TrackerConfig", "search_paths", "FILE_NAME"]

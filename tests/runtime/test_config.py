@@ -1,0 +1,142 @@
+"""The bed's configuration (runtime.config) and the refusal of a plan made for another
+patient or bed (cradle execute --patient)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from planner.errors import DataError, ParameterError
+from planner.params import Bed
+from runtime.cli import main
+from runtime.config import BedConfig, search_paths
+from runtime.supervisor import SupervisorConfig
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+PROFILE = (EXAMPLES / "patient-adult.toml").read_text()
+
+
+def profile(tmp: Path, name: str, **changes) -> Path:
+    text = PROFILE
+    for key, value in changes.items():
+        lines = [f"{key} = {value!r}" if ln.split("=")[0].strip() == key else ln
+                 for ln in text.splitlines()]
+        text = "\n".join(lines).replace("'", '"') + "\n"
+    out = tmp / name
+    out.write_text(text)
+    return out
+
+
+def test_search_order(tmp_path):
+    cwd, xdg, home = tmp_path / "cwd", tmp_path / "xdg", tmp_path / "home"
+    for d in (cwd, xdg / "cradle", home / ".config" / "cradle"):
+        d.mkdir(parents=True)
+    assert search_paths(cwd, {"XDG_CONFIG_HOME": str(xdg)}) == [
+        cwd / "cradle.toml", xdg / "cradle" / "cradle.toml"]
+    assert search_paths(cwd, {"HOME": str(home)})[1] == home / ".config" / "cradle" / "cradle.toml"
+    assert BedConfig.load(cwd=cwd, env={"HOME": str(home)}).path is None      # defaults
+    (home / ".config" / "cradle" / "cradle.toml").write_text("log_folder = 'logs'\n")
+    cfg = BedConfig.load(cwd=cwd, env={"HOME": str(home)})
+    assert cfg.log_folder == (home / ".config" / "cradle" / "logs").resolve()
+    (cwd / "cradle.toml").write_text("[serial]\ntracker = '/dev/ttyUSB0'\n")
+    cfg = BedConfig.load(cwd=cwd, env={"HOME": str(home)})
+    assert cfg.path == cwd / "cradle.toml" and cfg.serial.tracker == "/dev/ttyUSB0"
+
+
+def test_every_table(tmp_path):
+    f = tmp_path / "bed.toml"
+    f.write_text("""patient = "p.toml"
+log_folder = "/var/log/cradle"
+[bed]
+arm1 = 0.62
+sheet_wrap_deg = 1440
+[serial]
+tracker = "/dev/ttyUSB0"
+tracker_baud = 57600
+motors = "/dev/ttyUSB1"
+motor_retries = 3
+[tracker]
+full_scale_in = 72
+mount = [0.0, 0.1]
+[tracker.calibration]
+phi_sign = -1
+[supervisor]
+max_pose_error_m = 0.02
+start_tolerance_deg = 2.0
+""")
+    cfg = BedConfig.load(f)
+    assert cfg.bed == Bed(arm1=0.62) and cfg.bed_configured
+    assert cfg.patient == tmp_path.resolve() / "p.toml"
+    assert cfg.log_folder == Path("/var/log/cradle")
+    assert cfg.serial.bed_kwargs() == {"tracker_baudrate": 57600, "motor_baudrate": 115200,
+                                       "motor_retries": 3}
+    assert cfg.tracker.full_scale_in == 72 and cfg.tracker.mount == (0.0, 0.1)
+    assert cfg.tracker.calibration.phi_sign == -1
+    assert cfg.supervisor == SupervisorConfig(max_pose_error_m=0.02,
+                                              start_tolerance_rad=math.radians(2.0))
+
+
+@pytest.mark.parametrize("text,name", [
+    ("colour = 'red'\n", "bed.toml.colour"),
+    ("[serial]\nport = '/dev/ttyS0'\n", "bed.toml.serial.port"),
+    ("[bed]\narm = 0.6\n", "bed.toml.bed.arm"),
+    ("[tracker]\nfull_scale_in = 48\n", "bed.toml.tracker.full_scale_in"),
+    ("[tracker.calibration]\nspin = 1\n", "bed.toml.tracker.calibration.tracker calibration"),
+    ("[supervisor]\nmax_pose_error = 0.02\n", "bed.toml.supervisor.max_pose_error"),
+    ("[serial]\ntracker_baud = 'fast'\n", "bed.toml.serial.tracker_baud"),
+])
+def test_strict_keys_and_values(tmp_path, text, name):
+    f = tmp_path / "bed.toml"
+    f.write_text(text)
+    with pytest.raises(ParameterError) as exc:
+        BedConfig.load(f)
+    assert exc.value.name == name and exc.value.exit_code == 2
+
+
+def test_missing_given_file(tmp_path):
+    with pytest.raises(DataError, match="configuration file not found"):
+        BedConfig.load(tmp_path / "nope.toml")
+
+
+@pytest.fixture(scope="module")
+def plan_mu04(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ident")
+    prof = profile(tmp, "mu04.toml", mu=0.4)
+    out = tmp / "turn.json"
+    assert main(["plan", "turn", "--patient", str(prof), "--knots", "40", "-o", str(out),
+                 "--json"]) == 0
+    return tmp, prof, out
+
+
+def test_plan_for_another_patient_refused_naming_mu(plan_mu04, capsys):
+    tmp, own, plan = plan_mu04
+    other = profile(tmp, "mu02.toml", mu=0.2)
+    capsys.readouterr()
+    assert main(["execute", str(plan), "--patient", str(other), "--json"]) == 4
+    err = capsys.readouterr().err
+    assert "refused before anything moved" in err and "mu: plan 0.4, patient 0.2" in err
+    assert main(["execute", str(plan), "--patient", str(own), "--json"]) == 0
+
+
+def test_refusal_names_the_id_the_measurement_and_the_bed(plan_mu04, capsys):
+    tmp, _, plan = plan_mu04
+    other = profile(tmp, "other.toml", id="W9-B9-0001", mu=0.4, chest_width_cm=38.0)
+    (tmp / "cradle.toml").write_text(f"patient = '{other}'\n[bed]\narm1 = 0.61\n")
+    capsys.readouterr()
+    assert main(["--config", str(tmp / "cradle.toml"), "execute", str(plan)]) == 4
+    err = capsys.readouterr().err
+    assert "patient id: the plan is for 'W3-B2-0417', the patient is 'W9-B9-0001'" in err
+    assert "chest_width_cm: plan 36, patient 38" in err and "arm1 plan 0.6, this bed 0.61" in err
+
+
+def test_plan_uses_the_configured_patient_and_bed(tmp_path, capsys):
+    prof = profile(tmp_path, "cur.toml", id="CUR-1")
+    (tmp_path / "cradle.toml").write_text(f"patient = '{prof}'\n[bed]\narm1 = 0.6\n")
+    out = tmp_path / "p.json"
+    assert main(["--config", str(tmp_path / "cradle.toml"), "plan", "turn", "--knots", "40",
+                 "-o", str(out), "--json"]) == 0
+    from planner import Plan
+
+    assert Plan.load(out).patient_id == "CUR-1"
