@@ -87,17 +87,80 @@ def _load_params(args):
     return patient, bed, limits
 
 
+def _task_from_where_the_patient_is(args, kind: str):
+    """``(patient, bed, limits, task)`` for ``plan --from-plan`` / ``--from-log``: the task
+    starts at the earlier plan's end, or at the last measured state of a run (the records
+    the whole ``cradle`` reads into ``args.from_log_records``, :mod:`runtime.commands`).
+    Without ``--patient``/``--bed``/``--limits`` a ``--from-plan`` takes the plan's own."""
+    from . import planfile
+    from .model.functions import BedModel
+    from .tasks import Task, start_of_measured, start_of_plan_end
+
+    if args.from_plan and args.from_log:
+        raise ParameterError("--from-log", args.from_log, "give --from-plan or --from-log, not both")
+    if kind not in ("supine", "turn", "recenter"):
+        raise ParameterError("task", args.task, "--from-plan and --from-log plan supine, turn "
+                             "or recenter")
+    if args.from_x:
+        raise ParameterError("--from-x", args.from_x, "the start comes from --from-plan/--from-log")
+    patient, bed, limits = _load_params(args)
+    if args.from_plan:
+        doc = planfile.load(args.from_plan)
+        plan_patient, plan_bed, plan_limits = planfile.plan_objects(doc)
+        if not args.patient:
+            patient = plan_patient
+            if doc.get("patient_id") is not None and getattr(args, "patient_identity", None) is None:
+                from .patient_profile import PatientIdentity
+
+                args.patient_identity = PatientIdentity(doc["patient_id"])
+        if not args.bed and getattr(args, "bed_params", None) is None:
+            bed = plan_bed
+        if not args.limits:
+            limits = plan_limits if args.fos is None else plan_limits.replace(factor_of_safety=args.fos)
+        if planfile.fingerprint(patient, bed) != doc["fingerprint"]:
+            raise ParameterError("--from-plan", args.from_plan, "was made for another patient "
+                                 "or bed than the one planned for now (leave out --patient/--bed "
+                                 "to take the plan's)")
+        start = start_of_plan_end(doc, BedModel(bed))
+        start = type(start)(start.p, start.sheet, f"end of {args.from_plan}")
+    else:
+        records = getattr(args, "from_log_records", None)
+        if records is None:
+            raise ParameterError("--from-log", args.from_log, "is read by the whole cradle "
+                                 "command (runtime.cli)")
+        last = next((r for r in reversed(records)
+                     if r.get("p_meas") is not None and r.get("q_meas") is not None), None)
+        if last is None:
+            raise ParameterError("--from-log", args.from_log, "holds no record with both a "
+                                 "measured pose (p_meas) and measured joints (q_meas)")
+        start = start_of_measured(last["p_meas"], last["q_meas"], patient, BedModel(bed),
+                                  f"{args.from_log} at t = {last.get('t', float('nan')):.3f} s")
+    phi = start.p[2]
+    side, angle = args.side, math.radians(args.angle_deg or 30.0)
+    if kind == "supine":
+        if abs(phi) < math.radians(0.5):
+            raise ParameterError("--from-plan" if args.from_plan else "--from-log",
+                                 args.from_plan or args.from_log,
+                                 f"the patient already lies level (phi = {math.degrees(phi):.2f} "
+                                 "deg); supine returns from a turn")
+        side, angle = ("left" if phi > 0 else "right"), min(abs(phi), math.radians(80.0))
+    return patient, bed, limits, Task(kind=kind, side=side, angle=angle, start=start)
+
+
 def cmd_plan(args) -> int:
     from . import planfile
     from .planning import Planner
     from .tasks import Task
 
-    patient, bed, limits = _load_params(args)
     kind = "recenter+turn" if args.task == "recenter-turn" else args.task
     if args.angle_deg is not None and not 0 < args.angle_deg <= 80:
         raise ParameterError("--angle-deg", args.angle_deg, "must lie in (0, 80]")
-    task = Task(kind=kind, side=args.side, angle=math.radians(args.angle_deg or 30.0),
-                dx=args.dx or 0.0, x_start=args.from_x)
+    if getattr(args, "from_plan", None) or getattr(args, "from_log", None):
+        patient, bed, limits, task = _task_from_where_the_patient_is(args, kind)
+    else:
+        patient, bed, limits = _load_params(args)
+        task = Task(kind=kind, side=args.side, angle=math.radians(args.angle_deg or 30.0),
+                    dx=args.dx or 0.0, x_start=args.from_x)
     if not args.json:
         print(f"planning {kind} ({args.strategy}) for a {patient.mass:g} kg patient, "
               f"a = {patient.a:g} m, b = {patient.b:g} m, mu = {patient.mu:g}, FoS = "
@@ -200,6 +263,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="turn angle, or the tilt supine starts from [deg] (default 30)")
     p.add_argument("--dx", type=number, help="transfer shift [m] (+ is towards the right edge)")
     p.add_argument("--from-x", type=number, default=0.0, help="where the patient lies at the start [m]")
+    p.add_argument("--from-plan", metavar="PLAN",
+                   help="start exactly where this earlier plan ends (pose, sheet state and "
+                        "roller windings; supine, turn, recenter): plans chain without a jump")
+    p.add_argument("--from-log", metavar="RUN.jsonl",
+                   help="start from the last measured state of a run (cradle execute --log), "
+                        "e.g. after a controlled stop (supine, turn, recenter)")
     p.add_argument("--patient", help="patient file: a profile (id, chest_width_cm, "
                    "chest_depth_cm, mass_kg, mu, mu_source; examples/patient-adult.toml) or "
                    "the SI file (a, b, mass, mu, com_offset)")

@@ -82,8 +82,7 @@ class Plan:
 
     @property
     def task(self) -> Task:
-        t = {k: v for k, v in self.doc["task"].items() if k != "angle_deg"}
-        return Task(**t)
+        return Task.from_dict(self.doc["task"])
 
     def check(self) -> CheckReport:
         """Replay the plan through the forward model now (:func:`planner.checker.check_document`)."""

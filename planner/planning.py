@@ -97,7 +97,7 @@ class Planner:
         if strategy not in STRATEGIES:
             raise ParameterError("strategy", strategy,
                                  f"must be {' or '.join(STRATEGIES)}")
-        return STRATEGIES[strategy].plan(self.context, task, patient or Patient(),
+        return STRATEGIES[strategy].plan(self.context.for_task(task), task, patient or Patient(),
                                          limits or Limits(), rate_hz, weights=weights)
 
     def spec(self, task: Task, patient: Patient, limits: Limits) -> TaskSpec:

@@ -12,13 +12,13 @@ right, roller 1 is on the left. ``turn --side left`` rolls the patient towards t
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from .errors import ParameterError
 from .model.ellipse import lowest_point_height
-from .params import Bed, Limits, Patient
+from .params import Bed, Limits, Patient, check_finite_array
 
 KINDS = ("turn", "supine", "recenter", "transfer", "recenter+turn")
 SIDES = ("left", "right")
@@ -33,13 +33,51 @@ TRANSFER_ALPHA_MIN = math.radians(90.0)
 
 
 @dataclass(frozen=True)
+class StartState:
+    """Where the patient is when a task starts, if not at the task's own level start: the
+    pose ``p = (x_c, y_c, phi, alpha)`` [m, m, rad, rad] and the sheet state ``sheet =
+    (l_side_1, l_side_2)`` [m] (None: the bed's zero at ``p``, both rollers at gamma = 0,
+    :meth:`planner.model.functions.BedModel.reference_sheet`). The end of an earlier plan
+    (:func:`start_of_plan_end`) or of a run (:func:`start_of_log`)."""
+
+    p: tuple[float, float, float, float]
+    sheet: tuple[float, float] | None = None
+    source: str = ""
+    """Where it came from (a plan or a log file), for the record."""
+
+    def __post_init__(self):
+        try:
+            p = tuple(float(v) for v in self.p)
+            sheet = None if self.sheet is None else tuple(float(v) for v in self.sheet)
+        except (TypeError, ValueError):
+            raise ParameterError("task.start", self.p, "must be numbers") from None
+        if len(p) != 4 or not all(math.isfinite(v) for v in p):
+            raise ParameterError("task.start.p", self.p, "must be 4 finite numbers")
+        if sheet is not None and (len(sheet) != 2 or not all(math.isfinite(v) for v in sheet)):
+            raise ParameterError("task.start.sheet", self.sheet, "must be 2 finite numbers [m]")
+        object.__setattr__(self, "p", p)
+        object.__setattr__(self, "sheet", sheet)
+
+    def to_dict(self) -> dict:
+        return {"p": list(self.p), "sheet": None if self.sheet is None else list(self.sheet),
+                "source": self.source}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StartState:
+        return cls(tuple(d["p"]), None if d.get("sheet") is None else tuple(d["sheet"]),
+                   d.get("source", ""))
+
+
+@dataclass(frozen=True)
 class Task:
     """A repositioning request. Angles in rad, lengths in m (degrees only at the CLI).
 
     ``kind``: one of :data:`KINDS`; ``side``: ``left`` or ``right`` (turn, supine,
     recenter+turn); ``angle``: the tilt of a turn, or the tilt a supine task starts from
     [rad]; ``dx``: the sideways shift of a transfer [m]; ``x_start``: where the patient lies
-    at the start (recenter, transfer, recenter+turn) [m].
+    at the start (recenter, transfer, recenter+turn) [m]; ``start``: where the patient
+    really is at the start (:class:`StartState`, None: the task's own start); with a start
+    the task turns, transfers or recentres from ``start.p`` (its ``x_start`` is ignored).
     """
 
     kind: str = "turn"
@@ -47,6 +85,7 @@ class Task:
     angle: float = math.radians(30.0)
     dx: float = 0.0
     x_start: float = 0.0
+    start: StartState | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -97,7 +136,18 @@ class Task:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["angle_deg"] = math.degrees(self.angle)
+        if self.start is None:
+            del d["start"]          # plans without a start state read as before
+        else:
+            d["start"] = self.start.to_dict()
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Task:
+        """The task of a plan document's ``task`` field (:meth:`to_dict`)."""
+        t = {k: v for k, v in d.items() if k not in ("angle_deg", "start")}
+        start = d.get("start")
+        return cls(**t, start=None if start is None else StartState.from_dict(start))
 
 
 def _radians(name: str, deg) -> float:
@@ -117,6 +167,9 @@ class TaskSpec:
     goal_mask: np.ndarray
     phi_abs_max: float
     alpha_min: float
+    sheet: np.ndarray | None = None
+    """The sheet state at the start [m] when the task starts from a known one
+    (:attr:`StartState.sheet`); None: the bed's zero at ``p_start``."""
 
 
 def hang_height(patient: Patient, bed: Bed, limits: Limits, phi: float) -> float:
@@ -130,7 +183,14 @@ def hang_height(patient: Patient, bed: Bed, limits: Limits, phi: float) -> float
 def task_spec(task: Task, patient: Patient, bed: Bed, limits: Limits,
               start_alpha: float | None = None) -> TaskSpec:
     """Start and goal of ``task``. ``start_alpha`` [rad] is the sheet angle the patient is
-    held at when the task starts turned (supine); it defaults to ``alpha_max`` when flat."""
+    held at when the task starts turned (supine); it defaults to ``alpha_max`` when flat.
+    A task with a :attr:`Task.start` starts exactly there (pose and sheet state) and turns
+    or transfers in place from the start's x."""
+    if task.start is not None:
+        x0 = task.start.p[0]
+        own = task_spec(replace(task, start=None, x_start=x0), patient, bed, limits, start_alpha)
+        sheet = None if task.start.sheet is None else np.array(task.start.sheet, float)
+        return replace(own, p_start=np.array(task.start.p, float), sheet=sheet)
     amax = limits.alpha_max
     s = task.sign
     if task.kind == "turn":
@@ -163,3 +223,38 @@ def task_spec(task: Task, patient: Patient, bed: Bed, limits: Limits,
     goal = [0.0, hang_height(patient, bed, limits, phig), phig, 0.0]
     return TaskSpec(np.array(p0), np.array(goal), np.array([1, 1, 1, 0], float),
                     math.radians(85), limits.alpha_min)
+
+
+def start_of_plan_end(doc: dict, model=None) -> StartState:
+    """Where a plan leaves the patient, as a start state: its final planned pose
+    ``samples.p[-1]`` and the sheet state consistent with that pose and its final joints
+    ``samples.q[-1]`` (:meth:`planner.model.functions.BedModel.sheet_for`), so a plan from it
+    continues with the same joints, the rollers' windings included. ``model``: a
+    :class:`~planner.model.functions.BedModel` of the plan's bed to reuse."""
+    from .model.functions import BedModel
+
+    patient = Patient.from_mapping(doc["patient"], "patient")
+    bed = Bed.from_mapping(doc["bed"], "bed")
+    model = model if model is not None and model.bed == bed else BedModel(bed)
+    p = np.asarray(doc["samples"]["p"][-1], float)
+    q = np.asarray(doc["samples"]["q"][-1], float)
+    return StartState(tuple(p), tuple(model.sheet_for(p, q, patient)), "plan end")
+
+
+def start_of_measured(p, q, patient: Patient, model, source: str = "log") -> StartState:
+    """A start state from a measured pose ``p`` and measured joints ``q`` (the last record of
+    a run's log). The joints are taken as they are (the encoders are exact); the sheet state
+    is the one consistent with the measured pose and joints
+    (:meth:`~planner.model.functions.BedModel.sheet_for`), and the pose is then the forward
+    model's for the joints and that sheet state, from the measured pose
+    (:meth:`planner.model.forward.ForwardModel.solve`), so the plan starts with exactly the
+    measured joints. What is approximated: the tracker measures x, y and phi (its noise goes
+    into the sheet state, a few tenths of a millimetre for the nominal tracker) and the
+    patient is taken to be at rest and in equilibrium at the last record."""
+    from .model.forward import ForwardModel
+
+    p = check_finite_array(p, "p_meas")
+    q = check_finite_array(q, "q_meas")
+    sheet = model.sheet_for(p, q, patient)
+    res = ForwardModel(model).solve(q, sheet, patient, p)
+    return StartState(tuple(res.p), tuple(res.sheet), source)

@@ -103,7 +103,8 @@ def _configured_patient(args):
 
 def with_bed_config(func):
     """``func`` (``cradle plan``) taking the configured current patient and the configured
-    bed geometry (:mod:`runtime.config`) when ``--patient`` / ``--bed`` are not given."""
+    bed geometry (:mod:`runtime.config`) when ``--patient`` / ``--bed`` are not given, and
+    the records of ``--from-log`` (:func:`runtime.recorder.read_log`)."""
     def planned(args):
         from .config import BedConfig
 
@@ -112,6 +113,10 @@ def with_bed_config(func):
             args.patient = str(cfg.patient)
         if args.bed is None and cfg.bed_configured:
             args.bed_params = cfg.bed
+        if getattr(args, "from_log", None):
+            from .recorder import read_log
+
+            args.from_log_records = read_log(args.from_log)
         return func(args)
 
     return planned

@@ -18,10 +18,12 @@ registered by name in :data:`planner.planning.STRATEGIES`. This module imports n
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Protocol
 
 import casadi as ca
+import numpy as np
 
 from ..constraints import StageConstraints
 from ..feasibility import RestChecks
@@ -65,14 +67,33 @@ class PlanContext:
         self.qacc = ca.Function("qacc", [p, pdot, pacc, b, pat],
                                 [tr.joint_acceleration(p, pdot, pacc, b, pat, self.bed)])
 
+    _parent: PlanContext | None = None
+
+    def for_task(self, task: Task) -> PlanContext:
+        """The context to plan ``task`` with: this one, or for a task that starts from a
+        known sheet state (:attr:`planner.tasks.StartState.sheet`) a view of it sharing
+        everything (the NLP too) but a model whose
+        :meth:`~planner.model.functions.BedModel.reference_sheet` at the start pose is that
+        sheet state, so every strategy starts from it."""
+        if task.start is None or task.start.sheet is None:
+            return self
+        view = copy.copy(self)
+        view._parent = self._parent or self
+        view.model = _StartSheetModel(self.model, task.start.p, task.start.sheet)
+        return view
+
     @property
     def nlp_built(self) -> bool:
         """Whether :attr:`nlp` has been built (a plan that builds it reports the build time)."""
+        if self._parent is not None:
+            return self._parent.nlp_built
         return self._nlp is not None
 
     @property
     def nlp(self) -> RepositioningNLP:
         """The NLP for this bed, built once (a few seconds; its ``build_time_s`` [s])."""
+        if self._parent is not None:
+            return self._parent.nlp
         if self._nlp is None:
             self.progress(f"building the NLP for this bed ({self.n_intervals} intervals, once)")
             self._nlp = RepositioningNLP(self.bed, self.n_intervals)
@@ -80,11 +101,27 @@ class PlanContext:
 
     def spec(self, task: Task, patient: Patient, limits: Limits) -> TaskSpec:
         """Start and goal of ``task`` (:func:`planner.tasks.task_spec`); a supine task starts
-        held at the statically safe alpha of its tilt (:func:`planner.guess.safe_alpha`)."""
+        held at the statically safe alpha of its tilt (:func:`planner.guess.safe_alpha`); a
+        task with a start state starts there (:attr:`planner.tasks.Task.start`)."""
         start_alpha = None
-        if task.kind == "supine":
+        if task.kind == "supine" and task.start is None:
             start_alpha = safe_alpha(self.model, task.sign * task.angle, patient, limits)
         return task_spec(task, patient, self.bed, limits, start_alpha)
+
+
+class _StartSheetModel(BedModel):
+    """``model`` (its functions shared, nothing rebuilt) whose reference sheet at the pose
+    ``p`` is ``sheet``: the sheet state a task starting there really has."""
+
+    def __init__(self, model: BedModel, p, sheet):  # noqa: D107 - no BedModel.__init__
+        self.__dict__.update(model.__dict__)
+        self._start_p = np.asarray(p, float)
+        self._start_sheet = np.asarray(sheet, float)
+
+    def reference_sheet(self, p, patient, limits=None) -> np.ndarray:
+        if np.array_equal(np.asarray(p, float), self._start_p):
+            return self._start_sheet.copy()
+        return super().reference_sheet(p, patient, limits)
 
 
 class Strategy(Protocol):

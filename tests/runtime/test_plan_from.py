@@ -1,0 +1,106 @@
+"""Plans from where the patient is: cradle plan --from-plan (chaining exactly) and
+--from-log (after a controlled stop)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import planfile
+from planner.planning import Planner
+from planner.tasks import StartState, Task, task_spec
+from runtime.cli import main
+from runtime.recorder import read_log
+from runtime.virtual_run import execute_on_virtual_bed
+
+KNOTS = "40"
+
+
+@pytest.fixture(scope="module")
+def turn_plan(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("chain")
+    out = tmp / "turn.json"
+    assert main(["plan", "turn", "--angle-deg", "30", "--knots", KNOTS, "-o", str(out),
+                 "--json"]) == 0
+    return tmp, out
+
+
+def test_supine_from_plan_starts_exactly_at_the_turns_end(turn_plan, capsys):
+    tmp, turn = turn_plan
+    back = tmp / "back.json"
+    assert main(["plan", "supine", "--from-plan", str(turn), "--knots", KNOTS, "-o", str(back),
+                 "--json"]) == 0
+    a, b = planfile.load(turn), planfile.load(back)
+    assert np.max(np.abs(b["samples"]["p"][0] - a["samples"]["p"][-1])) < 1e-9
+    assert np.max(np.abs(b["samples"]["q"][0] - a["samples"]["q"][-1])) < 1e-9  # windings too
+    assert np.max(np.abs(b["knots"]["p"][0] - a["samples"]["p"][-1])) < 1e-9
+    # not the old safe-alpha start (56.5 deg): the turn's end alpha
+    assert math.degrees(b["samples"]["p"][0][3]) == pytest.approx(
+        math.degrees(a["samples"]["p"][-1][3]), abs=1e-9)
+    assert b["summary"]["valid"] and b["task"]["start"]["source"].startswith("end of")
+    assert abs(b["samples"]["p"][-1][2]) < 1e-6          # back to level
+    assert main(["check", str(back)]) == 0                 # the replay agrees
+    capsys.readouterr()
+
+
+def test_old_task_documents_still_read():
+    d = Task.turn("left", 30).to_dict()
+    assert "start" not in d and Task.from_dict(d) == Task.turn("left", 30)
+    s = Task("supine", start=StartState((0.0, 0.14, 0.5, 1.0), (1.9, 1.9), "x"))
+    assert Task.from_dict(s.to_dict()) == s
+
+
+def test_start_override_in_the_spec(patient, bed, limits):
+    start = StartState((0.01, 0.15, 0.3, 1.2), (1.9, 1.95))
+    spec = task_spec(Task("supine", "left", 0.3, start=start), patient, bed, limits)
+    assert spec.p_start.tolist() == list(start.p) and spec.sheet.tolist() == [1.9, 1.95]
+    assert spec.p_goal[0] == 0.01 and spec.p_goal[2] == 0.0
+    plain = task_spec(Task("supine", "left", 0.3), patient, bed, limits)
+    assert plain.sheet is None
+
+
+def test_from_plan_refuses_a_level_start_for_supine(tmp_path, capsys):
+    rec = tmp_path / "rec.json"
+    assert main(["plan", "recenter", "--from-x", "0.05", "--knots", KNOTS, "-o", str(rec),
+                 "--json"]) == 0
+    capsys.readouterr()
+    assert main(["plan", "supine", "--from-plan", str(rec), "-o", str(tmp_path / "s.json")]) == 2
+    assert "already lies level" in capsys.readouterr().err
+
+
+def test_supine_from_the_log_of_a_stopped_turn(turn_plan, capsys):
+    tmp, turn = turn_plan
+    log = tmp / "stopped.jsonl"
+
+    def stop(ex, t):
+        if t > 3.0:
+            ex.supervisor.request_stop("test: operator stop")
+
+    run = execute_on_virtual_bed(planfile.load(turn), log_path=log, tick_hook=stop)
+    assert run.summary["halted"]
+    last = read_log(log)[-1]
+    phi_stop = last["p_meas"][2]
+    assert 0.05 < phi_stop < math.radians(29)            # stopped part-way up
+    back = tmp / "recover.json"
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "-o", str(back),
+                 "--json"]) == 0
+    b = planfile.load(back)
+    assert np.max(np.abs(b["samples"]["q"][0] - np.asarray(last["q_meas"]))) < 1e-9
+    assert np.max(np.abs(b["samples"]["p"][0][:3] - np.asarray(last["p_meas"][:3]))) < 1e-3
+    assert b["summary"]["valid"]
+    res = execute_on_virtual_bed(b)                       # and the recovery runs
+    assert not res.summary["halted"]
+    capsys.readouterr()
+
+
+def test_planner_api_chains(turn_plan, patient, limits):
+    from planner.tasks import start_of_plan_end
+
+    doc = planfile.load(turn_plan[1])
+    planner = Planner(n_intervals=int(KNOTS))
+    start = start_of_plan_end(doc, planner.model)
+    res = planner.plan(Task("supine", "left", abs(start.p[2]), start=start), patient, limits,
+                       strategy="thesis")
+    assert np.max(np.abs(res.doc["samples"]["q"][0] - doc["samples"]["q"][-1])) < 1e-9
