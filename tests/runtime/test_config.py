@@ -140,3 +140,9 @@ def test_plan_uses_the_configured_patient_and_bed(tmp_path, capsys):
     from planner import Plan
 
     assert Plan.load(out).patient_id == "CUR-1"
+
+
+def test_example_configuration_loads():
+    cfg = BedConfig.load(EXAMPLES / "cradle.toml")
+    assert cfg.patient == (EXAMPLES / "patient-adult.toml").resolve()
+    assert cfg.bed == Bed() and cfg.serial.motors == "/dev/ttyUSB1"
