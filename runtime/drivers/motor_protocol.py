@@ -23,6 +23,7 @@ whatever the bytes.
 
 from __future__ import annotations
 
+import binascii
 import math
 import struct
 from collections.abc import Callable
@@ -90,27 +91,14 @@ class MessageError(ProtocolError):
 
 
 # ---------------------------------------------------------------------------- CRC
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
 CRC_INIT = 0xFFFF
 
 
 def crc16_ccitt_false(data: bytes, crc: int = CRC_INIT) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, MSB first, no final XOR.
-    ``crc16_ccitt_false(b"123456789") == 0x29B1``; pass ``crc`` to continue a CRC."""
-    t = _CRC_TABLE
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ t[((crc >> 8) ^ b) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, MSB first, no final XOR (the standard
+    library's :func:`binascii.crc_hqx`). ``crc16_ccitt_false(b"123456789") == 0x29B1``;
+    pass ``crc`` to continue a CRC."""
+    return binascii.crc_hqx(bytes(data), crc)
 
 
 # ---------------------------------------------------------------------------- frames
