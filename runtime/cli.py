@@ -17,9 +17,21 @@ from .commands import SUMMARY_KEYS
 __all__ = ["SUMMARY_KEYS", "build_parser", "main"]
 
 
+def version() -> str:
+    """The installed version of the ``cradle-bed`` distribution."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("cradle-bed")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "unknown (not installed)"
+
+
 def build_parser() -> Parser:
     """Every ``cradle`` command."""
     parser, sub = top_parser()
+    parser.add_argument("--version", action="version", version=f"cradle {version()}")
     parser.add_argument("--config", metavar="FILE",
                         help="the bed's configuration (default: ./cradle.toml, then "
                              "$XDG_CONFIG_HOME/cradle/cradle.toml or ~/.config/cradle/cradle.toml)")

@@ -204,3 +204,8 @@ def test_installed_script_good_and_bad():
         assert "Traceback" not in bad.stderr
         assert len(bad.stderr.strip().split("\n")) == 1
         assert bad.stdout == ""
+
+
+def test_version(capsys):
+    code, out, _ = run(["--version"], capsys)
+    assert code == 0 and out.startswith("cradle ")
