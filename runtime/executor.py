@@ -145,6 +145,7 @@ class Executor:
         dev = self.device
         dt = self.dt
         wall0 = time.perf_counter()
+        plant0 = getattr(dev, "plant_time_s", None)
         beta = float(self.model.solve_beta1(self.p_ref[0][2], self.p_ref[0][3], self.patient))
         t_start = dev.now()
         tr, enc, m = self.measure(beta)
@@ -267,7 +268,10 @@ class Executor:
             if recorder:
                 recorder.close()
         wall = time.perf_counter() - wall0
-        return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall), log)
+        plant = getattr(dev, "plant_time_s", None)
+        plant_s = None if plant is None or plant0 is None else float(plant) - float(plant0)
+        return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall,
+                                             plant_s), log)
 
     def _stop_start(self, enc, enc_hist, cmd_prev, v_prev, now: float):
         """Where a controlled stop starts: the measured joints and their measured velocity
@@ -288,7 +292,12 @@ class Executor:
         """The command breaks the joint box by more than :data:`LIMIT_TOLERANCE`."""
         return self.box.violated(q, v, a, tolerance=LIMIT_TOLERANCE)
 
-    def _summary(self, log, tick_times, violations, halt_reason, wall) -> dict:
+    def _summary(self, log, tick_times, violations, halt_reason, wall,
+                 plant_s: float | None = None) -> dict:
+        """The run's figures. ``tick_*`` and ``controller_tick_*`` [ms] are the controller's
+        own work per tick (measurement, QP, supervisor, command: not the wait for the next
+        tick); ``plant_time_per_tick_ms`` (a simulated device only: its ``plant_time_s``)
+        the time the plant took inside ``wait_until`` per tick."""
         last = log[-1]
         p_end = np.asarray(last.get("p_true") or last["p_meas"])
         p_goal = np.asarray(self.p_ref[-1])
@@ -307,9 +316,13 @@ class Executor:
             "ticks": ticks,
             "tick_p50_ms": float(np.percentile(tt, 50)),
             "tick_p99_ms": float(np.percentile(tt, 99)),
+            "controller_tick_p50_ms": float(np.percentile(tt, 50)),
+            "controller_tick_p99_ms": float(np.percentile(tt, 99)),
             "realtime_factor": float(ticks * self.dt / wall) if wall > 0 else float("inf"),
             "qp_failures": len(self.failed_qp),
             "qp_failures_by_status": dict(Counter(str(f["status"]) for f in self.failed_qp)),
             "tracker_records_lost": int(getattr(self.device, "tracker_records_lost", 0)),
+            **({} if plant_s is None else
+               {"plant_time_per_tick_ms": 1e3 * plant_s / max(ticks, 1)}),
         }
 

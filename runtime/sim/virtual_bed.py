@@ -10,6 +10,8 @@ samples the true pose at its own rate with latency and noise; the encoders are q
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from planner.constraints import JointBox
@@ -56,6 +58,9 @@ class VirtualBed:
         self.max_step_slip = 0.0
         self.encoders_alive = True
         self.margin_true = 0.0
+        self.plant_time_s = 0.0
+        """Wall time spent inside :meth:`wait_until` (motors, body, tracker) [s]: the
+        plant's share of a virtual run, which the executor reports apart from its own."""
         self.tracker.update(0.0, self.p_true)
 
     # --------------------------------------------------------------- BedDevice
@@ -63,11 +68,13 @@ class VirtualBed:
         return self.t
 
     def wait_until(self, t: float) -> None:
+        t0 = time.perf_counter()
         while self.t + MOTOR_STEP_S <= t + 1e-12:
             self.motors.step(MOTOR_STEP_S)
             self.t += MOTOR_STEP_S
         self.settle(self.t)
         self.tracker.update(self.t, self.p_true)
+        self.plant_time_s += time.perf_counter() - t0
 
     def fast_forward(self, t: float) -> None:
         """Jump the clock to ``t`` with the motors holding still (a dwell between motions):

@@ -148,3 +148,25 @@ def test_unknown_mode_is_a_parameter_error(plan_doc, make_run):
 
     with pytest.raises(ParameterError, match="mode"):
         make_run(mode="closed")
+
+
+@pytest.mark.slow
+def test_summary_reports_controller_and_plant_time_apart(demo_qp):
+    """The controller's tick (measurement, QP, supervisor, command) and the virtual bed's
+    plant time (inside ``wait_until``) are reported apart; ``tick_*`` stay the controller's."""
+    s = demo_qp.summary
+    assert s["controller_tick_p50_ms"] == s["tick_p50_ms"] > 0
+    assert s["controller_tick_p99_ms"] == s["tick_p99_ms"] >= s["controller_tick_p50_ms"]
+    assert s["plant_time_per_tick_ms"] > 0
+    # the run's wall time covers both (and the start-up)
+    per_tick_wall_ms = 1e3 * 0.01 / s["realtime_factor"]
+    assert s["plant_time_per_tick_ms"] < per_tick_wall_ms
+
+
+def test_summary_without_a_simulated_plant_has_no_plant_time(make_run):
+    """A device without ``plant_time_s`` (a real bed) gets no plant figure."""
+    ex, _ = make_run()
+    log = [{"t": 0.01, "p_meas": [0.0, 0.0, 0.0, 1.0]}]
+    s = ex._summary(log, [1e-4], 0, None, 1.0)
+    assert "plant_time_per_tick_ms" not in s
+    assert s["controller_tick_p99_ms"] == pytest.approx(0.1)
