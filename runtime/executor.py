@@ -25,6 +25,7 @@ import numpy as np
 
 from planner.constraints import JointBox, limits_vector
 from planner.model.functions import BedModel
+from planner.model.packed import PackedFunction
 from planner.model.statics import no_slip_margin_of
 from planner.params import Bed, Limits, Patient
 from planner.plan import Plan, as_document
@@ -80,6 +81,7 @@ class Executor:
         self.dt = 1.0 / rate_hz
         self.model = model if model is not None and model.bed == self.bed else BedModel(self.bed)
         self.tick_fn, self.row_names = build_tick_function(self.bed)
+        self._tick = PackedFunction(self.tick_fn)   # the same Function, one buffer a call
         self.qp = TickQP(self.row_names)
         self.supervisor = Supervisor(self.limits, supervisor)
         self.mount = tracker_mount or (0.0, self.patient.b)
@@ -113,12 +115,11 @@ class Executor:
         if tr is None or enc is None:
             return tr, enc, None
         meas = chest_to_centre(tr, self.mount)
-        out = self.tick_fn(meas, enc.q, beta_guess, self.patient.vector(),
-                           self.patient.mu / self.limits.factor_of_safety, self.sheet, self.lim)
-        alpha = float(out[0])
+        alpha, beta, J, g, G, log_ratio, edges = self._tick(
+            meas, enc.q, beta_guess, self.patient.vector(),
+            self.patient.mu / self.limits.factor_of_safety, self.sheet, self.lim)
         p = np.array([meas[0], meas[1], meas[2], alpha])
-        return tr, enc, (p, float(out[1]), np.asarray(out[2]), np.asarray(out[3]).ravel(),
-                         np.asarray(out[4]), float(out[5]), float(np.min(np.asarray(out[6]))))
+        return tr, enc, (p, beta, J, g, G, log_ratio, float(edges.min()))
 
     def run(self) -> ExecutionResult:
         """Run the plan to its end (plus :data:`SETTLE_S`) or to a controlled stop. First,

@@ -29,6 +29,7 @@ from ..params import Patient, check_finite_array
 from . import kinematics as kin
 from . import statics as st
 from .functions import BedModel, _check_pose, _patient_vector
+from .packed import PackedFunction
 
 NEWTON_TOL = 1e-11
 """Residual tolerance (rad for joints, m for the moment balance, - for the capstan)."""
@@ -76,6 +77,9 @@ class ForwardModel:
                                   [stick, ca.jacobian(stick, zs), margin, log_ratio])
         self._slip = ca.Function("forward_slip", [z, q, sheet, pat, sign],
                                  [slip, ca.jacobian(slip, z)])
+        # the same Functions called through one packed buffer each (no DM conversions)
+        self._stick_packed = PackedFunction(self._stick)
+        self._slip_packed = PackedFunction(self._slip)
 
     def solve(self, q, sheet, patient: Patient | np.ndarray, guess_p,
               guess_beta1: float | None = None) -> ForwardResult:
@@ -89,7 +93,8 @@ class ForwardModel:
         q = check_finite_array(q, "q")
         sheet = check_finite_array(sheet, "sheet")
         p0 = _check_pose(guess_p)
-        stick = lambda zz: self._stick(zz, q, sheet, pv)  # noqa: E731
+        stick_fn = self._stick_packed
+        stick = lambda zz: stick_fn(zz, q, sheet, pv)  # noqa: E731
         warm = guess_beta1 is not None and math.isfinite(guess_beta1) and \
             math.pi / 2 < guess_beta1 < math.pi / 2 + p0[3]
         z = None
@@ -107,7 +112,8 @@ class ForwardModel:
         if margin >= 0.0:
             return ForwardResult(z[:4].copy(), float(z[4]), sheet.copy(), 0.0, False, margin, it)
         sign = float(np.sign(log_ratio))
-        z, it2, _ = self._newton(lambda zz: self._slip(zz, q, sheet, pv, sign), z, 6,
+        slip_fn = self._slip_packed
+        z, it2, _ = self._newton(lambda zz: slip_fn(zz, q, sheet, pv, sign), z, 6,
                                  "forward model (slipping)")
         delta = float(z[5])
         new_sheet = sheet + np.array([delta, -delta])
@@ -119,7 +125,7 @@ class ForwardModel:
         (residual and Jacobian together). Returns ``(z, iterations, extra_outputs)``."""
         z = z0.copy()
         out = fun(z)
-        r = np.asarray(out[0]).ravel()
+        r = np.asarray(out[0], float).ravel()
         norm = float(np.max(np.abs(r)))
         for it in range(NEWTON_MAX_ITER + 1):
             if norm < NEWTON_TOL:
@@ -138,7 +144,7 @@ class ForwardModel:
                 alpha, beta1 = cand[3], cand[4]
                 if 0 < alpha < math.pi and math.pi / 2 < beta1 < math.pi / 2 + alpha:
                     out_c = fun(cand)
-                    rc = np.asarray(out_c[0]).ravel()
+                    rc = np.asarray(out_c[0], float).ravel()
                     nc = float(np.max(np.abs(rc)))
                     if np.isfinite(nc) and nc < (1 - 1e-4 * t) * norm + 1e-14:
                         break
