@@ -76,6 +76,24 @@ class TickQP:
         self._P_pattern = sp.csc_matrix(np.triu(np.ones((nx, nx))))
         self._A_pattern = sp.csc_matrix(np.ones((m, nx)))
         self._P_mask = np.triu(np.ones((nx, nx))) > 0
+        # the problem's arrays, allocated once: the fixed blocks (slack penalty, the box's
+        # and the slacks' identity rows, -E, the slacks' and rows' infinite bounds) are
+        # written here, each tick writes only what changes. P and A are column-major so
+        # that their dense csc data (A) is a view; P's upper triangle in csc order is
+        # gathered through fixed indices
+        self._P = np.zeros((nx, nx), order="F")
+        self._P[4:, 4:] = SLACK_WEIGHT * np.eye(ns)
+        self._P_idx = np.flatnonzero(self._P_mask.T.ravel())   # csc order of the triangle
+        self._P_flat = self._P.ravel(order="F")                # a view (column-major)
+        self._q = np.zeros(nx)
+        self._A = np.zeros((m, nx), order="F")
+        self._A[:4, :4] = np.eye(4)
+        self._A[4:4 + ns, 4:] = np.eye(ns)
+        self._A[4 + ns:, 4:] = -self._E
+        self._Ax = self._A.ravel(order="F")                    # a view (column-major)
+        self._l = np.concatenate([np.zeros(4), np.zeros(ns), np.full(k, -np.inf)])
+        self._u = np.concatenate([np.zeros(4), np.full(ns, np.inf), np.zeros(k)])
+        self._reg = REGULARISATION * np.eye(4)
         self.solver = osqp.OSQP()
         self.solver.setup(P=self._P_pattern, q=np.zeros(nx), A=self._A_pattern,
                           l=-np.ones(m), u=np.ones(m), verbose=False, warm_starting=True,
@@ -94,31 +112,27 @@ class TickQP:
         """Pose one tick's QP (see the module docstring) and solve it. ``base`` is
         ``q_ref + c`` [rad]; ``box`` the joint limits (:meth:`planner.constraints.JointBox.tick_bounds`
         gives the range, speed and acceleration rows as bounds on this tick's command)."""
-        W = np.diag(ERROR_WEIGHTS)
-        ns = len(self.soft)
-        P = np.zeros((self.nx, self.nx))
-        P[:4, :4] = J_pq.T @ W @ J_pq + REGULARISATION * np.eye(4)
-        P[4:, 4:] = SLACK_WEIGHT * np.eye(ns)
-        qv = np.zeros(self.nx)
-        qv[:4] = -gain * (J_pq.T @ W @ error)
+        # P = [J^T W J + rho I, 0; 0, SLACK_WEIGHT I], q = [-k J^T W e; 0] (W diagonal:
+        # J^T W is J^T scaled by columns, the same numbers as the product with diag(W))
+        JW = np.multiply(J_pq.T, ERROR_WEIGHTS, order="C")   # C order: the same BLAS path
+        P, qv, A, lower, upper = self._P, self._q, self._A, self._l, self._u
+        P[:4, :4] = JW @ J_pq + self._reg
+        qv[:4] = -gain * (JW @ error)
         lo, hi = box.tick_bounds(cmd_prev, v_prev, dt)
         lo, hi = lo - base, hi - base
         GJ = G @ J_pq
-        row_u = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
-        A = np.zeros((4 + ns + self.n_rows, self.nx))
-        A[:4, :4] = np.eye(4)
-        A[4:4 + ns, 4:] = np.eye(ns)
-        A[4 + ns:, :4] = GJ
-        A[4 + ns:, 4:] = -self._E
-        lower = np.concatenate([lo, np.zeros(ns), np.full(self.n_rows, -np.inf)])
-        upper = np.concatenate([hi, np.full(ns, np.inf), row_u])
-        self._last = {"P": P, "q": qv, "A": A, "l": lower, "u": upper}
-        if np.any(lo > hi + 1e-12) or not (np.all(np.isfinite(P)) and np.all(np.isfinite(A))
-                                           and np.all(np.isfinite(qv))):
+        r0 = self.nx            # the linearised rows follow the box's 4 and the slacks' rows
+        A[r0:, :4] = GJ
+        lower[:4] = lo
+        upper[:4] = hi
+        upper[r0:] = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
+        self._last = {"P": P, "q": qv, "A": A, "l": lower, "u": upper}   # problem() copies
+        if np.any(lo > hi + 1e-12) or not (np.isfinite(P[:4, :4]).all() and np.isfinite(GJ).all()
+                                           and np.isfinite(qv[:4]).all()):
             return TickSolution(False, np.clip(np.zeros(4), lo, np.maximum(lo, hi)),
                                 "box infeasible or non-finite data", 0.0, 0)
-        Px = P.T[self._P_mask.T]   # upper triangle in csc (column-major) order
-        Ax = A.T.ravel()           # column-major (csc) order of the dense block
+        Px = self._P_flat[self._P_idx]   # upper triangle in csc (column-major) order
+        Ax = self._Ax                    # column-major (csc) order of the dense block
         t0 = time.perf_counter()
         self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
         res = self.solver.solve(raise_error=False)
