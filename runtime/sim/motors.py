@@ -45,5 +45,27 @@ class ServoMotors:
         self.v = self.v + dv
         self.q = self.q + self.v * dt
 
+    def advance(self, dt: float, n: int) -> None:
+        """``n`` steps of ``dt``: :meth:`step` ``n`` times, computed per motor in plain
+        floats (the motors are independent; the same IEEE operations in the same order, so
+        the same numbers, without a dozen array operations a step)."""
+        if n <= 0:
+            return
+        gain = min(dt / self.lag, 1.0)
+        q, v = self.q.tolist(), self.v.tolist()
+        ff, qc = self.qdot_ff.tolist(), self.q_cmd.tolist()
+        vmax, amax = self.vmax.tolist(), self.amax.tolist()
+        for i in range(len(q)):
+            qi, vi, ffi, qci, vm = q[i], v[i], ff[i], qc[i], vmax[i]
+            lo_v, lo_a, hi_a = -vm, -amax[i] * dt, amax[i] * dt
+            for _ in range(n):
+                demand = min(max(ffi + SERVO_GAIN * (qci - qi), lo_v), vm)
+                dv = min(max((demand - vi) * gain, lo_a), hi_a)
+                vi = vi + dv
+                qi = qi + vi * dt
+            q[i], v[i] = qi, vi
+        self.v = np.array(v)
+        self.q = np.array(q)
+
     def encoders(self) -> np.ndarray:
         return np.round(self.q / self.resolution) * self.resolution

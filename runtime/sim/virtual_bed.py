@@ -69,9 +69,11 @@ class VirtualBed:
 
     def wait_until(self, t: float) -> None:
         t0 = time.perf_counter()
+        n = 0
         while self.t + MOTOR_STEP_S <= t + 1e-12:
-            self.motors.step(MOTOR_STEP_S)
             self.t += MOTOR_STEP_S
+            n += 1
+        self.motors.advance(MOTOR_STEP_S, n)   # n steps of MOTOR_STEP_S
         self.settle(self.t)
         self.tracker.update(self.t, self.p_true)
         self.plant_time_s += time.perf_counter() - t0

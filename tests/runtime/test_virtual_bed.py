@@ -73,6 +73,29 @@ def test_hold_keeps_the_joints_where_they_are():
     assert not m.holding
 
 
+@pytest.mark.parametrize("lag", [0.03, 0.0005])
+def test_advance_is_step_repeated_bitwise(lag):
+    """``advance(dt, n)`` (per motor, in floats) is ``n`` calls of ``step(dt)``: the same
+    joints and rates to the last bit, on seeded random commands that saturate the speed
+    and acceleration limits and that do not."""
+    rng = np.random.default_rng(17)
+    a = ServoMotors(rng.normal(size=4), VMAX, AMAX, lag_s=lag, counts=16384)
+    b = ServoMotors(a.q, VMAX, AMAX, lag_s=lag, counts=16384)
+    for k in range(300):
+        q_cmd = a.q + rng.normal(scale=0.5 if k % 3 else 0.002, size=4)
+        ff = rng.normal(scale=0.3, size=4)
+        a.command(q_cmd, ff)
+        b.command(q_cmd, ff)
+        n = int(rng.integers(0, 12))
+        a.advance(0.001, n)
+        for _ in range(n):
+            b.step(0.001)
+        assert np.array_equal(a.q, b.q) and np.array_equal(a.v, b.v)
+        if k % 50 == 0:
+            a.hold()
+            b.hold()
+
+
 @pytest.mark.parametrize("counts", [16384, 4096, 360])
 def test_encoders_are_quantised(counts):
     m = ServoMotors(np.array([0.1234567, -2.3456789, 10.111111, -7.777777]), VMAX, AMAX,
