@@ -99,6 +99,15 @@ class TickQP:
                           l=-np.ones(m), u=np.ones(m), verbose=False, warm_starting=True,
                           eps_abs=1e-6, eps_rel=1e-6, max_iter=MAX_ITER, polishing=False)
         self._last: dict = {}
+        # the solver's own object under the OSQP wrapper, when it is there: each tick's
+        # update and solve go to it directly (the wrapper's bookkeeping for derivatives and
+        # its result namespace cost about as much as the solve); the same calls with the
+        # same data as the wrapper's (bounds clipped to +-OSQP_INFTY first, as it does)
+        core = getattr(self.solver, "_solver", None)
+        self._core = core if all(hasattr(core, a) for a in (
+            "update_data_vec", "update_data_mat", "solve", "info", "solution")) else None
+        self._infty = float(osqp.constant("OSQP_INFTY"))
+        self._l_os, self._u_os = np.empty(m), np.empty(m)
 
     def problem(self) -> dict:
         """The last problem posed over ``x = (dq, slack)`` of size ``n = 4 + s`` (``s`` soft
@@ -134,14 +143,24 @@ class TickQP:
         Px = self._P_flat[self._P_idx]   # upper triangle in csc (column-major) order
         Ax = self._Ax                    # column-major (csc) order of the dense block
         t0 = time.perf_counter()
-        self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
-        res = self.solver.solve(raise_error=False)
+        core = self._core
+        if core is not None:
+            lower_os = np.maximum(lower, -self._infty, out=self._l_os)
+            upper_os = np.minimum(upper, self._infty, out=self._u_os)
+            core.update_data_vec(q=qv, l=lower_os, u=upper_os)
+            core.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            core.solve()
+            info, x_all = core.info, core.solution.x
+        else:
+            self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
+            res = self.solver.solve(raise_error=False)
+            info, x_all = res.info, res.x
         dt_s = time.perf_counter() - t0
-        ok = res.info.status_val in OK_STATUSES
-        x = np.asarray(res.x, float)[:4] if ok else np.zeros(4)
+        ok = info.status_val in OK_STATUSES
+        x = np.array(x_all[:4], float) if ok else np.zeros(4)
         if ok and not np.all(np.isfinite(x)):
             ok, x = False, np.zeros(4)
         # the joint box is exact (OSQP's tolerance, divided by dt^2, would show as an
         # acceleration excess); a failed solve holds the correction as far as the box allows
         x = np.clip(x, lo, hi)
-        return TickSolution(ok, x, str(res.info.status), dt_s, int(res.info.iter))
+        return TickSolution(ok, x, str(info.status), dt_s, int(info.iter))

@@ -192,3 +192,19 @@ def test_problem_shapes_are_as_documented(qp):
     n = 4 + len(qp.soft)
     assert prob["P"].shape == (n, n)
     assert prob["A"].shape == (n + K, n)
+
+
+def test_direct_solver_calls_are_the_wrappers(qp):
+    """Each tick's update and solve go to OSQP's solver object directly; the same sequence
+    of problems through OSQP's Python wrapper gives the same solutions, bit for bit
+    (statuses, iterations and the warm starts they leave included)."""
+    direct, wrapped = TickQP(QP_ROWS), TickQP(QP_ROWS)
+    assert direct._core is not None
+    wrapped._core = None
+    for seed in range(60):
+        J_pq, error, base, q_meas, cmd_prev, v_prev, g0, G = _random_state(
+            seed, [0.1, 1.0, 5.0][seed % 3], seed % 4 == 0, seed % 2 == 0)
+        a, b = (t.solve(J_pq, error, 0.3, base, q_meas, cmd_prev, v_prev, DT, BOX, g0, G)
+                for t in (direct, wrapped))
+        assert (a.found, a.status, a.iterations) == (b.found, b.status, b.iterations)
+        assert np.array_equal(a.dq, b.dq)
