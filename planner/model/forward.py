@@ -93,8 +93,7 @@ class ForwardModel:
         q = check_finite_array(q, "q")
         sheet = check_finite_array(sheet, "sheet")
         p0 = _check_pose(guess_p)
-        stick_fn = self._stick_packed
-        stick = lambda zz: stick_fn(zz, q, sheet, pv)  # noqa: E731
+        stick = self._stick_packed.bind(q, sheet, pv)   # stick(z): residual, Jacobian, ...
         warm = guess_beta1 is not None and math.isfinite(guess_beta1) and \
             math.pi / 2 < guess_beta1 < math.pi / 2 + p0[3]
         z = None
@@ -112,8 +111,7 @@ class ForwardModel:
         if margin >= 0.0:
             return ForwardResult(z[:4].copy(), float(z[4]), sheet.copy(), 0.0, False, margin, it)
         sign = float(np.sign(log_ratio))
-        slip_fn = self._slip_packed
-        z, it2, _ = self._newton(lambda zz: slip_fn(zz, q, sheet, pv, sign), z, 6,
+        z, it2, _ = self._newton(self._slip_packed.bind(q, sheet, pv, sign), z, 6,
                                  "forward model (slipping)")
         delta = float(z[5])
         new_sheet = sheet + np.array([delta, -delta])
@@ -126,7 +124,7 @@ class ForwardModel:
         z = z0.copy()
         out = fun(z)
         r = np.asarray(out[0], float).ravel()
-        norm = float(np.max(np.abs(r)))
+        norm = float(np.abs(r).max())
         for it in range(NEWTON_MAX_ITER + 1):
             if norm < NEWTON_TOL:
                 return z, it, [np.asarray(o) for o in out[2:]]
@@ -145,8 +143,8 @@ class ForwardModel:
                 if 0 < alpha < math.pi and math.pi / 2 < beta1 < math.pi / 2 + alpha:
                     out_c = fun(cand)
                     rc = np.asarray(out_c[0], float).ravel()
-                    nc = float(np.max(np.abs(rc)))
-                    if np.isfinite(nc) and nc < (1 - 1e-4 * t) * norm + 1e-14:
+                    nc = float(np.abs(rc).max())
+                    if math.isfinite(nc) and nc < (1 - 1e-4 * t) * norm + 1e-14:
                         break
                 t *= 0.5
             else:

@@ -72,6 +72,27 @@ class PackedFunction:
             x[sl] = a
         return self.evaluate()
 
+    def bind(self, *rest):
+        """Inputs ``1, 2, ...`` written now, once; returns ``f(x0)``, which writes input 0
+        and evaluates (a Newton iteration's residual and Jacobian: only the unknowns
+        change). Valid until this PackedFunction is called or bound again."""
+        if len(rest) != len(self._in_slices) - 1:
+            raise TypeError(f"{self.fn.name()}: {len(self._in_slices) - 1} inputs to bind, "
+                            f"{len(rest)} given")
+        x = self._x
+        for sl, a in zip(self._in_slices[1:], rest):
+            if isinstance(a, np.ndarray) and a.ndim > 1:
+                a = a.ravel(order="F")
+            x[sl] = a
+        first = self._in_slices[0]
+        evaluate = self.evaluate
+
+        def call(x0) -> list:
+            x[first] = x0
+            return evaluate()
+
+        return call
+
     def evaluate(self) -> list:
         """Evaluate at the present packed input."""
         if self._eval is not None:

@@ -20,6 +20,16 @@ def reference(fn: ca.Function, args) -> list[np.ndarray]:
     return [np.asarray(o, float) for o in fn(*args)]
 
 
+class Interpreted:
+    """The interpreted Function where the forward model expects a PackedFunction."""
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+
+    def bind(self, *rest):
+        return lambda z: reference(self.fn, (z, *rest))
+
+
 def assert_same(got, ref):
     assert len(got) == len(ref)
     for g, r in zip(got, ref):
@@ -69,6 +79,11 @@ def test_packed_function_shapes_and_errors():
     np.testing.assert_array_equal(m, 3.0 * np.outer([1.0, 2.0], [1.0, 2.0]))
     with pytest.raises(TypeError):
         pf(np.zeros(2))
+    f = pf.bind(2.0)                 # the inputs after the first, written once
+    np.testing.assert_array_equal(f(np.array([1.0, -1.0]))[0], [2.0, -2.0])
+    np.testing.assert_array_equal(f(np.array([0.5, 0.0]))[0], [1.0, 0.0])
+    with pytest.raises(TypeError):
+        pf.bind(1.0, 2.0)
     pf._eval = None      # a CasADi without Function.buffer: one DM in, one out
     got = pf(np.array([1.0, 2.0]), 3.0)
     np.testing.assert_array_equal(got[0], [3.0, 6.0])
@@ -80,8 +95,8 @@ def test_forward_solve_is_the_interpreted_one(model, p0, sheet, patient):
     Functions: identical poses, beta1, slip and iterations."""
     packed = ForwardModel(model)
     interp = ForwardModel(model)
-    interp._stick_packed = lambda *a: [np.asarray(o, float) for o in interp._stick(*a)]
-    interp._slip_packed = lambda *a: [np.asarray(o, float) for o in interp._slip(*a)]
+    interp._stick_packed = Interpreted(interp._stick)
+    interp._slip_packed = Interpreted(interp._slip)
     rng = np.random.default_rng(5)
     slip_pose = np.array([0.0, 0.15, math.radians(40), math.radians(100)])   # slips
     n_slipped = 0
