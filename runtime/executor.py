@@ -25,6 +25,7 @@ import numpy as np
 
 from planner.constraints import JointBox, limits_vector
 from planner.model.functions import BedModel
+from planner.model.packed import PackedFunction
 from planner.model.statics import no_slip_margin_of
 from planner.params import Bed, Limits, Patient
 from planner.plan import Plan, as_document
@@ -80,6 +81,7 @@ class Executor:
         self.dt = 1.0 / rate_hz
         self.model = model if model is not None and model.bed == self.bed else BedModel(self.bed)
         self.tick_fn, self.row_names = build_tick_function(self.bed)
+        self._tick = PackedFunction(self.tick_fn)   # the same Function, one buffer a call
         self.qp = TickQP(self.row_names)
         self.supervisor = Supervisor(self.limits, supervisor)
         self.mount = tracker_mount or (0.0, self.patient.b)
@@ -113,12 +115,11 @@ class Executor:
         if tr is None or enc is None:
             return tr, enc, None
         meas = chest_to_centre(tr, self.mount)
-        out = self.tick_fn(meas, enc.q, beta_guess, self.patient.vector(),
-                           self.patient.mu / self.limits.factor_of_safety, self.sheet, self.lim)
-        alpha = float(out[0])
+        alpha, beta, J, g, G, log_ratio, edges = self._tick(
+            meas, enc.q, beta_guess, self.patient.vector(),
+            self.patient.mu / self.limits.factor_of_safety, self.sheet, self.lim)
         p = np.array([meas[0], meas[1], meas[2], alpha])
-        return tr, enc, (p, float(out[1]), np.asarray(out[2]), np.asarray(out[3]).ravel(),
-                         np.asarray(out[4]), float(out[5]), float(np.min(np.asarray(out[6]))))
+        return tr, enc, (p, beta, J, g, G, log_ratio, float(edges.min()))
 
     def run(self) -> ExecutionResult:
         """Run the plan to its end (plus :data:`SETTLE_S`) or to a controlled stop. First,
@@ -145,6 +146,7 @@ class Executor:
         dev = self.device
         dt = self.dt
         wall0 = time.perf_counter()
+        plant0 = getattr(dev, "plant_time_s", None)
         beta = float(self.model.solve_beta1(self.p_ref[0][2], self.p_ref[0][3], self.patient))
         t_start = dev.now()
         tr, enc, m = self.measure(beta)
@@ -267,7 +269,10 @@ class Executor:
             if recorder:
                 recorder.close()
         wall = time.perf_counter() - wall0
-        return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall), log)
+        plant = getattr(dev, "plant_time_s", None)
+        plant_s = None if plant is None or plant0 is None else float(plant) - float(plant0)
+        return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall,
+                                             plant_s), log)
 
     def _stop_start(self, enc, enc_hist, cmd_prev, v_prev, now: float):
         """Where a controlled stop starts: the measured joints and their measured velocity
@@ -288,7 +293,12 @@ class Executor:
         """The command breaks the joint box by more than :data:`LIMIT_TOLERANCE`."""
         return self.box.violated(q, v, a, tolerance=LIMIT_TOLERANCE)
 
-    def _summary(self, log, tick_times, violations, halt_reason, wall) -> dict:
+    def _summary(self, log, tick_times, violations, halt_reason, wall,
+                 plant_s: float | None = None) -> dict:
+        """The run's figures. ``tick_*`` and ``controller_tick_*`` [ms] are the controller's
+        own work per tick (measurement, QP, supervisor, command: not the wait for the next
+        tick); ``plant_time_per_tick_ms`` (a simulated device only: its ``plant_time_s``)
+        the time the plant took inside ``wait_until`` per tick."""
         last = log[-1]
         p_end = np.asarray(last.get("p_true") or last["p_meas"])
         p_goal = np.asarray(self.p_ref[-1])
@@ -307,9 +317,13 @@ class Executor:
             "ticks": ticks,
             "tick_p50_ms": float(np.percentile(tt, 50)),
             "tick_p99_ms": float(np.percentile(tt, 99)),
+            "controller_tick_p50_ms": float(np.percentile(tt, 50)),
+            "controller_tick_p99_ms": float(np.percentile(tt, 99)),
             "realtime_factor": float(ticks * self.dt / wall) if wall > 0 else float("inf"),
             "qp_failures": len(self.failed_qp),
             "qp_failures_by_status": dict(Counter(str(f["status"]) for f in self.failed_qp)),
             "tracker_records_lost": int(getattr(self.device, "tracker_records_lost", 0)),
+            **({} if plant_s is None else
+               {"plant_time_per_tick_ms": 1e3 * plant_s / max(ticks, 1)}),
         }
 

@@ -76,11 +76,38 @@ class TickQP:
         self._P_pattern = sp.csc_matrix(np.triu(np.ones((nx, nx))))
         self._A_pattern = sp.csc_matrix(np.ones((m, nx)))
         self._P_mask = np.triu(np.ones((nx, nx))) > 0
+        # the problem's arrays, allocated once: the fixed blocks (slack penalty, the box's
+        # and the slacks' identity rows, -E, the slacks' and rows' infinite bounds) are
+        # written here, each tick writes only what changes. P and A are column-major so
+        # that their dense csc data (A) is a view; P's upper triangle in csc order is
+        # gathered through fixed indices
+        self._P = np.zeros((nx, nx), order="F")
+        self._P[4:, 4:] = SLACK_WEIGHT * np.eye(ns)
+        self._P_idx = np.flatnonzero(self._P_mask.T.ravel())   # csc order of the triangle
+        self._P_flat = self._P.ravel(order="F")                # a view (column-major)
+        self._q = np.zeros(nx)
+        self._A = np.zeros((m, nx), order="F")
+        self._A[:4, :4] = np.eye(4)
+        self._A[4:4 + ns, 4:] = np.eye(ns)
+        self._A[4 + ns:, 4:] = -self._E
+        self._Ax = self._A.ravel(order="F")                    # a view (column-major)
+        self._l = np.concatenate([np.zeros(4), np.zeros(ns), np.full(k, -np.inf)])
+        self._u = np.concatenate([np.zeros(4), np.full(ns, np.inf), np.zeros(k)])
+        self._reg = REGULARISATION * np.eye(4)
         self.solver = osqp.OSQP()
         self.solver.setup(P=self._P_pattern, q=np.zeros(nx), A=self._A_pattern,
                           l=-np.ones(m), u=np.ones(m), verbose=False, warm_starting=True,
                           eps_abs=1e-6, eps_rel=1e-6, max_iter=MAX_ITER, polishing=False)
         self._last: dict = {}
+        # the solver's own object under the OSQP wrapper, when it is there: each tick's
+        # update and solve go to it directly (the wrapper's bookkeeping for derivatives and
+        # its result namespace cost about as much as the solve); the same calls with the
+        # same data as the wrapper's (bounds clipped to +-OSQP_INFTY first, as it does)
+        core = getattr(self.solver, "_solver", None)
+        self._core = core if all(hasattr(core, a) for a in (
+            "update_data_vec", "update_data_mat", "solve", "info", "solution")) else None
+        self._infty = float(osqp.constant("OSQP_INFTY"))
+        self._l_os, self._u_os = np.empty(m), np.empty(m)
 
     def problem(self) -> dict:
         """The last problem posed over ``x = (dq, slack)`` of size ``n = 4 + s`` (``s`` soft
@@ -94,40 +121,46 @@ class TickQP:
         """Pose one tick's QP (see the module docstring) and solve it. ``base`` is
         ``q_ref + c`` [rad]; ``box`` the joint limits (:meth:`planner.constraints.JointBox.tick_bounds`
         gives the range, speed and acceleration rows as bounds on this tick's command)."""
-        W = np.diag(ERROR_WEIGHTS)
-        ns = len(self.soft)
-        P = np.zeros((self.nx, self.nx))
-        P[:4, :4] = J_pq.T @ W @ J_pq + REGULARISATION * np.eye(4)
-        P[4:, 4:] = SLACK_WEIGHT * np.eye(ns)
-        qv = np.zeros(self.nx)
-        qv[:4] = -gain * (J_pq.T @ W @ error)
+        # P = [J^T W J + rho I, 0; 0, SLACK_WEIGHT I], q = [-k J^T W e; 0] (W diagonal:
+        # J^T W is J^T scaled by columns, the same numbers as the product with diag(W))
+        JW = np.multiply(J_pq.T, ERROR_WEIGHTS, order="C")   # C order: the same BLAS path
+        P, qv, A, lower, upper = self._P, self._q, self._A, self._l, self._u
+        P[:4, :4] = JW @ J_pq + self._reg
+        qv[:4] = -gain * (JW @ error)
         lo, hi = box.tick_bounds(cmd_prev, v_prev, dt)
         lo, hi = lo - base, hi - base
         GJ = G @ J_pq
-        row_u = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
-        A = np.zeros((4 + ns + self.n_rows, self.nx))
-        A[:4, :4] = np.eye(4)
-        A[4:4 + ns, 4:] = np.eye(ns)
-        A[4 + ns:, :4] = GJ
-        A[4 + ns:, 4:] = -self._E
-        lower = np.concatenate([lo, np.zeros(ns), np.full(self.n_rows, -np.inf)])
-        upper = np.concatenate([hi, np.full(ns, np.inf), row_u])
-        self._last = {"P": P, "q": qv, "A": A, "l": lower, "u": upper}
-        if np.any(lo > hi + 1e-12) or not (np.all(np.isfinite(P)) and np.all(np.isfinite(A))
-                                           and np.all(np.isfinite(qv))):
+        r0 = self.nx            # the linearised rows follow the box's 4 and the slacks' rows
+        A[r0:, :4] = GJ
+        lower[:4] = lo
+        upper[:4] = hi
+        upper[r0:] = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
+        self._last = {"P": P, "q": qv, "A": A, "l": lower, "u": upper}   # problem() copies
+        if np.any(lo > hi + 1e-12) or not (np.isfinite(P[:4, :4]).all() and np.isfinite(GJ).all()
+                                           and np.isfinite(qv[:4]).all()):
             return TickSolution(False, np.clip(np.zeros(4), lo, np.maximum(lo, hi)),
                                 "box infeasible or non-finite data", 0.0, 0)
-        Px = P.T[self._P_mask.T]   # upper triangle in csc (column-major) order
-        Ax = A.T.ravel()           # column-major (csc) order of the dense block
+        Px = self._P_flat[self._P_idx]   # upper triangle in csc (column-major) order
+        Ax = self._Ax                    # column-major (csc) order of the dense block
         t0 = time.perf_counter()
-        self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
-        res = self.solver.solve(raise_error=False)
+        core = self._core
+        if core is not None:
+            lower_os = np.maximum(lower, -self._infty, out=self._l_os)
+            upper_os = np.minimum(upper, self._infty, out=self._u_os)
+            core.update_data_vec(q=qv, l=lower_os, u=upper_os)
+            core.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            core.solve()
+            info, x_all = core.info, core.solution.x
+        else:
+            self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
+            res = self.solver.solve(raise_error=False)
+            info, x_all = res.info, res.x
         dt_s = time.perf_counter() - t0
-        ok = res.info.status_val in OK_STATUSES
-        x = np.asarray(res.x, float)[:4] if ok else np.zeros(4)
+        ok = info.status_val in OK_STATUSES
+        x = np.array(x_all[:4], float) if ok else np.zeros(4)
         if ok and not np.all(np.isfinite(x)):
             ok, x = False, np.zeros(4)
         # the joint box is exact (OSQP's tolerance, divided by dt^2, would show as an
         # acceleration excess); a failed solve holds the correction as far as the box allows
         x = np.clip(x, lo, hi)
-        return TickSolution(ok, x, str(res.info.status), dt_s, int(res.info.iter))
+        return TickSolution(ok, x, str(info.status), dt_s, int(info.iter))
