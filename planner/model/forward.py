@@ -6,12 +6,20 @@ pose ``p`` and the equilibrium direction ``beta1`` satisfy the five equations
     ik(p, beta1, sheet) - q = 0        (4: inverse kinematics of planner.model.kinematics)
     moment(phi, alpha, beta1) = 0      (1: moment balance, planner.model.statics)
 
-i.e. the inverse kinematics is inverted, not rewritten. If the true friction cannot hold
-that pose, ``|ln(T1/T2)| > mu (pi - alpha)`` (no factor of safety), the sheet slips:
+i.e. the inverse kinematics is inverted, not rewritten. A plant may give the sheet a
+compliance ``c = 1 / EA`` [1/N]: each free segment of length ``L_i`` under tension ``T_i``
+is then longer by ``T_i L_i c`` than its material (linear elasticity), so the joints of the
+stretched sheet are ``ik(p, beta1, sheet + c (T1 L1, T2 L2))`` (``c = 0``: inextensible, the
+planner's model). If the true friction cannot hold that pose,
+``|ln(T1/T2)| > mu (pi - alpha)`` (no factor of safety), the sheet slips:
 sheet moves from one side to the other by ``delta`` (``l_side_1 + delta``,
 ``l_side_2 - delta``: the total length is conserved) until the capstan relation holds with
 equality, ``s ln(T1/T2) = mu (pi - alpha)`` with ``s`` the sign of the excess. The slip
 ``delta`` [m] is the distance the sheet slid over the skin: the harm the bed must prevent.
+Kinetic friction may be below static (``mu_kinetic_factor`` k <= 1): a sheet at rest on
+the skin starts to slide when ``|ln(T1/T2)| > mu (pi - alpha)``, slides until
+``|ln(T1/T2)| = k mu (pi - alpha)`` and, while sliding, sticks again only where
+``|ln(T1/T2)| <= k mu (pi - alpha)`` (``was_slipping``).
 
 Solved by damped Newton from the previous pose (quasi-static stepping); Jacobians by AD.
 """
@@ -24,7 +32,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..errors import SolverError
+from ..errors import ParameterError, SolverError
 from ..params import Patient, check_finite_array
 from . import kinematics as kin
 from . import statics as st
@@ -63,9 +71,10 @@ class ForwardModel:
         sheet = ca.SX.sym("sheet", 2)
         pat = ca.SX.sym("pat", 6)
         sign = ca.SX.sym("sign")
+        compliance = ca.SX.sym("compliance")
         p, beta1, delta = z[0:4], z[4], z[5]
         shifted = sheet + ca.vertcat(delta, -delta)
-        qv, _ = kin.joint_angles(p, beta1, shifted, pat, bed)
+        qv = stretched_joint_angles(p, beta1, shifted, pat, bed, compliance)
         moment = st.moment_residual(p[2], p[3], beta1, pat)
         stick = ca.vertcat(qv - q, moment)
         log_ratio = st.log_tension_ratio(p[3], beta1)
@@ -73,27 +82,45 @@ class ForwardModel:
         slip = ca.vertcat(stick, capstan)
         zs = z[0:5]
         margin = st.no_slip_margin(p[3], beta1, pat[3])
-        self._stick = ca.Function("forward_stick", [z, q, sheet, pat],
+        self._stick = ca.Function("forward_stick", [z, q, sheet, pat, compliance],
                                   [stick, ca.jacobian(stick, zs), margin, log_ratio])
-        self._slip = ca.Function("forward_slip", [z, q, sheet, pat, sign],
+        self._slip = ca.Function("forward_slip", [z, q, sheet, pat, sign, compliance],
                                  [slip, ca.jacobian(slip, z)])
         # the same Functions called through one packed buffer each (no DM conversions)
         self._stick_packed = PackedFunction(self._stick)
         self._slip_packed = PackedFunction(self._slip)
+        pose, b1 = ca.SX.sym("pose", 4), ca.SX.sym("b1")
+        self._joints = ca.Function("stretched_ik", [pose, b1, sheet, pat, compliance],
+                                   [stretched_joint_angles(pose, b1, sheet, pat, bed, compliance)])
+
+    def joints(self, p, beta1: float, sheet, patient: Patient | np.ndarray,
+               compliance: float = 0.0) -> np.ndarray:
+        """The joints [rad] that hang the body at ``p`` with ``beta1`` on a sheet of
+        material state ``sheet`` [m] and compliance ``compliance`` [1/N] (the inverse
+        kinematics of the stretched sheet)."""
+        return np.asarray(self._joints(p, beta1, sheet, _patient_vector(patient), compliance)).ravel()
 
     def solve(self, q, sheet, patient: Patient | np.ndarray, guess_p,
-              guess_beta1: float | None = None) -> ForwardResult:
+              guess_beta1: float | None = None, compliance: float = 0.0,
+              mu_kinetic_factor: float = 1.0, was_slipping: bool = False) -> ForwardResult:
         """Pose for joints ``q`` [rad] and sheet state ``sheet`` [m], starting from
         ``guess_p`` (the previous pose) and ``guess_beta1`` [rad] (the previous step's
         beta1; None: solved for ``guess_p`` by the bracketed bisection of
         :meth:`BedModel.solve_beta1`). A warm start outside the bracket
         ``(pi/2, pi/2 + alpha)`` or whose Newton fails falls back to the bisection. The
-        patient's ``mu`` is the true friction."""
+        patient's ``mu`` is the true (static) friction; ``compliance`` [1/N] the sheet's
+        ``1 / EA`` (0: inextensible); ``mu_kinetic_factor`` the ratio of kinetic to static
+        friction and ``was_slipping`` whether the sheet was sliding at the previous step
+        (see the module docstring)."""
         pv = _patient_vector(patient)
         q = check_finite_array(q, "q")
         sheet = check_finite_array(sheet, "sheet")
         p0 = _check_pose(guess_p)
-        stick = self._stick_packed.bind(q, sheet, pv)   # stick(z): residual, Jacobian, ...
+        if not 0.0 < mu_kinetic_factor <= 1.0:
+            raise ParameterError("mu_kinetic_factor", mu_kinetic_factor, "must lie in (0, 1]")
+        if not (math.isfinite(compliance) and compliance >= 0.0):
+            raise ParameterError("compliance", compliance, "must be a finite number >= 0 [1/N]")
+        stick = self._stick_packed.bind(q, sheet, pv, compliance)   # stick(z): residual, ...
         warm = guess_beta1 is not None and math.isfinite(guess_beta1) and \
             math.pi / 2 < guess_beta1 < math.pi / 2 + p0[3]
         z = None
@@ -108,10 +135,14 @@ class ForwardModel:
             z, it, extra = self._newton(stick, np.concatenate([p0, [b0, 0.0]]), 5,
                                         "forward model")
         margin, log_ratio = float(np.ravel(extra[0])[0]), float(np.ravel(extra[1])[0])
-        if margin >= 0.0:
+        holds = margin >= 0.0 if not was_slipping else \
+            float(st.no_slip_margin_of(z[3], log_ratio, mu_kinetic_factor * pv[3])) >= 0.0
+        if holds:
             return ForwardResult(z[:4].copy(), float(z[4]), sheet.copy(), 0.0, False, margin, it)
         sign = float(np.sign(log_ratio))
-        z, it2, _ = self._newton(self._slip_packed.bind(q, sheet, pv, sign), z, 6,
+        pk = pv.copy()
+        pk[3] *= mu_kinetic_factor       # sliding: the capstan holds with kinetic friction
+        z, it2, _ = self._newton(self._slip_packed.bind(q, sheet, pk, sign, compliance), z, 6,
                                  "forward model (slipping)")
         delta = float(z[5])
         new_sheet = sheet + np.array([delta, -delta])
@@ -151,3 +182,15 @@ class ForwardModel:
                 raise SolverError(what, it + 1, norm)
             z, out, r, norm = cand, out_c, rc, nc
         raise SolverError(what, NEWTON_MAX_ITER, norm)
+
+
+def stretched_joint_angles(p, beta1, sheet, patient, bed, compliance):
+    """Joints [rad] of a sheet of material state ``sheet`` [m] stretched by its tensions:
+    ``ik(p, beta1, sheet + c (T1 L1, T2 L2))`` with the free lengths ``L_i`` [m]
+    (:func:`planner.model.kinematics.side_geometry`), the tensions ``T_i`` [N] (2.1)–(2.4)
+    and the compliance ``c = 1 / EA`` [1/N]."""
+    L1, L2 = kin.side_geometry(p, beta1, patient, bed)["L"]
+    T1, T2 = st.tensions(p[3], beta1, patient[2])
+    qv, _ = kin.joint_angles(p, beta1, sheet + compliance * ca.vertcat(T1 * L1, T2 * L2),
+                             patient, bed)
+    return qv

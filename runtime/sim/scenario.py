@@ -22,6 +22,10 @@ Example::
     lag_s = 0.03
     encoder_counts = 16384       # per revolution
 
+    [sheet]
+    mu_kinetic_factor = 0.8      # kinetic over static friction on the skin [-]
+    stiffness_n = 20000.0        # axial stiffness EA [N]: T / EA is the strain
+
     [[disturbance]]
     kind = "moment_pulse"        # moment_pulse | com_shift | phi_perturbation
     t_start = 3.0
@@ -99,6 +103,13 @@ class Scenario:
     tracker_mount: tuple[float, float] | None = None
     motor_lag_s: float = 0.03
     encoder_counts: int = 16384
+    mu_kinetic_factor: float = 0.8
+    """Kinetic over static friction of the true patient on the sheet [-]: once the sheet
+    slides it holds less (:class:`planner.model.forward.ForwardModel`)."""
+    sheet_stiffness_n: float = 20000.0
+    """The sheet's axial stiffness ``EA`` [N] (force per unit strain): a free segment under
+    tension ``T`` is ``T / EA`` longer than its material; 20 kN stretches the default turn's
+    most loaded segment by about 2 %. ``inf``: an inextensible sheet."""
     disturbances: tuple[Disturbance, ...] = field(default_factory=tuple)
     seed: int = 0
 
@@ -112,6 +123,12 @@ class Scenario:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"scenario.{name}", v, "must be a finite number >= 0")
+        if not (math.isfinite(self.mu_kinetic_factor) and 0 < self.mu_kinetic_factor <= 1):
+            raise ParameterError("scenario.mu_kinetic_factor", self.mu_kinetic_factor,
+                                 "must lie in (0, 1] (kinetic friction over static)")
+        if not (self.sheet_stiffness_n > 0 and not math.isnan(self.sheet_stiffness_n)):
+            raise ParameterError("scenario.sheet_stiffness_n", self.sheet_stiffness_n,
+                                 "must be a number > 0 [N] (inf: an inextensible sheet)")
         if int(self.encoder_counts) < 16:
             raise ParameterError("scenario.encoder_counts", self.encoder_counts, "must be >= 16")
         for name in ("com_offset", "tracker_mount"):
@@ -120,6 +137,11 @@ class Scenario:
                 continue
             if len(v) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
                 raise ParameterError(f"scenario.{name}", v, "must be a pair of finite numbers [m]")
+
+    @property
+    def sheet_compliance(self) -> float:
+        """``1 / EA`` [1/N]: 0 for an inextensible sheet."""
+        return 1.0 / self.sheet_stiffness_n
 
     def true_patient(self, planned: Patient) -> Patient:
         """The patient the virtual bed really carries."""
@@ -176,6 +198,14 @@ class Scenario:
                 kw["encoder_counts"] = num("motors", k, v, int)
             else:
                 raise ParameterError(f"scenario.motors.{k}", v, "unknown key")
+        sh = data.pop("sheet", {})
+        for k, v in sh.items():
+            if k == "mu_kinetic_factor":
+                kw["mu_kinetic_factor"] = num("sheet", k, v)
+            elif k == "stiffness_n":
+                kw["sheet_stiffness_n"] = num("sheet", k, v)
+            else:
+                raise ParameterError(f"scenario.sheet.{k}", v, "unknown key")
         dist = data.pop("disturbance", [])
         known = {f.name for f in fields(Disturbance)}
         ds = []

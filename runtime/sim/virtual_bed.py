@@ -44,8 +44,12 @@ class VirtualBed:
         self.t = 0.0
         self.p_true = np.asarray(p_start, float).copy()
         self.sheet = model.reference_sheet(self.p_true, self.patient, limits)
-        q0 = model.inverse_kinematics(self.p_true, self.sheet, self.patient, limits)
+        model.inverse_kinematics(self.p_true, self.sheet, self.patient, limits)  # reachable?
         self.beta1 = float(model.solve_beta1(self.p_true[2], self.p_true[3], self.patient))
+        # the joints that hang the body at the start on the stretched sheet
+        q0 = self.forward.joints(self.p_true, self.beta1, self.sheet, self.patient,
+                                 scenario.sheet_compliance)
+        self.slipping = False
         box = JointBox(limits)
         self.motors = ServoMotors(q0, MOTOR_LIMIT_FACTOR * box.vmax, MOTOR_LIMIT_FACTOR * box.amax,
                                   scenario.motor_lag_s, scenario.encoder_counts)
@@ -121,7 +125,10 @@ class VirtualBed:
         q = self.motors.q if q is None else q
         pv = self.patient.vector()
         pv[4:6] = self.scenario.offset_at(t, self.p_true[2], self.patient.mass)
-        res = self.forward.solve(q, self.sheet, pv, self.p_true, self.beta1)
+        res = self.forward.solve(q, self.sheet, pv, self.p_true, self.beta1,
+                                 self.scenario.sheet_compliance, self.scenario.mu_kinetic_factor,
+                                 self.slipping)
+        self.slipping = res.slipped
         self.t = t
         self.p_true, self.beta1, self.sheet = res.p, res.beta1, res.sheet
         self.slip_total += abs(res.slip)

@@ -102,8 +102,11 @@ def test_failed_qps_are_logged_as_faults(demo_qp):
 @pytest.mark.slow
 def test_open_loop_is_clearly_worse_on_the_demo(demo_qp, demo_open):
     qp, op = demo_qp.summary, demo_open.summary
-    assert op["mode"] == "open" and op["halted"] is False
-    # measured: 10.5 mm / 1.56 deg open loop against 0.33 mm / 0.02 deg with the QP
+    assert op["mode"] == "open" and qp["halted"] is False
+    # the open loop cannot take up the sheet's stretch: measured, it drifts until the
+    # supervisor's pose check stops it (16 mm, 2.7 deg from the plan; 10.3 mm / 14 deg at the
+    # end) against 0.17 mm / 0.01 deg with the QP; on an inextensible sheet 10.4 mm / 1.55 deg
+    assert op["halted"] is False or "tracking error" in op["halt_reason"]
     assert op["final_error_mm"] > 3.0 * qp["final_error_mm"]
     assert op["final_error_deg"] > 3.0 * qp["final_error_deg"]
     assert op["final_error_mm"] > 5.0 or op["final_error_deg"] > 1.0   # misses the spec
