@@ -232,14 +232,15 @@ EXACT_TANGENT_NEWTON_STEPS = 5
 quadratically; the approximation is within a few degrees for 3 cm rollers)."""
 
 
-def exact_alpha_estimate(xc, yc, phi, theta1, theta2, patient, bed: Bed):
-    """Alpha from the measured ``(x_c, y_c, phi)`` and the arm encoders, with the exact
-    common tangent of each roller *circle* and the ellipse [rad].
+def exact_segment_directions(xc, yc, phi, theta1, theta2, patient, bed: Bed):
+    """The directions ``(beta1, beta2)`` [rad] of the two free sheet segments from the
+    measured ``(x_c, y_c, phi)`` and the arm encoders: the exact common tangent of each
+    roller *circle* and the ellipse (geometry only: no moment balance).
 
     Starting from the thesis's directions, a fixed number of Newton steps solves
     :func:`roller_tangent_residual` ``= 0`` for each outward normal ``n_i`` (``n1 = beta1 +
-    pi/2``, ``n2 = beta2 - pi/2``); unrolled, so the estimate is one differentiable CasADi
-    expression (its Jacobian serves the executor's QP).
+    pi/2``, ``n2 = beta2 - pi/2``); unrolled, so the result is one differentiable CasADi
+    expression.
     """
     centre = ca.vertcat(xc, yc)
     beta1, beta2 = thesis_segment_directions(xc, yc, phi, theta1, theta2, patient, bed)
@@ -257,10 +258,18 @@ def exact_alpha_estimate(xc, yc, phi, theta1, theta2, patient, bed: Bed):
                 nsym, n)
             n = n - res / dres
         out.append(n)
-    return (out[0] - np.pi / 2) - (out[1] + np.pi / 2)
+    return out[0] - np.pi / 2, out[1] + np.pi / 2
+
+
+def exact_alpha_estimate(xc, yc, phi, theta1, theta2, patient, bed: Bed):
+    """Alpha from the measured ``(x_c, y_c, phi)`` and the arm encoders,
+    ``beta1 - beta2`` of :func:`exact_segment_directions` [rad] (its Jacobian serves the
+    executor's QP)."""
+    beta1, beta2 = exact_segment_directions(xc, yc, phi, theta1, theta2, patient, bed)
+    return beta1 - beta2
 
 
 __all__ = ["arm_angle", "side_geometry", "joint_angles", "sheet_lengths", "sheet_on_rollers",
            "gamma_rates_from_velocity", "roller_tangent_residual", "thesis_alpha_estimate",
-           "thesis_segment_directions", "exact_alpha_estimate",
+           "thesis_segment_directions", "exact_segment_directions", "exact_alpha_estimate",
            "wrap_angle"]

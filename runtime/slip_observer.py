@@ -1,0 +1,159 @@
+"""The slip observer: how far the sheet has slid over the body, from the tracker and the
+encoders, each control tick.
+
+Slip moves sheet from one side of the body to the other and conserves its length
+(:mod:`planner.model.forward`: ``l_side_1 + delta``, ``l_side_2 - delta``). The sheet state
+the measured pose ``p`` and joints ``q`` imply, ``l(p, beta1, q)``
+(:func:`planner.model.kinematics.sheet_lengths`, the inverse of the roller relation of the
+inverse kinematics), therefore changes by ``(+delta, -delta)`` when the sheet slides. The
+directions of the free segments are taken from the geometry alone — the exact tangents from
+the rollers to the ellipse at the measured pose
+(:func:`planner.model.kinematics.exact_segment_directions`) — not from the moment balance,
+which a push or a centre of mass off would falsify; so are the tensions (the force balance
+(2.1)–(2.4) holds whatever moment acts) and the tension ratio. Its antisymmetric part
+
+    s = ((l_1 - l_1(0)) - (l_2 - l_2(0))) / 2                                   [m]
+
+is the slip since the start. What else moves ``s`` is model mismatch: a patient larger or
+smaller than entered or a centre of mass off (smooth in the tilt), and the sheet's stretch,
+whose antisymmetric part is ``c (T1 L1 - T2 L2) / 2`` with the free lengths ``L_i``, the
+tensions ``T_i`` of the measured state and an unknown compliance ``c``
+(:mod:`planner.model.forward`). The observer identifies it as ``s_bias = c_1 phi + c_2
+(T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the tension ratio is below what the lowest plausible friction
+:data:`MU_FLOOR` holds, ``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)`` — and then runs a two-sided
+CUSUM on the residual ``r = s - c phi``; an alarm is slip. At the onset the capstan
+condition holds with equality, so the friction is estimated as the largest
+``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
+mu).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner.model import kinematics as kin
+from planner.model import statics as st
+from planner.params import Bed
+
+MU_FLOOR = 0.1
+"""The lowest friction coefficient a patient on a sheet plausibly has [-] (0.1 to 0.6)."""
+MIN_SIGMA_M = 0.0005
+"""Floor of the residual's noise estimate [m]."""
+CUSUM_DRIFT_M = 0.004
+"""CUSUM allowance ``k`` per tick [m], plus three standard deviations: above what the mismatch model leaves unexplained on
+the virtual bed's non-slipping runs (a push mid-turn: up to 7.6 mm for half a second, a few
+millimetres after it)."""
+CUSUM_THRESHOLD_M = 0.02
+"""CUSUM alarm threshold ``h`` [m of accumulated excess]."""
+JUMP_THRESHOLD_M = 0.009
+"""A residual this large (plus three standard deviations) is slip at once [m]."""
+MIN_FIT_SAMPLES = 20
+"""Ticks of identification before the mismatch model is trusted."""
+
+
+@dataclass
+class SlipEstimate:
+    """One tick's estimate: ``slip_m`` (signed, the sheet moved to side 1 when positive,
+    the mismatch removed) [m], ``rate_m_s`` [m/s], ``sigma_m`` (its standard deviation)
+    [m], ``detected``, ``mu_low`` (the largest held ``|ln(T1/T2)| / (pi - alpha)``: a lower
+    bound on mu, the estimate once slip is detected) [-]."""
+
+    slip_m: float
+    rate_m_s: float
+    sigma_m: float
+    detected: bool
+    mu_low: float
+
+
+def build_observation(bed: Bed) -> ca.Function:
+    """``observe(meas[3], q[4], pat[6]) -> (l[2], x[2], log_ratio)``: from the measured
+    ``(x_c, y_c, phi)`` and the joints, the implied sheet state ``l`` [m], the mismatch
+    regressors ``x = (phi, (T1 L1 - T2 L2) / 2)`` [rad, N m] and ``ln(T1/T2)``, all with
+    the geometric segment directions (module docstring)."""
+    meas, q, pat = ca.SX.sym("meas", 3), ca.SX.sym("q", 4), ca.SX.sym("pat", 6)
+    beta1, beta2 = kin.exact_segment_directions(meas[0], meas[1], meas[2], q[0], q[1], pat, bed)
+    alpha = beta1 - beta2
+    p = ca.vertcat(meas[0], meas[1], meas[2], alpha)
+    lv = kin.sheet_lengths(p, beta1, q, pat, bed)
+    L1, L2 = kin.side_geometry(p, beta1, pat, bed)["L"]
+    T1, T2 = st.tensions(alpha, beta1, pat[2])
+    x = ca.vertcat(meas[2], 0.5 * (T1 * L1 - T2 * L2))
+    return ca.Function("observe", [meas, q, pat], [lv, x, st.log_tension_ratio(alpha, beta1),
+                                                   alpha])
+
+
+class SlipObserver:
+    """Per-tick slip estimate for one patient (``patient_vector``) on one bed."""
+
+    def __init__(self, bed: Bed, patient_vector: np.ndarray, mu_floor: float = MU_FLOOR,
+                 observation: ca.Function | None = None):
+        self.observe = observation if observation is not None else build_observation(bed)
+        self.pv = np.asarray(patient_vector, float)
+        self.mu_floor = mu_floor
+        self.l0: np.ndarray | None = None
+        self._A = np.zeros((2, 2))
+        self._b = np.zeros(2)
+        self._syy = 0.0
+        self._n = 0
+        self.c = np.zeros(2)
+        self.sigma = MIN_SIGMA_M
+        self.g_pos = self.g_neg = 0.0
+        self.detected_at: float | None = None
+        self.mu_low = 0.0
+        self.mu_at_onset: float | None = None
+        self._last: tuple[float, float] | None = None
+        self.rate = 0.0
+
+    def _regularised(self) -> np.ndarray:
+        return self._A + 1e-9 * np.diag(np.maximum(np.diag(self._A), 1e-300))
+
+    def update(self, t: float, meas: np.ndarray, q: np.ndarray) -> SlipEstimate:
+        """The estimate at time ``t`` [s] from the measured ``(x_c, y_c, phi)`` [m, m, rad]
+        of the body's centre and the encoders ``q`` [rad]."""
+        lv_dm, x_dm, lr_dm, alpha_dm = self.observe(meas[:3], q, self.pv)
+        lv = np.asarray(lv_dm).ravel()
+        x = np.asarray(x_dm).ravel()
+        log_ratio, alpha = float(lr_dm), float(alpha_dm)
+        if self.l0 is None:
+            self.l0 = lv
+        d = lv - self.l0
+        s = 0.5 * float(d[0] - d[1])
+        p = np.array([meas[0], meas[1], meas[2], alpha])
+        wrap = math.pi - float(p[3])
+        held_ratio = abs(log_ratio) / wrap
+        if self.detected_at is None and abs(log_ratio) <= self.mu_floor * wrap:
+            self._A += np.outer(x, x)
+            self._b += x * s
+            self._syy += s * s
+            self._n += 1
+            self.c = np.linalg.solve(self._regularised(), self._b)
+            if self._n >= MIN_FIT_SAMPLES:   # residual variance from the running sums
+                var = (self._syy - 2 * self.c @ self._b + self.c @ self._A @ self.c) / self._n
+                self.sigma = max(MIN_SIGMA_M, math.sqrt(max(var, 0.0)))
+        r = s - float(self.c @ x)
+        if self._last is not None and t > self._last[0]:
+            self.rate = 0.8 * self.rate + 0.2 * (r - self._last[1]) / (t - self._last[0])
+        self._last = (t, r)
+        extrap = 0.0
+        if self._n >= MIN_FIT_SAMPLES:    # the fit's uncertainty at x: sigma sqrt(x^T A^-1 x)
+            extrap = self.sigma * math.sqrt(max(float(x @ np.linalg.solve(self._regularised(), x)),
+                                                0.0))
+        sigma = math.hypot(self.sigma, extrap)
+        if self.detected_at is None:
+            fitted = self._n >= MIN_FIT_SAMPLES
+            k = CUSUM_DRIFT_M + 3 * sigma
+            self.g_pos = max(0.0, self.g_pos + r - k) if fitted else 0.0
+            self.g_neg = max(0.0, self.g_neg - r - k) if fitted else 0.0
+            jump = fitted and abs(r) > JUMP_THRESHOLD_M + 3 * sigma
+            if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
+                self.detected_at = t
+                self.mu_at_onset = self.mu_low
+            else:
+                self.mu_low = max(self.mu_low, held_ratio)
+        return SlipEstimate(r, self.rate, sigma,
+                            self.detected_at is not None,
+                            self.mu_low if self.mu_at_onset is None else self.mu_at_onset)
