@@ -52,17 +52,19 @@ def test_packed_forward_functions_match_the_interpreted_ones(forward, p0, sheet,
     stick, slip = PackedFunction(forward._stick), PackedFunction(forward._slip)
     for _ in range(200):
         z, q, sh, pv = forward_args(rng, p0, sheet, patient)
-        assert_same(stick(z, q, sh, pv), reference(forward._stick, (z, q, sh, pv)))
+        c = float(rng.choice([0.0, 5e-5]))     # inextensible, or the virtual bed's sheet
+        assert_same(stick(z, q, sh, pv, c), reference(forward._stick, (z, q, sh, pv, c)))
         sign = float(rng.choice([-1.0, 1.0]))
-        assert_same(slip(z, q, sh, pv, sign), reference(forward._slip, (z, q, sh, pv, sign)))
+        assert_same(slip(z, q, sh, pv, sign, c),
+                    reference(forward._slip, (z, q, sh, pv, sign, c)))
 
 
 def test_packed_outputs_are_fresh_arrays(forward, p0, sheet, patient):
     rng = np.random.default_rng(3)
     stick = PackedFunction(forward._stick)
-    a = stick(*forward_args(rng, p0, sheet, patient))
+    a = stick(*forward_args(rng, p0, sheet, patient), 0.0)
     kept = [np.copy(o) for o in a]
-    stick(*forward_args(rng, p0, sheet, patient))
+    stick(*forward_args(rng, p0, sheet, patient), 0.0)
     for k, o in zip(kept, a):
         np.testing.assert_array_equal(k, o)
 
