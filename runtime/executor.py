@@ -37,6 +37,7 @@ from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
 from .recorder import FlightRecorder
 from .run_result import ExecutionResult
+from .slip_observer import SlipObserver, build_observation
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
 from .tick_model import build_tick_function
 
@@ -65,7 +66,8 @@ class Executor:
                  tracker_mount: tuple[float, float] | None = None,
                  model: BedModel | None = None, log_path: str | Path | None = None,
                  progress: Callable[[str], None] | None = None,
-                 tick_hook: Callable[[Executor, float], None] | None = None):
+                 tick_hook: Callable[[Executor, float], None] | None = None,
+                 watch_slip: bool = True):
         if mode not in MODES:
             from planner.errors import ParameterError
 
@@ -93,6 +95,13 @@ class Executor:
         self.log_path = Path(log_path) if log_path else None
         self.progress = progress or (lambda m: None)
         self.failed_qp: list[dict] = []
+        self.observer = (SlipObserver(self.bed, self.patient.vector(),
+                                      observation=PackedFunction(build_observation(self.bed)))
+                         if watch_slip else None)
+        """The slip observer (:mod:`runtime.slip_observer`): a detected slip is a controlled
+        stop, with the friction estimated at the onset in the summary."""
+        self.slip_detected_at: float | None = None
+        self.mu_estimate: float | None = None
         self.tick_hook = tick_hook
         """Called as ``tick_hook(executor, t)`` at the start of every tick (fault injection,
         an operator's stop button: ``executor.supervisor.request_stop(reason)``)."""
@@ -174,6 +183,7 @@ class Executor:
         recorder = FlightRecorder(self.log_path) if self.log_path else None
         last_progress = wall0
         margin_est = None
+        slip_est = None
         n_dev_faults = 0
         mu_cfg = self.patient.mu
         try:
@@ -184,6 +194,7 @@ class Executor:
                     self.tick_hook(self, t)
                 c0 = time.perf_counter()
                 tr, enc, m = self.measure(beta)
+                slip_est = None
                 if enc is not None and (not enc_hist or enc.t > enc_hist[-1][0]):
                     enc_hist.append((enc.t, enc.q.copy()))
                     del enc_hist[:-(VELOCITY_WINDOW + 1)]
@@ -200,6 +211,14 @@ class Executor:
                     p_meas, beta, J, g0, G, log_ratio, edge_distance = m
                     # judged with the configured mu (no factor of safety)
                     margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
+                    if self.observer is not None:
+                        slip_est = self.observer.update(t, p_meas, enc.q)
+                        if slip_est.detected and self.slip_detected_at is None:
+                            self.slip_detected_at, self.mu_estimate = t, slip_est.mu_low
+                            self.supervisor.request_stop(
+                                f"slip detected: {1e3 * abs(slip_est.slip_m):.1f} mm "
+                                f"(friction estimated at the onset: mu = {slip_est.mu_low:.3f}, "
+                                f"configured {mu_cfg:g})")
                 if stop is None:
                     if m is not None and self.mode != "open":
                         e_sat = saturate(p_ref - p_meas)
@@ -248,6 +267,10 @@ class Executor:
                        "q_meas": None if enc is None else enc.q.tolist(),
                        "correction": corr.tolist(), "qp": qp_status, "qp_time_ms": 1e3 * qp_time,
                        "margin_est": margin_est,
+                       "slip_est_mm": None if slip_est is None else 1e3 * slip_est.slip_m,
+                       "slip_sigma_mm": None if slip_est is None else 1e3 * slip_est.sigma_m,
+                       "slip_detected": self.slip_detected_at is not None,
+                       "friction_needed": None if slip_est is None else slip_est.ratio,
                        "state": "stopping" if stop is not None else "tracking",
                        "halt_reason": halt_reason, "faults": faults}
                 p_true = getattr(dev, "p_true", None)
@@ -323,6 +346,11 @@ class Executor:
             "qp_failures": len(self.failed_qp),
             "qp_failures_by_status": dict(Counter(str(f["status"]) for f in self.failed_qp)),
             "tracker_records_lost": int(getattr(self.device, "tracker_records_lost", 0)),
+            "slip_detected": self.slip_detected_at is not None,
+            "slip_detected_at_s": self.slip_detected_at,
+            "mu_estimate": self.mu_estimate,
+            "replans": 0,
+            "outcome": "stopped" if halt_reason is not None else "completed",
             **({} if plant_s is None else
                {"plant_time_per_tick_ms": 1e3 * plant_s / max(ticks, 1)}),
         }

@@ -19,12 +19,18 @@ smaller than entered or a centre of mass off (smooth in the tilt), and the sheet
 whose antisymmetric part is ``c (T1 L1 - T2 L2) / 2`` with the free lengths ``L_i``, the
 tensions ``T_i`` of the measured state and an unknown compliance ``c``
 (:mod:`planner.model.forward`). The observer identifies it as ``s_bias = c_1 phi + c_2
-(T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the tension ratio is below what the lowest plausible friction
-:data:`MU_FLOOR` holds, ``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)`` — and then runs a two-sided
-CUSUM on the residual ``r = s - c phi``; an alarm is slip. At the onset the capstan
+(T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the
+tension ratio is below what the lowest plausible friction :data:`MU_FLOOR` holds,
+``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)`` — and then runs a two-sided CUSUM and a jump test
+on the residual ``r = s - s_bias``; an alarm is slip. At the onset the capstan
 condition holds with equality, so the friction is estimated as the largest
 ``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
 mu).
+
+What this cannot do: see slip before it starts. A sheet whose kinetic friction is below its
+static friction jumps at the onset (on the virtual bed with ``mu_kinetic_factor`` 0.8, 19 to
+27 mm within one tick): the observer sees it in the next tick, the executor stops, but the
+jump has happened.
 """
 
 from __future__ import annotations
@@ -44,9 +50,9 @@ MU_FLOOR = 0.1
 MIN_SIGMA_M = 0.0005
 """Floor of the residual's noise estimate [m]."""
 CUSUM_DRIFT_M = 0.004
-"""CUSUM allowance ``k`` per tick [m], plus three standard deviations: above what the mismatch model leaves unexplained on
-the virtual bed's non-slipping runs (a push mid-turn: up to 7.6 mm for half a second, a few
-millimetres after it)."""
+"""CUSUM allowance ``k`` per tick [m], plus three standard deviations: above what the
+mismatch model leaves unexplained on the virtual bed's non-slipping runs (up to 6 mm late in
+a turn for a patient 10 % off in size, mass 20 % off and the centre of mass 2 cm off)."""
 CUSUM_THRESHOLD_M = 0.02
 """CUSUM alarm threshold ``h`` [m of accumulated excess]."""
 JUMP_THRESHOLD_M = 0.009
@@ -67,6 +73,8 @@ class SlipEstimate:
     sigma_m: float
     detected: bool
     mu_low: float
+    ratio: float
+    """``|ln(T1/T2)| / (pi - alpha)`` of this state: the friction it needs to hold [-]."""
 
 
 def build_observation(bed: Bed) -> ca.Function:
@@ -156,4 +164,5 @@ class SlipObserver:
                 self.mu_low = max(self.mu_low, held_ratio)
         return SlipEstimate(r, self.rate, sigma,
                             self.detected_at is not None,
-                            self.mu_low if self.mu_at_onset is None else self.mu_at_onset)
+                            self.mu_low if self.mu_at_onset is None else self.mu_at_onset,
+                            held_ratio)

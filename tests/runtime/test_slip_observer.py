@@ -1,0 +1,81 @@
+"""The slip observer: exact on the model's own states, silent without slip under the
+mismatches of the issue, quick and right about the friction when the sheet slides."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from planner.params import Limits
+from planner.tasks import hang_height
+from runtime.sim.scenario import Scenario
+from runtime.slip_observer import SlipObserver
+from runtime.virtual_run import execute_on_virtual_bed
+
+
+def test_the_raw_slip_is_the_sheet_moved_between_the_sides(model, forward, patient, bed):
+    """On the model's own states (no noise, no mismatch): a sheet shifted by ``delta`` from
+    side 2 to side 1 (as the forward model slips) reads as ``s = delta``."""
+    phi = math.radians(15.0)
+    p = np.array([0.0, hang_height(patient, bed, Limits(), phi), phi, math.radians(80.0)])
+    sheet = model.reference_sheet(p, patient, Limits())
+    q = model.inverse_kinematics(p, sheet, patient)
+    obs = SlipObserver(bed, patient.vector())
+    obs.update(0.0, p, q)
+    for delta in (0.002, -0.01, 0.03):
+        shifted = sheet + np.array([delta, -delta])
+        res = forward.solve(q, shifted, patient, p)      # where the body hangs on it
+        lv, _, _, _ = obs.observe(res.p[:3], q, obs.pv)
+        s = 0.5 * float((np.asarray(lv).ravel() - obs.l0) @ np.array([1.0, -1.0]))
+        assert s == pytest.approx(delta, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def runs(plan_doc):
+    """The default turn on the virtual bed (kinetic friction 0.8, a stretching sheet) under
+    the demo's noise, latency and push, for a few true patients."""
+    cases = {
+        "demo": Scenario.demo(),
+        # the friction as planned: these patients do not slip (measured: 0.0 mm)
+        # (without the push: 6 N m moves a 60 kg patient 15 mm off the plan, and the
+        # supervisor's pose check stops that run; no slip)
+        "smaller, lighter": dataclasses.replace(Scenario.demo(), mu_factor=1.0, a_factor=0.9,
+                                                b_factor=0.9, mass_factor=0.8, seed=3,
+                                                disturbances=()),
+        "larger, heavier, com off": dataclasses.replace(Scenario.demo(), mu_factor=1.0,
+                                                        a_factor=1.1, b_factor=1.1,
+                                                        mass_factor=1.2,
+                                                        com_offset=(0.01, -0.01), seed=5),
+        "friction 35 %": dataclasses.replace(Scenario.demo(), mu_factor=0.35),
+        "friction 50 %, larger": dataclasses.replace(Scenario.demo(), mu_factor=0.5,
+                                                     a_factor=1.1, b_factor=1.1),
+    }
+    return {k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["demo", "smaller, lighter", "larger, heavier, com off"])
+def test_no_detection_without_slip(runs, case):
+    s = runs[case].summary
+    assert s["max_slip_mm"] == 0.0
+    assert s["slip_detected"] is False and s["outcome"] == "completed"
+    est = [abs(r["slip_est_mm"]) for r in runs[case].log if r["slip_est_mm"] is not None]
+    assert max(est) < 10.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case, mu_factor", [("friction 35 %", 0.35),
+                                             ("friction 50 %, larger", 0.5)])
+def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, case, mu_factor):
+    run = runs[case]
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["slip_detected"] is True and s["outcome"] == "stopped"
+    assert "slip detected" in s["halt_reason"]
+    assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.05          # within five ticks
+    mu_true = plan_doc["patient"]["mu"] * mu_factor
+    assert s["mu_estimate"] == pytest.approx(mu_true, rel=0.10)
+    assert s["limit_violations"] == 0
