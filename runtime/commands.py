@@ -177,6 +177,19 @@ def cmd_demo(args) -> int:
     return 5 if summary["halted"] else 0
 
 
+def cmd_calibrate_mu(args) -> int:
+    from .calibrate_mu import friction_interval
+    from .recorder import read_log
+
+    result = friction_interval([(path, read_log(path)) for path in args.logs]).to_dict()
+    hi = "none seen (no slip in these runs)" if result["mu_high"] is None else f"{result['mu_high']:.3f}"
+    text = (f"friction of this patient from {result['runs']} run(s): mu >= {result['mu_low']:.3f} "
+            f"(states held), mu <= {hi} (slip onsets)"
+            + ("" if result["mu_estimate"] is None else f"; estimate {result['mu_estimate']:.3f}"))
+    emit(result, args.json, text)
+    return 0
+
+
 def cmd_replay(args) -> int:
     import numpy as np
 
@@ -286,6 +299,16 @@ def add_commands(sub) -> None:
     p.add_argument("--log-dir", default="schedule-logs", help="folder for plans and logs")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_schedule)
+
+    p = sub.add_parser("calibrate-mu", help="the patient's friction from run logs",
+                       description="The interval of the friction coefficient mu consistent with "
+                                   "run logs of one patient (cradle execute --log): every state "
+                                   "held without slip is a lower bound, every slip onset an "
+                                   "estimate and an upper bound.")
+    p.add_argument("logs", nargs="+", help="JSON-lines run logs of one patient")
+    p.add_argument("--json", action="store_true",
+                   help="print mu_low, mu_high, mu_estimate as JSON")
+    p.set_defaults(func=cmd_calibrate_mu)
 
     p = sub.add_parser("replay", help="draw what happened in a run from its log",
                        description="Draw a flight-recorder log (cradle execute --log).")

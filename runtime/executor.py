@@ -273,6 +273,11 @@ class Executor:
                        "friction_needed": None if slip_est is None else slip_est.ratio,
                        "state": "stopping" if stop is not None else "tracking",
                        "halt_reason": halt_reason, "faults": faults}
+                if k == 1:    # who and what this run is (cradle calibrate-mu groups by it)
+                    rec["run"] = {"patient_fingerprint": fingerprint(self.patient, self.bed),
+                                  "patient_id": self.doc.get("patient_id"),
+                                  "mu_configured": self.patient.mu,
+                                  "plan_sha256": self.doc.get("sha256")}
                 p_true = getattr(dev, "p_true", None)
                 if p_true is not None:
                     rec["p_true"] = np.asarray(p_true).tolist()

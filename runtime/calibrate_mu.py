@@ -1,0 +1,85 @@
+"""The friction of one patient from the bed's own run logs (``cradle calibrate-mu``).
+
+Every logged state the sheet held without slip needed ``|ln(T1/T2)| / (pi - alpha)`` of
+friction (the log's ``friction_needed``, from the slip observer's geometric tensions,
+:mod:`runtime.slip_observer`): the largest of them is a lower bound on mu. A run whose
+observer detected slip had, at the onset, a state that needed at least mu (the capstan
+condition holds with equality there): the largest ``friction_needed`` up to the detection is
+an upper bound, and an estimate. States within :data:`ONSET_GUARD_TICKS` of a detection are
+left out of the lower bound (the slide may have begun before it was seen).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from planner.errors import DataError
+
+ONSET_GUARD_TICKS = 5
+"""Ticks before a detection that do not count as held [-]."""
+
+
+@dataclass
+class FrictionInterval:
+    """``mu_low`` (every run's held states), ``mu_high`` (None without an onset),
+    ``mu_estimate`` (the mean of the onsets' estimates, None without one), ``runs``,
+    ``onsets`` (per run with slip: the file and its estimate), the patient's fingerprint."""
+
+    mu_low: float
+    mu_high: float | None
+    mu_estimate: float | None
+    runs: int
+    patient_fingerprint: str
+    onsets: list[dict] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"mu_low": self.mu_low, "mu_high": self.mu_high, "mu_estimate": self.mu_estimate,
+                "runs": self.runs, "patient_fingerprint": self.patient_fingerprint,
+                "onsets": self.onsets, "source": "calibrated from run logs"}
+
+
+def _run_header(path: str | Path, log: list[dict]) -> dict:
+    head = log[0].get("run") if isinstance(log[0], dict) else None
+    if not isinstance(head, dict) or not isinstance(head.get("patient_fingerprint"), str):
+        raise DataError(f"{path} is not a run log of this cradle (its first record names no "
+                        "patient)", hint="give logs written by cradle execute --log")
+    if not any("friction_needed" in r for r in log):
+        raise DataError(f"{path} has no friction_needed records (a log without the slip "
+                        "observer)", hint="give logs written by cradle execute --log")
+    return head
+
+
+def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInterval:
+    """The interval of mu consistent with ``logs`` (``(name, records)`` of one patient)."""
+    if not logs:
+        raise DataError("no run logs given", hint="give one or more logs of cradle execute --log")
+    fingerprints = {}
+    for path, log in logs:
+        fingerprints[str(path)] = _run_header(path, log)["patient_fingerprint"]
+    if len(set(fingerprints.values())) > 1:
+        names = ", ".join(f"{p} ({fp[:12]})" for p, fp in fingerprints.items())
+        raise DataError(f"the logs are of different patients or beds: {names}",
+                        hint="calibrate one patient at a time")
+    mu_low = 0.0
+    onsets = []
+    for path, log in logs:
+        needed = [r.get("friction_needed") for r in log]
+        detected = next((i for i, r in enumerate(log) if r.get("slip_detected")), None)
+        held_until = len(log) if detected is None else max(detected - ONSET_GUARD_TICKS, 0)
+        held = [v for v in needed[:held_until] if isinstance(v, (int, float))]
+        if held:
+            mu_low = max(mu_low, max(held))
+        if detected is not None:
+            upto = [v for v in needed[:detected + 1] if isinstance(v, (int, float))]
+            if upto:
+                onsets.append({"log": str(path), "t_s": log[detected].get("t"),
+                               "mu": max(upto)})
+    mu_high = min((o["mu"] for o in onsets), default=None)
+    estimate = sum(o["mu"] for o in onsets) / len(onsets) if onsets else None
+    if mu_high is not None and mu_high < mu_low:
+        raise DataError(f"the logs disagree: a state needing mu = {mu_low:.3f} held, but a "
+                        f"slip began at {mu_high:.3f}",
+                        hint="are these runs of one patient on the same sheet?")
+    return FrictionInterval(float(mu_low), mu_high, estimate, len(logs),
+                            next(iter(fingerprints.values())), onsets)

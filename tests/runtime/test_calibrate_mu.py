@@ -1,0 +1,83 @@
+"""``cradle calibrate-mu``: the friction of a patient from the bed's own run logs."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from runtime.cli import main
+from runtime.sim.scenario import Scenario
+from runtime.virtual_run import execute_on_virtual_bed
+
+
+@pytest.fixture(scope="module")
+def logs(plan_doc, tmp_path_factory):
+    """Two runs of the default turn for one patient whose true friction is 35 % of the
+    planned 0.2 (0.07): one stopped at once by the operator (held states only), one that
+    slides (an onset)."""
+    d = tmp_path_factory.mktemp("runs")
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35)
+    held = d / "held.jsonl"
+
+    def stop_early(ex, t):
+        if t >= 1.5:
+            ex.supervisor.request_stop("operator stop (test)")
+
+    from planner.model.functions import BedModel
+    from planner.planfile import plan_objects
+    from runtime.executor import Executor
+    from runtime.sim.virtual_bed import VirtualBed
+
+    patient, bed, limits = plan_objects(plan_doc)
+    model = BedModel(bed)
+    dev = VirtualBed(model, patient, limits, sc, plan_doc["samples"]["p"][0])
+    Executor(plan_doc, dev, model=model, log_path=held, tick_hook=stop_early).run()
+    slid = d / "slid.jsonl"
+    run = execute_on_virtual_bed(plan_doc, sc, log_path=slid)
+    assert run.summary["slip_detected"]
+    return held, slid
+
+
+def _json(argv, capsys):
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.slow
+def test_the_interval_holds_the_true_friction(logs, capsys):
+    code, out, err = _json(["calibrate-mu", str(logs[0]), str(logs[1]), "--json"], capsys)
+    assert code == 0, err
+    r = json.loads(out)
+    mu_true = 0.2 * 0.35
+    assert r["runs"] == 2 and len(r["onsets"]) == 1
+    assert r["mu_low"] <= mu_true * 1.02 and r["mu_high"] >= mu_true * 0.98
+    assert r["mu_estimate"] == pytest.approx(mu_true, rel=0.10)
+
+
+@pytest.mark.slow
+def test_held_states_alone_give_a_lower_bound(logs, capsys):
+    code, out, _ = _json(["calibrate-mu", str(logs[0]), "--json"], capsys)
+    r = json.loads(out)
+    assert code == 0 and r["mu_high"] is None and r["mu_estimate"] is None
+    assert 0.0 < r["mu_low"] < 0.07
+
+
+@pytest.mark.slow
+def test_logs_of_different_patients_are_refused(logs, tmp_path, capsys):
+    lines = logs[0].read_text().splitlines()
+    first = json.loads(lines[0])
+    first["run"]["patient_fingerprint"] = "0" * 64
+    other = tmp_path / "other.jsonl"
+    other.write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
+    code, out, err = _json(["calibrate-mu", str(logs[1]), str(other)], capsys)
+    assert code == 2 and out == "" and "different patients" in err and len(err.splitlines()) == 1
+
+
+def test_a_file_that_is_not_a_run_log_is_refused(tmp_path, capsys):
+    f = tmp_path / "x.jsonl"
+    f.write_text('{"a": 1}\n')
+    code, out, err = _json(["calibrate-mu", str(f)], capsys)
+    assert code == 2 and "not a run log" in err
