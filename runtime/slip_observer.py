@@ -21,7 +21,8 @@ tensions ``T_i`` of the measured state and an unknown compliance ``c``
 (:mod:`planner.model.forward`). The observer identifies it as ``s_bias = c_1 phi + c_2
 (T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the
 tension ratio is below what the lowest plausible friction :data:`MU_FLOOR` holds,
-``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)`` — and then runs a two-sided CUSUM and a jump test
+``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)``, or below what a state held
+:data:`PROVEN_LAG_TICKS` ago without an alarm needed — and then runs a two-sided CUSUM and a jump test
 on the residual ``r = s - s_bias``; an alarm is slip. At the onset the capstan
 condition holds with equality, so the friction is estimated as the largest
 ``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
@@ -49,16 +50,20 @@ MU_FLOOR = 0.1
 """The lowest friction coefficient a patient on a sheet plausibly has [-] (0.1 to 0.6)."""
 MIN_SIGMA_M = 0.0005
 """Floor of the residual's noise estimate [m]."""
-CUSUM_DRIFT_M = 0.004
+CUSUM_DRIFT_M = 0.007
 """CUSUM allowance ``k`` per tick [m], plus three standard deviations: above what the
-mismatch model leaves unexplained on the virtual bed's non-slipping runs (up to 6 mm late in
-a turn for a patient 10 % off in size, mass 20 % off and the centre of mass 2 cm off)."""
+mismatch model leaves unexplained on the virtual bed's non-slipping runs (up to 7.3 mm late
+in a turn for a patient 10 % off in size, 20 % off in mass and the centre of mass 1 cm off;
+4 mm gave one false detection in 30 such runs, 7 mm none in 100)."""
 CUSUM_THRESHOLD_M = 0.02
 """CUSUM alarm threshold ``h`` [m of accumulated excess]."""
 JUMP_THRESHOLD_M = 0.009
 """A residual this large (plus three standard deviations) is slip at once [m]."""
 MIN_FIT_SAMPLES = 20
 """Ticks of identification before the mismatch model is trusted."""
+PROVEN_LAG_TICKS = 20
+"""A state held this many ticks ago without an alarm proves that mu is at least what it
+needed; states that need no more are slip-free too and keep the identification going [-]."""
 
 
 @dataclass
@@ -114,6 +119,8 @@ class SlipObserver:
         self.mu_low = 0.0
         self.mu_at_onset: float | None = None
         self._last: tuple[float, float] | None = None
+        self._recent: list[float] = []
+        self.proven = 0.0
         self.rate = 0.0
 
     def _regularised(self) -> np.ndarray:
@@ -133,7 +140,7 @@ class SlipObserver:
         p = np.array([meas[0], meas[1], meas[2], alpha])
         wrap = math.pi - float(p[3])
         held_ratio = abs(log_ratio) / wrap
-        if self.detected_at is None and abs(log_ratio) <= self.mu_floor * wrap:
+        if self.detected_at is None and held_ratio <= max(self.mu_floor, self.proven):
             self._A += np.outer(x, x)
             self._b += x * s
             self._syy += s * s
@@ -162,6 +169,9 @@ class SlipObserver:
                 self.mu_at_onset = self.mu_low
             else:
                 self.mu_low = max(self.mu_low, held_ratio)
+                self._recent.append(held_ratio)
+                if len(self._recent) > PROVEN_LAG_TICKS:
+                    self.proven = max(self.proven, self._recent.pop(0))
         return SlipEstimate(r, self.rate, sigma,
                             self.detected_at is not None,
                             self.mu_low if self.mu_at_onset is None else self.mu_at_onset,
