@@ -26,7 +26,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
-EXPECTED = ("01_no_slip.ipynb", "02_plan_a_turn.ipynb", "03_closed_loop.ipynb")
+EXPECTED = ("01_no_slip.ipynb", "02_plan_a_turn.ipynb", "03_closed_loop.ipynb", "04_slip.ipynb")
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 BUDGET_S = 60.0
 """Intended wall time of one notebook [s]."""
