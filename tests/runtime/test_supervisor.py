@@ -218,8 +218,9 @@ def test_much_lower_friction_is_caught_by_the_supervisor(make_run):
     supervisor ends that in a controlled stop. The margin it estimates uses the configured
     mu and stays positive, so the stop comes from the pose error against the plan (a
     known limit: tens of millimetres of slip happen before it; without this check, 294 mm
-    of slip went unnoticed)."""
-    ex, bed = make_run(Scenario(mu_factor=0.5))
+    of slip went unnoticed). The slip observer, which now stops such a run first
+    (tests/runtime/test_slip_observer.py), is switched off here: this is the backstop."""
+    ex, bed = make_run(Scenario(mu_factor=0.5), watch_slip=False)
     res = ex.run()
     s = res.summary
     assert bed.slip_total > 0.01   # the sheet really slid (the plant's truth)
