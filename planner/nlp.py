@@ -112,7 +112,12 @@ class RepositioningNLP:
     """The NLP for one bed geometry and ``n_intervals``; :meth:`solve` for each request."""
 
     def __init__(self, bed: Bed, n_intervals: int = 100, solver: str = "ipopt",
-                 solver_options: dict | None = None):
+                 solver_options: dict | None = None, compiled: bool | None = None,
+                 progress=None):
+        """``compiled``: the NLP's functions as C compiled once per bed and cached
+        (:mod:`planner.nlp_codegen`; ``None``: :func:`planner.nlp_codegen.codegen_default`),
+        else (or when that fails: :attr:`codegen_status` says why) the expanded SX NLP, the
+        reference. ``progress(msg)`` reports a compile."""
         t_build = time.perf_counter()
         self.bed = bed
         self.N = N = int(n_intervals)
@@ -172,7 +177,19 @@ class RepositioningNLP:
         jerk_cost = ca.sum2(ca.sum1(U * ca.mtimes(wj, U))) * h
         f = weights[0] * T + jerk_cost
 
-        opts = {"expand": EXPAND, "print_time": False}
+        from . import nlp_codegen
+
+        if compiled is None:
+            compiled = solver == "ipopt" and nlp_codegen.codegen_default()
+        self.library: str | None = None
+        self.codegen_status = "interpreted"
+        self._nlp_def = {"x": w, "p": P, "f": f, "g": g}
+        if compiled:
+            self.library, self.codegen_status = nlp_codegen.compiled_library(
+                bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None))
+        self.compiled = self.library is not None
+
+        opts = {"expand": EXPAND and not self.compiled, "print_time": False}
         if solver == "ipopt":
             opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
                              "acceptable_tol": 1e-6, "mu_strategy": "adaptive",
@@ -184,8 +201,9 @@ class RepositioningNLP:
                                  "layout of planner.nlp_fatrop.FatropRepositioningNLP)")
         if solver_options:
             opts.update(solver_options)
-        self._nlp_def = {"x": w, "p": P, "f": f, "g": g}
-        self.solver = ca.nlpsol("repositioning", solver, self._nlp_def, opts)
+        if self.compiled:
+            opts.pop("expand", None)
+        self.solver = ca.nlpsol("repositioning", solver, self._nlp_source(), opts)
         self.opts = opts
         self.lbg = np.concatenate([np.zeros(n_eq), np.full(n_ineq, -np.inf)])
         self.ubg = np.zeros(n_eq + n_ineq)
@@ -256,14 +274,21 @@ class RepositioningNLP:
 
     def _warm_solver(self):
         if self._warm is None:
-            opts = {"expand": True, "print_time": False,
+            opts = {"print_time": False,
                     "ipopt": {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
                               "acceptable_tol": 1e-6, "warm_start_init_point": "yes",
                               "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8,
                               "warm_start_slack_bound_push": 1e-8, "mu_init": 1e-5,
                               "linear_solver": "mumps"}}
-            self._warm = {"solver": ca.nlpsol("repositioning_warm", "ipopt", self._nlp_dict(), opts)}
+            if not self.compiled:
+                opts["expand"] = True
+            self._warm = {"solver": ca.nlpsol("repositioning_warm", "ipopt", self._nlp_source(),
+                                              opts)}
         return self._warm["solver"]
 
     def _nlp_dict(self):
         return self._nlp_def
+
+    def _nlp_source(self):
+        """What ``nlpsol`` is built on: the compiled library's path, else the NLP dict."""
+        return self.library if self.compiled else self._nlp_def

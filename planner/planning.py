@@ -42,12 +42,13 @@ STRATEGIES: dict[str, Strategy] = {s.name: s for s in (OptimalStrategy(), Thesis
 
 class Planner:
     """Plans for one bed. The NLP is built once (per knot count) and re-used for every
-    patient, task and limit set. ``context`` is what the strategies plan with; the other
+    patient, task and limit set; ``compiled``: see :class:`planner.strategies.PlanContext`.
+    ``context`` is what the strategies plan with; the other
     attributes and methods reach into it."""
 
     def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
-                 progress: Callable[[str], None] | None = None):
-        self.context = PlanContext(bed, n_intervals, progress)
+                 progress: Callable[[str], None] | None = None, compiled: bool | None = None):
+        self.context = PlanContext(bed, n_intervals, progress, compiled)
 
     # ------------------------------------------------------------------ the context
     @property

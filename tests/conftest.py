@@ -4,6 +4,7 @@ airborne reference pose ``p0`` with its sheet state (rollers at gamma = 0)."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -12,6 +13,9 @@ from hypothesis import HealthCheck, settings
 from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
 from planner.params import Bed, Limits, Patient
+
+# The interpreted (expanded SX) NLP is the reference: tests that compile it say so.
+os.environ["CRADLE_NLP_CODEGEN"] = "0"
 
 # Modest example counts and no deadline: the first CasADi evaluation is slow.
 settings.register_profile(

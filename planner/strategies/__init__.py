@@ -43,7 +43,9 @@ class PlanContext:
     """Everything a strategy plans with for one bed (``bed``, default :class:`Bed`).
 
     ``model``, ``forward`` and ``stage`` are built here; ``nlp`` (``n_intervals``
-    intervals) on first use and then re-used for every patient, task and limit set.
+    intervals) on first use and then re-used for every patient, task and limit set; it is
+    compiled (cached C, :mod:`planner.nlp_codegen`) if ``compiled`` (``None``: when
+    ``$CRADLE_NLP_CODEGEN`` is not ``0`` and a C compiler is found).
     ``progress(msg)`` reports what is being done. ``qacc(p, pdot, pacc, beta1, patient)``
     is the joint acceleration ``qddot`` [rad/s^2] by the chain rule
     (:func:`planner.model.trajectory.joint_acceleration`; ``p`` 4 pose, ``pdot`` [m/s,
@@ -51,8 +53,9 @@ class PlanContext:
     :meth:`planner.params.Patient.vector`)."""
 
     def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
-                 progress: Callable[[str], None] | None = None):
+                 progress: Callable[[str], None] | None = None, compiled: bool | None = None):
         self.bed = bed or Bed()
+        self.compiled = compiled
         self.model = BedModel(self.bed)
         self.forward = ForwardModel(self.model)
         self.stage = StageConstraints(self.bed)
@@ -75,7 +78,8 @@ class PlanContext:
         """The NLP for this bed, built once (a few seconds; its ``build_time_s`` [s])."""
         if self._nlp is None:
             self.progress(f"building the NLP for this bed ({self.n_intervals} intervals, once)")
-            self._nlp = RepositioningNLP(self.bed, self.n_intervals)
+            self._nlp = RepositioningNLP(self.bed, self.n_intervals, compiled=self.compiled,
+                                         progress=self.progress)
         return self._nlp
 
     def spec(self, task: Task, patient: Patient, limits: Limits) -> TaskSpec:

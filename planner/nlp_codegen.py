@@ -1,0 +1,215 @@
+"""The NLP's functions as compiled C, built once per bed and cached across runs.
+
+:class:`planner.nlp.RepositioningNLP` with ``compiled=True`` does not expand its NLP to SX
+(generating C from the expanded NLP is not viable: tens of MB of C, gcc for many minutes);
+the un-expanded (MX) NLP's functions — objective, constraints and their derivatives, as
+IPOPT calls them — are generated as C (``nlpsol(...).generate_dependencies``), compiled to
+a shared library with the system's C compiler and handed to IPOPT
+(``nlpsol(name, "ipopt", "lib.so")``).
+
+The library is cached in :func:`cache_dir` under a key (:func:`cache_key`): the bed
+geometry, the knot count, :data:`FORMULATION` and the CasADi version. It is safe against a
+stale or corrupted cache:
+
+* a stale library has another key (the key hashes the NLP's source files, :data:`SOURCES`;
+  bump :data:`FORMULATION` too when the NLP changes);
+* the library's SHA-256 is stored in an index next to it and checked before loading;
+* a loaded library's objective and constraints are compared with the MX NLP's at a test
+  point (:func:`agrees`) — a key collision or a forgotten version bump is caught here;
+* both files are written atomically (a temporary file, then :func:`os.replace`).
+
+On any failure to load, the library is rebuilt; if no C compiler is found (``$CC``,
+``gcc``, ``cc``) or the compile fails, :func:`compiled_library` returns ``None`` and the
+NLP takes the interpreted (expanded SX) path — never a wrong answer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+FORMULATION = "nlp-1"
+"""Version of the NLP's formulation: bump it when the NLP changes (its variables,
+constraints, objective or parameter layout), so that a cached library is not re-used."""
+
+CFLAGS = ("-O1", "-fPIC", "-shared")
+"""Compiler flags (gcc -O1: ~15-20 s for N = 100; -O2/-O3 take much longer)."""
+
+ENV_CODEGEN = "CRADLE_NLP_CODEGEN"
+"""Environment variable: ``1`` compiles the NLP (the default when a C compiler is found),
+``0`` keeps the interpreted path."""
+
+
+def cache_dir() -> Path:
+    """``$CRADLE_CACHE_DIR``, else ``$XDG_CACHE_HOME/cradle``, else ``~/.cache/cradle``."""
+    if os.environ.get("CRADLE_CACHE_DIR"):
+        return Path(os.environ["CRADLE_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "cradle"
+
+
+def compiler() -> str | None:
+    """The C compiler: ``$CC``, ``gcc`` or ``cc`` on the path, else ``None``."""
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def codegen_default() -> bool:
+    """Whether a :class:`planner.nlp.RepositioningNLP` is compiled unless told: ``$CRADLE_NLP_CODEGEN``
+    (``0``/``1``), else whenever a C compiler is found."""
+    env = os.environ.get(ENV_CODEGEN, "").strip().lower()
+    if env in ("0", "no", "false", "off"):
+        return False
+    if env in ("1", "yes", "true", "on"):
+        return True
+    return compiler() is not None
+
+
+SOURCES = ("nlp.py", "constraints.py", "params.py", "model/*.py")
+"""The planner's source files the NLP is built from (their text is part of the cache key, so
+an edit there cannot re-use a stale library even if :data:`FORMULATION` was not bumped)."""
+
+
+def _sources_digest() -> str:
+    root = Path(__file__).parent
+    h = hashlib.sha256()
+    for pattern in SOURCES:
+        for path in sorted(root.glob(pattern)):
+            h.update(path.name.encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(bed, n_intervals: int) -> str:
+    """Hash of the bed geometry, the knot count, :data:`FORMULATION`, the source of the NLP
+    (:data:`SOURCES`) and the CasADi version."""
+    doc = {"bed": dataclasses.asdict(bed), "N": int(n_intervals), "formulation": FORMULATION,
+           "sources": _sources_digest(), "casadi": ca.__version__}
+    text = json.dumps(doc, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def agrees(lib: str, nlp_def: dict, n_p: int, tol: float = 1e-9) -> bool:
+    """Whether the library's ``nlp_f`` and ``nlp_g`` equal the MX NLP's at a fixed test point."""
+    try:
+        w, p = nlp_def["x"], nlp_def["p"]
+        ref = ca.Function("ref", [w, p], [nlp_def["f"], nlp_def["g"]])
+        rng = np.random.default_rng(20261216)
+        w0 = rng.uniform(0.1, 1.0, int(w.numel()))
+        p0 = rng.uniform(0.5, 1.5, n_p)
+        f_ref, g_ref = (np.asarray(v).ravel() for v in ref(w0, p0))
+        f_lib = np.asarray(ca.external("nlp_f", lib)(w0, p0)).ravel()
+        g_lib = np.asarray(ca.external("nlp_g", lib)(w0, p0)).ravel()
+        if f_lib.shape != f_ref.shape or g_lib.shape != g_ref.shape:
+            return False
+        ref_v, lib_v = np.concatenate([f_ref, g_ref]), np.concatenate([f_lib, g_lib])
+        # the test point is arbitrary: some rows are NaN there (out of their domain), and
+        # must be NaN in both
+        nan = np.isnan(ref_v)
+        if not np.array_equal(nan, np.isnan(lib_v)) or nan.mean() > 0.5:
+            return False
+        err = np.abs(lib_v[~nan] - ref_v[~nan]) / (1.0 + np.abs(ref_v[~nan]))
+        return bool(np.all(np.isfinite(err)) and err.max() <= tol)
+    except Exception:  # noqa: BLE001 - any failure to load or evaluate: not this library
+        return False
+
+
+def _index(root: Path, key: str) -> Path:
+    return root / f"nlp-{key}.json"
+
+
+def _load(root: Path, key: str, nlp_def: dict, n_p: int) -> str | None:
+    """The cached library of ``key`` if its index, checksum and test point all agree."""
+    try:
+        index = json.loads(_index(root, key).read_text())
+        lib = root / str(index["lib"])
+        if lib.parent != root or not lib.is_file() or _sha256(lib) != index["sha256"]:
+            return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return str(lib) if agrees(str(lib), nlp_def, n_p) else None
+
+
+def _compile(solver, name: str, cc: str, workdir: Path, out: Path, timeout_s: float) -> None:
+    cwd = os.getcwd()
+    try:
+        os.chdir(workdir)
+        solver.generate_dependencies(f"{name}.c")
+    finally:
+        os.chdir(cwd)
+    subprocess.run([cc, *CFLAGS, str(workdir / f"{name}.c"), "-o", str(out), "-lm"],
+                   check=True, capture_output=True, timeout=timeout_s)
+
+
+def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
+                     progress=lambda msg: None, timeout_s: float = 600.0) -> tuple[str | None, str]:
+    """The path of the cached, checked shared library of the NLP ``nlp_def`` (MX, parameters of
+    size ``n_p``) for ``bed`` and ``n_intervals``, compiled if need be; and how it was got:
+    ``"cache"``, ``"compiled"`` or why there is none (then the path is ``None``).
+
+    The library's file name carries its checksum (``nlp-<key>-<sha>.so``) and the index
+    ``nlp-<key>.json`` names it: a process never loads two different libraries from one path
+    (the dynamic loader would hand back the first)."""
+    key = cache_key(bed, n_intervals)
+    root = cache_dir()
+    found = _load(root, key, nlp_def, n_p)
+    if found is not None:
+        return found, "cache"
+    cc = compiler()
+    if cc is None:
+        return None, "no C compiler found"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; ~20 s)")
+        solver = ca.nlpsol("nlp", "ipopt", nlp_def, {"expand": False})
+        with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:
+            work = Path(tmp)
+            built = work / "nlp.so"
+            _compile(solver, "nlp", cc, work, built, timeout_s)
+            digest = _sha256(built)
+            lib = root / f"nlp-{key}-{digest[:16]}.so"
+            os.replace(built, lib)
+        _atomic_write(_index(root, key),
+                      json.dumps({"lib": lib.name, "sha256": digest}).encode())
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        return None, f"compile failed: {exc}"
+    for old in root.glob(f"nlp-{key}-*.so"):
+        if old != lib:
+            old.unlink(missing_ok=True)
+    found = _load(root, key, nlp_def, n_p)
+    if found is None:
+        return None, "the compiled library failed its check"
+    return found, "compiled"
