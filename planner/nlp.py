@@ -272,6 +272,27 @@ class RepositioningNLP:
             raw={"w": w, "lam_x": np.asarray(sol["lam_x"]).ravel(),
                  "lam_g": np.asarray(sol["lam_g"]).ravel(), "g": g})
 
+    def solution_at(self, w: np.ndarray, params: np.ndarray, like: NLPSolution) -> NLPSolution:
+        """The :class:`NLPSolution` at the decision vector ``w`` for ``params``: its constraint
+        values evaluated here, the solver figures (status, iterations, time) of ``like``.
+        Its ``raw`` has ``w`` and ``g`` but no multipliers (no warm start from it)."""
+        if not hasattr(self, "_fg"):
+            d = self._nlp_def
+            self._fg = ca.Function("fg", [d["x"], d["p"]], [d["f"], d["g"]])
+        f, g = (np.asarray(v).ravel() for v in self._fg(w, params))
+        X, U, B, T = self.unpack(w)
+        n_rows = self._n_stage
+        G = g[self._n_eq:self._n_eq + n_rows * (self.N + 1)].reshape((self.N + 1, n_rows))
+        return NLPSolution(
+            t=np.linspace(0.0, T, self.N + 1), x=X, jerk=U, beta1=B, duration=T,
+            success=like.success, status=like.status, iterations=like.iterations,
+            solve_time_s=like.solve_time_s, objective=float(f[0]), g_stage=G,
+            names=list(self.stage.names), raw={"w": w, "g": g})
+
+    def violation(self, g: np.ndarray) -> float:
+        """Largest violation of the constraints ``lbg <= g <= ubg`` [-]."""
+        return float(np.max(np.maximum(self.lbg - g, g - self.ubg), initial=0.0))
+
     def _warm_solver(self):
         if self._warm is None:
             opts = {"print_time": False,

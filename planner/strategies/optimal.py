@@ -17,6 +17,7 @@ limits and, for a turn, the largest angle that can be planned (:func:`largest_tu
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -55,6 +56,12 @@ MAX_RESCALES = 2
 is slowed further by the measured excess (no new NLP solve)."""
 RESCALE_MARGIN = 0.002
 """... with this extra fraction."""
+MIRRORED = ("turn", "supine", "recenter+turn")
+"""Tasks with a side: on a mirror-symmetric bed a right one is solved as its mirror image
+(:func:`mirror_solution`), so that left and right plans are mirror images."""
+MIRROR_TOL = 1e-9
+"""How much more a mirrored solution may violate its constraints than the solution it
+mirrors (rounding) before the request is solved directly instead."""
 SLIP_ROWS = {"no_slip_+", "no_slip_-", "slip"}
 """Checker rows answered by a larger no-slip margin rather than lower rates."""
 TURNS = ("turn", "recenter+turn")
@@ -97,6 +104,12 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
         limits_vector(nlp_limits, slip_tightening), spec.p_start, spec.p_goal,
         spec.goal_mask, spec.phi_abs_max, weights.vector())
+    if task.kind in MIRRORED and task.side == "right" and mirror_symmetric(context.bed):
+        left = solve_nlp(context, mirror_task(task), mirror_patient(patient), limits, weights,
+                         slip_tightening, solves)[0]
+        mirrored = mirror_solution(nlp, left, params)
+        if mirrored is not None:
+            return mirrored, spec, sheet, params
     sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits))
     if solves is not None:
         solves.append((sol.iterations, sol.solve_time_s))
@@ -106,6 +119,43 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         if solves is not None:
             solves.append((sol.iterations, sol.solve_time_s))
     return sol, spec, sheet, params
+
+
+def mirror_symmetric(bed) -> bool:
+    """Whether ``bed`` is its own mirror image under ``x -> -x`` (pivots, arms and rollers)."""
+    return (bed.pivot2[0] == -bed.pivot1[0] and bed.pivot2[1] == bed.pivot1[1]
+            and bed.arm1 == bed.arm2 and bed.roller1 == bed.roller2)
+
+
+def mirror_task(task: Task) -> Task:
+    """The mirror image of ``task`` under ``x -> -x``: the other side, ``x_start`` and ``dx``
+    negated."""
+    return Task(task.kind, "left" if task.side == "right" else "right", task.angle, -task.dx,
+                -task.x_start)
+
+
+def mirror_patient(patient: Patient) -> Patient:
+    """The mirror image of ``patient``: the centre of mass offset's body-x negated."""
+    ox, oy = patient.com_offset
+    return dataclasses.replace(patient, com_offset=(-ox, oy))
+
+
+def mirror_solution(nlp, sol: NLPSolution, params: np.ndarray) -> NLPSolution | None:
+    """The mirror image of the NLP solution ``sol`` as a solution of the NLP with ``params``
+    (the mirrored request's): ``x_c, phi`` and their rates, accelerations and jerks negated,
+    ``y_c, alpha`` kept, ``beta1 -> pi - beta2 = pi - beta1 + alpha``; its constraints are
+    evaluated anew (:meth:`planner.nlp.RepositioningNLP.solution_at`). None if a solved
+    ``sol`` mirrored violates its constraints by more than ``sol`` does plus
+    :data:`MIRROR_TOL` (then the request is solved directly)."""
+    flip = np.tile([-1.0, 1.0, -1.0, 1.0], 3)
+    x = sol.x * flip
+    jerk = sol.jerk * flip[:4]
+    beta1 = np.pi - sol.beta1 + sol.x[:, 3]
+    out = nlp.solution_at(nlp.pack(x, jerk, beta1, sol.duration), params, sol)
+    if sol.success and "g" in sol.raw:
+        if nlp.violation(out.raw["g"]) > nlp.violation(sol.raw["g"]) + MIRROR_TOL:
+            return None
+    return out
 
 
 def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Limits,

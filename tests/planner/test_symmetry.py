@@ -1,0 +1,54 @@
+"""Mirror symmetry: on the (symmetric) default bed a right turn is the mirror image of the
+left one — ``x_c -> -x_c``, ``phi -> -phi`` (``y_c``, ``alpha`` kept) and, for the joints,
+``theta1 <-> pi - theta2``, ``gamma1 <-> -gamma2`` — to 1e-6 (issue 11). Solved
+independently they differed at 60 degrees by 1.8e-5 in alpha and 2e-4 rad in gamma (IPOPT
+took 16 and 19 iterations to two points within its tolerance); a right request is now
+solved as its mirror image (planner.strategies.optimal.mirror_solution)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planner.params import Bed, Patient
+from planner.planning import Planner
+from planner.strategies.optimal import mirror_patient, mirror_symmetric, mirror_task
+from planner.tasks import Task
+
+P_MIRROR = np.array([-1.0, 1.0, -1.0, 1.0])
+
+
+def mirror_q(q: np.ndarray) -> np.ndarray:
+    """Joint samples (n, 4) ``(theta1, theta2, gamma1, gamma2)`` under the bed's mirror."""
+    return np.column_stack([np.pi - q[:, 1], np.pi - q[:, 0], -q[:, 3], -q[:, 2]])
+
+
+@pytest.fixture(scope="module")
+def planner() -> Planner:
+    return Planner()
+
+
+@pytest.mark.parametrize("angle", [30.0, 60.0])
+def test_left_and_right_turns_are_mirror_images(planner, angle):
+    left = planner.plan(Task.turn("left", angle))
+    right = planner.plan(Task.turn("right", angle))
+    assert left.valid and right.valid
+    assert abs(left.duration_s - right.duration_s) <= 1e-6
+    pl, pr = left.samples["p"], right.samples["p"]
+    assert pl.shape == pr.shape
+    np.testing.assert_allclose(pr * P_MIRROR, pl, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(mirror_q(right.samples["q"]), left.samples["q"], rtol=0,
+                               atol=1e-6)
+
+
+def test_mirror_helpers():
+    assert mirror_symmetric(Bed())
+    assert not mirror_symmetric(dataclasses.replace(Bed(), arm2=0.61))
+    assert not mirror_symmetric(dataclasses.replace(Bed(), pivot2=(0.56, 0.25)))
+    task = Task.recenter_turn("right", 30.0, 0.05)
+    m = mirror_task(task)
+    assert (m.side, m.x_start, m.angle) == ("left", -0.05, task.angle)
+    assert mirror_task(m) == task
+    assert mirror_patient(Patient(com_offset=(0.01, 0.02))).com_offset == (-0.01, 0.02)
