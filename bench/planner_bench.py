@@ -8,21 +8,40 @@ Printed in one run on this machine:
   100 knots under a time budget, and the ratio to IPOPT at the same size;
 * the smoothed turn's duration against the ruckig time-optimal profile of phi alone under
   the same comfort limits (a lower bound), and against the thesis strategy's duration;
-* the minimum no-slip margin with the factor of safety on the smoothed samples.
+* the minimum no-slip margin with the factor of safety on the smoothed samples;
+* the NLP interpreted (expanded SX, the reference) against compiled (generated C, cached per
+  bed): build or cache load, cold solve, the same plan (:func:`compiled_vs_interpreted`);
+* the envelope (issue 11, :func:`envelope`): turns of 5 to 80 degrees, both sides, three
+  patients, two friction coefficients (and two factors of safety with
+  ``CRADLE_BENCH_ENVELOPE=full``), supine from each valid turn, recenter, transfer and
+  recenter-turn: outcome, attempts, solve time and duration of each request.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 import time
 
 import casadi as ca
 import numpy as np
 
+from planner.feasibility import PlanInfeasible
 from planner.guess import initial_guess
 from planner.params import Limits, Patient
 from planner.planning import Planner
 from planner.tasks import Task
+
+ENVELOPE_PATIENTS = {"default": Patient(), "small": Patient(a=0.15, b=0.10, mass=55.0),
+                     "large": Patient(a=0.22, b=0.13, mass=110.0)}
+"""The envelope's patients (issue 11)."""
+ENVELOPE_MU = (0.2, 0.35)
+ENVELOPE_FULL = {"angles": (5, 10, 20, 30, 40, 50, 60, 70, 80), "fos": (1.5, 2.0)}
+"""The whole envelope of issue 11 (``CRADLE_BENCH_ENVELOPE=full``: 216 turns and their supines)."""
+ENVELOPE_SUBSET = {"angles": (5, 10, 30, 50, 70, 80), "fos": (1.5,)}
+"""The envelope of one ``make bench`` run: the full grid takes well over ten minutes here, so
+every patient, side and friction coefficient, the angles 5/10/30/50/70/80 and FoS 1.5 only."""
 
 SLSQP_BUDGET_S = 60.0
 """Wall-time budget for one SLSQP run [s]."""
@@ -89,6 +108,110 @@ def phi_lower_bound(angle: float, limits: Limits) -> float:
     return traj.duration
 
 
+def _attempt(planner: Planner, task: Task, patient: Patient, limits: Limits) -> dict:
+    """Plan ``task``; its outcome: VALID, INVALID (a plan that failed its check), INFEASIBLE
+    (with the binding limits and the largest angle) or ERROR (any other exception)."""
+    t0 = time.perf_counter()
+    row: dict = {"attempts": None, "solve_s": None, "duration_s": None, "detail": ""}
+    try:
+        s = planner.plan(task, patient, limits).summary
+        row.update(outcome="VALID" if s["valid"] else "INVALID", attempts=s["attempts"],
+                   solve_s=s["solve_time_s"], duration_s=s["duration_s"])
+    except PlanInfeasible as exc:
+        largest = ("none" if exc.largest_angle is None
+                   else f"{math.degrees(exc.largest_angle):.1f} deg")
+        row.update(outcome="INFEASIBLE",
+                   detail=f"{','.join(exc.binding) or 'unknown'}; largest {largest}")
+    except Exception as exc:  # noqa: BLE001 - reported as a bug
+        row.update(outcome="ERROR", detail=f"{type(exc).__name__}: {exc}")
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def envelope(planner: Planner | None = None, full: bool | None = None) -> list[dict]:
+    """Plan the envelope and print one line per request; returns the rows. ``full``
+    (default ``$CRADLE_BENCH_ENVELOPE == "full"``): :data:`ENVELOPE_FULL`, else
+    :data:`ENVELOPE_SUBSET`."""
+    if full is None:
+        full = os.environ.get("CRADLE_BENCH_ENVELOPE", "") == "full"
+    grid = ENVELOPE_FULL if full else ENVELOPE_SUBSET
+    planner = planner or Planner()
+    print(f"== envelope ({'full' if full else 'subset'}: angles {grid['angles']} deg, "
+          f"FoS {grid['fos']}, mu {ENVELOPE_MU}, patients {', '.join(ENVELOPE_PATIENTS)}) ==",
+          flush=True)
+    print(f"{'request':<44} {'outcome':<10} {'att':>3} {'solve s':>8} {'dur s':>7} {'wall s':>7}  "
+          "detail", flush=True)
+    rows = []
+
+    def one(label: str, task: Task, patient: Patient, limits: Limits) -> dict:
+        row = {"request": label, **_attempt(planner, task, patient, limits)}
+        print(f"{label:<44} {row['outcome']:<10} {_fmt(row['attempts'], '3d')} "
+              f"{_fmt(row['solve_s'], '8.3f')} {_fmt(row['duration_s'], '7.3f')} "
+              f"{row['wall_s']:7.2f}  {row['detail']}", flush=True)
+        rows.append(row)
+        return row
+
+    t_start = time.perf_counter()
+    for pname, base in ENVELOPE_PATIENTS.items():
+        for mu in ENVELOPE_MU:
+            patient = dataclasses.replace(base, mu=mu)
+            for fos in grid["fos"]:
+                limits = Limits(factor_of_safety=fos)
+                for angle in grid["angles"]:
+                    for side in ("left", "right"):
+                        tag = f"{pname} mu {mu} FoS {fos}"
+                        r = one(f"turn {side} {angle} ({tag})", Task.turn(side, angle),
+                                patient, limits)
+                        if r["outcome"] == "VALID":
+                            one(f"supine {side} {angle} ({tag})", Task.supine(side, angle),
+                                patient, limits)
+    patient, limits = Patient(), Limits()
+    one("recenter from x = 0.10", Task.recenter(0.10), patient, limits)
+    one("transfer by +0.10", Task.transfer(0.10), patient, limits)
+    one("recenter+turn left 30 from x = -0.10", Task.recenter_turn("left", 30.0, -0.10),
+        patient, limits)
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["outcome"]] = counts.get(r["outcome"], 0) + 1
+    valid = [r for r in rows if r["outcome"] == "VALID"]
+
+    def med(key: str) -> float:
+        xs = [r[key] for r in valid]
+        return float(np.median(xs)) if xs else float("nan")
+
+    print(f"envelope: {len(rows)} requests, {counts}; valid: median solve {med('solve_s'):.3f} s, "
+          f"median attempts {med('attempts'):.0f}, median wall {med('wall_s'):.2f} s; "
+          f"total {time.perf_counter() - t_start:.0f} s", flush=True)
+    return rows
+
+
+def compiled_vs_interpreted(task: Task, patient: Patient, limits: Limits) -> dict:
+    """The NLP interpreted (expanded SX) and compiled (cached C), side by side: build or
+    cache load [s], cold solve [s], and the largest difference of the solutions."""
+    out = {}
+    sols = {}
+    for compiled in (False, True):
+        t0 = time.perf_counter()
+        pl = Planner(compiled=compiled)
+        nlp = pl.nlp
+        build = time.perf_counter() - t0
+        sol, *_ = pl.solve_nlp(task, patient, limits)
+        sols[compiled] = sol
+        out[compiled] = {"build_s": build, "cold_s": sol.solve_time_s, "how": nlp.codegen_status,
+                         "iterations": sol.iterations}
+    diff = float(np.max(np.abs(sols[True].raw["w"] - sols[False].raw["w"])))
+    for compiled, name in ((False, "interpreted (SX)"), (True, "compiled (C)    ")):
+        o = out[compiled]
+        print(f"NLP {name}  build/load {o['build_s']:7.3f} s   cold solve {o['cold_s']:7.3f} s   "
+              f"({o['iterations']} iterations; {o['how']})")
+    print(f"largest difference of the two solutions  {diff:.2e}")
+    return {"interpreted": out[False], "compiled": out[True], "max_diff": diff}
+
+
 def run() -> dict:
     task = Task("turn", "left", math.radians(30.0))
     patient, limits = Patient(), Limits()
@@ -125,6 +248,9 @@ def run() -> dict:
     print(f"min margin with FoS (smoothed)      {s['min_margin_with_fos']:8.4f}     (target >= 0); "
           f"without FoS {s['min_margin']:.4f}")
 
+    codegen = compiled_vs_interpreted(task, patient, limits)
+    env = envelope(planner)
+
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
     print(f"SLSQP + finite differences, 20 knots {r20['time_s']:8.3f} s   ({r20['iterations']} iterations, "
@@ -138,7 +264,7 @@ def run() -> dict:
     return {"build_s": build, "cold_s": cold, "warm_s": warm.solve_time_s,
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
-            "slsqp_20": r20, "slsqp_100": r100}
+            "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env}
 
 
 if __name__ == "__main__":
