@@ -112,7 +112,12 @@ class RepositioningNLP:
     """The NLP for one bed geometry and ``n_intervals``; :meth:`solve` for each request."""
 
     def __init__(self, bed: Bed, n_intervals: int = 100, solver: str = "ipopt",
-                 solver_options: dict | None = None):
+                 solver_options: dict | None = None, compiled: bool | None = None,
+                 progress=None):
+        """``compiled``: the NLP's functions as C compiled once per bed and cached
+        (:mod:`planner.nlp_codegen`; ``None``: :func:`planner.nlp_codegen.codegen_default`),
+        else (or when that fails: :attr:`codegen_status` says why) the expanded SX NLP, the
+        reference. ``progress(msg)`` reports a compile."""
         t_build = time.perf_counter()
         self.bed = bed
         self.N = N = int(n_intervals)
@@ -172,7 +177,19 @@ class RepositioningNLP:
         jerk_cost = ca.sum2(ca.sum1(U * ca.mtimes(wj, U))) * h
         f = weights[0] * T + jerk_cost
 
-        opts = {"expand": EXPAND, "print_time": False}
+        from . import nlp_codegen
+
+        if compiled is None:
+            compiled = solver == "ipopt" and nlp_codegen.codegen_default()
+        self.library: str | None = None
+        self.codegen_status = "interpreted"
+        self._nlp_def = {"x": w, "p": P, "f": f, "g": g}
+        if compiled:
+            self.library, self.codegen_status = nlp_codegen.compiled_library(
+                bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None))
+        self.compiled = self.library is not None
+
+        opts = {"expand": EXPAND and not self.compiled, "print_time": False}
         if solver == "ipopt":
             opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
                              "acceptable_tol": 1e-6, "mu_strategy": "adaptive",
@@ -184,8 +201,9 @@ class RepositioningNLP:
                                  "layout of planner.nlp_fatrop.FatropRepositioningNLP)")
         if solver_options:
             opts.update(solver_options)
-        self._nlp_def = {"x": w, "p": P, "f": f, "g": g}
-        self.solver = ca.nlpsol("repositioning", solver, self._nlp_def, opts)
+        if self.compiled:
+            opts.pop("expand", None)
+        self.solver = ca.nlpsol("repositioning", solver, self._nlp_source(), opts)
         self.opts = opts
         self.lbg = np.concatenate([np.zeros(n_eq), np.full(n_ineq, -np.inf)])
         self.ubg = np.zeros(n_eq + n_ineq)
@@ -254,16 +272,44 @@ class RepositioningNLP:
             raw={"w": w, "lam_x": np.asarray(sol["lam_x"]).ravel(),
                  "lam_g": np.asarray(sol["lam_g"]).ravel(), "g": g})
 
+    def solution_at(self, w: np.ndarray, params: np.ndarray, like: NLPSolution) -> NLPSolution:
+        """The :class:`NLPSolution` at the decision vector ``w`` for ``params``: its constraint
+        values evaluated here, the solver figures (status, iterations, time) of ``like``.
+        Its ``raw`` has ``w`` and ``g`` but no multipliers (no warm start from it)."""
+        if not hasattr(self, "_fg"):
+            d = self._nlp_def
+            self._fg = ca.Function("fg", [d["x"], d["p"]], [d["f"], d["g"]])
+        f, g = (np.asarray(v).ravel() for v in self._fg(w, params))
+        X, U, B, T = self.unpack(w)
+        n_rows = self._n_stage
+        G = g[self._n_eq:self._n_eq + n_rows * (self.N + 1)].reshape((self.N + 1, n_rows))
+        return NLPSolution(
+            t=np.linspace(0.0, T, self.N + 1), x=X, jerk=U, beta1=B, duration=T,
+            success=like.success, status=like.status, iterations=like.iterations,
+            solve_time_s=like.solve_time_s, objective=float(f[0]), g_stage=G,
+            names=list(self.stage.names), raw={"w": w, "g": g})
+
+    def violation(self, g: np.ndarray) -> float:
+        """Largest violation of the constraints ``lbg <= g <= ubg`` [-]."""
+        return float(np.max(np.maximum(self.lbg - g, g - self.ubg), initial=0.0))
+
     def _warm_solver(self):
         if self._warm is None:
-            opts = {"expand": True, "print_time": False,
+            opts = {"print_time": False,
                     "ipopt": {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
                               "acceptable_tol": 1e-6, "warm_start_init_point": "yes",
                               "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8,
                               "warm_start_slack_bound_push": 1e-8, "mu_init": 1e-5,
                               "linear_solver": "mumps"}}
-            self._warm = {"solver": ca.nlpsol("repositioning_warm", "ipopt", self._nlp_dict(), opts)}
+            if not self.compiled:
+                opts["expand"] = True
+            self._warm = {"solver": ca.nlpsol("repositioning_warm", "ipopt", self._nlp_source(),
+                                              opts)}
         return self._warm["solver"]
 
     def _nlp_dict(self):
         return self._nlp_def
+
+    def _nlp_source(self):
+        """What ``nlpsol`` is built on: the compiled library's path, else the NLP dict."""
+        return self.library if self.compiled else self._nlp_def
