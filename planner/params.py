@@ -27,10 +27,15 @@ GRAVITY = 9.81
 
 
 def _check_finite(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, "must be a number") from None
+    """A finite number, strictly: a bool (TOML ``true``) or a string (``"0.2"``) is refused,
+    not converted."""
+    if isinstance(value, bool):
+        raise ParameterError(name, value, "must be a number, not true/false")
+    if isinstance(value, str):
+        raise ParameterError(name, value, "must be a number, not a string (write it without quotes)")
+    if not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(name, value, f"must be a number, not a {type(value).__name__}")
+    v = float(value)
     if not math.isfinite(v):
         raise ParameterError(name, value, "must be finite (not NaN or infinite)")
     return v
@@ -44,10 +49,9 @@ def _positive(name: str, value) -> float:
 
 
 def _point(name: str, value) -> tuple[float, float]:
-    try:
-        x, y = value
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, "must be a pair (x, y) in metres") from None
+    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
+        raise ParameterError(name, value, "must be a pair (x, y) in metres")
+    x, y = value
     return (_check_finite(f"{name}[0]", x), _check_finite(f"{name}[1]", y))
 
 
@@ -72,8 +76,14 @@ class _Params:
     def from_mapping(cls, data: Mapping[str, Any], source: str = "parameters"):
         """Build from a mapping of field names (angles may be given as ``<field>_deg``).
 
-        Unknown keys are refused so that a misspelt key is never silently ignored.
+        Unknown keys are refused so that a misspelt key is never silently ignored. What a
+        mapping brings in (a file a user wrote, a plan file) must also be plausible
+        (:meth:`check_plausible`): a value far outside what a bed or a patient can be is
+        refused with the likely mistake named (centimetres as metres, degrees as radians).
         """
+        if not isinstance(data, Mapping):
+            raise ParameterError(source, data, f"must be a table of keys and values, not a "
+                                               f"{type(data).__name__}")
         names = {f.name for f in fields(cls)}  # type: ignore[arg-type]  # subclasses are dataclasses
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
@@ -84,7 +94,39 @@ class _Params:
             else:
                 raise ParameterError(f"{source}.{key}", value,
                                      f"unknown key; known keys: {', '.join(sorted(names))}")
-        return cls(**kwargs)
+        obj = cls(**kwargs)
+        obj.check_plausible()
+        return obj
+
+    _prefix = "parameters"
+    _plausible: dict[str, tuple[float, float]] = {}
+    _units: dict[str, str] = {}
+    """Plausible range ``(low, high)`` of each scalar field, in SI units."""
+
+    def _mistake(self, name: str, value: float, lo: float, hi: float) -> str:
+        """The likely mistake behind an implausible ``value`` of field ``name``."""
+        if name in self._angle_fields and lo <= math.radians(value) <= hi:
+            return f"degrees given as radians? write {name}_deg = {value:g}"
+        for factor, unit in ((1e-2, "centimetres"), (1e-3, "millimetres")):
+            if name not in self._angle_fields and lo <= value * factor <= hi and self._length(name):
+                return f"{unit} given as metres?"
+        return "a mistyped value?"
+
+    def _length(self, name: str) -> bool:
+        return False
+
+    def check_plausible(self) -> None:
+        """Refuse a value outside :attr:`_plausible` (a :class:`ParameterError` that names
+        the field, the range and the likely mistake). The constructor checks only what the
+        model needs (finite, positive, ordered), so that the model can work with
+        normalised bodies; what a user enters is checked here as well."""
+        for name, (lo, hi) in self._plausible.items():
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                unit = self._units.get(name, "")
+                raise ParameterError(f"{self._prefix}.{name}", v,
+                                     f"implausible: expected {lo:g} to {hi:g}{unit} "
+                                     f"({self._mistake(name, v, lo, hi)})")
 
     @classmethod
     def from_toml(cls, path: str | Path):
@@ -126,6 +168,24 @@ class Patient(_Params):
     """Static friction coefficient between skin/garment and sheet [-]."""
     com_offset: tuple[float, float] = (0.0, 0.0)
     """Centre of mass relative to the ellipse centre, in the body frame (x', y') [m]."""
+
+    _prefix = "patient"
+    _plausible = {"a": (0.05, 0.4), "b": (0.05, 0.4), "mass": (20.0, 250.0), "mu": (0.05, 1.5)}
+    _units = {"a": " m", "b": " m", "mass": " kg"}
+    """An adult or a child: semi-axes 5 to 40 cm, 20 to 250 kg, friction 0.05 (satin) to
+    1.5 (rubber)."""
+
+    def _length(self, name: str) -> bool:
+        return name in ("a", "b")
+
+    def _mistake(self, name: str, value: float, lo: float, hi: float) -> str:
+        if name == "mass" and lo <= value / 1000 <= hi:
+            return "grams given as kilograms?"
+        if name == "mu" and lo <= value / 100 <= hi:
+            return "a percentage given as a fraction?"
+        if name in ("a", "b") and lo <= value / 2 <= hi:
+            return "the full width given for the semi-axis (half of it)?"
+        return super()._mistake(name, value, lo, hi)
 
     def __post_init__(self):
         a = _positive("patient.a", self.a)
@@ -184,6 +244,26 @@ class Bed(_Params):
     the back-plan assumes (at least one turn must stay: MIN_SHEET_ON_ROLLER)."""
 
     _angle_fields = ("sheet_wrap",)
+    _prefix = "bed"
+    _plausible = {"arm1": (0.1, 2.0), "arm2": (0.1, 2.0), "roller1": (0.005, 0.2),
+                  "roller2": (0.005, 0.2), "mattress_y": (-0.5, 0.5), "width": (0.4, 2.5),
+                  "sheet_wrap": (2 * math.pi, 40 * math.pi)}
+    _units = {"arm1": " m", "arm2": " m", "roller1": " m", "roller2": " m", "mattress_y": " m",
+              "width": " m", "sheet_wrap": " rad"}
+    """A hospital bed: arms of 10 cm to 2 m, rollers of 5 mm to 20 cm radius, 40 cm to
+    2.5 m wide, 1 to 20 turns of sheet on each roller; pivots within 2 m of the centre."""
+
+    def _length(self, name: str) -> bool:
+        return name != "sheet_wrap"
+
+    def check_plausible(self) -> None:
+        super().check_plausible()
+        for name in ("pivot1", "pivot2"):
+            for i, v in enumerate(getattr(self, name)):
+                if abs(v) > 2.0:
+                    raise ParameterError(f"bed.{name}[{i}]", v, "implausible: expected -2 to 2 m ("
+                                         + ("centimetres given as metres?)" if abs(v) <= 200
+                                            else "a mistyped value?)"))
 
     def __post_init__(self):
         p1 = _point("bed.pivot1", self.pivot1)
@@ -254,6 +334,22 @@ class Limits(_Params):
     _angle_fields = ("alpha_min", "alpha_max", "theta_min", "theta_max", "theta_rate",
                      "theta_acc", "gamma_rate", "gamma_acc", "joint_jerk", "phi_rate",
                      "phi_acc", "phi_jerk")
+
+    _prefix = "limits"
+
+    @property
+    def _plausible(self) -> dict[str, tuple[float, float]]:  # type: ignore[override]
+        """Each positive limit within a hundredth and ten times its default (a degree given as
+        a radian is 57 times too large); the joint range inside (0, pi); FoS 1 to 10."""
+        out = {"factor_of_safety": (1.0, 10.0), "theta_min": (0.0, math.pi),
+               "theta_max": (0.0, math.pi)}
+        for f in fields(self):
+            if f.name not in out and f.name not in ("alpha_min", "alpha_max"):
+                out[f.name] = (f.default / 100, f.default * 10)  # type: ignore[operator]
+        return out
+
+    def _length(self, name: str) -> bool:
+        return name in ("clearance", "edge_margin", "workspace_margin")
 
     def __post_init__(self):
         fos = _check_finite("limits.factor_of_safety", self.factor_of_safety)

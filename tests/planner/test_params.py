@@ -243,3 +243,68 @@ def test_error_classes():
     e = ParameterError("patient.a", -1, "must be > 0")
     assert str(e) == "invalid patient.a = -1: must be > 0"
     assert (e.name, e.value, e.reason) == ("patient.a", -1, "must be > 0")
+
+
+# ------------------------------------------------------------------ strict types, plausibility
+@pytest.mark.parametrize("cls, data, name, words", [
+    (Patient, {"mass": True}, "patient.mass", ["not true/false"]),
+    (Patient, {"mu": "0.2"}, "patient.mu", ["not a string"]),
+    (Patient, {"a": [0.2]}, "patient.a", ["not a tuple"]),
+    (Patient, {"a": {"x": 1}}, "patient.a", ["not a dict"]),
+    (Patient, {"com_offset": {"x": 0.0, "y": 0.0}}, "patient.com_offset", ["pair"]),
+    (Patient, {"com_offset": [0.0, 0.0, 0.0]}, "patient.com_offset", ["pair"]),
+    (Patient, {"com_offset": [0.0, "0"]}, "patient.com_offset[1]", ["string"]),
+    (Bed, {"pivot1": [-0.55, True]}, "bed.pivot1[1]", ["true/false"]),
+    (Bed, {"sheet_wrap_deg": "720"}, "sheet_wrap_deg", ["string"]),
+    (Limits, {"theta_rate_deg": False}, "theta_rate_deg", ["true/false"]),
+    (Limits, {"clearance": [0.01]}, "limits.clearance", ["number"]),
+])
+def test_from_mapping_types_are_strict(cls, data, name, words):
+    with raises_param(name, *words):
+        cls.from_mapping(data)
+
+
+def test_from_mapping_needs_a_table():
+    with raises_param("patient", "table"):
+        Patient.from_mapping([0.2, 0.1], "patient")
+
+
+@pytest.mark.parametrize("cls, data, name, words", [
+    (Patient, {"a": 20}, "patient.a", ["0.05 to 0.4 m", "centimetres given as metres"]),
+    (Patient, {"a": 0.6}, "patient.a", ["full width"]),
+    (Patient, {"a": 0.01, "b": 0.01}, "patient.a", ["0.05 to 0.4"]),
+    (Patient, {"mass": 75000}, "patient.mass", ["grams given as kilograms"]),
+    (Patient, {"mass": 5}, "patient.mass", ["20 to 250 kg"]),
+    (Patient, {"mu": 20}, "patient.mu", ["percentage"]),
+    (Patient, {"mu": 0.001}, "patient.mu", ["0.05 to 1.5"]),
+    (Bed, {"arm1": 60}, "bed.arm1", ["centimetres"]),
+    (Bed, {"roller2": 30}, "bed.roller2", ["millimetres"]),
+    (Bed, {"pivot2": [55, 25]}, "bed.pivot2[0]", ["centimetres"]),
+    (Bed, {"sheet_wrap": 1e6}, "bed.sheet_wrap", ["rad"]),
+    (Limits, {"theta_rate": 20}, "limits.theta_rate", ["degrees given as radians", "theta_rate_deg"]),
+    (Limits, {"theta_max": 160}, "limits.theta_max", ["degrees given as radians"]),
+    (Limits, {"factor_of_safety": 50}, "limits.factor_of_safety", ["1 to 10"]),
+    (Limits, {"edge_margin": 3}, "limits.edge_margin", ["centimetres"]),
+    (Limits, {"arm_torque": 1e-6}, "limits.arm_torque", ["4 to 4000"]),
+])
+def test_implausible_values_name_the_likely_mistake(cls, data, name, words):
+    with raises_param(name, "implausible", *words):
+        cls.from_mapping(data)
+
+
+def test_constructor_still_allows_normalised_bodies():
+    """The model works with normalised bodies (slip.py: b = 1 m, 1 kg): only what a user
+    enters (a mapping, a file) is checked for plausibility."""
+    assert Patient(a=2.9, b=1.0, mass=1.0, mu=1.0).aspect == 2.9
+    for cls in (Patient, Bed, Limits):
+        assert cls.from_mapping(cls().to_dict()) == cls()
+
+
+def test_toml_boolean_and_string_numbers_are_refused(tmp_path):
+    f = tmp_path / "patient.toml"
+    f.write_text("mass = true\n")
+    with raises_param("patient.mass", "true/false"):
+        Patient.from_toml(f)
+    f.write_text('mu = "0.2"\n')
+    with raises_param("patient.mu", "string"):
+        Patient.from_toml(f)
