@@ -14,7 +14,7 @@ import math
 import sys
 from pathlib import Path
 
-from .commandline import emit, floats, number, progress, run, top_parser, write_csv
+from .commandline import bounded, emit, floats, integer, number, progress, run, top_parser, write_csv
 from .errors import ParameterError
 
 
@@ -38,6 +38,9 @@ def cmd_slip_curve(args) -> int:
 
     from . import plots, slip
 
+    for m in args.mu:
+        if not 0.01 <= m <= 2.0:
+            raise ParameterError("--mu", m, "must lie in [0.01, 2]")
     phi_deg = np.arange(0.0, 89.0 + 1e-9, args.phi_step_deg)
     alpha = np.degrees(slip.alpha_max(args.aspect, args.mu, np.radians(phi_deg), fos=args.fos))
     table = slip.load_table() if args.aspect == slip.TABLE_ASPECT else None
@@ -148,28 +151,34 @@ def cmd_show(args) -> int:
 
 
 # ---------------------------------------------------------------------------- parser
+ASPECT = bounded(1.0, 20.0)
+MU = bounded(0.01, 2.0)
+FOS = bounded(1.0, 10.0)
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add the planner's commands to the sub-parser action ``sub``."""
 
     p = sub.add_parser("slip-limit", help="largest inclination before slip at one alpha",
                        description="Largest inclination phi of an airborne elliptical cylinder "
                                    "before it slips on the sheet, at segment angle alpha.")
-    p.add_argument("--aspect", type=number, required=True, help="aspect ratio a/b (>= 1)")
-    p.add_argument("--mu", type=number, required=True, help="sheet friction coefficient (> 0)")
+    p.add_argument("--aspect", type=ASPECT, required=True, help="aspect ratio a/b (1 to 20)")
+    p.add_argument("--mu", type=MU, required=True, help="sheet friction coefficient (0.01 to 2)")
     p.add_argument("--alpha-deg", type=number, required=True,
                    help="angle between the sheet segments [deg], in (0, 180)")
-    p.add_argument("--fos", type=number, default=1.0, help="factor of safety dividing mu (>= 1, default 1)")
+    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety dividing mu (1 to 10, default 1)")
     p.add_argument("--json", action="store_true", help='print {"phi_max_deg": ...}')
     p.set_defaults(func=cmd_slip_limit)
 
     p = sub.add_parser("slip-curve", help="Fig. 2.5: largest permissible alpha against phi",
                        description="Draw the largest permissible alpha against phi, one curve "
                                    "per mu (the thesis's Fig. 2.5).")
-    p.add_argument("--aspect", type=number, default=2.9, help="aspect ratio a/b (default 2.9)")
+    p.add_argument("--aspect", type=ASPECT, default=2.9, help="aspect ratio a/b (default 2.9)")
     p.add_argument("--mu", type=floats, default=[0.1 * k for k in range(1, 10)],
                    help="friction coefficients, e.g. 0.1,0.2,...,0.9 (the default)")
-    p.add_argument("--fos", type=number, default=1.0, help="factor of safety (default 1)")
-    p.add_argument("--phi-step-deg", type=number, default=1.0, help="phi resolution [deg]")
+    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety (default 1)")
+    p.add_argument("--phi-step-deg", type=bounded(0.01, 89.0, " deg"), default=1.0,
+                   help="phi resolution [deg], 0.01 to 89")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--csv", help="also write the curves as CSV")
     p.set_defaults(func=cmd_slip_curve)
@@ -189,16 +198,19 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "to the middle of the bed; transfer: sideways by --dx, level")
     p.add_argument("--side", choices=["left", "right"], default="left",
                    help="left: towards roller 1 (world -x, phi > 0); right: the other way")
-    p.add_argument("--angle-deg", type=number,
+    p.add_argument("--angle-deg", type=bounded(0.0, 80.0, " deg", lo_open=True),
                    help="turn angle, or the tilt supine starts from [deg] (default 30)")
-    p.add_argument("--dx", type=number, help="transfer shift [m] (+ is towards the right edge)")
-    p.add_argument("--from-x", type=number, default=0.0, help="where the patient lies at the start [m]")
+    p.add_argument("--dx", type=bounded(-2.0, 2.0, " m"),
+                   help="transfer shift [m] (+ is towards the right edge)")
+    p.add_argument("--from-x", type=bounded(-2.0, 2.0, " m"), default=0.0,
+                   help="where the patient lies at the start [m]")
     p.add_argument("--patient", help="patient TOML (a, b, mass, mu, com_offset)")
     p.add_argument("--bed", help="bed TOML (pivot1, pivot2, arm1, arm2, roller1, roller2, ...)")
     p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
-    p.add_argument("--fos", type=number, help="factor of safety on mu (default 1.5)")
+    p.add_argument("--fos", type=FOS, help="factor of safety on mu (1 to 10, default 1.5)")
     p.add_argument("--strategy", choices=["optimal", "thesis"], default="optimal")
-    p.add_argument("--knots", type=int, default=100, help="NLP intervals (default 100)")
+    p.add_argument("--knots", type=integer(10, 1000), default=100,
+                   help="NLP intervals (10 to 1000, default 100)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_plan)
@@ -217,7 +229,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("plan", help="plan file")
     p.add_argument("-o", "--output", required=True, help="PNG to write")
     p.add_argument("--gif", help="GIF animation of the cross-section to write")
-    p.add_argument("--fps", type=int, default=10, help="animation frames per second")
+    p.add_argument("--fps", type=integer(1, 60), default=10, help="animation frames per second (1 to 60)")
     p.set_defaults(func=cmd_show)
 
 

@@ -31,34 +31,79 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+MAX_LIST = 100
+"""Most values a list option (:func:`floats`) may hold: the work it asks for stays bounded."""
+
+
 def floats(text: str) -> list[float]:
-    """Parse ``0.1,0.2,...,0.9`` style lists: values, or a start,next,...,end progression."""
+    """Parse ``0.1,0.2,...,0.9`` style lists: values, or a start,next,...,end progression;
+    at most :data:`MAX_LIST` values (counted before a progression is expanded)."""
+    if len(text) > 20 * MAX_LIST:
+        raise argparse.ArgumentTypeError(f"a list of more than {MAX_LIST} values is too long")
     parts = [p.strip() for p in text.split(",") if p.strip()]
-    if "..." in parts:
-        i = parts.index("...")
-        if i < 2 or i != len(parts) - 2:
-            raise argparse.ArgumentTypeError(f"{text!r}: write a progression as a,b,...,z")
-        a, b, z = float(parts[i - 2]), float(parts[i - 1]), float(parts[-1])
-        step = b - a
-        if step <= 0 or z < b:
-            raise argparse.ArgumentTypeError(f"{text!r}: the progression must increase")
-        n = int(round((z - a) / step))
-        values = [float(p) for p in parts[: i - 2]] + [round(a + k * step, 12) for k in range(n + 1)]
-    else:
-        try:
+    try:
+        if "..." in parts:
+            i = parts.index("...")
+            if i < 2 or i != len(parts) - 2:
+                raise argparse.ArgumentTypeError(f"{text!r}: write a progression as a,b,...,z")
+            a, b, z = float(parts[i - 2]), float(parts[i - 1]), float(parts[-1])
+            if not all(math.isfinite(v) for v in (a, b, z)):
+                raise argparse.ArgumentTypeError(f"{text!r} must list finite numbers")
+            step = b - a
+            if step <= 0 or z < b:
+                raise argparse.ArgumentTypeError(f"{text!r}: the progression must increase")
+            n = (z - a) / step
+            if not n <= MAX_LIST:
+                raise argparse.ArgumentTypeError(f"{text!r}: the progression has about {n:.3g} "
+                                                 f"values, more than {MAX_LIST}")
+            values = [float(p) for p in parts[: i - 2]] + [round(a + k * step, 12)
+                                                           for k in range(int(round(n)) + 1)]
+        else:
             values = [float(p) for p in parts]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
     if not values or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r} must list finite numbers")
+    if len(values) > MAX_LIST:
+        raise argparse.ArgumentTypeError(f"{text!r} lists {len(values)} values, more than {MAX_LIST}")
     return values
+
+
+def bounded(lo: float, hi: float, unit: str = "", lo_open: bool = False):
+    """An option type: a finite number in ``[lo, hi]`` (``(lo, hi]`` when ``lo_open``)."""
+    left = "(" if lo_open else "["
+
+    def parse(text: str) -> float:
+        v = number(text)
+        if not ((lo < v) if lo_open else (lo <= v)) or not v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is outside {left}{lo:g}, {hi:g}]{unit}")
+        return v
+
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(lo: int, hi: int):
+    """An option type: a whole number in ``[lo, hi]``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is outside [{lo}, {hi}]")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
 
 
 def number(text: str) -> float:
     """An option's finite number."""
     try:
         v = float(text)
-    except ValueError:
+    except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")

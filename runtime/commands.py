@@ -10,7 +10,7 @@ import math
 import sys
 from pathlib import Path
 
-from planner.commandline import emit, progress
+from planner.commandline import bounded, emit, progress
 
 SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations",
                 "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
@@ -211,7 +211,7 @@ def add_commands(sub) -> None:
                                    "each dwell. SIGINT or SIGTERM end it cleanly.")
     p.add_argument("schedule", help="schedule TOML: duration_h, [[step]] position, angle_deg, dwell_min")
     p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed)")
-    p.add_argument("--time-scale", type=float, default=600.0,
+    p.add_argument("--time-scale", type=bounded(0.0, 1e6, lo_open=True), default=600.0,
                    help="bed time runs this many times faster than the wall clock (default 600)")
     p.add_argument("--patient", help="patient TOML")
     p.add_argument("--limits", help="limits TOML")

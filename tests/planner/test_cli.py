@@ -204,3 +204,43 @@ def test_installed_script_good_and_bad():
         assert "Traceback" not in bad.stderr
         assert len(bad.stderr.strip().split("\n")) == 1
         assert bad.stdout == ""
+
+
+# ------------------------------------------------------------------ bounded option values
+@pytest.mark.parametrize("argv, words", [
+    (["slip-curve", "--phi-step-deg", "0", "-o", "x.png"], ["--phi-step-deg", "outside"]),
+    (["slip-curve", "--phi-step-deg", "-1", "-o", "x.png"], ["outside"]),
+    (["slip-curve", "--phi-step-deg", "1e-9", "-o", "x.png"], ["outside"]),
+    (["slip-curve", "--mu", "0.1,0.2,...,1e9", "-o", "x.png"], ["more than 100"]),
+    (["slip-curve", "--mu", "1e300", "-o", "x.png"], ["--mu", "[0.01, 2]"]),
+    (["slip-limit", "--aspect", "1e308", "--mu", "0.2", "--alpha-deg", "40"], ["--aspect"]),
+    (["slip-limit", "--aspect", "2", "--mu", "1e300", "--alpha-deg", "40"], ["--mu"]),
+    (["plan", "turn", "--knots", "0", "-o", "p.json"], ["--knots", "outside"]),
+    (["plan", "turn", "--knots", "-3", "-o", "p.json"], ["--knots", "outside"]),
+    (["plan", "turn", "--knots", "100000", "-o", "p.json"], ["--knots", "outside"]),
+    (["plan", "turn", "--knots", "1.5", "-o", "p.json"], ["--knots", "whole number"]),
+    (["plan", "turn", "--fos", "1e9", "-o", "p.json"], ["--fos"]),
+    (["plan", "transfer", "--dx", "1e9", "-o", "p.json"], ["--dx"]),
+    (["plan", "turn", "--angle-deg", "0", "-o", "p.json"], ["--angle-deg"]),
+    (["show", "p.json", "--fps", "0", "-o", "x.png"], ["--fps", "outside"]),
+    (["schedule", "s.toml", "--time-scale", "0"], ["--time-scale"]),
+    (["schedule", "s.toml", "--time-scale", "nan"], ["--time-scale"]),
+])
+def test_degenerate_option_values_are_usage_errors(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(argv, capsys)
+    assert code == 2 and out == ""
+    lines = err.strip().split("\n")
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert not list(tmp_path.iterdir())          # nothing written
+
+
+def test_floats_bounds_its_work():
+    assert floats("0.1,0.2,...,0.5") == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5])
+    for bad in ("0.1,0.2,...,1e9", ",".join(["1"] * 101), "0.1,0.2,...,nan", "1e999",
+                "0," * 5000):
+        with pytest.raises(Exception) as info:
+            floats(bad)
+        assert type(info.value).__name__ == "ArgumentTypeError"
