@@ -125,7 +125,7 @@ def load(path: str | Path) -> dict:
     if missing:
         raise DataError(f"{p} is not a valid plan: missing {', '.join(missing)}",
                         hint="re-create it with cradle plan")
-    if doc["schema_version"] != SCHEMA_VERSION:
+    if type(doc["schema_version"]) is not int or doc["schema_version"] != SCHEMA_VERSION:
         raise DataError(f"{p} has schema_version {doc['schema_version']!r}, this cradle reads "
                         f"{SCHEMA_VERSION}", hint="re-create the plan with this version")
     try:
@@ -136,22 +136,92 @@ def load(path: str | Path) -> dict:
         raise DataError(f"{p} fails its SHA-256 check: it was edited or corrupted after it "
                         "was saved", hint="re-create it with cradle plan; never edit a plan by hand")
     try:
-        samples = {k: np.asarray(doc["samples"][k], dtype=float) for k in SAMPLE_KEYS}
-        n = samples["t"].size
-        for k in ("p", "q", "qdot", "qddot", "p_replayed"):
-            if samples[k].shape != (n, 4):
-                raise ValueError(f"samples.{k} has shape {samples[k].shape}, expected ({n}, 4)")
-        if not np.all(np.isfinite(samples["q"])):
-            raise ValueError("samples.q holds a non-finite value")
-        knots = {k: np.asarray(v, dtype=float) for k, v in doc["knots"].items()}
-        Patient.from_mapping(doc["patient"], "patient")
-        Bed.from_mapping(doc["bed"], "bed")
-        Limits.from_mapping(doc["limits"], "limits")
+        samples, knots = _check_schema(doc)
     except (TypeError, ValueError, KeyError) as exc:
         raise DataError(f"{p} is not a valid plan: {exc}", hint="re-create it with cradle plan") from None
     doc["samples"] = samples
     doc["knots"] = knots
     return doc
+
+
+SAMPLE_SHAPES = {"t": (), "p": (4,), "q": (4,), "qdot": (4,), "qddot": (4,), "margin": (),
+                 "margin_with_fos": (), "tension": (2,), "p_replayed": (4,)}
+"""The shape of one sample of each ``samples`` array (``()``: a number)."""
+FINITE_SAMPLES = ("t", "p", "q", "qdot", "qddot")
+"""Sample arrays that must be finite everywhere (the others hold null where the replay
+had no answer)."""
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _numbers(value, name: str, inner: tuple[int, ...], finite: bool) -> np.ndarray:
+    """``value`` as an array of shape ``(n, *inner)``, every entry a JSON number (never a
+    bool or a string; null only where not ``finite``)."""
+    if not isinstance(value, list):
+        raise ValueError(f"{name} must be a list, not {type(value).__name__}")
+    for i, row in enumerate(value):
+        entries = row if inner else [row]
+        if inner and (not isinstance(row, list) or len(row) != inner[0]):
+            raise ValueError(f"{name}[{i}] must be a list of {inner[0]} numbers, not {row!r:.40}")
+        for v in entries:
+            if not (_is_number(v) or (v is None and not finite)):
+                raise ValueError(f"{name}[{i}] holds {v!r:.40}, not a number")
+    arr = np.asarray(value, dtype=float).reshape((len(value), *inner))
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} holds a non-finite value")
+    return arr
+
+
+def _check_schema(doc: dict) -> tuple[dict, dict]:
+    """Check every field's type and shape (raising TypeError/ValueError/KeyError naming the
+    field); the samples and knots as arrays."""
+    from .tasks import Task
+
+    for key in ("units", "patient", "bed", "limits", "task", "sheet", "knots", "samples",
+                "summary", "check"):
+        want = list if key == "sheet" else dict
+        if not isinstance(doc[key], want):
+            raise ValueError(f"{key} must be {'a list' if want is list else 'an object'}, "
+                             f"not {type(doc[key]).__name__}")
+    for key in ("mu", "fos"):
+        if not (_is_number(doc[key]) and math.isfinite(doc[key]) and doc[key] > 0):
+            raise ValueError(f"{key} must be a positive number, not {doc[key]!r:.40}")
+    for key in ("fingerprint", "strategy"):
+        if not isinstance(doc[key], str):
+            raise ValueError(f"{key} must be a string, not {type(doc[key]).__name__}")
+    if not isinstance(doc["summary"].get("valid"), bool):
+        raise ValueError("summary.valid must be true or false")
+    _numbers(doc["sheet"], "sheet", (), finite=True)
+    samples_in = doc["samples"]
+    samples = {k: _numbers(samples_in[k], f"samples.{k}", SAMPLE_SHAPES[k], k in FINITE_SAMPLES)
+               for k in SAMPLE_KEYS}
+    n = samples["t"].size
+    if n < 2:
+        raise ValueError(f"samples hold {n} sample(s); a plan needs at least 2")
+    for k, arr in samples.items():
+        if arr.shape[0] != n:
+            raise ValueError(f"samples.{k} has {arr.shape[0]} rows, samples.t {n}")
+    if not np.all(np.diff(samples["t"]) > 0):
+        i = int(np.argmax(np.diff(samples["t"]) <= 0))
+        raise ValueError(f"samples.t must increase: t[{i + 1}] = {samples['t'][i + 1]:g} s after "
+                         f"t[{i}] = {samples['t'][i]:g} s")
+    knots = {}
+    for k, v in doc["knots"].items():
+        inner = (len(v[0]),) if isinstance(v, list) and v and isinstance(v[0], list) else ()
+        knots[k] = _numbers(v, f"knots.{k}", inner, finite=False)
+    if "t" in knots and knots["t"].size and not np.all(np.diff(knots["t"]) > 0):
+        raise ValueError("knots.t must increase")
+    task = doc["task"]
+    for k in ("angle", "dx", "x_start"):
+        if k in task and not _is_number(task[k]):
+            raise ValueError(f"task.{k} must be a number, not {task[k]!r:.40}")
+    Task(**{k: v for k, v in task.items() if k != "angle_deg"})
+    Patient.from_mapping(doc["patient"], "patient")
+    Bed.from_mapping(doc["bed"], "bed")
+    Limits.from_mapping(doc["limits"], "limits")
+    return samples, knots
 
 
 def plan_objects(doc: dict) -> tuple[Patient, Bed, Limits]:

@@ -68,3 +68,76 @@ def test_fingerprint_names_patient_and_bed(turn_plan):
 
     assert planfile.fingerprint(Patient(), Bed()) == turn_plan.doc["fingerprint"]
     assert planfile.fingerprint(Patient(mass=80), Bed()) != turn_plan.doc["fingerprint"]
+
+
+def _rehashed(doc: dict, path):
+    """``doc`` saved under ``path`` with a fresh SHA-256 (as a hostile edit would)."""
+    doc["sha256"] = planfile.content_hash(doc)
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _t_backwards(d):
+    d["samples"]["t"][5] = d["samples"]["t"][3]
+
+
+def _one_sample(d):
+    for k in planfile.SAMPLE_KEYS:
+        d["samples"][k] = d["samples"][k][:1]
+
+
+def _cut(key):
+    def f(d):
+        d["samples"][key] = d["samples"][key][:-1]
+    return f
+
+
+def _set(path, value):
+    def f(d):
+        obj = d
+        for k in path[:-1]:
+            obj = obj[k]
+        obj[path[-1]] = value
+    return f
+
+
+@pytest.mark.parametrize("mutate, words", [
+    pytest.param(_t_backwards, ["samples.t must increase"], id="time-backwards"),
+    pytest.param(_one_sample, ["at least 2"], id="one-sample"),
+    pytest.param(_cut("margin"), ["samples.margin has"], id="short-margin"),
+    pytest.param(_set(("samples", "t"), 3.0), ["samples.t must be a list"], id="t-scalar"),
+    pytest.param(_set(("samples", "q", 4), [0.1, 0.2, 0.3]), ["samples.q[4]"], id="q-row-short"),
+    pytest.param(_set(("samples", "q", 4, 1), True), ["samples.q[4]", "True"], id="q-bool"),
+    pytest.param(_set(("samples", "t", 2), "0.1"), ["samples.t[2]"], id="t-string"),
+    pytest.param(_set(("samples", "tension", 0), {"T1": 1}), ["samples.tension[0]"], id="tension-dict"),
+    pytest.param(_set(("samples",), [1, 2]), ["samples must be an object"], id="samples-list"),
+    pytest.param(_set(("knots", "t"), [0.0, "x"]), ["knots.t[1]"], id="knot-string"),
+    pytest.param(_set(("sheet",), {"a": 1}), ["sheet must be a list"], id="sheet-dict"),
+    pytest.param(_set(("mu",), True), ["mu must be"], id="mu-bool"),
+    pytest.param(_set(("fingerprint",), 5), ["fingerprint must be a string"], id="fingerprint-int"),
+    pytest.param(_set(("summary", "valid"), "yes"), ["summary.valid"], id="valid-string"),
+    pytest.param(_set(("task", "angle"), [0.5]), ["task.angle"], id="task-angle-list"),
+    pytest.param(_set(("task", "kind"), "fly"), ["task.kind"], id="task-kind"),
+    pytest.param(_set(("patient", "mass"), True), ["patient.mass"], id="patient-bool"),
+    pytest.param(_set(("patient", "a"), 18.0), ["patient.a", "centimetres"], id="patient-cm"),
+    pytest.param(_set(("bed",), [0.6]), ["bed must be an object"], id="bed-list"),
+    pytest.param(_set(("schema_version",), True), ["schema_version"], id="schema-bool"),
+])
+def test_structurally_wrong_plan_is_refused(turn_plan_file, tmp_path, mutate, words):
+    doc = json.loads(turn_plan_file.read_text())
+    mutate(doc)
+    with pytest.raises(DataError) as info:
+        planfile.load(_rehashed(doc, tmp_path / "bad.json"))
+    for w in words:
+        assert w in str(info.value), (w, str(info.value))
+
+
+def test_check_refuses_a_plan_whose_time_runs_backwards(turn_plan_file, tmp_path, capsys):
+    from runtime.cli import main
+
+    doc = json.loads(turn_plan_file.read_text())
+    _t_backwards(doc)
+    code = main(["check", str(_rehashed(doc, tmp_path / "bad.json"))])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and "samples.t must increase" in err
+    assert len(err.strip().split("\n")) == 1
