@@ -120,7 +120,7 @@ def cmd_replay(args) -> int:
     from .plots import execution_figure
     from .recorder import read_log
 
-    log = read_log(args.log)
+    log = read_log(args.log, ticks=True)
     last = log[-1]
     end = np.asarray(last.get("p_true") or last["p_meas"] or last["p_ref"], float)
     ref = np.asarray(last["p_ref"], float)

@@ -84,9 +84,58 @@ class FlightRecorder:
         self.close()
 
 
-def read_log(path: str | Path) -> list[dict]:
+TICK_FIELDS = {"t": "number", "p_ref": "pose", "p_meas": "pose?", "correction": "pose",
+               "margin_est": "number?"}
+"""The fields every tick record of an execution log holds, and their types (``?``: may be
+null): what ``cradle replay`` reads. ``p_true``, ``slip_total``, ``margin_true`` and
+``halt_reason`` are optional."""
+OPTIONAL_TICK_FIELDS = {"p_true": "pose?", "slip_total": "number?", "margin_true": "number?",
+                        "halt_reason": "string?"}
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _type_error(value, kind: str) -> str | None:
+    """Why ``value`` is not of ``kind`` (see :data:`TICK_FIELDS`), or None."""
+    if kind.endswith("?"):
+        if value is None:
+            return None
+        kind = kind[:-1]
+    if kind == "number":
+        return None if _is_number(value) else "must be a number"
+    if kind == "string":
+        return None if isinstance(value, str) else "must be a string"
+    if not (isinstance(value, list) and len(value) == 4
+            and all(v is None or _is_number(v) for v in value)):
+        return "must be a list of 4 numbers"
+    return None
+
+
+def check_tick(rec: dict, where: str) -> None:
+    """Refuse (:class:`DataError`) a tick record without the fields of :data:`TICK_FIELDS`
+    or with a field of the wrong type."""
+    for name, kind in (*TICK_FIELDS.items(), *OPTIONAL_TICK_FIELDS.items()):
+        if name not in rec:
+            if name in TICK_FIELDS:
+                raise DataError(f"{where} has no field {name!r}",
+                                hint="this is not an execution log (cradle execute --log)")
+            continue
+        why = _type_error(rec[name], kind)
+        if why is None and name in ("t", "p_ref") and not all(
+                math.isfinite(v) for v in (rec[name] if isinstance(rec[name], list) else [rec[name]])):
+            why = "must be finite"
+        if why is not None:
+            raise DataError(f"{where}: {name} = {str(rec[name])[:40]} {why}",
+                            hint="the log is corrupted or not an execution log")
+
+
+def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
     """The records of a flight-recorder log; a truncated last line (a killed run) is
-    ignored, any other unparsable line is an error."""
+    ignored, any other unparsable line is an error, and so is a line that is not a JSON
+    object. ``ticks``: the log of an execution, every record a tick (:func:`check_tick`) and
+    time never running backwards."""
     p = Path(path)
     try:
         lines = p.read_text().splitlines()
@@ -97,11 +146,19 @@ def read_log(path: str | Path) -> list[dict]:
     out = []
     for i, line in enumerate(lines):
         try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
+            rec = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
             if i == len(lines) - 1:
                 break
             raise DataError(f"{p} line {i + 1} is not JSON", hint="the log is corrupted") from None
+        if not isinstance(rec, dict):
+            raise DataError(f"{p} line {i + 1} is not a JSON object", hint="the log is corrupted")
+        if ticks:
+            check_tick(rec, f"{p} line {i + 1}")
+            if out and rec["t"] < out[-1]["t"]:
+                raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s runs backwards (after "
+                                f"{out[-1]['t']:g} s)", hint="the log is corrupted")
+        out.append(rec)
     if not out:
         raise DataError(f"{p} holds no records", hint="was the run started?")
     return out

@@ -240,3 +240,16 @@ def test_execute_restores_the_signal_handlers(turn_plan_file, tmp_path):
     code, _, _ = _run(["execute", str(tmp_path / "missing.json")])
     assert code == 2
     assert {s: signal.getsignal(s) for s in before} == before
+
+
+@pytest.mark.slow
+def test_replay_draws_the_run_log(json_run, tmp_path):
+    """A real execution log passes the log's schema (every tick record) and is drawn."""
+    from runtime.recorder import read_log
+
+    _, _, _, log = json_run
+    assert len(read_log(log, ticks=True)) > 100
+    png = tmp_path / "replay.png"
+    code, out, err = _run(["replay", str(log), "-o", str(png)])
+    assert code == 0, err
+    assert png.stat().st_size > 0 and "ticks" in out

@@ -62,3 +62,50 @@ def test_sigkill_leaves_a_parsable_fresh_log(turn_plan_file, tmp_path):
     records = [json.loads(line) for line in complete]  # every complete line parses
     assert killed_at - records[-1]["wall"] <= 0.1
     assert all(b["t"] > a["t"] for a, b in zip(records, records[1:]))
+
+
+TICK = {"t": 0.0, "p_ref": [0.0, 0.13, 0.0, 1.7], "p_meas": [0.0, 0.13, 0.0, 1.7],
+        "correction": [0.0, 0.0, 0.0, 0.0], "margin_est": 0.3, "halt_reason": None}
+
+
+def _log(tmp_path, records):
+    p = tmp_path / "run.jsonl"
+    p.write_text("".join(json.dumps(r) + "\n" for r in records))
+    return p
+
+
+@pytest.mark.parametrize("records, words", [
+    pytest.param([[1, 2, 3]], ["not a JSON object"], id="list-line"),
+    pytest.param([7], ["not a JSON object"], id="number-line"),
+    pytest.param([{**TICK, "t": "0.1"}], ["t = 0.1", "must be a number"], id="t-string"),
+    pytest.param([{**TICK, "t": True}], ["must be a number"], id="t-bool"),
+    pytest.param([{k: v for k, v in TICK.items() if k != "p_ref"}], ["no field 'p_ref'"], id="no-p_ref"),
+    pytest.param([{**TICK, "p_ref": {"x": 0}}], ["p_ref", "4 numbers"], id="p_ref-dict"),
+    pytest.param([{**TICK, "p_meas": [0.0, 0.1]}], ["p_meas", "4 numbers"], id="p_meas-short"),
+    pytest.param([{**TICK, "correction": [0, 0, "0", 0]}], ["correction"], id="correction-string"),
+    pytest.param([{**TICK, "margin_est": [0.3]}], ["margin_est"], id="margin-list"),
+    pytest.param([{**TICK, "halt_reason": 5}], ["halt_reason", "string"], id="reason-int"),
+    pytest.param([{**TICK, "p_true": 1.0}], ["p_true"], id="p_true-number"),
+    pytest.param([{**TICK, "t": 1.0}, {**TICK, "t": 0.5}], ["runs backwards"], id="t-backwards"),
+])
+def test_structurally_wrong_execution_log_is_refused(tmp_path, records, words):
+    with pytest.raises(DataError) as info:
+        read_log(_log(tmp_path, records), ticks=True)
+    for w in words:
+        assert w in str(info.value), (w, str(info.value))
+
+
+def test_well_formed_execution_log_is_read(tmp_path):
+    recs = read_log(_log(tmp_path, [TICK, {**TICK, "t": 0.01, "p_meas": None, "margin_est": None}]),
+                    ticks=True)
+    assert len(recs) == 2
+
+
+def test_replay_of_a_malformed_log_is_a_one_line_error(tmp_path, capsys):
+    from runtime.cli import main
+
+    code = main(["replay", str(_log(tmp_path, [{**TICK, "p_ref": "here"}])), "-o",
+                 str(tmp_path / "r.png")])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and len(err.strip().split("\n")) == 1 and "p_ref" in err
+    assert not (tmp_path / "r.png").exists()
