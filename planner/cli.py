@@ -12,9 +12,19 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
-from .commandline import bounded, emit, floats, integer, number, progress, run, top_parser, write_csv
+from .commandline import (
+    bounded,
+    emit,
+    floats,
+    integer,
+    number,
+    progress,
+    run,
+    top_parser,
+    write_csv,
+    written_together,
+)
 from .errors import ParameterError
 
 
@@ -44,13 +54,14 @@ def cmd_slip_curve(args) -> int:
     phi_deg = np.arange(0.0, 89.0 + 1e-9, args.phi_step_deg)
     alpha = np.degrees(slip.alpha_max(args.aspect, args.mu, np.radians(phi_deg), fos=args.fos))
     table = slip.load_table() if args.aspect == slip.TABLE_ASPECT else None
-    out = plots.slip_curve_figure(phi_deg, np.array(args.mu), alpha, args.aspect, args.fos,
-                                  args.output, table=table)
-    if args.csv:
-        write_csv(Path(args.csv), ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
-                   [[float(p)] + [None if math.isnan(alpha[i, j]) else round(float(alpha[i, j]), 6)
-                                  for i in range(len(args.mu))] for j, p in enumerate(phi_deg)])
-    print(f"wrote {out}" + (f" and {args.csv}" if args.csv else ""))
+    with written_together(args.output, args.csv) as (png, csv):
+        if csv:
+            write_csv(csv, ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
+                      [[float(p)] + [None if math.isnan(alpha[i, j]) else round(float(alpha[i, j]), 6)
+                                     for i in range(len(args.mu))] for j, p in enumerate(phi_deg)])
+        plots.slip_curve_figure(phi_deg, np.array(args.mu), alpha, args.aspect, args.fos, png,
+                                table=table)
+    print(f"wrote {args.output}" + (f" and {args.csv}" if args.csv else ""))
     return 0
 
 
@@ -142,11 +153,11 @@ def cmd_show(args) -> int:
     from .show import plan_animation, plan_figure
 
     doc = planfile.load(args.plan)
-    out = plan_figure(doc, args.output)
-    msg = f"wrote {out}"
-    if args.gif:
-        msg += f" and {plan_animation(doc, args.gif, fps=args.fps)}"
-    print(msg)
+    with written_together(args.output, args.gif) as (png, gif):
+        plan_figure(doc, png)
+        if gif:
+            plan_animation(doc, gif, fps=args.fps)
+    print(f"wrote {args.output}" + (f" and {args.gif}" if args.gif else ""))
     return 0
 
 

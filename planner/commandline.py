@@ -17,6 +17,8 @@ import math
 import os
 import sys
 import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import CradleError, DataError
@@ -117,14 +119,50 @@ def emit(obj, as_json: bool, text: str) -> None:
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     """Write ``rows`` under ``header`` to ``path`` (a :class:`DataError` if it cannot)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part{path.suffix}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
+        with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(header)
             w.writerows(rows)
+        os.replace(tmp, path)
     except OSError as exc:
         raise DataError(f"cannot write {path}: {exc}", hint="choose a writable path") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+@contextmanager
+def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
+    """Temporary names for the output files ``paths`` (None: no such output), in the same
+    folders and with the same suffixes; when the block ends they are all renamed to their
+    final names, and on an error all removed: a command that fails leaves none of its
+    outputs under a final name (not a picture without its companion CSV)."""
+    finals = [None if p is None else Path(p) for p in paths]
+    temps = [None if f is None else f.with_name(f".{f.name}.{os.getpid()}.part{f.suffix}")
+             for f in finals]
+    try:
+        try:
+            yield temps
+        except DataError as exc:       # name the final file, not the temporary one
+            msg = exc.message
+            for t, f in zip(temps, finals):
+                if t is not None:
+                    msg = msg.replace(str(t), str(f))
+            raise DataError(msg, hint=exc.hint) from None
+        for t, f in zip(temps, finals):
+            if t is not None:
+                try:
+                    os.replace(t, f)   # type: ignore[arg-type]
+                except OSError as exc:
+                    raise DataError(f"cannot write {f}: {exc}", hint="choose a writable path") from None
+    finally:
+        for t in temps:
+            if t is not None and t.exists():
+                t.unlink()
 
 
 def progress(msg: str) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -22,13 +23,17 @@ def pyplot():
 def save_figure(fig, path: str | Path) -> Path:
     """Write ``fig`` to ``path`` (PNG) and close it; a :class:`DataError` if it cannot."""
     out = Path(path)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.part{out.suffix}")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=120, bbox_inches="tight")
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+        os.replace(tmp, out)      # never half a picture under the final name
     except (OSError, ValueError) as exc:
         raise DataError(f"cannot write {out}: {exc}", hint="choose a writable .png path") from None
     finally:
         pyplot().close(fig)
+        if tmp.exists():
+            tmp.unlink()
     return out
 
 

@@ -244,3 +244,32 @@ def test_floats_bounds_its_work():
         with pytest.raises(Exception) as info:
             floats(bad)
         assert type(info.value).__name__ == "ArgumentTypeError"
+
+
+def test_failed_companion_leaves_no_picture(tmp_path, capsys):
+    """slip-curve -o ok.png --csv <unwritable>: neither file under its final name."""
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    png = tmp_path / "ok.png"
+    code, out, err = run(["slip-curve", "--mu", "0.2", "--phi-step-deg", "30", "-o", str(png),
+                          "--csv", str(blocker / "x.csv")], capsys)
+    assert code == 2 and "cannot write" in err and str(blocker / "x.csv") in err
+    assert ".part" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]     # no ok.png, no temporaries
+    code, out, err = run(["slip-curve", "--mu", "0.2", "--phi-step-deg", "30",
+                          "-o", str(blocker / "x.png"), "--csv", str(tmp_path / "ok.csv")], capsys)
+    assert code == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+    code, out, err = run(["slip-curve", "--mu", "0.2", "--phi-step-deg", "30", "-o", str(png),
+                          "--csv", str(tmp_path / "ok.csv")], capsys)
+    assert code == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "ok.csv", "ok.png"]
+
+
+def test_show_failing_gif_leaves_no_picture(turn_plan_file, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, out, err = run(["show", str(turn_plan_file), "-o", str(tmp_path / "plan.png"),
+                          "--gif", str(blocker / "a.gif")], capsys)
+    assert code == 2 and "cannot write" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
