@@ -40,6 +40,35 @@ from planner.errors import ParameterError
 from planner.params import GRAVITY, Patient, read_toml
 
 DISTURBANCE_KINDS = ("moment_pulse", "com_shift", "phi_perturbation")
+MAX_TIME_S = 24 * 3600.0
+"""Latest start and longest duration of a disturbance [s]."""
+
+
+def _number(name: str, v, lo: float = -math.inf, hi: float = math.inf, unit: str = "") -> float:
+    """``v`` as a float: a finite number (never a bool or a string) in ``[lo, hi]``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ParameterError(name, v, "must be a number" + (", not a string" if isinstance(v, str)
+                                                            else ", not true/false" if isinstance(v, bool)
+                                                            else f", not a {type(v).__name__}"))
+    if not math.isfinite(v):
+        raise ParameterError(name, v, "must be a finite number")
+    if not lo <= v <= hi:
+        raise ParameterError(name, v, f"must lie in [{lo:g}, {hi:g}]{unit}")
+    return float(v)
+
+
+def _pair(name: str, v, limit: float) -> tuple[float, float]:
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ParameterError(name, v, "must be a pair of finite numbers [m]")
+    return (_number(f"{name}[0]", v[0], -limit, limit, " m"),
+            _number(f"{name}[1]", v[1], -limit, limit, " m"))
+
+
+def _table(name: str, v) -> dict:
+    if not isinstance(v, dict):
+        raise ParameterError(name, v, f"must be a table ([{name.split('.')[-1]}]), "
+                                      f"not a {type(v).__name__}")
+    return v
 
 
 @dataclass(frozen=True)
@@ -57,16 +86,16 @@ class Disturbance:
     shift_m: float = 0.0
 
     def __post_init__(self):
-        if self.kind not in DISTURBANCE_KINDS:
+        if not isinstance(self.kind, str) or self.kind not in DISTURBANCE_KINDS:
             raise ParameterError("disturbance.kind", self.kind,
                                  f"must be one of {', '.join(DISTURBANCE_KINDS)}")
-        for f in ("t_start", "duration", "moment_nm", "shift_m"):
-            v = getattr(self, f)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ParameterError(f"disturbance.{f}", v, "must be a finite number")
         for f in ("t_start", "duration"):
-            if getattr(self, f) < 0:
-                raise ParameterError(f"disturbance.{f}", getattr(self, f), "must be >= 0 [s]")
+            object.__setattr__(self, f, _number(f"disturbance.{f}", getattr(self, f), 0.0,
+                                                MAX_TIME_S, " s"))
+        object.__setattr__(self, "moment_nm", _number("disturbance.moment_nm", self.moment_nm,
+                                                      -200.0, 200.0, " N m"))
+        object.__setattr__(self, "shift_m", _number("disturbance.shift_m", self.shift_m,
+                                                    -0.3, 0.3, " m"))
 
     def horizontal_offset(self, t: float, mass: float) -> float:
         """Equivalent horizontal shift of the centre of mass at time ``t`` [m]: an external
@@ -102,24 +131,35 @@ class Scenario:
     disturbances: tuple[Disturbance, ...] = field(default_factory=tuple)
     seed: int = 0
 
+    RANGES = {"a_factor": (0.2, 5.0, ""), "b_factor": (0.2, 5.0, ""), "mu_factor": (0.1, 5.0, ""),
+              "mass_factor": (0.2, 5.0, ""), "tracker_rate_hz": (1.0, 1000.0, " Hz"),
+              "motor_lag_s": (1e-4, 1.0, " s"), "tracker_latency_s": (0.0, 1.0, " s"),
+              "tracker_noise_pos_m": (0.0, 0.1, " m"),
+              "tracker_noise_phi": (0.0, math.radians(10.0), " rad")}
+    """Plausible ranges: the true patient within a fifth and five times the planned one
+    (friction down to a tenth), a tracker of 1 Hz to 1 kHz, up to 1 s of latency and lag, up to 10 cm
+    and 10 degrees of noise."""
+
     def __post_init__(self):
-        for name in ("a_factor", "b_factor", "mu_factor", "mass_factor", "tracker_rate_hz",
-                     "motor_lag_s"):
+        for name, (lo, hi, unit) in self.RANGES.items():
+            v = _number(f"scenario.{name}", getattr(self, name), lo, hi, unit)
+            if v == 0 and name in ("a_factor", "b_factor", "mu_factor", "mass_factor"):
+                raise ParameterError(f"scenario.{name}", v, "must be > 0")
+            object.__setattr__(self, name, v)
+        for name, lo, hi in (("encoder_counts", 16, 1 << 24), ("seed", 0, (1 << 32) - 1)):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"scenario.{name}", v, "must be a finite number > 0")
-        for name in ("tracker_latency_s", "tracker_noise_pos_m", "tracker_noise_phi"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ParameterError(f"scenario.{name}", v, "must be a finite number >= 0")
-        if int(self.encoder_counts) < 16:
-            raise ParameterError("scenario.encoder_counts", self.encoder_counts, "must be >= 16")
-        for name in ("com_offset", "tracker_mount"):
-            v = getattr(self, name)
-            if v is None and name == "tracker_mount":
-                continue
-            if len(v) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
-                raise ParameterError(f"scenario.{name}", v, "must be a pair of finite numbers [m]")
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ParameterError(f"scenario.{name}", v, f"must be a whole number in [{lo}, {hi}]")
+        object.__setattr__(self, "com_offset", _pair("scenario.com_offset", self.com_offset, 0.3))
+        if self.tracker_mount is not None:
+            object.__setattr__(self, "tracker_mount",
+                               _pair("scenario.tracker_mount", self.tracker_mount, 0.5))
+        if not isinstance(self.disturbances, tuple) or not all(
+                isinstance(d, Disturbance) for d in self.disturbances):
+            raise ParameterError("scenario.disturbances", self.disturbances,
+                                 "must be a tuple of Disturbance")
+        if len(self.disturbances) > 100:
+            raise ParameterError("scenario.disturbance", len(self.disturbances), "at most 100")
 
     def true_patient(self, planned: Patient) -> Patient:
         """The patient the virtual bed really carries."""
@@ -146,29 +186,45 @@ class Scenario:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
+        """Read a scenario file (the module docstring); every table, key and value checked:
+        an unknown key, a value of the wrong type (a string or true/false where a number
+        goes, a number where a table goes) or out of its range is a :class:`ParameterError`
+        naming it."""
         data = read_toml(path, "scenario file")
+
         def num(section, key, value, kind=float):
+            name = f"scenario.{section}.{key}" if section else f"scenario.{key}"
+            if kind is int:
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise ParameterError(name, value, "must be a whole number")
+                return value
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f"scenario.{section}.{key}", value, "must be a number")
-            return kind(value)
+                _number(name, value)       # the type error, named
+            return float(value)            # the range: checked under the field's name
+
+        def pair(section, key, value):
+            if not isinstance(value, list) or len(value) != 2:
+                raise ParameterError(f"scenario.{section}.{key}", value,
+                                     "must be a pair of finite numbers [m]")
+            return tuple(num(section, key, x) for x in value)
 
         kw: dict = {}
-        pat = data.pop("patient", {})
+        pat = _table("scenario.patient", data.pop("patient", {}))
         for k, v in pat.items():
             if k not in ("a_factor", "b_factor", "mu_factor", "mass_factor", "com_offset"):
                 raise ParameterError(f"scenario.patient.{k}", v, "unknown key")
-            kw[k] = tuple(num("patient", k, x) for x in v) if k == "com_offset" else num("patient", k, v)
-        tr = data.pop("tracker", {})
+            kw[k] = pair("patient", k, v) if k == "com_offset" else num("patient", k, v)
+        tr = _table("scenario.tracker", data.pop("tracker", {}))
         for k, v in tr.items():
             if k == "noise_phi_deg":
                 kw["tracker_noise_phi"] = math.radians(num("tracker", k, v))
             elif k in ("rate_hz", "latency_s", "noise_pos_m"):
                 kw[f"tracker_{k}"] = num("tracker", k, v)
             elif k == "mount":
-                kw["tracker_mount"] = tuple(num("tracker", k, x) for x in v)
+                kw["tracker_mount"] = pair("tracker", k, v)
             else:
                 raise ParameterError(f"scenario.tracker.{k}", v, "unknown key")
-        mo = data.pop("motors", {})
+        mo = _table("scenario.motors", data.pop("motors", {}))
         for k, v in mo.items():
             if k == "lag_s":
                 kw["motor_lag_s"] = num("motors", k, v)
@@ -177,9 +233,12 @@ class Scenario:
             else:
                 raise ParameterError(f"scenario.motors.{k}", v, "unknown key")
         dist = data.pop("disturbance", [])
+        if not isinstance(dist, list):
+            raise ParameterError("scenario.disturbance", dist, "must be a list of [[disturbance]] tables")
         known = {f.name for f in fields(Disturbance)}
         ds = []
         for d in dist:
+            _table("scenario.disturbance", d)
             bad = set(d) - known
             if bad:
                 raise ParameterError(f"scenario.disturbance.{sorted(bad)[0]}", d, "unknown key")
@@ -192,4 +251,3 @@ class Scenario:
             k = sorted(data)[0]
             raise ParameterError(f"scenario.{k}", data[k], "unknown key")
         return cls(**kw)
-

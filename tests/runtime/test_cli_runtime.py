@@ -152,9 +152,8 @@ def test_execute_scenario_unknown_key_exits_2(turn_plan_file, tmp_path):
 
 
 def test_execute_scenario_bad_value_exits_2(turn_plan_file, tmp_path):
-    """BUG (runtime.sim.scenario.Scenario.from_toml): a string where a number belongs
-    raises a bare ValueError; the CLI reports "internal error" with exit 70 instead of a
-    ParameterError (exit 2) naming the key."""
+    """A string where a number belongs is a ParameterError naming the key (exit 2), not an
+    internal error."""
     sc = tmp_path / "sc.toml"
     sc.write_text('[patient]\na_factor = "large"\n')
     code, out, err = _run(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])

@@ -100,19 +100,33 @@ def test_bad_value_is_named(tmp_path, text, name):
 
 
 @pytest.mark.parametrize("text, name", [
-    # BUG (runtime.sim.scenario.Scenario.from_toml): float() / int() of a string raise a
-    # bare ValueError, not a ParameterError (the CLI reports an internal error, exit 70)
+    # a string where a number goes is named (it was a bare ValueError, an internal error)
     pytest.param('[patient]\na_factor = "large"\n', "a_factor", id="string-factor"),
     pytest.param('[motors]\nencoder_counts = "many"\n', "encoder_counts", id="string-counts"),
-    # BUG (Disturbance.__post_init__): a negative t_start is reported as
-    # "disturbance.duration" with the duration's value (0.5)
+    # a negative t_start is named as such (it was reported as "disturbance.duration")
     pytest.param('[[disturbance]]\nkind = "com_shift"\nt_start = -1.0\n',
                  "disturbance.t_start", id="negative-t_start"),
-    # BUG (Scenario.__post_init__): a mount that is not a pair is accepted and fails in
-    # the run (SimTracker unpacks it: ValueError, an internal error)
+    # a mount that is not a pair is refused (it failed in the run, an internal error)
     pytest.param("[tracker]\nmount = [0.0, 0.11, 0.0]\n", "mount", id="mount-triple"),
+    pytest.param("[patient]\nmass_factor = true\n", "mass_factor", id="bool-factor"),
+    pytest.param("[motors]\nencoder_counts = 1.5\n", "encoder_counts", id="float-counts"),
+    pytest.param("seed = 1.5\n", "seed", id="float-seed"),
+    pytest.param("patient = 5\n", "scenario.patient", id="patient-not-table"),
+    pytest.param("tracker = [1, 2]\n", "scenario.tracker", id="tracker-list"),
+    pytest.param("[motors]\nlag_s = [0.03]\n", "lag_s", id="lag-list"),
+    pytest.param("disturbance = 3\n", "scenario.disturbance", id="disturbance-number"),
+    pytest.param("disturbance = [1, 2]\n", "scenario.disturbance", id="disturbance-items"),
+    pytest.param('[[disturbance]]\nkind = ["moment_pulse"]\n', "disturbance.kind", id="kind-list"),
+    pytest.param("[patient]\ncom_offset = 0.01\n", "com_offset", id="offset-number"),
+    pytest.param("[patient]\ncom_offset = [[0.0], [0.0]]\n", "com_offset", id="offset-nested"),
+    pytest.param("[tracker]\nrate_hz = 1e9\n", "tracker_rate_hz", id="rate-huge"),
+    pytest.param("[tracker]\nlatency_s = 20\n", "tracker_latency_s", id="latency-huge"),
+    pytest.param('[[disturbance]]\nkind = "moment_pulse"\nmoment_nm = 1e6\n',
+                 "disturbance.moment_nm", id="moment-huge"),
+    pytest.param('[[disturbance]]\nkind = "com_shift"\nshift_m = 5.0\n',
+                 "disturbance.shift_m", id="shift-huge"),
 ])
-def test_bad_value_is_named_bugs(tmp_path, text, name):
+def test_wrong_type_nesting_or_magnitude_is_named(tmp_path, text, name):
     with pytest.raises(ParameterError) as info:
         Scenario.from_toml(_write(tmp_path, text))
     assert name in info.value.name
