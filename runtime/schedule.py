@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from planner import planfile
-from planner.errors import CradleError, ParameterError
+from planner.errors import CradleError, DataError, ParameterError
 from planner.model.trajectory import edge_distances
 from planner.params import Limits, Patient, read_toml
 from planner.planning import Planner
@@ -39,6 +39,8 @@ from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
 POSITIONS = ("supine", "left", "right")
+MAX_STEPS = 100
+"""Most steps a programme may have."""
 DWELL_MIN_S, DWELL_MAX_S = 60.0, 360 * 60.0
 WATCH_INTERVAL_S = 10.0
 """How often the patient is looked at during a dwell [s of bed time]."""
@@ -78,16 +80,35 @@ class Schedule:
     def from_toml(cls, path: str | Path) -> Schedule:
         """``duration_h = 24`` and ``[[step]] position = "left", angle_deg = 30, dwell_min = 30``."""
         data = read_toml(path, "schedule file")
+
+        def num(name, value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(name, value, "must be a number"
+                                     + (", not a string" if isinstance(value, str) else ""))
+            return float(value)
+
+        raw_steps = data.pop("step", [])
+        if not isinstance(raw_steps, list):
+            raise ParameterError("schedule.step", raw_steps, "must be a list of [[step]] tables")
+        if len(raw_steps) > MAX_STEPS:
+            raise ParameterError("schedule.step", len(raw_steps), f"at most {MAX_STEPS} steps")
         steps = []
-        for raw in data.pop("step", []):
+        for raw in raw_steps:
+            if not isinstance(raw, dict):
+                raise ParameterError("schedule.step", raw, "each step must be a [[step]] table")
             bad = set(raw) - {"position", "angle_deg", "dwell_min"}
             if bad:
                 raise ParameterError(f"schedule.step.{sorted(bad)[0]}", raw, "unknown key")
-            steps.append(Step(raw.get("position", "supine"), math.radians(float(raw.get("angle_deg", 30))),
-                              60.0 * float(raw.get("dwell_min", 30))))
+            position = raw.get("position", "supine")
+            if not isinstance(position, str):
+                raise ParameterError("schedule.step.position", position,
+                                     f"must be one of {', '.join(POSITIONS)}")
+            angle = num("schedule.step.angle_deg", raw.get("angle_deg", 30))
+            dwell = num("schedule.step.dwell_min", raw.get("dwell_min", 30))
+            steps.append(Step(position, math.radians(angle), 60.0 * dwell))
         if not steps:
             raise ParameterError("schedule.step", [], "the programme needs at least one [[step]]")
-        hours = float(data.pop("duration_h", 24))
+        hours = num("schedule.duration_h", data.pop("duration_h", 24))
         if data:
             k = sorted(data)[0]
             raise ParameterError(f"schedule.{k}", data[k], "unknown key")
@@ -238,7 +259,11 @@ class ScheduleRunner:
     # ------------------------------------------------------------------ run
     def run(self) -> ScheduleReport:
         report = ScheduleReport()
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DataError(f"cannot create the log folder {self.log_dir}: {exc}",
+                            hint="choose a writable --log-dir") from None
         spec_start = np.array([0.0, 0.0, 0.0, self.limits.alpha_max])
         from planner.tasks import hang_height
 

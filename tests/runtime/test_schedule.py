@@ -87,3 +87,33 @@ def test_schedule_toml(tmp_path):
         Schedule.from_toml(bad)
     with pytest.raises(DataError, match="not found"):
         Schedule.from_toml(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("text, name", [
+    pytest.param("step = 3\n", "schedule.step", id="step-number"),
+    pytest.param("step = [1, 2]\n", "schedule.step", id="step-items"),
+    pytest.param('[[step]]\nposition = ["left"]\n', "position", id="position-list"),
+    pytest.param('[[step]]\nposition = "left"\nangle_deg = "30"\n', "angle_deg", id="angle-string"),
+    pytest.param('[[step]]\nposition = "left"\nangle_deg = true\n', "angle_deg", id="angle-bool"),
+    pytest.param('[[step]]\nposition = "left"\ndwell_min = [30]\n', "dwell_min", id="dwell-list"),
+    pytest.param('[[step]]\nposition = "left"\ndwell_min = {a = 1}\n', "dwell_min", id="dwell-table"),
+    pytest.param('duration_h = "2"\n[[step]]\nposition = "left"\n', "duration_h", id="hours-string"),
+    pytest.param('duration_h = 1e9\n[[step]]\nposition = "left"\n', "duration_h", id="hours-huge"),
+    pytest.param('[[step]]\nposition = "left"\nangle_deg = nan\n', "angle_deg", id="angle-nan"),
+    pytest.param("".join('[[step]]\nposition = "left"\n' for _ in range(101)), "schedule.step",
+                 id="too-many-steps"),
+])
+def test_structurally_wrong_schedule_is_named(tmp_path, text, name):
+    bad = tmp_path / "b.toml"
+    bad.write_text(text)
+    with pytest.raises(ParameterError) as info:
+        Schedule.from_toml(bad)
+    assert name in info.value.name
+
+
+def test_unwritable_log_folder_is_a_data_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    runner = ScheduleRunner(Schedule.thesis(), log_dir=blocker / "logs")
+    with pytest.raises(DataError, match="cannot create the log folder"):
+        runner.run()
