@@ -37,6 +37,7 @@ UNITS = {"length": "m", "angle": "rad", "time": "s", "mass": "kg", "force": "N",
          "q": "[theta1 rad, theta2 rad, gamma1 rad, gamma2 rad]"}
 REQUIRED = ("schema_version", "units", "patient", "bed", "limits", "mu", "fos", "task",
             "strategy", "fingerprint", "sheet", "knots", "samples", "summary", "check", "sha256")
+STRATEGIES = ("optimal", "thesis")
 SAMPLE_KEYS = ("t", "p", "q", "qdot", "qddot", "margin", "margin_with_fos", "tension",
                "p_replayed")
 
@@ -218,9 +219,20 @@ def _check_schema(doc: dict) -> tuple[dict, dict]:
         if k in task and not _is_number(task[k]):
             raise ValueError(f"task.{k} must be a number, not {task[k]!r:.40}")
     Task(**{k: v for k, v in task.items() if k != "angle_deg"})
-    Patient.from_mapping(doc["patient"], "patient")
-    Bed.from_mapping(doc["bed"], "bed")
-    Limits.from_mapping(doc["limits"], "limits")
+    patient = Patient.from_mapping(doc["patient"], "patient")
+    bed = Bed.from_mapping(doc["bed"], "bed")
+    limits = Limits.from_mapping(doc["limits"], "limits")
+    if doc["units"] != UNITS:
+        raise ValueError("units differ from this cradle's (SI units, see planner.planfile.UNITS)")
+    if doc["strategy"] not in STRATEGIES:
+        raise ValueError(f"strategy {doc['strategy']!r:.40} is not one of {', '.join(STRATEGIES)}")
+    if doc["fingerprint"] != fingerprint(patient, bed):
+        raise ValueError("fingerprint does not match the plan's own patient and bed")
+    if not (math.isclose(doc["mu"], patient.mu, rel_tol=1e-12)
+            and math.isclose(doc["fos"], limits.factor_of_safety, rel_tol=1e-12)):
+        raise ValueError("mu and fos differ from the plan's own patient and limits")
+    if "duration_s" in doc["summary"] and not _is_number(doc["summary"]["duration_s"]):
+        raise ValueError("summary.duration_s must be a number")
     return samples, knots
 
 

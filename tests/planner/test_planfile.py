@@ -122,6 +122,11 @@ def _set(path, value):
     pytest.param(_set(("patient", "a"), 18.0), ["patient.a", "centimetres"], id="patient-cm"),
     pytest.param(_set(("bed",), [0.6]), ["bed must be an object"], id="bed-list"),
     pytest.param(_set(("schema_version",), True), ["schema_version"], id="schema-bool"),
+    pytest.param(_set(("fingerprint",), "0" * 64), ["fingerprint does not match"], id="fingerprint-other"),
+    pytest.param(_set(("strategy",), "magic"), ["strategy"], id="strategy-unknown"),
+    pytest.param(_set(("mu",), 0.9), ["mu and fos differ"], id="mu-other"),
+    pytest.param(_set(("units", "length"), "mm"), ["units"], id="units-mm"),
+    pytest.param(_set(("summary", "duration_s"), "long"), ["summary.duration_s"], id="duration-string"),
 ])
 def test_structurally_wrong_plan_is_refused(turn_plan_file, tmp_path, mutate, words):
     doc = json.loads(turn_plan_file.read_text())
