@@ -32,6 +32,13 @@ class Parser(argparse.ArgumentParser):
     def error(self, message):  # noqa: D401 - argparse API
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
+    def _get_values(self, action, arg_strings):
+        # argparse drops a lone "--" given as an option's value ("--aspect=--") and hands
+        # the command an empty list instead of a number: refuse it as a usage error
+        if action.option_strings and action.nargs is None and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected a value, not '--'")
+        return super()._get_values(action, arg_strings)
+
 
 MAX_LIST = 100
 """Most values a list option (:func:`floats`) may hold: the work it asks for stays bounded."""

@@ -194,8 +194,16 @@ def _check_schema(doc: dict) -> tuple[dict, dict]:
             raise ValueError(f"{key} must be a string, not {type(doc[key]).__name__}")
     if not isinstance(doc["summary"].get("valid"), bool):
         raise ValueError("summary.valid must be true or false")
+    if len(doc["sheet"]) != 2:
+        raise ValueError(f"sheet must hold 2 numbers, not {len(doc['sheet'])}")
     _numbers(doc["sheet"], "sheet", (), finite=True)
     samples_in = doc["samples"]
+    extra = sorted(set(doc) - set(REQUIRED)) or sorted(set(samples_in) - set(SAMPLE_KEYS))
+    if extra:
+        raise ValueError(f"unknown field {extra[0]!r:.40}")
+    missing = [k for k in SAMPLE_KEYS if k not in samples_in]
+    if missing:
+        raise ValueError(f"samples lack {', '.join(missing)}")
     samples = {k: _numbers(samples_in[k], f"samples.{k}", SAMPLE_SHAPES[k], k in FINITE_SAMPLES)
                for k in SAMPLE_KEYS}
     n = samples["t"].size
@@ -218,7 +226,10 @@ def _check_schema(doc: dict) -> tuple[dict, dict]:
     for k in ("angle", "dx", "x_start"):
         if k in task and not _is_number(task[k]):
             raise ValueError(f"task.{k} must be a number, not {task[k]!r:.40}")
-    Task(**{k: v for k, v in task.items() if k != "angle_deg"})
+    t = Task(**{k: v for k, v in task.items() if k != "angle_deg"})
+    if "angle_deg" in task and not (_is_number(task["angle_deg"])
+                                    and math.isclose(task["angle_deg"], math.degrees(t.angle))):
+        raise ValueError("task.angle_deg must be the task's angle in degrees")
     patient = Patient.from_mapping(doc["patient"], "patient")
     bed = Bed.from_mapping(doc["bed"], "bed")
     limits = Limits.from_mapping(doc["limits"], "limits")

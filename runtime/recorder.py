@@ -131,6 +131,15 @@ def check_tick(rec: dict, where: str) -> None:
                             hint="the log is corrupted or not an execution log")
 
 
+class _NonFinite(ValueError):
+    pass
+
+
+def _no_constant(name: str):
+    """The recorder writes a non-finite number as null: NaN or Infinity is corruption."""
+    raise _NonFinite(name)
+
+
 def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
     """The records of a flight-recorder log; a truncated last line (a killed run) is
     ignored, any other unparsable line is an error, and so is a line that is not a JSON
@@ -146,7 +155,10 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
     out = []
     for i, line in enumerate(lines):
         try:
-            rec = json.loads(line)
+            rec = json.loads(line, parse_constant=_no_constant)
+        except _NonFinite as exc:
+            raise DataError(f"{p} line {i + 1} holds {exc}, which the recorder never writes",
+                            hint="the log is corrupted") from None
         except (json.JSONDecodeError, RecursionError):
             if i == len(lines) - 1:
                 break

@@ -109,3 +109,10 @@ def test_replay_of_a_malformed_log_is_a_one_line_error(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert code == 2 and out == "" and len(err.strip().split("\n")) == 1 and "p_ref" in err
     assert not (tmp_path / "r.png").exists()
+
+
+def test_non_finite_number_in_a_log_is_corruption(tmp_path):
+    p = tmp_path / "run.jsonl"
+    p.write_text('{"t": 0.0}\n{"t": NaN}\n')
+    with pytest.raises(DataError, match="NaN"):
+        read_log(p)
