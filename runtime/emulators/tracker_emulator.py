@@ -59,7 +59,9 @@ class TrackerEmulator:
     Faults, applied independently to every byte sent (probabilities, changeable at any time
     with :meth:`set_faults`): ``p_drop`` (byte lost), ``p_dup`` (byte sent twice),
     ``p_flip`` (the phasing bit 0x80 inverted: a framing error the driver detects),
-    ``p_corrupt`` (one data bit inverted: undetectable, the protocol has no checksum).
+    ``p_corrupt`` (one data bit inverted: undetectable, the protocol has no checksum);
+    and ``drop_every`` (every n-th byte sent is lost, whatever the probabilities: a
+    deterministically lossy line; 0: off).
     Setting :attr:`mute` makes the bird ignore commands and send nothing (powered off, cable
     in). :meth:`hang_up` closes the master side: the driver's next read raises
     ``TrackerLost``.
@@ -83,6 +85,8 @@ class TrackerEmulator:
         self.full_scale_in = float(full_scale_in)
         self.rate_hz = float(rate_hz)
         self.out_of_plane_in = float(out_of_plane_in)
+        self.drop_every = 0
+        self._bytes_counted = 0
         self.set_faults(p_drop=p_drop, p_dup=p_dup, p_flip=p_flip, p_corrupt=p_corrupt)
         self._rng = random.Random(seed)
         self._log_lock = threading.Lock()
@@ -112,8 +116,13 @@ class TrackerEmulator:
         self._slave_path: str | None = None
 
     def set_faults(self, p_drop: float | None = None, p_dup: float | None = None,
-                   p_flip: float | None = None, p_corrupt: float | None = None) -> None:
-        """Change fault probabilities (None: unchanged)."""
+                   p_flip: float | None = None, p_corrupt: float | None = None,
+                   drop_every: int | None = None) -> None:
+        """Change fault probabilities and ``drop_every`` (None: unchanged)."""
+        if drop_every is not None:
+            if isinstance(drop_every, bool) or not isinstance(drop_every, int) or drop_every < 0:
+                raise ParameterError("drop_every", drop_every, "must be a whole number >= 0")
+            self.drop_every = drop_every
         if p_drop is not None:
             self.p_drop = _prob("p_drop", p_drop)
         if p_dup is not None:
@@ -222,6 +231,10 @@ class TrackerEmulator:
         out = bytearray()
         rnd = self._rng.random
         for b in rec:
+            self._bytes_counted += 1
+            if self.drop_every and self._bytes_counted % self.drop_every == 0:
+                self.bytes_dropped += 1
+                continue
             if self.p_drop and rnd() < self.p_drop:
                 self.bytes_dropped += 1
                 continue

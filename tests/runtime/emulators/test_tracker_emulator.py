@@ -228,3 +228,15 @@ def test_emulator_clips_out_of_range_and_checks_parameters():
     for bad in (dict(p_drop=1.5), dict(rate_hz=0.0), dict(full_scale_in=40)):
         with pytest.raises(ParameterError):
             TrackerEmulator(Pose(), **bad)
+
+
+def test_drop_every_loses_every_nth_byte():
+    """``drop_every=37``: the deterministically lossy line of issue 10 (a third of the
+    12-byte records lose a byte)."""
+    emu = TrackerEmulator(lambda: (0.0, 0.1, 0.0))
+    emu.set_faults(drop_every=37)
+    rec = bytes(range(12))
+    sent = b"".join(emu._faulty(rec) for _ in range(37))
+    assert len(sent) == 37 * 12 - 12 and emu.bytes_dropped == 12
+    with pytest.raises(ParameterError):
+        emu.set_faults(drop_every=-1)
