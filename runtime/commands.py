@@ -136,11 +136,13 @@ def cmd_replay(args) -> int:
 
 
 def cmd_schedule(args) -> int:
-    import signal
-
+    """SIGINT and SIGTERM are the operator's stop (:mod:`runtime.operator_stop`): a
+    motion under way ends in its controlled stop, a dwell ends at once; the reason in the
+    report and the log, exit 5."""
     from planner.errors import ParameterError
     from planner.params import Limits, Patient
 
+    from .operator_stop import OperatorStop
     from .schedule import Schedule, ScheduleRunner
     from .sim.scenario import Scenario
 
@@ -150,17 +152,14 @@ def cmd_schedule(args) -> int:
     patient = Patient.from_toml(args.patient) if args.patient else Patient()
     limits = Limits.from_toml(args.limits) if args.limits else Limits()
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
-    runner = ScheduleRunner(schedule, patient, limits, scenario, args.time_scale, args.log_dir,
-                            progress=None if args.json else progress)
-    previous = {sig: signal.signal(sig, lambda *_: runner.request_stop())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with OperatorStop(None if args.json else progress) as operator:
+        runner = ScheduleRunner(schedule, patient, limits, scenario, args.time_scale, args.log_dir,
+                                progress=None if args.json else progress,
+                                tick_hook=operator.tick_hook)
+        operator.on_stop = runner.request_stop
         report = runner.run()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     d = report.to_dict()
-    state = ("stopped on request" if d["stopped"] else
+    state = (f"stopped: {d['stop_reason'] or d['halt_reason'] or 'on request'}" if d["stopped"] else
              f"HALTED: {d['halt_reason']}" if d["halted"] else "completed")
     text = (f"schedule {state}"
             f" after {d['bed_time_h']:.2f} h of bed time: {d['turns_done']} of {d['turns_due']} turns "
@@ -168,7 +167,7 @@ def cmd_schedule(args) -> int:
             f"{d['max_slip_mm']:.3f} mm, {d['limit_violations']} limit violations, "
             f"{d['log_lines']} log lines in {args.log_dir}")
     emit(d, args.json, text)
-    return 5 if d["halted"] else 0
+    return 5 if d["halted"] or d["stop_reason"] else 0
 
 
 def add_commands(sub) -> None:
@@ -208,7 +207,8 @@ def add_commands(sub) -> None:
     p = sub.add_parser("schedule", help="run a repeating turning programme",
                        description="Plan and execute a repeating programme of positions and "
                                    "dwell times (thesis 3.1.2 C), watching the patient during "
-                                   "each dwell. SIGINT or SIGTERM end it cleanly.")
+                                   "each dwell. SIGINT or SIGTERM are the operator's stop: "
+                                   "the motion under way ends in its controlled stop, exit 5.")
     p.add_argument("schedule", help="schedule TOML: duration_h, [[step]] position, angle_deg, dwell_min")
     p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed)")
     p.add_argument("--time-scale", type=bounded(0.0, 1e6, lo_open=True), default=600.0,

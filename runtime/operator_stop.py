@@ -1,4 +1,5 @@
-"""SIGINT and SIGTERM as the operator's stop during ``cradle execute``.
+"""SIGINT and SIGTERM as the operator's stop during ``cradle execute`` and ``cradle
+schedule``.
 
 :class:`OperatorStop` installs handlers for both signals (a context manager: the previous
 handlers are restored on exit). The first signal asks the executor's supervisor for a
@@ -20,10 +21,13 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class OperatorStop:
-    """See the module docstring. ``progress`` is told about each signal."""
+    """See the module docstring. ``progress`` is told about each signal; ``on_stop`` (if
+    given) is called with the reason at the first one (e.g. to end a schedule's dwell)."""
 
-    def __init__(self, progress: Callable[[str], None] | None = None):
+    def __init__(self, progress: Callable[[str], None] | None = None,
+                 on_stop: Callable[[str], None] | None = None):
         self.progress = progress or (lambda m: None)
+        self.on_stop = on_stop
         self.reason: str | None = None
         self.signals: list[str] = []
         self._supervisor = None
@@ -37,6 +41,8 @@ class OperatorStop:
             self.progress(f"{name}: operator stop requested, stopping the bed")
             if self._supervisor is not None:
                 self._supervisor.request_stop(self.reason)
+            if self.on_stop is not None:
+                self.on_stop(self.reason)
         else:
             self.progress(f"{name}: the controlled stop is already under way")
 

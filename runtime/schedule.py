@@ -135,6 +135,7 @@ class ScheduleReport:
     halted: bool = False
     halt_reason: str | None = None
     stopped: bool = False
+    stop_reason: str | None = None
     bed_time_h: float = 0.0
     events: list = field(default_factory=list)
 
@@ -150,7 +151,8 @@ class ScheduleRunner:
     def __init__(self, schedule: Schedule, patient: Patient | None = None,
                  limits: Limits | None = None, scenario: Scenario | None = None,
                  time_scale: float = 600.0, log_dir: str | Path = "schedule-logs",
-                 planner: Planner | None = None, progress: Callable[[str], None] | None = None):
+                 planner: Planner | None = None, progress: Callable[[str], None] | None = None,
+                 tick_hook: Callable | None = None):
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ParameterError("--time-scale", time_scale, "must be a finite number > 0")
         self.schedule = schedule
@@ -162,12 +164,20 @@ class ScheduleRunner:
         self.planner = planner or Planner()
         self.progress = progress or (lambda m: None)
         self.stop_requested = False
+        self.stop_reason: str | None = None
+        self.tick_hook = tick_hook
+        """Passed to every :class:`~runtime.executor.Executor` (the CLI's operator stop)."""
         self._plans: dict = {}
         self.position = "supine"
         self.angle = 0.0
 
-    def request_stop(self) -> None:
+    def request_stop(self, reason: str | None = None) -> None:
+        """End the programme: after the current motion (or, with the CLI's operator stop,
+        through the motion's controlled stop) and at once during a dwell. ``reason`` (e.g.
+        "operator stop (SIGINT)") goes into the report."""
         self.stop_requested = True
+        if reason is not None and self.stop_reason is None:
+            self.stop_reason = reason
 
     # ------------------------------------------------------------------ helpers
     def _plan(self, task: Task) -> dict:
@@ -197,7 +207,8 @@ class ScheduleRunner:
         try:
             doc = self._plan(task)
             ex = Executor(doc, self.bed, patient=self.patient, limits=self.limits,
-                          model=self.planner.model, log_path=self.log_dir / f"run_{n:03d}.jsonl")
+                          model=self.planner.model, log_path=self.log_dir / f"run_{n:03d}.jsonl",
+                          tick_hook=self.tick_hook)
             s = ex.run().summary
         except CradleError as exc:
             report.halted, report.halt_reason = True, f"{task.kind}: {exc.one_line()}"
@@ -297,6 +308,7 @@ class ScheduleRunner:
                 k += 1
         finally:
             report.stopped = self.stop_requested
+            report.stop_reason = self.stop_reason
             report.bed_time_h = self.bed.now() / 3600
             events.append({"t_h": report.bed_time_h, "end": True, **report.to_dict()})
             events.close()

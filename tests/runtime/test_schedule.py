@@ -117,3 +117,36 @@ def test_unwritable_log_folder_is_a_data_error(tmp_path):
     runner = ScheduleRunner(Schedule.thesis(), log_dir=blocker / "logs")
     with pytest.raises(DataError, match="cannot create the log folder"):
         runner.run()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_schedule_signal_is_an_operator_stop(tmp_path, sig):
+    """SIGINT/SIGTERM during a dwell of ``cradle schedule``: the operator's stop, the reason
+    in the report and in the schedule's log, exit 5 (not 130, not a clean 0)."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    sched = tmp_path / "s.toml"
+    sched.write_text('duration_h = 1\n[[step]]\nposition = "supine"\ndwell_min = 30\n')
+    cradle = str(Path(sys.executable).with_name("cradle"))
+    proc = subprocess.Popen([cradle, "schedule", str(sched), "--time-scale", "60", "--log-dir",
+                             str(tmp_path / "logs")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 60
+    while time.monotonic() < end:                 # the dwell has begun
+        line = proc.stderr.readline()
+        if "supine for" in line or not line:
+            break
+    time.sleep(0.5)
+    proc.send_signal(getattr(signal, sig))
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 5, (out, err)
+    assert f"operator stop ({sig})" in out
+    last = json.loads((tmp_path / "logs" / "schedule.jsonl").read_text().splitlines()[-1])
+    assert last["end"] is True and last["stop_reason"] == f"operator stop ({sig})"
+    assert last["stopped"] is True
