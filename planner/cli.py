@@ -12,9 +12,19 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
-from .commandline import emit, floats, number, progress, run, top_parser, write_csv
+from .commandline import (
+    bounded,
+    emit,
+    floats,
+    integer,
+    number,
+    progress,
+    run,
+    top_parser,
+    write_csv,
+    written_together,
+)
 from .errors import ParameterError
 
 
@@ -38,16 +48,20 @@ def cmd_slip_curve(args) -> int:
 
     from . import plots, slip
 
+    for m in args.mu:
+        if not 0.01 <= m <= 2.0:
+            raise ParameterError("--mu", m, "must lie in [0.01, 2]")
     phi_deg = np.arange(0.0, 89.0 + 1e-9, args.phi_step_deg)
     alpha = np.degrees(slip.alpha_max(args.aspect, args.mu, np.radians(phi_deg), fos=args.fos))
     table = slip.load_table() if args.aspect == slip.TABLE_ASPECT else None
-    out = plots.slip_curve_figure(phi_deg, np.array(args.mu), alpha, args.aspect, args.fos,
-                                  args.output, table=table)
-    if args.csv:
-        write_csv(Path(args.csv), ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
-                   [[float(p)] + [None if math.isnan(alpha[i, j]) else round(float(alpha[i, j]), 6)
-                                  for i in range(len(args.mu))] for j, p in enumerate(phi_deg)])
-    print(f"wrote {out}" + (f" and {args.csv}" if args.csv else ""))
+    with written_together(args.output, args.csv) as (png, csv):
+        if csv:
+            write_csv(csv, ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
+                      [[float(p)] + [None if math.isnan(alpha[i, j]) else round(float(alpha[i, j]), 6)
+                                     for i in range(len(args.mu))] for j, p in enumerate(phi_deg)])
+        plots.slip_curve_figure(phi_deg, np.array(args.mu), alpha, args.aspect, args.fos, png,
+                                table=table)
+    print(f"wrote {args.output}" + (f" and {args.csv}" if args.csv else ""))
     return 0
 
 
@@ -209,37 +223,43 @@ def cmd_show(args) -> int:
     from .show import plan_animation, plan_figure
 
     doc = planfile.load(args.plan)
-    out = plan_figure(doc, args.output)
-    msg = f"wrote {out}"
-    if args.gif:
-        msg += f" and {plan_animation(doc, args.gif, fps=args.fps)}"
-    print(msg)
+    with written_together(args.output, args.gif) as (png, gif):
+        plan_figure(doc, png)
+        if gif:
+            plan_animation(doc, gif, fps=args.fps)
+    print(f"wrote {args.output}" + (f" and {args.gif}" if args.gif else ""))
     return 0
 
 
 # ---------------------------------------------------------------------------- parser
+ASPECT = bounded(1.0, 20.0)
+MU = bounded(0.01, 2.0)
+FOS = bounded(1.0, 10.0)
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add the planner's commands to the sub-parser action ``sub``."""
 
     p = sub.add_parser("slip-limit", help="largest inclination before slip at one alpha",
                        description="Largest inclination phi of an airborne elliptical cylinder "
                                    "before it slips on the sheet, at segment angle alpha.")
-    p.add_argument("--aspect", type=number, required=True, help="aspect ratio a/b (>= 1)")
-    p.add_argument("--mu", type=number, required=True, help="sheet friction coefficient (> 0)")
+    p.add_argument("--aspect", type=ASPECT, required=True, help="aspect ratio a/b (1 to 20)")
+    p.add_argument("--mu", type=MU, required=True, help="sheet friction coefficient (0.01 to 2)")
     p.add_argument("--alpha-deg", type=number, required=True,
                    help="angle between the sheet segments [deg], in (0, 180)")
-    p.add_argument("--fos", type=number, default=1.0, help="factor of safety dividing mu (>= 1, default 1)")
+    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety dividing mu (1 to 10, default 1)")
     p.add_argument("--json", action="store_true", help='print {"phi_max_deg": ...}')
     p.set_defaults(func=cmd_slip_limit)
 
     p = sub.add_parser("slip-curve", help="Fig. 2.5: largest permissible alpha against phi",
                        description="Draw the largest permissible alpha against phi, one curve "
                                    "per mu (the thesis's Fig. 2.5).")
-    p.add_argument("--aspect", type=number, default=2.9, help="aspect ratio a/b (default 2.9)")
+    p.add_argument("--aspect", type=ASPECT, default=2.9, help="aspect ratio a/b (default 2.9)")
     p.add_argument("--mu", type=floats, default=[0.1 * k for k in range(1, 10)],
                    help="friction coefficients, e.g. 0.1,0.2,...,0.9 (the default)")
-    p.add_argument("--fos", type=number, default=1.0, help="factor of safety (default 1)")
-    p.add_argument("--phi-step-deg", type=number, default=1.0, help="phi resolution [deg]")
+    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety (default 1)")
+    p.add_argument("--phi-step-deg", type=bounded(0.01, 89.0, " deg"), default=1.0,
+                   help="phi resolution [deg], 0.01 to 89")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--csv", help="also write the curves as CSV")
     p.set_defaults(func=cmd_slip_curve)
@@ -259,10 +279,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "to the middle of the bed; transfer: sideways by --dx, level")
     p.add_argument("--side", choices=["left", "right"], default="left",
                    help="left: towards roller 1 (world -x, phi > 0); right: the other way")
-    p.add_argument("--angle-deg", type=number,
+    p.add_argument("--angle-deg", type=bounded(0.0, 80.0, " deg", lo_open=True),
                    help="turn angle, or the tilt supine starts from [deg] (default 30)")
-    p.add_argument("--dx", type=number, help="transfer shift [m] (+ is towards the right edge)")
-    p.add_argument("--from-x", type=number, default=0.0, help="where the patient lies at the start [m]")
+    p.add_argument("--dx", type=bounded(-2.0, 2.0, " m"),
+                   help="transfer shift [m] (+ is towards the right edge)")
+    p.add_argument("--from-x", type=bounded(-2.0, 2.0, " m"), default=0.0,
+                   help="where the patient lies at the start [m]")
     p.add_argument("--from-plan", metavar="PLAN",
                    help="start exactly where this earlier plan ends (pose, sheet state and "
                         "roller windings; supine, turn, recenter): plans chain without a jump")
@@ -274,9 +296,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    "the SI file (a, b, mass, mu, com_offset)")
     p.add_argument("--bed", help="bed TOML (pivot1, pivot2, arm1, arm2, roller1, roller2, ...)")
     p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
-    p.add_argument("--fos", type=number, help="factor of safety on mu (default 1.5)")
+    p.add_argument("--fos", type=FOS, help="factor of safety on mu (1 to 10, default 1.5)")
     p.add_argument("--strategy", choices=["optimal", "thesis"], default="optimal")
-    p.add_argument("--knots", type=int, default=100, help="NLP intervals (default 100)")
+    p.add_argument("--knots", type=integer(10, 1000), default=100,
+                   help="NLP intervals (10 to 1000, default 100)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_plan)
@@ -295,7 +318,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("plan", help="plan file")
     p.add_argument("-o", "--output", required=True, help="PNG to write")
     p.add_argument("--gif", help="GIF animation of the cross-section to write")
-    p.add_argument("--fps", type=int, default=10, help="animation frames per second")
+    p.add_argument("--fps", type=integer(1, 60), default=10, help="animation frames per second (1 to 60)")
     p.set_defaults(func=cmd_show)
 
 

@@ -17,6 +17,8 @@ import math
 import os
 import sys
 import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import CradleError, DataError
@@ -30,35 +32,87 @@ class Parser(argparse.ArgumentParser):
     def error(self, message):  # noqa: D401 - argparse API
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
+    def _get_values(self, action, arg_strings):
+        # argparse drops a lone "--" given as an option's value ("--aspect=--") and hands
+        # the command an empty list instead of a number: refuse it as a usage error
+        if action.option_strings and action.nargs is None and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected a value, not '--'")
+        return super()._get_values(action, arg_strings)
+
+
+MAX_LIST = 100
+"""Most values a list option (:func:`floats`) may hold: the work it asks for stays bounded."""
+
 
 def floats(text: str) -> list[float]:
-    """Parse ``0.1,0.2,...,0.9`` style lists: values, or a start,next,...,end progression."""
+    """Parse ``0.1,0.2,...,0.9`` style lists: values, or a start,next,...,end progression;
+    at most :data:`MAX_LIST` values (counted before a progression is expanded)."""
+    if len(text) > 20 * MAX_LIST:
+        raise argparse.ArgumentTypeError(f"a list of more than {MAX_LIST} values is too long")
     parts = [p.strip() for p in text.split(",") if p.strip()]
-    if "..." in parts:
-        i = parts.index("...")
-        if i < 2 or i != len(parts) - 2:
-            raise argparse.ArgumentTypeError(f"{text!r}: write a progression as a,b,...,z")
-        a, b, z = float(parts[i - 2]), float(parts[i - 1]), float(parts[-1])
-        step = b - a
-        if step <= 0 or z < b:
-            raise argparse.ArgumentTypeError(f"{text!r}: the progression must increase")
-        n = int(round((z - a) / step))
-        values = [float(p) for p in parts[: i - 2]] + [round(a + k * step, 12) for k in range(n + 1)]
-    else:
-        try:
+    try:
+        if "..." in parts:
+            i = parts.index("...")
+            if i < 2 or i != len(parts) - 2:
+                raise argparse.ArgumentTypeError(f"{text!r}: write a progression as a,b,...,z")
+            a, b, z = float(parts[i - 2]), float(parts[i - 1]), float(parts[-1])
+            if not all(math.isfinite(v) for v in (a, b, z)):
+                raise argparse.ArgumentTypeError(f"{text!r} must list finite numbers")
+            step = b - a
+            if step <= 0 or z < b:
+                raise argparse.ArgumentTypeError(f"{text!r}: the progression must increase")
+            n = (z - a) / step
+            if not n <= MAX_LIST:
+                raise argparse.ArgumentTypeError(f"{text!r}: the progression has about {n:.3g} "
+                                                 f"values, more than {MAX_LIST}")
+            values = [float(p) for p in parts[: i - 2]] + [round(a + k * step, 12)
+                                                           for k in range(int(round(n)) + 1)]
+        else:
             values = [float(p) for p in parts]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
     if not values or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r} must list finite numbers")
+    if len(values) > MAX_LIST:
+        raise argparse.ArgumentTypeError(f"{text!r} lists {len(values)} values, more than {MAX_LIST}")
     return values
+
+
+def bounded(lo: float, hi: float, unit: str = "", lo_open: bool = False):
+    """An option type: a finite number in ``[lo, hi]`` (``(lo, hi]`` when ``lo_open``)."""
+    left = "(" if lo_open else "["
+
+    def parse(text: str) -> float:
+        v = number(text)
+        if not ((lo < v) if lo_open else (lo <= v)) or not v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is outside {left}{lo:g}, {hi:g}]{unit}")
+        return v
+
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(lo: int, hi: int):
+    """An option type: a whole number in ``[lo, hi]``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is outside [{lo}, {hi}]")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
 
 
 def number(text: str) -> float:
     """An option's finite number."""
     try:
         v = float(text)
-    except ValueError:
+    except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
@@ -72,14 +126,50 @@ def emit(obj, as_json: bool, text: str) -> None:
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     """Write ``rows`` under ``header`` to ``path`` (a :class:`DataError` if it cannot)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part{path.suffix}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
+        with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(header)
             w.writerows(rows)
+        os.replace(tmp, path)
     except OSError as exc:
         raise DataError(f"cannot write {path}: {exc}", hint="choose a writable path") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+@contextmanager
+def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
+    """Temporary names for the output files ``paths`` (None: no such output), in the same
+    folders and with the same suffixes; when the block ends they are all renamed to their
+    final names, and on an error all removed: a command that fails leaves none of its
+    outputs under a final name (not a picture without its companion CSV)."""
+    finals = [None if p is None else Path(p) for p in paths]
+    temps = [None if f is None else f.with_name(f".{f.name}.{os.getpid()}.part{f.suffix}")
+             for f in finals]
+    try:
+        try:
+            yield temps
+        except DataError as exc:       # name the final file, not the temporary one
+            msg = exc.message
+            for t, f in zip(temps, finals):
+                if t is not None:
+                    msg = msg.replace(str(t), str(f))
+            raise DataError(msg, hint=exc.hint) from None
+        for t, f in zip(temps, finals):
+            if t is not None:
+                try:
+                    os.replace(t, f)   # type: ignore[arg-type]
+                except OSError as exc:
+                    raise DataError(f"cannot write {f}: {exc}", hint="choose a writable path") from None
+    finally:
+        for t in temps:
+            if t is not None and t.exists():
+                t.unlink()
 
 
 def progress(msg: str) -> None:

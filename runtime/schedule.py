@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from planner import planfile
-from planner.errors import CradleError, ParameterError
+from planner.errors import CradleError, DataError, ParameterError
 from planner.model.trajectory import edge_distances
 from planner.params import Limits, Patient, read_toml
 from planner.planning import Planner
@@ -39,6 +39,8 @@ from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
 POSITIONS = ("supine", "left", "right")
+MAX_STEPS = 100
+"""Most steps a programme may have."""
 DWELL_MIN_S, DWELL_MAX_S = 60.0, 360 * 60.0
 WATCH_INTERVAL_S = 10.0
 """How often the patient is looked at during a dwell [s of bed time]."""
@@ -78,16 +80,35 @@ class Schedule:
     def from_toml(cls, path: str | Path) -> Schedule:
         """``duration_h = 24`` and ``[[step]] position = "left", angle_deg = 30, dwell_min = 30``."""
         data = read_toml(path, "schedule file")
+
+        def num(name, value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(name, value, "must be a number"
+                                     + (", not a string" if isinstance(value, str) else ""))
+            return float(value)
+
+        raw_steps = data.pop("step", [])
+        if not isinstance(raw_steps, list):
+            raise ParameterError("schedule.step", raw_steps, "must be a list of [[step]] tables")
+        if len(raw_steps) > MAX_STEPS:
+            raise ParameterError("schedule.step", len(raw_steps), f"at most {MAX_STEPS} steps")
         steps = []
-        for raw in data.pop("step", []):
+        for raw in raw_steps:
+            if not isinstance(raw, dict):
+                raise ParameterError("schedule.step", raw, "each step must be a [[step]] table")
             bad = set(raw) - {"position", "angle_deg", "dwell_min"}
             if bad:
                 raise ParameterError(f"schedule.step.{sorted(bad)[0]}", raw, "unknown key")
-            steps.append(Step(raw.get("position", "supine"), math.radians(float(raw.get("angle_deg", 30))),
-                              60.0 * float(raw.get("dwell_min", 30))))
+            position = raw.get("position", "supine")
+            if not isinstance(position, str):
+                raise ParameterError("schedule.step.position", position,
+                                     f"must be one of {', '.join(POSITIONS)}")
+            angle = num("schedule.step.angle_deg", raw.get("angle_deg", 30))
+            dwell = num("schedule.step.dwell_min", raw.get("dwell_min", 30))
+            steps.append(Step(position, math.radians(angle), 60.0 * dwell))
         if not steps:
             raise ParameterError("schedule.step", [], "the programme needs at least one [[step]]")
-        hours = float(data.pop("duration_h", 24))
+        hours = num("schedule.duration_h", data.pop("duration_h", 24))
         if data:
             k = sorted(data)[0]
             raise ParameterError(f"schedule.{k}", data[k], "unknown key")
@@ -114,6 +135,7 @@ class ScheduleReport:
     halted: bool = False
     halt_reason: str | None = None
     stopped: bool = False
+    stop_reason: str | None = None
     bed_time_h: float = 0.0
     events: list = field(default_factory=list)
 
@@ -129,7 +151,8 @@ class ScheduleRunner:
     def __init__(self, schedule: Schedule, patient: Patient | None = None,
                  limits: Limits | None = None, scenario: Scenario | None = None,
                  time_scale: float = 600.0, log_dir: str | Path = "schedule-logs",
-                 planner: Planner | None = None, progress: Callable[[str], None] | None = None):
+                 planner: Planner | None = None, progress: Callable[[str], None] | None = None,
+                 tick_hook: Callable | None = None):
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ParameterError("--time-scale", time_scale, "must be a finite number > 0")
         self.schedule = schedule
@@ -141,12 +164,20 @@ class ScheduleRunner:
         self.planner = planner or Planner()
         self.progress = progress or (lambda m: None)
         self.stop_requested = False
+        self.stop_reason: str | None = None
+        self.tick_hook = tick_hook
+        """Passed to every :class:`~runtime.executor.Executor` (the CLI's operator stop)."""
         self._plans: dict = {}
         self.position = "supine"
         self.angle = 0.0
 
-    def request_stop(self) -> None:
+    def request_stop(self, reason: str | None = None) -> None:
+        """End the programme: after the current motion (or, with the CLI's operator stop,
+        through the motion's controlled stop) and at once during a dwell. ``reason`` (e.g.
+        "operator stop (SIGINT)") goes into the report."""
         self.stop_requested = True
+        if reason is not None and self.stop_reason is None:
+            self.stop_reason = reason
 
     # ------------------------------------------------------------------ helpers
     def _plan(self, task: Task) -> dict:
@@ -176,7 +207,8 @@ class ScheduleRunner:
         try:
             doc = self._plan(task)
             ex = Executor(doc, self.bed, patient=self.patient, limits=self.limits,
-                          model=self.planner.model, log_path=self.log_dir / f"run_{n:03d}.jsonl")
+                          model=self.planner.model, log_path=self.log_dir / f"run_{n:03d}.jsonl",
+                          tick_hook=self.tick_hook)
             s = ex.run().summary
         except CradleError as exc:
             report.halted, report.halt_reason = True, f"{task.kind}: {exc.one_line()}"
@@ -238,7 +270,11 @@ class ScheduleRunner:
     # ------------------------------------------------------------------ run
     def run(self) -> ScheduleReport:
         report = ScheduleReport()
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DataError(f"cannot create the log folder {self.log_dir}: {exc}",
+                            hint="choose a writable --log-dir") from None
         spec_start = np.array([0.0, 0.0, 0.0, self.limits.alpha_max])
         from planner.tasks import hang_height
 
@@ -272,6 +308,7 @@ class ScheduleRunner:
                 k += 1
         finally:
             report.stopped = self.stop_requested
+            report.stop_reason = self.stop_reason
             report.bed_time_h = self.bed.now() / 3600
             events.append({"t_h": report.bed_time_h, "end": True, **report.to_dict()})
             events.close()

@@ -209,3 +209,72 @@ def test_installed_script_good_and_bad():
 def test_version(capsys):
     code, out, _ = run(["--version"], capsys)
     assert code == 0 and out.startswith("cradle ")
+
+
+# ------------------------------------------------------------------ bounded option values
+@pytest.mark.parametrize("argv, words", [
+    (["slip-curve", "--phi-step-deg", "0", "-o", "x.png"], ["--phi-step-deg", "outside"]),
+    (["slip-curve", "--phi-step-deg", "-1", "-o", "x.png"], ["outside"]),
+    (["slip-curve", "--phi-step-deg", "1e-9", "-o", "x.png"], ["outside"]),
+    (["slip-curve", "--mu", "0.1,0.2,...,1e9", "-o", "x.png"], ["more than 100"]),
+    (["slip-curve", "--mu", "1e300", "-o", "x.png"], ["--mu", "[0.01, 2]"]),
+    (["slip-limit", "--aspect", "1e308", "--mu", "0.2", "--alpha-deg", "40"], ["--aspect"]),
+    (["slip-limit", "--aspect", "2", "--mu", "1e300", "--alpha-deg", "40"], ["--mu"]),
+    (["plan", "turn", "--knots", "0", "-o", "p.json"], ["--knots", "outside"]),
+    (["plan", "turn", "--knots", "-3", "-o", "p.json"], ["--knots", "outside"]),
+    (["plan", "turn", "--knots", "100000", "-o", "p.json"], ["--knots", "outside"]),
+    (["plan", "turn", "--knots", "1.5", "-o", "p.json"], ["--knots", "whole number"]),
+    (["plan", "turn", "--fos", "1e9", "-o", "p.json"], ["--fos"]),
+    (["plan", "transfer", "--dx", "1e9", "-o", "p.json"], ["--dx"]),
+    (["plan", "turn", "--angle-deg", "0", "-o", "p.json"], ["--angle-deg"]),
+    (["show", "p.json", "--fps", "0", "-o", "x.png"], ["--fps", "outside"]),
+    (["schedule", "s.toml", "--time-scale", "0"], ["--time-scale"]),
+    (["schedule", "s.toml", "--time-scale", "nan"], ["--time-scale"]),
+])
+def test_degenerate_option_values_are_usage_errors(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(argv, capsys)
+    assert code == 2 and out == ""
+    lines = err.strip().split("\n")
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert not list(tmp_path.iterdir())          # nothing written
+
+
+def test_floats_bounds_its_work():
+    assert floats("0.1,0.2,...,0.5") == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5])
+    for bad in ("0.1,0.2,...,1e9", ",".join(["1"] * 101), "0.1,0.2,...,nan", "1e999",
+                "0," * 5000):
+        with pytest.raises(Exception) as info:
+            floats(bad)
+        assert type(info.value).__name__ == "ArgumentTypeError"
+
+
+def test_failed_companion_leaves_no_picture(tmp_path, capsys):
+    """slip-curve -o ok.png --csv <unwritable>: neither file under its final name."""
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    png = tmp_path / "ok.png"
+    code, out, err = run(["slip-curve", "--mu", "0.2", "--phi-step-deg", "30", "-o", str(png),
+                          "--csv", str(blocker / "x.csv")], capsys)
+    assert code == 2 and "cannot write" in err and str(blocker / "x.csv") in err
+    assert ".part" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]     # no ok.png, no temporaries
+    code, out, err = run(["slip-curve", "--mu", "0.2", "--phi-step-deg", "30",
+                          "-o", str(blocker / "x.png"), "--csv", str(tmp_path / "ok.csv")], capsys)
+    assert code == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+    code, out, err = run(["slip-curve", "--mu", "0.2", "--phi-step-deg", "30", "-o", str(png),
+                          "--csv", str(tmp_path / "ok.csv")], capsys)
+    assert code == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "ok.csv", "ok.png"]
+
+
+def test_show_failing_gif_leaves_no_picture(turn_plan_file, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, out, err = run(["show", str(turn_plan_file), "-o", str(tmp_path / "plan.png"),
+                          "--gif", str(blocker / "a.gif")], capsys)
+    assert code == 2 and "cannot write" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
