@@ -37,6 +37,8 @@ SCHEMA_VERSION = 1
 UNITS = {"length": "m", "angle": "rad", "time": "s", "mass": "kg", "force": "N",
          "torque": "N m", "p": "[x_c m, y_c m, phi rad, alpha rad]",
          "q": "[theta1 rad, theta2 rad, gamma1 rad, gamma2 rad]"}
+OPTIONAL = ("patient_id",)
+"""Fields a plan may carry besides :data:`REQUIRED`."""
 REQUIRED = ("schema_version", "units", "patient", "bed", "limits", "mu", "fos", "task",
             "strategy", "fingerprint", "sheet", "knots", "samples", "summary", "check", "sha256")
 STRATEGIES = ("optimal", "thesis")
@@ -200,7 +202,10 @@ def _check_schema(doc: dict) -> tuple[dict, dict]:
         raise ValueError(f"sheet must hold 2 numbers, not {len(doc['sheet'])}")
     _numbers(doc["sheet"], "sheet", (), finite=True)
     samples_in = doc["samples"]
-    extra = sorted(set(doc) - set(REQUIRED)) or sorted(set(samples_in) - set(SAMPLE_KEYS))
+    extra = sorted(set(doc) - set(REQUIRED) - set(OPTIONAL)) or \
+        sorted(set(samples_in) - set(SAMPLE_KEYS))
+    if "patient_id" in doc and not (doc["patient_id"] is None or isinstance(doc["patient_id"], str)):
+        raise ValueError("patient_id must be a string")
     if extra:
         raise ValueError(f"unknown field {extra[0]!r:.40}")
     missing = [k for k in SAMPLE_KEYS if k not in samples_in]

@@ -167,9 +167,11 @@ class Scenario:
             raise ParameterError("scenario.mu_kinetic_factor", k,
                                  "must lie in (0, 1] (kinetic friction over static)")
         ea = self.sheet_stiffness_n
-        if isinstance(ea, bool) or not isinstance(ea, (int, float)) or not ea >= 1000.0:
+        if isinstance(ea, bool) or not isinstance(ea, (int, float)) or not (
+                1e3 <= ea <= 1e8 or ea == math.inf):
             raise ParameterError("scenario.sheet_stiffness_n", ea,
-                                 "must be a number >= 1000 [N] (the sheet's EA; inf: inextensible)")
+                                 "must lie in [1e3, 1e8] N (the sheet's EA; 1e8: practically "
+                                 "inextensible)")
         object.__setattr__(self, "com_offset", _pair("scenario.com_offset", self.com_offset, 0.3))
         if self.tracker_mount is not None:
             object.__setattr__(self, "tracker_mount",
@@ -263,6 +265,9 @@ class Scenario:
                 kw["mu_kinetic_factor"] = num("sheet", k, v)
             elif k == "stiffness_n":
                 kw["sheet_stiffness_n"] = num("sheet", k, v)
+                if not math.isfinite(kw["sheet_stiffness_n"]):
+                    raise ParameterError("scenario.sheet.stiffness_n", v,
+                                         "must be a finite number in [1e3, 1e8] N")
             else:
                 raise ParameterError(f"scenario.sheet.{k}", v, "unknown key")
         dist = data.pop("disturbance", [])
