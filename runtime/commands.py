@@ -51,6 +51,15 @@ def _execute(args, operator) -> int:
 
         check_patient(doc, patient[0], cfg.bed if cfg.bed_configured else None,
                       patient[1].id if patient[1] is not None else None)
+    if getattr(args, "dry_run", False):    # devices read, the plan checked; nothing moves
+        from .commissioning import dry_run
+
+        d = dry_run(doc, args.plan, args, cfg, patient)
+        emit(d, args.json, f"dry run: would {d['would']}" + (
+            f"; the patient is {d['start_offset_mm']:.1f} mm and {d['start_offset_deg']:.1f} "
+            "deg from the plan's start" if "start_offset_mm" in d else "")
+            + "; motors not driven")
+        return 0
     log = args.log or _default_log(cfg, args.plan)
     if args.tracker or args.motors or args.bed == "serial":   # ports not given: configured
         args.tracker = args.tracker or cfg.serial.tracker
@@ -64,6 +73,9 @@ def _execute(args, operator) -> int:
         if args.scenario:
             raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
                                  "give it to cradle emulate")
+        from .commissioning import confirm
+
+        confirm(doc, args.plan, args)    # the real bed moves only when confirmed
         result = execute_on_serial(doc, args.tracker, args.motors,
                                    args.mode, log, None if args.json else progress,
                                    tick_hook=operator.tick_hook,
@@ -272,6 +284,11 @@ def add_commands(sub) -> None:
                    "file (default: the configured current patient); a plan made for another "
                    "patient or bed is refused, exit 4, naming what differs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--dry-run", action="store_true", help="read the devices, verify the "
+                   "plan and check it against where the patient is; drive no motor (exit 0 "
+                   "with what would happen)")
+    p.add_argument("--yes", action="store_true", help="move the serial bed without asking "
+                   "'Proceed? [y/N]' (needed when there is no terminal)")
     p.set_defaults(func=cmd_execute)
 
     p = sub.add_parser("emulate", help="serve the virtual bed on two serial ports",
@@ -323,3 +340,7 @@ def add_commands(sub) -> None:
     p.add_argument("--output-dir", default="demo-output", help="folder for the pictures and log")
     p.add_argument("--json", action="store_true", help="print the execution summary as JSON")
     p.set_defaults(func=cmd_demo)
+
+    from .commissioning import add_commands as add_commissioning
+
+    add_commissioning(sub)

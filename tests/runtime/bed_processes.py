@@ -66,7 +66,8 @@ def final_state(out: str) -> dict:
 
 
 def execute_args(plan, tracker: str, motors: str, log=None) -> list[str]:
-    args = [CRADLE, "execute", str(plan), "--tracker", tracker, "--motors", motors, "--json"]
+    args = [CRADLE, "execute", str(plan), "--tracker", tracker, "--motors", motors, "--json",
+            "--yes"]
     if log is not None:
         args += ["--log", str(log)]
     return args

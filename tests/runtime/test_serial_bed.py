@@ -208,7 +208,7 @@ def test_execute_on_missing_ports_is_one_line(turn_plan_file, emulator, tmp_path
     for tracker, motors, word in ((missing, emulator.motors_path, "cannot open the tracker port"),
                                   (emulator.tracker_path, missing, "motor controller on")):
         code, out, err = _main(["execute", str(turn_plan_file), "--tracker", tracker,
-                                "--motors", motors, "--json"])
+                                "--motors", motors, "--json", "--yes"])
         assert code == 2 and out == ""
         assert err.count("\n") == 1 and word in err and missing in err, err
     assert not emulator.controller.enabled

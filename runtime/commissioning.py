@@ -1,0 +1,524 @@
+"""Commissioning the real bed (``docs/hardware.md``): ``cradle status``, ``cradle home``,
+``cradle jog``, ``cradle clear-faults``; ``cradle execute --dry-run`` and the confirmation
+before the serial bed moves (:func:`dry_run`, :func:`confirm`).
+
+Every command opens the bed on its serial ports (``--tracker``/``--motors``, else the
+configured ``[serial]`` ports: :mod:`runtime.config`) with the real drivers, and closes them
+at the end (drives disabled, brakes on, only once the joints are at rest).
+
+Homing. The controller's protocol (``docs/protocol.md``) has no message that zeroes an
+encoder, so ``cradle home`` defines the zero in software: with the sheet wound (four turns
+on each roller: ``gamma = 0``) it records the present roller angles as the offset in
+``homing.json`` in the state folder (:func:`state_folder`), written atomically (a temporary
+file renamed over the old one). ``cradle status`` and ``cradle jog`` then report and limit
+the rollers relative to that zero; the executor needs no offset (a plan's rollers are
+relative to where they are at its start).
+
+Clearing faults. The protocol has no message that clears a latched fault either: the fault
+bits are cleared at the controller once their cause is gone. ``cradle clear-faults`` reads
+the status; with no fault bit latched it clears the host-side latches (WATCHDOG_TRIPPED,
+STOPPED) with ENABLE followed at once by DISABLE (the drives hold, then brake; nothing
+moves); with fault bits latched it names them and exits 3.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from planner.commandline import emit, number, progress
+from planner.errors import CradleError, DataError, ParameterError
+
+JOINT_NAMES = ("theta1", "theta2", "gamma1", "gamma2")
+HOMING_FILE = "homing.json"
+JOG_FRACTION = 0.25
+"""A jog moves at this fraction of the joint's speed, acceleration and jerk limits."""
+JOG_MAX_ROLLER_DEG = 360.0
+"""The longest roller jog [deg] (one turn)."""
+JOG_TICK_S = 0.01
+
+
+class BedRequestError(CradleError):
+    """A request the bed cannot do now (a latched fault, a jog out of range): exit 3."""
+
+    exit_code = 3
+
+
+class NotConfirmed(CradleError):
+    """The operator did not confirm the move (or could not be asked): exit 2."""
+
+    exit_code = 2
+
+
+# ------------------------------------------------------------------ folders and state
+def state_folder(cfg) -> Path:
+    """The configured log folder, else ``$XDG_STATE_HOME/cradle/logs`` (default
+    ``~/.local/state/cradle/logs``): where execution logs, ``audit.jsonl`` and
+    ``homing.json`` go."""
+    if cfg.log_folder is not None:
+        return Path(cfg.log_folder)
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "cradle" / "logs"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder renamed over
+    it (a reader sees the old file or the new one, never half of one)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise DataError(f"cannot write {path}: {exc}",
+                        hint="set log_folder in cradle.toml to a writable folder") from None
+
+
+def read_homing(cfg) -> dict | None:
+    """The recorded zero (``{"roller_offset_rad": [g1, g2], ...}``) or None if not homed."""
+    path = state_folder(cfg) / HOMING_FILE
+    if not path.is_file():
+        return None
+    try:
+        d = json.loads(path.read_text())
+        off = [float(x) for x in d["roller_offset_rad"]]
+        if len(off) != 2 or not all(math.isfinite(x) for x in off):
+            raise ValueError("roller_offset_rad needs two finite numbers")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DataError(f"{path} is not a homing record: {exc}",
+                        hint="run cradle home again with the sheet wound") from None
+    d["roller_offset_rad"] = off
+    d["path"] = str(path)
+    return d
+
+
+# ------------------------------------------------------------------ the bed
+def ports(args, cfg) -> tuple[str, str]:
+    """``--tracker``/``--motors``, else the configured ports (both needed)."""
+    tracker = getattr(args, "tracker", None) or cfg.serial.tracker
+    motors = getattr(args, "motors", None) or cfg.serial.motors
+    if not (tracker and motors):
+        raise ParameterError("--motors" if tracker else "--tracker", None,
+                             "the serial bed needs both --tracker and --motors (or "
+                             "[serial] tracker and motors in cradle.toml)")
+    return tracker, motors
+
+
+def open_bed(args, cfg):
+    """The :class:`~runtime.serial_bed.SerialBed` on the given or configured ports."""
+    from .serial_bed import SerialBed
+
+    tracker, motors = ports(args, cfg)
+    return SerialBed(tracker, motors, cfg.tracker.calibration,
+                     full_scale_in=cfg.tracker.full_scale_in,
+                     tracker_latency_s=cfg.tracker.latency_s,
+                     progress=None if getattr(args, "json", False) else progress,
+                     **cfg.serial.bed_kwargs())
+
+
+def _config(args):
+    from .config import BedConfig
+
+    return BedConfig.load(getattr(args, "config", None))
+
+
+def _flag_names(enum_cls, bits: int) -> list[str]:
+    return [str(f.name) for f in enum_cls if bits & int(f)]
+
+
+def read_state(bed, cfg) -> dict:
+    """What the bed reports now: controller status and faults, joints (and the rollers
+    relative to the recorded zero), one tracker record and the pose it gives."""
+    from planner.params import Patient
+
+    from .drivers.motor_protocol import FaultBit, NackReason, StateFlag
+    from .interface import chest_to_centre
+
+    st = bed.motors.read_status()
+    enc = bed.motors.read_encoders()
+    q = np.asarray(enc.q, float)
+    try:
+        last_nack = NackReason(st.last_nack).name if st.last_nack else None
+    except ValueError:
+        last_nack = f"0x{st.last_nack:02X}"
+    out: dict = {
+        "tracker_port": bed.tracker.port_name if hasattr(bed.tracker, "port_name") else None,
+        "motors_port": bed.motors.port,
+        "motor_protocol": "docs/protocol.md (framed binary, CRC-16/CCITT-FALSE; the "
+                          "controller reports no version)",
+        "tracker_protocol": "docs/tracker-protocol.md (Flock of Birds POSITION/ANGLES; "
+                            "no version query used)",
+        "controller_state": _flag_names(StateFlag, st.state),
+        "controller_faults": _flag_names(FaultBit, st.faults),
+        "fault_bits": int(st.faults),
+        "last_nack": last_nack,
+        "watchdog_ms": int(st.watchdog_ms),
+        "watchdog_trips": int(st.watchdog_trips),
+        "rx_frames": int(st.rx_frames),
+        "rx_errors": int(st.rx_errors),
+        "controller_clock_s": st.t_us * 1e-6,
+        "joints_deg": dict(zip(JOINT_NAMES, np.degrees(q).round(4).tolist())),
+    }
+    homing = read_homing(cfg)
+    if homing is not None:
+        g = q[2:] - np.asarray(homing["roller_offset_rad"])
+        out["rollers_from_home_deg"] = dict(zip(JOINT_NAMES[2:], np.degrees(g).round(4).tolist()))
+        out["homed_at"] = homing.get("time")
+    else:
+        out["rollers_from_home_deg"] = None
+        out["homed_at"] = None
+    try:
+        s = bed.tracker.point()
+    except CradleError as exc:
+        out["tracker"] = None
+        out["tracker_error"] = exc.message
+        out["pose"] = None
+        return out
+    out["tracker"] = {"x_m": s.x, "y_m": s.y, "phi_deg": math.degrees(s.phi)}
+    mount = cfg.tracker.mount or (0.0, Patient().b)
+    c = chest_to_centre(s, mount)
+    out["pose"] = {"x_c_m": float(c[0]), "y_c_m": float(c[1]), "phi_deg": math.degrees(c[2]),
+                   "mount_m": list(mount)}
+    return out
+
+
+def _status_text(d: dict) -> str:
+    j = d["joints_deg"]
+    lines = [f"motors on {d['motors_port']}: state {', '.join(d['controller_state']) or 'DISABLED'}; "
+             f"faults {', '.join(d['controller_faults']) or 'none'}; last NACK "
+             f"{d['last_nack'] or 'none'}; watchdog {d['watchdog_ms']} ms, "
+             f"{d['watchdog_trips']} trips; {d['rx_frames']} frames received, "
+             f"{d['rx_errors']} lost",
+             "joints [deg]: " + ", ".join(f"{k} = {v:.2f}" for k, v in j.items())]
+    r = d["rollers_from_home_deg"]
+    lines.append("rollers from home [deg]: " + ", ".join(f"{k} = {v:.2f}" for k, v in r.items())
+                 if r else "rollers: not homed (cradle home, with the sheet wound)")
+    if d["tracker"] is None:
+        lines.append(f"tracker: no record ({d.get('tracker_error')})")
+    else:
+        t, p = d["tracker"], d["pose"]
+        lines.append(f"tracker on {d['tracker_port']}: sensor x = {t['x_m']:.4f} m, y = "
+                     f"{t['y_m']:.4f} m, phi = {t['phi_deg']:.2f} deg; patient centre x_c = "
+                     f"{p['x_c_m']:.4f} m, y_c = {p['y_c_m']:.4f} m")
+    return "\n".join(lines)
+
+
+def cmd_status(args) -> int:
+    cfg = _config(args)
+    with open_bed(args, cfg) as bed:
+        d = read_state(bed, cfg)
+    emit(d, args.json, _status_text(d))
+    return 0
+
+
+def cmd_home(args) -> int:
+    cfg = _config(args)
+    with open_bed(args, cfg) as bed:
+        st = bed.motors.read_status()
+        if st.enabled and not st.holding:
+            raise BedRequestError("the drives are moving", hint="wait for them to hold")
+        enc = bed.motors.read_encoders()
+    q = np.asarray(enc.q, float)
+    import getpass
+
+    record = {"roller_offset_rad": q[2:].tolist(),
+              "roller_offset_deg": np.degrees(q[2:]).tolist(),
+              "meaning": "roller encoder angles read with the sheet wound (four turns on each "
+                         "roller): gamma = encoder - offset",
+              "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "user": getpass.getuser(),
+              "motors_port": bed.motors.port}
+    path = state_folder(cfg) / HOMING_FILE
+    write_atomic(path, json.dumps(record, indent=2) + "\n")
+    record["path"] = str(path)
+    emit(record, args.json,
+         f"homed: gamma1 = 0 at encoder {math.degrees(q[2]):.2f} deg, gamma2 = 0 at "
+         f"{math.degrees(q[3]):.2f} deg (the controller has no zeroing message: the offset "
+         f"is recorded in {path})")
+    return 0
+
+
+def cmd_clear_faults(args) -> int:
+    from .drivers.motor_protocol import FaultBit, StateFlag
+
+    cfg = _config(args)
+    with open_bed(args, cfg) as bed:
+        st = bed.motors.read_status()
+        faults = _flag_names(FaultBit, st.faults)
+        if faults:
+            raise BedRequestError(f"faults latched at the controller: {', '.join(faults)}",
+                                  hint="remove the cause and clear them at the controller "
+                                       "(the protocol has no clearing message); then run "
+                                       "cradle clear-faults again")
+        before = _flag_names(StateFlag, st.state)
+        cleared = [f for f in before if f in ("WATCHDOG_TRIPPED", "STOPPED")]
+        if cleared:
+            bed.motors.enable()       # clears WATCHDOG_TRIPPED and STOPPED; holds position
+            bed.motors.disable()      # brakes on at once
+        after = _flag_names(StateFlag, bed.motors.read_status().state)
+    d = {"cleared": cleared, "state_before": before, "state_after": after, "faults": []}
+    emit(d, args.json, f"cleared: {', '.join(cleared) or 'nothing to clear'}; state now "
+                       f"{', '.join(after) or 'DISABLED'}; no faults latched")
+    return 0
+
+
+# ------------------------------------------------------------------ jog
+def jog_profile(q0: float, target: float, vmax: float, amax: float, jmax: float):
+    """A one-joint ruckig profile from rest at ``q0`` to rest at ``target``."""
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    otg = Ruckig(1)
+    inp = InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [q0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [target], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [vmax], [amax], [jmax]
+    traj = Trajectory(1)
+    res = otg.calculate(inp, traj)
+    if res not in (Result.Working, Result.Finished):
+        raise BedRequestError(f"no jog profile: ruckig {res}")
+    return traj
+
+
+def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None) -> float:
+    """The target of a jog of ``joint`` by ``by`` [rad] from ``q``; refused beyond the
+    joint's range: the arms' ``theta_min``..``theta_max`` (:class:`~planner.constraints.
+    JointBox`), the rollers one turn at a time and, once homed, within the sheet wound
+    (``Bed.sheet_wrap`` less the turn that must stay) from the zero."""
+    from planner.constraints import JointBox
+    from planner.params import Bed
+
+    box = JointBox(limits)
+    target = float(q[joint] + by)
+    name = JOINT_NAMES[joint]
+    if joint < 2:
+        if not box.theta_min <= target <= box.theta_max:
+            raise BedRequestError(
+                f"{name} would go to {math.degrees(target):.1f} deg, outside its range "
+                f"{math.degrees(box.theta_min):.0f}..{math.degrees(box.theta_max):.0f} deg")
+        return target
+    if abs(by) > math.radians(JOG_MAX_ROLLER_DEG):
+        raise BedRequestError(f"a roller jog of {math.degrees(by):.0f} deg is more than "
+                              f"one turn ({JOG_MAX_ROLLER_DEG:.0f} deg)", hint="jog in steps")
+    if homing is not None:
+        from planner.constraints import MIN_SHEET_ON_ROLLER
+
+        reach = Bed().sheet_wrap - MIN_SHEET_ON_ROLLER
+        g = target - homing["roller_offset_rad"][joint - 2]
+        if abs(g) > reach:
+            raise BedRequestError(f"{name} would be {math.degrees(g):.0f} deg from home, "
+                                  f"beyond the +-{math.degrees(reach):.0f} deg of sheet")
+    return target
+
+
+def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
+            say=lambda m: None) -> dict:
+    """Jog ``joint`` by ``by`` [rad] on ``bed`` (a :class:`~runtime.serial_bed.SerialBed`):
+    a ruckig profile at :data:`JOG_FRACTION` of the joint's limits, commanded every
+    :data:`JOG_TICK_S` with the supervisor's checks each tick (device faults, stale
+    encoders, following error, the arms' range); any breach is a STOP (hold). The result:
+    ``{"completed", "halt_reason", "q_start_deg", "q_end_deg", "duration_s"}``."""
+    from planner.constraints import JointBox
+
+    from .supervisor import Supervisor
+
+    box = JointBox(limits)
+    enc0 = bed.read_encoders()
+    if enc0 is None:
+        raise BedRequestError(f"no encoder reading: {bed.fault_reason}")
+    q0 = enc0.q.copy()
+    target = jog_target(joint, q0, by, limits, homing)
+    f = JOG_FRACTION
+    traj = jog_profile(float(q0[joint]), target, f * box.vmax[joint], f * box.amax[joint],
+                       f * box.jmax[joint])
+    sup = Supervisor(limits, supervisor_cfg)
+    say(f"jog {JOINT_NAMES[joint]} by {math.degrees(by):.2f} deg in {traj.duration:.2f} s")
+    reason = None
+    t0 = bed.now()
+    n = int(math.ceil(traj.duration / JOG_TICK_S)) + 1
+    q_cmd = q0.copy()
+    for k in range(1, n + 1):
+        t = min(k * JOG_TICK_S, traj.duration)
+        bed.wait_until(t0 + k * JOG_TICK_S)
+        pos, vel, _ = traj.at_time(t)
+        q_cmd = q0.copy()
+        q_cmd[joint] = pos[0]
+        v = np.zeros(4)
+        v[joint] = vel[0]
+        bed.command(q_cmd, v)
+        enc = bed.read_encoders()
+        now = bed.now()
+        c = sup.cfg
+        if bed.faults:
+            reason = bed.fault_reason
+        elif enc is None or now - enc.t > c.encoder_timeout_s:
+            reason = "encoders stale"
+        else:
+            err = np.abs(q_cmd - enc.q)
+            lim = np.array([c.following_error_arm] * 2 + [c.following_error_roller] * 2)
+            if np.any(err > lim):
+                reason = (f"following error on {JOINT_NAMES[joint]}: "
+                          f"{math.degrees(err[joint]):.1f} deg")
+            elif box.violated(q=q_cmd, tolerance=c.limit_tolerance):
+                reason = "arm command outside the joint range"
+        if reason:
+            break
+    if reason:
+        bed.hold()
+    else:   # hold the end until the joint is at rest (the watchdog is fed meanwhile)
+        end = bed.now() + 1.0
+        while bed.now() < end and not bed.faults:
+            bed.command(q_cmd, np.zeros(4))
+            enc = bed.read_encoders()
+            if enc is not None and abs(enc.q[joint] - target) < 1e-3:
+                break
+            bed.wait_until(bed.now() + JOG_TICK_S)
+        reason = bed.fault_reason
+    enc = bed.read_encoders()
+    q1 = enc.q if enc is not None else q0
+    return {"joint": JOINT_NAMES[joint], "by_deg": math.degrees(by),
+            "completed": reason is None, "halt_reason": reason,
+            "q_start_deg": float(math.degrees(q0[joint])),
+            "q_end_deg": float(math.degrees(q1[joint])),
+            "target_deg": math.degrees(target), "duration_s": float(traj.duration)}
+
+
+def cmd_jog(args) -> int:
+    from planner.params import Limits
+
+    cfg = _config(args)
+    limits = Limits.from_toml(args.limits) if getattr(args, "limits", None) else Limits()
+    joint = JOINT_NAMES.index(args.joint)
+    by = math.radians(args.by_deg)
+    say = (lambda m: None) if args.json else progress
+    with open_bed(args, cfg) as bed:
+        jog_target(joint, np.asarray(bed.motors.read_encoders().q, float), by, limits,
+                   read_homing(cfg))     # refused before anything moves
+        d = run_jog(bed, joint, by, limits, cfg.supervisor, read_homing(cfg), say)
+    state = "done" if d["completed"] else f"STOPPED ({d['halt_reason']})"
+    emit(d, args.json, f"jog {d['joint']} by {d['by_deg']:.2f} deg {state}: "
+                       f"{d['q_start_deg']:.2f} -> {d['q_end_deg']:.2f} deg "
+                       f"(target {d['target_deg']:.2f} deg, {d['duration_s']:.2f} s)")
+    return 0 if d["completed"] else 5
+
+
+# ------------------------------------------------------------------ execute: dry run, confirmation
+def plan_summary_text(doc: dict) -> str:
+    """One line about a plan: task, duration, validity, margin."""
+    s = doc.get("summary", {})
+    task = doc.get("task", {})
+    what = " ".join(str(task.get(k)) for k in ("kind", "side") if task.get(k)) or "plan"
+    if task.get("angle") is not None:
+        what += f" {math.degrees(float(task['angle'])):.0f} deg"
+    dur = s.get("duration_s")
+    return (f"{what}: {'VALID' if s.get('valid') else 'INVALID'}, "
+            f"{dur:.2f} s" if isinstance(dur, (int, float)) else f"{what}") + \
+        (f", no-slip margin with FoS {s['min_margin_with_fos']:.3f}"
+         if isinstance(s.get("min_margin_with_fos"), (int, float)) else "")
+
+
+def confirm(doc: dict, plan_path, args, stdin=None, out=None) -> None:
+    """Before the serial bed moves: show the plan's summary and ask ``Proceed? [y/N]`` on a
+    TTY; ``--yes`` skips it; no TTY and no ``--yes``: :class:`NotConfirmed` (exit 2)."""
+    stdin = stdin or sys.stdin
+    out = out or sys.stderr
+    if getattr(args, "yes", False):
+        return
+    isatty = getattr(stdin, "isatty", lambda: False)
+    if not isatty():
+        raise NotConfirmed("will not move the bed without a confirmation",
+                           hint="pass --yes (no terminal to ask on)")
+    print(f"about to move the bed: {plan_path}: {plan_summary_text(doc)}", file=out)
+    print("Proceed? [y/N] ", end="", file=out, flush=True)
+    answer = stdin.readline().strip().lower()
+    if answer not in ("y", "yes"):
+        raise NotConfirmed("not confirmed: nothing moved")
+
+
+def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
+    """``cradle execute --dry-run``: the plan replayed and checked (:func:`~runtime.
+    supervisor.verify_plan`), the devices read (serial bed) and the plan's start checked
+    against where the patient is (:func:`~runtime.supervisor.check_start`); the motors are
+    not driven. A refusal raises (exit 4)."""
+    from planner.planfile import fingerprint, plan_objects
+
+    from .interface import chest_to_centre
+    from .supervisor import check_start, verify_plan
+
+    p_plan, bed_params, _ = plan_objects(doc)
+    verify_plan(doc)
+    d: dict = {"plan": str(plan_path), "plan_summary": plan_summary_text(doc),
+               "verified": True, "motors_driven": False}
+    pat = patient[0] if patient else p_plan
+    if getattr(args, "tracker", None) or getattr(args, "motors", None) or args.bed == "serial":
+        with open_bed(args, cfg) as bed:
+            state = read_state(bed, cfg)
+            s = bed.tracker.point()
+        mount = cfg.tracker.mount or (0.0, pat.b)
+        meas = chest_to_centre(s, mount)
+        check_start(doc, fingerprint(pat, bed_params), meas, cfg.supervisor)
+        p0 = np.asarray(doc["samples"]["p"][0], float)
+        d.update(bed="serial", controller_faults=state["controller_faults"],
+                 joints_deg=state["joints_deg"],
+                 start_offset_mm=float(1e3 * np.hypot(*(p0[:2] - meas[:2]))),
+                 start_offset_deg=float(math.degrees(abs(p0[2] - meas[2]))))
+        if state["controller_faults"]:
+            raise BedRequestError("faults latched at the controller: "
+                                  + ", ".join(state["controller_faults"]),
+                                  hint="cradle clear-faults")
+    else:
+        d["bed"] = "sim"
+    d["would"] = (f"execute {Path(plan_path).name} ({d['plan_summary']}) on the {d['bed']} bed")
+    return d
+
+
+def add_commands(sub) -> None:
+    """``status``, ``home``, ``jog``, ``clear-faults``."""
+    def serial_args(p):
+        p.add_argument("--tracker", help="serial port of the tracker (default: [serial] "
+                       "tracker in cradle.toml)")
+        p.add_argument("--motors", help="serial port of the motor controller (default: "
+                       "[serial] motors in cradle.toml)")
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    p = sub.add_parser("status", help="what the real bed reports: faults, joints, pose",
+                       description="Open the bed's serial ports and report the controller's "
+                                   "state and latched faults, the joints (and the rollers "
+                                   "from home), one tracker record and the patient's pose. "
+                                   "Nothing moves.")
+    serial_args(p)
+    p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("home", help="record gamma = 0 (sheet wound) for the rollers",
+                       description="With the sheet wound four turns on each roller, record "
+                                   "the present roller angles as gamma = 0 in homing.json in "
+                                   "the log folder (the controller has no zeroing message). "
+                                   "Nothing moves.")
+    serial_args(p)
+    p.set_defaults(func=cmd_home)
+
+    p = sub.add_parser("jog", help="move one joint slowly under the supervisor",
+                       description="Move one joint by an angle along a jerk-limited profile "
+                                   f"at {JOG_FRACTION:g} of its limits; refused (exit 3) beyond "
+                                   "the joint's range; stopped (exit 5) on any fault.")
+    serial_args(p)
+    p.add_argument("--joint", required=True, choices=JOINT_NAMES)
+    p.add_argument("--by-deg", required=True, type=number, help="the move [deg], signed")
+    p.add_argument("--limits", help="limits TOML (default: the nominal limits)")
+    p.set_defaults(func=cmd_jog)
+
+    p = sub.add_parser("clear-faults", help="clear the controller's stop and watchdog latches",
+                       description="Read the controller's status; clear STOPPED and "
+                                   "WATCHDOG_TRIPPED (ENABLE then DISABLE: nothing moves). "
+                                   "Latched fault bits are named, exit 3: they are cleared at "
+                                   "the controller.")
+    serial_args(p)
+    p.set_defaults(func=cmd_clear_faults)

@@ -1,0 +1,166 @@
+"""The commissioning commands (runtime.commissioning) against the emulated bed on real
+pseudo-terminals with the real drivers: ``cradle status``, ``home``, ``jog``,
+``clear-faults``, ``execute --dry-run`` and the confirmation before the serial bed moves."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+
+from planner.planfile import plan_objects
+from runtime.cli import main
+from runtime.commissioning import NotConfirmed, confirm
+from runtime.drivers.motor_protocol import FaultBit
+from runtime.emulate import BedEmulator
+
+from bed_processes import CRADLE, kill_quietly, start_emulate, stop_emulate
+
+
+@pytest.fixture
+def emulator(plan_doc, sim_model, sim_forward):
+    patient, bed, limits = plan_objects(plan_doc)
+    emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
+                      forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
+    yield emu
+    emu.stop()
+
+
+@pytest.fixture
+def config(tmp_path):
+    """A cradle.toml whose log folder is in tmp_path (homing.json goes there)."""
+    path = tmp_path / "cradle.toml"
+    path.write_text(f'log_folder = "{tmp_path / "logs"}"\n')
+    return path
+
+
+def _main(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def ports(emu):
+    return ["--tracker", emu.tracker_path, "--motors", emu.motors_path]
+
+
+def test_status_as_a_process_reports_joints_pose_and_no_faults(plan_doc, turn_plan_file):
+    proc, tracker, motors = start_emulate("--plan", str(turn_plan_file))
+    try:
+        p = subprocess.run([CRADLE, "status", "--tracker", tracker, "--motors", motors,
+                            "--json"], capture_output=True, text=True, timeout=30)
+        assert p.returncode == 0, p.stderr
+        d = json.loads(p.stdout)
+        text = subprocess.run([CRADLE, "status", "--tracker", tracker, "--motors", motors],
+                              capture_output=True, text=True, timeout=30)
+        assert text.returncode == 0 and "joints [deg]" in text.stdout
+    finally:
+        stop_emulate(proc)
+        kill_quietly(proc)
+    assert d["controller_faults"] == [] and "ENABLED" not in d["controller_state"]
+    assert set(d["joints_deg"]) == {"theta1", "theta2", "gamma1", "gamma2"}
+    p0 = plan_doc["samples"]["p"][0]
+    assert abs(d["pose"]["x_c_m"] - p0[0]) < 0.005 and abs(d["pose"]["y_c_m"] - p0[1]) < 0.005
+
+
+def test_home_records_the_roller_zero_atomically(emulator, config, tmp_path):
+    code, out, err = _main(["--config", str(config), "home", *ports(emulator), "--json"])
+    assert code == 0, err
+    rec = json.loads((tmp_path / "logs" / "homing.json").read_text())
+    q = emulator.snapshot()["q"]
+    assert np.allclose(rec["roller_offset_rad"], q[2:], atol=1e-3)   # encoder resolution
+    assert not list((tmp_path / "logs").glob(".homing.json.*"))    # no temporary left
+    code, out, err = _main(["--config", str(config), "status", *ports(emulator), "--json"])
+    assert code == 0, err
+    d = json.loads(out)
+    assert abs(d["rollers_from_home_deg"]["gamma1"]) < 1e-2
+    assert not emulator.controller.enabled       # nothing moved, the drives are off
+
+
+def test_jog_moves_one_joint_and_nothing_else(emulator, config):
+    q0 = np.array(emulator.snapshot()["q"])
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "2", "--json"])
+    assert code == 0, err
+    d = json.loads(out)
+    q1 = np.array(emulator.snapshot()["q"])
+    assert d["completed"] and abs(math.degrees(q1[0] - q0[0]) - 2.0) < 0.1
+    assert np.allclose(q1[1:], q0[1:], atol=1e-3)
+    assert emulator.controller.stats.watchdog_trips == 0
+    assert not emulator.controller.enabled        # disabled at the end, brakes on
+
+
+def test_jog_beyond_the_range_is_refused_before_anything_moves(emulator, config):
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta2", "--by-deg", "200"])
+    assert code == 3 and "outside its range" in err and err.count("\n") == 1
+    assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "gamma1", "--by-deg", "400"])
+    assert code == 3 and "one turn" in err
+
+
+def test_jog_stops_on_a_fault(emulator, config):
+    """A fault latched mid-jog: SET_TARGETS refused, the jog stops (exit 5), naming it."""
+    import threading
+
+    threading.Timer(0.4, emulator.controller.inject_fault, (FaultBit.OVERCURRENT,)).start()
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "8", "--json"])
+    assert code == 5, err
+    d = json.loads(out)
+    assert not d["completed"] and "FAULT" in d["halt_reason"]
+    assert abs(d["q_end_deg"] - d["target_deg"]) > 0.5      # stopped short
+
+
+def test_clear_faults_clears_a_stop_and_names_latched_faults(emulator, config):
+    c = emulator.controller
+    with c.lock:
+        c._stopped = True
+    code, out, err = _main(["--config", str(config), "clear-faults", *ports(emulator), "--json"])
+    assert code == 0, err
+    assert json.loads(out)["cleared"] == ["STOPPED"] and not c.stopped and not c.enabled
+    c.inject_fault(FaultBit.EMERGENCY_STOP)
+    code, out, err = _main(["--config", str(config), "clear-faults", *ports(emulator)])
+    assert code == 3 and "EMERGENCY_STOP" in err and err.count("\n") == 1
+
+
+def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, config, turn_plan_file):
+    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
+                            *ports(emulator), "--dry-run", "--json"])
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["verified"] and d["motors_driven"] is False and d["start_offset_mm"] < 5
+    assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
+def test_serial_execute_without_a_terminal_or_yes_is_refused(emulator, config, turn_plan_file):
+    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
+                            *ports(emulator)])
+    assert code == 2 and "--yes" in err and err.count("\n") == 1
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+@pytest.mark.parametrize("answer, ok", [("y\n", True), ("yes\n", True), ("\n", False),
+                                        ("n\n", False)])
+def test_confirmation_on_a_terminal(plan_doc, answer, ok):
+    out = io.StringIO()
+    args = type("A", (), {"yes": False})()
+    if ok:
+        confirm(plan_doc, "plan.json", args, stdin=_Tty(answer), out=out)
+    else:
+        with pytest.raises(NotConfirmed):
+            confirm(plan_doc, "plan.json", args, stdin=_Tty(answer), out=out)
+    assert "Proceed? [y/N]" in out.getvalue() and "VALID" in out.getvalue()
