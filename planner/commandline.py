@@ -94,7 +94,11 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except CradleError as exc:
-        print(f"cradle {args.command}: error: {exc.one_line()}", file=sys.stderr)
+        if getattr(args, "json", False):   # one JSON line on stderr
+            print(json.dumps({"error": exc.one_line(), "exit_code": exc.exit_code,
+                              "command": args.command}), file=sys.stderr)
+        else:
+            print(f"cradle {args.command}: error: {exc.one_line()}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"cradle {args.command}: interrupted", file=sys.stderr)

@@ -39,10 +39,7 @@ def cmd_execute(args) -> int:
 
 def _execute(args, operator) -> int:
     from planner import planfile
-    from planner.errors import ParameterError
-
-    from .sim.scenario import Scenario
-    from .virtual_run import execute_on_virtual_bed
+    from planner.errors import CradleError, ParameterError
 
     cfg, patient = _configured_patient(args)
     doc = planfile.load(args.plan)
@@ -65,31 +62,49 @@ def _execute(args, operator) -> int:
         args.tracker = args.tracker or cfg.serial.tracker
         args.motors = args.motors or cfg.serial.motors
     if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
-        from .serial_bed import execute_on_serial
-
         if not (args.tracker and args.motors):
             raise ParameterError("--motors" if args.tracker else "--tracker", None,
                                  "the serial bed needs both --tracker and --motors")
         if args.scenario:
             raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
                                  "give it to cradle emulate")
-        from .commissioning import confirm
+        from .commissioning import audit, confirm, serial_log_path
 
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
-        result = execute_on_serial(doc, args.tracker, args.motors,
-                                   args.mode, log, None if args.json else progress,
-                                   tick_hook=operator.tick_hook,
-                                   patient=patient[0] if patient else None,
-                                   supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
-                                   calibration=cfg.tracker.calibration,
-                                   full_scale_in=cfg.tracker.full_scale_in,
-                                   tracker_latency_s=cfg.tracker.latency_s,
-                                   **cfg.serial.bed_kwargs())
+        log = log or serial_log_path(cfg, args.plan)    # the real bed always keeps a log
+        try:
+            result = _run_serial(doc, args, operator, log, patient, cfg)
+        except CradleError as exc:
+            audit(cfg, args.plan, "refused" if exc.exit_code == 4 else "error",
+                  exc.one_line(), log)
+            raise
         s = {k: result.summary[k] for k in SUMMARY_KEYS}
+        audit(cfg, args.plan, "halted" if s["halted"] else "completed", s["halt_reason"], log)
         emit(s, args.json, _summary_text(s))
         return 5 if s["halted"] else 0
     if args.bed != "sim":
         raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
+    return _execute_virtual(doc, args, operator, log, patient, cfg)
+
+
+def _run_serial(doc, args, operator, log, patient, cfg):
+    from .serial_bed import execute_on_serial
+
+    return execute_on_serial(doc, args.tracker, args.motors,
+                             args.mode, log, None if args.json else progress,
+                             tick_hook=operator.tick_hook,
+                             patient=patient[0] if patient else None,
+                             supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
+                             calibration=cfg.tracker.calibration,
+                             full_scale_in=cfg.tracker.full_scale_in,
+                             tracker_latency_s=cfg.tracker.latency_s,
+                             **cfg.serial.bed_kwargs())
+
+
+def _execute_virtual(doc, args, operator, log, patient, cfg) -> int:
+    from .sim.scenario import Scenario
+    from .virtual_run import execute_on_virtual_bed
+
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
     result = execute_on_virtual_bed(doc, scenario, args.mode, log,
                                     None if args.json else progress,

@@ -522,3 +522,41 @@ def add_commands(sub) -> None:
                                    "the controller.")
     serial_args(p)
     p.set_defaults(func=cmd_clear_faults)
+
+
+# ------------------------------------------------------------------ records
+def serial_log_path(cfg, plan_path) -> Path:
+    """The per-run log of an execution on the serial bed: a new file in the state folder
+    (:func:`state_folder`)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return state_folder(cfg) / f"{Path(plan_path).stem}-{stamp}.jsonl"
+
+
+def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
+          log: Path | None = None, folder: Path | None = None) -> Path:
+    """Append one line to ``audit.jsonl`` in the state folder: who (the login name), which
+    plan (path and SHA-256 of the file), when (ISO time), the outcome and the halt reason."""
+    import datetime
+    import getpass
+    import hashlib
+
+    try:
+        sha = hashlib.sha256(Path(plan_path).read_bytes()).hexdigest()
+    except OSError:
+        sha = None
+    rec = {"user": getpass.getuser(),
+           "time": datetime.datetime.now(datetime.UTC).astimezone().isoformat(
+               timespec="seconds"),
+           "plan": str(Path(plan_path).resolve()), "plan_sha256": sha, "outcome": outcome,
+           "halt_reason": halt_reason, "log": None if log is None else str(log)}
+    path = (folder or state_folder(cfg)) / "audit.jsonl"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        raise DataError(f"cannot append to {path}: {exc}",
+                        hint="set log_folder in cradle.toml to a writable folder") from None
+    return path

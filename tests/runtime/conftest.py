@@ -41,3 +41,10 @@ def make_run(plan_doc, sim_model, sim_forward):
         return Executor(doc, bed, model=sim_model, **kwargs), bed
 
     return make
+
+
+@pytest.fixture(autouse=True)
+def _state_folder(tmp_path_factory, monkeypatch):
+    """Logs and audit lines of serial-bed runs (runtime.commissioning.state_folder) go to a
+    temporary XDG_STATE_HOME, never the user's."""
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path_factory.mktemp("state")))

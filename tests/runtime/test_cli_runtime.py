@@ -36,7 +36,11 @@ def _one_line_error(code, out, err, expected_code, word):
     assert out == ""
     lines = err.strip("\n").split("\n")
     assert len(lines) == 1, err
-    assert lines[0].startswith("cradle execute: error:"), lines[0]
+    if lines[0].startswith("{"):       # --json: the error as one JSON line
+        d = json.loads(lines[0])
+        assert d["exit_code"] == expected_code and d["command"] == "execute", d
+    else:
+        assert lines[0].startswith("cradle execute: error:"), lines[0]
     assert "Traceback" not in err
     assert word in lines[0]
 

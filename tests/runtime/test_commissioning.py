@@ -9,6 +9,7 @@ import io
 import json
 import math
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -164,3 +165,29 @@ def test_confirmation_on_a_terminal(plan_doc, answer, ok):
         with pytest.raises(NotConfirmed):
             confirm(plan_doc, "plan.json", args, stdin=_Tty(answer), out=out)
     assert "Proceed? [y/N]" in out.getvalue() and "VALID" in out.getvalue()
+
+
+@pytest.mark.slow
+def test_serial_execution_logs_and_audits_by_default(emulator, turn_plan_file, tmp_path):
+    """No --log and no log_folder: the run's log and one audit line go to
+    $XDG_STATE_HOME/cradle/logs (who, which plan and its sha256, when, outcome)."""
+    import hashlib
+    import os
+
+    code, out, err = _main(["execute", str(turn_plan_file), *ports(emulator), "--yes",
+                            "--json"])
+    assert code == 0, err
+    folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
+    lines = (folder / "audit.jsonl").read_text().splitlines()
+    assert len(lines) == 1
+    rec = json.loads(lines[0])
+    assert rec["outcome"] == "completed" and rec["halt_reason"] is None and rec["user"]
+    assert rec["plan_sha256"] == hashlib.sha256(turn_plan_file.read_bytes()).hexdigest()
+    assert Path(rec["log"]).parent == folder and Path(rec["log"]).stat().st_size > 0
+
+
+def test_errors_are_one_json_line_with_json(tmp_path):
+    code, out, err = _main(["execute", str(tmp_path / "missing.json"), "--json"])
+    assert code == 2 and err.count("\n") == 1
+    d = json.loads(err)
+    assert d["exit_code"] == 2 and "missing.json" in d["error"]
