@@ -39,10 +39,7 @@ def cmd_execute(args) -> int:
 
 def _execute(args, operator) -> int:
     from planner import planfile
-    from planner.errors import ParameterError
-
-    from .sim.scenario import Scenario
-    from .virtual_run import execute_on_virtual_bed
+    from planner.errors import CradleError, ParameterError
 
     cfg, patient = _configured_patient(args)
     doc = planfile.load(args.plan)
@@ -51,33 +48,63 @@ def _execute(args, operator) -> int:
 
         check_patient(doc, patient[0], cfg.bed if cfg.bed_configured else None,
                       patient[1].id if patient[1] is not None else None)
+    if getattr(args, "dry_run", False):    # devices read, the plan checked; nothing moves
+        from .commissioning import dry_run
+
+        d = dry_run(doc, args.plan, args, cfg, patient)
+        emit(d, args.json, f"dry run: would {d['would']}" + (
+            f"; the patient is {d['start_offset_mm']:.1f} mm and {d['start_offset_deg']:.1f} "
+            "deg from the plan's start" if "start_offset_mm" in d else "")
+            + "; motors not driven")
+        return 0
     log = args.log or _default_log(cfg, args.plan)
     if args.tracker or args.motors or args.bed == "serial":   # ports not given: configured
         args.tracker = args.tracker or cfg.serial.tracker
         args.motors = args.motors or cfg.serial.motors
     if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
-        from .serial_bed import execute_on_serial
-
         if not (args.tracker and args.motors):
             raise ParameterError("--motors" if args.tracker else "--tracker", None,
                                  "the serial bed needs both --tracker and --motors")
         if args.scenario:
             raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
                                  "give it to cradle emulate")
-        result = execute_on_serial(doc, args.tracker, args.motors,
-                                   args.mode, log, None if args.json else progress,
-                                   tick_hook=operator.tick_hook,
-                                   patient=patient[0] if patient else None,
-                                   supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
-                                   calibration=cfg.tracker.calibration,
-                                   full_scale_in=cfg.tracker.full_scale_in,
-                                   tracker_latency_s=cfg.tracker.latency_s,
-                                   **cfg.serial.bed_kwargs())
+        from .commissioning import audit, confirm, serial_log_path
+
+        confirm(doc, args.plan, args)    # the real bed moves only when confirmed
+        log = log or serial_log_path(cfg, args.plan)    # the real bed always keeps a log
+        try:
+            result = _run_serial(doc, args, operator, log, patient, cfg)
+        except CradleError as exc:
+            audit(cfg, args.plan, "refused" if exc.exit_code == 4 else "error",
+                  exc.one_line(), log)
+            raise
         s = {k: result.summary[k] for k in SUMMARY_KEYS}
+        audit(cfg, args.plan, "halted" if s["halted"] else "completed", s["halt_reason"], log)
         emit(s, args.json, _summary_text(s))
         return 5 if s["halted"] else 0
     if args.bed != "sim":
         raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
+    return _execute_virtual(doc, args, operator, log, patient, cfg)
+
+
+def _run_serial(doc, args, operator, log, patient, cfg):
+    from .serial_bed import execute_on_serial
+
+    return execute_on_serial(doc, args.tracker, args.motors,
+                             args.mode, log, None if args.json else progress,
+                             tick_hook=operator.tick_hook,
+                             patient=patient[0] if patient else None,
+                             supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
+                             calibration=cfg.tracker.calibration,
+                             full_scale_in=cfg.tracker.full_scale_in,
+                             tracker_latency_s=cfg.tracker.latency_s,
+                             **cfg.serial.bed_kwargs())
+
+
+def _execute_virtual(doc, args, operator, log, patient, cfg) -> int:
+    from .sim.scenario import Scenario
+    from .virtual_run import execute_on_virtual_bed
+
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
     result = execute_on_virtual_bed(doc, scenario, args.mode, log,
                                     None if args.json else progress,
@@ -271,6 +298,11 @@ def add_commands(sub) -> None:
                    "file (default: the configured current patient); a plan made for another "
                    "patient or bed is refused, exit 4, naming what differs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--dry-run", action="store_true", help="read the devices, verify the "
+                   "plan and check it against where the patient is; drive no motor (exit 0 "
+                   "with what would happen)")
+    p.add_argument("--yes", action="store_true", help="move the serial bed without asking "
+                   "'Proceed? [y/N]' (needed when there is no terminal)")
     p.set_defaults(func=cmd_execute)
 
     p = sub.add_parser("emulate", help="serve the virtual bed on two serial ports",
@@ -323,3 +355,7 @@ def add_commands(sub) -> None:
     p.add_argument("--output-dir", default="demo-output", help="folder for the pictures and log")
     p.add_argument("--json", action="store_true", help="print the execution summary as JSON")
     p.set_defaults(func=cmd_demo)
+
+    from .commissioning import add_commands as add_commissioning
+
+    add_commissioning(sub)
