@@ -14,6 +14,13 @@ enabled the caller's control loop must send SET_TARGETS or HEARTBEAT at least ev
 50 ms, or the controller's 100 ms watchdog stops and holds the motors (then only a new
 :meth:`MotorControllerDriver.enable` lets them move again).
 
+Versions (``docs/protocol.md``, section 7): :meth:`MotorControllerDriver.identify` sends
+HELLO once and remembers the answer (:attr:`MotorControllerDriver.info`); a version-1
+controller NACKs it UNKNOWN_COMMAND and is then known as version 1.
+:meth:`MotorControllerDriver.read_sensors` reads the encoders and, from a version-2
+controller with the ROLLER_TORQUE feature, the roller torques (one READ_SENSORS), else the
+encoders alone (READ_ENCODERS) with the torques None.
+
 Lines: nothing here touches RTS or DTR (``docs/protocol.md``, section 1). A port that
 hangs up (read or write fails with :class:`serial.SerialException` / OSError) raises
 :class:`ControllerUnavailable` at once, without retries.
@@ -41,17 +48,22 @@ from .motor_protocol import (
     Disable,
     Enable,
     Encoders,
+    Feature,
     FrameDecoder,
     Heartbeat,
+    Hello,
     Message,
     MessageError,
     Nack,
     NackReason,
     ReadEncoders,
+    ReadSensors,
     ReadStatus,
+    Sensors,
     SetTargets,
     Status,
     Stop,
+    Version,
     decode_message,
     encode_message,
 )
@@ -112,6 +124,30 @@ class EncoderReading(NamedTuple):
     q: np.ndarray
 
 
+class SensorReading(NamedTuple):
+    """``(t, q, tau)``: joint angles ``q`` [rad] and the roller motors' torques ``tau =
+    (tau_roller1, tau_roller2)`` [N m] (positive: winding the sheet onto the roller; None
+    when the controller does not measure them) latched at ``t`` [s] of its clock."""
+
+    t: float
+    q: np.ndarray
+    tau: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class ControllerInfo:
+    """What HELLO told: the controller's protocol ``version`` (1: it does not know HELLO)
+    and its feature bits (:class:`~runtime.drivers.motor_protocol.Feature`)."""
+
+    version: int
+    features: int = 0
+
+    @property
+    def roller_torque(self) -> bool:
+        """READ_SENSORS carries the roller torques."""
+        return self.version >= 2 and bool(self.features & Feature.ROLLER_TORQUE)
+
+
 @dataclass
 class DriverStats:
     """Counters of one driver: transactions, retries, timeouts, NACKs, stale replies
@@ -167,6 +203,8 @@ class MotorControllerDriver:
         self._decoder = FrameDecoder()
         self._lock = threading.Lock()
         self._seq = random.randrange(256)   # replies left from an earlier session won't match
+        self.info: ControllerInfo | None = None
+        """The controller's version and features (None before :meth:`identify`)."""
         if isinstance(port, str):
             self.port = port
             try:
@@ -208,6 +246,32 @@ class MotorControllerDriver:
         """``(t, q)``: the controller's clock [s] and the four joint angles [rad]."""
         r = self._transact(ReadEncoders(), Encoders)
         return EncoderReading(r.t, np.array(r.q, dtype=float))
+
+    def identify(self) -> ControllerInfo:
+        """The controller's protocol version and features: HELLO once (then remembered in
+        :attr:`info`). A controller that answers NACK UNKNOWN_COMMAND is version 1."""
+        if self.info is None:
+            try:
+                v = self._transact(Hello(), Version)
+                self.info = ControllerInfo(int(v.version), int(v.features))
+            except CommandRejected as exc:
+                if exc.reason != NackReason.UNKNOWN_COMMAND:
+                    raise
+                self.info = ControllerInfo(1, 0)
+        return self.info
+
+    def read_sensors(self) -> SensorReading:
+        """``(t, q, tau)``: the encoders and, when the controller measures them, the roller
+        torques [N m] (one READ_SENSORS); from a version-1 controller, or one without the
+        ROLLER_TORQUE feature, the encoders (READ_ENCODERS) and ``tau = None``. Identifies
+        the controller first if that was not done."""
+        info = self.identify()
+        if not info.roller_torque:
+            r = self.read_encoders()
+            return SensorReading(r.t, r.q, None)
+        s = self._transact(ReadSensors(), Sensors)
+        tau = np.array(s.tau, dtype=float) if s.has_torque else None
+        return SensorReading(s.t, np.array(s.q, dtype=float), tau)
 
     def read_status(self) -> Status:
         """The controller's state flags, latched faults, watchdog and counters."""

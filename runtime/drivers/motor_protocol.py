@@ -13,7 +13,11 @@ Frame on the wire::
   of the unstuffed ``LEN .. PAYLOAD``, sent little-endian; every multi-byte field is
   little-endian.
 * Angles are int32 micro-radians, rates int32 micro-radians per second, the controller's
-  clock uint64 microseconds.
+  clock uint64 microseconds, torques int32 milli-newton-metres.
+* Versions: :data:`PROTOCOL_VERSION` 2 adds HELLO/VERSION (the host learns the
+  controller's version and features at connection; a version-1 controller answers HELLO
+  with NACK UNKNOWN_COMMAND) and READ_SENSORS/SENSORS (the encoders and the two roller
+  torques in one reply). Version-1 messages are unchanged.
 
 :class:`FrameDecoder` turns any byte stream into frames: it hunts for ``SOF``, bounds
 ``LEN``, checks the escapes and the CRC, drops what fails and goes on; a ``SOF`` always
@@ -52,6 +56,14 @@ PER_RAD = 1_000_000
 INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 WATCHDOG_S = 0.1
 """The controller stops and holds its motors when no valid request arrived for this long."""
+PROTOCOL_VERSION = 2
+"""The protocol version this module speaks (1: without HELLO and READ_SENSORS)."""
+MNM = 1e-3
+"""One milli-newton-metre [N m]: the unit of torques on the wire."""
+PER_NM = 1000
+"""Torque counts per N m."""
+TORQUE_ABSENT = -(2 ** 31)
+"""A torque field with this value (INT32_MIN) carries no measurement."""
 
 
 # ---------------------------------------------------------------------------- errors
@@ -303,10 +315,19 @@ class Command(IntEnum):
     READ_STATUS = 0x05
     STOP = 0x06
     HEARTBEAT = 0x07
+    HELLO = 0x08
+    READ_SENSORS = 0x09
     ACK = 0x80
     NACK = 0x81
     ENCODERS = 0x82
     STATUS = 0x83
+    VERSION = 0x84
+    SENSORS = 0x85
+
+
+V2_COMMANDS = frozenset({Command.HELLO, Command.READ_SENSORS, Command.VERSION,
+                         Command.SENSORS})
+"""Message types added in protocol version 2 (a version-1 controller does not know them)."""
 
 
 class NackReason(IntEnum):
@@ -336,6 +357,13 @@ class StateFlag(IntFlag):
     STOPPED = 0x04
     HOLDING = 0x08
     FAULT = 0x10
+
+
+class Feature(IntFlag):
+    """VERSION bytes 1-2: what the controller measures besides the encoders."""
+
+    ROLLER_TORQUE = 0x0001
+    """SENSORS carries the two roller motors' torques (from their currents)."""
 
 
 class FaultBit(IntFlag):
@@ -589,9 +617,108 @@ class Status(Message):
         return cls(*_S_STATUS.unpack(payload))
 
 
+@dataclass(frozen=True)
+class Hello(Message):
+    """Which protocol version do you speak? (version 2; a version-1 controller NACKs it
+    UNKNOWN_COMMAND, which tells the host it is version 1)."""
+
+    CMD: ClassVar[Command] = Command.HELLO
+
+
+@dataclass(frozen=True)
+class ReadSensors(Message):
+    """The encoders and the roller torques in one reply (version 2)."""
+
+    CMD: ClassVar[Command] = Command.READ_SENSORS
+
+
+_S_VERSION = struct.Struct("<BH")
+
+
+@dataclass(frozen=True)
+class Version(Message):
+    """The controller's protocol ``version`` and its :class:`Feature` bits."""
+
+    CMD: ClassVar[Command] = Command.VERSION
+    SIZE: ClassVar[int] = _S_VERSION.size
+    version: int = PROTOCOL_VERSION
+    features: int = 0
+
+    @property
+    def roller_torque(self) -> bool:
+        return bool(self.features & Feature.ROLLER_TORQUE)
+
+    def pack(self) -> bytes:
+        try:
+            return _S_VERSION.pack(self.version, self.features)
+        except struct.error as e:
+            raise EncodeError(f"version field out of range ({e})") from None
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> Version:
+        return cls(*_S_VERSION.unpack(payload))
+
+
+def to_mnm(name: str, x: float | None) -> int:
+    """Torque ``x`` [N m] as whole milli-newton-metres (None: :data:`TORQUE_ABSENT`)."""
+    if x is None:
+        return TORQUE_ABSENT
+    x = float(x)
+    if not math.isfinite(x):
+        raise EncodeError(f"{name} = {x!r} is not finite")
+    v = round(x * PER_NM)
+    if not INT32_MIN < v <= INT32_MAX:
+        raise EncodeError(f"{name} = {x!r} N m is outside the int32 milli-unit range")
+    return v
+
+
+_S_SENSORS = struct.Struct("<Q4i2i")
+
+
+@dataclass(frozen=True)
+class Sensors(Message):
+    """Joint angles ``q`` [rad] and the roller motors' torques ``tau`` [N m] (each None
+    when not measured; positive: the motor winds the sheet onto its roller) latched at
+    ``t_us`` [µs] of the controller's clock (version 2)."""
+
+    CMD: ClassVar[Command] = Command.SENSORS
+    SIZE: ClassVar[int] = _S_SENSORS.size
+    t_us: int
+    q: tuple[float, float, float, float]
+    tau: tuple[float | None, float | None] = (None, None)
+
+    def __post_init__(self):
+        object.__setattr__(self, "q", _four("q", self.q))
+        tau = tuple(None if x is None else float(x) for x in self.tau)
+        if len(tau) != 2:
+            raise EncodeError(f"tau needs 2 values, got {len(tau)}")
+        object.__setattr__(self, "tau", tau)
+
+    @property
+    def t(self) -> float:
+        return self.t_us * 1e-6
+
+    @property
+    def has_torque(self) -> bool:
+        """Both roller torques were measured."""
+        return all(x is not None for x in self.tau)
+
+    def pack(self) -> bytes:
+        if not isinstance(self.t_us, int) or not 0 <= self.t_us < 2 ** 64:
+            raise EncodeError(f"t_us = {self.t_us!r} is not a uint64")
+        return _S_SENSORS.pack(self.t_us, *(to_urad(f"q[{i}]", x) for i, x in enumerate(self.q)),
+                               *(to_mnm(f"tau[{i}]", x) for i, x in enumerate(self.tau)))
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> Sensors:
+        v = _S_SENSORS.unpack(payload)
+        return cls(v[0], tuple(x / PER_RAD for x in v[1:5]),
+                   tuple(None if x == TORQUE_ABSENT else x / PER_NM for x in v[5:7]))
+
+
 MESSAGES: dict[int, type[Message]] = {m.CMD: m for m in (
-    Enable, Disable, SetTargets, ReadEncoders, ReadStatus, Stop, Heartbeat,
-    Ack, Nack, Encoders, Status)}
+    Enable, Disable, SetTargets, ReadEncoders, ReadStatus, Stop, Heartbeat, Hello, ReadSensors,
+    Ack, Nack, Encoders, Status, Version, Sensors)}
 """Message class of every command code."""
 REQUESTS = frozenset(c for c in MESSAGES if c < 0x80)
 REPLIES = frozenset(c for c in MESSAGES if c >= 0x80)

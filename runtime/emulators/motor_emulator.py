@@ -16,6 +16,12 @@ WATCHDOG_TRIPPED or STOPPED (in that order) until then, OUT_OF_RANGE outside the
 every accepted request re-arms the watchdog; when it has not been re-armed for
 ``watchdog_s`` while enabled the motors hold and WATCHDOG_TRIPPED is set.
 
+Versions: by default the emulator speaks protocol version 2 (HELLO is answered VERSION;
+READ_SENSORS with SENSORS: the encoders and the roller torques that ``torques()`` returns,
+``(tau1, tau2)`` [N m] or None; without ``torques`` the ROLLER_TORQUE feature is off and the
+torque fields are absent). ``protocol_version=1`` emulates an old controller: HELLO and
+READ_SENSORS are NACKed UNKNOWN_COMMAND like any unknown command.
+
 Fault injection (:class:`FaultInjection`, settable any time through :attr:`faults`):
 byte drop / duplicate / bit-flip probabilities on received and/or sent bytes, ``silent``
 (read and decode but never execute or answer) and ``nack`` (answer every request with
@@ -32,6 +38,7 @@ import threading
 import time
 import tty
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +46,8 @@ import numpy as np
 from planner.errors import ParameterError
 
 from ..drivers.motor_protocol import (
+    PROTOCOL_VERSION,
+    V2_COMMANDS,
     WATCHDOG_S,
     Ack,
     BadFrame,
@@ -46,19 +55,24 @@ from ..drivers.motor_protocol import (
     Disable,
     Enable,
     Encoders,
+    Feature,
     Frame,
     FrameDecoder,
     Heartbeat,
+    Hello,
     Message,
     MessageError,
     Nack,
     NackReason,
     ReadEncoders,
+    ReadSensors,
     ReadStatus,
+    Sensors,
     SetTargets,
     StateFlag,
     Status,
     Stop,
+    Version,
     decode_message,
     encode_message,
 )
@@ -137,12 +151,19 @@ class MotorControllerEmulator:
     def __init__(self, motors, *, external_clock: bool = False, step_hz: float = 1000.0,
                  watchdog_s: float = WATCHDOG_S, q_min=DEFAULT_Q_MIN, q_max=DEFAULT_Q_MAX,
                  qdot_max=DEFAULT_QDOT_MAX, faults: FaultInjection | None = None,
-                 seed: int | None = None):
+                 seed: int | None = None, protocol_version: int = PROTOCOL_VERSION,
+                 torques: Callable[[], Sequence[float] | None] | None = None):
         if not (isinstance(step_hz, (int, float)) and step_hz > 0):
             raise ParameterError("step_hz", step_hz, "must be > 0")
         if not (isinstance(watchdog_s, (int, float)) and 0 < watchdog_s < 65.535):
             raise ParameterError("watchdog_s", watchdog_s, "must be in (0, 65.535) s")
+        if protocol_version not in (1, 2):
+            raise ParameterError("protocol_version", protocol_version, "must be 1 or 2")
         self.motors = motors
+        self.protocol_version = int(protocol_version)
+        self.torques = torques
+        """``torques()``: the roller motors' measured torques ``(tau1, tau2)`` [N m] or None
+        (served in SENSORS; None: no ROLLER_TORQUE feature)."""
         self.external_clock = bool(external_clock)
         self.step_dt = 1.0 / float(step_hz)
         self.watchdog_s = float(watchdog_s)
@@ -416,7 +437,7 @@ class MotorControllerEmulator:
             if not f.silent:
                 self._send(Nack(frame.cmd, e.reason), frame.seq)
             return
-        if not msg.is_request:
+        if not msg.is_request or (self.protocol_version < 2 and msg.CMD in V2_COMMANDS):
             if not f.silent:
                 self._send(Nack(frame.cmd, NackReason.UNKNOWN_COMMAND), frame.seq)
             return
@@ -465,6 +486,14 @@ class MotorControllerEmulator:
         if isinstance(msg, ReadEncoders):
             q = np.asarray(self.motors.encoders(), float)
             return Encoders(self._t_us(), tuple(float(x) for x in q))
+        if isinstance(msg, Hello):
+            return Version(self.protocol_version,
+                           int(Feature.ROLLER_TORQUE) if self.torques is not None else 0)
+        if isinstance(msg, ReadSensors):
+            q = np.asarray(self.motors.encoders(), float)
+            tau = None if self.torques is None else self.torques()
+            return Sensors(self._t_us(), tuple(float(x) for x in q),
+                           (None, None) if tau is None else (float(tau[0]), float(tau[1])))
         if isinstance(msg, ReadStatus):
             d = self.decoder
             return Status(self.state_flags(), self._fault_bits, self._last_nack,
