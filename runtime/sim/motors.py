@@ -1,9 +1,12 @@
 """Four position-servoed motors with speed and acceleration limits, a lag, and quantised
-encoders (the virtual bed's actuators)."""
+encoders (the virtual bed's actuators); the roller drives' torque measurement
+(:class:`RollerTorqueSensor`)."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from ..torque_ratio import drive_friction
 
 SERVO_GAIN = 20.0
 """Position loop gain of the servo [1/s]: velocity demand = feed-forward + gain * error."""
@@ -69,3 +72,36 @@ class ServoMotors:
 
     def encoders(self) -> np.ndarray:
         return np.round(self.q / self.resolution) * self.resolution
+
+
+class RollerTorqueSensor:
+    """The roller motors' torque estimates from their currents, in the winding sense
+    (positive pulls the sheet onto the roller) [N m]:
+
+        tau_meas_i = g_i tau_i + s_i (F_c tanh(w_i / w_0) + b w_i) + noise
+
+    with the true load torque ``tau_i = T_i r_i``, a gain ``g_i = 1 + e_i`` drawn once,
+    ``e_i`` uniform in ``+-gain_error``, the drive's Coulomb friction ``F_c`` [N m] and
+    viscous friction ``b`` [N m s/rad] against the roller's speed ``w_i = gamma_dot_i``
+    relative to its arm (the motor supplies it in the direction of motion; ``s_i`` the
+    winding sense :data:`~runtime.torque_ratio.WINDING_SIGN`), and white noise of standard
+    deviation ``noise_nm``.
+    ``rng``: a :class:`numpy.random.Generator` (the gains are drawn from it first)."""
+
+    def __init__(self, rng: np.random.Generator, gain_error: float = 0.1,
+                 noise_nm: float = 0.5, coulomb_nm: float = 0.3, viscous_nms: float = 0.05):
+        self.rng = rng
+        self.gain = 1.0 + float(gain_error) * rng.uniform(-1.0, 1.0, size=2)
+        self.noise_nm = float(noise_nm)
+        self.coulomb_nm = float(coulomb_nm)
+        self.viscous_nms = float(viscous_nms)
+
+    def friction(self, gamma_dot) -> np.ndarray:
+        """The drives' friction in the winding sense [N m] at roller speeds ``gamma_dot``
+        (:func:`runtime.torque_ratio.drive_friction`)."""
+        return drive_friction(gamma_dot, self.coulomb_nm, self.viscous_nms)
+
+    def measure(self, tau_true, gamma_dot) -> np.ndarray:
+        """One reading [N m] for the true roller load torques ``tau_true`` [N m]."""
+        return (self.gain * np.asarray(tau_true, float) + self.friction(gamma_dot)
+                + self.noise_nm * self.rng.standard_normal(2))
