@@ -94,7 +94,8 @@ class BedEmulator:
         """The virtual bed whose motors, forward model, true patient and sheet are used
         (its own clock and simulated tracker are not)."""
         self.physics_period = 1.0 / float(physics_hz)
-        self.controller = MotorControllerEmulator(self.plant.motors, step_hz=motor_hz)
+        self.controller = MotorControllerEmulator(self.plant.motors, step_hz=motor_hz,
+                                                  torques=self.plant.measured_roller_torques)
         self.tracker = TrackerEmulator(self._tracker_pose, calibration or Calibration(),
                                        rate_hz=self.scenario.tracker_rate_hz)
         self._body_lock = threading.Lock()

@@ -28,10 +28,14 @@ class TrackerSample:
 
 @dataclass(frozen=True)
 class EncoderSample:
-    """Joint angles ``q = (theta1, theta2, gamma1, gamma2)`` [rad] read at time ``t`` [s]."""
+    """Joint angles ``q = (theta1, theta2, gamma1, gamma2)`` [rad] read at time ``t`` [s],
+    and, from a bed that measures them, the roller motors' torques ``tau = (tau_roller1,
+    tau_roller2)`` [N m] (positive: winding the sheet onto the roller; raw, with the drives'
+    gain error, friction and noise: :mod:`runtime.torque_ratio`), else None."""
 
     t: float
     q: np.ndarray
+    tau: np.ndarray | None = None
 
 
 class BedDevice(Protocol):

@@ -8,7 +8,8 @@ Clock: :func:`time.monotonic` (:meth:`SerialBed.now`); :meth:`SerialBed.wait_unt
 sleeps, reading the tracker's stream meanwhile so that every record is stamped when it
 arrives. The tracker runs in STREAM mode (started at the first :meth:`~SerialBed.read_tracker`,
 so that nothing stale sits in the port's buffer); a record is mapped to the bed frame by
-the driver's calibration. Encoders are read each tick (one READ_ENCODERS transaction)
+the driver's calibration. Encoders (and the roller torques from a version-2 controller
+that measures them) are read each tick (one READ_SENSORS or READ_ENCODERS transaction)
 and stamped on the host's clock (the middle of the transaction), so that the supervisor
 compares like with like. The drives are enabled at the first :meth:`~SerialBed.command`
 (before that no watchdog runs: building the executor may take seconds); a command is one
@@ -219,20 +220,26 @@ class SerialBed:
         return self._last_tracker
 
     def read_encoders(self) -> EncoderSample | None:
-        """The joints now (one READ_ENCODERS), stamped on the host's clock; after a
-        controller fault the last good reading."""
+        """The joints now, and the roller torques from a controller that measures them
+        (one READ_SENSORS; from a version-1 controller one READ_ENCODERS and ``tau`` None),
+        stamped on the host's clock; after a controller fault the last good reading. The
+        first call asks the controller its version (HELLO, ``docs/protocol.md`` section 7)
+        before the reading."""
         if not self.motors_ok:
             return self._last_encoders
-        t0 = time.monotonic()
         try:
-            r = self.motors.read_encoders()
+            if self.motors.info is None:
+                self.motors.identify()
+            t0 = time.monotonic()
+            r = self.motors.read_sensors()
         except _IO as exc:
             self.motors_ok = False
             self._fault("motors", exc)
             return self._last_encoders
         t1 = time.monotonic()
         self.controller_t = r.t
-        self._last_encoders = EncoderSample(0.5 * (t0 + t1), np.asarray(r.q, float))
+        self._last_encoders = EncoderSample(0.5 * (t0 + t1), np.asarray(r.q, float),
+                                            None if r.tau is None else np.asarray(r.tau, float))
         return self._last_encoders
 
     def command(self, q: np.ndarray, qdot_ff: np.ndarray) -> None:

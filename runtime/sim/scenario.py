@@ -21,6 +21,10 @@ Example::
     [motors]
     lag_s = 0.03
     encoder_counts = 16384       # per revolution
+    torque_gain_error = 0.1      # roller torque sensing: gain error drawn in +-this [-]
+    torque_noise_nm = 0.5        # its noise (standard deviation) [N m]
+    drive_friction_nm = 0.3      # Coulomb friction of each roller drive [N m]
+    drive_viscous_nms = 0.05     # viscous friction of each roller drive [N m s/rad]
 
     [sheet]
     mu_kinetic_factor = 0.8      # kinetic over static friction on the skin [-]
@@ -103,6 +107,15 @@ class Scenario:
     tracker_mount: tuple[float, float] | None = None
     motor_lag_s: float = 0.03
     encoder_counts: int = 16384
+    torque_gain_error: float = 0.1
+    """The roller motors' torque measurement (from their currents) has a gain error drawn
+    once per run, uniformly in ``+-torque_gain_error`` per motor, from the seed [-]."""
+    torque_noise_nm: float = 0.5
+    """Noise of each roller torque reading (standard deviation) [N m]."""
+    drive_friction_nm: float = 0.3
+    """Coulomb friction of each roller drive (gearbox, bearings) [N m]."""
+    drive_viscous_nms: float = 0.05
+    """Viscous friction of each roller drive [N m per rad/s of the roller]."""
     mu_kinetic_factor: float = 0.8
     """Kinetic over static friction of the true patient on the sheet [-]: once the sheet
     slides it holds less (:class:`planner.model.forward.ForwardModel`)."""
@@ -119,10 +132,14 @@ class Scenario:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"scenario.{name}", v, "must be a finite number > 0")
-        for name in ("tracker_latency_s", "tracker_noise_pos_m", "tracker_noise_phi"):
+        for name in ("tracker_latency_s", "tracker_noise_pos_m", "tracker_noise_phi",
+                     "torque_noise_nm", "drive_friction_nm", "drive_viscous_nms"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"scenario.{name}", v, "must be a finite number >= 0")
+        if not (math.isfinite(self.torque_gain_error) and 0 <= self.torque_gain_error < 1):
+            raise ParameterError("scenario.torque_gain_error", self.torque_gain_error,
+                                 "must lie in [0, 1) (a relative gain error)")
         if not (math.isfinite(self.mu_kinetic_factor) and 0 < self.mu_kinetic_factor <= 1):
             raise ParameterError("scenario.mu_kinetic_factor", self.mu_kinetic_factor,
                                  "must lie in (0, 1] (kinetic friction over static)")
@@ -196,6 +213,9 @@ class Scenario:
                 kw["motor_lag_s"] = num("motors", k, v)
             elif k == "encoder_counts":
                 kw["encoder_counts"] = num("motors", k, v, int)
+            elif k in ("torque_gain_error", "torque_noise_nm", "drive_friction_nm",
+                       "drive_viscous_nms"):
+                kw[k] = num("motors", k, v)
             else:
                 raise ParameterError(f"scenario.motors.{k}", v, "unknown key")
         sh = data.pop("sheet", {})

@@ -6,21 +6,29 @@ quasi-static body for the new joints (:class:`planner.model.forward.ForwardModel
 when the true friction is exceeded), with the true patient and the scenario's disturbances
 (an external moment acts as a shift of the centre of mass by ``M / (m g)``). The tracker
 samples the true pose at its own rate with latency and noise; the encoders are quantised.
+The roller motors measure their torques (:class:`~runtime.sim.motors.RollerTorqueSensor`):
+the true roller torques ``T_i r_i`` of the planner's model
+(:func:`planner.model.trajectory.motor_torques` at the true pose) with a gain error, the
+drives' friction and noise; :meth:`VirtualBed.read_encoders` returns them.
 """
 
 from __future__ import annotations
 
 import time
 
+import casadi as ca
 import numpy as np
 
 from planner.constraints import JointBox
+from planner.model import kinematics as kin
+from planner.model import statics as st
 from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
-from planner.params import Limits, Patient
+from planner.model.trajectory import motor_torques
+from planner.params import Bed, Limits, Patient
 
 from ..interface import EncoderSample, TrackerSample
-from .motors import ServoMotors
+from .motors import RollerTorqueSensor, ServoMotors
 from .scenario import Scenario
 from .tracker import SimTracker
 
@@ -28,6 +36,29 @@ MOTOR_STEP_S = 0.001
 """Integration step of the motors [s]."""
 MOTOR_LIMIT_FACTOR = 1.25
 """The motors' own speed and acceleration limits, relative to the planning limits."""
+
+
+TORQUE_SEED = 0x7042
+"""Mixed with the scenario's seed for the torque sensor's own generator (so that adding it
+changed no other random sequence of a seeded run)."""
+_ROLLER_TORQUE_FUNCTIONS: dict[tuple, ca.Function] = {}
+
+
+def roller_torque_function(bed: Bed) -> ca.Function:
+    """``roller_torques(p[4], beta1, sheet[2], pat[6]) -> (tau[2], log_ratio)``: the roller
+    rows of :func:`planner.model.trajectory.motor_torques` (``T_i r_i`` [N m]) and
+    ``ln(T1/T2)`` at pose ``p`` with the equilibrium ``beta1`` (cached per bed)."""
+    key = tuple(bed.vector())
+    f = _ROLLER_TORQUE_FUNCTIONS.get(key)
+    if f is None:
+        p, b1 = ca.SX.sym("p", 4), ca.SX.sym("beta1")
+        sheet, pat = ca.SX.sym("sheet", 2), ca.SX.sym("pat", 6)
+        _, geo = kin.joint_angles(p, b1, sheet, pat, bed)
+        tau, _ = motor_torques(p, b1, geo, pat, bed)
+        f = ca.Function("roller_torques", [p, b1, sheet, pat],
+                        [tau[2:4], st.log_tension_ratio(p[3], b1)])
+        _ROLLER_TORQUE_FUNCTIONS[key] = f
+    return f
 
 
 class VirtualBed:
@@ -58,10 +89,19 @@ class VirtualBed:
                                   scenario.tracker_noise_pos_m, scenario.tracker_noise_phi,
                                   mount, self.rng)
         self.tracker_mount = mount
+        self._roller_torques = roller_torque_function(model.bed)
+        self.torque_sensor = RollerTorqueSensor(
+            np.random.default_rng([scenario.seed, TORQUE_SEED]), scenario.torque_gain_error,
+            scenario.torque_noise_nm, scenario.drive_friction_nm, scenario.drive_viscous_nms)
+        self.roller_torque_true = np.zeros(2)
+        """The true roller load torques ``T_i r_i`` [N m] at the present pose."""
+        self.log_ratio_true = 0.0
+        """The true ``ln(T1/T2)`` at the present pose [-]."""
         self.slip_total = 0.0
         self.max_step_slip = 0.0
         self.encoders_alive = True
         self.margin_true = 0.0
+        self._update_torques()
         self.plant_time_s = 0.0
         """Wall time spent inside :meth:`wait_until` (motors, body, tracker) [s]: the
         plant's share of a virtual run, which the executor reports apart from its own."""
@@ -100,7 +140,12 @@ class VirtualBed:
     def read_encoders(self) -> EncoderSample | None:
         if not self.encoders_alive:
             return None
-        return EncoderSample(self.t, self.motors.encoders())
+        return EncoderSample(self.t, self.motors.encoders(), self.measured_roller_torques())
+
+    def measured_roller_torques(self) -> np.ndarray:
+        """One reading of the roller motors' torques [N m] (winding sense): the true ones
+        through :attr:`torque_sensor` at the rollers' present speeds."""
+        return self.torque_sensor.measure(self.roller_torque_true, self.motors.v[2:4])
 
     def command(self, q, qdot_ff) -> None:
         self.motors.command(q, qdot_ff)
@@ -134,3 +179,9 @@ class VirtualBed:
         self.slip_total += abs(res.slip)
         self.max_step_slip = max(self.max_step_slip, abs(res.slip))
         self.margin_true = res.margin
+        self._update_torques()
+
+    def _update_torques(self) -> None:
+        tau, lr = self._roller_torques(self.p_true, self.beta1, self.sheet, self.patient.vector())
+        self.roller_torque_true = np.asarray(tau, float).ravel()
+        self.log_ratio_true = float(lr)
