@@ -40,6 +40,7 @@ from .run_result import ExecutionResult
 from .slip_observer import SlipObserver, build_observation
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
 from .tick_model import build_tick_function
+from .torque_ratio import torque_log_ratio
 
 CORRECTION_GAIN = 0.05
 """Fraction of the saturated error corrected per tick (an integral gain of 5/s at 100 Hz;
@@ -219,6 +220,13 @@ class Executor:
                                 f"slip detected: {1e3 * abs(slip_est.slip_m):.1f} mm "
                                 f"(friction estimated at the onset: mu = {slip_est.mu_low:.3f}, "
                                 f"configured {mu_cfg:g})")
+                torque = None      # ln(T1/T2) from the roller torques, when measured
+                if enc is not None and enc.tau is not None:
+                    gd = None
+                    if len(enc_hist) >= 2:
+                        (ta, qa), (tb, qb) = enc_hist[0], enc_hist[-1]
+                        gd = (qb[2:4] - qa[2:4]) / max(tb - ta, 1e-9)
+                    torque = torque_log_ratio(enc.tau, gd, self.bed)
                 if stop is None:
                     if m is not None and self.mode != "open":
                         e_sat = saturate(p_ref - p_meas)
@@ -271,6 +279,12 @@ class Executor:
                        "slip_sigma_mm": None if slip_est is None else 1e3 * slip_est.sigma_m,
                        "slip_detected": self.slip_detected_at is not None,
                        "friction_needed": None if slip_est is None else slip_est.ratio,
+                       "log_ratio_model": None if m is None else float(m[5]),
+                       "log_ratio_torque": None if torque is None else torque.log_ratio,
+                       "log_ratio_torque_unc": None if torque is None else torque.uncertainty,
+                       "log_ratio_torque_sigma": None if torque is None else torque.sigma,
+                       "margin_torque": None if torque is None or m is None else
+                       float(no_slip_margin_of(m[0][3], torque.log_ratio, mu_cfg)),
                        "state": "stopping" if stop is not None else "tracking",
                        "halt_reason": halt_reason, "faults": faults}
                 if k == 1:    # who and what this run is (cradle calibrate-mu groups by it)
@@ -283,6 +297,8 @@ class Executor:
                     rec["p_true"] = np.asarray(p_true).tolist()
                     rec["slip_total"] = float(getattr(dev, "slip_total", 0.0))
                     rec["margin_true"] = float(getattr(dev, "margin_true", float("nan")))
+                    if hasattr(dev, "log_ratio_true"):
+                        rec["log_ratio_true"] = float(dev.log_ratio_true)
                 log.append(rec)
                 if recorder:
                     recorder.append(rec)
