@@ -21,6 +21,10 @@ Example::
     [motors]
     lag_s = 0.03
     encoder_counts = 16384       # per revolution
+    torque_gain_error = 0.1      # roller torque sensing: gain error drawn in +-this [-]
+    torque_noise_nm = 0.5        # its noise (standard deviation) [N m]
+    drive_friction_nm = 0.3      # Coulomb friction of each roller drive [N m]
+    drive_viscous_nms = 0.05     # viscous friction of each roller drive [N m s/rad]
 
     [sheet]
     mu_kinetic_factor = 0.8      # kinetic over static friction on the skin [-]
@@ -132,6 +136,15 @@ class Scenario:
     tracker_mount: tuple[float, float] | None = None
     motor_lag_s: float = 0.03
     encoder_counts: int = 16384
+    torque_gain_error: float = 0.1
+    """The roller motors' torque measurement (from their currents) has a gain error drawn
+    once per run, uniformly in ``+-torque_gain_error`` per motor, from the seed [-]."""
+    torque_noise_nm: float = 0.5
+    """Noise of each roller torque reading (standard deviation) [N m]."""
+    drive_friction_nm: float = 0.3
+    """Coulomb friction of each roller drive (gearbox, bearings) [N m]."""
+    drive_viscous_nms: float = 0.05
+    """Viscous friction of each roller drive [N m per rad/s of the roller]."""
     mu_kinetic_factor: float = 0.8
     """Kinetic over static friction of the true patient on the sheet [-]: once the sheet
     slides it holds less (:class:`planner.model.forward.ForwardModel`)."""
@@ -146,10 +159,13 @@ class Scenario:
               "mass_factor": (0.2, 5.0, ""), "tracker_rate_hz": (1.0, 1000.0, " Hz"),
               "motor_lag_s": (1e-4, 1.0, " s"), "tracker_latency_s": (0.0, 1.0, " s"),
               "tracker_noise_pos_m": (0.0, 0.1, " m"),
-              "tracker_noise_phi": (0.0, math.radians(10.0), " rad")}
+              "tracker_noise_phi": (0.0, math.radians(10.0), " rad"),
+              "torque_gain_error": (0.0, 0.5, ""), "torque_noise_nm": (0.0, 10.0, " N m"),
+              "drive_friction_nm": (0.0, 10.0, " N m"), "drive_viscous_nms": (0.0, 10.0, " N m s")}
     """Plausible ranges: the true patient within a fifth and five times the planned one
     (friction down to a tenth), a tracker of 1 Hz to 1 kHz, up to 1 s of latency and lag, up to 10 cm
-    and 10 degrees of noise."""
+    and 10 degrees of noise; a roller torque sensor within 50 % of its gain, up to 10 N m of
+    noise and of drive friction."""
 
     def __post_init__(self):
         for name, (lo, hi, unit) in self.RANGES.items():
@@ -257,6 +273,9 @@ class Scenario:
                 kw["motor_lag_s"] = num("motors", k, v)
             elif k == "encoder_counts":
                 kw["encoder_counts"] = num("motors", k, v, int)
+            elif k in ("torque_gain_error", "torque_noise_nm", "drive_friction_nm",
+                       "drive_viscous_nms"):
+                kw[k] = num("motors", k, v)
             else:
                 raise ParameterError(f"scenario.motors.{k}", v, "unknown key")
         sh = _table("scenario.sheet", data.pop("sheet", {}))
