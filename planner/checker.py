@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constraints import JointBox, StageConstraints, limits_vector
+from .errors import SolverError
 from .model.forward import ForwardModel
 from .model.functions import BedModel
 from .model.statics import no_slip_margin_of
@@ -81,8 +82,20 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     max_slip = 0.0
     cur_sheet = np.asarray(sheet, float).copy()
     guess, guess_beta1 = p_planned[0], None   # each sample starts from the previous one
+    unconverged: list[tuple[float, float]] = []
     for i in range(n):
-        res = forward.solve(q[i], cur_sheet, pv, guess, guess_beta1)
+        try:
+            res = forward.solve(q[i], cur_sheet, pv, guess, guess_beta1)
+        except SolverError:
+            try:                      # once more from the planned pose, cold
+                res = forward.solve(q[i], cur_sheet, pv, p_planned[i])
+            except SolverError as exc:
+                # the replay cannot say where the body hangs here: the plan is not valid
+                unconverged.append((float(t[i]), exc.residual))
+                p_rep[i] = p_planned[i]
+                beta[i] = float(model.solve_beta1(p_planned[i][2], p_planned[i][3], pv))
+                guess, guess_beta1 = p_rep[i], beta[i]
+                continue
         p_rep[i], beta[i] = res.p, res.beta1
         cur_sheet = res.sheet
         slip_total += abs(res.slip)
@@ -126,6 +139,9 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
                                "t_s": float(t[worst])})
     if max_slip > 0:
         violations.append({"limit": "slip", "excess": float(max_slip), "t_s": float("nan")})
+    if unconverged:
+        violations.append({"limit": "replay_unconverged", "excess": max(r for _, r in unconverged),
+                           "t_s": unconverged[0][0]})
     dev = p_rep - p_planned
     dev_m = float(np.max(np.hypot(dev[:, 0], dev[:, 1])))
     dev_rad = float(np.max(np.abs(dev[:, 2:4])))

@@ -56,6 +56,11 @@ MAX_RESCALES = 2
 is slowed further by the measured excess (no new NLP solve)."""
 RESCALE_MARGIN = 0.002
 """... with this extra fraction."""
+MAX_TIME_SCALE = 1.5
+"""The smoothed profile is never played more than this much slower than the NLP's plan:
+a larger scale means ruckig left the NLP's profile (seen near singular poses, scales of 7 to
+21 and plans of 6000 s); the check then judges the profile at this scale and a re-plan
+answers what is still exceeded."""
 MIRRORED = ("turn", "supine", "recenter+turn")
 """Tasks with a side: on a mirror-symmetric bed a right one is solved as its mirror image
 (:func:`mirror_solution`), so that left and right plans are mirror images."""
@@ -236,8 +241,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits)
         t, q, qd, qa = profile.sample(rate_hz)
         p_plan, _, _, jerk_plan = planned_pose(sol, profile, t)
-        scale = time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q, qd, qa,
-                                       jerk_plan))
+        scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q, qd,
+                                           qa, jerk_plan)), MAX_TIME_SCALE)
         timings["smooth_s"] += time.perf_counter() - t0
         skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)
         for _ in range(MAX_RESCALES + 1):
@@ -252,10 +257,10 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                    context.forward, context.stage, task_rows_skip=skip)
             timings["check_s"] += time.perf_counter() - t0
             excess = [v["excess"] for v in report.violations if limit_field(v["limit"])]
-            if not excess or len(excess) < len(report.violations):
-                break    # nothing rate-type left, or a genuine failure: slowing cannot help
+            if not excess or len(excess) < len(report.violations) or scale >= MAX_TIME_SCALE:
+                break    # nothing rate-type left, a genuine failure, or slowing is capped
             # not expected (the scale has a margin): slow down by the measured excess
-            scale *= 1.0 + max(excess) + RESCALE_MARGIN
+            scale = min(scale * (1.0 + max(excess) + RESCALE_MARGIN), MAX_TIME_SCALE)
         if report.valid or attempt > MAX_REPLANS:
             break
         failed = ", ".join(f"{v['limit']} +{v['excess']:.2g}" for v in report.violations)

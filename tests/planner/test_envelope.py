@@ -9,7 +9,6 @@ import math
 
 import pytest
 
-from planner.errors import SolverError
 from planner.feasibility import PlanInfeasible
 from planner.params import Limits, Patient
 from planner.planning import Planner
@@ -51,8 +50,16 @@ def test_envelope_request_is_valid_or_infeasible_with_a_plannable_largest_angle(
     assert valid_or_named(planner, task, patient, limits) in ("valid", "infeasible"), label
 
 
-@pytest.mark.xfail(raises=SolverError, strict=True,
-                   reason="issue 11: the replay check's forward model stalls (Newton residual "
-                          "~2e-7 against its 1e-11 tolerance) on the way back from 80 deg")
-def test_supine_from_80_degrees(planner):
-    assert planner.plan(Task.supine("left", 80.0)).valid
+@pytest.mark.slow
+def test_supine_from_80_degrees_ends_in_a_documented_outcome(planner):
+    """The replay's forward model stalls on the way back from 80 deg (Newton residual ~2e-7
+    against its 1e-11 tolerance): the check names it (``replay_unconverged``) instead of
+    raising, and the request ends VALID or as PlanInfeasible (exit 3), never as a
+    SolverError (the undocumented exit 1). Measured: PlanInfeasible after the re-plans,
+    in about a minute (issue 11's "a few seconds" is not met here)."""
+    try:
+        plan = planner.plan(Task.supine("left", 80.0))
+    except PlanInfeasible as exc:
+        assert exc.binding
+    else:
+        assert plan.valid
