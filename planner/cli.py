@@ -169,6 +169,11 @@ def cmd_plan(args) -> int:
     kind = "recenter+turn" if args.task == "recenter-turn" else args.task
     if args.angle_deg is not None and not 0 < args.angle_deg <= 80:
         raise ParameterError("--angle-deg", args.angle_deg, "must lie in (0, 80]")
+    if args.dx is not None and kind != "transfer":
+        raise ParameterError("--dx", args.dx, f"is the shift of a transfer; a {kind} does not "
+                             "use it (leave it out, or plan a transfer)")
+    if args.angle_deg is not None and kind in ("recenter", "transfer"):
+        raise ParameterError("--angle-deg", args.angle_deg, f"a {kind} is level; leave it out")
     if getattr(args, "from_plan", None) or getattr(args, "from_log", None):
         patient, bed, limits, task = _task_from_where_the_patient_is(args, kind)
     else:

@@ -193,6 +193,10 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"cradle {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:       # the reader went away (cradle ... --json | head): not an error
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())   # no second error when Python flushes at exit
+        return 0
     except Exception as exc:  # an internal error: one line, traceback on request
         if os.environ.get("CRADLE_DEBUG"):
             traceback.print_exc()

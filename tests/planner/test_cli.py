@@ -69,6 +69,8 @@ def _with(flag, value):
 
 
 @pytest.mark.parametrize("argv,word", [
+    (["plan", "turn", "--dx", "0.1", "-o", "p.json"], "--dx"),          # was silently ignored
+    (["plan", "recenter", "--angle-deg", "30", "-o", "p.json"], "--angle-deg"),
     (_with("--mu", "-1"), "mu"),
     (_with("--mu", "nan"), "--mu"),
     (_with("--mu", "abc"), "--mu"),
@@ -278,3 +280,13 @@ def test_show_failing_gif_leaves_no_picture(turn_plan_file, tmp_path, capsys):
                           "--gif", str(blocker / "a.gif")], capsys)
     assert code == 2 and "cannot write" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_json_output_into_a_closed_pipe_is_not_an_error():
+    """``cradle compare-table --json | head -1``: the reader goes away early; no internal
+    error, no traceback, exit 0."""
+    proc = subprocess.run(f"{sys.executable} -m runtime.cli compare-table --json | head -1",
+                          shell=True, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    assert proc.stdout.strip() == "{"
+    assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
