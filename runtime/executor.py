@@ -36,6 +36,7 @@ from planner.smoothing import CONTROL_RATE_HZ
 from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
 from .recorder import FlightRecorder
+from .replan import ReplanRefused, ReplanRequest, ReplanResult, ReplanWorker, as_tuple4
 from .run_result import ExecutionResult
 from .slip_observer import SlipObserver, build_observation
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
@@ -56,6 +57,11 @@ VELOCITY_WINDOW = 2
 many readings (at 100 Hz and 16384 counts a turn: 20 ms, a quantisation of 1.1 deg/s)."""
 STARTUP_WAIT_S = 1.0
 """How long the executor waits for the first tracker and encoder data [s]."""
+MAX_SLIP_REPLANS = 1
+"""How many times one run re-plans the rest of its task after a slip; a slip on the
+re-planned motion is answered by the controlled stop alone."""
+REPLAN_TIMEOUT_S = 60.0
+"""How long the bed holds waiting for a re-plan before it gives up (stays stopped) [s]."""
 
 
 class Executor:
@@ -68,7 +74,8 @@ class Executor:
                  model: BedModel | None = None, log_path: str | Path | None = None,
                  progress: Callable[[str], None] | None = None,
                  tick_hook: Callable[[Executor, float], None] | None = None,
-                 watch_slip: bool = True):
+                 watch_slip: bool = True, replan_on_slip: bool = True,
+                 replan_worker: ReplanWorker | None = None):
         if mode not in MODES:
             from planner.errors import ParameterError
 
@@ -88,9 +95,7 @@ class Executor:
         self.qp = TickQP(self.row_names)
         self.supervisor = Supervisor(self.limits, supervisor)
         self.mount = tracker_mount or (0.0, self.patient.b)
-        self.sheet = np.asarray(doc["sheet"], float)
-        s = doc["samples"]
-        self.t_ref, self.p_ref, self.q_ref, self.qd_ref = s["t"], s["p"], s["q"], s["qdot"]
+        self._load_reference(doc)
         self.lim = limits_vector(self.limits)
         self.box = JointBox(self.limits)
         self.log_path = Path(log_path) if log_path else None
@@ -103,18 +108,61 @@ class Executor:
         stop, with the friction estimated at the onset in the summary."""
         self.slip_detected_at: float | None = None
         self.mu_estimate: float | None = None
+        self.replan_on_slip = replan_on_slip and watch_slip
+        """After a detected slip and its controlled stop, re-plan the rest of the task from
+        the held state with the estimated friction (:mod:`runtime.replan`, in its own
+        process) and go on with that plan (at most :data:`MAX_SLIP_REPLANS` times)."""
+        self.replan_worker = replan_worker
+        """The re-planning process (:class:`runtime.replan.ReplanWorker`): given (and then
+        left running for the caller to close), or started at the first re-plan and closed
+        at the end of the run."""
+        self._own_worker = replan_worker is None
+        self.replans: list[dict] = []
+        """Each re-plan's ``note``, ``goal``, ``factor_of_safety``, ``wait_s`` (from the
+        request to the answer, sim or wall time of the loop [s]) and ``solve_s``."""
+        self.replan_refusal: str | None = None
         self.tick_hook = tick_hook
         """Called as ``tick_hook(executor, t)`` at the start of every tick (fault injection,
         an operator's stop button: ``executor.supervisor.request_stop(reason)``)."""
 
+    def _load_reference(self, doc: dict) -> None:
+        """The plan ``doc``'s samples as the reference (and its sheet state)."""
+        self.pose_offset = np.zeros(4)
+        self.sheet = np.asarray(doc["sheet"], float)
+        s = doc["samples"]
+        self.t_ref, self.p_ref, self.q_ref, self.qd_ref = (np.asarray(s[k], float) for k in
+                                                             ("t", "p", "q", "qdot"))
+
+    def _switch_to(self, res: ReplanResult, p_held: np.ndarray) -> None:
+        """Track the re-planned rest of the task from now on: its document, patient (the
+        estimated friction), limits (its factor of safety), a new supervisor (the stop
+        request answered) and a new slip observer for the new motion. The re-plan starts at
+        the model's pose for the held joints (:func:`planner.tasks.start_of_measured`),
+        which differs from the measured ``p_held`` by the model's mismatch (a patient larger
+        than entered, the sheet's stretch: millimetres); the reference carries that
+        difference at the start and lets it fade out linearly over the new plan
+        (:attr:`pose_offset`), so tracking starts without a jump and ends at the goal."""
+        self.doc = res.doc
+        self.patient, _, self.limits = plan_objects(res.doc)
+        self._load_reference(res.doc)
+        self.pose_offset = np.asarray(p_held, float) - self.p_ref[0]
+        self.lim = limits_vector(self.limits)
+        self.box = JointBox(self.limits)
+        self.supervisor = Supervisor(self.limits, self.supervisor.cfg)
+        if self.observer is not None:
+            self.observer = SlipObserver(self.bed, self.patient.vector(),
+                                         observation=self.observer.observe)
+
     def reference(self, t: float):
-        """Plan reference ``(p, q, qdot)`` at ``t`` (linear between samples, held at the end)."""
+        """Plan reference ``(p, q, qdot)`` at ``t`` (linear between samples, held at the end;
+        ``p`` plus the fading :attr:`pose_offset` of a re-plan)."""
         t = min(max(t, 0.0), self.t_ref[-1])
         i = min(int(np.searchsorted(self.t_ref, t, side="right")) - 1, len(self.t_ref) - 2)
         w = (t - self.t_ref[i]) / max(self.t_ref[i + 1] - self.t_ref[i], 1e-12)
         lerp = lambda a: (1 - w) * a[i] + w * a[i + 1]  # noqa: E731
         qd = lerp(self.qd_ref) if t < self.t_ref[-1] else np.zeros(4)
-        return lerp(self.p_ref), lerp(self.q_ref), qd
+        p = lerp(self.p_ref) + (1.0 - t / max(self.t_ref[-1], 1e-9)) * self.pose_offset
+        return p, lerp(self.q_ref), qd
 
     def measure(self, beta_guess: float):
         """The latest sensor data ``(tracker, encoders, m)`` with ``m = (p, beta1, J = dq/dp,
@@ -173,9 +221,14 @@ class Executor:
         # bumpless start: the first command is where the joints are; the plan's gamma are
         # relative to the start anyway (the sheet's state on the bed is not known absolutely)
         corr = q_meas0 - self.q_ref[0]
+        offset0 = corr.copy()    # the encoders' frame minus the plan's (gamma from the start)
         cmd_prev, v_prev = q_meas0.copy(), np.zeros(4)
         n_plan = int(round(self.t_ref[-1] / dt))
         n_total = n_plan + int(round(SETTLE_S / dt))
+        t_plan0 = 0.0            # when the plan being tracked started (a re-plan starts later)
+        slip_stop = False        # the controlled stop under way answers a detected slip
+        replan_wait: float | None = None   # since when the bed holds for a re-plan [s]
+        p_held = None
         enc_hist: list[tuple[float, np.ndarray]] = [(enc.t, q_meas0.copy())]
         stop: ControlledStop | None = None
         stop_t0 = 0.0
@@ -188,8 +241,15 @@ class Executor:
         n_dev_faults = 0
         mu_cfg = self.patient.mu
         try:
-            for k in range(1, n_total + 1):
+            k = 0
+            c0 = time.perf_counter()
+            while k < n_total:
+                k += 1
                 t = k * dt
+                if replan_wait is not None and getattr(dev, "p_true", None) is not None:
+                    # a simulated bed waits as long as the re-plan really takes (wall time),
+                    # so the log holds the honest hold
+                    time.sleep(max(0.0, dt - (time.perf_counter() - c0)))
                 dev.wait_until(t_start + t)
                 if self.tick_hook is not None:
                     self.tick_hook(self, t)
@@ -199,7 +259,7 @@ class Executor:
                 if enc is not None and (not enc_hist or enc.t > enc_hist[-1][0]):
                     enc_hist.append((enc.t, enc.q.copy()))
                     del enc_hist[:-(VELOCITY_WINDOW + 1)]
-                p_ref, q_ref, qd_ref = self.reference(t)
+                p_ref, q_ref, qd_ref = self.reference(t - t_plan0)
                 qp_status, qp_time, correction_step = "-", 0.0, np.zeros(4)
                 faults: list[str] = []
                 dev_faults = getattr(dev, "faults", None)   # a serial bed's port faults
@@ -213,13 +273,16 @@ class Executor:
                     # judged with the configured mu (no factor of safety)
                     margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
                     if self.observer is not None:
-                        slip_est = self.observer.update(t, p_meas, enc.q)
-                        if slip_est.detected and self.slip_detected_at is None:
-                            self.slip_detected_at, self.mu_estimate = t, slip_est.mu_low
+                        slip_est = self.observer.update(t - t_plan0, p_meas, enc.q)
+                        if slip_est.detected and not slip_stop and stop is None:
+                            if self.slip_detected_at is None:
+                                self.slip_detected_at, self.mu_estimate = t, slip_est.mu_low
+                            slip_stop = True
+                            mu_cfg = min(mu_cfg, slip_est.mu_low)   # the margin judged with it
                             self.supervisor.request_stop(
                                 f"slip detected: {1e3 * abs(slip_est.slip_m):.1f} mm "
                                 f"(friction estimated at the onset: mu = {slip_est.mu_low:.3f}, "
-                                f"configured {mu_cfg:g})")
+                                f"configured {self.patient.mu:g})")
                 torque = None      # ln(T1/T2) from the roller torques, when measured
                 if enc is not None and enc.tau is not None:
                     gd = None
@@ -262,6 +325,33 @@ class Executor:
                         self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
                 if stop is not None:
                     q_cmd, qd_cmd = stop.at(t - stop_t0)
+                    if m is not None and t - stop_t0 > stop.duration:
+                        p_held = m[0]
+                replan_note = None
+                if replan_wait is not None and self.replan_worker is not None:
+                    answer = self.replan_worker.poll()
+                    if answer is None and t - replan_wait > REPLAN_TIMEOUT_S:
+                        answer = ReplanRefused(f"no re-plan within {REPLAN_TIMEOUT_S:g} s")
+                    if isinstance(answer, ReplanRefused):
+                        self.replan_refusal = answer.reason
+                        halt_reason = f"{halt_reason}; {answer.one_line()}"
+                        self.progress(answer.one_line())
+                        replan_wait = None
+                        n_total = k     # this tick is the last: the bed stays stopped
+                    elif answer is not None:
+                        self.replans.append({"note": answer.note, "goal": answer.goal,
+                                             "factor_of_safety": answer.factor_of_safety,
+                                             "wait_s": t - replan_wait, "solve_s": answer.solve_s,
+                                             "at_s": t})
+                        self.progress(answer.note)
+                        replan_note = answer.note
+                        self._switch_to(answer, p_held)
+                        mu_cfg = self.patient.mu
+                        t_plan0 = t
+                        # bumpless: the new plan starts at the held command
+                        corr = cmd_prev - self.q_ref[0]
+                        stop, halt_reason, slip_stop, replan_wait = None, None, False, None
+                        n_total = k + int(round(self.t_ref[-1] / dt)) + int(round(SETTLE_S / dt))
                 v_cmd = (q_cmd - cmd_prev) / dt
                 a_cmd = (v_cmd - v_prev) / dt
                 if self._violates(q_cmd, v_cmd, a_cmd):
@@ -285,8 +375,11 @@ class Executor:
                        "log_ratio_torque_sigma": None if torque is None else torque.sigma,
                        "margin_torque": None if torque is None or m is None else
                        float(no_slip_margin_of(m[0][3], torque.log_ratio, mu_cfg)),
-                       "state": "stopping" if stop is not None else "tracking",
+                       "state": ("holding (re-planning)" if replan_wait is not None else
+                                 "stopping" if stop is not None else "tracking"),
                        "halt_reason": halt_reason, "faults": faults}
+                if replan_note is not None:
+                    rec["replan"] = replan_note
                 if k == 1:    # who and what this run is (cradle calibrate-mu groups by it)
                     rec["run"] = {"patient_fingerprint": fingerprint(self.patient, self.bed),
                                   "patient_id": self.doc.get("patient_id"),
@@ -306,12 +399,27 @@ class Executor:
                 if time.perf_counter() - last_progress > 2.0:
                     last_progress = time.perf_counter()
                     self.progress(f"t = {t:5.2f} s of {n_total * dt:.2f} s")
-                if stop is not None and t - stop_t0 > stop.duration + 0.2:
-                    break
+                if stop is not None and t - stop_t0 > stop.duration + 0.2 and replan_wait is None:
+                    if not (slip_stop and self.replan_on_slip
+                            and len(self.replans) < MAX_SLIP_REPLANS and p_held is not None
+                            and enc is not None and self.replan_refusal is None):
+                        break
+                    # held after a slip: re-plan the rest beside the loop, holding meanwhile
+                    if self.replan_worker is None:
+                        self.replan_worker = ReplanWorker()
+                    self.replan_worker.submit(ReplanRequest(
+                        self.doc, as_tuple4(p_held), as_tuple4(enc.q - offset0),
+                        float(self.mu_estimate)))
+                    self.progress(f"holding; re-planning the rest of the {self.doc['task']['kind']}"
+                                  f" with mu = {self.mu_estimate:.3f}")
+                    replan_wait = t
+                    n_total = k + int(round((REPLAN_TIMEOUT_S + 1.0) / dt))
         finally:
             dev.hold()
             if recorder:
                 recorder.close()
+            if self.replan_worker is not None and self._own_worker:
+                self.replan_worker.close()
         wall = time.perf_counter() - wall0
         plant = getattr(dev, "plant_time_s", None)
         plant_s = None if plant is None or plant0 is None else float(plant) - float(plant0)
@@ -370,8 +478,12 @@ class Executor:
             "slip_detected": self.slip_detected_at is not None,
             "slip_detected_at_s": self.slip_detected_at,
             "mu_estimate": self.mu_estimate,
-            "replans": 0,
-            "outcome": "stopped" if halt_reason is not None else "completed",
+            "replans": len(self.replans),
+            "replan_notes": [r["note"] for r in self.replans],
+            "replan_wait_s": [r["wait_s"] for r in self.replans],
+            "replan_refused": self.replan_refusal,
+            "outcome": ("stopped" if halt_reason is not None else
+                        "replanned" if self.replans else "completed"),
             **({} if plant_s is None else
                {"plant_time_per_tick_ms": 1e3 * plant_s / max(ticks, 1)}),
         }

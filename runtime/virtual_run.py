@@ -13,6 +13,7 @@ from planner.plan import Plan, as_document
 from planner.planfile import plan_objects
 
 from .executor import ExecutionResult, Executor
+from .replan import ReplanWorker
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 from .supervisor import SupervisorConfig
@@ -23,14 +24,18 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
                            progress: Callable[[str], None] | None = None,
                            tick_hook: Callable[[Executor, float], None] | None = None,
                            patient: Patient | None = None,
-                           supervisor: SupervisorConfig | None = None) -> ExecutionResult:
+                           supervisor: SupervisorConfig | None = None,
+                           replan_on_slip: bool = True,
+                           replan_worker: ReplanWorker | None = None) -> ExecutionResult:
     """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual
     bed under ``scenario`` (default: the nominal one), with the executor in ``mode``
     (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given;
     ``tick_hook`` is the executor's (an operator's stop: :mod:`runtime.operator_stop`).
     ``patient``: the patient on the bed (default: the plan's), the executor's configured
     patient and the virtual bed's nominal one (its start check refuses a plan made for
-    another); ``supervisor``: the supervisor's thresholds."""
+    another); ``supervisor``: the supervisor's thresholds; ``replan_on_slip`` and
+    ``replan_worker``: the executor's (after a slip: re-plan the rest of the task, in this
+    worker process if given)."""
     doc = as_document(plan)
     scenario = scenario if scenario is not None else Scenario()
     plan_patient, bed, limits = plan_objects(doc)
@@ -38,4 +43,5 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     model = BedModel(bed)
     device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
     return Executor(doc, device, patient=patient, model=model, mode=mode, log_path=log_path,
-                    progress=progress, tick_hook=tick_hook, supervisor=supervisor).run()
+                    progress=progress, tick_hook=tick_hook, supervisor=supervisor,
+                    replan_on_slip=replan_on_slip, replan_worker=replan_worker).run()

@@ -53,7 +53,10 @@ def runs(plan_doc):
         "friction 50 %, larger": dataclasses.replace(Scenario.demo(), mu_factor=0.5,
                                                      a_factor=1.1, b_factor=1.1),
     }
-    return {k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()}
+    runs = {k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()}
+    runs["friction 50 %, larger, no re-plan"] = execute_on_virtual_bed(
+        plan_doc, cases["friction 50 %, larger"], replan_on_slip=False)
+    return runs
 
 
 @pytest.mark.slow
@@ -70,12 +73,34 @@ def test_no_detection_without_slip(runs, case):
 @pytest.mark.parametrize("case, mu_factor", [("friction 35 %", 0.35),
                                              ("friction 50 %, larger", 0.5)])
 def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, case, mu_factor):
+    """Detected within five ticks of the onset, the friction estimated within 10 %; the bed
+    stops, holds, re-plans the rest of the turn with the estimate (runtime.replan) and
+    completes it: the 30-degree goal within a millimetre, no limit broken, no jump in the
+    command at the switch."""
     run = runs[case]
     s = run.summary
     onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
-    assert s["slip_detected"] is True and s["outcome"] == "stopped"
-    assert "slip detected" in s["halt_reason"]
+    assert s["slip_detected"] is True
     assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.05          # within five ticks
     mu_true = plan_doc["patient"]["mu"] * mu_factor
     assert s["mu_estimate"] == pytest.approx(mu_true, rel=0.10)
+    assert s["limit_violations"] == 0
+    assert s["outcome"] == "replanned" and s["replans"] == 1 and s["halted"] is False
+    assert "re-planned the turn" in s["replan_notes"][0]
+    assert s["final_error_mm"] < 1.0 and s["final_error_deg"] < 0.1
+    assert run.log[-1]["p_true"][2] == pytest.approx(math.radians(30.0), abs=math.radians(0.2))
+    states = [r["state"] for r in run.log]
+    assert states.index("stopping") < states.index("holding (re-planning)")
+    switch = next(i for i, r in enumerate(run.log) if "replan" in r)
+    assert states[switch + 1] == "tracking"
+    q = np.array([r["q_cmd"] for r in run.log[switch - 5:switch + 5]])
+    vmax = np.array([Limits().theta_rate] * 2 + [Limits().gamma_rate] * 2)
+    assert np.all(np.abs(np.diff(q, axis=0)) <= vmax * 0.01 + 1e-9)   # within the speed limits
+
+
+@pytest.mark.slow
+def test_without_re_planning_a_slip_ends_in_the_controlled_stop(runs):
+    s = runs["friction 50 %, larger, no re-plan"].summary
+    assert s["slip_detected"] is True and s["outcome"] == "stopped" and s["replans"] == 0
+    assert "slip detected" in s["halt_reason"]
     assert s["limit_violations"] == 0

@@ -1,0 +1,306 @@
+"""Re-planning the rest of a task after a slip, from where the patient was stopped.
+
+When the slip observer (:mod:`runtime.slip_observer`) detects a slip, the executor stops
+(a controlled stop from the measured state), holds, and asks for a new plan of the rest of
+the task from the held state with the friction estimated at the onset (at the onset the
+capstan condition holds with equality: ``mu_est = |ln(T1/T2)| / (pi - alpha)``, (2.44)).
+
+The held pose sits close to the true friction limit (the sheet slid until the capstan
+condition held again), so the plan's factor of safety ``FoS`` cannot be demanded at the
+first knot: with ``mu_est`` the start affords only
+
+    FoS_start = mu_est (pi - alpha) / |ln(T1/T2)|                     (2.44)
+
+at the held ``(alpha, beta1)``. The re-plan demands ``min(FoS, SHARE * FoS_start)`` along the
+whole rest of the task (never less than :data:`MIN_REPLAN_FOS`; below it nothing is
+re-planned and the bed stays stopped). Its goal, in order: the task's own goal; for a turn
+half-way from the held angle to the goal; back to supine. Each candidate goes through the
+whole pipeline (NLP, smoothing, replay check; no largest-angle search, whose dozen solves
+would keep the patient waiting) and then :func:`runtime.supervisor.verify_plan`.
+
+The work runs beside the control loop in a separate process (:class:`ReplanWorker`): a
+CasADi solve holds the interpreter lock for tens of milliseconds at a time, longer than a
+control tick; in another process it cannot delay a tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import pickle
+import queue
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planner.errors import CradleError
+from planner.model.statics import wrap_angle_of_contact
+from planner.planfile import plan_objects
+from planner.tasks import Task, start_of_measured
+
+SHARE = 0.95
+"""Fraction of the factor of safety the held start affords that a re-plan demands [-]."""
+MIN_REPLAN_FOS = 1.1
+"""Smallest factor of safety [-] a re-plan may demand; below it the bed stays stopped."""
+MIN_PROGRESS_DEG = 3.0
+"""A smaller turn is tried only if it turns at least this much further [deg]."""
+REPLAN_KINDS = ("turn", "recenter+turn", "supine", "recenter", "transfer")
+"""Tasks whose rest can be re-planned (all of them)."""
+
+_PLANNERS: dict = {}
+
+
+class ReplanRefused(CradleError):
+    """Nothing can be re-planned from the held state; ``reason`` says why."""
+
+    exit_code = 5
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(f"no re-plan after the slip: {reason}",
+                         hint="the bed holds; plan the rest by hand (cradle plan --from-log)")
+
+    def __reduce__(self):
+        return (ReplanRefused, (self.reason,))
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """What a re-plan needs: the running plan's document ``doc`` (task, patient, bed,
+    limits), the held pose ``p`` [m, m, rad, rad] and joints ``q`` [rad] in the plan's
+    frame, and the friction ``mu_estimate`` [-] estimated at the onset."""
+
+    doc: dict
+    p: tuple[float, float, float, float]
+    q: tuple[float, float, float, float]
+    mu_estimate: float
+
+
+@dataclass(frozen=True)
+class ReplanResult:
+    """A verified plan of the rest of the task: ``doc`` (a plan document), ``goal`` (what it
+    reaches: ``task``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
+    ``note`` (one line for the operator), ``solve_s`` (its wall time in the worker [s])."""
+
+    doc: dict
+    goal: str
+    factor_of_safety: float
+    note: str
+    solve_s: float
+
+
+def start_factor_of_safety(model, p, patient, mu_estimate: float) -> float:
+    """``FoS_start = mu_est (pi - alpha) / |ln(T1/T2)|`` at rest at ``p`` (2.44) [-]: the
+    factor of safety the pose affords with the estimated friction (inf with no tension
+    ratio)."""
+    stat = model.statics(p[2], p[3], patient)
+    lr = abs(float(stat.log_ratio))
+    return math.inf if lr == 0 else mu_estimate * float(wrap_angle_of_contact(p[3])) / lr
+
+
+def use_planner(planner) -> None:
+    """Plan with ``planner`` (a :class:`planner.planning.Planner`) for its bed in this
+    process, instead of building one (a notebook's or a test's planner)."""
+    _PLANNERS.clear()
+    _PLANNERS[planner.bed] = planner
+
+
+def _planner(bed):
+    from planner.planning import Planner
+
+    key = bed
+    if key not in _PLANNERS:
+        _PLANNERS.clear()
+        _PLANNERS[key] = Planner(bed)
+    return _PLANNERS[key]
+
+
+def plan_rest(request: ReplanRequest) -> ReplanResult:
+    """Plan the rest of ``request.doc``'s task from the held state (the module docstring).
+    Raises :class:`ReplanRefused` when nothing can be planned."""
+    from planner.feasibility import PlanInfeasible
+    from planner.strategies.optimal import plan_optimal
+
+    from .supervisor import PlanRefused, verify_plan
+
+    t0 = time.perf_counter()
+    patient, bed, limits = plan_objects(request.doc)
+    task = Task.from_dict(request.doc["task"])
+    if not (math.isfinite(request.mu_estimate) and request.mu_estimate > 0):
+        raise ReplanRefused(f"no usable friction estimate ({request.mu_estimate!r})")
+    planner = _planner(bed)
+    patient = dataclasses.replace(patient, mu=float(request.mu_estimate))
+    start = start_of_measured(request.p, request.q, patient, planner.model, "held after a slip")
+    fos_start = start_factor_of_safety(planner.model, start.p, patient, request.mu_estimate)
+    fos = min(limits.factor_of_safety, SHARE * fos_start)
+    if fos < MIN_REPLAN_FOS:
+        raise ReplanRefused(f"the held pose affords a factor of safety of {fos_start:.2f} with "
+                            f"mu = {request.mu_estimate:.3f} (at least {MIN_REPLAN_FOS:g} needed)")
+    limits = limits.replace(factor_of_safety=fos)
+    side = task.side
+    phi = start.p[2]
+    candidates = [("task", dataclasses.replace(task, start=start))]
+    if task.kind in ("turn", "recenter+turn"):
+        mid = 0.5 * (abs(phi) + task.angle)
+        if mid - abs(phi) > math.radians(MIN_PROGRESS_DEG):
+            candidates.append(("smaller turn", dataclasses.replace(task, angle=mid, start=start)))
+    if task.kind != "supine" and abs(phi) > math.radians(1.0):
+        candidates.append(("supine", Task("supine", "left" if phi > 0 else "right",
+                                          min(abs(phi), math.radians(80)), start=start)))
+    tried: list[str] = []
+    for goal, t in candidates:
+        try:
+            res = plan_optimal(planner.context.for_task(t), t, patient, limits, search=False)
+        except PlanInfeasible as exc:
+            tried.append(f"{goal}: {exc}")
+            continue
+        if not res.summary["valid"]:
+            tried.append(f"{goal}: the plan failed its check")
+            continue
+        doc = res.doc
+        try:
+            verify_plan(doc, planner.model)
+        except PlanRefused as exc:
+            tried.append(f"{goal}: {exc}")
+            continue
+        what = {"task": f"the {task.kind}", "smaller turn":
+                f"a smaller turn, {math.degrees(t.angle):.1f} deg", "supine": "back to supine"}[goal]
+        note = (f"re-planned {what} from the held pose with mu = {request.mu_estimate:.3f} and "
+                f"a factor of safety of {fos:.2f} ({side}; {res.summary['duration_s']:.1f} s)")
+        return ReplanResult(doc, goal, fos, note, time.perf_counter() - t0)
+    raise ReplanRefused("; ".join(tried) or "nothing to plan")
+
+
+class ReplanWorker:
+    """Runs :func:`plan_rest` in a separate Python process (``python -m runtime.replan``:
+    nothing of the control loop's state is shared, and no ``__main__`` guard is needed of
+    the caller), talking pickles over its standard input and output. :meth:`start` starts it
+    ahead of need (``bed``: and builds the planner there); :meth:`submit` asks; :meth:`poll`
+    answers without waiting (a reader thread waits on the pipe, outside the interpreter
+    lock)."""
+
+    def __init__(self):
+        self._proc: subprocess.Popen | None = None
+        self._answers: queue.Queue = queue.Queue()
+        self._pending = False
+        self.submitted_at: float | None = None
+
+    def start(self, bed=None) -> None:
+        if self._proc is not None:
+            return
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+        self._proc = subprocess.Popen([sys.executable, "-m", "runtime.replan"], env=env,
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=subprocess.DEVNULL)
+        threading.Thread(target=self._read, args=(self._proc.stdout,), daemon=True).start()
+        if bed is not None:
+            self._send(("warm", bed))
+
+    def _send(self, message) -> None:
+        assert self._proc is not None and self._proc.stdin is not None
+        data = pickle.dumps(message)
+        self._proc.stdin.write(len(data).to_bytes(8, "little") + data)
+        self._proc.stdin.flush()
+
+    def _read(self, stream) -> None:
+        try:
+            while True:
+                head = stream.read(8)
+                if len(head) < 8:
+                    break
+                self._answers.put(pickle.loads(stream.read(int.from_bytes(head, "little"))))
+        except Exception as exc:   # a broken pipe: the worker died
+            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+        self._answers.put(ReplanRefused("the re-planning process ended"))
+
+    def submit(self, request: ReplanRequest) -> None:
+        self.start()
+        self.submitted_at = time.perf_counter()
+        self._pending = True
+        try:
+            self._send(("plan", request))
+        except OSError as exc:
+            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+
+    @property
+    def pending(self) -> bool:
+        return self._pending
+
+    @property
+    def running(self) -> bool:
+        """Whether the worker process is there (started and not closed)."""
+        return self._proc is not None and self._proc.poll() is None
+
+    def poll(self) -> ReplanResult | ReplanRefused | None:
+        """The answer to the last request once it is there (a result or the refusal),
+        else None."""
+        while self._pending:
+            try:
+                answer = self._answers.get_nowait()
+            except queue.Empty:
+                return None
+            if answer == "warm":
+                continue
+            self._pending = False
+            return answer
+        return None
+
+    def close(self) -> None:
+        if self._proc is not None:
+            proc, self._proc = self._proc, None
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def serve(stdin=None, stdout=None) -> None:
+    """The worker's loop (``python -m runtime.replan``): read a length-prefixed pickle
+    ``("warm", bed)`` or ``("plan", ReplanRequest)``, answer ``"warm"`` or a
+    :class:`ReplanResult` / :class:`ReplanRefused`, until the input ends."""
+    stdin = stdin or sys.stdin.buffer
+    stdout = stdout or sys.stdout.buffer
+    while True:
+        head = stdin.read(8)
+        if len(head) < 8:
+            return
+        kind, payload = pickle.loads(stdin.read(int.from_bytes(head, "little")))
+        answer: object
+        if kind == "warm":
+            _planner(payload)
+            answer = "warm"
+        else:
+            try:
+                answer = plan_rest(payload)
+            except ReplanRefused as exc:
+                answer = exc
+            except Exception as exc:     # reported, not raised: the bed keeps holding
+                answer = ReplanRefused(f"re-planning failed: {type(exc).__name__}: {exc}")
+        data = pickle.dumps(answer)
+        stdout.write(len(data).to_bytes(8, "little") + data)
+        stdout.flush()
+
+
+def as_tuple4(v) -> tuple[float, float, float, float]:
+    """Four floats (a pose or joint vector for a :class:`ReplanRequest`)."""
+    a = np.asarray(v, float).ravel()
+    return (float(a[0]), float(a[1]), float(a[2]), float(a[3]))
+
+
+if __name__ == "__main__":    # the classes pickled must be runtime.replan's, not __main__'s
+    from runtime.replan import serve as _serve
+
+    _serve()

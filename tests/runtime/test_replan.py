@@ -1,0 +1,118 @@
+"""Re-planning the rest of a task after a slip (runtime.replan): the factor of safety the
+held pose affords, the plan from the held state, the refusal, and the worker process."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.planfile import plan_objects
+from runtime import replan
+from runtime.replan import (
+    MIN_REPLAN_FOS,
+    SHARE,
+    ReplanRefused,
+    ReplanRequest,
+    ReplanResult,
+    ReplanWorker,
+    as_tuple4,
+    plan_rest,
+    start_factor_of_safety,
+)
+
+
+@pytest.fixture(scope="module")
+def shared_planner(planner, plan_doc):
+    """plan_rest re-uses the session's planner (its NLP is built once) in this process."""
+    assert planner.bed == plan_objects(plan_doc)[1]
+    replan.use_planner(planner)
+    return planner
+
+
+def _held(plan_doc, fraction=0.45):
+    """A mid-turn state of the plan: its pose and joints at ``fraction`` of its duration."""
+    s = plan_doc["samples"]
+    i = int(fraction * (len(s["t"]) - 1))
+    return np.asarray(s["p"][i], float), np.asarray(s["q"][i], float)
+
+
+def test_the_start_factor_of_safety_makes_the_margin_zero(shared_planner, plan_doc):
+    """FoS_start = mu (pi - alpha) / |ln(T1/T2)| (2.44): with mu / FoS_start the margin at the
+    pose is zero, with the plan's FoS it is what the statics say."""
+    model = shared_planner.model
+    patient = plan_objects(plan_doc)[0]
+    p, _ = _held(plan_doc)
+    fos = start_factor_of_safety(model, p, patient, patient.mu)
+    assert 1.0 < fos < 50.0
+    margin = model.statics(p[2], p[3], patient, mu_eff=patient.mu / fos).margin
+    assert float(margin) == pytest.approx(0.0, abs=1e-12)
+    # half the friction: half the factor of safety
+    assert start_factor_of_safety(model, p, patient, 0.5 * patient.mu) == pytest.approx(0.5 * fos)
+
+
+def _mu_for(shared_planner, plan_doc, p, fos_start):
+    patient = plan_objects(plan_doc)[0]
+    fos_at_mu = start_factor_of_safety(shared_planner.model, p, patient, patient.mu)
+    return patient.mu * fos_start / fos_at_mu
+
+
+@pytest.mark.slow
+def test_the_rest_of_the_turn_is_planned_from_the_held_state(shared_planner, plan_doc):
+    """From a mid-turn state of the plan, with the friction as planned (the pose affords the
+    plan's FoS: the plan kept it there): a VALID plan of the same turn with the plan's FoS,
+    starting at the held joints exactly and ending at the 30-degree goal."""
+    p, q = _held(plan_doc)
+    patient = plan_objects(plan_doc)[0]
+    assert start_factor_of_safety(shared_planner.model, p, patient, patient.mu) > 1.5 / SHARE
+    res = plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), patient.mu))
+    assert isinstance(res, ReplanResult) and res.goal == "task"
+    assert res.factor_of_safety == 1.5
+    doc = res.doc
+    assert doc["summary"]["valid"] is True
+    assert doc["patient"]["mu"] == pytest.approx(patient.mu)
+    assert doc["limits"]["factor_of_safety"] == 1.5
+    np.testing.assert_allclose(doc["samples"]["q"][0], q, atol=1e-9)
+    assert doc["samples"]["p"][-1][2] == pytest.approx(math.radians(30.0), abs=1e-6)
+    # the rest of the turn is shorter than the whole
+    assert doc["summary"]["duration_s"] < plan_doc["summary"]["duration_s"]
+    assert "mu = 0.200" in res.note and "factor of safety of 1.50" in res.note
+
+
+def test_a_held_pose_too_close_to_slip_is_not_replanned(shared_planner, plan_doc):
+    """Where the held pose affords less than MIN_REPLAN_FOS / SHARE, nothing is planned: the
+    refusal names the factor of safety and the friction."""
+    p, q = _held(plan_doc)
+    mu = _mu_for(shared_planner, plan_doc, p, 1.0)
+    with pytest.raises(ReplanRefused) as info:
+        plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), mu))
+    assert "factor of safety" in info.value.reason and f"{MIN_REPLAN_FOS:g}" in info.value.reason
+    with pytest.raises(ReplanRefused, match="friction estimate"):
+        plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), float("nan")))
+
+
+def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shared_planner):
+    """Through the real process (python -m runtime.replan): a refusal comes back as the
+    same exception with its reason, poll() does not block, and the worker closes."""
+    p, q = _held(plan_doc)
+    mu = _mu_for(shared_planner, plan_doc, p, 1.0)
+    worker = ReplanWorker()
+    try:
+        assert worker.poll() is None and not worker.pending
+        worker.submit(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), mu))
+        assert worker.pending
+        import time
+
+        deadline = time.monotonic() + 120.0
+        answer = None
+        while answer is None and time.monotonic() < deadline:
+            answer = worker.poll()
+            time.sleep(0.05)
+        assert isinstance(answer, ReplanRefused)
+        assert "factor of safety" in answer.reason
+        assert answer.one_line().count("no re-plan after the slip") == 1
+        assert not worker.pending and worker.running
+    finally:
+        worker.close()
+    assert not worker.running
