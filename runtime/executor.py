@@ -14,6 +14,7 @@ applied to the saturated error, no QP, no margin constraint, 3.1.2 C).
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import time
@@ -36,7 +37,7 @@ from planner.smoothing import CONTROL_RATE_HZ
 from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
 from .recorder import FlightRecorder
-from .replan import ReplanRefused, ReplanRequest, ReplanResult, ReplanWorker, as_tuple4
+from .replan import ReplanRefused, ReplanRequest, ReplanResult, ReplanWorker, as_tuple4, relief_target
 from .run_result import ExecutionResult
 from .slip_observer import SlipObserver, build_observation
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
@@ -60,6 +61,10 @@ STARTUP_WAIT_S = 1.0
 MAX_SLIP_REPLANS = 1
 """How many times one run re-plans the rest of its task after a slip; a slip on the
 re-planned motion is answered by the controlled stop alone."""
+RELIEF_MIN_S = 1.0
+"""Shortest relief move [s] (:meth:`Executor._start_relief`)."""
+RELIEF_SETTLE_S = 0.5
+"""Time the loop keeps correcting at the relief move's end before it holds [s]."""
 REPLAN_TIMEOUT_S = 60.0
 """How long the bed holds waiting for a re-plan before it gives up (stays stopped) [s]."""
 
@@ -153,6 +158,41 @@ class Executor:
             self.observer = SlipObserver(self.bed, self.patient.vector(),
                                          observation=self.observer.observe)
 
+    def _start_relief(self, p_from: np.ndarray, p_to: np.ndarray, q_hold: np.ndarray) -> None:
+        """Track a relief move after a slip's stop: the pose from the held ``p_from`` to
+        ``p_to`` (:func:`runtime.replan.relief_target`: less tilt, more wrap), a smooth step
+        ``3 s^2 - 2 s^3`` over at least :data:`RELIEF_MIN_S` and at half the comfort rate of
+        the inclination, with no feedforward (the joints' reference is the held command
+        ``q_hold``: the tick QP's correction moves them, inside every limit, its no-slip
+        rows already with the estimated friction)."""
+        dphi = abs(float(p_to[2] - p_from[2]))
+        duration = max(RELIEF_MIN_S, 2.0 * dphi / self.limits.phi_rate)
+        tau = np.linspace(0.0, 1.0, 51)
+        s = 3 * tau ** 2 - 2 * tau ** 3
+        self.t_ref = duration * tau
+        self.p_ref = np.asarray(p_from, float) + s[:, None] * (np.asarray(p_to) - np.asarray(p_from))
+        self.q_ref = np.tile(np.asarray(q_hold, float), (len(tau), 1))
+        self.qd_ref = np.zeros((len(tau), 4))
+        self.pose_offset = np.zeros(4)
+        self.supervisor = Supervisor(self.limits, self.supervisor.cfg)
+
+    def _relief_target(self, p_held: np.ndarray, q_plan: np.ndarray):
+        """The relief move's target (:func:`runtime.replan.relief_target`) from the held
+        measured pose and joints (in the plan's frame), with the friction estimated at the
+        onset and the plan's factor of safety; None when none is needed or the model cannot
+        say where the body hangs (then the re-plan starts from the held pose)."""
+        from planner.errors import CradleError
+        from planner.tasks import start_of_measured
+
+        patient = dataclasses.replace(self.patient, mu=float(self.mu_estimate))
+        try:
+            p_model = start_of_measured(p_held, q_plan, patient, self.model).p
+            return relief_target(self.model, p_held, p_model, patient, self.limits,
+                                 self.limits.factor_of_safety)
+        except CradleError as exc:
+            self.progress(f"no relief move ({exc.one_line()})")
+            return None
+
     def reference(self, t: float):
         """Plan reference ``(p, q, qdot)`` at ``t`` (linear between samples, held at the end;
         ``p`` plus the fading :attr:`pose_offset` of a re-plan)."""
@@ -229,6 +269,8 @@ class Executor:
         slip_stop = False        # the controlled stop under way answers a detected slip
         replan_wait: float | None = None   # since when the bed holds for a re-plan [s]
         p_held = None
+        relief = "none"          # after a slip's stop: "moving" while relieving, then "done"
+        slip_reason = None
         enc_hist: list[tuple[float, np.ndarray]] = [(enc.t, q_meas0.copy())]
         stop: ControlledStop | None = None
         stop_t0 = 0.0
@@ -279,10 +321,11 @@ class Executor:
                                 self.slip_detected_at, self.mu_estimate = t, slip_est.mu_low
                             slip_stop = True
                             mu_cfg = min(mu_cfg, slip_est.mu_low)   # the margin judged with it
-                            self.supervisor.request_stop(
+                            slip_reason = (
                                 f"slip detected: {1e3 * abs(slip_est.slip_m):.1f} mm "
                                 f"(friction estimated at the onset: mu = {slip_est.mu_low:.3f}, "
                                 f"configured {self.patient.mu:g})")
+                            self.supervisor.request_stop(slip_reason)
                 torque = None      # ln(T1/T2) from the roller torques, when measured
                 if enc is not None and enc.tau is not None:
                     gd = None
@@ -308,13 +351,24 @@ class Executor:
                     corr = corr + correction_step
                     q_cmd = q_ref + corr
                     qd_cmd = qd_ref
+                    # while relieving the margin is known to be at its limit: the move is
+                    # what answers it (the observer, the pose and every other check watch)
                     reason = self.supervisor.check(
                         t_start + t, tr.t if tr else None, enc.t if enc else None, cmd_prev,
-                        enc.q if enc else None, margin_est,
+                        enc.q if enc else None, None if relief == "moving" else margin_est,
                         (p_ref - p_meas) if m is not None else None,
                         edge_distance if m is not None else None)
+                    if not reason and relief == "moving" and \
+                            t - t_plan0 > self.t_ref[-1] + RELIEF_SETTLE_S:
+                        relief = "done"
+                        reason = "holding for the re-plan"
+                    elif reason and relief == "moving":
+                        # the patient sliding on under a push while relieving still ends in
+                        # the re-plan (no second relief); a stop for anything else is final
+                        slip_stop = reason.startswith("tracking error")
+                        relief = "done"
                     if reason:
-                        halt_reason = reason
+                        halt_reason = slip_reason if reason == "holding for the re-plan" else reason
                         q0, v0 = self._stop_start(enc, enc_hist, cmd_prev, v_prev, t_start + t)
                         stop = ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
                         stop_t0 = t - dt   # this tick is the stop's first step
@@ -342,7 +396,7 @@ class Executor:
                         self.replans.append({"note": answer.note, "goal": answer.goal,
                                              "factor_of_safety": answer.factor_of_safety,
                                              "wait_s": t - replan_wait, "solve_s": answer.solve_s,
-                                             "at_s": t})
+                                             "timings": answer.timings, "at_s": t})
                         self.progress(answer.note)
                         replan_note = answer.note
                         self._switch_to(answer, p_held)
@@ -376,7 +430,8 @@ class Executor:
                        "margin_torque": None if torque is None or m is None else
                        float(no_slip_margin_of(m[0][3], torque.log_ratio, mu_cfg)),
                        "state": ("holding (re-planning)" if replan_wait is not None else
-                                 "stopping" if stop is not None else "tracking"),
+                                 "stopping" if stop is not None else
+                                 "relieving" if relief == "moving" else "tracking"),
                        "halt_reason": halt_reason, "faults": faults}
                 if replan_note is not None:
                     rec["replan"] = replan_note
@@ -404,7 +459,24 @@ class Executor:
                             and len(self.replans) < MAX_SLIP_REPLANS and p_held is not None
                             and enc is not None and self.replan_refusal is None):
                         break
-                    # held after a slip: re-plan the rest beside the loop, holding meanwhile
+                    target = None
+                    if relief == "none":
+                        # held after a slip: first move to where the estimated friction
+                        # holds with the plan's factor of safety (less tilt, more wrap)
+                        relief = "done"
+                        target = self._relief_target(p_held, enc.q - offset0)
+                    if target is not None:
+                        self.patient = dataclasses.replace(self.patient, mu=float(self.mu_estimate))
+                        self._start_relief(p_held, target, cmd_prev)   # QP rows: the estimate
+                        self.progress(
+                            f"relief move: inclination {math.degrees(p_held[2]):.1f} -> "
+                            f"{math.degrees(target[2]):.1f} deg, sheet angle "
+                            f"{math.degrees(p_held[3]):.1f} -> {math.degrees(target[3]):.1f} deg")
+                        t_plan0, corr = t, np.zeros(4)
+                        stop, halt_reason, relief = None, None, "moving"
+                        n_total = k + int(round((self.t_ref[-1] + RELIEF_SETTLE_S + 2.0) / dt))
+                        continue
+                    # re-plan the rest beside the loop, holding meanwhile
                     if self.replan_worker is None:
                         self.replan_worker = ReplanWorker()
                     self.replan_worker.submit(ReplanRequest(
@@ -481,6 +553,7 @@ class Executor:
             "replans": len(self.replans),
             "replan_notes": [r["note"] for r in self.replans],
             "replan_wait_s": [r["wait_s"] for r in self.replans],
+            "replan_solve_s": [r["solve_s"] for r in self.replans],
             "replan_refused": self.replan_refusal,
             "outcome": ("stopped" if halt_reason is not None else
                         "replanned" if self.replans else "completed"),

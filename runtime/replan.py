@@ -86,13 +86,16 @@ class ReplanRequest:
 class ReplanResult:
     """A verified plan of the rest of the task: ``doc`` (a plan document), ``goal`` (what it
     reaches: ``task``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
-    ``note`` (one line for the operator), ``solve_s`` (its wall time in the worker [s])."""
+    ``note`` (one line for the operator), ``solve_s`` (its wall time in the worker [s]);
+    ``timings`` [s]: ``start_s`` (the held state through the model), ``plan_s`` (each
+    candidate's NLP, smoothing and check, in order), ``verify_s`` (the replay)."""
 
     doc: dict
     goal: str
     factor_of_safety: float
     note: str
     solve_s: float
+    timings: dict = dataclasses.field(default_factory=dict)
 
 
 def start_factor_of_safety(model, p, patient, mu_estimate: float) -> float:
@@ -109,6 +112,63 @@ def use_planner(planner) -> None:
     process, instead of building one (a notebook's or a test's planner)."""
     _PLANNERS.clear()
     _PLANNERS[planner.bed] = planner
+
+
+RELIEF_MAX_PHI = math.radians(6.0)
+"""Largest change of the inclination a relief move may make [rad]."""
+RELIEF_MAX_ALPHA = math.radians(10.0)
+"""Largest change of the sheet angle a relief move may make [rad]."""
+RELIEF_MARGIN = 0.003
+"""Margin [-] (with the estimated friction and the plan's FoS) a relief move aims above zero."""
+RELIEF_ALPHA_WEIGHT = 0.25
+"""Cost of a radian of sheet angle against one of inclination in the relief step [-]: the
+sheet angle is the cheaper way (the body does not turn)."""
+RELIEF_ITERATIONS = 8
+
+
+def relief_target(model, p_meas, p_model, patient, limits, fos: float):
+    """Where to move, from the held pose, before re-planning: the nearest ``(phi, alpha)``
+    (inclination weighted 1, sheet angle :data:`RELIEF_ALPHA_WEIGHT`) at which the no-slip
+    margin with ``patient.mu`` (the estimate) and the factor of safety ``fos`` (2.44),
+    evaluated at the measured pose ``p_meas``, is :data:`RELIEF_MARGIN` above what the
+    model's pose for the held joints ``p_model`` lacks against the measured one (so that
+    the re-plan, which starts at the model's pose, finds the margin there too): "less tilt,
+    more wrap". Gauss-Newton steps on the statics (:meth:`BedModel.statics`), each change
+    bounded by :data:`RELIEF_MAX_PHI`, :data:`RELIEF_MAX_ALPHA`, the sheet angle kept in
+    ``[alpha_min, alpha_max]``; the height follows the hang height of the new inclination
+    (:func:`planner.tasks.hang_height`). Returns the target pose ``(x, y, phi, alpha)``, or
+    None when the held pose already has the margin."""
+    from planner.tasks import hang_height
+
+    mu_eff = patient.mu / fos
+
+    def margin(phi, alpha):
+        return float(model.statics(phi, alpha, patient, mu_eff=mu_eff).margin)
+
+    p_meas = np.asarray(p_meas, float)
+    offset = max(0.0, margin(p_meas[2], p_meas[3]) - margin(p_model[2], p_model[3]))
+    goal = RELIEF_MARGIN + offset
+    phi, alpha = float(p_meas[2]), float(p_meas[3])
+    if margin(phi, alpha) >= goal:
+        return None
+    w = np.array([1.0, 1.0 / RELIEF_ALPHA_WEIGHT])    # inverse weights
+    h = 1e-5
+    lo = np.array([p_meas[2] - RELIEF_MAX_PHI, max(limits.alpha_min, p_meas[3] - RELIEF_MAX_ALPHA)])
+    hi = np.array([p_meas[2] + RELIEF_MAX_PHI, min(limits.alpha_max, p_meas[3] + RELIEF_MAX_ALPHA)])
+    z = np.array([phi, alpha])
+    for _ in range(RELIEF_ITERATIONS):
+        m0 = margin(*z)
+        if m0 >= goal:
+            break
+        grad = np.array([(margin(z[0] + h, z[1]) - margin(z[0] - h, z[1])) / (2 * h),
+                         (margin(z[0], z[1] + h) - margin(z[0], z[1] - h)) / (2 * h)])
+        denom = float(grad @ (w * grad))
+        if denom <= 0:
+            break
+        z = np.clip(z + (goal - m0 + 1e-4) * w * grad / denom, lo, hi)
+    y = p_meas[1] + hang_height(patient, model.bed, limits, z[0]) - \
+        hang_height(patient, model.bed, limits, p_meas[2])
+    return np.array([p_meas[0], y, z[0], z[1]])
 
 
 def _planner(bed):
@@ -137,6 +197,7 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
     planner = _planner(bed)
     patient = dataclasses.replace(patient, mu=float(request.mu_estimate))
     start = start_of_measured(request.p, request.q, patient, planner.model, "held after a slip")
+    timings: dict = {"start_s": time.perf_counter() - t0, "plan_s": []}
     fos_start = start_factor_of_safety(planner.model, start.p, patient, request.mu_estimate)
     fos = min(limits.factor_of_safety, SHARE * fos_start)
     if fos < MIN_REPLAN_FOS:
@@ -155,15 +216,19 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
                                           min(abs(phi), math.radians(80)), start=start)))
     tried: list[str] = []
     for goal, t in candidates:
+        t1 = time.perf_counter()
         try:
             res = plan_optimal(planner.context.for_task(t), t, patient, limits, search=False)
         except PlanInfeasible as exc:
             tried.append(f"{goal}: {exc}")
             continue
+        finally:
+            timings["plan_s"].append(time.perf_counter() - t1)
         if not res.summary["valid"]:
             tried.append(f"{goal}: the plan failed its check")
             continue
         doc = res.doc
+        t1 = time.perf_counter()
         try:
             verify_plan(doc, planner.model)
         except PlanRefused as exc:
@@ -173,7 +238,8 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
                 f"a smaller turn, {math.degrees(t.angle):.1f} deg", "supine": "back to supine"}[goal]
         note = (f"re-planned {what} from the held pose with mu = {request.mu_estimate:.3f} and "
                 f"a factor of safety of {fos:.2f} ({side}; {res.summary['duration_s']:.1f} s)")
-        return ReplanResult(doc, goal, fos, note, time.perf_counter() - t0)
+        timings["verify_s"] = time.perf_counter() - t1
+        return ReplanResult(doc, goal, fos, note, time.perf_counter() - t0, timings)
     raise ReplanRefused("; ".join(tried) or "nothing to plan")
 
 

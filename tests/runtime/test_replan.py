@@ -3,6 +3,7 @@ held pose affords, the plan from the held state, the refusal, and the worker pro
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -116,3 +117,25 @@ def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shar
     finally:
         worker.close()
     assert not worker.running
+
+
+def test_the_relief_target_is_less_tilt_and_restores_the_margin(shared_planner, plan_doc):
+    """From a pose whose margin with the estimated friction and the plan's FoS is negative,
+    the relief target has that margin (RELIEF_MARGIN above zero, the model's pose being
+    the measured one here), turns back (less tilt) within RELIEF_MAX_PHI, keeps the centre's
+    x and the sheet angle in range; a pose that has the margin needs no relief."""
+    from runtime.replan import RELIEF_MARGIN, RELIEF_MAX_PHI, relief_target
+
+    model = shared_planner.model
+    patient, _, limits = plan_objects(plan_doc)
+    p, _ = _held(plan_doc, 0.6)
+    fos_at_mu = start_factor_of_safety(model, p, patient, patient.mu)
+    est = dataclasses.replace(patient, mu=patient.mu * 1.2 / fos_at_mu)   # affords FoS 1.2
+    target = relief_target(model, p, p, est, limits, 1.5)
+    assert target is not None
+    margin = float(model.statics(target[2], target[3], est, mu_eff=est.mu / 1.5).margin)
+    assert margin >= RELIEF_MARGIN - 1e-6
+    assert 0.0 < p[2] - target[2] <= RELIEF_MAX_PHI + 1e-12      # a left turn: less tilt
+    assert target[0] == p[0]
+    assert limits.alpha_min <= target[3] <= limits.alpha_max
+    assert relief_target(model, p, p, patient, limits, 1.5) is None   # the planned friction
