@@ -386,6 +386,10 @@ class Executor:
                     answer = self.replan_worker.poll()
                     if answer is None and t - replan_wait > REPLAN_TIMEOUT_S:
                         answer = ReplanRefused(f"no re-plan within {REPLAN_TIMEOUT_S:g} s")
+                    other = self.supervisor.stop_requested
+                    if other is not None and other not in (slip_reason, halt_reason):
+                        # an operator's stop while holding is final: no re-planned motion
+                        answer = ReplanRefused(f"stopped while re-planning: {other}")
                     if isinstance(answer, ReplanRefused):
                         self.replan_refusal = answer.reason
                         halt_reason = f"{halt_reason}; {answer.one_line()}"

@@ -56,6 +56,14 @@ def runs(plan_doc):
     runs = {k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()}
     runs["friction 50 %, larger, no re-plan"] = execute_on_virtual_bed(
         plan_doc, cases["friction 50 %, larger"], replan_on_slip=False)
+
+    def operator(executor, t):      # the operator's stop while the bed holds for the re-plan
+        worker = executor.replan_worker
+        if worker is not None and worker.pending:
+            executor.supervisor.request_stop("operator stop (test)")
+
+    runs["friction 35 %, operator stop while re-planning"] = execute_on_virtual_bed(
+        plan_doc, cases["friction 35 %"], tick_hook=operator)
     return runs
 
 
@@ -108,3 +116,18 @@ def test_without_re_planning_a_slip_ends_in_the_controlled_stop(runs):
     assert s["slip_detected"] is True and s["outcome"] == "stopped" and s["replans"] == 0
     assert "slip detected" in s["halt_reason"]
     assert s["limit_violations"] == 0
+
+
+@pytest.mark.slow
+def test_an_operator_stop_while_re_planning_is_final(runs):
+    """Stop pressed while the bed holds for the re-plan: the re-plan is not used, nothing
+    moves after the hold, the stop is named."""
+    run = runs["friction 35 %, operator stop while re-planning"]
+    s = run.summary
+    assert s["slip_detected"] is True and s["outcome"] == "stopped" and s["replans"] == 0
+    assert "operator stop (test)" in s["halt_reason"] and "operator stop" in s["replan_refused"]
+    states = [r["state"] for r in run.log]
+    assert "relieving" in states and states[-1] == "stopping"     # the run ends in the hold
+    assert not any("replan" in r for r in run.log)
+    q = np.array([r["q_cmd"] for r in run.log[-10:]])
+    assert np.abs(q - q[0]).max() < 1e-12
