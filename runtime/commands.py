@@ -16,11 +16,14 @@ SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_viola
                 "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
                 "realtime_factor", "qp_failures", "qp_failures_by_status",
                 "tracker_records_lost", "slip_detected", "slip_detected_at_s", "mu_estimate",
-                "replans", "outcome")
+                "replans", "replan_notes", "replan_wait_s", "replan_refused", "outcome")
 
 
 def _summary_text(s: dict) -> str:
     state = f"HALTED ({s['halt_reason']})" if s["halted"] else "completed"
+    if s.get("outcome") == "replanned":
+        state = (f"completed after a slip at t = {s['slip_detected_at_s']:.2f} s (friction "
+                 f"estimated mu = {s['mu_estimate']:.3f}): {'; '.join(s['replan_notes'])}")
     return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "
             f"{s['final_error_deg']:.2f} deg, slip {s['max_slip_mm']:.3f} mm, "
             f"{s['limit_violations']} limit violations, {s['ticks']} ticks, tick "

@@ -333,24 +333,31 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
     operator's stop: :mod:`runtime.operator_stop`). ``patient`` (the patient on the bed,
     default the plan's), ``supervisor`` (a :class:`~runtime.supervisor.SupervisorConfig`) and
     ``tracker_mount`` [m] go to the executor, ``bed_kwargs`` to :class:`SerialBed`. The ports
-    are closed at the end, whatever happens."""
+    are closed at the end, whatever happens. The re-planning process that answers a slip
+    (:class:`runtime.replan.ReplanWorker`) is started at once with its planner built, so
+    that the bed holds no longer than the re-plan itself takes."""
     from planner.model.functions import BedModel
     from planner.planfile import plan_objects
 
     from .executor import Executor
     from .operator_stop import chain
+    from .replan import ReplanWorker
 
     _, bed, _ = plan_objects(doc)
     model = BedModel(bed)
     device = SerialBed(tracker_port, motors_port, progress=progress, **bed_kwargs)
+    worker = ReplanWorker()
     try:
+        worker.start(bed)
         executor = Executor(doc, device, patient=patient, model=model, mode=mode,
                             log_path=log_path, progress=progress,
                             tick_hook=chain(device.tick_hook, tick_hook),
-                            supervisor=supervisor, tracker_mount=tracker_mount)
+                            supervisor=supervisor, tracker_mount=tracker_mount,
+                            replan_worker=worker)
         result = executor.run()
     finally:
         device.close()
+        worker.close()
     result.summary["device_faults"] = list(device.faults)
     return result
 
