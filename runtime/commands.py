@@ -5,6 +5,7 @@ whole command. Errors and exit codes: :mod:`planner.commandline`.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -58,10 +59,10 @@ def _execute(args, operator) -> int:
             + "; motors not driven")
         return 0
     log = args.log or _default_log(cfg, args.plan)
-    if args.tracker or args.motors or args.bed == "serial":   # ports not given: configured
+    if _serial_requested(args):   # ports not given: configured
         args.tracker = args.tracker or cfg.serial.tracker
         args.motors = args.motors or cfg.serial.motors
-    if args.tracker or args.motors or args.bed == "serial":   # the bed on its serial ports
+    if _serial_requested(args):   # the bed on its serial ports
         if not (args.tracker and args.motors):
             raise ParameterError("--motors" if args.tracker else "--tracker", None,
                                  "the serial bed needs both --tracker and --motors")
@@ -82,8 +83,8 @@ def _execute(args, operator) -> int:
         audit(cfg, args.plan, "halted" if s["halted"] else "completed", s["halt_reason"], log)
         emit(s, args.json, _summary_text(s))
         return 5 if s["halted"] else 0
-    if args.bed != "sim":
-        raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
+    if args.device != "sim":
+        raise ParameterError("--device", args.device, "must be sim or serial")
     return _execute_virtual(doc, args, operator, log, patient, cfg)
 
 
@@ -238,44 +239,129 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def _serial_requested(args) -> bool:
+    """Whether the command runs on the serial bed: ``--device serial``, or a port given."""
+    return bool(getattr(args, "tracker", None) or getattr(args, "motors", None)
+                or args.device == "serial")
+
+
 def cmd_schedule(args) -> int:
     """SIGINT and SIGTERM are the operator's stop (:mod:`runtime.operator_stop`): a
     motion under way ends in its controlled stop, a dwell ends at once; the reason in the
-    report and the log, exit 5."""
-    from planner.errors import ParameterError
-    from planner.params import Limits, Patient
+    report and the log, exit 5. On the serial bed (``--tracker``/``--motors``, else the
+    configured ports): real time, the programme confirmed before anything moves (``--yes``
+    skips it), the plans, runs and the schedule's log in a new folder of the state folder
+    by default, and one audit line."""
+    from planner.errors import CradleError, ParameterError
+    from planner.params import Limits
+    from planner.planning import Planner
 
     from .operator_stop import OperatorStop
-    from .schedule import Schedule, ScheduleRunner
+    from .schedule import Schedule, ScheduleRunner, SerialSession
     from .sim.scenario import Scenario
 
-    if args.bed != "sim":
-        raise ParameterError("--bed", args.bed, "only the virtual bed 'sim' is available here")
+    cfg, configured = _configured_patient(args)
     schedule = Schedule.from_toml(args.schedule)
-    patient = Patient.from_toml(args.patient) if args.patient else Patient()
+    patient, identity = configured if configured else (None, None)
     limits = Limits.from_toml(args.limits) if args.limits else Limits()
+    say = None if args.json else progress
+    session = None
+    log_dir = args.log_dir
+    if _serial_requested(args):
+        from .commissioning import audit, confirm_text, ports, state_folder
+
+        tracker, motors = ports(args, cfg)
+        if args.scenario:
+            raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
+                                 "give it to cradle emulate")
+        if args.time_scale is not None and args.time_scale != 1.0:
+            raise ParameterError("--time-scale", args.time_scale, "the serial bed runs in real "
+                                 "time: leave it out")
+        confirm_text(f"about to run the schedule {args.schedule} on the serial bed: "
+                     f"{schedule_summary_text(schedule)}", args)
+        import time
+
+        log_dir = log_dir or (state_folder(cfg) / f"{Path(args.schedule).stem}-"
+                                                  f"{time.strftime('%Y%m%d-%H%M%S')}")
+        from planner.params import Patient
+
+        session = SerialSession(tracker, motors, cfg.tracker.mount or (0.0, (patient or Patient()).b),
+                                supervisor=cfg.supervisor, progress=say,
+                                calibration=cfg.tracker.calibration,
+                                full_scale_in=cfg.tracker.full_scale_in,
+                                tracker_latency_s=cfg.tracker.latency_s, **cfg.serial.bed_kwargs())
+        time_scale = 1.0
+    else:
+        if args.device != "sim":
+            raise ParameterError("--device", args.device, "must be sim or serial")
+        log_dir = log_dir or (cfg.log_folder / "schedule" if cfg.log_folder else "schedule-logs")
+        time_scale = 600.0 if args.time_scale is None else args.time_scale
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
-    with OperatorStop(None if args.json else progress) as operator:
-        runner = ScheduleRunner(schedule, patient, limits, scenario, args.time_scale, args.log_dir,
-                                progress=None if args.json else progress,
-                                tick_hook=operator.tick_hook)
+    planner = Planner(cfg.bed if cfg.bed_configured else None, progress=say)
+    with OperatorStop(say) as operator:
+        runner = ScheduleRunner(schedule, patient, limits, scenario, time_scale, log_dir,
+                                planner=planner, progress=say, tick_hook=operator.tick_hook,
+                                session=session,
+                                patient_id=identity.id if identity is not None else None)
         operator.on_stop = runner.request_stop
-        report = runner.run()
+        try:
+            report = runner.run()
+        except CradleError as exc:
+            if session is not None:
+                audit(cfg, args.schedule, "error", exc.one_line(), Path(log_dir) / "schedule.jsonl",
+                      command="schedule")
+            raise
     d = report.to_dict()
+    d["log_dir"] = str(log_dir)
+    outcome = ("stopped" if d["stopped"] else "halted" if d["halted"] else "completed")
+    if session is not None:
+        audit(cfg, args.schedule, outcome, d["stop_reason"] or d["halt_reason"],
+              Path(log_dir) / "schedule.jsonl", command="schedule")
     state = (f"stopped: {d['stop_reason'] or d['halt_reason'] or 'on request'}" if d["stopped"] else
              f"HALTED: {d['halt_reason']}" if d["halted"] else "completed")
+    slip = ("max slip not measured on the real bed" if d["max_slip_mm"] is None
+            else f"max slip {d['max_slip_mm']:.3f} mm")
     text = (f"schedule {state}"
-            f" after {d['bed_time_h']:.2f} h of bed time: {d['turns_done']} of {d['turns_due']} turns "
-            f"done ({d['overdue']} overdue), {d['recenterings']} re-centrings, max slip "
-            f"{d['max_slip_mm']:.3f} mm, {d['limit_violations']} limit violations, "
-            f"{d['log_lines']} log lines in {args.log_dir}")
+            f" after {d['bed_time_h']:.2f} h of bed time on the {d['bed']} bed: {d['turns_done']} "
+            f"of {d['turns_due']} turns done ({d['overdue']} overdue), {d['recenterings']} "
+            f"re-centrings, {slip}, {d['limit_violations']} limit violations, "
+            f"{d['log_lines']} log lines in {log_dir}")
     emit(d, args.json, text)
     return 5 if d["halted"] or d["stop_reason"] else 0
 
 
+def schedule_summary_text(schedule) -> str:
+    """One line about a programme: its steps and how long it repeats."""
+    steps = ", ".join(f"{st.position}" + (f" {math.degrees(st.angle):.0f} deg" if st.position != "supine"
+                                          else "") + f" for {st.dwell / 60:.0f} min"
+                      for st in schedule.steps)
+    return f"{len(schedule.steps)} step(s) ({steps}) repeated for {schedule.duration / 3600:g} h"
+
+
+PATIENT_HELP = ("the patient on the bed: a patient profile or SI patient file (default: the "
+                "configured current patient); a plan made for another patient or bed is "
+                "refused, exit 4, naming what differs")
+
+
+def device_args(p) -> None:
+    """The options that choose the bed: ``--device``, ``--tracker``, ``--motors``,
+    ``--scenario`` (``--bed sim|serial``: the former name of ``--device``, hidden; ``--bed``
+    is the bed's geometry file in ``cradle plan``)."""
+    p.add_argument("--device", choices=["sim", "serial"], default="sim",
+                   help="which bed: sim (the virtual bed, the default) or serial (the real "
+                        "bed, or cradle emulate; implied by --tracker/--motors)")
+    p.add_argument("--bed", dest="device", choices=["sim", "serial"], default=argparse.SUPPRESS,
+                   help=argparse.SUPPRESS)
+    p.add_argument("--tracker", help="serial port of the tracker (default: [serial] tracker "
+                   "in cradle.toml)")
+    p.add_argument("--motors", help="serial port of the motor controller (default: [serial] "
+                   "motors in cradle.toml)")
+    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
+
+
 def add_commands(sub) -> None:
     """Add the runtime's commands to the sub-parser action ``sub``."""
-    p = sub.add_parser("execute", help="execute a plan on the bed (the virtual bed: --bed sim)",
+    p = sub.add_parser("execute", help="execute a plan on the bed (virtual, or serial)",
                        description="Replay the plan through the forward model (refused, exit "
                                    "4, if anything fails, whatever its flags say), then track "
                                    "it with the OSQP correction each tick under the safety "
@@ -284,19 +370,12 @@ def add_commands(sub) -> None:
                                    "when it ended in a controlled stop, 4 if the plan was "
                                    "refused.")
     p.add_argument("plan", help="plan file")
-    p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed); "
-                   "serial (implied by --tracker/--motors)")
-    p.add_argument("--tracker", help="serial port of the tracker (with --motors: the real "
-                   "bed, or cradle emulate)")
-    p.add_argument("--motors", help="serial port of the motor controller")
-    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
+    device_args(p)
     p.add_argument("--mode", choices=["qp", "open", "thesis"], default="qp",
                    help="qp: this closed loop; open: the plan fed forward; thesis: inverse Jacobian")
     p.add_argument("--log", help="per-tick JSON-lines log to write (default: a new file in "
-                   "the configured log_folder, if any)")
-    p.add_argument("--patient", help="the patient on the bed: a patient profile or SI patient "
-                   "file (default: the configured current patient); a plan made for another "
-                   "patient or bed is refused, exit 4, naming what differs")
+                   "the configured log_folder; on the serial bed always one, in the state folder)")
+    p.add_argument("--patient", help=PATIENT_HELP)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--dry-run", action="store_true", help="read the devices, verify the "
                    "plan and check it against where the patient is; drive no motor (exit 0 "
@@ -316,20 +395,27 @@ def add_commands(sub) -> None:
                                   "default turn's start)")
     p.set_defaults(func=cmd_emulate)
 
-    p = sub.add_parser("schedule", help="run a repeating turning programme",
+    p = sub.add_parser("schedule", help="run a repeating turning programme (virtual, or serial)",
                        description="Plan and execute a repeating programme of positions and "
                                    "dwell times (thesis 3.1.2 C), watching the patient during "
                                    "each dwell. SIGINT or SIGTERM are the operator's stop: "
-                                   "the motion under way ends in its controlled stop, exit 5.")
+                                   "the motion under way ends in its controlled stop, exit 5. "
+                                   "On the serial bed the programme runs in real time, is "
+                                   "confirmed before anything moves and keeps its logs and "
+                                   "an audit line by default.")
     p.add_argument("schedule", help="schedule TOML: duration_h, [[step]] position, angle_deg, dwell_min")
-    p.add_argument("--bed", default="sim", help="which bed: sim (the virtual bed)")
-    p.add_argument("--time-scale", type=bounded(0.0, 1e6, lo_open=True), default=600.0,
-                   help="bed time runs this many times faster than the wall clock (default 600)")
-    p.add_argument("--patient", help="patient TOML")
-    p.add_argument("--limits", help="limits TOML")
-    p.add_argument("--scenario", help="virtual-bed scenario TOML")
-    p.add_argument("--log-dir", default="schedule-logs", help="folder for plans and logs")
+    device_args(p)
+    p.add_argument("--time-scale", type=bounded(0.0, 1e6, lo_open=True), default=None,
+                   help="bed time runs this many times faster than the wall clock (virtual "
+                        "bed only; default 600)")
+    p.add_argument("--patient", help=PATIENT_HELP)
+    p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
+    p.add_argument("--log-dir", help="folder for the plans and logs (default: schedule-logs, "
+                   "or schedule in the configured log_folder; on the serial bed a new folder "
+                   "in the state folder)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--yes", action="store_true", help="start on the serial bed without asking "
+                   "'Proceed? [y/N]' (needed when there is no terminal)")
     p.set_defaults(func=cmd_schedule)
 
     p = sub.add_parser("calibrate-mu", help="the patient's friction from run logs",

@@ -428,6 +428,11 @@ def plan_summary_text(doc: dict) -> str:
 def confirm(doc: dict, plan_path, args, stdin=None, out=None) -> None:
     """Before the serial bed moves: show the plan's summary and ask ``Proceed? [y/N]`` on a
     TTY; ``--yes`` skips it; no TTY and no ``--yes``: :class:`NotConfirmed` (exit 2)."""
+    confirm_text(f"about to move the bed: {plan_path}: {plan_summary_text(doc)}", args, stdin, out)
+
+
+def confirm_text(what: str, args, stdin=None, out=None) -> None:
+    """:func:`confirm` with the line ``what`` shown (``cradle schedule``: the programme)."""
     stdin = stdin or sys.stdin
     out = out or sys.stderr
     if getattr(args, "yes", False):
@@ -436,7 +441,7 @@ def confirm(doc: dict, plan_path, args, stdin=None, out=None) -> None:
     if not isatty():
         raise NotConfirmed("will not move the bed without a confirmation",
                            hint="pass --yes (no terminal to ask on)")
-    print(f"about to move the bed: {plan_path}: {plan_summary_text(doc)}", file=out)
+    print(what, file=out)
     print("Proceed? [y/N] ", end="", file=out, flush=True)
     answer = stdin.readline().strip().lower()
     if answer not in ("y", "yes"):
@@ -458,7 +463,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
     d: dict = {"plan": str(plan_path), "plan_summary": plan_summary_text(doc),
                "verified": True, "motors_driven": False}
     pat = patient[0] if patient else p_plan
-    if getattr(args, "tracker", None) or getattr(args, "motors", None) or args.bed == "serial":
+    if getattr(args, "tracker", None) or getattr(args, "motors", None) or args.device == "serial":
         with open_bed(args, cfg) as bed:
             state = read_state(bed, cfg)
             s = bed.tracker.point()
@@ -533,9 +538,10 @@ def serial_log_path(cfg, plan_path) -> Path:
 
 
 def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
-          log: Path | None = None, folder: Path | None = None) -> Path:
+          log: Path | None = None, folder: Path | None = None, command: str = "execute") -> Path:
     """Append one line to ``audit.jsonl`` in the state folder: who (the login name), which
-    plan (path and SHA-256 of the file), when (ISO time), the outcome and the halt reason."""
+    command, which plan or schedule (path and SHA-256 of the file), when (ISO time), the
+    outcome and the halt reason."""
     import datetime
     import getpass
     import hashlib
@@ -544,7 +550,7 @@ def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
         sha = hashlib.sha256(Path(plan_path).read_bytes()).hexdigest()
     except OSError:
         sha = None
-    rec = {"user": getpass.getuser(),
+    rec = {"user": getpass.getuser(), "command": command,
            "time": datetime.datetime.now(datetime.UTC).astimezone().isoformat(
                timespec="seconds"),
            "plan": str(Path(plan_path).resolve()), "plan_sha256": sha, "outcome": outcome,

@@ -13,15 +13,26 @@ cleanly after the current motion has come to rest.
 
 ``time_scale``: bed time runs this many times faster than the wall clock (the virtual bed
 runs as fast as it can; the runner waits when it would run ahead of the scale).
+
+The bed. By default the runner builds the virtual bed (:class:`VirtualSession`); on the
+real bed (``cradle schedule --tracker PATH --motors PATH``, :class:`SerialSession`) time is
+the wall clock (``time_scale`` 1), each motion is one :func:`~runtime.serial_bed.
+execute_on_serial` (the ports opened, the plan verified and its start checked against the
+measured patient by the executor, the drives disabled with the brakes on once the joints
+are at rest, the ports closed), and during a dwell the tracker is read on ports opened
+without enabling the drives (no watchdog runs; the brakes hold the sheet). The slip of a
+real patient is not measured: ``max_slip_mm`` is None there.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +48,8 @@ from .interface import chest_to_centre
 from .recorder import FlightRecorder
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
+
+log = logging.getLogger(__name__)
 
 POSITIONS = ("supine", "left", "right")
 MAX_STEPS = 100
@@ -129,7 +142,8 @@ class ScheduleReport:
     turns_due: int = 0
     overdue: int = 0
     recenterings: int = 0
-    max_slip_mm: float = 0.0
+    max_slip_mm: float | None = 0.0
+    """Largest accumulated slip [mm] (the virtual bed's truth; None on the real bed)."""
     limit_violations: int = 0
     log_lines: int = 0
     halted: bool = False
@@ -137,6 +151,8 @@ class ScheduleReport:
     stopped: bool = False
     stop_reason: str | None = None
     bed_time_h: float = 0.0
+    bed: str = "sim"
+    """Which bed ran it: ``sim`` (the virtual bed) or ``serial``."""
     events: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -145,16 +161,140 @@ class ScheduleReport:
         return d
 
 
+class VirtualSession:
+    """The schedule's virtual bed: the patient hanging level at the centre, bed time as fast
+    as the runner asks (:meth:`pass_time` fast-forwards the plant)."""
+
+    name = "sim"
+    time_scale_fixed: float | None = None
+
+    def __init__(self, planner: Planner, patient: Patient, limits: Limits, scenario: Scenario):
+        from planner.tasks import hang_height
+
+        start = np.array([0.0, 0.0, 0.0, limits.alpha_max])
+        start[1] = hang_height(patient, planner.bed, limits, 0.0)
+        self.bed = VirtualBed(planner.model, patient, limits, scenario, start, planner.forward)
+
+    def now(self) -> float:
+        return self.bed.now()
+
+    def measure(self) -> np.ndarray | None:
+        """The measured ``(x_c, y_c, phi)`` [m, m, rad] (None: no tracker record)."""
+        tr = self.bed.read_tracker()
+        if tr is None:
+            self.bed.wait_until(self.bed.now() + 0.05)
+            tr = self.bed.read_tracker()
+        return None if tr is None else chest_to_centre(tr, self.bed.tracker_mount)
+
+    def pass_time(self, t: float, stopped: Callable[[], bool]) -> None:
+        self.bed.fast_forward(t)
+
+    def execute(self, doc: dict, executor_kwargs: dict) -> dict:
+        """Run ``doc`` on this bed: the executor's summary."""
+        return Executor(doc, self.bed, **executor_kwargs).run().summary
+
+    def slip_mm(self) -> float | None:
+        return 1e3 * self.bed.slip_total
+
+    def close(self) -> None:
+        pass
+
+
+class SerialSession:
+    """The schedule on the real bed (or ``cradle emulate``) on its serial ports; see the
+    module docstring. ``bed_kwargs`` go to :class:`~runtime.serial_bed.SerialBed`
+    (calibration, range, latency, baud rates, the controller's timeout and retries);
+    ``supervisor`` and ``tracker_mount`` [m] to the executor."""
+
+    name = "serial"
+    time_scale_fixed: float | None = 1.0
+    """Bed time is the wall clock."""
+    POLL_S = 0.2
+    """During a dwell a stop request is seen within this long [s]."""
+    FIRST_RECORD_S = 1.0
+    """How long a measurement waits for the tracker's first record [s]."""
+
+    def __init__(self, tracker: str, motors: str, mount: tuple[float, float],
+                 supervisor: Any = None, progress: Callable[[str], None] | None = None,
+                 **bed_kwargs: Any):
+        self.tracker, self.motors = tracker, motors
+        self.mount = mount
+        self.supervisor = supervisor
+        self.progress = progress
+        self.bed_kwargs = bed_kwargs
+        self.t0 = time.monotonic()
+        self._watch: Any = None
+
+    def _watch_bed(self):
+        from .serial_bed import SerialBed
+
+        if self._watch is None:
+            log.debug("opening %s and %s to watch the patient", self.tracker, self.motors)
+            self._watch = SerialBed(self.tracker, self.motors, progress=self.progress,
+                                    **self.bed_kwargs)
+        return self._watch
+
+    def close(self) -> None:
+        """Close the watching ports (the drives were never enabled on them)."""
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def measure(self) -> np.ndarray | None:
+        bed = self._watch_bed()
+        end = bed.now() + self.FIRST_RECORD_S
+        tr = bed.read_tracker()
+        while tr is None and bed.now() < end and not bed.faults:
+            bed.wait_until(bed.now() + 0.01)
+            tr = bed.read_tracker()
+        if bed.faults:
+            raise CradleError(f"while watching the patient: {bed.fault_reason}",
+                              hint="check the cable; cradle status")
+        return None if tr is None else chest_to_centre(tr, self.mount)
+
+    def pass_time(self, t: float, stopped: Callable[[], bool]) -> None:
+        bed = self._watch_bed()
+        while self.now() < t and not stopped():
+            bed.wait_until(bed.now() + min(self.POLL_S, t - self.now()))
+            bed.read_tracker()
+
+    def execute(self, doc: dict, executor_kwargs: dict) -> dict:
+        """Run ``doc`` like ``cradle execute`` on the serial bed (the watching ports closed
+        first): the executor's summary."""
+        from .serial_bed import execute_on_serial
+
+        self.close()
+        kw = dict(executor_kwargs)
+        kw.pop("model", None)
+        kw.pop("limits", None)     # the plan's own (the runner planned with them)
+        return execute_on_serial(doc, self.tracker, self.motors, "qp", kw.pop("log_path"),
+                                 self.progress, kw.pop("tick_hook"), patient=kw.pop("patient"),
+                                 supervisor=self.supervisor, tracker_mount=self.mount,
+                                 **self.bed_kwargs).summary
+
+    def slip_mm(self) -> float | None:
+        return None
+
+
 class ScheduleRunner:
-    """Runs a :class:`Schedule` on the virtual bed."""
+    """Runs a :class:`Schedule` on the virtual bed, or on ``session`` (a
+    :class:`SerialSession`: the real bed). ``patient_id``: the patient's identity, written
+    into every plan (``cradle execute --patient`` compares it)."""
 
     def __init__(self, schedule: Schedule, patient: Patient | None = None,
                  limits: Limits | None = None, scenario: Scenario | None = None,
                  time_scale: float = 600.0, log_dir: str | Path = "schedule-logs",
                  planner: Planner | None = None, progress: Callable[[str], None] | None = None,
-                 tick_hook: Callable | None = None):
+                 tick_hook: Callable | None = None, session: SerialSession | None = None,
+                 patient_id: str | None = None):
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ParameterError("--time-scale", time_scale, "must be a finite number > 0")
+        if session is not None and session.time_scale_fixed not in (None, time_scale):
+            raise ParameterError("--time-scale", time_scale, f"the {session.name} bed runs in "
+                                 f"real time: leave it out (or give {session.time_scale_fixed:g})")
         self.schedule = schedule
         self.patient = patient or Patient()
         self.limits = limits or Limits()
@@ -167,9 +307,16 @@ class ScheduleRunner:
         self.stop_reason: str | None = None
         self.tick_hook = tick_hook
         """Passed to every :class:`~runtime.executor.Executor` (the CLI's operator stop)."""
+        self.session: VirtualSession | SerialSession | None = session
+        self.patient_id = patient_id
         self._plans: dict = {}
         self.position = "supine"
         self.angle = 0.0
+
+    @property
+    def bed(self):
+        """The virtual bed (:class:`~runtime.sim.virtual_bed.VirtualBed`) once running."""
+        return getattr(self.session, "bed", None)
 
     def request_stop(self, reason: str | None = None) -> None:
         """End the programme: after the current motion (or, with the CLI's operator stop,
@@ -189,36 +336,48 @@ class ScheduleRunner:
             if not result.summary["valid"]:
                 raise CradleError(f"the {task.kind} plan fails its check",
                                   hint="relax the limits or change the programme")
+            if self.patient_id is not None:
+                result.doc["patient_id"] = self.patient_id
             path = planfile.save(result.doc, self.log_dir / f"plan_{len(self._plans):02d}.json")
+            log.debug("plan %s saved to %s", key, path)
             self._plans[key] = planfile.load(path)
         return self._plans[key]
 
-    def _measured_x(self) -> float:
-        tr = self.bed.read_tracker()
-        if tr is None:
-            self.bed.wait_until(self.bed.now() + 0.05)
-            tr = self.bed.read_tracker()
-        return float(chest_to_centre(tr, self.bed.tracker_mount)[0]) if tr else 0.0
+    def _measured(self) -> np.ndarray:
+        """The measured ``(x_c, y_c, phi)``; no tracker record is a :class:`CradleError`."""
+        assert self.session is not None
+        pose = self.session.measure()
+        if pose is None:
+            raise CradleError("no tracker record to see where the patient is",
+                              hint="check the tracker; cradle status")
+        return np.asarray(pose, float)
+
+    def _now(self) -> float:
+        assert self.session is not None
+        return self.session.now()
 
     def _move(self, task: Task, report: ScheduleReport) -> bool:
         """Plan (or re-use) and execute ``task``; False when it could not be done, with the
         reason in the report (the schedule then stops and calls for the caregiver)."""
+        assert self.session is not None
         n = len(report.events)
         try:
             doc = self._plan(task)
-            ex = Executor(doc, self.bed, patient=self.patient, limits=self.limits,
-                          model=self.planner.model, log_path=self.log_dir / f"run_{n:03d}.jsonl",
-                          tick_hook=self.tick_hook)
-            s = ex.run().summary
+            s = self.session.execute(doc, {
+                "patient": self.patient, "limits": self.limits, "model": self.planner.model,
+                "log_path": self.log_dir / f"run_{n:03d}.jsonl", "tick_hook": self.tick_hook})
         except CradleError as exc:
             report.halted, report.halt_reason = True, f"{task.kind}: {exc.one_line()}"
-            report.events.append({"t_h": self.bed.now() / 3600, "task": task.kind, "refused": exc.one_line()})
+            report.events.append({"t_h": self._now() / 3600, "task": task.kind, "refused": exc.one_line()})
             return False
         report.log_lines += s["ticks"]
         report.limit_violations += s["limit_violations"]
-        report.max_slip_mm = max(report.max_slip_mm, 1e3 * self.bed.slip_total)
-        report.events.append({"t_h": self.bed.now() / 3600, "task": task.kind, "side": task.side,
+        slip = self.session.slip_mm()
+        report.max_slip_mm = None if slip is None else max(report.max_slip_mm or 0.0, slip)
+        report.events.append({"t_h": self._now() / 3600, "task": task.kind, "side": task.side,
                               "final_error_mm": s["final_error_mm"], "halted": s["halted"]})
+        log.debug("%s %s done: %s", task.kind, task.side, {k: s[k] for k in (
+            "final_error_mm", "final_error_deg", "halted", "halt_reason")})
         if s["halted"]:
             report.halted, report.halt_reason = True, s["halt_reason"]
             return False
@@ -231,7 +390,7 @@ class ScheduleRunner:
         if target.position != "supine" and target.position != self.position:
             tasks.append(Task("turn", target.position, target.angle))
         for task in tasks:
-            x = round(self._measured_x(), 2)
+            x = round(float(self._measured()[0]), 2)
             task = Task(task.kind, task.side, task.angle, 0.0, x)
             if not self._move(task, report):
                 return False
@@ -239,23 +398,37 @@ class ScheduleRunner:
         return True
 
     def _watch(self, until: float, report: ScheduleReport, wall0: float) -> bool:
-        while self.bed.now() < until and not self.stop_requested:
-            t = min(until, self.bed.now() + WATCH_INTERVAL_S)
-            self.bed.fast_forward(t)
+        assert self.session is not None
+        while self._now() < until and not self.stop_requested:
+            t = min(until, self._now() + WATCH_INTERVAL_S)
+            self.session.pass_time(t, lambda: self.stop_requested)
+            if self.stop_requested:
+                break
             self._pace(wall0)
-            x = self._measured_x()
-            pose = np.array([x, 0.0, self.bed.p_true[2], 0.0])
+            try:
+                meas = self._measured()
+            except CradleError as exc:
+                report.halted, report.halt_reason = True, f"watch: {exc.one_line()}"
+                return False
+            x = float(meas[0])
+            pose = np.array([x, 0.0, meas[2], 0.0])
             edges = np.asarray(edge_distances(pose, self.patient.vector(), self.planner.bed))
             near_edge = float(np.min(edges)) < 2 * self.limits.edge_margin
+            log.debug("watch at %.3f h: x_c = %+.4f m, phi = %.2f deg, nearest edge %.3f m",
+                      self._now() / 3600, x, math.degrees(meas[2]), float(np.min(edges)))
             if abs(x) > RECENTER_DRIFT_M or near_edge:
-                self.progress(f"patient drifted to x = {x:+.3f} m at {self.bed.now() / 3600:.2f} h: "
+                self.progress(f"patient drifted to x = {x:+.3f} m at {self._now() / 3600:.2f} h: "
                               "re-centring")
                 report.recenterings += 1
                 side, angle = self.position, self.angle
                 if side != "supine" and not self._move(
                         Task("supine", side, angle, 0.0, round(x, 2)), report):
                     return False
-                x = round(self._measured_x(), 2)
+                try:
+                    x = round(float(self._measured()[0]), 2)
+                except CradleError as exc:
+                    report.halted, report.halt_reason = True, f"watch: {exc.one_line()}"
+                    return False
                 if abs(x) > 0.005 and not self._move(Task("recenter", x_start=x), report):
                     return False
                 if side != "supine" and not self._move(Task("turn", side, angle), report):
@@ -263,7 +436,9 @@ class ScheduleRunner:
         return True
 
     def _pace(self, wall0: float) -> None:
-        ahead = self.bed.now() / self.time_scale - (time.monotonic() - wall0)
+        if self.session is not None and self.session.time_scale_fixed is not None:
+            return      # a real-time bed: pass_time has waited already
+        ahead = self._now() / self.time_scale - (time.monotonic() - wall0)
         if ahead > 0:
             time.sleep(min(ahead, 1.0))
 
@@ -275,12 +450,10 @@ class ScheduleRunner:
         except OSError as exc:
             raise DataError(f"cannot create the log folder {self.log_dir}: {exc}",
                             hint="choose a writable --log-dir") from None
-        spec_start = np.array([0.0, 0.0, 0.0, self.limits.alpha_max])
-        from planner.tasks import hang_height
-
-        spec_start[1] = hang_height(self.patient, self.planner.bed, self.limits, 0.0)
-        self.bed = VirtualBed(self.planner.model, self.patient, self.limits, self.scenario, spec_start,
-                              self.planner.forward)
+        if self.session is None:
+            self.session = VirtualSession(self.planner, self.patient, self.limits, self.scenario)
+        session = self.session
+        report.bed = session.name
         events = FlightRecorder(self.log_dir / "schedule.jsonl")
         wall0 = time.monotonic()
         due = 0.0
@@ -289,27 +462,34 @@ class ScheduleRunner:
             while due < self.schedule.duration and not self.stop_requested:
                 step = self.schedule.steps[k % len(self.schedule.steps)]
                 report.turns_due += 1
-                late = self.bed.now() - due
+                late = self._now() - due
                 if late > OVERDUE_S:
                     report.overdue += 1
                 if step.position != self.position:
-                    if not self._transition(step, report):
+                    try:
+                        moved = self._transition(step, report)
+                    except CradleError as exc:      # no measurement before the move
+                        report.halted, report.halt_reason = True, exc.one_line()
+                        moved = False
+                    if not moved:
                         break
                     report.turns_done += 1
                 else:
                     report.turns_done += 1  # nothing to move: the position is already held
-                events.append({"t_h": self.bed.now() / 3600, "step": k, "position": step.position,
-                               "late_s": max(late, 0.0), "slip_mm": 1e3 * self.bed.slip_total})
-                self.progress(f"{self.bed.now() / 3600:6.2f} h: {step.position} for "
+                slip = session.slip_mm()
+                events.append({"t_h": self._now() / 3600, "step": k, "position": step.position,
+                               "late_s": max(late, 0.0), "slip_mm": slip})
+                self.progress(f"{self._now() / 3600:6.2f} h: {step.position} for "
                               f"{step.dwell / 60:.0f} min (step {k + 1})")
                 due += step.dwell
                 if not self._watch(due, report, wall0):
                     break
                 k += 1
         finally:
+            session.close()
             report.stopped = self.stop_requested
             report.stop_reason = self.stop_reason
-            report.bed_time_h = self.bed.now() / 3600
+            report.bed_time_h = self._now() / 3600
             events.append({"t_h": report.bed_time_h, "end": True, **report.to_dict()})
             events.close()
             report.log_lines += events.lines

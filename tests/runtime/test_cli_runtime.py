@@ -174,7 +174,8 @@ def test_execute_missing_scenario_exits_2(turn_plan_file, tmp_path):
 def test_execute_help():
     code, out, err = _run(["execute", "--help"])
     assert code == 0
-    assert "--bed" in out and "--scenario" in out and "--log" in out
+    assert "--device" in out and "--scenario" in out and "--log" in out
+    assert "--bed" not in out    # the geometry file of cradle plan; --bed sim|serial is a hidden alias
 
 
 def _operator_signals(plan, log, signals, after_ticks=150):

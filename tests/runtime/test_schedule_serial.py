@@ -1,0 +1,122 @@
+"""``cradle schedule`` on the serial bed: against the emulated bed on real pseudo-terminals
+(``cradle emulate`` and ``cradle schedule`` as processes, the real drivers):
+the programme's first turn in real time, the operator's stop during the dwell, the default
+logs and the audit line; and the refusals before anything moves (a missing port, a time
+scale, no confirmation)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from runtime.cli import main
+
+from bed_processes import CRADLE, final_state, kill_quietly, read_log, start_emulate, stop_emulate
+
+SCHEDULE = '''duration_h = 1
+[[step]]
+position = "left"
+angle_deg = 30
+dwell_min = 30
+'''
+
+
+def _main(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def schedule_file(tmp_path):
+    path = tmp_path / "ward.toml"
+    path.write_text(SCHEDULE)
+    return path
+
+
+@pytest.mark.parametrize("extra, word", [
+    pytest.param(["--tracker", "/dev/null"], "--motors", id="no-motors"),
+    pytest.param(["--device", "serial"], "--tracker", id="no-ports"),
+    pytest.param(["--tracker", "/dev/null", "--motors", "/dev/null", "--time-scale", "600",
+                  "--yes"], "--time-scale", id="time-scale"),
+    pytest.param(["--tracker", "/dev/null", "--motors", "/dev/null", "--scenario", "s.toml",
+                  "--yes"], "--scenario", id="scenario"),
+    pytest.param(["--tracker", "/dev/null", "--motors", "/dev/null"], "--yes", id="unconfirmed"),
+])
+def test_serial_schedule_refusals_before_anything_moves(schedule_file, tmp_path, extra, word):
+    """Each is one line naming the option, exit 2, and nothing written (no log folder)."""
+    code, out, err = _main(["schedule", str(schedule_file), *extra])
+    assert code == 2, (out, err)
+    assert out == "" and err.count("\n") == 1 and word in err
+    assert not (Path(os.environ["XDG_STATE_HOME"]) / "cradle").exists()
+
+
+@pytest.mark.slow
+def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file, plan_doc):
+    """``cradle schedule --tracker --motors --yes`` on the emulated bed: plans the left turn,
+    executes it through the ports (the patient ends within 3 mm and 1 deg of the plan's
+    goal), holds for the dwell with the drives disabled (no watchdog trip while nobody
+    commands), and SIGINT in the dwell ends it at once: exit 5, the reason in the report,
+    the schedule's log and the audit line; the plan, the run's log and the schedule's log
+    in a new folder of the state folder."""
+    emu, tracker, motors = start_emulate()     # the patient level at the default turn's start
+    proc = subprocess.Popen([CRADLE, "schedule", str(schedule_file), "--tracker", tracker,
+                             "--motors", motors, "--yes"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        end = time.monotonic() + 120
+        while time.monotonic() < end:       # progress is on stderr: wait for the dwell
+            line = proc.stderr.readline()
+            lines.append(line)
+            if "left for 30 min" in line or not line:
+                break
+        assert "left for 30 min" in lines[-1], "".join(lines)
+        time.sleep(1.0)
+        t_sig = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+        t_exit = time.monotonic() - t_sig
+        ecode, _, eout, eerr = stop_emulate(emu)
+    finally:
+        kill_quietly(proc)
+        kill_quietly(emu)
+    assert ecode == 0, eerr
+    state = final_state(eout)
+    assert proc.returncode == 5, (out, err)
+    assert "stopped: operator stop (SIGINT)" in out and "on the serial bed" in out
+    assert "1 of 1 turns done" in out and "max slip not measured on the real bed" in out
+    assert t_exit < 5.0                       # a dwell ends at once (within the 0.2 s poll)
+    goal = plan_doc["samples"]["p"][-1]
+    p = state["p_true"]
+    assert 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]) < 3.0
+    assert math.degrees(abs(p[2] - goal[2])) < 1.0 and math.degrees(p[2]) > 29.0
+    assert state["watchdog_trips"] == 0
+    # the records: one audit line naming the schedule, the logs in their own folder
+    folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
+    audit = [json.loads(x) for x in (folder / "audit.jsonl").read_text().splitlines()]
+    assert len(audit) == 1
+    rec = audit[0]
+    assert rec["command"] == "schedule" and rec["outcome"] == "stopped"
+    assert rec["halt_reason"] == "operator stop (SIGINT)" and rec["plan"] == str(schedule_file)
+    logs = Path(rec["log"]).parent
+    assert logs.parent == folder and logs.name.startswith("ward-")
+    assert sorted(p.name for p in logs.iterdir()) == ["plan_00.json", "run_000.jsonl",
+                                                      "schedule.jsonl"]
+    run = read_log(logs / "run_000.jsonl")
+    assert run[-1].get("halt_reason") is None and len(run) > 600
+    last = read_log(logs / "schedule.jsonl")[-1]
+    assert last["end"] is True and last["stopped"] is True and last["bed"] == "serial"
+    assert last["turns_done"] == 1 and last["max_slip_mm"] is None
+    assert last["stop_reason"] == "operator stop (SIGINT)"
+
