@@ -14,6 +14,7 @@ import math
 import sys
 
 from .commandline import (
+    add_common_options,
     bounded,
     emit,
     floats,
@@ -331,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     """The planner's commands alone (``cradle`` itself is :func:`runtime.cli.main`)."""
     parser, sub = top_parser()
     add_commands(sub)
+    add_common_options(parser, sub)
     return run(parser, argv)
 
 

@@ -6,6 +6,13 @@ handling of :func:`run` (one line on stderr and an exit code, never a traceback;
 Exit codes: 0 done, 2 bad arguments or files, 3 a request the bed cannot do, 4 an invalid
 or refused plan, 5 an execution that ended in a controlled stop, 70 an internal error,
 130 interrupted.
+
+Diagnostics. The library's modules log through :mod:`logging` (``logging.getLogger
+(__name__)``: loggers ``planner.*`` and ``runtime.*``); :func:`run` sends them to stderr
+(never to stdout, where ``--json`` output goes), warnings and errors only unless
+``--log-level LEVEL`` or ``-v`` (info) / ``-vv`` (debug) is given, before or after the
+command's name (:func:`add_common_options`). What the user asked for (results, progress,
+the one-line error) is printed as before, not logged.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import logging
 import math
 import os
 import sys
@@ -24,6 +32,9 @@ from pathlib import Path
 from .errors import CradleError, DataError
 
 EXIT_INTERNAL = 70
+LOG_LEVELS = ("debug", "info", "warning", "error")
+LOG_FORMAT = "cradle %(levelname)s %(name)s: %(message)s"
+log = logging.getLogger(__name__)
 
 
 class Parser(argparse.ArgumentParser):
@@ -177,13 +188,67 @@ def progress(msg: str) -> None:
     print(f"  ... {msg}", file=sys.stderr, flush=True)
 
 
+def add_common_options(parser: argparse.ArgumentParser, sub: argparse._SubParsersAction) -> None:
+    """``--log-level`` and ``-v/--verbose`` on ``parser`` and on each of ``sub``'s commands
+    (so that ``cradle -v plan ...`` and ``cradle plan ... -v`` both work; on a command they
+    default to what was given before it)."""
+    for p, default_level, default_v in ((parser, None, 0),
+                                        *((c, argparse.SUPPRESS, argparse.SUPPRESS)
+                                          for c in sub.choices.values())):
+        p.add_argument("--log-level", choices=LOG_LEVELS, default=default_level,
+                       help="diagnostics on stderr from this level up (default: warning)")
+        p.add_argument("-v", "--verbose", action="count", default=default_v,
+                       help="more diagnostics on stderr: -v info, -vv debug")
+
+
+def log_level(args) -> int:
+    """The :mod:`logging` level ``args`` ask for: ``--log-level``, else ``-v`` (INFO) or
+    ``-vv`` (DEBUG), else WARNING."""
+    name = getattr(args, "log_level", None)
+    if name:
+        return int(getattr(logging, name.upper()))
+    v = getattr(args, "verbose", 0) or 0
+    return logging.DEBUG if v >= 2 else logging.INFO if v == 1 else logging.WARNING
+
+
+@contextmanager
+def logging_to_stderr(level: int) -> Iterator[logging.Handler]:
+    """Diagnostics of ``planner.*`` and ``runtime.*`` from ``level`` up to the stderr of the
+    moment, for the block (the handler is removed afterwards: in-process callers and tests
+    are left as they were)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(LOG_FORMAT))
+    loggers = [logging.getLogger(name) for name in ("planner", "runtime")]
+    saved = [(lg.level, lg.propagate) for lg in loggers]
+    for lg in loggers:
+        lg.addHandler(handler)
+        lg.setLevel(level)
+        lg.propagate = False
+    try:
+        yield handler
+    finally:
+        for lg, (lvl, prop) in zip(loggers, saved):
+            lg.removeHandler(handler)
+            lg.setLevel(lvl)
+            lg.propagate = prop
+
+
 def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     """Parse ``argv`` with ``parser`` and run the chosen command's ``func``: its exit code,
-    or the project error's one line and code, or 130 on Ctrl-C, or :data:`EXIT_INTERNAL`."""
+    or the project error's one line and code, or 130 on Ctrl-C, or :data:`EXIT_INTERNAL`.
+    Diagnostics: :func:`logging_to_stderr` at :func:`log_level`."""
     args = parser.parse_args(argv)
+    with logging_to_stderr(log_level(args)):
+        log.debug("cradle %s: %s", args.command,
+                  {k: v for k, v in vars(args).items() if k != "func"})
+        return _run_command(args)
+
+
+def _run_command(args) -> int:
     try:
         return int(args.func(args) or 0)
     except CradleError as exc:
+        log.debug("%s", type(exc).__name__, exc_info=True)
         if getattr(args, "json", False):   # one JSON line on stderr
             print(json.dumps({"error": exc.one_line(), "exit_code": exc.exit_code,
                               "command": args.command}), file=sys.stderr)
@@ -200,8 +265,11 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     except Exception as exc:  # an internal error: one line, traceback on request
         if os.environ.get("CRADLE_DEBUG"):
             traceback.print_exc()
+        else:
+            log.debug("internal error", exc_info=True)
         print(f"cradle {args.command}: internal error: {type(exc).__name__}: {exc} "
-              "(set CRADLE_DEBUG=1 for a traceback and report it)", file=sys.stderr)
+              "(set CRADLE_DEBUG=1 or --log-level debug for a traceback and report it)",
+              file=sys.stderr)
         return EXIT_INTERNAL
 
 

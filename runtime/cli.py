@@ -6,10 +6,11 @@ The console script ``cradle`` is :func:`main`.
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 from planner import cli as planner_cli
-from planner.commandline import Parser, run, top_parser
+from planner.commandline import Parser, add_common_options, run, top_parser
 
 from . import commands as runtime_commands
 from .commands import SUMMARY_KEYS
@@ -32,11 +33,15 @@ def build_parser() -> Parser:
     """Every ``cradle`` command."""
     parser, sub = top_parser()
     parser.add_argument("--version", action="version", version=f"cradle {version()}")
-    parser.add_argument("--config", metavar="FILE",
-                        help="the bed's configuration (default: ./cradle.toml, then "
-                             "$XDG_CONFIG_HOME/cradle/cradle.toml or ~/.config/cradle/cradle.toml)")
     planner_cli.add_commands(sub)
     runtime_commands.add_commands(sub)
+    config_help = ("the bed's configuration (default: ./cradle.toml, then "
+                   "$XDG_CONFIG_HOME/cradle/cradle.toml or ~/.config/cradle/cradle.toml)")
+    parser.add_argument("--config", metavar="FILE", help=config_help)
+    for command in sub.choices.values():    # before or after the command's name
+        command.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
+                             help=config_help)
+    add_common_options(parser, sub)
     plan = sub.choices["plan"]
     plan.set_defaults(func=runtime_commands.with_bed_config(plan.get_default("func")))
     return parser

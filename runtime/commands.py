@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from pathlib import Path
 
 from planner.commandline import bounded, emit, progress
+
+logger = logging.getLogger(__name__)
 
 SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations",
                 "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
@@ -73,6 +76,8 @@ def _execute(args, operator) -> int:
 
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
         log = log or serial_log_path(cfg, args.plan)    # the real bed always keeps a log
+        logger.debug("serial execution of %s on %s / %s, log %s", args.plan, args.tracker,
+                   args.motors, log)
         try:
             result = _run_serial(doc, args, operator, log, patient, cfg)
         except CradleError as exc:

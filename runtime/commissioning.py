@@ -24,6 +24,7 @@ moves); with fault bits latched it names them and exits 3.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -35,6 +36,8 @@ import numpy as np
 
 from planner.commandline import emit, number, progress
 from planner.errors import CradleError, DataError, ParameterError
+
+log = logging.getLogger(__name__)
 
 JOINT_NAMES = ("theta1", "theta2", "gamma1", "gamma2")
 HOMING_FILE = "homing.json"
@@ -119,6 +122,8 @@ def open_bed(args, cfg):
     from .serial_bed import SerialBed
 
     tracker, motors = ports(args, cfg)
+    log.debug("opening the tracker on %s and the motor controller on %s (%s)", tracker, motors,
+              cfg.serial.bed_kwargs())
     return SerialBed(tracker, motors, cfg.tracker.calibration,
                      full_scale_in=cfg.tracker.full_scale_in,
                      tracker_latency_s=cfg.tracker.latency_s,
@@ -556,6 +561,7 @@ def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
            "plan": str(Path(plan_path).resolve()), "plan_sha256": sha, "outcome": outcome,
            "halt_reason": halt_reason, "log": None if log is None else str(log)}
     path = (folder or state_folder(cfg)) / "audit.jsonl"
+    log.debug("audit line to %s: %s", path, rec)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("a") as fh:

@@ -42,6 +42,7 @@ Relative paths are taken relative to the file's folder.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import os
 from collections.abc import Mapping
@@ -54,6 +55,8 @@ from planner.params import Bed, read_toml
 
 from .drivers.bird_calibration import Calibration
 from .supervisor import SupervisorConfig
+
+log = logging.getLogger(__name__)
 
 FILE_NAME = "cradle.toml"
 TOP_KEYS = ("patient", "log_folder", "bed", "serial", "tracker", "supervisor")
@@ -239,11 +242,18 @@ class BedConfig:
                 raise DataError(f"configuration file not found: {found}",
                                 hint="check the path given with --config")
         else:
-            found = next((p for p in search_paths(cwd, env) if p.is_file()), None)  # type: ignore[assignment]
-            if found is None:
+            candidates = search_paths(cwd, env)
+            hit = next((p for p in candidates if p.is_file()), None)
+            if hit is None:
+                log.debug("no configuration file (looked for %s): the defaults",
+                          ", ".join(map(str, candidates)))
                 return cls()
+            found = hit
         cfg = cls.from_mapping(read_toml(found, "configuration file"), found.name,
                                found.resolve().parent)
+        log.debug("configuration from %s: patient %s, log folder %s, ports %s / %s, bed %s",
+                  found, cfg.patient, cfg.log_folder, cfg.serial.tracker, cfg.serial.motors,
+                  "configured" if cfg.bed_configured else "nominal")
         return dataclasses.replace(cfg, path=found)
 
 
