@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
@@ -38,7 +37,8 @@ def cmd_slip_limit(args) -> int:
     phi = slip.phi_max(args.aspect, args.mu, math.radians(args.alpha_deg), fos=args.fos)
     value = None if math.isnan(phi) else round(math.degrees(phi), 6)
     text = (f"no slip up to phi = {value:.3f} deg at alpha = {args.alpha_deg:g} deg "
-            f"(a/b = {args.aspect:g}, mu = {args.mu:g}, FoS = {args.fos:g})" if value is not None
+            f"(aspect a/b = {args.aspect:g}, mu = {args.mu:g}, FoS = {args.fos:g}; all three "
+            "dimensionless)" if value is not None
             else f"no slip for any phi up to {slip.PHI_SEARCH_MAX_DEG} deg")
     emit({"phi_max_deg": value}, args.json, text)
     return 0
@@ -72,9 +72,9 @@ def _table_text(result: dict) -> str:
     for r in result["rows"]:
         lines.append(f"{r['alpha_deg']:6.0f} {r['measured_phi_max_deg']:9.1f} "
                      f"{r['model_phi_max_deg']:8.2f} {r['error_deg']:7.2f}")
-    lines.append(f"RMS error at the measured mu = {result['measured_mu']}: "
+    lines.append(f"RMS error at the measured mu = {result['measured_mu']} (dimensionless): "
                  f"{result['rms_deg_at_measured_mu']:.2f} deg")
-    lines.append(f"best-fitting mu (a calibration, not a measurement): {result['fitted_mu']} "
+    lines.append(f"best-fitting mu (a calibration, not a measurement): mu = {result['fitted_mu']} "
                  f"with RMS {result['rms_deg_at_fitted_mu']:.2f} deg")
     return "\n".join(lines)
 
@@ -192,25 +192,46 @@ def cmd_plan(args) -> int:
         result.doc["patient_id"] = identity.id
     out = planfile.save(result.doc, args.output)
     s = result.summary
-    if args.json:
-        print(json.dumps(s, indent=2))
-    else:
-        state = "VALID" if s["valid"] else "INVALID (see cradle check)"
-        print(f"{state} plan written to {out}: {s['duration_s']:.2f} s, margin with FoS "
-              f"{s['min_margin_with_fos']:.3f} (without {s['min_margin']:.3f}), peak phi rate "
-              f"{s['peak_phi_rate_deg_s']:.2f} deg/s, max tension {s['max_tension_n']:.0f} N")
+    emit(s, args.json, plan_text(s, out))
     return 0 if s["valid"] else 4
+
+
+MARGIN_MEANING = "mu (pi - alpha) - |ln T1/T2|, dimensionless, < 0 slips"
+"""What the no-slip margin printed by the commands is (:func:`planner.model.statics.
+no_slip_margin_of`)."""
+
+
+def plan_text(s: dict, out) -> str:
+    """``cradle plan``'s line about the saved plan (its summary ``s``)."""
+    state = "VALID" if s["valid"] else "INVALID (see cradle check)"
+    return (f"{state} plan written to {out}: duration {s['duration_s']:.2f} s, no-slip margin "
+            f"with FoS {s['min_margin_with_fos']:.3f} (without {s['min_margin']:.3f}; "
+            f"{MARGIN_MEANING}), peak phi rate {s['peak_phi_rate_deg_s']:.2f} deg/s, max "
+            f"tension {s['max_tension_n']:.0f} N")
+
+
+def violation_text(v: dict) -> str:
+    """One violation of ``cradle check`` in words with its unit: a stage or joint row's
+    excess is a fraction of its limit, the slip a length, a replay that did not converge
+    the forward model's residual."""
+    when = f" at t = {v['t_s']:.2f} s" if math.isfinite(v["t_s"]) else ""
+    if v["limit"] == "slip":
+        return f"slip: the replayed patient slides {1e3 * v['excess']:.2f} mm in all"
+    if v["limit"] == "replay_unconverged":
+        return (f"replay_unconverged: the forward model did not converge, residual "
+                f"{v['excess']:.3g} (dimensionless){when}")
+    return f"{v['limit']}: exceeds its limit by {100 * v['excess']:.3g} % of the limit{when}"
 
 
 def _report_text(rep: dict, path) -> str:
     lines = [f"{path}: {'VALID' if rep['valid'] else 'INVALID'}",
-             f"  no-slip margin: min {rep['min_margin']:.4f} without FoS, "
-             f"{rep['min_margin_with_fos']:.4f} with FoS",
+             f"  no-slip margin ({MARGIN_MEANING}): min {rep['min_margin']:.4f} without "
+             f"FoS, {rep['min_margin_with_fos']:.4f} with FoS",
              f"  deviation from plan: {rep['max_deviation_mm']:.3f} mm, {rep['max_deviation_deg']:.3f} deg",
              f"  clearance above mattress: min {rep['min_clearance_mm']:.1f} mm; "
              f"slip {rep['max_slip_mm']:.3f} mm; max tension {rep['max_tension_n']:.0f} N"]
     for v in rep["violations"]:
-        lines.append(f"  VIOLATION {v['limit']}: exceeds by {v['excess']:.3g} at t = {v['t_s']:.2f} s")
+        lines.append(f"  VIOLATION {violation_text(v)}")
     return "\n".join(lines)
 
 
@@ -238,6 +259,7 @@ def cmd_show(args) -> int:
 
 
 # ---------------------------------------------------------------------------- parser
+LIMITS_HELP = "limits TOML (default: the nominal limits; angles may be given as <name>_deg)"
 ASPECT = bounded(1.0, 20.0)
 MU = bounded(0.01, 2.0)
 FOS = bounded(1.0, 10.0)
@@ -249,23 +271,26 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("slip-limit", help="largest inclination before slip at one alpha",
                        description="Largest inclination phi of an airborne elliptical cylinder "
                                    "before it slips on the sheet, at segment angle alpha.")
-    p.add_argument("--aspect", type=ASPECT, required=True, help="aspect ratio a/b (1 to 20)")
-    p.add_argument("--mu", type=MU, required=True, help="sheet friction coefficient (0.01 to 2)")
+    p.add_argument("--aspect", type=ASPECT, required=True, help="aspect ratio a/b [-] (1 to 20)")
+    p.add_argument("--mu", type=MU, required=True, help="sheet friction coefficient [-] (0.01 to 2)")
     p.add_argument("--alpha-deg", type=number, required=True,
                    help="angle between the sheet segments [deg], in (0, 180)")
-    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety dividing mu (1 to 10, default 1)")
+    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety dividing mu [-] (1 to 10, "
+                   "default 1)")
     p.add_argument("--json", action="store_true", help='print {"phi_max_deg": ...}')
     p.set_defaults(func=cmd_slip_limit)
 
     p = sub.add_parser("slip-curve", help="Fig. 2.5: largest permissible alpha against phi",
                        description="Draw the largest permissible alpha against phi, one curve "
                                    "per mu (the thesis's Fig. 2.5).")
-    p.add_argument("--aspect", type=ASPECT, default=2.9, help="aspect ratio a/b (default 2.9)")
+    p.add_argument("--aspect", type=ASPECT, default=2.9, help="aspect ratio a/b [-] (1 to 20, "
+                   "default 2.9)")
     p.add_argument("--mu", type=floats, default=[0.1 * k for k in range(1, 10)],
-                   help="friction coefficients, e.g. 0.1,0.2,...,0.9 (the default)")
-    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety (default 1)")
+                   help="sheet friction coefficients [-], e.g. 0.1,0.2,...,0.9 (the default)")
+    p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety dividing mu [-] (1 to 10, "
+                   "default 1)")
     p.add_argument("--phi-step-deg", type=bounded(0.01, 89.0, " deg"), default=1.0,
-                   help="phi resolution [deg], 0.01 to 89")
+                   help="phi resolution [deg] (0.01 to 89, default 1)")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--csv", help="also write the curves as CSV")
     p.set_defaults(func=cmd_slip_curve)
@@ -290,7 +315,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dx", type=bounded(-2.0, 2.0, " m"),
                    help="transfer shift [m] (+ is towards the right edge)")
     p.add_argument("--from-x", type=bounded(-2.0, 2.0, " m"), default=0.0,
-                   help="where the patient lies at the start [m]")
+                   help="where the patient's centre lies at the start, x_c [m] (+ is "
+                        "towards the right edge; default 0)")
     p.add_argument("--from-plan", metavar="PLAN",
                    help="start exactly where this earlier plan ends (pose, sheet state and "
                         "roller windings; supine, turn, recenter): plans chain without a jump")
@@ -301,11 +327,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    "chest_depth_cm, mass_kg, mu, mu_source; examples/patient-adult.toml) or "
                    "the SI file (a, b, mass, mu, com_offset)")
     p.add_argument("--bed", help="bed TOML (pivot1, pivot2, arm1, arm2, roller1, roller2, ...)")
-    p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
-    p.add_argument("--fos", type=FOS, help="factor of safety on mu (1 to 10, default 1.5)")
-    p.add_argument("--strategy", choices=["optimal", "thesis"], default="optimal")
+    p.add_argument("--limits", help=LIMITS_HELP)
+    p.add_argument("--fos", type=FOS, help="factor of safety dividing mu [-] (1 to 10, default "
+                   "the limits' 1.5)")
+    p.add_argument("--strategy", choices=["optimal", "thesis"], default="optimal",
+                   help="optimal: one NLP over the whole motion (the default); thesis: the "
+                        "thesis's sequential strategy (3.2: alpha first, then the body), for "
+                        "comparison")
     p.add_argument("--knots", type=integer(10, 1000), default=100,
-                   help="NLP intervals (10 to 1000, default 100)")
+                   help="number of NLP intervals [count] (10 to 1000, default 100)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_plan)
@@ -324,7 +354,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("plan", help="plan file")
     p.add_argument("-o", "--output", required=True, help="PNG to write")
     p.add_argument("--gif", help="GIF animation of the cross-section to write")
-    p.add_argument("--fps", type=integer(1, 60), default=10, help="animation frames per second (1 to 60)")
+    p.add_argument("--fps", type=integer(1, 60), default=10,
+                   help="animation frames per second [1/s] (1 to 60, default 10)")
     p.set_defaults(func=cmd_show)
 
 

@@ -12,6 +12,7 @@ import math
 import sys
 from pathlib import Path
 
+from planner.cli import LIMITS_HELP
 from planner.commandline import bounded, emit, progress
 
 logger = logging.getLogger(__name__)
@@ -26,10 +27,10 @@ SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_viola
 def _summary_text(s: dict) -> str:
     state = f"HALTED ({s['halt_reason']})" if s["halted"] else "completed"
     return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "
-            f"{s['final_error_deg']:.2f} deg, slip {s['max_slip_mm']:.3f} mm, "
-            f"{s['limit_violations']} limit violations, {s['ticks']} ticks, tick "
-            f"p50 {s['tick_p50_ms']:.3f} ms / p99 {s['tick_p99_ms']:.3f} ms, "
-            f"{s['realtime_factor']:.1f}x real time")
+            f"{s['final_error_deg']:.2f} deg from the plan's goal, slip {s['max_slip_mm']:.3f} mm, "
+            f"{s['limit_violations']} limit violations, {s['ticks']} control ticks, tick "
+            f"computation p50 {s['tick_p50_ms']:.3f} ms / p99 {s['tick_p99_ms']:.3f} ms, "
+            f"{s['realtime_factor']:.1f} times real time")
 
 
 def cmd_execute(args) -> int:
@@ -190,8 +191,9 @@ def cmd_demo(args) -> int:
     result = planner.plan(Task("turn", "left", math.radians(30.0)))
     s = result.summary
     plan_path = planfile.save(result.doc, out / "plan.json")
-    say(f"plan: {'VALID' if s['valid'] else 'INVALID'}, {s['duration_s']:.2f} s, no-slip margin "
-        f"with FoS >= {s['min_margin_with_fos']:.3f}; saved to {plan_path}")
+    say(f"plan: {'VALID' if s['valid'] else 'INVALID'}, duration {s['duration_s']:.2f} s, no-slip "
+        f"margin with FoS >= {s['min_margin_with_fos']:.3f} (dimensionless, < 0 slips); saved to "
+        f"{plan_path}")
     scenario = Scenario.demo()
     say("virtual bed: the true patient is 10 % larger and its friction 10 % lower than planned; "
         "tracker noise 0.5 mm / 0.1 deg, 20 ms latency; the patient is pushed mid-turn "
@@ -218,7 +220,8 @@ def cmd_calibrate_mu(args) -> int:
     hi = "none seen (no slip in these runs)" if result["mu_high"] is None else f"{result['mu_high']:.3f}"
     text = (f"friction of this patient from {result['runs']} run(s): mu >= {result['mu_low']:.3f} "
             f"(states held), mu <= {hi} (slip onsets)"
-            + ("" if result["mu_estimate"] is None else f"; estimate {result['mu_estimate']:.3f}"))
+            + ("" if result["mu_estimate"] is None else f"; estimate mu = {result['mu_estimate']:.3f}")
+            + " (mu: the sheet's friction coefficient, dimensionless)")
     emit(result, args.json, text)
     return 0
 
@@ -239,7 +242,7 @@ def cmd_replay(args) -> int:
                "final_error_deg": float(np.degrees(abs(end[2] - ref[2]))),
                "max_slip_mm": float(1e3 * max(r.get("slip_total", 0.0) or 0.0 for r in log))}
     out = execution_figure(log, summary, args.output, title=f"replay of {args.log}:")
-    print(f"wrote {out} ({len(log)} ticks, {log[-1]['t']:.2f} s"
+    print(f"wrote {out} ({len(log)} control ticks over {log[-1]['t']:.2f} s"
           + (f", halted: {reason}" if reason else "") + ")")
     return 0
 
@@ -322,17 +325,22 @@ def cmd_schedule(args) -> int:
     if session is not None:
         audit(cfg, args.schedule, outcome, d["stop_reason"] or d["halt_reason"],
               Path(log_dir) / "schedule.jsonl", command="schedule")
+    emit(d, args.json, schedule_text(d))
+    return 5 if d["halted"] or d["stop_reason"] else 0
+
+
+def schedule_text(d: dict) -> str:
+    """``cradle schedule``'s report (:meth:`~runtime.schedule.ScheduleReport.to_dict` and
+    ``log_dir``) in words."""
     state = (f"stopped: {d['stop_reason'] or d['halt_reason'] or 'on request'}" if d["stopped"] else
              f"HALTED: {d['halt_reason']}" if d["halted"] else "completed")
     slip = ("max slip not measured on the real bed" if d["max_slip_mm"] is None
             else f"max slip {d['max_slip_mm']:.3f} mm")
-    text = (f"schedule {state}"
+    return (f"schedule {state}"
             f" after {d['bed_time_h']:.2f} h of bed time on the {d['bed']} bed: {d['turns_done']} "
             f"of {d['turns_due']} turns done ({d['overdue']} overdue), {d['recenterings']} "
             f"re-centrings, {slip}, {d['limit_violations']} limit violations, "
-            f"{d['log_lines']} log lines in {log_dir}")
-    emit(d, args.json, text)
-    return 5 if d["halted"] or d["stop_reason"] else 0
+            f"{d['log_lines']} log lines in {d['log_dir']}")
 
 
 def schedule_summary_text(schedule) -> str:
@@ -411,10 +419,12 @@ def add_commands(sub) -> None:
     p.add_argument("schedule", help="schedule TOML: duration_h, [[step]] position, angle_deg, dwell_min")
     device_args(p)
     p.add_argument("--time-scale", type=bounded(0.0, 1e6, lo_open=True), default=None,
-                   help="bed time runs this many times faster than the wall clock (virtual "
-                        "bed only; default 600)")
-    p.add_argument("--patient", help=PATIENT_HELP)
-    p.add_argument("--limits", help="limits TOML (angles may be given as <name>_deg)")
+                   help="bed time runs this many times faster than the wall clock [-] "
+                        "(virtual bed only; default 600)")
+    p.add_argument("--patient", help="the patient on the bed, planned for: a patient profile "
+                   "or SI patient file (default: the configured current patient, else the "
+                   "nominal patient)")
+    p.add_argument("--limits", help=LIMITS_HELP)
     p.add_argument("--log-dir", help="folder for the plans and logs (default: schedule-logs, "
                    "or schedule in the configured log_folder; on the serial bed a new folder "
                    "in the state folder)")

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.cli import LIMITS_HELP
 from planner.commandline import emit, number, progress
 from planner.errors import CradleError, DataError, ParameterError
 
@@ -203,7 +204,7 @@ def _status_text(d: dict) -> str:
              f"faults {', '.join(d['controller_faults']) or 'none'}; last NACK "
              f"{d['last_nack'] or 'none'}; watchdog {d['watchdog_ms']} ms, "
              f"{d['watchdog_trips']} trips; {d['rx_frames']} frames received, "
-             f"{d['rx_errors']} lost",
+             f"{d['rx_errors']} received with errors",
              "joints [deg]: " + ", ".join(f"{k} = {v:.2f}" for k, v in j.items())]
     r = d["rollers_from_home_deg"]
     lines.append("rollers from home [deg]: " + ", ".join(f"{k} = {v:.2f}" for k, v in r.items())
@@ -425,8 +426,8 @@ def plan_summary_text(doc: dict) -> str:
         what += f" {math.degrees(float(task['angle'])):.0f} deg"
     dur = s.get("duration_s")
     return (f"{what}: {'VALID' if s.get('valid') else 'INVALID'}, "
-            f"{dur:.2f} s" if isinstance(dur, (int, float)) else f"{what}") + \
-        (f", no-slip margin with FoS {s['min_margin_with_fos']:.3f}"
+            f"duration {dur:.2f} s" if isinstance(dur, (int, float)) else f"{what}") + \
+        (f", no-slip margin with FoS {s['min_margin_with_fos']:.3f} (dimensionless, < 0 slips)"
          if isinstance(s.get("min_margin_with_fos"), (int, float)) else "")
 
 
@@ -520,9 +521,11 @@ def add_commands(sub) -> None:
                                    f"at {JOG_FRACTION:g} of its limits; refused (exit 3) beyond "
                                    "the joint's range; stopped (exit 5) on any fault.")
     serial_args(p)
-    p.add_argument("--joint", required=True, choices=JOINT_NAMES)
-    p.add_argument("--by-deg", required=True, type=number, help="the move [deg], signed")
-    p.add_argument("--limits", help="limits TOML (default: the nominal limits)")
+    p.add_argument("--joint", required=True, choices=JOINT_NAMES,
+                   help="theta1, theta2: the arms; gamma1, gamma2: the rollers")
+    p.add_argument("--by-deg", required=True, type=number,
+                   help="the move [deg], signed (the rollers at most one turn, 360 deg)")
+    p.add_argument("--limits", help=LIMITS_HELP)
     p.set_defaults(func=cmd_jog)
 
     p = sub.add_parser("clear-faults", help="clear the controller's stop and watchdog latches",
