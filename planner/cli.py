@@ -56,6 +56,7 @@ def cmd_slip_curve(args) -> int:
     alpha = np.degrees(slip.alpha_max(args.aspect, args.mu, np.radians(phi_deg), fos=args.fos))
     table = slip.load_table() if args.aspect == slip.TABLE_ASPECT else None
     with written_together(args.output, args.csv) as (png, csv):
+        assert png is not None    # -o is required
         if csv:
             write_csv(csv, ["phi_deg"] + [f"alpha_max_deg_mu_{m:g}" for m in args.mu],
                       [[float(p)] + [None if math.isnan(alpha[i, j]) else round(float(alpha[i, j]), 6)
@@ -251,6 +252,7 @@ def cmd_show(args) -> int:
 
     doc = planfile.load(args.plan)
     with written_together(args.output, args.gif) as (png, gif):
+        assert png is not None    # -o is required
         plan_figure(doc, png)
         if gif:
             plan_animation(doc, gif, fps=args.fps)

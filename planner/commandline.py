@@ -34,7 +34,7 @@ from .errors import CradleError, DataError
 EXIT_INTERNAL = 70
 LOG_LEVELS = ("debug", "info", "warning", "error")
 LOG_FORMAT = "cradle %(levelname)s %(name)s: %(message)s"
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class Parser(argparse.ArgumentParser):
@@ -239,7 +239,7 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     Diagnostics: :func:`logging_to_stderr` at :func:`log_level`."""
     args = parser.parse_args(argv)
     with logging_to_stderr(log_level(args)):
-        log.debug("cradle %s: %s", args.command,
+        logger.debug("cradle %s: %s", args.command,
                   {k: v for k, v in vars(args).items() if k != "func"})
         return _run_command(args)
 
@@ -248,7 +248,7 @@ def _run_command(args) -> int:
     try:
         return int(args.func(args) or 0)
     except CradleError as exc:
-        log.debug("%s", type(exc).__name__, exc_info=True)
+        logger.debug("%s", type(exc).__name__, exc_info=True)
         if getattr(args, "json", False):   # one JSON line on stderr
             print(json.dumps({"error": exc.one_line(), "exit_code": exc.exit_code,
                               "command": args.command}), file=sys.stderr)
@@ -266,7 +266,7 @@ def _run_command(args) -> int:
         if os.environ.get("CRADLE_DEBUG"):
             traceback.print_exc()
         else:
-            log.debug("internal error", exc_info=True)
+            logger.debug("internal error", exc_info=True)
         print(f"cradle {args.command}: internal error: {type(exc).__name__}: {exc} "
               "(set CRADLE_DEBUG=1 or --log-level debug for a traceback and report it)",
               file=sys.stderr)

@@ -38,7 +38,7 @@ from planner.cli import LIMITS_HELP
 from planner.commandline import emit, number, progress
 from planner.errors import CradleError, DataError, ParameterError
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 JOINT_NAMES = ("theta1", "theta2", "gamma1", "gamma2")
 HOMING_FILE = "homing.json"
@@ -123,7 +123,7 @@ def open_bed(args, cfg):
     from .serial_bed import SerialBed
 
     tracker, motors = ports(args, cfg)
-    log.debug("opening the tracker on %s and the motor controller on %s (%s)", tracker, motors,
+    logger.debug("opening the tracker on %s and the motor controller on %s (%s)", tracker, motors,
               cfg.serial.bed_kwargs())
     return SerialBed(tracker, motors, cfg.tracker.calibration,
                      full_scale_in=cfg.tracker.full_scale_in,
@@ -564,7 +564,7 @@ def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
            "plan": str(Path(plan_path).resolve()), "plan_sha256": sha, "outcome": outcome,
            "halt_reason": halt_reason, "log": None if log is None else str(log)}
     path = (folder or state_folder(cfg)) / "audit.jsonl"
-    log.debug("audit line to %s: %s", path, rec)
+    logger.debug("audit line to %s: %s", path, rec)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("a") as fh:

@@ -56,7 +56,7 @@ from planner.params import Bed, read_toml
 from .drivers.bird_calibration import Calibration
 from .supervisor import SupervisorConfig
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 FILE_NAME = "cradle.toml"
 TOP_KEYS = ("patient", "log_folder", "bed", "serial", "tracker", "supervisor")
@@ -245,13 +245,13 @@ class BedConfig:
             candidates = search_paths(cwd, env)
             hit = next((p for p in candidates if p.is_file()), None)
             if hit is None:
-                log.debug("no configuration file (looked for %s): the defaults",
+                logger.debug("no configuration file (looked for %s): the defaults",
                           ", ".join(map(str, candidates)))
                 return cls()
             found = hit
         cfg = cls.from_mapping(read_toml(found, "configuration file"), found.name,
                                found.resolve().parent)
-        log.debug("configuration from %s: patient %s, log folder %s, ports %s / %s, bed %s",
+        logger.debug("configuration from %s: patient %s, log folder %s, ports %s / %s, bed %s",
                   found, cfg.patient, cfg.log_folder, cfg.serial.tracker, cfg.serial.motors,
                   "configured" if cfg.bed_configured else "nominal")
         return dataclasses.replace(cfg, path=found)

@@ -49,7 +49,7 @@ from .recorder import FlightRecorder
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 POSITIONS = ("supine", "left", "right")
 MAX_STEPS = 100
@@ -229,7 +229,7 @@ class SerialSession:
         from .serial_bed import SerialBed
 
         if self._watch is None:
-            log.debug("opening %s and %s to watch the patient", self.tracker, self.motors)
+            logger.debug("opening %s and %s to watch the patient", self.tracker, self.motors)
             self._watch = SerialBed(self.tracker, self.motors, progress=self.progress,
                                     **self.bed_kwargs)
         return self._watch
@@ -339,7 +339,7 @@ class ScheduleRunner:
             if self.patient_id is not None:
                 result.doc["patient_id"] = self.patient_id
             path = planfile.save(result.doc, self.log_dir / f"plan_{len(self._plans):02d}.json")
-            log.debug("plan %s saved to %s", key, path)
+            logger.debug("plan %s saved to %s", key, path)
             self._plans[key] = planfile.load(path)
         return self._plans[key]
 
@@ -376,7 +376,7 @@ class ScheduleRunner:
         report.max_slip_mm = None if slip is None else max(report.max_slip_mm or 0.0, slip)
         report.events.append({"t_h": self._now() / 3600, "task": task.kind, "side": task.side,
                               "final_error_mm": s["final_error_mm"], "halted": s["halted"]})
-        log.debug("%s %s done: %s", task.kind, task.side, {k: s[k] for k in (
+        logger.debug("%s %s done: %s", task.kind, task.side, {k: s[k] for k in (
             "final_error_mm", "final_error_deg", "halted", "halt_reason")})
         if s["halted"]:
             report.halted, report.halt_reason = True, s["halt_reason"]
@@ -414,7 +414,7 @@ class ScheduleRunner:
             pose = np.array([x, 0.0, meas[2], 0.0])
             edges = np.asarray(edge_distances(pose, self.patient.vector(), self.planner.bed))
             near_edge = float(np.min(edges)) < 2 * self.limits.edge_margin
-            log.debug("watch at %.3f h: x_c = %+.4f m, phi = %.2f deg, nearest edge %.3f m",
+            logger.debug("watch at %.3f h: x_c = %+.4f m, phi = %.2f deg, nearest edge %.3f m",
                       self._now() / 3600, x, math.degrees(meas[2]), float(np.min(edges)))
             if abs(x) > RECENTER_DRIFT_M or near_edge:
                 self.progress(f"patient drifted to x = {x:+.3f} m at {self._now() / 3600:.2f} h: "
