@@ -18,7 +18,10 @@ from pathlib import Path
 
 import pytest
 
+from planner.planfile import plan_objects
 from runtime.cli import main
+from runtime.emulate import BedEmulator
+from runtime.schedule import SerialSession
 
 from bed_processes import CRADLE, final_state, kill_quietly, read_log, start_emulate, stop_emulate
 
@@ -59,6 +62,39 @@ def test_serial_schedule_refusals_before_anything_moves(schedule_file, tmp_path,
     assert code == 2, (out, err)
     assert out == "" and err.count("\n") == 1 and word in err
     assert not (Path(os.environ["XDG_STATE_HOME"]) / "cradle").exists()
+
+
+@pytest.fixture
+def emulator(plan_doc, sim_model, sim_forward):
+    """The default turn's patient hanging level at its start, served in this process."""
+    patient, bed, limits = plan_objects(plan_doc)
+    emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
+                      forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
+    yield emu
+    emu.stop()
+
+
+def test_the_dwell_watches_without_enabling_the_drives(emulator, plan_doc):
+    """:class:`SerialSession` between motions: the measured centre is the emulator's true
+    one (noise-free tracker: to 0.1 mm), passing time reads the tracker and ends within
+    its poll of a stop request, and the drives are never enabled (no watchdog runs)."""
+    emu = emulator
+    b = plan_objects(plan_doc)[0].b
+    session = SerialSession(emu.tracker_path, emu.motors_path, (0.0, b))
+    try:
+        pose = session.measure()
+        assert pose is not None
+        assert 1e3 * abs(pose[0] - emu.p_true[0]) < 0.1 and 1e3 * abs(pose[1] - emu.p_true[1]) < 0.1
+        t0 = session.now()
+        session.pass_time(t0 + 0.5, lambda: False)
+        assert 0.5 <= session.now() - t0 < 0.8
+        t0 = session.now()
+        session.pass_time(t0 + 30.0, lambda: session.now() - t0 > 0.3)
+        assert session.now() - t0 < 0.3 + SerialSession.POLL_S + 0.2
+    finally:
+        session.close()
+    assert emu.controller.stats.requests.get("ENABLE", 0) == 0
+    assert not emu.controller.watchdog_tripped
 
 
 @pytest.mark.slow
