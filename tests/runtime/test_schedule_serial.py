@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from planner import planfile
 from planner.planfile import plan_objects
 from runtime.cli import main
 from runtime.emulate import BedEmulator
@@ -98,7 +99,7 @@ def test_the_dwell_watches_without_enabling_the_drives(emulator, plan_doc):
 
 
 @pytest.mark.slow
-def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file, plan_doc):
+def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     """``cradle schedule --tracker --motors --yes`` on the emulated bed: plans the left turn,
     executes it through the ports (the patient ends within 3 mm and 1 deg of the plan's
     goal), holds for the dwell with the drives disabled (no watchdog trip while nobody
@@ -133,11 +134,6 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file, 
     assert "stopped: operator stop (SIGINT)" in out and "on the serial bed" in out
     assert "1 of 1 turns done" in out and "max slip not measured on the real bed" in out
     assert t_exit < 5.0                       # a dwell ends at once (within the 0.2 s poll)
-    goal = plan_doc["samples"]["p"][-1]
-    p = state["p_true"]
-    assert 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]) < 3.0
-    assert math.degrees(abs(p[2] - goal[2])) < 1.0 and math.degrees(p[2]) > 29.0
-    assert state["watchdog_trips"] == 0
     # the records: one audit line naming the schedule, the logs in their own folder
     folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
     audit = [json.loads(x) for x in (folder / "audit.jsonl").read_text().splitlines()]
@@ -149,6 +145,11 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file, 
     assert logs.parent == folder and logs.name.startswith("ward-")
     assert sorted(p.name for p in logs.iterdir()) == ["plan_00.json", "run_000.jsonl",
                                                       "schedule.jsonl"]
+    goal = planfile.load(logs / "plan_00.json")["samples"]["p"][-1]
+    p = state["p_true"]
+    assert 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]) < 3.0
+    assert math.degrees(abs(p[2] - goal[2])) < 1.0 and math.degrees(p[2]) > 29.0
+    assert state["watchdog_trips"] == 0
     run = read_log(logs / "run_000.jsonl")
     assert run[-1].get("halt_reason") is None and len(run) > 600
     last = read_log(logs / "schedule.jsonl")[-1]
