@@ -24,6 +24,7 @@ moves); with fault bits latched it names them and exits 3.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -33,8 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.cli import LIMITS_HELP
 from planner.commandline import emit, number, progress
 from planner.errors import CradleError, DataError, ParameterError
+
+logger = logging.getLogger(__name__)
 
 JOINT_NAMES = ("theta1", "theta2", "gamma1", "gamma2")
 HOMING_FILE = "homing.json"
@@ -119,6 +123,8 @@ def open_bed(args, cfg):
     from .serial_bed import SerialBed
 
     tracker, motors = ports(args, cfg)
+    logger.debug("opening the tracker on %s and the motor controller on %s (%s)", tracker, motors,
+              cfg.serial.bed_kwargs())
     return SerialBed(tracker, motors, cfg.tracker.calibration,
                      full_scale_in=cfg.tracker.full_scale_in,
                      tracker_latency_s=cfg.tracker.latency_s,
@@ -198,7 +204,7 @@ def _status_text(d: dict) -> str:
              f"faults {', '.join(d['controller_faults']) or 'none'}; last NACK "
              f"{d['last_nack'] or 'none'}; watchdog {d['watchdog_ms']} ms, "
              f"{d['watchdog_trips']} trips; {d['rx_frames']} frames received, "
-             f"{d['rx_errors']} lost",
+             f"{d['rx_errors']} received with errors",
              "joints [deg]: " + ", ".join(f"{k} = {v:.2f}" for k, v in j.items())]
     r = d["rollers_from_home_deg"]
     lines.append("rollers from home [deg]: " + ", ".join(f"{k} = {v:.2f}" for k, v in r.items())
@@ -420,14 +426,19 @@ def plan_summary_text(doc: dict) -> str:
         what += f" {math.degrees(float(task['angle'])):.0f} deg"
     dur = s.get("duration_s")
     return (f"{what}: {'VALID' if s.get('valid') else 'INVALID'}, "
-            f"{dur:.2f} s" if isinstance(dur, (int, float)) else f"{what}") + \
-        (f", no-slip margin with FoS {s['min_margin_with_fos']:.3f}"
+            f"duration {dur:.2f} s" if isinstance(dur, (int, float)) else f"{what}") + \
+        (f", no-slip margin with FoS {s['min_margin_with_fos']:.3f} (dimensionless, < 0 slips)"
          if isinstance(s.get("min_margin_with_fos"), (int, float)) else "")
 
 
 def confirm(doc: dict, plan_path, args, stdin=None, out=None) -> None:
     """Before the serial bed moves: show the plan's summary and ask ``Proceed? [y/N]`` on a
     TTY; ``--yes`` skips it; no TTY and no ``--yes``: :class:`NotConfirmed` (exit 2)."""
+    confirm_text(f"about to move the bed: {plan_path}: {plan_summary_text(doc)}", args, stdin, out)
+
+
+def confirm_text(what: str, args, stdin=None, out=None) -> None:
+    """:func:`confirm` with the line ``what`` shown (``cradle schedule``: the programme)."""
     stdin = stdin or sys.stdin
     out = out or sys.stderr
     if getattr(args, "yes", False):
@@ -436,7 +447,7 @@ def confirm(doc: dict, plan_path, args, stdin=None, out=None) -> None:
     if not isatty():
         raise NotConfirmed("will not move the bed without a confirmation",
                            hint="pass --yes (no terminal to ask on)")
-    print(f"about to move the bed: {plan_path}: {plan_summary_text(doc)}", file=out)
+    print(what, file=out)
     print("Proceed? [y/N] ", end="", file=out, flush=True)
     answer = stdin.readline().strip().lower()
     if answer not in ("y", "yes"):
@@ -458,7 +469,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
     d: dict = {"plan": str(plan_path), "plan_summary": plan_summary_text(doc),
                "verified": True, "motors_driven": False}
     pat = patient[0] if patient else p_plan
-    if getattr(args, "tracker", None) or getattr(args, "motors", None) or args.bed == "serial":
+    if getattr(args, "tracker", None) or getattr(args, "motors", None) or args.device == "serial":
         with open_bed(args, cfg) as bed:
             state = read_state(bed, cfg)
             s = bed.tracker.point()
@@ -510,9 +521,11 @@ def add_commands(sub) -> None:
                                    f"at {JOG_FRACTION:g} of its limits; refused (exit 3) beyond "
                                    "the joint's range; stopped (exit 5) on any fault.")
     serial_args(p)
-    p.add_argument("--joint", required=True, choices=JOINT_NAMES)
-    p.add_argument("--by-deg", required=True, type=number, help="the move [deg], signed")
-    p.add_argument("--limits", help="limits TOML (default: the nominal limits)")
+    p.add_argument("--joint", required=True, choices=JOINT_NAMES,
+                   help="theta1, theta2: the arms; gamma1, gamma2: the rollers")
+    p.add_argument("--by-deg", required=True, type=number,
+                   help="the move [deg], signed (the rollers at most one turn, 360 deg)")
+    p.add_argument("--limits", help=LIMITS_HELP)
     p.set_defaults(func=cmd_jog)
 
     p = sub.add_parser("clear-faults", help="clear the controller's stop and watchdog latches",
@@ -533,9 +546,10 @@ def serial_log_path(cfg, plan_path) -> Path:
 
 
 def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
-          log: Path | None = None, folder: Path | None = None) -> Path:
+          log: Path | None = None, folder: Path | None = None, command: str = "execute") -> Path:
     """Append one line to ``audit.jsonl`` in the state folder: who (the login name), which
-    plan (path and SHA-256 of the file), when (ISO time), the outcome and the halt reason."""
+    command, which plan or schedule (path and SHA-256 of the file), when (ISO time), the
+    outcome and the halt reason."""
     import datetime
     import getpass
     import hashlib
@@ -544,12 +558,13 @@ def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
         sha = hashlib.sha256(Path(plan_path).read_bytes()).hexdigest()
     except OSError:
         sha = None
-    rec = {"user": getpass.getuser(),
+    rec = {"user": getpass.getuser(), "command": command,
            "time": datetime.datetime.now(datetime.UTC).astimezone().isoformat(
                timespec="seconds"),
            "plan": str(Path(plan_path).resolve()), "plan_sha256": sha, "outcome": outcome,
            "halt_reason": halt_reason, "log": None if log is None else str(log)}
     path = (folder or state_folder(cfg)) / "audit.jsonl"
+    logger.debug("audit line to %s: %s", path, rec)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("a") as fh:
