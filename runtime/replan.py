@@ -323,7 +323,8 @@ class ReplanWorker:
         if self._proc is not None:
             proc, self._proc = self._proc, None
             try:
-                proc.stdin.close()
+                if proc.stdin is not None:
+                    proc.stdin.close()
             except OSError:
                 pass
             try:
