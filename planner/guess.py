@@ -6,6 +6,16 @@ acceleration and jerk of that profile are ``1.875 d/T``, ``5.77 d/T^2`` and ``60
 for a distance ``d``). The safe alpha is the largest sheet angle whose no-slip margin with
 the factor of safety, ``mu/FoS (pi - alpha) - |ln(T1/T2)|`` [-] (thesis 2.B, 2.C), is at
 least a margin at the body's inclination.
+
+The fold: ``q(p)`` (inverse kinematics with the statics' ``beta1``, the start's sheet) has
+a Jacobian ``J = dq/dp`` whose determinant vanishes on a surface of poses (at a large
+inclination and a large alpha: about alpha 52 deg at phi 80 deg, 72 deg at phi 70 deg for
+the default patient). There the quasi-static equilibrium folds: for a commanded ``q`` the
+body has two hangs nearby, and a motion across the surface snaps from one to the other (the
+replay's forward model loses the plan, the body's rates ``J^-1 qdot`` blow up). A plan
+must stay on one side, the side of the flat pose (:func:`fold_sign`); the guess and a
+supine's start are kept :data:`FOLD_ALPHA_MARGIN` below the fold
+(:func:`branch_alpha_max`).
 """
 
 from __future__ import annotations
@@ -14,6 +24,7 @@ import math
 
 import numpy as np
 
+from .errors import CradleError
 from .params import Limits, Patient
 from .tasks import TaskSpec
 
@@ -21,6 +32,51 @@ SAFE_ALPHA_MARGIN = 0.02
 """No-slip margin with FoS [-] demanded of the alpha a turned patient is assumed held at."""
 GUESS_ALPHA_MARGIN = 0.05
 """No-slip margin with FoS [-] of the alpha the guess ends at when the goal leaves it free."""
+FOLD_ALPHA_MARGIN = math.radians(5.0)
+"""How far below the fold [rad] (:func:`branch_alpha_max`) a supine's start and a guess's
+free goal alpha are kept."""
+FOLD_ALPHA_STEP = math.radians(0.5)
+"""Grid step [rad] of the alphas :func:`branch_alpha_max` looks at."""
+
+
+def fold_sign(model, p: np.ndarray, patient: Patient, sheet) -> np.ndarray:
+    """``sign(det J)`` [-] of ``J = dq/dp`` at the poses ``p`` (n, 4), ``beta1`` from the
+    statics, with the sheet state ``sheet`` (one (k,) state, or one per pose (n, k)): a
+    motion whose sign changes crosses the fold (module docstring)."""
+    p = np.atleast_2d(np.asarray(p, float))
+    n = len(p)
+    pv = patient.vector()
+    beta = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], pv), float).ravel()
+    sh = np.asarray(sheet, float)
+    sh = np.tile(sh[:, None], (1, n)) if sh.ndim == 1 else sh.T
+    J = np.asarray(model.jac_q_p.map(n)(p.T, beta, sh, np.tile(pv[:, None], (1, n))))
+    return np.sign([np.linalg.det(J[:, 4 * i:4 * i + 4]) for i in range(n)])
+
+
+def branch_alpha_max(model, p: np.ndarray, patient: Patient, limits: Limits,
+                     margin: float = FOLD_ALPHA_MARGIN) -> float:
+    """Largest alpha [rad] in [alpha_min, alpha_max] at the pose ``p`` (its x, y, phi)
+    whose every alpha down to alpha_min lies on the flat pose's side of the fold
+    (:func:`fold_sign` with each candidate's reference sheet, against the pose ``phi = 0``,
+    ``alpha = alpha_max``), ``margin`` [rad] below the first alpha on the other side;
+    alpha_max if the whole range is on that side, alpha_min if none of it is."""
+    p = np.asarray(p, float)
+    pv = patient.vector()
+    alphas = np.arange(limits.alpha_min, limits.alpha_max + 1e-12, FOLD_ALPHA_STEP)
+    poses = np.column_stack([np.full_like(alphas, p[0]), np.full_like(alphas, p[1]),
+                             np.full_like(alphas, p[2]), alphas])
+    flat = np.array([p[0], p[1], 0.0, limits.alpha_max])
+    sign = fold_sign(model, flat, patient, model.reference_sheet(flat, pv))[0]
+    sheets = np.full((len(poses), len(model.reference_sheet(flat, pv))), np.nan)
+    for i, x in enumerate(poses):
+        try:
+            sheets[i] = model.reference_sheet(x, pv)
+        except CradleError:    # out of the arms' reach: not on the flat pose's side
+            pass
+    other = np.nonzero(fold_sign(model, poses, patient, sheets) != sign)[0]
+    if not other.size:
+        return float(limits.alpha_max)
+    return float(max(limits.alpha_min, alphas[other[0]] - margin))
 
 
 def safe_alpha(model, phi: float, patient: Patient, limits: Limits,
@@ -53,7 +109,8 @@ def initial_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
 
     Poses ``p(tau) = p_start + s(tau) (p_goal - p_start)`` on ``nlp.N + 1`` knots; free goal
     components keep the start's value except alpha, which ends at the statically safe alpha
-    of the goal's phi (:data:`GUESS_ALPHA_MARGIN`, at least ``spec.alpha_min``). Duration
+    of the goal's phi (:data:`GUESS_ALPHA_MARGIN`, at least ``spec.alpha_min``) or below
+    the fold (:func:`branch_alpha_max`), whichever is lower. Duration
     [s]::
 
         T = 1.1 stretch max(1.875 dphi / phi_rate, sqrt(5.77 dphi / phi_acc),
@@ -78,8 +135,9 @@ def initial_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
     s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
     X = np.zeros((N + 1, 12))
     if not m[3]:
-        d[3] = max(safe_alpha(model, goal[2], patient, limits, margin=GUESS_ALPHA_MARGIN),
-                   spec.alpha_min) - spec.p_start[3]
+        a_goal = min(safe_alpha(model, goal[2], patient, limits, margin=GUESS_ALPHA_MARGIN),
+                     branch_alpha_max(model, goal, patient, limits))
+        d[3] = max(a_goal, spec.alpha_min) - spec.p_start[3]
     X[:, 0:4] = spec.p_start + np.outer(s, d)
     safe = np.maximum(safe_alpha_path(model, X[:, 2], patient, limits), spec.alpha_min)
     if not safe_path:

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..constraints import StageConstraints
 from ..feasibility import RestChecks
-from ..guess import safe_alpha
+from ..guess import branch_alpha_max, safe_alpha
 from ..model import trajectory as tr
 from ..model.forward import ForwardModel
 from ..model.functions import BedModel
@@ -105,11 +105,17 @@ class PlanContext:
 
     def spec(self, task: Task, patient: Patient, limits: Limits) -> TaskSpec:
         """Start and goal of ``task`` (:func:`planner.tasks.task_spec`); a supine task starts
-        held at the statically safe alpha of its tilt (:func:`planner.guess.safe_alpha`); a
+        held at the statically safe alpha of its tilt (:func:`planner.guess.safe_alpha`),
+        at most :func:`planner.guess.branch_alpha_max` (on the flat pose's side of the
+        fold, where a turn by that angle leaves the patient; from the other side no
+        quasi-static motion reaches the supine pose); a
         task with a start state starts there (:attr:`planner.tasks.Task.start`)."""
         start_alpha = None
         if task.kind == "supine" and task.start is None:
             start_alpha = safe_alpha(self.model, task.sign * task.angle, patient, limits)
+            p0 = task_spec(task, patient, self.bed, limits, start_alpha).p_start
+            start_alpha = max(min(start_alpha, branch_alpha_max(self.model, p0, patient,
+                                                                limits)), limits.alpha_min)
         return task_spec(task, patient, self.bed, limits, start_alpha)
 
 
