@@ -22,7 +22,9 @@ from .tasks import Task, TaskSpec, task_spec
 INFEASIBLE_TOL = 1e-4
 """A normalised row above this at IPOPT's final point counts as binding (violated)."""
 ANGLE_SEARCH_STEPS = 6
-"""Bisection steps for the largest feasible turn angle."""
+"""Bisection steps (at most) for the largest feasible turn angle."""
+ANGLE_SEARCH_TOL = math.radians(1.0)
+"""The bisection for the largest turn angle stops once its bracket is this narrow [rad]."""
 VERIFY_BACKOFFS = 4
 """Attempts (each 3 % smaller) to confirm the largest turn with the whole pipeline."""
 VERIFY_BACKOFF_FACTOR = 0.97
@@ -180,11 +182,15 @@ def turn_to(task: Task, angle: float) -> Task:
 
 def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: Task,
                      upper: float | None = None,
-                     progress: Callable[[str], None] = lambda msg: None) -> float | None:
+                     progress: Callable[[str], None] = lambda msg: None,
+                     hint: float | None = None) -> float | None:
     """Largest turn angle [rad] up to ``upper`` (default ``task.angle``) and
     ``static_limit`` (:meth:`RestChecks.static_turn_limit`) whose NLP solves
     (``solves(task)`` True; a :class:`PlanInfeasible` counts as False): the upper bound
-    first, then :data:`ANGLE_SEARCH_STEPS` bisection steps below it; None if none solves."""
+    first, then ``hint`` [rad] if it is below it (a likely answer, e.g. just below where a
+    larger turn crossed the fold), then bisection of the bracket, at most
+    :data:`ANGLE_SEARCH_STEPS` steps and until it is :data:`ANGLE_SEARCH_TOL` narrow;
+    None if none solves."""
     upper = task.angle if upper is None else upper
     upper = min(upper, static_limit)
     if upper <= 0:
@@ -192,24 +198,30 @@ def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: 
 
     def ok(angle):
         try:
-            return solves(turn_to(task, angle))
+            good = solves(turn_to(task, angle))
         except PlanInfeasible:
-            return False
+            good = False
+        progress(f"largest turn search: {math.degrees(angle):.1f} deg "
+                 f"{'feasible' if good else 'infeasible'}")
+        return good
 
     if ok(upper):
-        progress(f"largest turn search: {math.degrees(upper):.1f} deg feasible")
         return upper
     lo, hi = 0.0, upper
     best = None
+    if hint is not None and 0.0 < hint < upper:
+        if ok(hint):
+            best, lo = hint, hint
+        else:
+            hi = hint
     for _ in range(ANGLE_SEARCH_STEPS):
-        mid = 0.5 * (lo + hi) if best is not None or lo > 0 else 0.5 * hi
-        good = ok(mid)
-        if good:
+        if best is not None and hi - lo <= ANGLE_SEARCH_TOL:
+            break
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
             best, lo = mid, mid
         else:
             hi = mid
-        progress(f"largest turn search: {math.degrees(mid):.1f} deg "
-                 f"{'feasible' if good else 'infeasible'}")
     return best
 
 

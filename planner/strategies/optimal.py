@@ -7,12 +7,15 @@ The smoothed profile is played uniformly slower by the time scale ``s >= 1`` of
 :func:`time_scale` (the model is quasi-static: slowing keeps the path and every pose-only
 row, and divides rates by ``s``, accelerations by ``s^2``, jerks by ``s^3``), so ruckig's
 overshoot between knots never exceeds a rate-type limit. If the smoothed plan fails its
-check on a model row (slip, no-slip margin, deviation from the plan, a pose row), the NLP
-is solved again with tightened margins (an extra no-slip margin of
-:data:`SLIP_TIGHTENING_STEP` if the margin failed, the rate-type limits lowered by
-:func:`tighten` if another row failed), at most :data:`MAX_REPLANS` times. An
-infeasible request raises :class:`planner.feasibility.PlanInfeasible` naming the binding
-limits and, for a turn, the largest angle that can be planned (:func:`largest_turn`).
+check on a model row (slip, no-slip margin, a pose row), the NLP is solved again with
+tightened margins (an extra no-slip margin of :data:`SLIP_TIGHTENING_STEP` if the margin
+failed, the rate-type limits lowered by :func:`tighten`, by a bounded factor, if another
+row failed), at most :data:`MAX_REPLANS` times. A motion that crosses the fold of the
+equilibrium (:mod:`planner.guess`), or that the forward model does not follow
+(:data:`GENUINE_ROWS`), is not re-planned. A plan is never returned failing its check:
+an infeasible request raises :class:`planner.feasibility.PlanInfeasible` naming the
+binding limits and, for a turn, the largest angle that the whole pipeline plans valid
+under the request's own limits (:func:`largest_turn`; never the tightened ones).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from ..constraints import JointBox, limits_vector
 from ..document import build_document
 from ..errors import WorkspaceError
 from ..feasibility import PlanInfeasible, binding_rows, confirm_largest_turn, largest_nlp_turn
-from ..guess import initial_guess
+from ..guess import fold_sign, initial_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
 from ..smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
@@ -69,6 +72,17 @@ MIRROR_TOL = 1e-9
 mirrors (rounding) before the request is solved directly instead."""
 SLIP_ROWS = {"no_slip_+", "no_slip_-", "slip"}
 """Checker rows answered by a larger no-slip margin rather than lower rates."""
+GENUINE_ROWS = {"fold", "replay_unconverged", "deviation_from_plan"}
+"""Checker rows no re-plan answers (without a slip, which a larger no-slip margin may
+answer): the planned motion crosses the fold of the equilibrium (:mod:`planner.guess`),
+or the forward model does not follow it. The request is then infeasible."""
+FOLD_HINT_FACTOR = 0.97
+"""A turn whose motion crosses the fold at inclination ``phi`` searches its largest angle
+from this fraction of ``|phi|`` first."""
+MIN_TIGHTENING_FACTOR = 0.8
+"""Smallest factor :func:`tighten` puts on a rate-type limit at one re-plan: a larger
+excess is not the smoothing's (the time scale answers that) and is not answered by lower
+limits (a factor of 1e-3 gave NLP solves of many minutes)."""
 TURNS = ("turn", "recenter+turn")
 """Tasks for which an infeasible request reports the largest angle that can be planned."""
 
@@ -90,8 +104,9 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
 
     The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
-    the solve starts from :func:`planner.guess.initial_guess` and, if it fails, once more
-    from a 1.3 times slower guess whose alpha follows the statically safe alpha.
+    the solve starts from :func:`planner.guess.initial_guess` and, if it fails or its
+    solution crosses the fold (:func:`crosses_fold`), once more from a 1.3 times slower
+    guess whose alpha follows the statically safe alpha (kept if it is better).
     ``slip_tightening`` [-] is an extra no-slip margin. Each IPOPT solve appends its
     ``(iterations, solve_time_s)`` to ``solves`` when given. Raises
     :class:`planner.feasibility.PlanInfeasible` when an arm cannot reach the start."""
@@ -118,12 +133,33 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits))
     if solves is not None:
         solves.append((sol.iterations, sol.solve_time_s))
-    if not sol.success:          # a second guess: alpha following the no-slip-safe alpha
-        sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
-                                              1.3, safe_path=True))
+    if not sol.success or crosses_fold(context, sol, spec, patient, sheet):
+        # a second guess: alpha following the no-slip-safe alpha
+        second = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
+                                                 1.3, safe_path=True))
         if solves is not None:
-            solves.append((sol.iterations, sol.solve_time_s))
+            solves.append((second.iterations, second.solve_time_s))
+        if not sol.success or (second.success
+                               and not crosses_fold(context, second, spec, patient, sheet)):
+            sol = second
     return sol, spec, sheet, params
+
+
+def crosses_fold(context: PlanContext, sol: NLPSolution, spec, patient: Patient,
+                 sheet) -> bool:
+    """Whether the NLP's knots ``sol.x`` cross the fold of the equilibrium
+    (:func:`planner.guess.fold_sign` changes sign along them, with the start's sheet
+    ``sheet``): then no smoothing makes the plan valid (the body would snap)."""
+    side = fold_sign(context.model, sol.x[:, 0:4], patient, sheet)
+    return bool(np.any(side != side[0]))
+
+
+def nlp_plans(context: PlanContext, task: Task, patient: Patient, limits: Limits,
+              weights: Weights = Weights()) -> bool:
+    """Whether ``task``'s NLP solves and its solution stays on one side of the fold
+    (:func:`crosses_fold`): a candidate for the largest turn."""
+    sol, spec, sheet, _ = solve_nlp(context, task, patient, limits, weights, NO_SLIP_MARGIN)
+    return sol.success and not crosses_fold(context, sol, spec, patient, sheet)
 
 
 def mirror_symmetric(bed) -> bool:
@@ -164,15 +200,18 @@ def mirror_solution(nlp, sol: NLPSolution, params: np.ndarray) -> NLPSolution | 
 
 
 def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Limits,
-                 weights: Weights = Weights()) -> float | None:
+                 weights: Weights = Weights(), hint: float | None = None) -> float | None:
     """Largest turn angle [rad] up to ``task.angle`` that can be planned under the same
     limits: a candidate whose NLP solves (:func:`planner.feasibility.largest_nlp_turn`, below
-    the static limit :meth:`planner.feasibility.RestChecks.static_turn_limit`), confirmed by
+    the static limit :meth:`planner.feasibility.RestChecks.static_turn_limit`) and stays on
+    one side of the fold (:func:`nlp_plans`), confirmed by
     the whole pipeline (:func:`planner.feasibility.confirm_largest_turn`; the confirming
-    plans do not search again). None if nothing can be planned."""
+    plans do not search again); ``hint`` [rad] a likely answer to try first. None if
+    nothing can be planned."""
     candidate = largest_nlp_turn(
-        lambda t: solve_nlp(context, t, patient, limits, weights)[0].success,
-        context.rest.static_turn_limit(task, patient, limits), task, progress=context.progress)
+        lambda t: nlp_plans(context, t, patient, limits, weights),
+        context.rest.static_turn_limit(task, patient, limits), task, progress=context.progress,
+        hint=hint)
     return confirm_largest_turn(
         candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
                                           search=False).summary["valid"], task)
@@ -200,8 +239,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
     nlp_limits = limits
     timings = {"nlp_s": 0.0, "smooth_s": 0.0, "check_s": 0.0}
     max_shift = None
-    largest = (lambda lim: largest_turn(context, task, patient, lim, weights)) if search \
-        else (lambda lim: None)
+    largest = (lambda lim, hint=None: largest_turn(context, task, patient, lim, weights, hint)) \
+        if search else (lambda lim, hint=None: None)
     if task.kind == "transfer":
         max_shift, stop = context.rest.max_transfer_shift(task, patient, limits)
         progress(f"largest level shift the bed allows: {max_shift:+.3f} m ({', '.join(stop)})")
@@ -225,16 +264,18 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         iterations.append(int(sum(n for n, _ in solves)))
         solve_times.append(float(sum(dt for _, dt in solves)))
         timings["nlp_s"] += solve_times[-1]
-        if not sol.success:
-            binding = binding_rows(sol, spec)
-            found = None
-            if task.kind in TURNS:
-                if search:
-                    progress("infeasible: searching the largest turn that can be planned")
-                found = largest(nlp_limits)
-            raise PlanInfeasible(f"{task.kind} by {math.degrees(task.angle):.1f} deg"
-                                 if task.kind in (*TURNS, "supine") else task.kind,
-                                 binding, found)
+        what = (f"{task.kind} by {math.degrees(task.angle):.1f} deg"
+                if task.kind in (*TURNS, "supine") else task.kind)
+        if not sol.success or crosses_fold(context, sol, spec, patient, sheet):
+            binding, hint = binding_rows(sol, spec), None
+            if sol.success:     # the motion crosses the fold: try just below where it did
+                side = fold_sign(context.model, sol.x[:, 0:4], patient, sheet)
+                binding = ["fold"]
+                hint = FOLD_HINT_FACTOR * abs(sol.x[int(np.argmax(side != side[0])), 2])
+            if task.kind in TURNS and search:
+                progress("infeasible: searching the largest turn that can be planned")
+            raise PlanInfeasible(what, binding,
+                                 largest(limits, hint) if task.kind in TURNS else None)
         t0 = time.perf_counter()
         progress("smoothing the joint profiles (ruckig)")
         knots = joint_knots(context, sol, patient, sheet)
@@ -261,13 +302,25 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                 break    # nothing rate-type left, a genuine failure, or slowing is capped
             # not expected (the scale has a margin): slow down by the measured excess
             scale = min(scale * (1.0 + max(excess) + RESCALE_MARGIN), MAX_TIME_SCALE)
-        if report.valid or attempt > MAX_REPLANS:
+        if report.valid:
             break
         failed = ", ".join(f"{v['limit']} +{v['excess']:.2g}" for v in report.violations)
+        failed_rows = {v["limit"] for v in report.violations}
+        slipped = bool(failed_rows & SLIP_ROWS) or report.min_margin_with_fos < 0
+        if attempt > MAX_REPLANS or (failed_rows & GENUINE_ROWS and not slipped):
+            # no re-plan answers it: the request is infeasible as planned (never a plan
+            # that fails its check); a turn reports the largest angle that really plans
+            progress(f"check failed ({failed}); infeasible")
+            if task.kind in TURNS and search:
+                progress("searching the largest turn that can be planned")
+            rows = sorted(failed_rows, key=lambda r: -max(
+                v["excess"] for v in report.violations if v["limit"] == r))
+            if report.min_margin_with_fos < 0 and not failed_rows & SLIP_ROWS:
+                rows.append("no_slip_margin")
+            raise PlanInfeasible(what, rows[:4], largest(limits) if task.kind in TURNS else None)
         progress(f"check failed ({failed}; margin with FoS {report.min_margin_with_fos:.2g});"
                  " re-planning with tightened margins")
-        failed_rows = {v["limit"] for v in report.violations}
-        if failed_rows & SLIP_ROWS or report.min_margin_with_fos < 0:
+        if slipped:
             tightening += SLIP_TIGHTENING_STEP
         if failed_rows - SLIP_ROWS:
             nlp_limits = tighten(nlp_limits, report.violations)
@@ -401,11 +454,12 @@ def limit_field(row: str) -> str | None:
 
 def tighten(limits: Limits, violations: list[dict]) -> Limits:
     """Lower the rate-type limits for a re-plan: each violated one by its measured excess,
-    ``1 / (1 + excess + 0.01)``, and all of them by :data:`RATE_TIGHTENING` when another
-    row failed (the smaller factor wins)."""
+    ``1 / (1 + excess + 0.01)`` but never below :data:`MIN_TIGHTENING_FACTOR`, and all of
+    them by :data:`RATE_TIGHTENING` when another row failed (the smaller factor wins)."""
     factors = {n: RATE_TIGHTENING for n in TIGHTENABLE}
     for v in violations:
         f = limit_field(v["limit"])
         if f is not None:
-            factors[f] = min(factors[f], 1.0 / (1.0 + v["excess"] + 0.01))
+            factors[f] = max(min(factors[f], 1.0 / (1.0 + v["excess"] + 0.01)),
+                             MIN_TIGHTENING_FACTOR)
     return limits.replace(**{n: getattr(limits, n) * factors[n] for n in TIGHTENABLE})
