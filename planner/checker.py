@@ -6,7 +6,7 @@ the checker then evaluates the very rows the NLP imposed
 (:func:`planner.constraints.stage_constraints`) at the replayed state, the joint limits on
 the sampled profile, and the deviation from the planned ``p``. A plan is valid when no row
 is violated, nothing slips, the margin with the factor of safety is non-negative and the
-deviation stays within :data:`MAX_DEVIATION_M` / :data:`MAX_DEVIATION_RAD`, and the planned
+deviation stays within :data:`MAX_DEVIATION_M` / :data:`MAX_DEVIATION_RAD`, and the replayed
 motion stays on one side of the fold of the equilibrium (``sign det dq/dp`` constant,
 :mod:`planner.guess`; the row ``fold``, its excess the fraction of samples across).
 """
@@ -141,13 +141,9 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
                                "t_s": float(t[worst])})
     if max_slip > 0:
         violations.append({"limit": "slip", "excess": float(max_slip), "t_s": float("nan")})
-    # the planned motion must not cross the fold of the equilibrium (planner.guess): there
-    # the body snaps between two hangs, whatever the replay of these samples shows
-    side = np.sign(np.linalg.det(np.asarray(model.jac_q_p.map(n)(
-        p_planned.T, np.asarray(model.solve_beta1(p_planned[:, 2], p_planned[:, 3], pv),
-                                float).ravel(),
-        np.tile(np.asarray(sheet, float)[:, None], (1, n)), np.tile(pv[:, None], (1, n))))
-        .reshape(4, n, 4).transpose(1, 0, 2)))
+    # the motion must not cross the fold of the equilibrium (planner.guess): there the body
+    # snaps between two hangs (a replay that loses the plan shows as a deviation instead)
+    side = np.sign(np.linalg.det(J.reshape(4, n, 4).transpose(1, 0, 2)))
     crossed = np.nonzero(side != side[0])[0]
     if crossed.size:
         violations.append({"limit": "fold", "excess": float(crossed.size / n),

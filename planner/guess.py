@@ -24,7 +24,6 @@ import math
 
 import numpy as np
 
-from .errors import CradleError
 from .params import Limits, Patient
 from .tasks import TaskSpec
 
@@ -57,23 +56,20 @@ def branch_alpha_max(model, p: np.ndarray, patient: Patient, limits: Limits,
                      margin: float = FOLD_ALPHA_MARGIN) -> float:
     """Largest alpha [rad] in [alpha_min, alpha_max] at the pose ``p`` (its x, y, phi)
     whose every alpha down to alpha_min lies on the flat pose's side of the fold
-    (:func:`fold_sign` with each candidate's reference sheet, against the pose ``phi = 0``,
-    ``alpha = alpha_max``), ``margin`` [rad] below the first alpha on the other side;
-    alpha_max if the whole range is on that side, alpha_min if none of it is."""
+    (:func:`fold_sign` against the pose ``phi = 0``, ``alpha = alpha_max``, all with that
+    pose's reference sheet: where the fold lies does not depend on the sheet state, to the
+    0.5 deg of the grid, measured for the three envelope patients at 70 and 80 deg),
+    ``margin`` [rad] below the first alpha on the other side; alpha_max if the whole range
+    is on that side, alpha_min if none of it is."""
     p = np.asarray(p, float)
     pv = patient.vector()
     alphas = np.arange(limits.alpha_min, limits.alpha_max + 1e-12, FOLD_ALPHA_STEP)
     poses = np.column_stack([np.full_like(alphas, p[0]), np.full_like(alphas, p[1]),
                              np.full_like(alphas, p[2]), alphas])
     flat = np.array([p[0], p[1], 0.0, limits.alpha_max])
-    sign = fold_sign(model, flat, patient, model.reference_sheet(flat, pv))[0]
-    sheets = np.full((len(poses), len(model.reference_sheet(flat, pv))), np.nan)
-    for i, x in enumerate(poses):
-        try:
-            sheets[i] = model.reference_sheet(x, pv)
-        except CradleError:    # out of the arms' reach: not on the flat pose's side
-            pass
-    other = np.nonzero(fold_sign(model, poses, patient, sheets) != sign)[0]
+    sheet = model.reference_sheet(flat, pv)
+    sign = fold_sign(model, flat, patient, sheet)[0]
+    other = np.nonzero(fold_sign(model, poses, patient, sheet) != sign)[0]
     if not other.size:
         return float(limits.alpha_max)
     return float(max(limits.alpha_min, alphas[other[0]] - margin))
