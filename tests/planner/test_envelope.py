@@ -50,16 +50,30 @@ def test_envelope_request_is_valid_or_infeasible_with_a_plannable_largest_angle(
     assert valid_or_named(planner, task, patient, limits) in ("valid", "infeasible"), label
 
 
-@pytest.mark.slow
-def test_supine_from_80_degrees_ends_in_a_documented_outcome(planner):
-    """The replay's forward model stalls on the way back from 80 deg (Newton residual ~2e-7
-    against its 1e-11 tolerance): the check names it (``replay_unconverged``) instead of
-    raising, and the request ends VALID or as PlanInfeasible (exit 3), never as a
-    SolverError (the undocumented exit 1). Measured: PlanInfeasible after the re-plans,
-    in about a minute (issue 11's "a few seconds" is not met here)."""
-    try:
-        plan = planner.plan(Task.supine("left", 80.0))
-    except PlanInfeasible as exc:
-        assert exc.binding
-    else:
-        assert plan.valid
+def test_supine_from_80_degrees_starts_below_the_fold_and_plans_valid_at_once(planner):
+    """A supine from 80 deg used to start at the statically safe alpha (65.5 deg), across
+    the fold of the equilibrium from the supine pose (planner.guess): every motion crossed
+    it, ruckig's small departures were amplified a thousand-fold through J^-1 (phi_acc
+    +1600), the replay lost the plan, the re-plans crushed the limits and the request ran
+    for more than nine minutes. It now starts on the flat pose's side (where a turn by 80
+    deg leaves the patient) and plans VALID with one NLP solve."""
+    spec = planner.spec(Task.supine("left", 80.0), Patient(), Limits())
+    assert spec.p_start[3] < math.radians(50.0)
+    plan = planner.plan(Task.supine("left", 80.0))
+    assert plan.valid and plan.summary["attempts"] == 1, plan.summary
+
+
+def test_a_turn_across_the_fold_is_infeasible_with_a_largest_angle_that_plans(planner):
+    """At mu 0.35 the minimum-time turn by 80 deg keeps alpha high and crosses the fold
+    near phi 74 deg from both guesses (it was INVALID: phi_acc, com_acc, deviation): now
+    PlanInfeasible naming ``fold``, with a largest angle (measured 72.5 deg) that plans
+    VALID."""
+    task = Task.turn("left", 80.0)
+    with pytest.raises(PlanInfeasible) as info:
+        planner.plan(task, Patient(mu=0.35), Limits())
+    assert info.value.binding == ["fold"]
+    assert info.value.exit_code == 3
+    largest = info.value.largest_angle
+    assert largest is not None and math.radians(65.0) < largest < task.angle
+    assert planner.plan(Task.turn("left", math.degrees(largest)), Patient(mu=0.35),
+                        Limits()).valid

@@ -1,0 +1,81 @@
+"""The fold of the quasi-static equilibrium (planner.guess), the bounded tightening of a
+re-plan and the largest-turn search's bracket (issue 11, item 2)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.feasibility import ANGLE_SEARCH_TOL, largest_nlp_turn
+from planner.guess import branch_alpha_max, fold_sign
+from planner.model.functions import BedModel
+from planner.params import Bed, Limits, Patient
+from planner.strategies.optimal import MIN_TIGHTENING_FACTOR, tighten
+from planner.tasks import Task, task_spec
+
+DEG = math.pi / 180
+
+
+@pytest.fixture(scope="module")
+def model() -> BedModel:
+    return BedModel(Bed())
+
+
+def pose_at(phi_deg: float, alpha_deg: float, patient: Patient) -> np.ndarray:
+    """The pose hung at ``phi_deg`` (0: supine) with the sheet angle ``alpha_deg``."""
+    spec = task_spec(Task.supine("left", max(phi_deg, 1.0)), patient, Bed(), Limits())
+    p = (spec.p_start if phi_deg > 0 else spec.p_goal).copy()
+    p[3] = alpha_deg * DEG
+    return p
+
+
+def test_the_fold_separates_a_high_alpha_at_80_degrees_from_the_flat_pose(model):
+    """At phi 80 deg the default patient's dq/dp is singular near alpha 52 deg: alpha 65.5
+    deg (the statically safe alpha at mu 0.2, FoS 1.5, where a supine used to start) is on
+    the other side of it from the flat pose and from alpha 25 deg (where a turn by 80 deg
+    ends), so no quasi-static motion joins them."""
+    pat = Patient()
+    signs = {}
+    for phi, alpha in ((0.0, 100.0), (80.0, 25.0), (80.0, 65.5)):
+        p = pose_at(phi, alpha, pat)
+        signs[(phi, alpha)] = fold_sign(model, p, pat, model.reference_sheet(p, pat))[0]
+    assert signs[(0.0, 100.0)] == signs[(80.0, 25.0)] != signs[(80.0, 65.5)]
+
+
+def test_branch_alpha_max_is_below_the_fold_and_the_whole_range_at_small_angles(model):
+    pat, lim = Patient(), Limits()
+    a80 = branch_alpha_max(model, pose_at(80.0, 90.0, pat), pat, lim)
+    assert 40 * DEG < a80 < 55 * DEG
+    p = pose_at(80.0, a80 / DEG + 5.0 - 0.5, pat)    # just below the fold: the flat side
+    flat = pose_at(0.0, 100.0, pat)
+    assert (fold_sign(model, p, pat, model.reference_sheet(p, pat))[0]
+            == fold_sign(model, flat, pat, model.reference_sheet(flat, pat))[0])
+    assert branch_alpha_max(model, pose_at(50.0, 90.0, pat), pat, lim) == lim.alpha_max
+
+
+def test_tightening_is_bounded_per_replan():
+    """A replay that exceeds phi_acc 1600-fold (a motion across the fold) lowered the limit
+    to 6e-4 of itself, and the NLP then ran for many minutes."""
+    lim = Limits()
+    out = tighten(lim, [{"limit": "phi_acc+", "excess": 1600.0},
+                        {"limit": "theta_rate_1+", "excess": 0.02}])
+    assert out.phi_acc == pytest.approx(MIN_TIGHTENING_FACTOR * lim.phi_acc)
+    assert out.theta_rate == pytest.approx(0.95 * lim.theta_rate)   # the smaller factor
+    assert out.com_speed == pytest.approx(0.95 * lim.com_speed)
+
+
+def test_largest_turn_search_tries_the_hint_and_stops_at_its_tolerance():
+    """A turn feasible up to 72.5 deg, hinted at 71.6: the upper bound, the hint, then
+    bisection of [71.6, 80] down to ANGLE_SEARCH_TOL."""
+    tried = []
+
+    def solves(task):
+        tried.append(task.angle)
+        return task.angle <= 72.5 * DEG
+
+    best = largest_nlp_turn(solves, 90 * DEG, Task.turn("left", 80.0), hint=71.6 * DEG)
+    assert tried[:2] == [80 * DEG, 71.6 * DEG]
+    assert 72.5 * DEG - ANGLE_SEARCH_TOL <= best <= 72.5 * DEG
+    assert len(tried) <= 6
