@@ -100,13 +100,14 @@ class OptimalStrategy:
 
 def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits,
               weights: Weights = Weights(), slip_tightening: float = 0.0,
-              solves: list | None = None):
+              solves: list | None = None, retry_fold: bool = True):
     """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
 
     The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
     the solve starts from :func:`planner.guess.initial_guess` and, if it fails or its
     solution crosses the fold (:func:`crosses_fold`), once more from a 1.3 times slower
-    guess whose alpha follows the statically safe alpha (kept if it is better).
+    guess whose alpha follows the statically safe alpha (kept if it is better; not for a
+    crossing if ``retry_fold`` is False).
     ``slip_tightening`` [-] is an extra no-slip margin. Each IPOPT solve appends its
     ``(iterations, solve_time_s)`` to ``solves`` when given. Raises
     :class:`planner.feasibility.PlanInfeasible` when an arm cannot reach the start."""
@@ -126,14 +127,14 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         spec.goal_mask, spec.phi_abs_max, weights.vector())
     if task.kind in MIRRORED and task.side == "right" and mirror_symmetric(context.bed):
         left = solve_nlp(context, mirror_task(task), mirror_patient(patient), limits, weights,
-                         slip_tightening, solves)[0]
+                         slip_tightening, solves, retry_fold)[0]
         mirrored = mirror_solution(nlp, left, params)
         if mirrored is not None:
             return mirrored, spec, sheet, params
     sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits))
     if solves is not None:
         solves.append((sol.iterations, sol.solve_time_s))
-    if not sol.success or crosses_fold(context, sol, spec, patient, sheet):
+    if not sol.success or (retry_fold and crosses_fold(context, sol, spec, patient, sheet)):
         # a second guess: alpha following the no-slip-safe alpha
         second = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
                                                  1.3, safe_path=True))
@@ -157,8 +158,10 @@ def crosses_fold(context: PlanContext, sol: NLPSolution, spec, patient: Patient,
 def nlp_plans(context: PlanContext, task: Task, patient: Patient, limits: Limits,
               weights: Weights = Weights()) -> bool:
     """Whether ``task``'s NLP solves and its solution stays on one side of the fold
-    (:func:`crosses_fold`): a candidate for the largest turn."""
-    sol, spec, sheet, _ = solve_nlp(context, task, patient, limits, weights, NO_SLIP_MARGIN)
+    (:func:`crosses_fold`; a crossing is not retried from the second guess, which measured
+    at 80 deg and mu 0.35 crossed too): a candidate for the largest turn."""
+    sol, spec, sheet, _ = solve_nlp(context, task, patient, limits, weights, NO_SLIP_MARGIN,
+                                    retry_fold=False)
     return sol.success and not crosses_fold(context, sol, spec, patient, sheet)
 
 
