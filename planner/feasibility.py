@@ -183,15 +183,17 @@ def turn_to(task: Task, angle: float) -> Task:
 def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: Task,
                      upper: float | None = None,
                      progress: Callable[[str], None] = lambda msg: None,
-                     hint: float | None = None) -> float | None:
+                     hint: float | None = None, upper_fails: bool = False) -> float | None:
     """Largest turn angle [rad] up to ``upper`` (default ``task.angle``) and
     ``static_limit`` (:meth:`RestChecks.static_turn_limit`) whose NLP solves
     (``solves(task)`` True; a :class:`PlanInfeasible` counts as False): the upper bound
     first, then ``hint`` [rad] if it is below it (a likely answer, e.g. just below where a
     larger turn crossed the fold), then bisection of the bracket, at most
     :data:`ANGLE_SEARCH_STEPS` steps and until it is :data:`ANGLE_SEARCH_TOL` narrow;
-    None if none solves."""
+    None if none solves. ``upper_fails``: ``task.angle`` is known not to plan (the request
+    itself), so it is not tried again (a lower static limit still is)."""
     upper = task.angle if upper is None else upper
+    known = upper_fails and upper <= static_limit
     upper = min(upper, static_limit)
     if upper <= 0:
         return None
@@ -205,7 +207,7 @@ def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: 
                  f"{'feasible' if good else 'infeasible'}")
         return good
 
-    if ok(upper):
+    if not known and ok(upper):
         return upper
     lo, hi = 0.0, upper
     best = None

@@ -10,7 +10,8 @@ overshoot between knots never exceeds a rate-type limit. If the smoothed plan fa
 check on a model row (slip, no-slip margin, a pose row), the NLP is solved again with
 tightened margins (an extra no-slip margin of :data:`SLIP_TIGHTENING_STEP` if the margin
 failed, the rate-type limits lowered by :func:`tighten`, by a bounded factor, if another
-row failed), at most :data:`MAX_REPLANS` times. A motion that crosses the fold of the
+row failed), at most :data:`MAX_REPLANS` times and only while the check improves
+(:data:`REPLAN_PROGRESS`). A motion that crosses the fold of the
 equilibrium (:mod:`planner.guess`), or that the forward model does not follow
 (:data:`GENUINE_ROWS`), is not re-planned. A plan is never returned failing its check:
 an infeasible request raises :class:`planner.feasibility.PlanInfeasible` naming the
@@ -30,7 +31,13 @@ from ..checker import check_samples
 from ..constraints import JointBox, limits_vector
 from ..document import build_document
 from ..errors import WorkspaceError
-from ..feasibility import PlanInfeasible, binding_rows, confirm_largest_turn, largest_nlp_turn
+from ..feasibility import (
+    VERIFY_BACKOFF_FACTOR,
+    PlanInfeasible,
+    binding_rows,
+    confirm_largest_turn,
+    largest_nlp_turn,
+)
 from ..guess import fold_sign, initial_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
@@ -76,6 +83,10 @@ GENUINE_ROWS = {"fold", "replay_unconverged", "deviation_from_plan"}
 """Checker rows no re-plan answers (without a slip, which a larger no-slip margin may
 answer): the planned motion crosses the fold of the equilibrium (:mod:`planner.guess`),
 or the forward model does not follow it. The request is then infeasible."""
+REPLAN_PROGRESS = 0.75
+"""A re-plan whose check fails on no new row, each worst excess above this fraction of the
+previous attempt's, is the last (measured near the fold: phi_acc +0.14, +0.16, +0.17 over
+three attempts)."""
 FOLD_HINT_FACTOR = 0.97
 """A turn whose motion crosses the fold at inclination ``phi`` searches its largest angle
 from this fraction of ``|phi|`` first."""
@@ -203,18 +214,20 @@ def mirror_solution(nlp, sol: NLPSolution, params: np.ndarray) -> NLPSolution | 
 
 
 def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Limits,
-                 weights: Weights = Weights(), hint: float | None = None) -> float | None:
+                 weights: Weights = Weights(), hint: float | None = None,
+                 upper_fails: bool = False) -> float | None:
     """Largest turn angle [rad] up to ``task.angle`` that can be planned under the same
     limits: a candidate whose NLP solves (:func:`planner.feasibility.largest_nlp_turn`, below
     the static limit :meth:`planner.feasibility.RestChecks.static_turn_limit`) and stays on
     one side of the fold (:func:`nlp_plans`), confirmed by
     the whole pipeline (:func:`planner.feasibility.confirm_largest_turn`; the confirming
-    plans do not search again); ``hint`` [rad] a likely answer to try first. None if
+    plans do not search again); ``hint`` [rad] a likely answer to try first;
+    ``upper_fails``: ``task.angle`` itself is known not to plan (not tried again). None if
     nothing can be planned."""
     candidate = largest_nlp_turn(
         lambda t: nlp_plans(context, t, patient, limits, weights),
         context.rest.static_turn_limit(task, patient, limits), task, progress=context.progress,
-        hint=hint)
+        hint=hint, upper_fails=upper_fails)
     return confirm_largest_turn(
         candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
                                           search=False).summary["valid"], task)
@@ -242,7 +255,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
     nlp_limits = limits
     timings = {"nlp_s": 0.0, "smooth_s": 0.0, "check_s": 0.0}
     max_shift = None
-    largest = (lambda lim, hint=None: largest_turn(context, task, patient, lim, weights, hint)) \
+    largest = (lambda lim, hint=None: largest_turn(context, task, patient, lim, weights, hint,
+                                                   upper_fails=True)) \
         if search else (lambda lim, hint=None: None)
     if task.kind == "transfer":
         max_shift, stop = context.rest.max_transfer_shift(task, patient, limits)
@@ -259,6 +273,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                  largest(limits))
     built = context.nlp_built
     iterations, solve_times = [], []
+    previous: dict | None = None     # the last attempt's worst excess per failed row
     for attempt in range(1, MAX_REPLANS + 2):
         progress(f"solving the NLP (attempt {attempt})")
         solves: list = []
@@ -310,7 +325,12 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         failed = ", ".join(f"{v['limit']} +{v['excess']:.2g}" for v in report.violations)
         failed_rows = {v["limit"] for v in report.violations}
         slipped = bool(failed_rows & SLIP_ROWS) or report.min_margin_with_fos < 0
-        if attempt > MAX_REPLANS or (failed_rows & GENUINE_ROWS and not slipped):
+        worst = {r: max(v["excess"] for v in report.violations if v["limit"] == r)
+                 for r in failed_rows}
+        stalled = previous is not None and failed_rows <= set(previous) and all(
+            worst[r] > REPLAN_PROGRESS * previous[r] for r in failed_rows)
+        previous = worst
+        if attempt > MAX_REPLANS or stalled or (failed_rows & GENUINE_ROWS and not slipped):
             # no re-plan answers it: the request is infeasible as planned (never a plan
             # that fails its check); a turn reports the largest angle that really plans
             progress(f"check failed ({failed}); infeasible")
@@ -320,7 +340,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                 v["excess"] for v in report.violations if v["limit"] == r))
             if report.min_margin_with_fos < 0 and not failed_rows & SLIP_ROWS:
                 rows.append("no_slip_margin")
-            raise PlanInfeasible(what, rows[:4], largest(limits) if task.kind in TURNS else None)
+            raise PlanInfeasible(what, rows[:4], largest(limits, VERIFY_BACKOFF_FACTOR * task.angle)
+                                 if task.kind in TURNS else None)
         progress(f"check failed ({failed}; margin with FoS {report.min_margin_with_fos:.2g});"
                  " re-planning with tightened margins")
         if slipped:

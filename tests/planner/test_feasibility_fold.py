@@ -79,3 +79,21 @@ def test_largest_turn_search_tries_the_hint_and_stops_at_its_tolerance():
     assert tried[:2] == [80 * DEG, 71.6 * DEG]
     assert 72.5 * DEG - ANGLE_SEARCH_TOL <= best <= 72.5 * DEG
     assert len(tried) <= 6
+
+
+def test_largest_turn_search_does_not_retry_a_request_known_to_fail():
+    tried = []
+
+    def solves(task):
+        tried.append(task.angle)
+        return task.angle <= 60 * DEG
+
+    best = largest_nlp_turn(solves, 90 * DEG, Task.turn("left", 70.0), hint=0.97 * 70 * DEG,
+                            upper_fails=True)
+    assert 70 * DEG not in tried and tried[0] == pytest.approx(0.97 * 70 * DEG)
+    assert 60 * DEG - ANGLE_SEARCH_TOL <= best <= 60 * DEG
+    # a static limit below the request is still tried: it is not the request
+    tried.clear()
+    assert largest_nlp_turn(solves, 55 * DEG, Task.turn("left", 70.0), upper_fails=True) \
+        == 55 * DEG
+    assert tried == [55 * DEG]
