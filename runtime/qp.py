@@ -10,14 +10,30 @@ the desired actuator angles "till the difference goes to zero", 3.1.2 C).
                |(q_cmd - q_cmd_prev)/dt - v_prev| <= a_max dt            (accelerations)
                    (the joint box: :meth:`planner.constraints.JointBox.tick_bounds`)
                g0 + G J_pq (q_cmd - q_meas) <= max(g0, 0)                (no slip, torques,
-                                                                         alpha, clearance, edges)
+                                                                         alpha, clearance, edges;
+                                                                         hard rows: or no worse
+                                                                         than at the hold)
 
 ``J_pq = (dq/dp)^-1`` at the measured state, ``e_sat`` the pose error saturated as (3.17),
 ``g0, G`` the planner's stage rows and their derivative (:mod:`runtime.tick_model`): the
-same limits as the NLP's. A row already violated may not get worse. One OSQP object for the
-whole run, fixed sparsity (dense blocks), ``update`` + warm start each tick; the problem of
-every tick is inspectable (:meth:`TickQP.problem`) and a failed solve returns its status,
-not garbage.
+same limits as the NLP's. A row already violated may not get worse.
+
+Consistent by construction: the rows are predicted at the command, which leads the measured
+joints (motor lag) and moves by at most ``a_max dt^2`` from one tick to the next (the box).
+A hard row whose prediction at the command lies beyond its bound by more than the box can
+take back in one tick would make the problem infeasible (measured on the demo scenario:
+38 ticks of 866, all in the settling at the final pose, where the ``no_slip_-`` row is
+active by design; the tracker's noise put its prediction 0.4e-4 to 3.7e-4 beyond the bound
+while the box could lower it by at most 0.56e-4 a tick). So each hard row's bound is
+relaxed to its value at the hold ``dq_hold = clip(0, lo, hi)`` (no increment, as far as
+the box allows) when that is larger: ``G J dq <= max(u, G J dq_hold)``. The hold is then
+always a solution, and any solution is at least as good as the hold on every hard row
+(the hold being what a failed solve would command anyway); the QP is infeasible only for
+an empty box.
+
+One OSQP object for the whole run, fixed sparsity (dense blocks), ``update`` + warm start
+each tick; the problem of every tick is inspectable (:meth:`TickQP.problem`) and a failed
+solve returns its status, not garbage.
 """
 
 from __future__ import annotations
@@ -40,9 +56,12 @@ SLACK_WEIGHT = 1e6
 """Penalty on the slack of the soft rows (alpha range, clearance, edges): they may bend by
 a little when the linearised prediction and the box disagree; no slip and torques are hard
 (the supervisor watches all of them independently)."""
-MAX_ITER = 200
-"""OSQP iteration cap per tick: a warm-started tick needs a few tens; a tick that would need
-more is answered by the hold (bounded tick time)."""
+MAX_ITER = 1000
+"""OSQP iteration cap per tick (bounded tick time: about 1 us an iteration for this
+problem, so the cap is about 1 ms of the 10 ms tick). Measured on the demo scenario: half
+the ticks need at most 75 iterations, the hardest 400 (the former cap of 200 failed 6 to 7
+ticks a run, all of them solved in 225 to 400); a tick that would need more is answered by
+the hold."""
 SOFT_ROWS = ("alpha_min", "alpha_max", "clearance", "edge_left", "edge_right")
 OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
@@ -67,6 +86,7 @@ class TickQP:
         self.row_names = list(row_names)
         self.n_rows = k = len(self.row_names)
         self.soft = [i for i, n in enumerate(self.row_names) if n in SOFT_ROWS]
+        self._hard = np.array([i not in self.soft for i in range(k)])
         ns = len(self.soft)
         self.nx = nx = 4 + ns
         m = 4 + ns + k
@@ -135,11 +155,15 @@ class TickQP:
         lower[:4] = lo
         upper[:4] = hi
         upper[r0:] = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
+        # the hold (no increment, as far as the box allows) is always admissible: a hard row
+        # the box cannot bring back to its bound at this tick may be no worse than the hold
+        hold = np.clip(np.zeros(4), lo, np.maximum(lo, hi))
+        hard_u = upper[r0:]                      # a view: written in place
+        np.maximum(hard_u, np.where(self._hard, GJ @ hold, -np.inf), out=hard_u)
         self._last = {"P": P, "q": qv, "A": A, "l": lower, "u": upper}   # problem() copies
         if np.any(lo > hi + 1e-12) or not (np.isfinite(P[:4, :4]).all() and np.isfinite(GJ).all()
                                            and np.isfinite(qv[:4]).all()):
-            return TickSolution(False, np.clip(np.zeros(4), lo, np.maximum(lo, hi)),
-                                "box infeasible or non-finite data", 0.0, 0)
+            return TickSolution(False, hold, "box infeasible or non-finite data", 0.0, 0)
         Px = self._P_flat[self._P_idx]   # upper triangle in csc (column-major) order
         Ax = self._Ax                    # column-major (csc) order of the dense block
         t0 = time.perf_counter()

@@ -75,12 +75,16 @@ def test_qp_never_commands_outside_the_limits(qp, seed, g_scale, gain, near_edge
         step = q_new - cmd_prev
         assert np.all(np.abs(step) <= VMAX * DT + 1e-9)
         assert np.all(np.abs(step / DT - v_prev) <= AMAX * DT + 1e-9)
+        # consistent by construction: with a box, the hold is always a solution
+        assert "infeasible" not in sol.status
     else:
         assert not sol.found
     if sol.found:
         GJ = G @ J_pq
         row_u = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
-        excess = (GJ @ dq - row_u)[HARD]
+        hold = np.clip(np.zeros(4), lo - base, hi - base)
+        # each hard row within its bound, or no worse than at the hold
+        excess = (GJ @ dq - np.maximum(row_u, GJ @ hold))[HARD]
         assert np.all(excess <= 1e-5), (sol.status, excess.max())
     else:
         # the hold: no increment, as far as the box allows
@@ -110,10 +114,11 @@ def test_unconstrained_tick_is_the_weighted_least_squares_step(qp):
     assert np.allclose(sol.dq, expect, rtol=1e-3, atol=1e-9)
 
 
-def test_infeasible_hard_rows_give_the_hold(qp):
+def test_a_hard_row_the_box_cannot_restore_is_kept_no_worse_than_the_hold(qp):
     """The no-slip row is already violated and getting it back within the linearisation
-    needs a step of 0.1 rad, far outside the box: no solution; the hold (zero increment,
-    inside the box) and no NaN."""
+    needs a step of 0.1 rad, far outside the box (the command leads the measured joints):
+    the QP is still solved (the former problem was primal infeasible), the row no worse
+    than at the hold (dq_gamma1 <= 0), the pose error corrected by the other joints."""
     s = _quiet_state()
     s["q_meas"] = s["base"] - np.array([0.0, 0.0, 0.1, 0.0])  # row at q_meas; base is off
     g0 = np.full(K, -1.0)
@@ -122,13 +127,37 @@ def test_infeasible_hard_rows_give_the_hold(qp):
     G[0] = [0.0, 0.0, 1.0, 0.0]                   # d(no_slip_+)/dp with J_pq picking gamma1
     s["g0"], s["G"] = g0, G
     s["J_pq"] = np.eye(4)
-    sol = qp.solve(error=np.array([1e-3, 0, 0, 0]), gain=1.0, **s)
-    assert not sol.found
-    assert "infeasible" in sol.status or "maximum iterations" in sol.status
-    assert np.all(np.isfinite(sol.dq))
+    error = np.array([1e-3, 0, 0, 0])
+    sol = qp.solve(error=error, gain=1.0, **s)
+    assert sol.found and sol.status == "solved"
+    prob = qp.problem()
+    assert prob["u"][4 + NS] == 0.0               # max(-0.1, value at the hold 0)
+    assert sol.dq[2] <= 1e-9                      # gamma1 does not make the row worse
     lo, hi = _box(s["base"], s["cmd_prev"], s["v_prev"])
     assert np.all(s["base"] + sol.dq >= lo - 1e-12) and np.all(s["base"] + sol.dq <= hi + 1e-12)
-    assert np.array_equal(sol.dq, np.zeros(4))   # zero lies in the box: hold the correction
+    # the error in x (1 mm, J = I) is corrected by theta1 as far as its box allows
+    assert sol.dq[0] == pytest.approx(hi[0] - s["base"][0], rel=1e-3)
+
+
+def test_a_hard_row_at_the_hold_binds_when_the_box_leans_on_it(qp):
+    """The box does not contain zero (the arm must keep decelerating): the hold is the
+    box's nearest point, and a hard row predicted beyond its bound is bounded by its value
+    there, not by an unreachable 0."""
+    s = _quiet_state()
+    s["v_prev"] = np.array([0.0, 0.0, 0.5, 0.0])  # gamma1 turning: the box excludes 0
+    s["q_meas"] = s["base"] - np.array([0.0, 0.0, 0.1, 0.0])
+    g0 = np.full(K, -1.0)
+    g0[0] = 0.05
+    G = np.zeros((K, 4))
+    G[0] = [0.0, 0.0, 1.0, 0.0]
+    s["g0"], s["G"], s["J_pq"] = g0, G, np.eye(4)
+    sol = qp.solve(error=np.zeros(4), gain=1.0, **s)
+    lo, hi = _box(s["base"], s["cmd_prev"], s["v_prev"])
+    hold = np.clip(np.zeros(4), lo - s["base"], hi - s["base"])
+    assert hold[2] > 0                             # the hold itself moves gamma1
+    assert sol.found
+    assert qp.problem()["u"][4 + NS] == pytest.approx(hold[2], abs=1e-15)
+    assert sol.dq[2] == pytest.approx(hold[2], abs=1e-7)   # the box's lowest gamma1
 
 
 def test_non_finite_data_is_refused_not_solved(qp):
