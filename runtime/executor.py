@@ -5,7 +5,13 @@ from the chest sensor and estimate alpha (exact roller tangents); take the plan'
 at the current time; compute the pose error, saturated as (3.17) (1 mm, 0.05 rad); solve the
 tick QP (:mod:`runtime.qp`) for the increment of the joint correction; let the supervisor
 check everything (:mod:`runtime.supervisor`); send plan + correction to the motors. A failed
-QP is logged with its problem and answered by holding the correction (no increment).
+QP is logged with its problem and answered by holding the correction (no increment). A tick
+that starts more than one period late (the controller was held up) delays the rest of the
+plan by its lateness: the missed ticks are not replayed back to back, which would advance
+the commands by several ticks' steps at once, faster than the joint box's speed and
+acceleration per tick mean and than the motors can follow (measured on the virtual bed,
+demo scenario, 17 hold-ups of 100 ms: every run halted on a following or tracking error
+before, none after); the lateness is logged as a fault of that tick.
 
 Modes, for comparison on the same scenario: ``qp`` (this closed loop), ``open`` (the plan
 fed forward, thesis 3.1.1), ``thesis`` (the thesis's closed loop: the inverse Jacobian
@@ -191,6 +197,9 @@ class Executor:
             for k in range(1, n_total + 1):
                 t = k * dt
                 dev.wait_until(t_start + t)
+                late = dev.now() - (t_start + t)
+                if late > dt:   # held up (a tick missed): delay the plan rather than
+                    t_start += late   # replay the missed ticks back to back
                 if self.tick_hook is not None:
                     self.tick_hook(self, t)
                 c0 = time.perf_counter()
@@ -206,6 +215,8 @@ class Executor:
                 if dev_faults is not None and len(dev_faults) > n_dev_faults:
                     faults += [str(f) for f in dev_faults[n_dev_faults:]]
                     n_dev_faults = len(dev_faults)
+                if late > dt:
+                    faults.append(f"tick {1e3 * late:.0f} ms late: the plan delayed by as much")
                 if tr is None or enc is None:
                     faults.append("no tracker data" if tr is None else "no encoder data")
                 if m is not None:

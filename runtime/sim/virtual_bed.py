@@ -137,6 +137,11 @@ class VirtualBed:
     def read_tracker(self) -> TrackerSample | None:
         return self.tracker.latest
 
+    @property
+    def tracker_records_lost(self) -> int:
+        """Records the tracker's lossy line lost (:meth:`SimTracker.set_line_loss`)."""
+        return self.tracker.records_lost
+
     def read_encoders(self) -> EncoderSample | None:
         if not self.encoders_alive:
             return None
