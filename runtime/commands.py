@@ -310,7 +310,12 @@ def add_commands(sub) -> None:
                                    "and the motor controller's serial protocols on two "
                                    "pseudo-terminals; print 'tracker=PATH motors=PATH' first, "
                                    "serve until SIGINT or SIGTERM (SIGUSR1 pulls the tracker "
-                                   "cable, SIGUSR2 silences the controller).")
+                                   "cable, SIGUSR2 silences the controller). SIGINT and "
+                                   "SIGTERM are the operator's stop: the emulated controller "
+                                   "stops the motors within their limits and holds (STOPPED), "
+                                   "the ports are served until they are at rest, the reason "
+                                   "and the stop are in the final JSON line; exit 5 if the "
+                                   "motors were moving, 0 if they were at rest.")
     p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
     p.add_argument("--plan", help="plan file: the patient hangs at its start (default: the "
                                   "default turn's start)")

@@ -23,8 +23,21 @@ default the start of the default turn plan: :func:`planner.tasks.task_spec` of
 ``Task("turn")`` for the default patient, bed and limits).
 
 :func:`serve` is ``cradle emulate``: it prints ``tracker=<path> motors=<path>`` as its first
-line and serves until SIGINT or SIGTERM (exit 0). Fault injection from outside: SIGUSR1
-pulls the tracker's cable (the pty is hung up), SIGUSR2 makes the controller go silent.
+line and serves until SIGINT or SIGTERM. Fault injection from outside: SIGUSR1 pulls the
+tracker's cable (the pty is hung up), SIGUSR2 makes the controller go silent.
+
+SIGINT and SIGTERM are the operator's stop in the emulator's terms (the stop button of the
+emulated bed, :meth:`BedEmulator.operator_stop`): the emulated controller does what a STOP
+request does (the motors decelerate within their limits and hold; rollers braked, the sheet
+never released; STOPPED set, so a connected host's SET_TARGETS is refused), the emulator
+keeps serving both ports and the body until the joints are at rest (every joint slower
+than :data:`REST_SPEED` for :data:`REST_HOLD_S`, at most :data:`STOP_TIMEOUT_S`), and only
+then ends. The reason,
+the speed at the signal and the travel and time to rest go to stderr and to the final
+JSON line (``operator_stop``). Exit 5 when the motors were moving at the signal (a motion
+was stopped), 0 when they were at rest. Further SIGINT/SIGTERM during the stop are counted
+and do not cut it short; SIGKILL is left to the host side (the emulator simply vanishes,
+its ports hang up).
 """
 
 from __future__ import annotations
@@ -55,6 +68,16 @@ MOTOR_HZ = 1000.0
 """Rate at which the motor emulator steps the servo motors [Hz]."""
 HISTORY_S = 2.0
 """How much pose history is kept for the tracker's latency [s]."""
+REST_SPEED = 1e-3
+"""A joint slower than this is at rest [rad/s] (0.06 deg/s)..."""
+REST_HOLD_S = 0.1
+"""... when every joint has stayed so for this long [s] (not a turning point of the
+servo's overshoot)."""
+STOP_TIMEOUT_S = 5.0
+"""Longest wait for the joints to come to rest after an operator's stop [s] (from the
+planning limits' speeds a stop takes well under a second)."""
+EXIT_STOPPED = 5
+"""``cradle emulate``'s exit code when a signal stopped moving motors (the operator's stop)."""
 
 
 def default_start(patient: Patient | None = None, bed: Bed | None = None,
@@ -157,6 +180,47 @@ class BedEmulator:
         self.controller_silenced_at = time.monotonic()
         self.controller.faults = FaultInjection(silent=True)
 
+    def operator_stop(self, reason: str, timeout_s: float = STOP_TIMEOUT_S,
+                      poll_s: float = 0.005) -> dict:
+        """The operator's stop: the controller stops the motion
+        (:meth:`~runtime.emulators.motor_emulator.MotorControllerEmulator.stop_motion`)
+        and this waits, serving on, until every joint has stayed slower than
+        :data:`REST_SPEED` for :data:`REST_HOLD_S` (or ``timeout_s`` [s] passed). Returns
+        ``{reason, moving, speed_at_stop_rad_s, travel_rad, peak_travel_rad, rest_after_s,
+        at_rest, q_at_stop, q_at_rest}``: ``moving``, a joint was faster than
+        :data:`REST_SPEED` at the stop; ``travel_rad`` per joint from the stop to rest,
+        ``peak_travel_rad`` the largest excursion from where the stop began (the servo
+        overshoots and comes back) [rad]; ``rest_after_s`` from the stop to the start of the
+        quiet interval."""
+        c = self.controller
+        with c.lock:
+            q0 = self.plant.motors.q.copy()
+            speed = c.stop_motion()
+        t0 = time.monotonic()
+        peak = np.zeros(4)
+        quiet_since: float | None = t0 if speed <= REST_SPEED else None
+        while True:
+            now = time.monotonic()
+            if quiet_since is not None and now - quiet_since >= REST_HOLD_S:
+                break
+            if now - t0 >= timeout_s:
+                break
+            time.sleep(poll_s)
+            with c.lock:
+                v = float(np.max(np.abs(self.plant.motors.v)))
+                peak = np.maximum(peak, np.abs(self.plant.motors.q - q0))
+            if v > REST_SPEED:
+                quiet_since = None
+            elif quiet_since is None:
+                quiet_since = time.monotonic()
+        with c.lock:
+            q1 = self.plant.motors.q.copy()
+        at_rest = quiet_since is not None and time.monotonic() - quiet_since >= REST_HOLD_S
+        return {"reason": reason, "moving": speed > REST_SPEED, "speed_at_stop_rad_s": speed,
+                "travel_rad": np.abs(q1 - q0).tolist(), "peak_travel_rad": peak.tolist(),
+                "rest_after_s": (quiet_since if at_rest else time.monotonic()) - t0,
+                "at_rest": at_rest, "q_at_stop": q0.tolist(), "q_at_rest": q1.tolist()}
+
     # ------------------------------------------------------------------ state
     @property
     def time(self) -> float:
@@ -239,7 +303,10 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
           out=None, err=None) -> int:
     """``cradle emulate``: build the emulator (the patient at the plan's start, or at the
     default turn's), print ``tracker=<path> motors=<path>`` (flushed), serve until SIGINT or
-    SIGTERM, stop and print the final true state as one JSON line; returns 0.
+    SIGTERM; then the operator's stop (:meth:`BedEmulator.operator_stop`: the motors brought
+    to rest within their limits while the ports are still served), stop, and print the final
+    true state and the stop as one JSON line ``{"stopped": {...}, "operator_stop": {...}}``.
+    Returns 5 (:data:`EXIT_STOPPED`) if the motors were moving at the signal, else 0.
     SIGUSR1 pulls the tracker's cable, SIGUSR2 silences the controller."""
     out = out or sys.stdout
     err = err or sys.stderr
@@ -256,8 +323,10 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
     stop = threading.Event()
     wake = threading.Event()
     pending: list[str] = []
+    signals: list[str] = []
 
     def on_stop(signum, frame):
+        signals.append(signal.Signals(signum).name)
         stop.set()
         wake.set()
 
@@ -268,14 +337,15 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
     handlers = {signal.SIGINT: on_stop, signal.SIGTERM: on_stop,
                 signal.SIGUSR1: on_fault, signal.SIGUSR2: on_fault}
     previous = {s: signal.signal(s, h) for s, h in handlers.items()}
+    report: dict | None = None
     try:
         emu.start()
         p = emu.p_start
         print(f"tracker={emu.tracker_path} motors={emu.motors_path}", file=out, flush=True)
         print(f"cradle emulate: patient at x_c = {p[0]:.3f} m, y_c = {p[1]:.3f} m, "
               f"phi = {math.degrees(p[2]):.1f} deg, alpha = {math.degrees(p[3]):.1f} deg; "
-              "SIGINT/SIGTERM end, SIGUSR1 pulls the tracker cable, SIGUSR2 silences the "
-              "controller", file=err, flush=True)
+              "SIGINT/SIGTERM: the operator's stop (motors to rest, then end), SIGUSR1 pulls "
+              "the tracker cable, SIGUSR2 silences the controller", file=err, flush=True)
         while not stop.is_set():
             wake.wait(1.0)
             wake.clear()
@@ -287,12 +357,23 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
                     emu.silence_controller()
                 print(f"cradle emulate: {what} fault injected at t = {emu.time:.3f} s",
                       file=err, flush=True)
+        reason = f"operator stop ({signals[0]})"
+        n_signals = len(signals)
+        report = emu.operator_stop(reason)
+        report["signals_during_stop"] = len(signals) - n_signals
+        travel = math.degrees(max(report["peak_travel_rad"]))
+        print(f"cradle emulate: {reason} at t = {emu.time:.3f} s: "
+              + (f"motors stopped from {report['speed_at_stop_rad_s']:.3f} rad/s, "
+                 f"{'at rest' if report['at_rest'] else 'NOT at rest'} after "
+                 f"{report['rest_after_s']:.2f} s, travel {travel:.2f} deg"
+                 if report["moving"] else "motors at rest"), file=err, flush=True)
     finally:
         emu.stop()
         for s, h in previous.items():
             signal.signal(s, h)
     try:
-        print(json.dumps({"stopped": emu.snapshot()}), file=out, flush=True)
+        print(json.dumps({"stopped": emu.snapshot(), "operator_stop": report}), file=out,
+              flush=True)
     except (BrokenPipeError, ValueError, OSError):
         pass
-    return 0
+    return EXIT_STOPPED if report is not None and report["moving"] else 0

@@ -298,6 +298,23 @@ class MotorControllerEmulator:
         with self.lock:
             self._fault_bits = 0
 
+    def stop_motion(self) -> float:
+        """What a STOP request does, from the controller's own side (its stop button): the
+        motors decelerate within their limits and hold where they come to rest
+        (:meth:`~runtime.sim.motors.ServoMotors.hold`; the rollers braked by the hold, the
+        sheet never released), STOPPED is set (SET_TARGETS is NACKed STOPPED until an
+        ENABLE). Returns the largest joint speed at that moment [rad/s]."""
+        with self.lock:
+            speed = float(np.max(np.abs(self.motors.v)))
+            self._hold()
+            self._stopped = True
+            return speed
+
+    def joint_speed(self) -> float:
+        """The largest joint speed now [rad/s]."""
+        with self.lock:
+            return float(np.max(np.abs(self.motors.v)))
+
     def state_flags(self) -> int:
         s = 0
         if self._enabled:
