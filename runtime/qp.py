@@ -62,6 +62,12 @@ problem, so the cap is about 1 ms of the 10 ms tick). Measured on the demo scena
 the ticks need at most 75 iterations, the hardest 400 (the former cap of 200 failed 6 to 7
 ticks a run, all of them solved in 225 to 400); a tick that would need more is answered by
 the hold."""
+EPS_PRIMAL_INFEASIBLE = 1e-9
+"""OSQP's tolerance for a certificate of primal infeasibility (its default 1e-4). The problem
+is feasible by construction (the module docstring) whenever the box is not empty, which is
+checked before the solve; with the default, OSQP issued false certificates on these badly
+scaled problems (increments of 1e-4 rad against rows of order 1): 247 of 30000 random
+feasible ticks of the property test's kind were answered "primal infeasible", 0 with 1e-9."""
 SOFT_ROWS = ("alpha_min", "alpha_max", "clearance", "edge_left", "edge_right")
 OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
@@ -117,7 +123,8 @@ class TickQP:
         self.solver = osqp.OSQP()
         self.solver.setup(P=self._P_pattern, q=np.zeros(nx), A=self._A_pattern,
                           l=-np.ones(m), u=np.ones(m), verbose=False, warm_starting=True,
-                          eps_abs=1e-6, eps_rel=1e-6, max_iter=MAX_ITER, polishing=False)
+                          eps_abs=1e-6, eps_rel=1e-6, max_iter=MAX_ITER, polishing=False,
+                          eps_prim_inf=EPS_PRIMAL_INFEASIBLE)
         self._last: dict = {}
         # the solver's own object under the OSQP wrapper, when it is there: each tick's
         # update and solve go to it directly (the wrapper's bookkeeping for derivatives and

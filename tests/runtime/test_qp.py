@@ -92,6 +92,35 @@ def test_qp_never_commands_outside_the_limits(qp, seed, g_scale, gain, near_edge
         assert np.allclose(dq, hold, rtol=0, atol=1e-12)
 
 
+def test_feasible_ticks_are_never_declared_infeasible():
+    """With a box that is not empty the problem is feasible by construction (the hold
+    is a solution): over 480 random ticks no "infeasible" status (OSQP's default
+    certificate tolerance, 1e-4, declared 5 of these primal infeasible), and every solution
+    keeps each hard row within its bound or no worse than at the hold."""
+    qp = TickQP(QP_ROWS)
+    statuses = []
+    for seed in range(60):
+        for g_scale in (0.1, 5.0):
+            for near_edge in (False, True):
+                for violated in (False, True):
+                    J_pq, error, base, q_meas, cmd_prev, v_prev, g0, G = _random_state(
+                        seed, g_scale, near_edge, violated)
+                    lo, hi = _box(base, cmd_prev, v_prev)
+                    if np.any(lo > hi):
+                        continue
+                    sol = qp.solve(J_pq, error, 0.05, base, q_meas, cmd_prev, v_prev, DT, BOX,
+                                   g0, G)
+                    statuses.append(sol.status)
+                    if sol.found:
+                        GJ = G @ J_pq
+                        row_u = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
+                        hold = np.clip(np.zeros(4), lo - base, hi - base)
+                        excess = (GJ @ sol.dq - np.maximum(row_u, GJ @ hold))[HARD]
+                        assert np.all(excess <= 1e-5)
+    assert len(statuses) > 300
+    assert not [s for s in statuses if "infeasible" in s]
+
+
 def _quiet_state():
     """An arm in mid-range at rest, the reference where the joints are, nothing near a
     limit: the box contains zero, every row is far from active."""
