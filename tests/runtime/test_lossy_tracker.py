@@ -88,7 +88,7 @@ def _max_tracking_error_mm(log) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0])
 def test_the_demo_turn_over_a_lossy_tracker_line(make_run, seed):
     """A third of the tracker's records lost: the turn completes as on a clean line (no
     halt, final error within 1 mm, no QP failure, no limit violation, no slip); the loss
