@@ -41,7 +41,7 @@ from planner.errors import CradleError, DataError, ParameterError
 from planner.model.trajectory import edge_distances
 from planner.params import Limits, Patient, read_toml
 from planner.planning import Planner
-from planner.tasks import Task
+from planner.tasks import Task, start_of_plan_end
 
 from .executor import Executor
 from .interface import chest_to_centre
@@ -52,6 +52,11 @@ from .sim.virtual_bed import VirtualBed
 logger = logging.getLogger(__name__)
 
 POSITIONS = ("supine", "left", "right")
+CHAIN_TOLERANCE_M = 0.005
+"""A return to supine chains onto the last turn's end while the measured centre is this
+close to it [m] ..."""
+CHAIN_TOLERANCE_RAD = math.radians(1.0)
+"""... and the inclination this close [rad]."""
 MAX_STEPS = 100
 """Most steps a programme may have."""
 DWELL_MIN_S, DWELL_MAX_S = 60.0, 360 * 60.0
@@ -310,6 +315,8 @@ class ScheduleRunner:
         self.session: VirtualSession | SerialSession | None = session
         self.patient_id = patient_id
         self._plans: dict = {}
+        self._last_doc: dict | None = None
+        """The plan of the last motion done (a return to supine starts where it ended)."""
         self.position = "supine"
         self.angle = 0.0
 
@@ -328,7 +335,8 @@ class ScheduleRunner:
 
     # ------------------------------------------------------------------ helpers
     def _plan(self, task: Task) -> dict:
-        key = (task.kind, task.side, round(task.angle, 6), round(task.x_start, 3))
+        key = (task.kind, task.side, round(task.angle, 6), round(task.x_start, 3),
+               None if task.start is None else tuple(round(v, 9) for v in task.start.p))
         if key not in self._plans:
             self.progress(f"planning {task.kind} {task.side} {math.degrees(task.angle):.0f} deg "
                           f"from x = {task.x_start:+.3f} m")
@@ -370,6 +378,7 @@ class ScheduleRunner:
             report.halted, report.halt_reason = True, f"{task.kind}: {exc.one_line()}"
             report.events.append({"t_h": self._now() / 3600, "task": task.kind, "refused": exc.one_line()})
             return False
+        self._last_doc = doc if not s["halted"] else None
         report.log_lines += s["ticks"]
         report.limit_violations += s["limit_violations"]
         slip = self.session.slip_mm()
@@ -383,6 +392,23 @@ class ScheduleRunner:
             return False
         return True
 
+    def _chained(self, task: Task, meas: np.ndarray) -> Task | None:
+        """A return to supine that starts exactly where the last turn left the patient
+        (:func:`planner.tasks.start_of_plan_end`: the same pose, sheet state and joints, so
+        the two plans chain without a jump), when the patient is still there: the measured
+        centre within :data:`CHAIN_TOLERANCE_M` and the inclination within
+        :data:`CHAIN_TOLERANCE_RAD` of the turn's end. None otherwise (the supine task is
+        then planned from its own start at the measured x)."""
+        last = self._last_doc
+        if task.kind != "supine" or last is None or last["task"]["kind"] != "turn" \
+                or last["task"]["side"] != task.side:
+            return None
+        end = np.asarray(last["samples"]["p"][-1], float)
+        if float(np.hypot(*(end[:2] - meas[:2]))) > CHAIN_TOLERANCE_M or \
+                abs(end[2] - float(meas[2])) > CHAIN_TOLERANCE_RAD:
+            return None
+        return Task("supine", task.side, task.angle, start=start_of_plan_end(last, self.planner.model))
+
     def _transition(self, target: Step, report: ScheduleReport) -> bool:
         tasks = []
         if self.position != "supine" and target.position != self.position:
@@ -390,8 +416,9 @@ class ScheduleRunner:
         if target.position != "supine" and target.position != self.position:
             tasks.append(Task("turn", target.position, target.angle))
         for task in tasks:
-            x = round(float(self._measured()[0]), 2)
-            task = Task(task.kind, task.side, task.angle, 0.0, x)
+            meas = self._measured()
+            x = round(float(meas[0]), 2)
+            task = self._chained(task, meas) or Task(task.kind, task.side, task.angle, 0.0, x)
             if not self._move(task, report):
                 return False
         self.position, self.angle = target.position, target.angle

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from planner.errors import DataError, ParameterError
@@ -150,3 +151,20 @@ def test_schedule_signal_is_an_operator_stop(tmp_path, sig):
     last = json.loads((tmp_path / "logs" / "schedule.jsonl").read_text().splitlines()[-1])
     assert last["end"] is True and last["stop_reason"] == f"operator stop ({sig})"
     assert last["stopped"] is True
+
+
+@pytest.mark.slow
+def test_the_return_to_supine_starts_where_the_turn_ended(short_run):
+    """The supine plan chains onto the turn's end (the same pose, joints and sheet state, to
+    1e-9): no jump between the two motions of a transition."""
+    from planner import planfile
+
+    _, logs = short_run
+    plans = [planfile.load(p) for p in sorted(logs.glob("plan_*.json"))]
+    turns = [d for d in plans if d["task"]["kind"] == "turn"]
+    supines = [d for d in plans if d["task"]["kind"] == "supine"]
+    assert turns and supines
+    turn, supine = turns[0], supines[0]
+    assert supine["task"]["start"]["source"] == "plan end"
+    np.testing.assert_allclose(supine["samples"]["p"][0], turn["samples"]["p"][-1], atol=1e-9)
+    np.testing.assert_allclose(supine["samples"]["q"][0], turn["samples"]["q"][-1], atol=1e-9)
