@@ -23,6 +23,25 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 settings.load_profile("cradle")
 
+REALTIME_MODULES = (
+    "runtime/drivers/test_flock_of_birds.py", "runtime/drivers/test_motor_controller.py",
+    "runtime/emulators/test_motor_emulator.py", "runtime/emulators/test_tracker_emulator.py",
+    "runtime/test_cli_logging.py", "runtime/test_cli_runtime.py", "runtime/test_commissioning.py",
+    "runtime/test_emulate.py", "runtime/test_emulate_signals.py", "runtime/test_schedule_serial.py",
+    "runtime/test_serial_bed.py")
+"""Test modules that run devices in real time (serial ports on ptys, emulator processes,
+watchdogs, signals): marked ``realtime``, so that ``make test`` runs them on their own after
+the rest (which it runs on both cores) and their timing is not disturbed."""
+
+
+def pytest_collection_modifyitems(config, items):
+    root = os.path.dirname(__file__)
+    for item in items:
+        rel = os.path.relpath(str(item.fspath), root).replace(os.sep, "/")
+        if rel in REALTIME_MODULES:
+            item.add_marker(pytest.mark.realtime)
+
+
 P0 = np.array([0.0, 0.13, 0.0, math.radians(100.0)])
 """Airborne reference pose: centred, 13 cm up, flat, alpha = 100 deg."""
 
