@@ -182,6 +182,10 @@ class Executor:
         self.pose_offset = np.zeros(4)
         self.supervisor = Supervisor(self.limits, self.supervisor.cfg)
 
+    def _plan_ticks(self) -> int:
+        """Ticks to track the reference to its end and settle :data:`SETTLE_S` there."""
+        return int(round(self.t_ref[-1] / self.dt)) + int(round(SETTLE_S / self.dt))
+
     def _relief_target(self, p_held: np.ndarray, q_plan: np.ndarray):
         """The relief move's target (:func:`runtime.replan.relief_target`) from the held
         measured pose and joints (in the plan's frame), with the friction estimated at the
@@ -269,8 +273,7 @@ class Executor:
         corr = q_meas0 - self.q_ref[0]
         offset0 = corr.copy()    # the encoders' frame minus the plan's (gamma from the start)
         cmd_prev, v_prev = q_meas0.copy(), np.zeros(4)
-        n_plan = int(round(self.t_ref[-1] / dt))
-        n_total = n_plan + int(round(SETTLE_S / dt))
+        n_total = self._plan_ticks()
         t_plan0 = 0.0            # when the plan being tracked started (a re-plan starts later)
         slip_stop = False        # the controlled stop under way answers a detected slip
         replan_wait: float | None = None   # since when the bed holds for a re-plan [s]
@@ -420,7 +423,7 @@ class Executor:
                         # bumpless: the new plan starts at the held command
                         corr = cmd_prev - self.q_ref[0]
                         stop, halt_reason, slip_stop, replan_wait = None, None, False, None
-                        n_total = k + int(round(self.t_ref[-1] / dt)) + int(round(SETTLE_S / dt))
+                        n_total = k + self._plan_ticks()
                 v_cmd = (q_cmd - cmd_prev) / dt
                 a_cmd = (v_cmd - v_prev) / dt
                 if self._violates(q_cmd, v_cmd, a_cmd):

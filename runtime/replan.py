@@ -50,8 +50,6 @@ MIN_REPLAN_FOS = 1.1
 """Smallest factor of safety [-] a re-plan may demand; below it the bed stays stopped."""
 MIN_PROGRESS_DEG = 3.0
 """A smaller turn is tried only if it turns at least this much further [deg]."""
-REPLAN_KINDS = ("turn", "recenter+turn", "supine", "recenter", "transfer")
-"""Tasks whose rest can be re-planned (all of them)."""
 
 _PLANNERS: dict = {}
 
@@ -255,7 +253,6 @@ class ReplanWorker:
         self._proc: subprocess.Popen | None = None
         self._answers: queue.Queue = queue.Queue()
         self._pending = False
-        self.submitted_at: float | None = None
 
     def start(self, bed=None) -> None:
         if self._proc is not None:
@@ -289,7 +286,6 @@ class ReplanWorker:
 
     def submit(self, request: ReplanRequest) -> None:
         self.start()
-        self.submitted_at = time.perf_counter()
         self._pending = True
         try:
             self._send(("plan", request))

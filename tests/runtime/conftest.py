@@ -43,6 +43,19 @@ def make_run(plan_doc, sim_model, sim_forward):
     return make
 
 
+@pytest.fixture
+def emulator(plan_doc, sim_model, sim_forward):
+    """The default turn's patient hanging at the plan's start, the bed served on two ptys in
+    this process (:class:`runtime.emulate.BedEmulator`); stopped after the test."""
+    from runtime.emulate import BedEmulator
+
+    patient, bed, limits = plan_objects(plan_doc)
+    emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
+                      forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
+    yield emu
+    emu.stop()
+
+
 @pytest.fixture(autouse=True)
 def _state_folder(tmp_path_factory, monkeypatch):
     """Logs and audit lines of serial-bed runs (runtime.commissioning.state_folder) go to a

@@ -14,22 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.planfile import plan_objects
 from runtime.cli import main
 from runtime.commissioning import NotConfirmed, confirm
 from runtime.drivers.motor_protocol import FaultBit
-from runtime.emulate import BedEmulator
 
 from bed_processes import CRADLE, kill_quietly, start_emulate, stop_emulate
-
-
-@pytest.fixture
-def emulator(plan_doc, sim_model, sim_forward):
-    patient, bed, limits = plan_objects(plan_doc)
-    emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
-                      forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
-    yield emu
-    emu.stop()
 
 
 @pytest.fixture

@@ -21,7 +21,6 @@ import pytest
 from planner import planfile
 from planner.planfile import plan_objects
 from runtime.cli import main
-from runtime.emulate import BedEmulator
 from runtime.schedule import SerialSession
 
 from bed_processes import CRADLE, final_state, kill_quietly, read_log, start_emulate, stop_emulate
@@ -64,15 +63,6 @@ def test_serial_schedule_refusals_before_anything_moves(schedule_file, tmp_path,
     assert out == "" and err.count("\n") == 1 and word in err
     assert not (Path(os.environ["XDG_STATE_HOME"]) / "cradle").exists()
 
-
-@pytest.fixture
-def emulator(plan_doc, sim_model, sim_forward):
-    """The default turn's patient hanging level at its start, served in this process."""
-    patient, bed, limits = plan_objects(plan_doc)
-    emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
-                      forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
-    yield emu
-    emu.stop()
 
 
 def test_the_dwell_watches_without_enabling_the_drives(emulator, plan_doc):

@@ -21,9 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from planner.planfile import plan_objects
 from runtime.cli import main
-from runtime.emulate import BedEmulator
 from runtime.executor import SETTLE_S
 from runtime.serial_bed import SerialBed
 
@@ -45,15 +43,6 @@ WATCHDOG_S = 0.1
 def pose_error(p, goal):
     return 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]), math.degrees(abs(p[2] - goal[2]))
 
-
-@pytest.fixture
-def emulator(plan_doc, sim_model, sim_forward):
-    """The plan's patient hanging at the plan's start, served on two ptys in this process."""
-    patient, bed, limits = plan_objects(plan_doc)
-    emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
-                      forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
-    yield emu
-    emu.stop()
 
 
 def wait_for(cond, timeout, what):
