@@ -49,7 +49,9 @@ class OperatorStop:
     def tick_hook(self, executor, t: float) -> None:
         """For ``Executor(tick_hook=...)``: binds the supervisor and passes a pending stop."""
         self._supervisor = executor.supervisor
-        if self.reason is not None and executor.supervisor.stop_requested is None:
+        # also over another stop's request (a slip's, while the bed holds for its re-plan):
+        # the operator's stop is then the one the executor sees, and it is final
+        if self.reason is not None and executor.supervisor.stop_requested != self.reason:
             executor.supervisor.request_stop(self.reason)
 
     def __enter__(self) -> OperatorStop:

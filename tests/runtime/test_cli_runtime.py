@@ -259,3 +259,40 @@ def test_replay_draws_the_run_log(json_run, tmp_path):
     code, out, err = _run(["replay", str(log), "-o", str(png)])
     assert code == 0, err
     assert png.stat().st_size > 0 and "ticks" in out
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_the_bed_holds_for_a_re_plan_is_final(turn_plan_file, tmp_path):
+    """cradle execute on a patient with half the planned friction: Ctrl-C while the bed holds
+    after the slip's stop, waiting for the re-plan, ends the run there (exit 5): the
+    re-planned motion is never started, the reason is named."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bed_processes import CRADLE, kill_quietly, read_log
+
+    scenario = tmp_path / "slip.toml"
+    scenario.write_text("[patient]\nmu_factor = 0.5\n")
+    log = tmp_path / "run.jsonl"
+    proc = subprocess.Popen([CRADLE, "execute", str(turn_plan_file), "--scenario", str(scenario),
+                             "--log", str(log), "--json"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120.0
+        while time.monotonic() < end and proc.poll() is None:
+            if os.path.exists(log) and "holding (re-planning)" in log.read_text():
+                proc.send_signal(signal.SIGINT)
+                break
+            time.sleep(0.01)
+        out, err = proc.communicate(timeout=60.0)
+    finally:
+        kill_quietly(proc)
+    assert proc.returncode == 5, err
+    s = json.loads(out)
+    assert s["outcome"] == "stopped" and s["replans"] == 0 and s["slip_detected"] is True
+    assert "operator stop (SIGINT)" in s["replan_refused"]
+    recs = read_log(log)
+    assert not any("replan" in r for r in recs)
+    assert recs[-1]["state"] != "tracking"
