@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .errors import DataError, ParameterError
+from .files import TOML_MAX_BYTES, read_input_text
 
 GRAVITY = 9.81
 """Gravitational acceleration [m/s^2]."""
@@ -59,11 +60,10 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
     """The table of a TOML file; a missing or malformed file is a :class:`DataError` that
     names it (``what`` says which kind of file, e.g. "scenario file")."""
     p = Path(path)
+    text = read_input_text(p, what, TOML_MAX_BYTES)
     try:
-        return tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{what} not found: {p}", hint="check the path") from None
-    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise DataError(f"{p} is not valid TOML: {exc}", hint="fix the file") from None
 
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from .errors import DataError
+from .files import PLAN_MAX_BYTES, read_input_text
 from .params import Bed, Limits, Patient
 
 SCHEMA_VERSION = 1
@@ -112,12 +113,7 @@ def load(path: str | Path) -> dict:
     """Read and verify a plan file; returns the document with arrays as NumPy arrays under
     ``knots`` and ``samples``."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError:
-        raise DataError(f"plan file not found: {p}", hint="check the path") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"cannot read plan {p}: {exc}", hint="check the file") from None
+    text = read_input_text(p, "plan file", PLAN_MAX_BYTES)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:

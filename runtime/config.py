@@ -238,7 +238,7 @@ class BedConfig:
         else the defaults. A given file that does not exist is a :class:`DataError`."""
         if path is not None:
             found = Path(path)
-            if not found.is_file():
+            if not found.exists():
                 raise DataError(f"configuration file not found: {found}",
                                 hint="check the path given with --config")
         else:

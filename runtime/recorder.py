@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import DataError
+from planner.files import LOG_MAX_BYTES, read_input_text
 
 SYNC_INTERVAL_S = 1.0
 """How often the log is forced to the disk (fsync) while running [s]."""
@@ -146,12 +147,7 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
     object. ``ticks``: the log of an execution, every record a tick (:func:`check_tick`) and
     time never running backwards."""
     p = Path(path)
-    try:
-        lines = p.read_text().splitlines()
-    except FileNotFoundError:
-        raise DataError(f"log not found: {p}", hint="check the path") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"cannot read log {p}: {exc}", hint="check the file") from None
+    lines = read_input_text(p, "log", LOG_MAX_BYTES).splitlines()
     out = []
     for i, line in enumerate(lines):
         try:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from planner.errors import DataError
+from planner.files import LOG_MAX_BYTES, read_input_text
 from planner.planfile import write_atomically
 
 from .recorder import clean_record
@@ -35,11 +36,10 @@ class ExecutionResult:
     def load(cls, path: str | Path) -> ExecutionResult:
         """Read a run saved by :meth:`save`."""
         p = Path(path)
+        text = read_input_text(p, "run file", LOG_MAX_BYTES)
         try:
-            doc = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise DataError(f"run file not found: {p}", hint="check the path") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
             raise DataError(f"cannot read the run {p}: {exc}", hint="check the file") from None
         if not (isinstance(doc, dict) and doc.get("kind") == RUN_KIND
                 and doc.get("schema_version") == RUN_SCHEMA_VERSION

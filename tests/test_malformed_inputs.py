@@ -467,3 +467,29 @@ def test_malformed_option_value_is_a_usage_error(option, small_plan, tmp_path, c
 
     prop()
     assert not list(tmp_path.iterdir())          # nothing was written
+
+
+@pytest.mark.parametrize("kind", KIND_NAMES)
+@pytest.mark.parametrize("what", ["directory", "device", "pipe", "binary"])
+def test_a_path_that_is_no_file_of_its_kind_is_a_one_line_error(kinds, kind, what, tmp_path,
+                                                                capsys):
+    """A directory, a device, a pipe or a binary file given where a file goes: exit 2, one
+    line naming the path and what it is, at once (``cradle check /dev/zero`` read the
+    endless device until the kernel killed it; a pipe would have waited for a writer)."""
+    import os
+
+    if what == "directory":
+        path, says = tmp_path, "is a directory"
+    elif what == "device":
+        path, says = "/dev/zero", "is a device"
+        if not os.path.exists(path):
+            pytest.skip("no /dev/zero here")
+    elif what == "pipe":
+        path, says = tmp_path / "fifo", "is a pipe"
+        os.mkfifo(path)
+    else:
+        path, says = tmp_path / "binary", "not UTF-8 text"
+        path.write_bytes(b"\xff\xfe\x00garbage")
+    code, out, err = cli(kinds[kind].argv(str(path)), capsys)
+    assert_clear_error(code, out, err, f"{kind} {what}")
+    assert str(path) in err and says in err, err

@@ -1,0 +1,74 @@
+"""Reading the files a user hands to cradle: a plan, a TOML file (patient, bed, scenario,
+configuration, schedule), a run log, a saved run.
+
+Each is read through :func:`read_input_text`, which accepts a regular file of bounded size
+only. A device, a FIFO or a directory given by mistake (``cradle check /dev/zero`` read
+until the kernel killed it) and a file far larger than any cradle writes are refused with
+a :class:`~planner.errors.DataError` that names the path and the reason, before anything
+is read into memory.
+"""
+
+from __future__ import annotations
+
+import stat
+from pathlib import Path
+
+from .errors import DataError
+
+MiB = 1024 * 1024
+PLAN_MAX_BYTES = 256 * MiB
+"""Largest plan file read [bytes]: a 6.8 s turn sampled at 100 Hz is 0.5 MB, so this is
+room for plans hundreds of times longer."""
+TOML_MAX_BYTES = 4 * MiB
+"""Largest TOML file read [bytes] (patients, beds, scenarios and schedules are a few kB)."""
+LOG_MAX_BYTES = 2048 * MiB
+"""Largest run log or saved run read [bytes]: the recorder writes about 1.2 kB a tick, so
+this is about four and a half hours at 100 Hz."""
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a pipe"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def read_input_text(path: str | Path, what: str, max_bytes: int) -> str:
+    """The UTF-8 text of the input file ``path``: a regular file (symbolic links followed)
+    of at most ``max_bytes`` bytes. ``what`` names the kind of file in the errors ("plan
+    file", "log", ...). Raises :class:`DataError`: not found, not a regular file, too
+    large, unreadable or not UTF-8 text."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise DataError(f"{what} not found: {p}", hint="check the path") from None
+    except OSError as exc:
+        raise DataError(f"cannot read {what} {p}: {exc.strerror or exc}",
+                        hint="check the path and its permissions") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise DataError(f"{p} is {_kind(st.st_mode)}, not a {what}",
+                        hint=f"give the path of a {what}")
+    too_large = DataError(
+        f"{p} is larger than any {what} cradle writes (more than {max_bytes / MiB:.0f} MiB)",
+        hint=f"check that this is a {what}")
+    if st.st_size > max_bytes:
+        raise too_large
+    try:
+        with open(p, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as exc:
+        raise DataError(f"cannot read {what} {p}: {exc.strerror or exc}",
+                        hint="check the file and its permissions") from None
+    if len(data) > max_bytes:       # it grew since the stat
+        raise too_large
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{p} is not a {what}: not UTF-8 text (byte {exc.start})",
+                        hint=f"check that this is a {what}") from None
