@@ -32,6 +32,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -174,6 +175,23 @@ def _compile(solver, name: str, cc: str, workdir: Path, out: Path, timeout_s: fl
                    check=True, capture_output=True, timeout=timeout_s)
 
 
+def remove_stale_builds(root: Path, max_age_s: float) -> list[Path]:
+    """Remove the build folders (``build-*``) under ``root`` older than ``max_age_s`` [s]:
+    left behind by a compile that was killed (a signal ends the process before its
+    temporary folder is cleaned up; 12 MB of C each). A folder younger than that may be
+    another process's compile under way and is kept. Returns the folders removed."""
+    removed = []
+    now = time.time()
+    for d in root.glob("build-*"):
+        try:
+            if d.is_dir() and not d.is_symlink() and now - d.stat().st_mtime > max_age_s:
+                shutil.rmtree(d, ignore_errors=True)
+                removed.append(d)
+        except OSError:
+            continue
+    return removed
+
+
 def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
                      progress=lambda msg: None, timeout_s: float = 600.0) -> tuple[str | None, str]:
     """The path of the cached, checked shared library of the NLP ``nlp_def`` (MX, parameters of
@@ -193,6 +211,7 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
         return None, "no C compiler found"
     try:
         root.mkdir(parents=True, exist_ok=True)
+        remove_stale_builds(root, timeout_s + 60.0)
         progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; ~20 s)")
         solver = ca.nlpsol("nlp", "ipopt", nlp_def, {"expand": False})
         with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:

@@ -109,3 +109,22 @@ def test_compiled_and_interpreted_nlps_give_the_same_plan(cache):
     lib.unlink()  # a new file: this process has the old one mapped
     lib.write_bytes(data[:-64] + b"\0" * 64)
     assert cg._load(cache, key, again._nlp_def, int(again._nlp_def["p"].numel())) is None
+
+
+def test_build_folders_left_by_a_killed_compile_are_removed_and_a_running_one_kept(tmp_path):
+    import os
+    import time
+
+    from planner.nlp_codegen import remove_stale_builds
+
+    old, fresh = tmp_path / "build-old", tmp_path / "build-fresh"
+    for d in (old, fresh):
+        d.mkdir()
+        (d / "nlp.c").write_text("/* generated */")
+    other = tmp_path / "nlp-key.json"
+    other.write_text("{}")
+    past = time.time() - 3600
+    os.utime(old, (past, past))
+    os.utime(other, (past, past))
+    assert remove_stale_builds(tmp_path, 660.0) == [old]
+    assert not old.exists() and fresh.is_dir() and other.is_file()
