@@ -208,7 +208,7 @@ class Supervisor:
             d = float(np.hypot(pose_error[0], pose_error[1]))
             if d > c.max_pose_error_m or abs(pose_error[2]) > c.max_pose_error_rad:
                 return (f"tracking error {1e3 * d:.0f} mm, {math.degrees(abs(pose_error[2])):.1f} deg "
-                        "from the plan (is the patient slipping?)")
+                        "from the plan (the patient slipping or pushed, or the tracker off the chest?)")
         if edge_distance is not None and edge_distance < c.min_edge_distance:
             return f"patient {1e3 * edge_distance:.0f} mm from the bed edge"
         if self.box.violated(q=q_cmd, tolerance=c.limit_tolerance):

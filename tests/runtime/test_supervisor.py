@@ -41,6 +41,21 @@ def _operator(ex):
     ex.supervisor.request_stop("operator stop")
 
 
+def _freeze_tracker(ex):
+    """A tracker that lies: fallen off the chest onto the mattress, it goes on sending the
+    last pose, each record with a fresh time (nothing stale to see)."""
+    import dataclasses
+
+    tracker = ex.device.tracker
+    if getattr(tracker, "frozen", None) is None:
+        tracker.frozen = tracker.latest
+
+        def update(t, p_true):
+            tracker.latest = dataclasses.replace(tracker.frozen, t=t)
+
+        tracker.update = update
+
+
 STOPS = {
     # name: (executor kwargs, scenario, expected words in the reason, stop window [s])
     "tracker": (dict(tick_hook=_after(2.0, _kill_tracker)), None, ("tracker",), (2.0, 2.25)),
@@ -50,8 +65,12 @@ STOPS = {
              (0.0, 0.05)),
     "margin": (dict(supervisor=SupervisorConfig(min_margin=0.2)), None, ("margin",), (0.5, 6.0)),
     "operator": (dict(tick_hook=_after(1.5, _operator)), None, ("operator stop",), (1.49, 1.51)),
+    # the turn goes on while the lying tracker says the patient stays: the pose check sees
+    # the body "left behind" (the slip observer must not take it for slip and re-plan)
+    "frozen tracker": (dict(tick_hook=_after(2.0, _freeze_tracker)), None,
+                       ("tracking error", "tracker off the chest"), (2.0, 3.5)),
 }
-MOVING = ("tracker", "following", "margin", "operator")
+MOVING = ("tracker", "following", "margin", "operator", "frozen tracker")
 """The stops that begin while the joints move."""
 
 
@@ -92,6 +111,19 @@ def test_breach_ends_in_controlled_stop_with_reason(name, stop_runs, plan_doc):
     assert all(r["halt_reason"] == s["halt_reason"] for r in log[k:])
     n_full = int(round(plan_doc["samples"]["t"][-1] / DT)) + int(round(SETTLE_S / DT))
     assert s["ticks"] == len(log) < n_full   # ended early, not at the plan's end
+
+
+@pytest.mark.slow
+def test_a_lying_tracker_ends_in_the_stop_not_in_a_re_plan(stop_runs):
+    """The frozen tracker's run: the pose check stops it; the patient did not slip (the
+    virtual bed's truth) and the slip observer did not say so, so no relief move and no
+    re-plan were made from a pose the tracker invented."""
+    _, bed, res = stop_runs("frozen tracker")
+    s = res.summary
+    assert s["outcome"] == "stopped" and s["halted"]
+    assert bed.slip_total == 0.0 and s["max_slip_mm"] == 0.0
+    assert s["slip_detected"] is False and s["replans"] == 0
+    assert all(r["state"] in ("tracking", "stopping") for r in res.log)
 
 
 @pytest.mark.slow
