@@ -126,6 +126,14 @@ class SlipObserver:
     def _regularised(self) -> np.ndarray:
         return self._A + 1e-9 * np.diag(np.maximum(np.diag(self._A), 1e-300))
 
+    def _solve(self, rhs: np.ndarray) -> np.ndarray:
+        """``regularised(A)^-1 rhs`` for the 2x2 normal matrix, by Cramer's rule (every tick:
+        ``numpy.linalg.solve`` costs tens of microseconds for two unknowns)."""
+        (a, b), (c, d) = self._regularised().tolist()
+        det = a * d - b * c
+        r0, r1 = float(rhs[0]), float(rhs[1])
+        return np.array([(d * r0 - b * r1) / det, (a * r1 - c * r0) / det])
+
     def update(self, t: float, meas: np.ndarray, q: np.ndarray) -> SlipEstimate:
         """The estimate at time ``t`` [s] from the measured ``(x_c, y_c, phi)`` [m, m, rad]
         of the body's centre and the encoders ``q`` [rad]."""
@@ -145,7 +153,7 @@ class SlipObserver:
             self._b += x * s
             self._syy += s * s
             self._n += 1
-            self.c = np.linalg.solve(self._regularised(), self._b)
+            self.c = self._solve(self._b)
             if self._n >= MIN_FIT_SAMPLES:   # residual variance from the running sums
                 var = (self._syy - 2 * self.c @ self._b + self.c @ self._A @ self.c) / self._n
                 self.sigma = max(MIN_SIGMA_M, math.sqrt(max(var, 0.0)))
@@ -155,7 +163,7 @@ class SlipObserver:
         self._last = (t, r)
         extrap = 0.0
         if self._n >= MIN_FIT_SAMPLES:    # the fit's uncertainty at x: sigma sqrt(x^T A^-1 x)
-            extrap = self.sigma * math.sqrt(max(float(x @ np.linalg.solve(self._regularised(), x)),
+            extrap = self.sigma * math.sqrt(max(float(x @ self._solve(x)),
                                                 0.0))
         sigma = math.hypot(self.sigma, extrap)
         if self.detected_at is None:

@@ -78,6 +78,10 @@ class DriveModel:
             raise ParameterError("gain_error", self.gain_error, "must lie in [0, 1)")
 
 
+DEFAULT_DRIVE = DriveModel()
+"""The drives assumed when none is given."""
+
+
 @dataclass(frozen=True)
 class TorqueRatio:
     """``ln(T1/T2)`` measured by the roller torques [-]; ``sigma`` its standard uncertainty
@@ -104,29 +108,35 @@ def torque_log_ratio(tau, gamma_dot=None, bed: Bed | None = None,
     if tau is None:
         return None
     bed = bed or Bed()
-    drive = drive or DriveModel()
-    tau = np.asarray(tau, float).reshape(2)
-    if not np.all(np.isfinite(tau)):
+    drive = drive or DEFAULT_DRIVE
+    # two rollers: plain floats (this runs every control tick; the NumPy version of the same
+    # arithmetic took 0.18 ms a call for two-element arrays)
+    t1, t2 = (float(x) for x in np.asarray(tau, float).reshape(2))
+    if not (math.isfinite(t1) and math.isfinite(t2)):
         return None
+    c, b = drive.coulomb_nm, drive.viscous_nms
     if gamma_dot is None:
-        friction = np.zeros(2)
-        f_var = np.full(2, drive.coulomb_nm ** 2)
+        f1 = f2 = 0.0
+        fv1 = fv2 = c * c
     else:
-        w = np.asarray(gamma_dot, float).reshape(2)
-        friction = drive_friction(w, drive.coulomb_nm, drive.viscous_nms)
+        w1, w2 = (float(x) for x in np.asarray(gamma_dot, float).reshape(2))
+        h1, h2 = math.tanh(w1 / FRICTION_SPEED), math.tanh(w2 / FRICTION_SPEED)
+        # drive_friction(w): the winding sense is + for roller 1, - for roller 2
+        f1, f2 = c * h1 + b * w1, -(c * h2 + b * w2)
         # what the nominal friction leaves: its relative error, and at rest the Coulomb
         # term whose sign (static friction anywhere in +-F_c) the speed does not tell
-        at_rest = drive.coulomb_nm * (1.0 - np.abs(np.tanh(w / FRICTION_SPEED)))
-        f_var = (drive.friction_rel_sigma * friction) ** 2 + at_rest ** 2
-    load = tau - friction
-    var = drive.noise_nm ** 2 + f_var
-    if np.any(load <= MIN_LOAD_SIGMAS * np.sqrt(var)):
+        r1, r2 = c * (1.0 - abs(h1)), c * (1.0 - abs(h2))
+        rel = drive.friction_rel_sigma
+        fv1, fv2 = (rel * f1) ** 2 + r1 * r1, (rel * f2) ** 2 + r2 * r2
+    load1, load2 = t1 - f1, t2 - f2
+    n2 = drive.noise_nm ** 2
+    var1, var2 = n2 + fv1, n2 + fv2
+    if load1 <= MIN_LOAD_SIGMAS * math.sqrt(var1) or load2 <= MIN_LOAD_SIGMAS * math.sqrt(var2):
         return None
-    radii = np.array([bed.roller1, bed.roller2])
-    T = load / radii
-    lr = float(math.log(T[0] / T[1]))
-    random_var = float(np.sum(var / load ** 2))
+    T1, T2 = load1 / bed.roller1, load2 / bed.roller2
+    lr = math.log(T1 / T2)
+    random_var = var1 / (load1 * load1) + var2 / (load2 * load2)
     e = drive.gain_error
     sigma = math.sqrt(random_var + 2.0 * e * e / 3.0)
     bound = math.log((1.0 + e) / (1.0 - e)) + Z95 * math.sqrt(random_var)
-    return TorqueRatio(lr, sigma, bound, (float(T[0]), float(T[1])))
+    return TorqueRatio(lr, sigma, bound, (T1, T2))

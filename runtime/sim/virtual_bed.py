@@ -24,6 +24,7 @@ from planner.model import kinematics as kin
 from planner.model import statics as st
 from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
+from planner.model.packed import PackedFunction
 from planner.model.trajectory import motor_torques
 from planner.params import Bed, Limits, Patient
 
@@ -89,7 +90,8 @@ class VirtualBed:
                                   scenario.tracker_noise_pos_m, scenario.tracker_noise_phi,
                                   mount, self.rng)
         self.tracker_mount = mount
-        self._roller_torques = roller_torque_function(model.bed)
+        # the same Function through one packed buffer (no DM conversions: 0.3 ms a tick)
+        self._roller_torques = PackedFunction(roller_torque_function(model.bed))
         self.torque_sensor = RollerTorqueSensor(
             np.random.default_rng([scenario.seed, TORQUE_SEED]), scenario.torque_gain_error,
             scenario.torque_noise_nm, scenario.drive_friction_nm, scenario.drive_viscous_nms)
@@ -188,5 +190,5 @@ class VirtualBed:
 
     def _update_torques(self) -> None:
         tau, lr = self._roller_torques(self.p_true, self.beta1, self.sheet, self.patient.vector())
-        self.roller_torque_true = np.asarray(tau, float).ravel()
+        self.roller_torque_true = np.array(tau, float)
         self.log_ratio_true = float(lr)
