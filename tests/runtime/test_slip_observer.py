@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -78,15 +79,18 @@ def test_no_detection_without_slip(runs, case):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case, mu_factor, goal_deg", [("friction 35 %", 0.35, 17.9),
-                                                       ("friction 50 %, larger", 0.5, 30.0)])
+@pytest.mark.parametrize("case, mu_factor, goal_deg, min_fos", [
+    ("friction 35 %", 0.35, 18.6, 1.40), ("friction 50 %, larger", 0.5, 30.0, 1.50)])
 def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, case, mu_factor,
-                                                            goal_deg):
+                                                            goal_deg, min_fos):
     """Detected within five ticks of the onset, the friction estimated within 10 %; the bed
     stops, relieves, holds, re-plans the rest of the turn with the estimate and the plan's
-    FoS (runtime.replan) and completes it: at half the planned friction the 30-degree goal,
-    at 35 % (30 degrees cannot be held with FoS 1.5) a turn half-way from the held angle;
-    within millimetres, no limit broken, no jump in the command at the switch."""
+    FoS or what the held pose affords (runtime.replan) and completes it: at half the planned
+    friction the 30-degree goal, at 35 % (30 degrees cannot be held with FoS 1.5) a turn
+    half-way from the held angle, with FoS 1.42 (the relief is fed forward: the 10 % larger
+    patient ends short of the model's relief pose); within millimetres, no limit broken, no
+    jump in the command at the switch. From the relief on, no more slip: the relief tracked
+    by the QP wound the sheet against the push at 35 % (a second onset, 19 mm more)."""
     run = runs[case]
     s = run.summary
     onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
@@ -96,13 +100,18 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     assert s["mu_estimate"] == pytest.approx(mu_true, rel=0.10)
     assert s["limit_violations"] == 0
     assert s["outcome"] == "replanned" and s["replans"] == 1 and s["halted"] is False
-    assert "re-planned" in s["replan_notes"][0] and "factor of safety of 1.50" in s["replan_notes"][0]
+    note = s["replan_notes"][0]
+    assert "re-planned" in note
+    fos = float(re.search(r"factor of safety of ([0-9.]+)", note).group(1))
+    assert min_fos <= fos <= 1.5, note
     # the hold lasts as long as the re-plan really takes (wall time), so the tracker noise
     # after it is drawn differently from run to run: measured 0.1 to 1.3 mm
     assert s["final_error_mm"] < 2.5 and s["final_error_deg"] < 0.2
     assert run.log[-1]["p_true"][2] == pytest.approx(math.radians(goal_deg), abs=math.radians(0.5))
     states = [r["state"] for r in run.log]
     assert states.index("stopping") < states.index("relieving") < states.index("holding (re-planning)")
+    relief = states.index("relieving")
+    assert run.log[-1]["slip_total"] - run.log[relief]["slip_total"] < 1e-4
     switch = next(i for i, r in enumerate(run.log) if "replan" in r)
     assert states[switch + 1] == "tracking"
     q = np.array([r["q_cmd"] for r in run.log[switch - 5:switch + 5]])
