@@ -51,6 +51,8 @@ class CheckReport:
     margin_per_sample: np.ndarray | None = field(default=None, repr=False)
     margin_fos_per_sample: np.ndarray | None = field(default=None, repr=False)
     tensions: np.ndarray | None = field(default=None, repr=False)
+    rows_skipped: tuple[str, ...] = ()
+    """The stage rows this replay did not judge (``task_rows_skip`` of :func:`check_samples`)."""
 
     def to_dict(self) -> dict:
         return {"valid": self.valid, "min_margin": self.min_margin,
@@ -166,7 +168,8 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
         max_deviation_m=dev_m, max_deviation_rad=dev_rad,
         min_clearance_m=float(np.min(clearance)), max_slip_m=float(max_slip),
         max_tension_n=float(np.max(T)), violations=violations, p_replayed=p_rep,
-        margin_per_sample=margin, margin_fos_per_sample=margin_fos, tensions=T)
+        margin_per_sample=margin, margin_fos_per_sample=margin_fos, tensions=T,
+        rows_skipped=tuple(task_rows_skip))
 
 
 
@@ -181,6 +184,12 @@ def check_document(doc: dict, model: BedModel | None = None,
     if model is None or model.bed != bed:
         model, forward, stage = BedModel(bed), None, None
     s = doc["samples"]
-    skip = ("alpha_min",) if doc["task"].get("kind") in ("recenter", "transfer") else ()
     return check_samples(model, patient, limits, np.asarray(doc["sheet"], float), s["t"], s["q"],
-                         s["qdot"], s["qddot"], s["p"], forward, stage, task_rows_skip=skip)
+                         s["qdot"], s["qddot"], s["p"], forward, stage,
+                         task_rows_skip=document_rows_skip(doc))
+
+
+def document_rows_skip(doc: dict) -> tuple[str, ...]:
+    """The stage rows :func:`check_document` does not judge for ``doc``: ``alpha_min`` for a
+    recenter or a transfer (which start below it), none otherwise."""
+    return ("alpha_min",) if doc["task"].get("kind") in ("recenter", "transfer") else ()

@@ -135,15 +135,14 @@ def initial_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
                      branch_alpha_max(model, goal, patient, limits))
         d[3] = max(a_goal, spec.alpha_min) - spec.p_start[3]
     X[:, 0:4] = spec.p_start + np.outer(s, d)
-    safe = np.maximum(safe_alpha_path(model, X[:, 2], patient, limits), spec.alpha_min)
-    if not safe_path:
-        pass
-    elif not m[3]:
-        X[:, 3] = np.minimum(safe, np.maximum(spec.p_start[3], safe[-1]))
-        X[0, 3] = spec.p_start[3]
-    else:
-        X[:, 3] = np.minimum(X[:, 3], np.maximum(safe, spec.alpha_min))
-        X[0, 3], X[-1, 3] = spec.p_start[3], spec.p_goal[3]
+    if safe_path:      # the no-slip-safe alpha of each phi (not computed when unused)
+        safe = np.maximum(safe_alpha_path(model, X[:, 2], patient, limits), spec.alpha_min)
+        if not m[3]:
+            X[:, 3] = np.minimum(safe, np.maximum(spec.p_start[3], safe[-1]))
+            X[0, 3] = spec.p_start[3]
+        else:
+            X[:, 3] = np.minimum(X[:, 3], np.maximum(safe, spec.alpha_min))
+            X[0, 3], X[-1, 3] = spec.p_start[3], spec.p_goal[3]
     t = tau * T
     X[:, 4:8] = np.gradient(X[:, 0:4], t, axis=0)
     X[:, 8:12] = np.gradient(X[:, 4:8], t, axis=0)

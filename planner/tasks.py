@@ -241,7 +241,8 @@ def start_of_plan_end(doc: dict, model=None) -> StartState:
     return StartState(tuple(p), tuple(model.sheet_for(p, q, patient)), "plan end")
 
 
-def start_of_measured(p, q, patient: Patient, model, source: str = "log") -> StartState:
+def start_of_measured(p, q, patient: Patient, model, source: str = "log",
+                      forward=None) -> StartState:
     """A start state from a measured pose ``p`` and measured joints ``q`` (the last record of
     a run's log). The joints are taken as they are (the encoders are exact); the sheet state
     is the one consistent with the measured pose and joints
@@ -250,11 +251,15 @@ def start_of_measured(p, q, patient: Patient, model, source: str = "log") -> Sta
     (:meth:`planner.model.forward.ForwardModel.solve`), so the plan starts with exactly the
     measured joints. What is approximated: the tracker measures x, y and phi (its noise goes
     into the sheet state, a few tenths of a millimetre for the nominal tracker) and the
-    patient is taken to be at rest and in equilibrium at the last record."""
+    patient is taken to be at rest and in equilibrium at the last record. ``forward``: a
+    :class:`~planner.model.forward.ForwardModel` of ``model``'s bed to reuse (building one
+    takes a few tenths of a second)."""
     from .model.forward import ForwardModel
 
     p = check_finite_array(p, "p_meas")
     q = check_finite_array(q, "q_meas")
     sheet = model.sheet_for(p, q, patient)
-    res = ForwardModel(model).solve(q, sheet, patient, p)
+    forward = forward if forward is not None and forward.model.bed == model.bed \
+        else ForwardModel(model)
+    res = forward.solve(q, sheet, patient, p)
     return StartState(tuple(res.p), tuple(res.sheet), source)

@@ -16,7 +16,11 @@ whole rest of the task (never less than :data:`MIN_REPLAN_FOS`; below it nothing
 re-planned and the bed stays stopped). Its goal, in order: the task's own goal; for a turn
 half-way from the held angle to the goal; back to supine. Each candidate goes through the
 whole pipeline (NLP, smoothing, replay check; no largest-angle search, whose dozen solves
-would keep the patient waiting) and then :func:`runtime.supervisor.verify_plan`.
+would keep the patient waiting). A plan is returned only VALID by the replay that
+:func:`runtime.supervisor.verify_plan` makes of its document: its own check is that replay
+when :func:`replayed_as_verified` says so (the same function on the same samples, patient,
+bed, limits, sheet and rows), else :func:`~runtime.supervisor.verify_plan` replays it again.
+The executor switches only to a :class:`ReplanResult`, which exists only for such a plan.
 
 The work runs beside the control loop in a separate process (:class:`ReplanWorker`): a
 CasADi solve holds the interpreter lock for tens of milliseconds at a time, longer than a
@@ -86,7 +90,9 @@ class ReplanResult:
     reaches: ``task``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
     ``note`` (one line for the operator), ``solve_s`` (its wall time in the worker [s]);
     ``timings`` [s]: ``start_s`` (the held state through the model), ``plan_s`` (each
-    candidate's NLP, smoothing and check, in order), ``verify_s`` (the replay)."""
+    candidate's NLP, smoothing and check, in order), ``verify_s`` (the replay of
+    :func:`runtime.supervisor.verify_plan`, 0 when the plan's check was that replay);
+    ``timings["verified_by"]`` says which replay verified it."""
 
     doc: dict
     goal: str
@@ -169,6 +175,24 @@ def relief_target(model, p_meas, p_model, patient, limits, fos: float):
     return np.array([p_meas[0], y, z[0], z[1]])
 
 
+def replayed_as_verified(res, patient, bed, limits) -> bool:
+    """Whether the plan ``res`` (a :class:`planner.plan.Plan` that passed its check) was
+    replayed exactly as :func:`runtime.supervisor.verify_plan` would replay its document, so
+    that a second replay would repeat the same computation on the same data: its check
+    (:func:`planner.checker.check_samples`) judged the document's own samples (the document
+    holds the very arrays the check replayed, and the check's report), with the patient,
+    bed and limits that the document reads back as (``plan_objects``), its sheet state,
+    and the rows :func:`planner.checker.check_document` judges (none skipped that it
+    judges). Then the verdict is the check's, VALID; otherwise the caller replays."""
+    from planner.checker import document_rows_skip
+
+    doc = res.doc
+    return bool(res.report.valid and doc["summary"]["valid"]
+                and doc["samples"]["p_replayed"] is res.report.p_replayed
+                and plan_objects(doc) == (patient, bed, limits)
+                and res.report.rows_skipped == document_rows_skip(doc))
+
+
 def _planner(bed):
     from planner.planning import Planner
 
@@ -194,7 +218,8 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
         raise ReplanRefused(f"no usable friction estimate ({request.mu_estimate!r})")
     planner = _planner(bed)
     patient = dataclasses.replace(patient, mu=float(request.mu_estimate))
-    start = start_of_measured(request.p, request.q, patient, planner.model, "held after a slip")
+    start = start_of_measured(request.p, request.q, patient, planner.model, "held after a slip",
+                              planner.forward)
     timings: dict = {"start_s": time.perf_counter() - t0, "plan_s": []}
     fos_start = start_factor_of_safety(planner.model, start.p, patient, request.mu_estimate)
     fos = min(limits.factor_of_safety, SHARE * fos_start)
@@ -227,11 +252,15 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
             continue
         doc = res.doc
         t1 = time.perf_counter()
-        try:
-            verify_plan(doc, planner.model)
-        except PlanRefused as exc:
-            tried.append(f"{goal}: {exc}")
-            continue
+        if replayed_as_verified(res, patient, bed, limits):
+            timings["verified_by"] = "the plan's check"
+        else:
+            timings["verified_by"] = "verify_plan"
+            try:
+                verify_plan(doc, planner.model)
+            except PlanRefused as exc:
+                tried.append(f"{goal}: {exc}")
+                continue
         what = {"task": f"the {task.kind}", "smaller turn":
                 f"a smaller turn, {math.degrees(t.angle):.1f} deg", "supine": "back to supine"}[goal]
         note = (f"re-planned {what} from the held pose with mu = {request.mu_estimate:.3f} and "
