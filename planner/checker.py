@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constraints import JointBox, StageConstraints, limits_vector
-from .errors import SolverError
+from .errors import CradleError, SolverError
 from .model.forward import ForwardModel
 from .model.functions import BedModel
 from .model.statics import no_slip_margin_of
@@ -64,6 +64,50 @@ class CheckReport:
                 "violations": self.violations}
 
 
+BATCH_MARGIN_GUARD = 1e-9
+""":func:`replay_stuck` answers only where every sample's true-friction no-slip margin is at
+least this [-] (the sample-by-sample replay's roots agree with its to ~1e-11: no sample
+near the edge of slip is judged by it)."""
+BATCH_BETA1_POINTS = 25
+"""Samples at which :func:`replay_stuck` takes ``beta1`` from the statics for its guess."""
+BATCH_DEVIATION_SHARE = 0.99
+"""... and where the replay stays within this share of :data:`MAX_DEVIATION_M` and
+:data:`MAX_DEVIATION_RAD` of the plan (a plan near or beyond them is replayed sample by
+sample, whose verdict is the reference)."""
+
+
+def replay_stuck(model: BedModel, forward: ForwardModel, q: np.ndarray, sheet: np.ndarray,
+                 pv: np.ndarray, p_planned: np.ndarray):
+    """The replay of :func:`check_samples` in one batch where nothing slips: every sample's
+    pose for its joints ``q`` (n, 4) [rad] on the start's sheet state ``sheet`` [m]
+    (:meth:`planner.model.forward.ForwardModel.solve_stuck`, Newton from the planned pose
+    ``p_planned`` (n, 4) with the statics' ``beta1`` at :data:`BATCH_BETA1_POINTS` samples,
+    interpolated). The sample-by-sample replay solves the
+    same equations to the same tolerance (from the previous sample's pose instead): where no
+    sample slips its sheet state never changes, so it finds the same roots. Returns
+    ``(p (n, 4), beta1 (n,))`` when every sample converges with a no-slip margin of at least
+    :data:`BATCH_MARGIN_GUARD` and within :data:`BATCH_DEVIATION_SHARE` of the deviation
+    limits of the plan; else None (the caller replays sample by sample, slip and all)."""
+    p_planned = np.asarray(p_planned, float)
+    n = len(p_planned)
+    try:     # beta1 of the statics at a few samples, interpolated: Newton refines it
+        at = np.unique(np.linspace(0, n - 1, min(n, BATCH_BETA1_POINTS)).round().astype(int))
+        b_at = np.asarray(model.solve_beta1(p_planned[at, 2], p_planned[at, 3], pv), float).ravel()
+        b0 = np.interp(np.arange(n), at, b_at)
+        out = forward.solve_stuck(q, sheet, pv, p_planned, b0)
+    except (CradleError, ValueError, ArithmeticError, RuntimeError):
+        return None
+    if out is None:
+        return None
+    p, b, margin = out
+    dev = p - p_planned
+    if (float(np.min(margin)) < BATCH_MARGIN_GUARD
+            or float(np.max(np.hypot(dev[:, 0], dev[:, 1]))) > BATCH_DEVIATION_SHARE * MAX_DEVIATION_M
+            or float(np.max(np.abs(dev[:, 2:4]))) > BATCH_DEVIATION_SHARE * MAX_DEVIATION_RAD):
+        return None
+    return p, b
+
+
 def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.ndarray,
                   t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
                   p_planned: np.ndarray, forward: ForwardModel | None = None,
@@ -87,7 +131,10 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     cur_sheet = np.asarray(sheet, float).copy()
     guess, guess_beta1 = p_planned[0], None   # each sample starts from the previous one
     unconverged: list[tuple[float, float]] = []
-    for i in range(n):
+    stuck = replay_stuck(model, forward, q, cur_sheet, pv, p_planned)
+    if stuck is not None:       # nothing slips: every sample at once, the same answer
+        p_rep, beta = stuck
+    for i in range(n if stuck is None else 0):
         try:
             res = forward.solve(q[i], cur_sheet, pv, guess, guess_beta1)
         except SolverError:
@@ -109,10 +156,8 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     J = model.jac_q_p.map(n)(p_rep.T, beta, np.tile(cur_sheet[:, None], (1, n)),
                              np.tile(pv[:, None], (1, n)))
     J = np.asarray(J)  # (4, 4 n): one 4x4 block per sample
-    pdot = np.zeros((n, 4))
-    for i in range(n):
-        Ji = J[:, 4 * i:4 * i + 4]
-        pdot[i] = np.linalg.solve(Ji, qdot[i])
+    pdot = np.linalg.solve(J.reshape(4, n, 4).transpose(1, 0, 2),
+                           np.asarray(qdot, float)[:, :, None])[:, :, 0]
     pacc = np.gradient(pdot, t, axis=0) if n > 2 else np.zeros_like(pdot)
     mu_eff = patient.mu / limits.factor_of_safety
     lim = limits_vector(limits)

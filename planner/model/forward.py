@@ -42,6 +42,9 @@ from .packed import PackedFunction
 NEWTON_TOL = 1e-11
 """Residual tolerance (rad for joints, m for the moment balance, - for the capstan)."""
 NEWTON_MAX_ITER = 60
+BATCH_MAX_ITER = 8
+"""Newton iterations :meth:`ForwardModel.solve_stuck` takes before it gives up (from poses
+within millimetres of the answer it needs two or three)."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,7 @@ class ForwardModel:
         # the same Functions called through one packed buffer each (no DM conversions)
         self._stick_packed = PackedFunction(self._stick)
         self._slip_packed = PackedFunction(self._slip)
+        self._stick_maps: dict[int, ca.Function] = {}    # _stick mapped over n samples
         pose, b1 = ca.SX.sym("pose", 4), ca.SX.sym("b1")
         self._joints = ca.Function("stretched_ik", [pose, b1, sheet, pat, compliance],
                                    [stretched_joint_angles(pose, b1, sheet, pat, bed, compliance)])
@@ -147,6 +151,52 @@ class ForwardModel:
         delta = float(z[5])
         new_sheet = sheet + np.array([delta, -delta])
         return ForwardResult(z[:4].copy(), float(z[4]), new_sheet, delta, True, 0.0, it + it2)
+
+    def solve_stuck(self, q: np.ndarray, sheet, patient: Patient | np.ndarray,
+                    guess_p: np.ndarray, guess_beta1: np.ndarray,
+                    max_iter: int = BATCH_MAX_ITER):
+        """Where the body hangs for each of the joint states ``q`` (n, 4) [rad] on the one
+        sheet state ``sheet`` [m] (inextensible), all at once: the stick equations of
+        :meth:`solve` (no slip) solved by Newton for every sample together, from the poses
+        ``guess_p`` (n, 4) and ``guess_beta1`` (n,) [rad]; full steps, at most ``max_iter``.
+        Returns ``(p (n, 4), beta1 (n,), margin (n,))``, the margin the true-friction
+        no-slip margin [-] of each (negative where the sheet would slip: then :meth:`solve`
+        slips and this answer does not apply), or None when some sample does not converge to
+        :data:`NEWTON_TOL` or leaves the bracket of :meth:`_newton` (alpha in (0, pi),
+        beta1 in (pi/2, pi/2 + alpha)): the caller then solves sample by sample."""
+        pv = _patient_vector(patient)
+        q = np.asarray(q, float)
+        n = len(q)
+        if n == 0:
+            return None
+        fn = self._stick_maps.get(n)
+        if fn is None:
+            if len(self._stick_maps) > 8:
+                self._stick_maps.clear()
+            fn = self._stick_maps[n] = self._stick.map(n)
+        Q = q.T
+        S = np.tile(np.asarray(sheet, float)[:, None], (1, n))
+        Pv = np.tile(pv[:, None], (1, n))
+        Z = np.vstack([np.asarray(guess_p, float).T, np.asarray(guess_beta1, float)[None, :],
+                       np.zeros((1, n))])
+        for _ in range(max_iter + 1):
+            out = fn(Z, Q, S, Pv, 0.0)
+            r = np.asarray(out[0], float)
+            if not np.all(np.isfinite(r)):
+                return None
+            if float(np.abs(r).max()) < NEWTON_TOL:
+                return (Z[0:4].T.copy(), Z[4].copy(), np.asarray(out[2], float).ravel())
+            J = np.asarray(out[1], float).reshape(5, n, 5).transpose(1, 0, 2)
+            try:
+                step = np.linalg.solve(J, -r.T[:, :, None])[:, :, 0]
+            except np.linalg.LinAlgError:
+                return None
+            Z[0:5] += step.T
+            alpha, beta1 = Z[3], Z[4]
+            if not (np.all((0 < alpha) & (alpha < math.pi)) and
+                    np.all((math.pi / 2 < beta1) & (beta1 < math.pi / 2 + alpha))):
+                return None
+        return None
 
     @staticmethod
     def _newton(fun, z0: np.ndarray, n: int, what: str):

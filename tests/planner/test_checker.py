@@ -6,6 +6,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from planner import planfile
 from planner.checker import check_document
@@ -58,3 +59,51 @@ def test_check_json_has_the_documented_fields(turn_plan_file, capsys):
         assert key in out
     assert out["min_clearance_mm"] >= 10.0 - 0.01
     assert math.isfinite(out["max_tension_n"])
+
+
+def _sample_by_sample(monkeypatch):
+    """check_samples with its batched replay turned off: the reference replay."""
+    from planner import checker
+
+    monkeypatch.setattr(checker, "replay_stuck", lambda *args, **kwargs: None)
+
+
+def test_the_batched_replay_gives_the_sample_by_sample_report(plan_doc, planner, monkeypatch):
+    """Where nothing slips, the replay of all samples at once (replay_stuck) is used and finds
+    the same poses as the replay sample by sample (to 1e-10 m and rad) and the same report
+    (every figure to 1e-9, the same verdict and rows)."""
+    from planner.checker import replay_stuck
+    from planner.planfile import plan_objects
+
+    patient = plan_objects(plan_doc)[0]
+    s = plan_doc["samples"]
+    assert replay_stuck(planner.model, planner.forward, s["q"], np.asarray(plan_doc["sheet"]),
+                        patient.vector(), s["p"]) is not None
+    fast = check_document(plan_doc, planner.model, planner.forward, planner.stage)
+    _sample_by_sample(monkeypatch)
+    ref = check_document(plan_doc, planner.model, planner.forward, planner.stage)
+    np.testing.assert_allclose(fast.p_replayed, ref.p_replayed, rtol=0, atol=1e-10)
+    a, b = fast.to_dict(), ref.to_dict()
+    assert a.pop("violations") == b.pop("violations") == []
+    for key in a:
+        assert a[key] == pytest.approx(b[key], abs=1e-9), key
+
+
+def test_a_slipping_plan_is_replayed_sample_by_sample(plan_doc, planner, monkeypatch):
+    """With a third of the planned friction the plan slips: the batched replay declines
+    (a sample's margin is negative) and the report is the sample-by-sample replay's."""
+    import dataclasses
+
+    from planner.checker import replay_stuck
+    from planner.planfile import plan_objects
+
+    slippery = dataclasses.replace(plan_objects(plan_doc)[0], mu=plan_doc["patient"]["mu"] / 3)
+    s = plan_doc["samples"]
+    assert replay_stuck(planner.model, planner.forward, s["q"], np.asarray(plan_doc["sheet"]),
+                        slippery.vector(), s["p"]) is None
+    doc = dict(plan_doc, patient=slippery.to_dict())
+    rep = check_document(doc, planner.model, planner.forward, planner.stage)
+    _sample_by_sample(monkeypatch)
+    ref = check_document(doc, planner.model, planner.forward, planner.stage)
+    assert not rep.valid and rep.max_slip_m > 0
+    assert json.dumps(rep.to_dict(), default=float) == json.dumps(ref.to_dict(), default=float)
