@@ -119,21 +119,11 @@ def initial_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
     the ends), ``beta1`` from the statics, jerk ``U`` from the accelerations' differences.
     """
     N = nlp.N
-    goal = spec.p_start.copy()
     m = spec.goal_mask.astype(bool)
-    goal[m] = spec.p_goal[m]
-    d = goal - spec.p_start
-    dphi, dxy = abs(d[2]), math.hypot(d[0], d[1])
-    T = max(1.875 * dphi / limits.phi_rate, math.sqrt(5.77 * dphi / limits.phi_acc),
-            (60 * dphi / limits.phi_jerk) ** (1 / 3), 1.875 * dxy / limits.com_speed,
-            math.sqrt(5.77 * dxy / limits.com_acc), 2.0) * 1.1 * stretch
+    d, T = _guess_distance(model, spec, patient, limits, stretch)
     tau = np.linspace(0.0, 1.0, N + 1)
     s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
     X = np.zeros((N + 1, 12))
-    if not m[3]:
-        a_goal = min(safe_alpha(model, goal[2], patient, limits, margin=GUESS_ALPHA_MARGIN),
-                     branch_alpha_max(model, goal, patient, limits))
-        d[3] = max(a_goal, spec.alpha_min) - spec.p_start[3]
     X[:, 0:4] = spec.p_start + np.outer(s, d)
     if safe_path:      # the no-slip-safe alpha of each phi (not computed when unused)
         safe = np.maximum(safe_alpha_path(model, X[:, 2], patient, limits), spec.alpha_min)
@@ -143,10 +133,87 @@ def initial_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
         else:
             X[:, 3] = np.minimum(X[:, 3], np.maximum(safe, spec.alpha_min))
             X[0, 3], X[-1, 3] = spec.p_start[3], spec.p_goal[3]
-    t = tau * T
+    return _pack_poses(model, nlp, X, tau * T, patient)
+
+
+def _guess_distance(model, spec: TaskSpec, patient: Patient, limits: Limits,
+                    stretch: float = 1.0) -> tuple[np.ndarray, float]:
+    """What :func:`initial_guess` moves by, ``d = goal - p_start`` [m, m, rad, rad] (a free
+    goal component 0 but alpha, which ends at the guessed goal alpha), and its duration
+    ``T`` [s] (the formula of :func:`initial_guess`)."""
+    goal = spec.p_start.copy()
+    m = spec.goal_mask.astype(bool)
+    goal[m] = spec.p_goal[m]
+    d = goal - spec.p_start
+    dphi, dxy = abs(d[2]), math.hypot(d[0], d[1])
+    T = max(1.875 * dphi / limits.phi_rate, math.sqrt(5.77 * dphi / limits.phi_acc),
+            (60 * dphi / limits.phi_jerk) ** (1 / 3), 1.875 * dxy / limits.com_speed,
+            math.sqrt(5.77 * dxy / limits.com_acc), 2.0) * 1.1 * stretch
+    if not m[3]:
+        a_goal = min(safe_alpha(model, goal[2], patient, limits, margin=GUESS_ALPHA_MARGIN),
+                     branch_alpha_max(model, goal, patient, limits))
+        d[3] = max(a_goal, spec.alpha_min) - spec.p_start[3]
+    return d, T
+
+
+def _pack_poses(model, nlp, X: np.ndarray, t: np.ndarray, patient: Patient) -> np.ndarray:
+    """``w0`` from the knot poses ``X[:, 0:4]`` at the knot times ``t`` [s] (uniform): rates
+    and accelerations by finite differences (zero at the ends), ``beta1`` from the statics,
+    jerk ``U`` from the accelerations' differences."""
+    N = nlp.N
+    T = float(t[-1])
     X[:, 4:8] = np.gradient(X[:, 0:4], t, axis=0)
     X[:, 8:12] = np.gradient(X[:, 4:8], t, axis=0)
     X[[0, -1], 4:12] = 0.0
     B = model.solve_beta1(X[:, 2], X[:, 3], patient)
     U = np.diff(X[:, 8:12], axis=0) / (T / N)
     return nlp.pack(X, U, B, T)
+
+
+REMAINDER_MIN_DPHI = math.radians(1.0)
+"""A component of the running plan's remainder that moves at least this much [rad] (phi)
+is mapped onto the new start and goal by scaling; below, by shifting."""
+
+
+def remainder_guess(model, nlp, spec: TaskSpec, patient: Patient, limits: Limits,
+                    knots: dict) -> np.ndarray | None:
+    """The NLP's initial guess ``w0`` for ``spec`` from the rest of a running plan: its
+    knots ``knots`` (``t`` [s], ``p`` (n, 4) [m, m, rad, rad], a plan document's
+    ``knots``) from the knot nearest the start pose (centre distance in cm plus phi in
+    degrees) to their end, resampled onto ``nlp.N + 1`` uniform knots, then mapped onto
+    the new start and goal: phi affinely (its shape kept, from ``p_start`` to the goal),
+    each other component shifted by the start's offset fading out and the goal's offset
+    fading in (``s(tau)`` of :func:`initial_guess`; a free goal component ends where
+    :func:`initial_guess` ends it). The duration is the remainder's time-rescaled to the
+    remaining angle, ``T_rest sqrt(dphi_new / dphi_rest)`` (the comfort acceleration
+    bounds a turn: time grows with the square root of the angle), never below
+    :func:`initial_guess`'s. Rates, accelerations, ``beta1`` and jerks as in
+    :func:`initial_guess`. None when less than two knots of the plan remain or its phi
+    does not move towards the new goal."""
+    t_o = np.asarray(knots["t"], float)
+    P = np.asarray(knots["p"], float)
+    ps = spec.p_start
+    dist = np.hypot(P[:, 0] - ps[0], P[:, 1] - ps[1]) / 0.01 + np.abs(P[:, 2] - ps[2]) / \
+        math.radians(1.0)
+    k0 = int(np.argmin(dist))
+    if len(P) - k0 < 3:
+        return None
+    d, T_min = _guess_distance(model, spec, patient, limits)
+    goal = ps + d
+    rest = P[k0:]
+    dphi_rest = rest[-1, 2] - rest[0, 2]
+    if abs(d[2]) >= REMAINDER_MIN_DPHI and (abs(dphi_rest) < REMAINDER_MIN_DPHI
+                                           or np.sign(dphi_rest) != np.sign(d[2])):
+        return None
+    N = nlp.N
+    tau = np.linspace(0.0, 1.0, N + 1)
+    tau_o = (t_o[k0:] - t_o[k0]) / (t_o[-1] - t_o[k0])
+    R = np.column_stack([np.interp(tau, tau_o, rest[:, i]) for i in range(4)])
+    s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    X = np.zeros((N + 1, 12))
+    X[:, 0:4] = R + np.outer(1 - s, ps - R[0]) + np.outer(s, goal - R[-1])
+    if abs(d[2]) >= REMAINDER_MIN_DPHI:
+        X[:, 2] = ps[2] + (R[:, 2] - R[0, 2]) * (d[2] / dphi_rest)
+    ratio = abs(d[2]) / abs(dphi_rest) if abs(dphi_rest) >= REMAINDER_MIN_DPHI else 1.0
+    T = max(float(t_o[-1] - t_o[k0]) * math.sqrt(ratio), T_min)
+    return _pack_poses(model, nlp, X, tau * T, patient)

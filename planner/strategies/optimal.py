@@ -38,7 +38,7 @@ from ..feasibility import (
     confirm_largest_turn,
     largest_nlp_turn,
 )
-from ..guess import fold_sign, initial_guess
+from ..guess import fold_sign, initial_guess, remainder_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
 from ..smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
@@ -111,7 +111,8 @@ class OptimalStrategy:
 
 def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits,
               weights: Weights = Weights(), slip_tightening: float = 0.0,
-              solves: list | None = None, retry_fold: bool = True):
+              solves: list | None = None, retry_fold: bool = True,
+              guess_from: dict | None = None):
     """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
 
     The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
@@ -119,6 +120,9 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     solution crosses the fold (:func:`crosses_fold`), once more from a 1.3 times slower
     guess whose alpha follows the statically safe alpha (kept if it is better; not for a
     crossing if ``retry_fold`` is False).
+    ``guess_from``: the knots of a running plan (a plan document's ``knots``) whose rest
+    the first solve starts from instead (:func:`planner.guess.remainder_guess`, when it
+    gives one), a warm start.
     ``slip_tightening`` [-] is an extra no-slip margin. Each IPOPT solve appends its
     ``(iterations, solve_time_s)`` to ``solves`` when given. Raises
     :class:`planner.feasibility.PlanInfeasible` when an arm cannot reach the start."""
@@ -138,11 +142,15 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         spec.goal_mask, spec.phi_abs_max, weights.vector())
     if task.kind in MIRRORED and task.side == "right" and mirror_symmetric(context.bed):
         left = solve_nlp(context, mirror_task(task), mirror_patient(patient), limits, weights,
-                         slip_tightening, solves, retry_fold)[0]
+                         slip_tightening, solves, retry_fold, mirror_knots(guess_from))[0]
         mirrored = mirror_solution(nlp, left, params)
         if mirrored is not None:
             return mirrored, spec, sheet, params
-    sol = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits))
+    w0 = None if guess_from is None else remainder_guess(context.model, nlp, spec, patient,
+                                                          limits, guess_from)
+    if w0 is None:
+        w0 = initial_guess(context.model, nlp, spec, patient, limits)
+    sol = nlp.solve(params, w0)
     if solves is not None:
         solves.append((sol.iterations, sol.solve_time_s))
     if not sol.success or (retry_fold and crosses_fold(context, sol, spec, patient, sheet)):
@@ -155,6 +163,15 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
                                and not crosses_fold(context, second, spec, patient, sheet)):
             sol = second
     return sol, spec, sheet, params
+
+
+def mirror_knots(knots: dict | None) -> dict | None:
+    """The mirror image under ``x -> -x`` of a plan's knots ``t`` [s], ``p`` (n, 4) (what
+    :func:`planner.guess.remainder_guess` reads): ``x_c`` and ``phi`` negated."""
+    if knots is None:
+        return None
+    return {"t": np.asarray(knots["t"], float),
+            "p": np.asarray(knots["p"], float) * np.array([-1.0, 1.0, -1.0, 1.0])}
 
 
 def crosses_fold(context: PlanContext, sol: NLPSolution, spec, patient: Patient,
@@ -235,13 +252,14 @@ def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Lim
 
 def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Limits,
                  rate_hz: float | None = None, weights: Weights = Weights(),
-                 search: bool = True) -> PlanResult:
+                 search: bool = True, guess_from: dict | None = None) -> PlanResult:
     """Plan ``task`` for ``patient`` under ``limits``, sampled at ``rate_hz`` [Hz] (default
     :data:`planner.smoothing.CONTROL_RATE_HZ`): NLP, smoothing, check and re-plans.
 
     A transfer beyond :meth:`planner.feasibility.RestChecks.max_transfer_shift` and a turn
     whose goal cannot be rested at are refused before any solve. With ``search`` an
-    infeasible turn reports :func:`largest_turn`. Returns a :class:`PlanResult`; its
+    infeasible turn reports :func:`largest_turn`. ``guess_from``: a running plan's knots
+    whose rest each NLP solve starts from (:func:`solve_nlp`). Returns a :class:`PlanResult`; its
     summary has ``attempts`` (NLP solves of the plan, each smoothed and checked: 1 plus
     the re-plans), ``build_time_s`` (the NLP build [s], 0 if it was already built),
     ``iterations`` and ``solve_time_s`` [s] (totals over the attempts, with
@@ -278,7 +296,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         progress(f"solving the NLP (attempt {attempt})")
         solves: list = []
         sol, spec, sheet, _ = solve_nlp(context, task, patient, nlp_limits, weights, tightening,
-                                        solves)
+                                        solves, guess_from=guess_from)
         iterations.append(int(sum(n for n, _ in solves)))
         solve_times.append(float(sum(dt for _, dt in solves)))
         timings["nlp_s"] += solve_times[-1]
