@@ -74,6 +74,20 @@ class RestChecks:
                                         patient.mu / limits.factor_of_safety, sheet,
                                         limits_vector(limits))[0]).ravel()
 
+    def rest_rows_at(self, poses: np.ndarray, patient: Patient, limits: Limits,
+                     sheet) -> np.ndarray:
+        """:meth:`rest_rows` at each of the poses ``poses`` (n, 4), in one call each of
+        the statics' ``beta1`` and the stage rows: (n, rows)."""
+        poses = np.asarray(poses, float)
+        n = len(poses)
+        pv = patient.vector()
+        b1 = np.asarray(self.model.solve_beta1(poses[:, 2], poses[:, 3], pv), float).ravel()
+        tile = lambda v: np.tile(np.asarray(v, float).reshape(-1, 1), (1, n))  # noqa: E731
+        out = self.stage.fn.map(n)(poses.T, np.zeros((4, n)), np.zeros((4, n)), b1, tile(pv),
+                                   np.full(n, patient.mu / limits.factor_of_safety),
+                                   tile(sheet), tile(limits_vector(limits)))
+        return np.asarray(out[0]).T
+
     def check_start(self, spec: TaskSpec, patient: Patient, limits: Limits, sheet) -> None:
         """Refuse a start pose that already breaks a limit (a row above
         :data:`INFEASIBLE_TOL`): nothing can be planned from it. Raises
@@ -133,13 +147,23 @@ class RestChecks:
                          self.bed, limits)
         sheet = self.model.reference_sheet(spec.p_start, patient, limits)
         best = None
-        for a in np.linspace(limits.alpha_min, limits.alpha_max, 41):
-            p = np.array([spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0],
-                          spec.p_goal[1], spec.p_goal[2], a])
-            try:
-                g = self.rest_rows(p, patient, limits, sheet)
-            except CradleError:
-                continue
+        alphas = np.linspace(limits.alpha_min, limits.alpha_max, 41)
+        poses = np.array([[spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0],
+                           spec.p_goal[1], spec.p_goal[2], a] for a in alphas])
+        rows: list = [None] * len(alphas)
+        try:      # the first alpha (it often holds), then the others at once
+            first = self.rest_rows(poses[0], patient, limits, sheet)
+            if np.all(first <= 0):
+                return True, []
+            rows = [first, *self.rest_rows_at(poses[1:], patient, limits, sheet)]
+        except CradleError:       # one by one
+            pass
+        for p, g in zip(poses, rows):
+            if g is None:
+                try:
+                    g = self.rest_rows(p, patient, limits, sheet)
+                except CradleError:
+                    continue
             bad = [(v, n) for n, v in zip(self.stage.names, g) if v > 0]
             if not bad:
                 return True, []

@@ -49,7 +49,7 @@ def fold_sign(model, p: np.ndarray, patient: Patient, sheet) -> np.ndarray:
     sh = np.asarray(sheet, float)
     sh = np.tile(sh[:, None], (1, n)) if sh.ndim == 1 else sh.T
     J = np.asarray(model.jac_q_p.map(n)(p.T, beta, sh, np.tile(pv[:, None], (1, n))))
-    return np.sign([np.linalg.det(J[:, 4 * i:4 * i + 4]) for i in range(n)])
+    return np.sign(np.linalg.det(J.reshape(4, n, 4).transpose(1, 0, 2)))
 
 
 def branch_alpha_max(model, p: np.ndarray, patient: Patient, limits: Limits,

@@ -438,7 +438,8 @@ def rate_ratios(context: PlanContext, patient: Patient, limits: Limits, sheet, t
     beta = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], pv), float).ravel()
     J = np.asarray(model.jac_q_p.map(n)(p.T, beta, np.tile(np.asarray(sheet)[:, None], (1, n)),
                                         np.tile(pv[:, None], (1, n))))
-    pdot = np.array([np.linalg.solve(J[:, 4 * i:4 * i + 4], qdot[i]) for i in range(n)])
+    pdot = np.linalg.solve(J.reshape(4, n, 4).transpose(1, 0, 2),
+                           np.asarray(qdot, float)[:, :, None])[:, :, 0]
     grad = (lambda y: np.gradient(y, t, axis=0)) if n > 2 else np.zeros_like  # noqa: E731
     pacc = grad(pdot)
     qjerk = grad(qddot)
