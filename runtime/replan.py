@@ -14,9 +14,12 @@ first knot: with ``mu_est`` the start affords only
 at the held ``(alpha, beta1)``. The re-plan demands ``min(FoS, SHARE * FoS_start)`` along the
 whole rest of the task (never less than :data:`MIN_REPLAN_FOS`; below it nothing is
 re-planned and the bed stays stopped). Its goal, in order: the task's own goal; for a turn
-half-way from the held angle to the goal; back to supine. Each candidate goes through the
-whole pipeline (NLP, smoothing, replay check; no largest-angle search, whose dozen solves
-would keep the patient waiting). A plan is returned only VALID by the replay that
+half-way from the held angle to the goal; back to supine. A turn whose goal the body
+cannot rest at (:meth:`planner.feasibility.RestChecks.goal_rest_rows`) is not solved;
+each other candidate goes through the whole pipeline (NLP, smoothing, replay check; no
+largest-angle search, whose dozen solves would keep the patient waiting), with
+:data:`REST_INTERVALS` knots first and the planner's own :data:`PLAN_INTERVALS` if that
+does not plan. A plan is returned only VALID by the replay that
 :func:`runtime.supervisor.verify_plan` makes of its document: its own check is that replay
 when :func:`replayed_as_verified` says so (the same function on the same samples, patient,
 bed, limits, sheet and rows), else :func:`~runtime.supervisor.verify_plan` replays it again.
@@ -54,6 +57,16 @@ MIN_REPLAN_FOS = 1.1
 """Smallest factor of safety [-] a re-plan may demand; below it the bed stays stopped."""
 MIN_PROGRESS_DEG = 3.0
 """A smaller turn is tried only if it turns at least this much further [deg]."""
+PLAN_INTERVALS = 100
+"""Knot intervals of the planner's NLP (:class:`planner.planning.Planner`'s default)."""
+REST_INTERVALS = 50
+"""Knot intervals of the NLP a re-plan solves first: the rest of a turn is shorter than a
+turn, and 50 knots keep its smoothed duration within 2-3 % of 100 knots' in one attempt
+(measured on the re-plans after a slip at 35 and 50 % of the planned friction and from
+mid-turn; 40 knots needed a second attempt in two of four, 30 in three of four), at a
+third to a half of the IPOPT time. A candidate that does not plan with them is planned
+again with :data:`PLAN_INTERVALS` (unless its goal cannot be rested at, which no knot
+count changes)."""
 
 _PLANNERS: dict = {}
 
@@ -90,7 +103,8 @@ class ReplanResult:
     reaches: ``task``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
     ``note`` (one line for the operator), ``solve_s`` (its wall time in the worker [s]);
     ``timings`` [s]: ``start_s`` (the held state through the model), ``plan_s`` (each
-    candidate's NLP, smoothing and check, in order), ``verify_s`` (the replay of
+    candidate's NLP, smoothing and check, in order, one per knot count tried: ``knots``
+    [-] the NLP's intervals of each), ``verify_s`` (the replay of
     :func:`runtime.supervisor.verify_plan`, 0 when the plan's check was that replay);
     ``timings["verified_by"]`` says which replay verified it."""
 
@@ -112,10 +126,11 @@ def start_factor_of_safety(model, p, patient, mu_estimate: float) -> float:
 
 
 def use_planner(planner) -> None:
-    """Plan with ``planner`` (a :class:`planner.planning.Planner`) for its bed in this
-    process, instead of building one (a notebook's or a test's planner)."""
-    _PLANNERS.clear()
-    _PLANNERS[planner.bed] = planner
+    """Plan with ``planner`` (a :class:`planner.planning.Planner`) for its bed and knot
+    count in this process, instead of building one (a notebook's or a test's planner)."""
+    for key in [k for k in _PLANNERS if k[0] != planner.bed]:
+        del _PLANNERS[key]
+    _PLANNERS[(planner.bed, planner.n_intervals)] = planner
 
 
 RELIEF_MAX_PHI = math.radians(6.0)
@@ -193,19 +208,28 @@ def replayed_as_verified(res, patient, bed, limits) -> bool:
                 and res.report.rows_skipped == document_rows_skip(doc))
 
 
-def _planner(bed):
+def _planner(bed, n_intervals: int = PLAN_INTERVALS):
+    """The planner of this process for ``bed`` with ``n_intervals`` knot intervals, built on
+    first use (its NLP too); planners of another bed are dropped."""
     from planner.planning import Planner
 
-    key = bed
+    key = (bed, int(n_intervals))
     if key not in _PLANNERS:
-        _PLANNERS.clear()
-        _PLANNERS[key] = Planner(bed)
-    return _PLANNERS[key]
+        for other in [k for k in _PLANNERS if k[0] != bed]:
+            del _PLANNERS[other]
+        _PLANNERS[key] = Planner(bed, n_intervals=key[1])
+    planner = _PLANNERS[key]
+    _ = planner.nlp    # built here (at the worker's warm-up), not during a re-plan
+    return planner
 
 
-def plan_rest(request: ReplanRequest) -> ReplanResult:
-    """Plan the rest of ``request.doc``'s task from the held state (the module docstring).
-    Raises :class:`ReplanRefused` when nothing can be planned."""
+def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
+              warm_start: bool = False) -> ReplanResult:
+    """Plan the rest of ``request.doc``'s task from the held state (the module docstring),
+    with ``rest_intervals`` knot intervals first; ``warm_start``: each NLP solve starts
+    from the running plan's rest (its knots, :func:`planner.guess.remainder_guess`) instead
+    of the minimum-jerk guess (measured: no fewer IPOPT iterations, often more; `make
+    bench`'s re-plan lines). Raises :class:`ReplanRefused` when nothing can be planned."""
     from planner.feasibility import PlanInfeasible
     from planner.strategies.optimal import plan_optimal
 
@@ -216,7 +240,7 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
     task = Task.from_dict(request.doc["task"])
     if not (math.isfinite(request.mu_estimate) and request.mu_estimate > 0):
         raise ReplanRefused(f"no usable friction estimate ({request.mu_estimate!r})")
-    planner = _planner(bed)
+    planner = _planner(bed, rest_intervals)      # its model, forward model and rest checks
     patient = dataclasses.replace(patient, mu=float(request.mu_estimate))
     start = start_of_measured(request.p, request.q, patient, planner.model, "held after a slip",
                               planner.forward)
@@ -238,17 +262,34 @@ def plan_rest(request: ReplanRequest) -> ReplanResult:
         candidates.append(("supine", Task("supine", "left" if phi > 0 else "right",
                                           min(abs(phi), math.radians(80)), start=start)))
     tried: list[str] = []
+    guess_from = request.doc.get("knots") if warm_start else None
+    timings["knots"] = []
     for goal, t in candidates:
-        t1 = time.perf_counter()
-        try:
-            res = plan_optimal(planner.context.for_task(t), t, patient, limits, search=False)
-        except PlanInfeasible as exc:
-            tried.append(f"{goal}: {exc}")
-            continue
-        finally:
-            timings["plan_s"].append(time.perf_counter() - t1)
-        if not res.summary["valid"]:
-            tried.append(f"{goal}: the plan failed its check")
+        if t.kind in ("turn", "recenter+turn"):     # a goal it cannot rest at: no solve
+            ok, rows = planner.rest.goal_rest_rows(t, patient, limits, t.angle)
+            if not ok:
+                tried.append(f"{goal}: "
+                             + str(PlanInfeasible(f"{t.kind} by {math.degrees(t.angle):.1f} deg",
+                                                  rows)))
+                continue
+        res, why = None, ""
+        for n in dict.fromkeys((rest_intervals, PLAN_INTERVALS)):   # fewer knots first
+            t1 = time.perf_counter()
+            pl = _planner(bed, n)      # the planner's own 100 knots built only if needed
+            try:
+                res = plan_optimal(pl.context.for_task(t), t, patient, limits, search=False,
+                                   guess_from=guess_from)
+            except PlanInfeasible as exc:
+                res, why = None, f"{goal}: {exc}"
+            finally:
+                timings["plan_s"].append(time.perf_counter() - t1)
+                timings["knots"].append(pl.n_intervals)
+            if res is not None and not res.summary["valid"]:
+                res, why = None, f"{goal}: the plan failed its check"
+            if res is not None:
+                break
+        if res is None:
+            tried.append(why)
             continue
         doc = res.doc
         t1 = time.perf_counter()
@@ -274,7 +315,8 @@ class ReplanWorker:
     """Runs :func:`plan_rest` in a separate Python process (``python -m runtime.replan``:
     nothing of the control loop's state is shared, and no ``__main__`` guard is needed of
     the caller), talking pickles over its standard input and output. :meth:`start` starts it
-    ahead of need (``bed``: and builds the planner there); :meth:`submit` asks; :meth:`poll`
+    ahead of need (``bed``: and builds the planners there, :data:`REST_INTERVALS` and
+    :data:`PLAN_INTERVALS` knots); :meth:`submit` asks; :meth:`poll`
     answers without waiting (a reader thread waits on the pipe, outside the interpreter
     lock)."""
 
@@ -372,7 +414,8 @@ def serve(stdin=None, stdout=None) -> None:
         kind, payload = pickle.loads(stdin.read(int.from_bytes(head, "little")))
         answer: object
         if kind == "warm":
-            _planner(payload)
+            _planner(payload, REST_INTERVALS)     # what a re-plan solves first
+            _planner(payload)                     # and if that does not plan
             answer = "warm"
         else:
             try:

@@ -141,3 +141,58 @@ def test_the_relief_target_is_less_tilt_and_restores_the_margin(shared_planner, 
     assert target[0] == p[0]
     assert limits.alpha_min <= target[3] <= limits.alpha_max
     assert relief_target(model, p, p, patient, limits, 1.5) is None   # the planned friction
+
+
+def test_a_plan_is_taken_as_verified_only_if_its_check_was_verify_plans_replay(turn_plan):
+    """replayed_as_verified: the default turn, just planned, was checked exactly as
+    verify_plan replays its document (its samples, patient, bed, limits and rows); with other
+    limits or patient, or a document whose samples are not the ones its check replayed, it
+    was not (then plan_rest replays it through verify_plan)."""
+    from planner.params import Bed, Limits, Patient
+    from planner.plan import Plan
+    from runtime.replan import replayed_as_verified
+
+    assert replayed_as_verified(turn_plan, Patient(), Bed(), Limits())
+    assert not replayed_as_verified(turn_plan, Patient(), Bed(), Limits(factor_of_safety=2.0))
+    assert not replayed_as_verified(turn_plan, Patient(mu=0.1), Bed(), Limits())
+    other = dict(turn_plan.doc, samples=dict(turn_plan.doc["samples"]))
+    other["samples"]["p_replayed"] = other["samples"]["p_replayed"].copy()
+    assert not replayed_as_verified(Plan(other, turn_plan.report), Patient(), Bed(), Limits())
+
+
+@pytest.mark.slow
+def test_the_rest_with_fewer_knots_warm_or_cold_is_valid_and_verified_once(shared_planner,
+                                                                          plan_doc):
+    """From the mid-turn state with the planned friction: the re-plan at REST_INTERVALS knots
+    (the default), at the planner's 100 and warm-started from the running plan's rest are
+    each VALID by a fresh replay of their document (what verify_plan does) with the FoS
+    plan_rest chose, the default verified by its own check (no second replay) with the very
+    figures a fresh replay gives; fewer knots lengthen the rest by less than 5 %, and the
+    warm start finds the same plan as the cold one (duration to 1e-4, the same goal pose)."""
+    from planner.checker import check_document
+    from runtime.replan import REST_INTERVALS
+    from runtime.supervisor import verify_plan
+
+    p, q = _held(plan_doc)
+    patient = plan_objects(plan_doc)[0]
+    request = ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), patient.mu)
+    cold = plan_rest(request)
+    full = plan_rest(request, rest_intervals=100)
+    warm = plan_rest(request, warm_start=True)
+    assert cold.timings["knots"] == [REST_INTERVALS] and full.timings["knots"] == [100]
+    for res in (cold, full, warm):
+        assert res.goal == "task" and res.factor_of_safety == 1.5
+        assert res.timings["verified_by"] == "the plan's check"
+        rep = check_document(res.doc, shared_planner.model)
+        assert rep.valid and res.doc["summary"]["valid"] is True
+        assert res.doc["limits"]["factor_of_safety"] == 1.5
+        for key, value in rep.to_dict().items():
+            if key != "violations":
+                assert res.doc["check"][key] == pytest.approx(value, abs=1e-9), key
+        verify_plan(res.doc, shared_planner.model)
+        np.testing.assert_allclose(res.doc["samples"]["q"][0], q, atol=1e-9)
+    d_cold, d_full = cold.doc["summary"]["duration_s"], full.doc["summary"]["duration_s"]
+    assert d_full <= d_cold < 1.05 * d_full
+    assert warm.doc["summary"]["duration_s"] == pytest.approx(d_cold, rel=1e-4)
+    np.testing.assert_allclose(warm.doc["samples"]["p"][-1], cold.doc["samples"]["p"][-1],
+                               atol=1e-6)
