@@ -6,7 +6,10 @@ error, the friction estimated at the onset against the truth; then the false det
 non-slipping runs
 (size, mass, centre of mass and seed varied; the demo among them). The outcome of a slip is
 ``replanned`` when the rest of the turn was re-planned (one worker process for all runs);
-the last column is how long the bed held waiting for the re-plan [s]."""
+the last column is how long the bed held waiting for the re-plan [s]. First, the re-plan of
+the rest of the turn itself (:func:`replan_timing`): CPU and wall time of
+:func:`runtime.replan.plan_rest` on the held states of the slip tests, cold and warm-started,
+at 100 and 50 knots, side by side."""
 
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ import time
 import numpy as np
 
 from planner import Planner, Task
-from runtime.replan import ReplanWorker
+from runtime.replan import ReplanRefused, ReplanRequest, ReplanWorker, as_tuple4
 from runtime.sim.scenario import Scenario
 from runtime.virtual_run import execute_on_virtual_bed
 
@@ -29,9 +32,121 @@ def _onset(log) -> float | None:
     return next((r["t"] for r in log if r.get("slip_total", 0.0) > 1e-6), None)
 
 
+class _Capture:
+    """A re-planning worker that keeps the request and refuses it at once (the run ends in
+    the hold): the held state after a slip, for :func:`replan_timing`."""
+
+    def __init__(self):
+        self.requests: list = []
+        self._pending = False
+
+    def start(self, bed=None) -> None:
+        pass
+
+    def submit(self, request) -> None:
+        self.requests.append(request)
+        self._pending = True
+
+    @property
+    def pending(self) -> bool:
+        return self._pending
+
+    @property
+    def running(self) -> bool:
+        return True
+
+    def poll(self):
+        if not self._pending:
+            return None
+        self._pending = False
+        return ReplanRefused("captured for the benchmark")
+
+    def close(self) -> None:
+        pass
+
+
+def replan_cases(doc: dict) -> dict:
+    """The re-plan requests of the slip tests (tests/runtime/test_replan.py,
+    tests/runtime/test_slip_observer.py) for the plan document ``doc``: held mid-turn (at
+    0.45 of the plan) with the planned friction, and held after the relief move that
+    follows a slip at 50 % (the planned patient, and 10 % smaller) and 35 % of the planned
+    friction on the virtual bed (the demo's noise, latency and push)."""
+    s = doc["samples"]
+    i = int(0.45 * (len(s["t"]) - 1))
+    cases = {"mid-turn, mu as planned": ReplanRequest(doc, as_tuple4(s["p"][i]),
+                                                      as_tuple4(s["q"][i]), doc["patient"]["mu"])}
+    for name, sc in (("slip at 50 % mu", dataclasses.replace(Scenario.demo(), mu_factor=0.5)),
+                     ("slip at 50 % mu, smaller", dataclasses.replace(
+                         Scenario.demo(), mu_factor=0.5, a_factor=0.9, b_factor=0.9)),
+                     ("slip at 35 % mu", dataclasses.replace(Scenario.demo(), mu_factor=0.35))):
+        capture = _Capture()
+        execute_on_virtual_bed(doc, sc, replan_worker=capture)  # type: ignore[arg-type]  # duck-typed
+        if capture.requests:
+            cases[name] = capture.requests[0]
+    return cases
+
+
+REPLAN_VARIANTS = {"cold, 100 knots": {"rest_intervals": 100},
+                   "warm, 100 knots": {"rest_intervals": 100, "warm_start": True},
+                   "cold, 50 knots": {},
+                   "warm, 50 knots": {"warm_start": True}}
+"""The ways :func:`runtime.replan.plan_rest` is timed side by side: knots of the first NLP,
+and the NLP's guess (cold: minimum-jerk; warm: the running plan's rest,
+:func:`planner.guess.remainder_guess`). ``cold, 50 knots`` is the re-plan's default."""
+
+
+def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
+    """The re-plan of the rest of the turn, :func:`runtime.replan.plan_rest` in this process
+    (planners built beforehand, as in the warmed worker), on :func:`replan_cases`, each
+    variant of :data:`REPLAN_VARIANTS`: CPU and wall time [s] (the median of ``repeats``),
+    IPOPT iterations, the NLP knots used, the plan's duration [s], VALID (its document
+    replayed again by :func:`planner.checker.check_document`)."""
+    from planner.checker import check_document
+    from runtime import replan
+
+    replan.use_planner(planner)
+    cases = replan_cases(doc)
+    for n in {v.get("rest_intervals", replan.REST_INTERVALS) for v in REPLAN_VARIANTS.values()}:
+        _ = replan._planner(planner.bed, n).nlp
+    print(f"\n== re-plan of the rest of the turn (runtime.replan.plan_rest, in process, "
+          f"median of {repeats}; load average {os.getloadavg()[0]:.1f}) ==", flush=True)
+    print(f"{'case':26s} {'variant':16s} {'CPU s':>7s} {'wall s':>7s} {'IPOPT it':>9s} "
+          f"{'knots':>7s} {'goal':>13s} {'duration s':>10s} {'valid':>6s}")
+    rows: dict = {}
+    for name, request in cases.items():
+        for variant, kw in REPLAN_VARIANTS.items():
+            cpu, wall = [], []
+            for _ in range(repeats):
+                c0, w0 = time.process_time(), time.perf_counter()
+                res = replan.plan_rest(request, **kw)
+                cpu.append(time.process_time() - c0)
+                wall.append(time.perf_counter() - w0)
+            sm = res.doc["summary"]
+            valid = bool(sm["valid"]) and check_document(res.doc, planner.model).valid
+            row = {"cpu_s": float(np.median(cpu)), "wall_s": float(np.median(wall)),
+                   "iterations": int(sm["iterations"]), "knots": res.timings["knots"],
+                   "goal": res.goal, "duration_s": float(sm["duration_s"]), "valid": valid}
+            rows[(name, variant)] = row
+            print(f"{name:26s} {variant:16s} {row['cpu_s']:7.3f} {row['wall_s']:7.3f} "
+                  f"{row['iterations']:9d} {'/'.join(map(str, row['knots'])):>7s} "
+                  f"{res.goal:>13s} {row['duration_s']:10.3f} {str(valid):>6s}", flush=True)
+    print("re-plan of the rest of the turn, over the cases (median / max CPU s):")
+    for variant in REPLAN_VARIANTS:
+        c = [rows[(n, variant)]["cpu_s"] for n in cases]
+        w = [rows[(n, variant)]["wall_s"] for n in cases]
+        print(f"  {variant:16s} CPU {np.median(c):.3f} / {np.max(c):.3f}   wall "
+              f"{np.median(w):.3f} / {np.max(w):.3f}", flush=True)
+    mid = [rows[("mid-turn, mu as planned", v)]["cpu_s"] for v in REPLAN_VARIANTS
+           if v.startswith("warm")]
+    print(f"targets: re-plan of the rest of the turn <= 0.1 s median (issue 9); a warm re-plan "
+          f"from a mid-turn state <= 0.03 s (issue 11; here {min(mid):.3f} s CPU)")
+    return rows
+
+
 def run(planner: Planner | None = None) -> dict:
     planner = planner or Planner()
     plan = planner.plan(Task.turn("left", angle_deg=30))
+    replan_timing(planner, plan.doc)
     mu = plan.patient.mu
     print(f"\n== slip: 30-degree left turn, planned mu {mu}, FoS "
           f"{plan.limits.factor_of_safety:g}, {SEEDS} seeds per cell ==", flush=True)
