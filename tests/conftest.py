@@ -3,6 +3,8 @@ airborne reference pose ``p0`` with its sheet state (rollers at gamma = 0)."""
 
 from __future__ import annotations
 
+import fcntl
+import json
 import math
 import os
 
@@ -40,6 +42,25 @@ def pytest_collection_modifyitems(config, items):
         rel = os.path.relpath(str(item.fspath), root).replace(os.sep, "/")
         if rel in REALTIME_MODULES:
             item.add_marker(pytest.mark.realtime)
+
+
+def _once_per_run(tmp_path_factory, name: str, compute):
+    """``compute()`` (a JSON value) once for the whole run: under pytest-xdist the first
+    worker to ask computes it and writes it to the run's shared temporary folder (under a
+    lock); the other workers read it there. Without xdist, simply ``compute()``."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return compute()
+    shared = tmp_path_factory.getbasetemp().parent
+    path = shared / name
+    with open(shared / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.is_file():
+            return json.loads(path.read_text())
+        value = compute()
+        tmp = shared / f"{name}.tmp"
+        tmp.write_text(json.dumps(value))
+        os.replace(tmp, path)
+        return value
 
 
 P0 = np.array([0.0, 0.13, 0.0, math.radians(100.0)])
@@ -126,8 +147,9 @@ def plan_doc(turn_plan_file) -> dict:
 
 
 @pytest.fixture(scope="session")
-def table_comparison() -> dict:
-    """:func:`planner.slip.compare_table` (the model against Table 2.1), computed once."""
+def table_comparison(tmp_path_factory) -> dict:
+    """:func:`planner.slip.compare_table` (the model against Table 2.1), computed once per
+    run (not once per xdist worker: ~15 s)."""
     from planner import slip
 
-    return slip.compare_table()
+    return _once_per_run(tmp_path_factory, "table_comparison.json", slip.compare_table)
