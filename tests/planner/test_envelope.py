@@ -20,11 +20,6 @@ SMALL = Patient(a=0.15, b=0.10, mass=55.0)
 LARGE = Patient(a=0.22, b=0.13, mass=110.0)
 
 
-@pytest.fixture(scope="module")
-def planner() -> Planner:
-    return Planner()
-
-
 def valid_or_named(planner: Planner, task: Task, patient: Patient, limits: Limits) -> str:
     try:
         plan = planner.plan(task, patient, limits)

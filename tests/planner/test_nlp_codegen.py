@@ -80,12 +80,12 @@ def test_a_library_that_fails_its_checksum_or_its_index_is_not_loaded(cache):
 
 
 @pytest.mark.slow
-def test_compiled_and_interpreted_nlps_give_the_same_plan(cache):
+def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner):
     if cg.compiler() is None:
         pytest.skip("no C compiler")
     task = Task("turn", "left", math.radians(30.0))
     patient, limits = Patient(), Limits()
-    ref = Planner(compiled=False)
+    ref = planner                     # the session's interpreted planner (tests/conftest.py)
     assert not ref.nlp.compiled
     comp = Planner(compiled=True)
     assert comp.nlp.compiled and comp.nlp.codegen_status == "compiled", comp.nlp.codegen_status

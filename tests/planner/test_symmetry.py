@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from planner.params import Bed, Patient
-from planner.planning import Planner
 from planner.strategies.optimal import mirror_patient, mirror_symmetric, mirror_task
 from planner.tasks import Task
 
@@ -23,11 +22,6 @@ P_MIRROR = np.array([-1.0, 1.0, -1.0, 1.0])
 def mirror_q(q: np.ndarray) -> np.ndarray:
     """Joint samples (n, 4) ``(theta1, theta2, gamma1, gamma2)`` under the bed's mirror."""
     return np.column_stack([np.pi - q[:, 1], np.pi - q[:, 0], -q[:, 3], -q[:, 2]])
-
-
-@pytest.fixture(scope="module")
-def planner() -> Planner:
-    return Planner()
 
 
 @pytest.mark.parametrize("angle", [30.0, 60.0])
