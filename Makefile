@@ -20,10 +20,12 @@ demo: $(STAMP)
 	$(BIN)/cradle demo
 
 # make test: the linters first (ruff on everything, mypy on the core), then every test: those
-# that do not run devices in real time on both cores (pytest-xdist), then the real-time ones
-# (ptys, emulator processes, watchdogs) alone, so that their timing is not disturbed.
+# that do not run devices in real time on both cores (pytest-xdist; the longest modules first,
+# tests/conftest.py HEAVY_MODULES, and an idle worker takes the other's remaining tests), then
+# the real-time ones (ptys, emulator processes, watchdogs) alone, so that their timing is not
+# disturbed.
 test: lint
-	$(BIN)/python -m pytest -q -n 2 -m "not realtime"
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not realtime"
 	$(BIN)/python -m pytest -q -m realtime
 
 test-fast: $(STAMP)

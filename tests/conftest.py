@@ -36,12 +36,26 @@ watchdogs, signals): marked ``realtime``, so that ``make test`` runs them on the
 the rest (which it runs on both cores) and their timing is not disturbed."""
 
 
+HEAVY_MODULES = (
+    "test_notebooks.py", "planner/test_nlp_codegen.py", "runtime/test_slip_observer.py",
+    "planner/test_envelope.py", "planner/test_show.py", "planner/test_planning.py",
+    "runtime/test_cli_conventions.py", "planner/test_cli.py", "runtime/test_plan_from.py")
+"""The test modules that take longest (the notebooks, the compiled NLP, the slip runs, ...),
+longest first: collected before the others, each module's tests kept together, so that
+``make test``'s two workers (``--dist worksteal``) start on them and end on short tests
+(the idle worker takes the other's last tests) instead of one worker finishing a notebook
+alone."""
+
+
 def pytest_collection_modifyitems(config, items):
     root = os.path.dirname(__file__)
+    rank = {}
     for item in items:
         rel = os.path.relpath(str(item.fspath), root).replace(os.sep, "/")
         if rel in REALTIME_MODULES:
             item.add_marker(pytest.mark.realtime)
+        rank[item.nodeid] = HEAVY_MODULES.index(rel) if rel in HEAVY_MODULES else len(HEAVY_MODULES)
+    items.sort(key=lambda item: rank[item.nodeid])      # stable: the order within a module kept
 
 
 def _once_per_run(tmp_path_factory, name: str, compute):
