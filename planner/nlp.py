@@ -112,12 +112,13 @@ class RepositioningNLP:
     """The NLP for one bed geometry and ``n_intervals``; :meth:`solve` for each request."""
 
     def __init__(self, bed: Bed, n_intervals: int = 100, solver: str = "ipopt",
-                 solver_options: dict | None = None, compiled: bool | None = None,
+                 solver_options: dict | None = None, compiled: bool | str | None = None,
                  progress=None):
         """``compiled``: the NLP's functions as C compiled once per bed and cached
-        (:mod:`planner.nlp_codegen`; ``None``: :func:`planner.nlp_codegen.codegen_default`),
-        else (or when that fails: :attr:`codegen_status` says why) the expanded SX NLP, the
-        reference. ``progress(msg)`` reports a compile."""
+        (:mod:`planner.nlp_codegen`; ``None``: :func:`planner.nlp_codegen.codegen_default`;
+        ``"cached"``: the compiled library only if it is already in the cache, nothing is
+        compiled), else (or when that fails: :attr:`codegen_status` says why) the expanded
+        SX NLP, the reference. ``progress(msg)`` reports a compile."""
         t_build = time.perf_counter()
         self.bed = bed
         self.N = N = int(n_intervals)
@@ -186,7 +187,8 @@ class RepositioningNLP:
         self._nlp_def = {"x": w, "p": P, "f": f, "g": g}
         if compiled:
             self.library, self.codegen_status = nlp_codegen.compiled_library(
-                bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None))
+                bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None),
+                compile_missing=compiled != "cached")
         self.compiled = self.library is not None
 
         opts = {"expand": EXPAND and not self.compiled, "print_time": False}

@@ -193,19 +193,23 @@ def remove_stale_builds(root: Path, max_age_s: float) -> list[Path]:
 
 
 def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
-                     progress=lambda msg: None, timeout_s: float = 600.0) -> tuple[str | None, str]:
+                     progress=lambda msg: None, timeout_s: float = 600.0,
+                     compile_missing: bool = True) -> tuple[str | None, str]:
     """The path of the cached, checked shared library of the NLP ``nlp_def`` (MX, parameters of
     size ``n_p``) for ``bed`` and ``n_intervals``, compiled if need be; and how it was got:
     ``"cache"``, ``"compiled"`` or why there is none (then the path is ``None``).
 
     The library's file name carries its checksum (``nlp-<key>-<sha>.so``) and the index
     ``nlp-<key>.json`` names it: a process never loads two different libraries from one path
-    (the dynamic loader would hand back the first)."""
+    (the dynamic loader would hand back the first). ``compile_missing`` False: only a
+    library already in the cache is used (none: ``None`` and why), nothing is compiled."""
     key = cache_key(bed, n_intervals)
     root = cache_dir()
     found = _load(root, key, nlp_def, n_p)
     if found is not None:
         return found, "cache"
+    if not compile_missing:
+        return None, "not in the cache (compiling not allowed here)"
     cc = compiler()
     if cc is None:
         return None, "no C compiler found"

@@ -47,7 +47,7 @@ class Planner:
     attributes and methods reach into it."""
 
     def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
-                 progress: Callable[[str], None] | None = None, compiled: bool | None = None):
+                 progress: Callable[[str], None] | None = None, compiled: bool | str | None = None):
         self.context = PlanContext(bed, n_intervals, progress, compiled)
 
     # ------------------------------------------------------------------ the context

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.constraints import JointBox, limits_vector
+from planner.model.forward import shared_forward_model
 from planner.model.functions import BedModel
 from planner.model.packed import PackedFunction
 from planner.model.statics import no_slip_margin_of
@@ -182,9 +183,15 @@ class Executor:
         s = 3 * tau ** 2 - 2 * tau ** 3
         self.t_ref = duration * tau
         self.p_ref = np.asarray(p_from, float) + s[:, None] * (np.asarray(p_to) - np.asarray(p_from))
-        patient = self.patient
-        sheet = self.model.sheet_for(p_from, q_hold, patient)
-        q_path = np.array([self.model.inverse_kinematics(p, sheet, patient) for p in self.p_ref])
+        # the equilibrium beta1 of every pose of the path in one vectorised solve (one at a
+        # time, 51 bisections held the control loop up 0.4 s: four times the motor
+        # controller's watchdog), then the sheet state and the inverse kinematics with it
+        model, pv = self.model, self.patient.vector()
+        betas = np.asarray(model.solve_beta1(self.p_ref[:, 2], self.p_ref[:, 3], pv)).ravel()
+        sheet = np.asarray(model.sheet_fn(self.p_ref[0], betas[0], np.asarray(q_hold, float),
+                                          pv)).ravel()
+        q_path = np.array([model.inverse_kinematics(p, sheet, pv, beta1=b)
+                           for p, b in zip(self.p_ref, betas)])
         self.q_ref = np.asarray(q_hold, float) + (q_path - q_path[0])
         self.qd_ref = np.gradient(self.q_ref, self.t_ref, axis=0)
         self.qd_ref[-1] = 0.0
@@ -205,7 +212,8 @@ class Executor:
 
         patient = dataclasses.replace(self.patient, mu=float(self.mu_estimate))
         try:
-            p_model = start_of_measured(p_held, q_plan, patient, self.model).p
+            p_model = start_of_measured(p_held, q_plan, patient, self.model,
+                                        forward=shared_forward_model(self.model)).p
             return relief_target(self.model, p_held, p_model, patient, self.limits,
                                  self.limits.factor_of_safety)
         except CradleError as exc:
@@ -248,6 +256,8 @@ class Executor:
         runs again afterwards."""
         self.progress("replaying the plan through the forward model")
         verify_plan(self.doc, self.model)
+        if self.replan_on_slip:     # the relief after a slip needs it: built now, not then
+            shared_forward_model(self.model)
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()

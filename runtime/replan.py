@@ -161,11 +161,16 @@ def relief_target(model, p_meas, p_model, patient, limits, fos: float):
 
     mu_eff = patient.mu / fos
 
-    def margin(phi, alpha):
-        return float(model.statics(phi, alpha, patient, mu_eff=mu_eff).margin)
+    def margins(phi, alpha) -> np.ndarray:   # at several poses in one vectorised solve
+        return np.asarray(model.statics(np.asarray(phi, float), np.asarray(alpha, float),
+                                        patient, mu_eff=mu_eff).margin, float).ravel()
+
+    def margin(phi, alpha) -> float:
+        return float(margins([phi], [alpha])[0])
 
     p_meas = np.asarray(p_meas, float)
-    offset = max(0.0, margin(p_meas[2], p_meas[3]) - margin(p_model[2], p_model[3]))
+    m_meas, m_model = margins([p_meas[2], p_model[2]], [p_meas[3], p_model[3]])
+    offset = max(0.0, m_meas - m_model)
     goal = RELIEF_MARGIN + offset
     phi, alpha = float(p_meas[2]), float(p_meas[3])
     if margin(phi, alpha) >= goal:
@@ -176,11 +181,13 @@ def relief_target(model, p_meas, p_model, patient, limits, fos: float):
     hi = np.array([p_meas[2] + RELIEF_MAX_PHI, min(limits.alpha_max, p_meas[3] + RELIEF_MAX_ALPHA)])
     z = np.array([phi, alpha])
     for _ in range(RELIEF_ITERATIONS):
-        m0 = margin(*z)
+        # the margin and its central differences: five poses, one solve (the executor asks
+        # for this while it holds the bed: it must not hold up the control loop)
+        m0, pp, pm, ap, am = margins([z[0], z[0] + h, z[0] - h, z[0], z[0]],
+                                     [z[1], z[1], z[1], z[1] + h, z[1] - h])
         if m0 >= goal:
             break
-        grad = np.array([(margin(z[0] + h, z[1]) - margin(z[0] - h, z[1])) / (2 * h),
-                         (margin(z[0], z[1] + h) - margin(z[0], z[1] - h)) / (2 * h)])
+        grad = np.array([(pp - pm) / (2 * h), (ap - am) / (2 * h)])
         denom = float(grad @ (w * grad))
         if denom <= 0:
             break
@@ -210,14 +217,20 @@ def replayed_as_verified(res, patient, bed, limits) -> bool:
 
 def _planner(bed, n_intervals: int = PLAN_INTERVALS):
     """The planner of this process for ``bed`` with ``n_intervals`` knot intervals, built on
-    first use (its NLP too); planners of another bed are dropped."""
+    first use (its NLP too); planners of another bed are dropped. Its NLP is the compiled
+    one only if that is already in the cache (:mod:`planner.nlp_codegen`), else the
+    interpreted one: a re-plan never waits for a compile (on a fresh machine, or after a
+    change of the model's sources, compiling the NLP took longer than the bed's
+    :data:`runtime.executor.REPLAN_TIMEOUT_S`, and the first slip's re-plan was refused)."""
+    from planner.nlp_codegen import codegen_default
     from planner.planning import Planner
 
     key = (bed, int(n_intervals))
     if key not in _PLANNERS:
         for other in [k for k in _PLANNERS if k[0] != bed]:
             del _PLANNERS[other]
-        _PLANNERS[key] = Planner(bed, n_intervals=key[1])
+        _PLANNERS[key] = Planner(bed, n_intervals=key[1],
+                                 compiled="cached" if codegen_default() else False)
     planner = _PLANNERS[key]
     _ = planner.nlp    # built here (at the worker's warm-up), not during a re-plan
     return planner

@@ -234,6 +234,20 @@ class ForwardModel:
         raise SolverError(what, NEWTON_MAX_ITER, norm)
 
 
+_SHARED: dict = {}
+
+
+def shared_forward_model(model: BedModel) -> ForwardModel:
+    """One :class:`ForwardModel` per bed for this process (building one takes a few tenths
+    of a second: too long inside a control loop), built on first use."""
+    fm = _SHARED.get(model.bed)
+    if fm is None:
+        if len(_SHARED) > 8:
+            _SHARED.clear()
+        fm = _SHARED[model.bed] = ForwardModel(model)
+    return fm
+
+
 def stretched_joint_angles(p, beta1, sheet, patient, bed, compliance):
     """Joints [rad] of a sheet of material state ``sheet`` [m] stretched by its tensions:
     ``ik(p, beta1, sheet + c (T1 L1, T2 L2))`` with the free lengths ``L_i`` [m]

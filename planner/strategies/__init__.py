@@ -55,7 +55,7 @@ class PlanContext:
     :meth:`planner.params.Patient.vector`)."""
 
     def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
-                 progress: Callable[[str], None] | None = None, compiled: bool | None = None):
+                 progress: Callable[[str], None] | None = None, compiled: bool | str | None = None):
         self.bed = bed or Bed()
         self.compiled = compiled
         self.model = BedModel(self.bed)

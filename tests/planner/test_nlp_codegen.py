@@ -128,3 +128,17 @@ def test_build_folders_left_by_a_killed_compile_are_removed_and_a_running_one_ke
     os.utime(other, (past, past))
     assert remove_stale_builds(tmp_path, 660.0) == [old]
     assert not old.exists() and fresh.is_dir() and other.is_file()
+
+
+def test_cached_only_uses_no_compiler_when_the_library_is_not_there(tmp_path, monkeypatch):
+    """``compiled="cached"`` (the re-plan worker's NLP): a library missing from the cache
+    is not compiled (a compile took longer than the bed's wait for a re-plan); the NLP is
+    the interpreted one and says why."""
+    from planner.nlp import RepositioningNLP
+    from planner.params import Bed
+
+    monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path))
+    nlp = RepositioningNLP(Bed(), n_intervals=8, compiled="cached")
+    assert nlp.compiled is False and nlp.library is None
+    assert "not in the cache" in nlp.codegen_status
+    assert list(tmp_path.iterdir()) == []          # nothing compiled, nothing written
