@@ -20,7 +20,14 @@ import time
 import numpy as np
 
 from planner import Planner, Task
-from runtime.replan import ReplanRefused, ReplanRequest, ReplanWorker, as_tuple4
+from runtime.replan import (
+    ReliefRequest,
+    ReplanRefused,
+    ReplanRequest,
+    ReplanWorker,
+    as_tuple4,
+    relief_move,
+)
 from runtime.sim.scenario import Scenario
 from runtime.virtual_run import execute_on_virtual_bed
 
@@ -33,18 +40,27 @@ def _onset(log) -> float | None:
 
 
 class _Capture:
-    """A re-planning worker that keeps the request and refuses it at once (the run ends in
-    the hold): the held state after a slip, for :func:`replan_timing`."""
+    """A re-planning worker that answers a relief request in this process
+    (:func:`runtime.replan.relief_move`), keeps a re-plan request and refuses it at once
+    (the run ends in the hold): the held state after a slip, for :func:`replan_timing`."""
 
     def __init__(self):
         self.requests: list = []
         self._pending = False
+        self._answer: object = None
 
     def start(self, bed=None) -> None:
         pass
 
+    def prepare_relief(self, bed) -> None:
+        pass
+
     def submit(self, request) -> None:
-        self.requests.append(request)
+        if isinstance(request, ReliefRequest):
+            self._answer = relief_move(request)
+        else:
+            self.requests.append(request)
+            self._answer = ReplanRefused("captured for the benchmark")
         self._pending = True
 
     @property
@@ -59,7 +75,7 @@ class _Capture:
         if not self._pending:
             return None
         self._pending = False
-        return ReplanRefused("captured for the benchmark")
+        return self._answer
 
     def close(self) -> None:
         pass

@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from planner.constraints import JointBox, limits_vector
-from planner.model.forward import shared_forward_model
 from planner.model.functions import BedModel
 from planner.model.packed import PackedFunction
 from planner.model.statics import no_slip_margin_of
@@ -44,7 +43,15 @@ from planner.smoothing import CONTROL_RATE_HZ
 from .interface import BedDevice, chest_to_centre
 from .qp import TickQP
 from .recorder import FlightRecorder
-from .replan import ReplanRefused, ReplanRequest, ReplanResult, ReplanWorker, as_tuple4, relief_target
+from .replan import (
+    ReliefMove,
+    ReliefRequest,
+    ReplanRefused,
+    ReplanRequest,
+    ReplanResult,
+    ReplanWorker,
+    as_tuple4,
+)
 from .run_result import ExecutionResult
 from .slip_observer import SlipObserver, build_observation
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
@@ -68,10 +75,16 @@ STARTUP_WAIT_S = 1.0
 MAX_SLIP_REPLANS = 1
 """How many times one run re-plans the rest of its task after a slip; a slip on the
 re-planned motion is answered by the controlled stop alone."""
-RELIEF_MIN_S = 1.0
-"""Shortest relief move [s] (:meth:`Executor._start_relief`)."""
 RELIEF_SETTLE_S = 0.5
 """Time the loop keeps correcting at the relief move's end before it holds [s]."""
+HELD_BEFORE_RELIEF_S = 0.05
+"""After a slip's stop, how long the bed holds before it asks for the relief move (from
+the pose measured then) [s]: longer than the tracker's latency, and short, because a push
+goes on meanwhile (the demo scenario at 35 % of the planned friction: asked 0.2 s after the
+stop, the relief came 0.04 s too late to keep the push from starting the sheet again)."""
+HELD_AFTER_STOP_S = 0.2
+"""How long the bed holds at rest after any other stop before the run ends or, after the
+relief move, before it asks for the re-plan from the pose measured then [s]."""
 REPLAN_TIMEOUT_S = 60.0
 """How long the bed holds waiting for a re-plan before it gives up (stays stopped) [s]."""
 
@@ -133,6 +146,9 @@ class Executor:
         """Each re-plan's ``note``, ``goal``, ``factor_of_safety``, ``wait_s`` (from the
         request to the answer, sim or wall time of the loop [s]) and ``solve_s``."""
         self.replan_refusal: str | None = None
+        self.awaiting: str | None = None
+        """What the bed holds for, beside the loop: ``"relief"`` (the relief move) or
+        ``"re-plan"`` (the rest of the task); None before any."""
         self.tick_hook = tick_hook
         """Called as ``tick_hook(executor, t)`` at the start of every tick (fault injection,
         an operator's stop button: ``executor.supervisor.request_stop(reason)``)."""
@@ -165,60 +181,32 @@ class Executor:
             self.observer = SlipObserver(self.bed, self.patient.vector(),
                                          observation=self.observer.observe)
 
-    def _start_relief(self, p_from: np.ndarray, p_to: np.ndarray, q_hold: np.ndarray) -> None:
-        """A relief move after a slip's stop: the pose from the held ``p_from`` to ``p_to``
-        (:func:`runtime.replan.relief_target`: less tilt, more wrap), a smooth step ``3 s^2 -
-        2 s^3`` over at least :data:`RELIEF_MIN_S` and at half the comfort rate of the
-        inclination. The joints are fed forward, not corrected: from the held command
-        ``q_hold`` they move by the model's joint increments along that path (the inverse
-        kinematics on the sheet state of ``p_from`` and ``q_hold``), and the tick QP's pose
-        correction is off until the move ends. A pose-tracking relief wound the sheet against
-        a push the model does not know and so made the slip it answers worse (measured on
-        the demo scenario at 35 % of the planned friction: a second onset, 19 mm more slip;
-        fed forward, none). The supervisor watches the move as any other (the margin apart,
-        which the move itself answers)."""
-        dphi = abs(float(p_to[2] - p_from[2]))
-        duration = max(RELIEF_MIN_S, 2.0 * dphi / self.limits.phi_rate)
-        tau = np.linspace(0.0, 1.0, 51)
-        s = 3 * tau ** 2 - 2 * tau ** 3
-        self.t_ref = duration * tau
-        self.p_ref = np.asarray(p_from, float) + s[:, None] * (np.asarray(p_to) - np.asarray(p_from))
-        # the equilibrium beta1 of every pose of the path in one vectorised solve (one at a
-        # time, 51 bisections held the control loop up 0.4 s: four times the motor
-        # controller's watchdog), then the sheet state and the inverse kinematics with it
-        model, pv = self.model, self.patient.vector()
-        betas = np.asarray(model.solve_beta1(self.p_ref[:, 2], self.p_ref[:, 3], pv)).ravel()
-        sheet = np.asarray(model.sheet_fn(self.p_ref[0], betas[0], np.asarray(q_hold, float),
-                                          pv)).ravel()
-        q_path = np.array([model.inverse_kinematics(p, sheet, pv, beta1=b)
-                           for p, b in zip(self.p_ref, betas)])
-        self.q_ref = np.asarray(q_hold, float) + (q_path - q_path[0])
+    def _start_relief(self, move: ReliefMove, q_hold: np.ndarray) -> None:
+        """A relief move after a slip's stop (:func:`runtime.replan.relief_move`, worked out
+        in the worker: less tilt, more wrap). The joints are fed forward, not corrected: from
+        the held command ``q_hold`` they move by the model's joint increments along the
+        relief path, and the tick QP's pose correction is off until the move ends. A
+        pose-tracking relief wound the sheet against a push the model does not know and so
+        made the slip it answers worse (measured on the demo scenario at 35 % of the planned
+        friction: a second onset, 19 mm more slip; fed forward, none). The supervisor
+        watches the move as any other (the margin apart, which the move itself answers)."""
+        self.t_ref = np.asarray(move.t, float)
+        self.p_ref = np.asarray(move.p, float)
+        self.q_ref = np.asarray(q_hold, float) + np.asarray(move.dq, float)
         self.qd_ref = np.gradient(self.q_ref, self.t_ref, axis=0)
         self.qd_ref[-1] = 0.0
         self.pose_offset = np.zeros(4)
         self.supervisor = Supervisor(self.limits, self.supervisor.cfg)
 
+    def _may_replan(self) -> bool:
+        """A slip may still be answered by a relief move and a re-plan: not yet
+        :data:`MAX_SLIP_REPLANS` of them, and none refused."""
+        return (self.replan_on_slip and len(self.replans) < MAX_SLIP_REPLANS
+                and self.replan_refusal is None)
+
     def _plan_ticks(self) -> int:
         """Ticks to track the reference to its end and settle :data:`SETTLE_S` there."""
         return int(round(self.t_ref[-1] / self.dt)) + int(round(SETTLE_S / self.dt))
-
-    def _relief_target(self, p_held: np.ndarray, q_plan: np.ndarray):
-        """The relief move's target (:func:`runtime.replan.relief_target`) from the held
-        measured pose and joints (in the plan's frame), with the friction estimated at the
-        onset and the plan's factor of safety; None when none is needed or the model cannot
-        say where the body hangs (then the re-plan starts from the held pose)."""
-        from planner.errors import CradleError
-        from planner.tasks import start_of_measured
-
-        patient = dataclasses.replace(self.patient, mu=float(self.mu_estimate))
-        try:
-            p_model = start_of_measured(p_held, q_plan, patient, self.model,
-                                        forward=shared_forward_model(self.model)).p
-            return relief_target(self.model, p_held, p_model, patient, self.limits,
-                                 self.limits.factor_of_safety)
-        except CradleError as exc:
-            self.progress(f"no relief move ({exc.one_line()})")
-            return None
 
     def reference(self, t: float):
         """Plan reference ``(p, q, qdot)`` at ``t`` (linear between samples, held at the end;
@@ -256,8 +244,6 @@ class Executor:
         runs again afterwards."""
         self.progress("replaying the plan through the forward model")
         verify_plan(self.doc, self.model)
-        if self.replan_on_slip:     # the relief after a slip needs it: built now, not then
-            shared_forward_model(self.model)
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()
@@ -359,6 +345,11 @@ class Executor:
                                 f"(friction estimated at the onset: mu = {slip_est.mu_low:.3f}, "
                                 f"configured {self.patient.mu:g})")
                             self.supervisor.request_stop(slip_reason)
+                            if self._may_replan():
+                                # the worker gets ready for the relief during the stop
+                                if self.replan_worker is None:
+                                    self.replan_worker = ReplanWorker()
+                                self.replan_worker.prepare_relief(self.bed)
                 torque = None      # ln(T1/T2) from the roller torques, when measured
                 if enc is not None and enc.tau is not None:
                     gd = None
@@ -424,7 +415,25 @@ class Executor:
                     if other is not None and other not in (slip_reason, halt_reason):
                         # an operator's stop while holding is final: no re-planned motion
                         answer = ReplanRefused(f"stopped while re-planning: {other}")
-                    if isinstance(answer, ReplanRefused):
+                    if isinstance(answer, ReliefMove):
+                        replan_wait = None
+                        if answer.moves:
+                            # the relief: with the estimated friction from now on
+                            self.patient = dataclasses.replace(self.patient,
+                                                               mu=float(self.mu_estimate))
+                            self._start_relief(answer, cmd_prev)
+                            pf, pt = answer.p[0], answer.p[-1]
+                            self.progress(
+                                f"relief move: inclination {math.degrees(pf[2]):.1f} -> "
+                                f"{math.degrees(pt[2]):.1f} deg, sheet angle "
+                                f"{math.degrees(pf[3]):.1f} -> {math.degrees(pt[3]):.1f} deg")
+                            t_plan0, corr = t, np.zeros(4)
+                            stop, halt_reason, relief = None, None, "moving"
+                            n_total = k + int(round((self.t_ref[-1] + RELIEF_SETTLE_S + 2.0) / dt))
+                        else:          # the next tick asks for the re-plan
+                            self.progress(answer.note)
+                            relief = "done"
+                    elif isinstance(answer, ReplanRefused):
                         self.replan_refusal = answer.reason
                         halt_reason = f"{halt_reason}; {answer.one_line()}"
                         self.progress(answer.one_line())
@@ -467,7 +476,8 @@ class Executor:
                        "log_ratio_torque_sigma": None if torque is None else torque.sigma,
                        "margin_torque": None if torque is None or m is None else
                        float(no_slip_margin_of(m[0][3], torque.log_ratio, mu_cfg)),
-                       "state": ("holding (re-planning)" if replan_wait is not None else
+                       "state": (f"holding ({'relief' if self.awaiting == 'relief' else 're-planning'})"
+                                 if replan_wait is not None else
                                  "stopping" if stop is not None else
                                  "relieving" if relief == "moving" else "tracking"),
                        "halt_reason": halt_reason, "faults": faults}
@@ -492,36 +502,31 @@ class Executor:
                 if time.perf_counter() - last_progress > 2.0:
                     last_progress = time.perf_counter()
                     self.progress(f"t = {t:5.2f} s of {n_total * dt:.2f} s")
-                if stop is not None and t - stop_t0 > stop.duration + 0.2 and replan_wait is None:
-                    if not (slip_stop and self.replan_on_slip
-                            and len(self.replans) < MAX_SLIP_REPLANS and p_held is not None
-                            and enc is not None and self.replan_refusal is None):
+                # at rest after a stop: a slip's asks for the relief soon, anything else
+                # holds a while (and ends the run or asks for the re-plan)
+                held_for = (HELD_BEFORE_RELIEF_S if relief == "none" and slip_stop
+                            and self._may_replan() else HELD_AFTER_STOP_S)
+                if stop is not None and t - stop_t0 > stop.duration + held_for and replan_wait is None:
+                    if not (slip_stop and self._may_replan() and p_held is not None
+                            and enc is not None):
                         break
-                    target = None
-                    if relief == "none":
-                        # held after a slip: first move to where the estimated friction
-                        # holds with the plan's factor of safety (less tilt, more wrap)
-                        relief = "done"
-                        target = self._relief_target(p_held, enc.q - offset0)
-                    if target is not None:
-                        self.patient = dataclasses.replace(self.patient, mu=float(self.mu_estimate))
-                        self._start_relief(p_held, target, cmd_prev)
-                        self.progress(
-                            f"relief move: inclination {math.degrees(p_held[2]):.1f} -> "
-                            f"{math.degrees(target[2]):.1f} deg, sheet angle "
-                            f"{math.degrees(p_held[3]):.1f} -> {math.degrees(target[3]):.1f} deg")
-                        t_plan0, corr = t, np.zeros(4)
-                        stop, halt_reason, relief = None, None, "moving"
-                        n_total = k + int(round((self.t_ref[-1] + RELIEF_SETTLE_S + 2.0) / dt))
-                        continue
-                    # re-plan the rest beside the loop, holding meanwhile
                     if self.replan_worker is None:
                         self.replan_worker = ReplanWorker()
-                    self.replan_worker.submit(ReplanRequest(
-                        self.doc, as_tuple4(p_held), as_tuple4(enc.q - offset0),
-                        float(self.mu_estimate)))
-                    self.progress(f"holding; re-planning the rest of the {self.doc['task']['kind']}"
-                                  f" with mu = {self.mu_estimate:.3f}")
+                    held = (self.doc, as_tuple4(p_held), as_tuple4(enc.q - offset0),
+                            float(self.mu_estimate))
+                    if relief == "none":
+                        # held after a slip: first where to move so that the estimated
+                        # friction holds with the plan's factor of safety (less tilt, more
+                        # wrap), worked out beside the loop, holding meanwhile
+                        relief, self.awaiting = "asked", "relief"
+                        self.replan_worker.submit(ReliefRequest(*held))
+                        self.progress("holding; working out the relief move")
+                    else:
+                        # then the re-plan of the rest, beside the loop, holding meanwhile
+                        self.awaiting = "re-plan"
+                        self.replan_worker.submit(ReplanRequest(*held))
+                        self.progress(f"holding; re-planning the rest of the "
+                                      f"{self.doc['task']['kind']} with mu = {self.mu_estimate:.3f}")
                     replan_wait = t
                     n_total = k + int(round((REPLAN_TIMEOUT_S + 1.0) / dt))
         finally:

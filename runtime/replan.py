@@ -98,6 +98,107 @@ class ReplanRequest:
 
 
 @dataclass(frozen=True)
+class ReliefRequest:
+    """Where to relieve to after a slip's stop, worked out in the worker (not in the control
+    loop: the model's solves took 0.15 to 1.1 s there, beyond the motor controller's 100 ms
+    watchdog): the running plan's document ``doc`` (patient, bed, limits), the held pose
+    ``p`` [m, m, rad, rad] and joints ``q`` [rad] in the plan's frame, and the friction
+    ``mu_estimate`` [-] estimated at the onset."""
+
+    doc: dict
+    p: tuple[float, float, float, float]
+    q: tuple[float, float, float, float]
+    mu_estimate: float
+
+
+@dataclass(frozen=True)
+class ReliefMove:
+    """The answer to a :class:`ReliefRequest`: the relief path's times ``t`` (n,) [s], poses
+    ``p`` (n, 4) and the model's joint increments ``dq`` (n, 4) [rad] along it from the
+    held joints (:func:`relief_path`); all three None when no move is made (``note`` says
+    why: the held pose has the margin already, or the model cannot say where the body
+    hangs), and the re-plan starts from the held pose."""
+
+    t: tuple | None
+    p: tuple | None
+    dq: tuple | None
+    note: str
+
+    @property
+    def moves(self) -> bool:
+        return self.t is not None
+
+
+RELIEF_MIN_S = 1.0
+"""Shortest relief move [s] (:func:`relief_path`)."""
+RELIEF_SAMPLES = 51
+"""Samples of the relief path (:func:`relief_path`)."""
+
+
+def relief_path(model, p_from, p_to, q_from, patient, limits):
+    """The relief move from the held pose ``p_from`` to ``p_to`` with the joints ``q_from``
+    [rad] there: a smooth step ``3 s^2 - 2 s^3`` of the pose over at least
+    :data:`RELIEF_MIN_S` and at half the comfort rate of the inclination, and the joints
+    along it by the inverse kinematics on the sheet state of ``p_from`` and ``q_from``
+    (every pose's beta1 in one vectorised solve). Returns ``(t (n,) [s], p (n, 4),
+    dq (n, 4) [rad])``, ``dq`` the increments from the first sample."""
+    p_from, p_to = np.asarray(p_from, float), np.asarray(p_to, float)
+    dphi = abs(float(p_to[2] - p_from[2]))
+    duration = max(RELIEF_MIN_S, 2.0 * dphi / limits.phi_rate)
+    tau = np.linspace(0.0, 1.0, RELIEF_SAMPLES)
+    s = 3 * tau ** 2 - 2 * tau ** 3
+    p = p_from + s[:, None] * (p_to - p_from)
+    pv = patient.vector()
+    betas = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], pv)).ravel()
+    sheet = np.asarray(model.sheet_fn(p[0], betas[0], np.asarray(q_from, float), pv)).ravel()
+    q = np.array([model.inverse_kinematics(pk, sheet, pv, beta1=b) for pk, b in zip(p, betas)])
+    return duration * tau, p, q - q[0]
+
+
+_RELIEF_MODELS: dict = {}
+
+
+def _relief_model(bed):
+    """The model a relief move is worked out with in this process: the warmed worker's
+    planner's, else one built for ``bed`` on first use (with its forward model: both ready
+    before the relief request when the worker was told at the slip's detection)."""
+    from planner.model.forward import shared_forward_model
+    from planner.model.functions import BedModel
+
+    warmed = _PLANNERS.get((bed, REST_INTERVALS))
+    model = warmed.model if warmed is not None else _RELIEF_MODELS.get(bed)
+    if model is None:
+        _RELIEF_MODELS.clear()
+        model = _RELIEF_MODELS[bed] = BedModel(bed)
+    shared_forward_model(model)
+    return model
+
+
+def relief_move(request: ReliefRequest, forward=None) -> ReliefMove:
+    """Answer a :class:`ReliefRequest`: the target of :func:`relief_target` (with the
+    estimated friction and the plan's factor of safety, from the model's pose for the held
+    joints, :func:`planner.tasks.start_of_measured`) and its :func:`relief_path`."""
+    from planner.model.forward import shared_forward_model
+
+    patient, bed, limits = plan_objects(request.doc)
+    patient = dataclasses.replace(patient, mu=float(request.mu_estimate))
+    model = forward.model if forward is not None and forward.model.bed == bed else None
+    if model is None:
+        model = _relief_model(bed)
+    try:
+        p_model = start_of_measured(request.p, request.q, patient, model, "held after a slip",
+                                    forward or shared_forward_model(model)).p
+        target = relief_target(model, request.p, p_model, patient, limits,
+                               limits.factor_of_safety)
+        if target is None:
+            return ReliefMove(None, None, None, "the held pose has the margin: no relief move")
+        t, p, dq = relief_path(model, request.p, target, request.q, patient, limits)
+    except CradleError as exc:
+        return ReliefMove(None, None, None, f"no relief move ({exc.one_line()})")
+    return ReliefMove(tuple(t), tuple(map(tuple, p)), tuple(map(tuple, dq)), "relief move")
+
+
+@dataclass(frozen=True)
 class ReplanResult:
     """A verified plan of the rest of the task: ``doc`` (a plan document), ``goal`` (what it
     reaches: ``task``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
@@ -351,6 +452,16 @@ class ReplanWorker:
         if bed is not None:
             self._send(("warm", bed))
 
+    def prepare_relief(self, bed) -> None:
+        """Start the worker if need be and have it build what a relief move for ``bed``
+        needs (the model and its forward model; not the planners), so that the relief
+        request after the stop is answered at once: called when a slip is detected."""
+        self.start()
+        try:
+            self._send(("warm-relief", bed))
+        except OSError as exc:
+            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+
     def _send(self, message) -> None:
         assert self._proc is not None and self._proc.stdin is not None
         data = pickle.dumps(message)
@@ -368,11 +479,13 @@ class ReplanWorker:
             self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
         self._answers.put(ReplanRefused("the re-planning process ended"))
 
-    def submit(self, request: ReplanRequest) -> None:
+    def submit(self, request: ReplanRequest | ReliefRequest) -> None:
+        """Ask for a re-plan (a :class:`ReplanRequest`) or a relief move (a
+        :class:`ReliefRequest`); :meth:`poll` gives the answer."""
         self.start()
         self._pending = True
         try:
-            self._send(("plan", request))
+            self._send(("relief" if isinstance(request, ReliefRequest) else "plan", request))
         except OSError as exc:
             self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
 
@@ -385,7 +498,7 @@ class ReplanWorker:
         """Whether the worker process is there (started and not closed)."""
         return self._proc is not None and self._proc.poll() is None
 
-    def poll(self) -> ReplanResult | ReplanRefused | None:
+    def poll(self) -> ReplanResult | ReliefMove | ReplanRefused | None:
         """The answer to the last request once it is there (a result or the refusal),
         else None."""
         while self._pending:
@@ -416,7 +529,8 @@ class ReplanWorker:
 
 def serve(stdin=None, stdout=None) -> None:
     """The worker's loop (``python -m runtime.replan``): read a length-prefixed pickle
-    ``("warm", bed)`` or ``("plan", ReplanRequest)``, answer ``"warm"`` or a
+    ``("warm", bed)``, ``("warm-relief", bed)``, ``("relief", ReliefRequest)`` or
+    ``("plan", ReplanRequest)``, answer ``"warm"``, a :class:`ReliefMove` or a
     :class:`ReplanResult` / :class:`ReplanRefused`, until the input ends."""
     stdin = stdin or sys.stdin.buffer
     stdout = stdout or sys.stdout.buffer
@@ -429,10 +543,14 @@ def serve(stdin=None, stdout=None) -> None:
         if kind == "warm":
             _planner(payload, REST_INTERVALS)     # what a re-plan solves first
             _planner(payload)                     # and if that does not plan
+            _relief_model(payload)                # and the relief before it
+            answer = "warm"
+        elif kind == "warm-relief":
+            _relief_model(payload)
             answer = "warm"
         else:
             try:
-                answer = plan_rest(payload)
+                answer = relief_move(payload) if kind == "relief" else plan_rest(payload)
             except ReplanRefused as exc:
                 answer = exc
             except Exception as exc:     # reported, not raised: the bed keeps holding

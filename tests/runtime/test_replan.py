@@ -196,3 +196,52 @@ def test_the_rest_with_fewer_knots_warm_or_cold_is_valid_and_verified_once(share
     assert warm.doc["summary"]["duration_s"] == pytest.approx(d_cold, rel=1e-4)
     np.testing.assert_allclose(warm.doc["samples"]["p"][-1], cold.doc["samples"]["p"][-1],
                                atol=1e-6)
+
+
+def test_the_relief_move_is_worked_out_in_the_worker_and_fed_forward(shared_planner, plan_doc):
+    """A relief request (held pose and joints, the estimated friction): the move's path
+    starts at the held pose and ends at relief_target's pose (from the model's pose for the
+    held joints), in at least RELIEF_MIN_S, smoothly (zero speed at both ends); its joint
+    increments start at zero and are the inverse kinematics along the path on the held
+    sheet state. With the planned friction there is no move, and the note says why. The same
+    request through the real worker process gives the same move."""
+    import time
+
+    from planner.tasks import start_of_measured
+    from runtime.replan import RELIEF_MIN_S, ReliefMove, ReliefRequest, relief_move, relief_target
+
+    model = shared_planner.model
+    patient, bed, limits = plan_objects(plan_doc)
+    p, q = _held(plan_doc, 0.6)
+    fos_at_mu = start_factor_of_safety(model, p, patient, patient.mu)
+    mu_est = patient.mu * 1.2 / fos_at_mu                        # affords FoS 1.2
+    request = ReliefRequest(plan_doc, as_tuple4(p), as_tuple4(q), mu_est)
+    move = relief_move(request)
+    assert move.moves
+    t, path, dq = (np.asarray(x, float) for x in (move.t, move.p, move.dq))
+    est = dataclasses.replace(patient, mu=mu_est)
+    p_model = start_of_measured(p, q, est, model).p
+    assert np.allclose(path[0], p) and np.allclose(path[-1], relief_target(
+        model, p, p_model, est, limits, limits.factor_of_safety), atol=1e-9)
+    assert t[0] == 0.0 and t[-1] >= RELIEF_MIN_S and np.all(np.diff(t) > 0)
+    span = np.abs(path[-1] - path[0]).max()
+    assert np.abs(path[1] - path[0]).max() <= 2e-3 * span      # at rest at both ends
+    assert np.abs(path[-1] - path[-2]).max() <= 2e-3 * span
+    assert np.all(dq[0] == 0.0)
+    sheet = model.sheet_for(p, q, est)
+    for k in (len(t) // 2, len(t) - 1):
+        assert np.allclose(q + dq[k], model.inverse_kinematics(path[k], sheet, est), atol=1e-9)
+    none = relief_move(ReliefRequest(plan_doc, as_tuple4(p), as_tuple4(q), patient.mu))
+    assert not none.moves and none.t is None and "margin" in none.note
+
+    worker = ReplanWorker()
+    try:
+        worker.submit(request)
+        deadline, answer = time.monotonic() + 120.0, None
+        while answer is None and time.monotonic() < deadline:
+            answer = worker.poll()
+            time.sleep(0.05)
+    finally:
+        worker.close()
+    assert isinstance(answer, ReliefMove)
+    assert np.allclose(np.asarray(answer.dq, float), dq, atol=1e-12)

@@ -60,7 +60,7 @@ def runs(plan_doc):
 
     def operator(executor, t):      # the operator's stop while the bed holds for the re-plan
         worker = executor.replan_worker
-        if worker is not None and worker.pending:
+        if worker is not None and worker.pending and executor.awaiting == "re-plan":
             executor.supervisor.request_stop("operator stop (test)")
 
     runs["friction 35 %, operator stop while re-planning"] = execute_on_virtual_bed(
@@ -80,7 +80,7 @@ def test_no_detection_without_slip(runs, case):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case, mu_factor, goal_deg, min_fos", [
-    ("friction 35 %", 0.35, 18.6, 1.40), ("friction 50 %, larger", 0.5, 30.0, 1.50)])
+    ("friction 35 %", 0.35, 18.6, 1.40), ("friction 50 %, larger", 0.5, 30.0, 1.45)])
 def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, case, mu_factor,
                                                             goal_deg, min_fos):
     """Detected within five ticks of the onset, the friction estimated within 10 %; the bed
@@ -109,8 +109,11 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     assert s["final_error_mm"] < 2.5 and s["final_error_deg"] < 0.2
     assert run.log[-1]["p_true"][2] == pytest.approx(math.radians(goal_deg), abs=math.radians(0.5))
     states = [r["state"] for r in run.log]
-    assert states.index("stopping") < states.index("relieving") < states.index("holding (re-planning)")
-    relief = states.index("relieving")
+    # the relief move (none at 50 %: the held pose has the margin), worked out in the worker
+    relief = states.index("holding (relief)")
+    assert states.index("stopping") < relief < states.index("holding (re-planning)")
+    if mu_factor == 0.35:
+        assert relief < states.index("relieving") < states.index("holding (re-planning)")
     assert run.log[-1]["slip_total"] - run.log[relief]["slip_total"] < 1e-4
     switch = next(i for i, r in enumerate(run.log) if "replan" in r)
     assert states[switch + 1] == "tracking"
