@@ -129,8 +129,11 @@ class SlipObserver:
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
         """``regularised(A)^-1 rhs`` for the 2x2 normal matrix, by Cramer's rule (every tick:
         ``numpy.linalg.solve`` costs tens of microseconds for two unknowns)."""
-        (a, b), (c, d) = self._regularised().tolist()
+        A = self._regularised()
+        (a, b), (c, d) = A.tolist()
         det = a * d - b * c
+        if not (det != 0.0 and math.isfinite(det)):   # no samples yet: 1e-309 squared is 0
+            return np.linalg.solve(A, rhs)
         r0, r1 = float(rhs[0]), float(rhs[1])
         return np.array([(d * r0 - b * r1) / det, (a * r1 - c * r0) / det])
 

@@ -142,7 +142,7 @@ def test_invalid_toml_is_a_data_error(tmp_path):
         Scenario.from_toml(_write(tmp_path, "[patient\na_factor = 1.1\n"))
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"\xff\xfe a = 1\n")
-    with pytest.raises(DataError, match="not valid TOML"):
+    with pytest.raises(DataError, match="is not a scenario file: not UTF-8 text"):
         Scenario.from_toml(binary)
 
 
