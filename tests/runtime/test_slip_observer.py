@@ -80,7 +80,7 @@ def test_no_detection_without_slip(runs, case):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case, mu_factor, goal_deg, min_fos", [
-    ("friction 35 %", 0.35, 18.6, 1.40), ("friction 50 %, larger", 0.5, 30.0, 1.45)])
+    ("friction 35 %", 0.35, None, 1.40), ("friction 50 %, larger", 0.5, 30.0, 1.45)])
 def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, case, mu_factor,
                                                             goal_deg, min_fos):
     """Detected within five ticks of the onset, the friction estimated within 10 %; the bed
@@ -107,6 +107,9 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     # the hold lasts as long as the re-plan really takes (wall time), so the tracker noise
     # after it is drawn differently from run to run: measured 0.1 to 1.3 mm
     assert s["final_error_mm"] < 2.5 and s["final_error_deg"] < 0.2
+    if goal_deg is None:        # a smaller turn: half-way from the held angle (17.8-18.6 deg)
+        goal_deg = float(re.search(r"a smaller turn, ([0-9.]+) deg", note).group(1))
+        assert 15.0 < goal_deg < 25.0
     assert run.log[-1]["p_true"][2] == pytest.approx(math.radians(goal_deg), abs=math.radians(0.5))
     states = [r["state"] for r in run.log]
     # the relief move (none at 50 %: the held pose has the margin), worked out in the worker
@@ -143,3 +146,20 @@ def test_an_operator_stop_while_re_planning_is_final(runs):
     assert not any("replan" in r for r in run.log)
     q = np.array([r["q_cmd"] for r in run.log[-10:]])
     assert np.abs(q - q[0]).max() < 1e-12
+
+
+@pytest.mark.slow
+def test_slip_below_the_friction_floor_is_not_fitted_away(plan_doc):
+    """A patient 10 % smaller at 35 % of the planned friction (mu 0.07, below MU_FLOOR, so
+    the mismatch fit still runs while the sheet slides), seed 3: the residual at the onset
+    (12.4 mm) fell just short of the jump test, and the fit absorbed the slip (3.4 mm left
+    while the sheet slid 29 mm): only the pose check stopped it. A residual the jump test
+    nearly takes for slip is not fitted: detected within five ticks of the onset."""
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35, a_factor=0.9, b_factor=0.9,
+                             seed=3)
+    run = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
+    assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.05          # within five ticks
+    assert s["mu_estimate"] == pytest.approx(0.07, rel=0.05)
