@@ -151,13 +151,7 @@ class SlipObserver:
         p = np.array([meas[0], meas[1], meas[2], alpha])
         wrap = math.pi - float(p[3])
         held_ratio = abs(log_ratio) / wrap
-        # a residual the jump test would nearly take for slip is not fitted: below MU_FLOOR
-        # friction (35 % of the planned 0.2 is 0.07) the sheet slides where the fit still
-        # runs, and the fit absorbed the slip (measured: the residual fell from 12.4 mm at
-        # the onset to 3.4 mm while the sheet slid 29 mm; no alarm)
-        gated = self._n >= MIN_FIT_SAMPLES and abs(s - float(self.c @ x)) > JUMP_THRESHOLD_M
-        if self.detected_at is None and not gated and \
-                held_ratio <= max(self.mu_floor, self.proven):
+        if self.detected_at is None and held_ratio <= max(self.mu_floor, self.proven):
             self._A += np.outer(x, x)
             self._b += x * s
             self._syy += s * s

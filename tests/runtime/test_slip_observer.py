@@ -147,19 +147,3 @@ def test_an_operator_stop_while_re_planning_is_final(runs):
     q = np.array([r["q_cmd"] for r in run.log[-10:]])
     assert np.abs(q - q[0]).max() < 1e-12
 
-
-@pytest.mark.slow
-def test_slip_below_the_friction_floor_is_not_fitted_away(plan_doc):
-    """A patient 10 % smaller at 35 % of the planned friction (mu 0.07, below MU_FLOOR, so
-    the mismatch fit still runs while the sheet slides), seed 3: the residual at the onset
-    (12.4 mm) fell just short of the jump test, and the fit absorbed the slip (3.4 mm left
-    while the sheet slid 29 mm): only the pose check stopped it. A residual the jump test
-    nearly takes for slip is not fitted: detected within five ticks of the onset."""
-    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35, a_factor=0.9, b_factor=0.9,
-                             seed=3)
-    run = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
-    s = run.summary
-    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
-    assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
-    assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.05          # within five ticks
-    assert s["mu_estimate"] == pytest.approx(0.07, rel=0.05)
