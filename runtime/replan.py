@@ -98,17 +98,10 @@ class ReplanRequest:
 
 
 @dataclass(frozen=True)
-class ReliefRequest:
-    """Where to relieve to after a slip's stop, worked out in the worker (not in the control
-    loop: the model's solves took 0.15 to 1.1 s there, beyond the motor controller's 100 ms
-    watchdog): the running plan's document ``doc`` (patient, bed, limits), the held pose
-    ``p`` [m, m, rad, rad] and joints ``q`` [rad] in the plan's frame, and the friction
-    ``mu_estimate`` [-] estimated at the onset."""
-
-    doc: dict
-    p: tuple[float, float, float, float]
-    q: tuple[float, float, float, float]
-    mu_estimate: float
+class ReliefRequest(ReplanRequest):
+    """Where to relieve to after a slip's stop, from the same held state as a
+    :class:`ReplanRequest`, worked out in the worker (not in the control loop: the model's
+    solves took 0.15 to 1.1 s there, beyond the motor controller's 100 ms watchdog)."""
 
 
 @dataclass(frozen=True)
