@@ -14,8 +14,9 @@ Decision variables, on ``N`` intervals of equal length ``h = T / N``:
 Constraints at every knot: :func:`planner.constraints.stage_constraints` (no slip with
 ``mu / FoS``, tensions, alpha range, joint ranges, speeds and accelerations, torques,
 comfort, clearance, bed edges, workspace), the comfort jerk ``|j_phi| <= phi_jerk`` on
-every interval, ``|phi| <= phi_abs_max`` (keeps a transfer level), the start pose at rest
-and the goal (the components selected by ``goal_mask``) at rest.
+every interval, ``|phi| <= phi_abs_max`` (keeps a transfer level), the alpha ceiling of
+the fold ``alpha <= c(phi)`` (:mod:`planner.fold`), the start pose at rest and the goal
+(the components selected by ``goal_mask``) at rest.
 
 Objective: ``w_time T + sum_k h (j_k^T W_jerk j_k)`` — time plus comfort (the integral of
 squared jerk), weights :class:`Weights`, exposed as NLP parameters.
@@ -33,6 +34,7 @@ import casadi as ca
 import numpy as np
 
 from .constraints import LIMIT_FIELDS, StageConstraints, joint_acceleration_rows
+from .fold import FOLD_NODES, ceiling_function, inactive_values
 from .model import statics as st
 from .params import Bed
 
@@ -54,8 +56,10 @@ def triple_integrator_step(p, v, a, j, h):
 
 
 PARAMETER_LAYOUT = (("pat", 6), ("mu_eff", 1), ("sheet", 2), ("lim", None), ("p_start", 4),
-                    ("p_goal", 4), ("goal_mask", 4), ("phi_abs_max", 1), ("weights", 5))
-"""The NLP parameter vector, in order (``lim`` has ``len(LIMIT_FIELDS) + 1`` entries)."""
+                    ("p_goal", 4), ("goal_mask", 4), ("phi_abs_max", 1), ("weights", 5),
+                    ("fold", len(FOLD_NODES)))
+"""The NLP parameter vector, in order (``lim`` has ``len(LIMIT_FIELDS) + 1`` entries;
+``fold`` the alpha ceiling's node values, :mod:`planner.fold`)."""
 
 
 def nlp_parameters() -> list:
@@ -65,10 +69,12 @@ def nlp_parameters() -> list:
 
 
 def pack_nlp_params(sizes, pat, mu_eff, sheet, lim, p_start, p_goal, goal_mask, phi_abs_max,
-                    weights) -> np.ndarray:
-    """The parameter vector of :data:`PARAMETER_LAYOUT`; ``sizes`` are the symbols' sizes."""
+                    weights, fold=None) -> np.ndarray:
+    """The parameter vector of :data:`PARAMETER_LAYOUT`; ``sizes`` are the symbols' sizes;
+    ``fold`` default: a ceiling that never binds (:func:`planner.fold.inactive_values`)."""
+    fold = inactive_values() if fold is None else fold
     parts = [np.atleast_1d(np.asarray(v, float)).ravel() for v in
-             (pat, mu_eff, sheet, lim, p_start, p_goal, goal_mask, phi_abs_max, weights)]
+             (pat, mu_eff, sheet, lim, p_start, p_goal, goal_mask, phi_abs_max, weights, fold)]
     for (name, _), part, size in zip(PARAMETER_LAYOUT, parts, sizes):
         if part.size != size:
             raise ValueError(f"NLP parameter {name} of size {part.size}, expected {size}")
@@ -126,7 +132,7 @@ class RepositioningNLP:
         self.solver_name = solver
         nlim = len(LIMIT_FIELDS) + 1
         params = nlp_parameters()
-        pat, mu_eff, sheet, lim, p_start, p_goal, mask, phi_abs, weights = params
+        pat, mu_eff, sheet, lim, p_start, p_goal, mask, phi_abs, weights, fold = params
         self._param_sizes = [int(s.numel()) for s in params]
         P = ca.vertcat(*params)
 
@@ -164,10 +170,11 @@ class RepositioningNLP:
         phi_jerk = lim[LIMIT_FIELDS.index("phi_jerk")]
         jerk_rows = ca.vertcat(U[2, :] / phi_jerk - 1, -U[2, :] / phi_jerk - 1)
         phi_rows = ca.vertcat(X[2, :] / phi_abs - 1, -X[2, :] / phi_abs - 1)
+        fold_rows = ceiling_function().map(N + 1)(X[2, :], X[3, :], ca.repmat(fold, 1, N + 1))
 
         eq = [ca.vec(defects), ca.vec(F), X[0:4, 0] - p_start, X[4:12, 0],
               mask * (X[0:4, N] - p_goal), X[4:12, N]]
-        ineq = [ca.vec(G), ca.vec(A), ca.vec(jerk_rows), ca.vec(phi_rows)]
+        ineq = [ca.vec(G), ca.vec(A), ca.vec(jerk_rows), ca.vec(phi_rows), ca.vec(fold_rows)]
         g = ca.vertcat(*eq, *ineq)
         n_eq = int(sum(e.numel() for e in eq))
         n_ineq = int(sum(e.numel() for e in ineq))

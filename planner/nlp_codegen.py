@@ -38,7 +38,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-FORMULATION = "nlp-1"
+FORMULATION = "nlp-2"
 """Version of the NLP's formulation: bump it when the NLP changes (its variables,
 constraints, objective or parameter layout), so that a cached library is not re-used."""
 
@@ -77,7 +77,7 @@ def codegen_default() -> bool:
     return compiler() is not None
 
 
-SOURCES = ("nlp.py", "constraints.py", "params.py", "model/*.py")
+SOURCES = ("nlp.py", "fold.py", "constraints.py", "params.py", "model/*.py")
 """The planner's source files the NLP is built from (their text is part of the cache key, so
 an edit there cannot re-use a stale library even if :data:`FORMULATION` was not bumped)."""
 

@@ -57,6 +57,7 @@ import casadi as ca
 import numpy as np
 
 from .constraints import LIMIT_FIELDS, StageConstraints, joint_acceleration_rows
+from .fold import FOLD_NODES, ceiling
 from .model import statics as st
 from .nlp import EXPAND, STATE, NLPSolution, nlp_parameters, pack_nlp_params, triple_integrator_step
 from .params import Bed
@@ -99,7 +100,7 @@ class FatropRepositioningNLP:
 
         # parameters: the same layout as RepositioningNLP
         params = nlp_parameters()
-        pat, mu_eff, sheet, lim, p_start, p_goal, mask, phi_abs, weights = params
+        pat, mu_eff, sheet, lim, p_start, p_goal, mask, phi_abs, weights, fold = params
         self._param_sizes = [int(s.numel()) for s in params]
         P = ca.vertcat(*params)
 
@@ -115,13 +116,16 @@ class FatropRepositioningNLP:
         pats, mus, sheets = ca.SX.sym("pat", 6), ca.SX.sym("mu_eff"), ca.SX.sym("sheet", 2)
         lims, phiabs_s = ca.SX.sym("lim", nlim), ca.SX.sym("phi_abs")
         gs, masks, wjs = ca.SX.sym("p_goal", 4), ca.SX.sym("mask", 4), ca.SX.sym("wj", 4)
-        pars = [pats, mus, sheets, lims, phiabs_s]
+        folds = ca.SX.sym("fold", len(FOLD_NODES))
+        pars = [pats, mus, sheets, lims, phiabs_s, folds]
 
         def knot(x):
-            """Moment balance (1 row), stage constraints (n_stage), |phi| rows (2), qdot."""
+            """Moment balance (1 row), stage constraints (n_stage), |phi| rows and the fold's
+            alpha ceiling (3), qdot."""
             moment = st.moment_residual(x[2], x[3], x[I_BETA], pats)
             out = self.stage.fn(x[0:4], x[4:8], x[8:12], x[I_BETA], pats, mus, sheets, lims)
-            phi_rows = ca.vertcat(x[2] / phiabs_s - 1, -x[2] / phiabs_s - 1)
+            phi_rows = ca.vertcat(x[2] / phiabs_s - 1, -x[2] / phiabs_s - 1,
+                                  x[3] - ceiling(x[2], folds))
             return moment, out[0], phi_rows, out[2]
 
         js, hs = us[0:4], xs[I_T] / N
@@ -138,19 +142,19 @@ class FatropRepositioningNLP:
             # rows of the interval ending at this knot; none at knot 0
             acc_in = joint_acceleration_rows(xs[I_QD:I_QD + 4], qd_k, hs, lims)
             path_first = ca.vertcat(moment_k, g_k, jerk_k, phi_k, xs[I_QD:I_QD + 4])
-            eq_first = [True] + [False] * (n_stage + 4) + [True] * 4
+            eq_first = [True] + [False] * (n_stage + 5) + [True] * 4
             path_mid = ca.vertcat(moment_k, g_k, acc_in, jerk_k, phi_k)
             path_last = ca.vertcat(moment_k, g_k, acc_in, phi_k, masks * (xs[0:4] - gs), xs[4:12])
-            eq_last = [True] + [False] * (n_stage + n_acc + 2) + [True] * 12
+            eq_last = [True] + [False] * (n_stage + n_acc + 3) + [True] * 12
         else:
             # rows of the interval starting at this knot, x_{k+1} = F(x_k, u_k) substituted
             _, _, _, qd_next = knot(nxt)
             acc_out = joint_acceleration_rows(qd_k, qd_next, hs, lims)
             path_first = path_mid = ca.vertcat(moment_k, g_k, acc_out, jerk_k, phi_k)
-            eq_first = [True] + [False] * (n_stage + n_acc + 4)
+            eq_first = [True] + [False] * (n_stage + n_acc + 5)
             path_last = ca.vertcat(moment_k, g_k, phi_k, masks * (xs[0:4] - gs), xs[4:12])
-            eq_last = [True] + [False] * (n_stage + 2) + [True] * 12
-        eq_mid = [True] + [False] * (n_stage + n_acc + 4)
+            eq_last = [True] + [False] * (n_stage + 3) + [True] * 12
+        eq_mid = [True] + [False] * (n_stage + n_acc + 5)
         assert len(eq_mid) == path_mid.numel() and len(eq_first) == path_first.numel()
         cost = hs * ca.sum1(wjs * js ** 2)
         self.F = ca.Function("F", [xs, us, *pars], [nxt])
@@ -161,14 +165,15 @@ class FatropRepositioningNLP:
         # ---- over the horizon
         rep = lambda v, n=N: ca.repmat(v, 1, n)  # noqa: E731
         nxt_all, path_all, cost_all = stage_fn.map(N)(
-            XK, UK, rep(pat), rep(mu_eff), rep(sheet), rep(lim), rep(phi_abs), rep(weights[1:5]))
+            XK, UK, rep(pat), rep(mu_eff), rep(sheet), rep(lim), rep(phi_abs), rep(fold),
+            rep(weights[1:5]))
         gaps = X[:, 1:] - nxt_all                                                # (nx, N)
         start = ca.vertcat(X[0:4, 0] - p_start, X[4:12, 0])
         if self.lifted:
-            first = first_fn(XK[:, 0], UK[:, 0], pat, mu_eff, sheet, lim, phi_abs)
+            first = first_fn(XK[:, 0], UK[:, 0], pat, mu_eff, sheet, lim, phi_abs, fold)
         else:
             first = path_all[:, 0]
-        last = last_fn(XN, pat, mu_eff, sheet, lim, phi_abs, p_goal, mask)
+        last = last_fn(XN, pat, mu_eff, sheet, lim, phi_abs, fold, p_goal, mask)
         blocks = ca.vertcat(gaps[:, 1:], path_all[:, 1:])                       # (nx+n_path, N-1)
         g = ca.vertcat(gaps[:, 0], first, start, ca.vec(blocks), last)
         equality = ([True] * nx + eq_first + [True] * 12

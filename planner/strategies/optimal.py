@@ -38,6 +38,7 @@ from ..feasibility import (
     confirm_largest_turn,
     largest_nlp_turn,
 )
+from ..fold import FOLD_NODES, FOLD_ROW_MARGIN, NO_FOLD, ceiling_values
 from ..guess import fold_sign, initial_guess, remainder_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
@@ -139,7 +140,8 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     params = nlp.pack_params(
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
         limits_vector(nlp_limits, slip_tightening), spec.p_start, spec.p_goal,
-        spec.goal_mask, spec.phi_abs_max, weights.vector())
+        spec.goal_mask, spec.phi_abs_max, weights.vector(),
+        fold_ceiling(context.model, patient, nlp_limits, spec))
     if task.kind in MIRRORED and task.side == "right" and mirror_symmetric(context.bed):
         left = solve_nlp(context, mirror_task(task), mirror_patient(patient), limits, weights,
                          slip_tightening, solves, retry_fold, mirror_knots(guess_from))[0]
@@ -163,6 +165,22 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
                                and not crosses_fold(context, second, spec, patient, sheet)):
             sol = second
     return sol, spec, sheet, params
+
+
+def fold_ceiling(model, patient: Patient, limits: Limits, spec) -> np.ndarray:
+    """The NLP's alpha ceiling below the fold (:func:`planner.fold.ceiling_values`) for the
+    motion from ``spec.p_start`` to ``spec.p_goal``; near the start's inclination it is
+    raised to the start's alpha (plus 1e-3 rad) where that is still below the fold, so that
+    a start held between the ceiling and the fold (a re-plan from a measured state) is not
+    refused by the ceiling."""
+    poses = np.array([spec.p_start, spec.p_goal], float)
+    values = ceiling_values(model, patient, limits, poses)
+    phi0, alpha0 = float(spec.p_start[2]), float(spec.p_start[3])
+    i = int(np.clip(np.searchsorted(FOLD_NODES, phi0), 1, len(FOLD_NODES) - 1))
+    for j in (i - 1, i):
+        if NO_FOLD > values[j] + FOLD_ROW_MARGIN > alpha0 + 1e-3:
+            values[j] = max(values[j], alpha0 + 1e-3)
+    return values
 
 
 def mirror_knots(knots: dict | None) -> dict | None:

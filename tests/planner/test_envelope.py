@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from planner.feasibility import PlanInfeasible
+from planner.guess import fold_sign
 from planner.params import Limits, Patient
 from planner.planning import Planner
 from planner.tasks import Task
@@ -58,17 +60,15 @@ def test_supine_from_80_degrees_starts_below_the_fold_and_plans_valid_at_once(pl
     assert plan.valid and plan.summary["attempts"] == 1, plan.summary
 
 
-def test_a_turn_across_the_fold_is_infeasible_with_a_largest_angle_that_plans(planner):
-    """At mu 0.35 the minimum-time turn by 80 deg keeps alpha high and crosses the fold
-    near phi 74 deg from both guesses (it was INVALID: phi_acc, com_acc, deviation): now
-    PlanInfeasible naming ``fold``, with a largest angle (measured 72.5 deg) that plans
-    VALID."""
-    task = Task.turn("left", 80.0)
-    with pytest.raises(PlanInfeasible) as info:
-        planner.plan(task, Patient(mu=0.35), Limits())
-    assert info.value.binding == ["fold"]
-    assert info.value.exit_code == 3
-    largest = info.value.largest_angle
-    assert largest is not None and math.radians(65.0) < largest < task.angle
-    assert planner.plan(Task.turn("left", math.degrees(largest)), Patient(mu=0.35),
-                        Limits()).valid
+def test_a_large_turn_at_high_friction_stays_below_the_fold_and_plans_valid(planner):
+    """At mu 0.35 the minimum-time turn by 80 deg used to keep alpha high and cross the fold
+    near phi 74 deg from both guesses, and the request was refused (PlanInfeasible
+    ``fold``, "largest 72.5 deg") although the plan for mu 0.2 is valid for mu 0.35 too.
+    With the NLP's alpha ceiling below the fold (planner.fold) it plans VALID in one
+    attempt, every sample on the flat pose's side."""
+    plan = planner.plan(Task.turn("left", 80.0), Patient(mu=0.35), Limits())
+    assert plan.valid and plan.summary["attempts"] == 1, plan.summary
+    p = np.asarray(plan.doc["samples"]["p"])
+    assert p[-1, 2] == pytest.approx(math.radians(80.0), abs=1e-6)
+    side = fold_sign(planner.model, p[::10], Patient(mu=0.35), np.asarray(plan.doc["sheet"]))
+    assert np.all(side == side[0])

@@ -12,6 +12,7 @@ import pytest
 
 from planner.constraints import LIMIT_FIELDS, StageConstraints, limits_vector
 from planner.errors import CradleError, ParameterError
+from planner.fold import FOLD_NODES, inactive_values
 from planner.nlp import (
     PARAMETER_LAYOUT,
     STATE,
@@ -28,7 +29,7 @@ N = 20
 """Knot count of the NLP under test: coarse, so that it builds and solves in about 2 s."""
 TOL = 1e-6
 """Constraint tolerance the solution must meet (IPOPT's tol is 1e-8)."""
-SIZES = [6, 1, 2, len(LIMIT_FIELDS) + 1, 4, 4, 4, 1, 5]
+SIZES = [6, 1, 2, len(LIMIT_FIELDS) + 1, 4, 4, 4, 1, 5, len(FOLD_NODES)]
 
 
 # ------------------------------------------------------------------ parameter layout
@@ -56,6 +57,13 @@ def test_pack_nlp_params_round_trips_through_the_symbols():
         np.testing.assert_array_equal(np.asarray(got).ravel(), np.atleast_1d(part), err_msg=name)
     offsets = np.cumsum([0] + SIZES)
     np.testing.assert_array_equal(vec[offsets[3]:offsets[4]], parts[3])   # lim
+
+
+def test_the_fold_ceiling_is_inactive_unless_given():
+    """Without ``fold`` the packed ceiling is the one that never binds."""
+    parts = _parts()[:-1]
+    vec = pack_nlp_params(SIZES, *parts)
+    np.testing.assert_array_equal(vec[-len(FOLD_NODES):], inactive_values())
 
 
 def test_pack_nlp_params_refuses_a_part_of_the_wrong_size():

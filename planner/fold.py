@@ -1,0 +1,99 @@
+"""The fold of the quasi-static equilibrium as a row of the NLP: a ceiling on alpha over phi.
+
+Where ``det(dq/dp)`` vanishes (:func:`planner.guess.fold_sign`; at a large inclination and
+a large alpha: about alpha 52 deg at phi 80 deg, 72 deg at phi 70 deg for the default
+patient) a commanded motion snaps the body from one hang to another. A plan must stay on
+the flat pose's side, which is the side of the smaller alphas (the alphas below the fold,
+:func:`planner.guess.branch_alpha_max`). Without a row for it, the minimum-time NLP is free
+to cross it wherever the no-slip rows leave alpha free (a large friction): then the request
+was refused as infeasible although a valid plan exists (measured: the 80 deg turn of the
+default patient at mu 0.35, refused with "largest 72.5 deg", while the plan for mu 0.2 is
+valid for mu 0.35 as well).
+
+The row, at every knot: ``alpha - c(phi) <= 0`` [rad], ``c`` the piecewise-linear
+interpolation of its values ``v_i`` at the nodes :data:`FOLD_NODES` (every
+:data:`FOLD_NODE_STEP` from -90 to 90 deg of phi), the values an NLP parameter. Each
+``v_i`` is the smallest fold alpha at the node and its two neighbours, less
+:data:`FOLD_ROW_MARGIN` (:func:`ceiling_values`): the fold's alpha falls monotonically
+with ``|phi|`` on each side, so the interpolation between two nodes is below the fold
+everywhere between them (not only at the nodes). Where no fold lies in the alpha range,
+the value is :data:`NO_FOLD` (the row cannot bind). The fold is located at the start's and
+the goal's centre (it moves by about 2.5 deg for 10 cm of ``y_c``, 0.5 deg for 5 cm of
+``x_c``; the margin covers that). The replay check and the fold test of the solution's
+knots (:func:`planner.strategies.optimal.crosses_fold`) stay as they were: this row steers
+the solver, it does not replace them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from .params import Limits, Patient
+
+FOLD_NODE_STEP = math.radians(2.5)
+"""Spacing [rad] of the nodes of the alpha ceiling."""
+FOLD_NODES = np.arange(-36, 37) * FOLD_NODE_STEP
+"""The ceiling's nodes in phi [rad]: -90 to 90 deg."""
+FOLD_ROW_MARGIN = math.radians(3.0)
+"""How far below the fold [rad] the ceiling lies (with the nodes' conservatism: 3 to 6 deg
+below it near 80 deg)."""
+NO_FOLD = 10.0
+"""The ceiling [rad] where no fold lies in the alpha range: far above any alpha."""
+
+
+def ceiling(phi, values):
+    """The alpha ceiling [rad] at ``phi`` [rad]: ``sum_i v_i hat_i(phi)`` with the hat
+    functions of :data:`FOLD_NODES` (linear interpolation, constant beyond the end
+    nodes). ``phi`` a CasADi scalar (SX/MX) or a float; ``values`` (len(FOLD_NODES),)."""
+    h = FOLD_NODE_STEP
+    lo, hi = float(FOLD_NODES[0]), float(FOLD_NODES[-1])
+    x = ca.fmin(ca.fmax(phi, lo), hi)
+    total = 0
+    for i, node in enumerate(FOLD_NODES):
+        total = total + values[i] * ca.fmax(0.0, 1.0 - ca.fabs(x - float(node)) / h)
+    return total
+
+
+def ceiling_function() -> ca.Function:
+    """``fold_ceiling(phi, alpha, v) -> alpha - c(phi)`` [rad] (SX, one knot): the row."""
+    phi, alpha = ca.SX.sym("phi"), ca.SX.sym("alpha")
+    v = ca.SX.sym("fold", len(FOLD_NODES))
+    return ca.Function("fold_ceiling", [phi, alpha, v], [alpha - ceiling(phi, v)])
+
+
+def inactive_values() -> np.ndarray:
+    """Ceiling values that never bind (:data:`NO_FOLD` everywhere)."""
+    return np.full(len(FOLD_NODES), NO_FOLD)
+
+
+def ceiling_values(model, patient: Patient, limits: Limits, poses,
+                   margin: float = FOLD_ROW_MARGIN) -> np.ndarray:
+    """The ceiling's node values [rad] for a motion between ``poses`` (a sequence of
+    ``(x_c, y_c, phi, alpha)``, e.g. its start and goal): at each node whose phi lies
+    within two node steps of the motion's phi range, the smallest fold alpha
+    (:func:`planner.guess.branch_alpha_max` without its margin) at the node and its
+    neighbours over the poses' centres, less ``margin``; :data:`NO_FOLD` at the others and
+    where no fold lies in ``[alpha_min, alpha_max]``."""
+    from .guess import branch_alpha_max
+
+    poses = np.atleast_2d(np.asarray(poses, float))
+    phi_lo = min(0.0, float(poses[:, 2].min())) - 2 * FOLD_NODE_STEP
+    phi_hi = max(0.0, float(poses[:, 2].max())) + 2 * FOLD_NODE_STEP
+    n = len(FOLD_NODES)
+    fold = np.full(n, np.inf)
+    for i, node in enumerate(FOLD_NODES):
+        if not phi_lo - FOLD_NODE_STEP <= node <= phi_hi + FOLD_NODE_STEP:
+            continue
+        for p in poses:
+            a = branch_alpha_max(model, np.array([p[0], p[1], node, 0.0]), patient, limits, 0.0)
+            if a < limits.alpha_max:          # a fold inside the range
+                fold[i] = min(fold[i], a)
+    values = inactive_values()
+    for i in range(n):
+        near = fold[max(0, i - 1):i + 2]
+        if phi_lo <= FOLD_NODES[i] <= phi_hi and np.isfinite(near.min()):
+            values[i] = float(near.min()) - margin
+    return values

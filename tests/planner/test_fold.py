@@ -1,0 +1,65 @@
+"""The fold's alpha ceiling (planner.fold): below the fold everywhere between its nodes,
+inactive where no fold lies in the alpha range, the same row in the NLP as in NumPy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.fold import (
+    FOLD_NODES,
+    FOLD_ROW_MARGIN,
+    NO_FOLD,
+    ceiling,
+    ceiling_function,
+    ceiling_values,
+    inactive_values,
+)
+from planner.guess import branch_alpha_max
+from planner.params import Limits, Patient
+
+PATIENTS = {"default": Patient(), "small": Patient(a=0.15, b=0.10, mass=55.0),
+            "large": Patient(a=0.22, b=0.13, mass=110.0)}
+
+
+@pytest.mark.parametrize("name", sorted(PATIENTS))
+def test_the_ceiling_lies_below_the_fold_between_the_nodes(planner, name):
+    patient, limits = PATIENTS[name], Limits()
+    start = np.array([0.0, 0.15, 0.0, math.radians(100.0)])
+    goal = np.array([0.0, 0.19, math.radians(85.0), math.radians(50.0)])
+    values = ceiling_values(planner.model, patient, limits, [start, goal])
+    binding = 0
+    for phi_deg in np.arange(55.0, 85.01, 0.7):      # between the nodes, not on them
+        phi = math.radians(phi_deg)
+        c = float(ceiling(phi, values))
+        for y in (0.15, 0.19):
+            fold = branch_alpha_max(planner.model, np.array([0.0, y, phi, 0.0]), patient,
+                                    limits, 0.0)
+            if fold < limits.alpha_max:
+                binding += 1
+                assert c <= fold - FOLD_ROW_MARGIN + 1e-9, (phi_deg, y, c, fold)
+    assert binding > 10          # the fold was there to be tested
+    # well away from the fold (beyond the neighbouring node) the ceiling cannot bind
+    for phi_deg in np.arange(0.0, 55.0, 2.3):
+        assert float(ceiling(math.radians(phi_deg), values)) == pytest.approx(NO_FOLD)
+
+
+def test_no_fold_in_range_means_an_inactive_ceiling(planner):
+    start = np.array([0.0, 0.15, 0.0, math.radians(100.0)])
+    goal = np.array([0.0, 0.15, math.radians(30.0), math.radians(80.0)])
+    values = ceiling_values(planner.model, Patient(), Limits(), [start, goal])
+    np.testing.assert_array_equal(values, inactive_values())
+    assert float(ceiling(math.radians(30.0), values)) == pytest.approx(NO_FOLD)
+
+
+def test_the_nlp_row_is_the_numpy_ceiling():
+    rng = np.random.default_rng(3)
+    values = rng.uniform(0.5, 2.0, len(FOLD_NODES))
+    fn = ceiling_function()
+    for phi in (*rng.uniform(-1.7, 1.7, 20), FOLD_NODES[5], -2.0, 2.0):
+        alpha = 1.0
+        # linear interpolation of the node values, constant beyond the end nodes
+        expected = alpha - np.interp(phi, FOLD_NODES, values)
+        assert float(fn(phi, alpha, values)) == pytest.approx(expected, abs=1e-12)
