@@ -38,8 +38,11 @@ FOLD_NODE_STEP = math.radians(2.5)
 FOLD_NODES = np.arange(-36, 37) * FOLD_NODE_STEP
 """The ceiling's nodes in phi [rad]: -90 to 90 deg."""
 FOLD_ROW_MARGIN = math.radians(3.0)
-"""How far below the fold [rad] the ceiling lies (with the nodes' conservatism: 3 to 6 deg
-below it near 80 deg)."""
+"""How far below the fold [rad] the ceiling lies at its nodes, less the grid step: the
+fold's alpha is located as the first alpha of a :data:`FOLD_GRID_STEP` grid beyond it
+(with the nodes' conservatism, 3 to 6 deg below the fold near 80 deg)."""
+FOLD_GRID_STEP = math.radians(1.0)
+"""Step [rad] of the alphas at which the fold is looked for."""
 NO_FOLD = 10.0
 """The ceiling [rad] where no fold lies in the alpha range: far above any alpha."""
 
@@ -69,31 +72,63 @@ def inactive_values() -> np.ndarray:
     return np.full(len(FOLD_NODES), NO_FOLD)
 
 
+def fold_alphas(model, patient: Patient, limits: Limits, centres, phis) -> np.ndarray:
+    """At each inclination of ``phis`` [rad] (n,) and each centre of ``centres`` (a
+    sequence of ``(x_c, y_c)`` [m]): the first alpha [rad] of the grid from ``alpha_min``
+    up (step :data:`FOLD_GRID_STEP`) on the other side of the fold than the flat pose
+    ``(x_c, y_c, 0, alpha_max)`` (:func:`planner.guess.fold_sign`, that pose's reference
+    sheet), ``alpha_max`` where the whole range is on the flat side, (len(centres), n):
+    :func:`planner.guess.branch_alpha_max` without its margin (on a coarser grid), for
+    every inclination and centre in one solve of the statics (``beta1`` does not depend on
+    the centre) and one evaluation of ``dq/dp`` per centre."""
+    from .guess import fold_sign
+
+    phis = np.atleast_1d(np.asarray(phis, float))
+    centres = [(float(c[0]), float(c[1])) for c in centres]
+    out = np.full((len(centres), phis.size), float(limits.alpha_max))
+    if phis.size == 0:
+        return out
+    alphas = np.arange(limits.alpha_min, limits.alpha_max + 1e-12, FOLD_GRID_STEP)
+    pv = patient.vector()
+    ph, al = np.meshgrid(phis, alphas, indexing="ij")          # (n_phi, n_alpha)
+    n = ph.size
+    beta = np.asarray(model.solve_beta1(ph.ravel(), al.ravel(), pv), float).ravel()
+    jac = model._mapped(model.jac_q_p, n)
+    pats = np.tile(pv[:, None], (1, n))
+    for k, (x, y) in enumerate(centres):
+        flat = np.array([x, y, 0.0, limits.alpha_max])
+        sheet = model.reference_sheet(flat, pv)
+        sign = fold_sign(model, flat, patient, sheet)[0]
+        poses = np.vstack([np.full(n, x), np.full(n, y), ph.ravel(), al.ravel()])
+        J = np.asarray(jac(poses, beta, np.tile(np.asarray(sheet, float)[:, None], (1, n)),
+                           pats))
+        other = np.sign(np.linalg.det(J.reshape(4, n, 4).transpose(1, 0, 2))) != sign
+        other = other.reshape(ph.shape)
+        out[k] = np.where(other.any(axis=1), alphas[np.argmax(other, axis=1)], out[k])
+    return out
+
+
 def ceiling_values(model, patient: Patient, limits: Limits, poses,
                    margin: float = FOLD_ROW_MARGIN) -> np.ndarray:
     """The ceiling's node values [rad] for a motion between ``poses`` (a sequence of
     ``(x_c, y_c, phi, alpha)``, e.g. its start and goal): at each node whose phi lies
     within two node steps of the motion's phi range, the smallest fold alpha
-    (:func:`planner.guess.branch_alpha_max` without its margin) at the node and its
-    neighbours over the poses' centres, less ``margin``; :data:`NO_FOLD` at the others and
-    where no fold lies in ``[alpha_min, alpha_max]``."""
-    from .guess import branch_alpha_max
-
+    (:func:`fold_alphas`) at the node and its neighbours over the poses' centres, less
+    ``margin``; :data:`NO_FOLD` at the others and where no fold lies in
+    ``[alpha_min, alpha_max]``."""
     poses = np.atleast_2d(np.asarray(poses, float))
     phi_lo = min(0.0, float(poses[:, 2].min())) - 2 * FOLD_NODE_STEP
     phi_hi = max(0.0, float(poses[:, 2].max())) + 2 * FOLD_NODE_STEP
     n = len(FOLD_NODES)
+    near = (FOLD_NODES >= phi_lo - FOLD_NODE_STEP - 1e-12) & \
+        (FOLD_NODES <= phi_hi + FOLD_NODE_STEP + 1e-12)
     fold = np.full(n, np.inf)
-    for i, node in enumerate(FOLD_NODES):
-        if not phi_lo - FOLD_NODE_STEP <= node <= phi_hi + FOLD_NODE_STEP:
-            continue
-        for p in poses:
-            a = branch_alpha_max(model, np.array([p[0], p[1], node, 0.0]), patient, limits, 0.0)
-            if a < limits.alpha_max:          # a fold inside the range
-                fold[i] = min(fold[i], a)
+    centres = sorted({(float(p[0]), float(p[1])) for p in poses})
+    a = fold_alphas(model, patient, limits, centres, FOLD_NODES[near]).min(axis=0)
+    fold[near] = np.where(a < limits.alpha_max, a, np.inf)   # inf: no fold inside the range
     values = inactive_values()
     for i in range(n):
-        near = fold[max(0, i - 1):i + 2]
-        if phi_lo <= FOLD_NODES[i] <= phi_hi and np.isfinite(near.min()):
-            values[i] = float(near.min()) - margin
+        lowest = fold[max(0, i - 1):i + 2].min()
+        if phi_lo <= FOLD_NODES[i] <= phi_hi and np.isfinite(lowest):
+            values[i] = float(lowest) - margin
     return values

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from planner.fold import (
+    FOLD_GRID_STEP,
     FOLD_NODES,
     FOLD_ROW_MARGIN,
     NO_FOLD,
@@ -39,7 +40,9 @@ def test_the_ceiling_lies_below_the_fold_between_the_nodes(planner, name):
                                     limits, 0.0)
             if fold < limits.alpha_max:
                 binding += 1
-                assert c <= fold - FOLD_ROW_MARGIN + 1e-9, (phi_deg, y, c, fold)
+                # the fold located on a grid of FOLD_GRID_STEP: up to a step past it
+                assert c <= fold - FOLD_ROW_MARGIN + FOLD_GRID_STEP, (phi_deg, y, c, fold)
+                assert c < fold, (phi_deg, y, c, fold)
     assert binding > 10          # the fold was there to be tested
     # well away from the fold (beyond the neighbouring node) the ceiling cannot bind
     for phi_deg in np.arange(0.0, 55.0, 2.3):
