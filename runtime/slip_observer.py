@@ -22,8 +22,9 @@ tensions ``T_i`` of the measured state and an unknown compliance ``c``
 (T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the
 tension ratio is below what the lowest plausible friction :data:`MU_FLOOR` holds,
 ``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)``, or below what a state held
-:data:`PROVEN_LAG_TICKS` ago without an alarm needed — and then runs a two-sided CUSUM and a jump test
-on the residual ``r = s - s_bias``; an alarm is slip. At the onset the capstan
+:data:`PROVEN_LAG_TICKS` ago without an alarm needed — and then runs a two-sided CUSUM, a jump test
+and a step test (a rise by :data:`STEP_THRESHOLD_M` within :data:`STEP_WINDOW_S`) on the
+residual ``r = s - s_bias``; an alarm is slip. At the onset the capstan
 condition holds with equality, so the friction is estimated as the largest
 ``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
 mu).
@@ -59,6 +60,19 @@ CUSUM_THRESHOLD_M = 0.02
 """CUSUM alarm threshold ``h`` [m of accumulated excess]."""
 JUMP_THRESHOLD_M = 0.009
 """A residual this large (plus three standard deviations) is slip at once [m]."""
+STEP_THRESHOLD_M = 0.006
+"""A rise of the raw slip by this much within :data:`STEP_WINDOW_S`, in the direction the
+tension ratio slides the sheet and less what the regressors' change explains with the
+present fit, is slip at once [m]: the onset of a sheet whose kinetic friction is below its
+static one is a step (measured on the virtual bed: 11.6 to 28.1 mm at the 29 onsets of 36
+runs at 35, 50 and 70 % of the planned friction), while a run without slip rises by at
+most 2.5 mm before those onsets and 3.1 mm over 200 seeded runs without slip. Taken with
+the present fit (not the residual's own change, which a fit that moves after a frozen
+stretch changes by up to 6.5 mm in 30 ms), the test holds where the fit absorbs the slip:
+below :data:`MU_FLOOR` the fit runs while the sheet slides (a 10 % smaller patient at 35 %
+of the planned friction, seed 3 of the benchmark, was seen only by the pose check)."""
+STEP_WINDOW_S = 0.03
+"""Window of the step test [s] (three control ticks)."""
 MIN_FIT_SAMPLES = 20
 """Ticks of identification before the mismatch model is trusted."""
 PROVEN_LAG_TICKS = 20
@@ -119,6 +133,8 @@ class SlipObserver:
         self.mu_low = 0.0
         self.mu_at_onset: float | None = None
         self._last: tuple[float, float] | None = None
+        self._history: list[tuple[float, float, np.ndarray]] = []   # (t, s, x) in the window
+        self.step = 0.0
         self._recent: list[float] = []
         self.proven = 0.0
         self.rate = 0.0
@@ -164,6 +180,15 @@ class SlipObserver:
         if self._last is not None and t > self._last[0]:
             self.rate = 0.8 * self.rate + 0.2 * (r - self._last[1]) / (t - self._last[0])
         self._last = (t, r)
+        # the step test: the rise of the raw slip in the direction the tension ratio would
+        # slide the sheet, less what the regressors' change explains with the present fit
+        # (so that a fit that moves does not look like a step)
+        self._history.append((t, s, x))
+        while len(self._history) > 1 and t - self._history[0][0] > STEP_WINDOW_S + 1e-9:
+            self._history.pop(0)
+        direction = 1.0 if log_ratio >= 0.0 else -1.0
+        self.step = max(direction * ((s - s_old) - float(self.c @ (x - x_old)))
+                        for _, s_old, x_old in self._history)
         extrap = 0.0
         if self._n >= MIN_FIT_SAMPLES:    # the fit's uncertainty at x: sigma sqrt(x^T A^-1 x)
             extrap = self.sigma * math.sqrt(max(float(x @ self._solve(x)),
@@ -174,7 +199,8 @@ class SlipObserver:
             k = CUSUM_DRIFT_M + 3 * sigma
             self.g_pos = max(0.0, self.g_pos + r - k) if fitted else 0.0
             self.g_neg = max(0.0, self.g_neg - r - k) if fitted else 0.0
-            jump = fitted and abs(r) > JUMP_THRESHOLD_M + 3 * sigma
+            jump = fitted and (abs(r) > JUMP_THRESHOLD_M + 3 * sigma
+                               or self.step > STEP_THRESHOLD_M)
             if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
                 self.detected_at = t
                 self.mu_at_onset = self.mu_low

@@ -57,6 +57,9 @@ def runs(plan_doc):
     runs = {k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()}
     runs["friction 50 %, larger, no re-plan"] = execute_on_virtual_bed(
         plan_doc, cases["friction 50 %, larger"], replan_on_slip=False)
+    runs["friction 35 %, smaller, seed 3, no re-plan"] = execute_on_virtual_bed(
+        plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35, a_factor=0.9,
+                                      b_factor=0.9, seed=3), replan_on_slip=False)
 
     def operator(executor, t):      # the operator's stop while the bed holds for the re-plan
         worker = executor.replan_worker
@@ -123,6 +126,20 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     q = np.array([r["q_cmd"] for r in run.log[switch - 5:switch + 5]])
     vmax = np.array([Limits().theta_rate] * 2 + [Limits().gamma_rate] * 2)
     assert np.all(np.abs(np.diff(q, axis=0)) <= vmax * 0.01 + 1e-9)   # within the speed limits
+
+
+@pytest.mark.slow
+def test_a_slip_the_mismatch_fit_absorbs_is_seen_by_the_step_test(runs):
+    """Below MU_FLOOR (35 % of the planned 0.2 is 0.07) the mismatch fit runs while the
+    sheet slides; for the 10 % smaller patient of seed 3 it absorbed the slip (the residual
+    fell from 12.4 to 3.4 mm while the sheet slid 29 mm) and only the pose check stopped the
+    run. The onset's step (11.9 mm within 30 ms) is slip at once."""
+    run = runs["friction 35 %, smaller, seed 3, no re-plan"]
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
+    assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.03
+    assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.10)
 
 
 @pytest.mark.slow
