@@ -13,11 +13,13 @@ valid for mu 0.35 as well).
 The row, at every knot: ``alpha - c(phi) <= 0`` [rad], ``c`` the piecewise-linear
 interpolation of its values ``v_i`` at the nodes :data:`FOLD_NODES` (every
 :data:`FOLD_NODE_STEP` from -90 to 90 deg of phi), the values an NLP parameter. Each
-``v_i`` is the smallest fold alpha at the node and its two neighbours, less
-:data:`FOLD_ROW_MARGIN` (:func:`ceiling_values`): the fold's alpha falls monotonically
-with ``|phi|`` on each side, so the interpolation between two nodes is below the fold
-everywhere between them (not only at the nodes). Where no fold lies in the alpha range,
-the value is :data:`NO_FOLD` (the row cannot bind). The fold is located at the start's and
+``v_i`` is the fold's alpha at the node less :data:`FOLD_ROW_MARGIN`
+(:func:`ceiling_values`); the fold's alpha falls with ``|phi|`` and flattens (convex), so
+the interpolation between two nodes lies above the nodes' own values by a fraction of a
+degree (measured for the three envelope patients: below the fold everywhere, with the
+margin). Where no fold lies in the alpha range the value is ``alpha_max`` next to a node
+with a fold (the fold lies above the range there) and :data:`NO_FOLD` elsewhere (the row
+cannot bind). The fold is located at the start's and
 the goal's centre (it moves by about 2.5 deg for 10 cm of ``y_c``, 0.5 deg for 5 cm of
 ``x_c``; the margin covers that). The replay check and the fold test of the solution's
 knots (:func:`planner.strategies.optimal.crosses_fold`) stay as they were: this row steers
@@ -39,8 +41,7 @@ FOLD_NODES = np.arange(-36, 37) * FOLD_NODE_STEP
 """The ceiling's nodes in phi [rad]: -90 to 90 deg."""
 FOLD_ROW_MARGIN = math.radians(3.0)
 """How far below the fold [rad] the ceiling lies at its nodes, less the grid step: the
-fold's alpha is located as the first alpha of a :data:`FOLD_GRID_STEP` grid beyond it
-(with the nodes' conservatism, 3 to 6 deg below the fold near 80 deg)."""
+fold's alpha is located as the first alpha of a :data:`FOLD_GRID_STEP` grid beyond it."""
 FOLD_GRID_STEP = math.radians(1.0)
 """Step [rad] of the alphas at which the fold is looked for."""
 NO_FOLD = 10.0
@@ -113,9 +114,9 @@ def ceiling_values(model, patient: Patient, limits: Limits, poses,
     """The ceiling's node values [rad] for a motion between ``poses`` (a sequence of
     ``(x_c, y_c, phi, alpha)``, e.g. its start and goal): at each node whose phi lies
     within two node steps of the motion's phi range, the smallest fold alpha
-    (:func:`fold_alphas`) at the node and its neighbours over the poses' centres, less
-    ``margin``; :data:`NO_FOLD` at the others and where no fold lies in
-    ``[alpha_min, alpha_max]``."""
+    (:func:`fold_alphas`) over the poses' centres, less ``margin``; ``alpha_max`` at a
+    node without a fold in ``[alpha_min, alpha_max]`` next to one with a fold;
+    :data:`NO_FOLD` at the others."""
     poses = np.atleast_2d(np.asarray(poses, float))
     phi_lo = min(0.0, float(poses[:, 2].min())) - 2 * FOLD_NODE_STEP
     phi_hi = max(0.0, float(poses[:, 2].max())) + 2 * FOLD_NODE_STEP
@@ -128,7 +129,10 @@ def ceiling_values(model, patient: Patient, limits: Limits, poses,
     fold[near] = np.where(a < limits.alpha_max, a, np.inf)   # inf: no fold inside the range
     values = inactive_values()
     for i in range(n):
-        lowest = fold[max(0, i - 1):i + 2].min()
-        if phi_lo <= FOLD_NODES[i] <= phi_hi and np.isfinite(lowest):
-            values[i] = float(lowest) - margin
+        if not phi_lo <= FOLD_NODES[i] <= phi_hi:
+            continue
+        if np.isfinite(fold[i]):
+            values[i] = float(fold[i]) - margin
+        elif np.isfinite(fold[max(0, i - 1):i + 2]).any():
+            values[i] = float(limits.alpha_max)     # the fold lies above the range here
     return values

@@ -38,7 +38,7 @@ from ..feasibility import (
     confirm_largest_turn,
     largest_nlp_turn,
 )
-from ..fold import FOLD_NODES, FOLD_ROW_MARGIN, NO_FOLD, ceiling_values
+from ..fold import FOLD_NODES, NO_FOLD, ceiling_values, fold_alphas
 from ..guess import fold_sign, initial_guess, remainder_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
@@ -169,16 +169,19 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
 
 def fold_ceiling(model, patient: Patient, limits: Limits, spec) -> np.ndarray:
     """The NLP's alpha ceiling below the fold (:func:`planner.fold.ceiling_values`) for the
-    motion from ``spec.p_start`` to ``spec.p_goal``; near the start's inclination it is
-    raised to the start's alpha (plus 1e-3 rad) where that is still below the fold, so that
-    a start held between the ceiling and the fold (a re-plan from a measured state) is not
-    refused by the ceiling."""
+    motion from ``spec.p_start`` to ``spec.p_goal``; at the nodes next to the start's
+    inclination it is raised to the start's alpha (plus 1e-3 rad) where the fold lies above
+    it, so that a start held between the ceiling and the fold (a supine's start, placed
+    :data:`planner.guess.FOLD_ALPHA_MARGIN` below the fold; a re-plan from a measured
+    state) is not refused by the ceiling."""
     poses = np.array([spec.p_start, spec.p_goal], float)
     values = ceiling_values(model, patient, limits, poses)
     phi0, alpha0 = float(spec.p_start[2]), float(spec.p_start[3])
     i = int(np.clip(np.searchsorted(FOLD_NODES, phi0), 1, len(FOLD_NODES) - 1))
-    for j in (i - 1, i):
-        if NO_FOLD > values[j] + FOLD_ROW_MARGIN > alpha0 + 1e-3:
+    nodes = FOLD_NODES[i - 1:i + 1]
+    folds = fold_alphas(model, patient, limits, [spec.p_start[:2]], nodes)[0]
+    for j, fold in zip((i - 1, i), folds):
+        if values[j] < NO_FOLD and fold > alpha0 + 1e-3:
             values[j] = max(values[j], alpha0 + 1e-3)
     return values
 

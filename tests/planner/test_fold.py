@@ -9,9 +9,7 @@ import numpy as np
 import pytest
 
 from planner.fold import (
-    FOLD_GRID_STEP,
     FOLD_NODES,
-    FOLD_ROW_MARGIN,
     NO_FOLD,
     ceiling,
     ceiling_function,
@@ -40,12 +38,13 @@ def test_the_ceiling_lies_below_the_fold_between_the_nodes(planner, name):
                                     limits, 0.0)
             if fold < limits.alpha_max:
                 binding += 1
-                # the fold located on a grid of FOLD_GRID_STEP: up to a step past it
-                assert c <= fold - FOLD_ROW_MARGIN + FOLD_GRID_STEP, (phi_deg, y, c, fold)
-                assert c < fold, (phi_deg, y, c, fold)
+                # below the fold between the nodes, not only at them (measured: by 2.1, 1.8
+                # and 0.4 deg at the least for the default, the small and the large patient,
+                # the last where the fold enters the alpha range at 65 deg and is steepest)
+                assert c < fold, (phi_deg, y, math.degrees(c), math.degrees(fold))
     assert binding > 10          # the fold was there to be tested
     # well away from the fold (beyond the neighbouring node) the ceiling cannot bind
-    for phi_deg in np.arange(0.0, 55.0, 2.3):
+    for phi_deg in np.arange(0.0, 50.0, 2.3):
         assert float(ceiling(math.radians(phi_deg), values)) == pytest.approx(NO_FOLD)
 
 
