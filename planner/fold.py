@@ -18,10 +18,10 @@ interpolation of its values ``v_i`` at the nodes :data:`FOLD_NODES` (every
 the chord between two nodes lies above the fold's own curve and eats into the margin
 (measured between the nodes: still 2.1, 1.8 and 0.4 deg below the fold at the least for
 the default, the small and the large patient of the envelope, the last where the fold
-enters the alpha range near 65 deg and is steepest). Where no fold lies in the alpha range the value is ``alpha_max`` next to a node
-with a fold (the fold lies above the range there) and :data:`NO_FOLD` elsewhere (the row
-cannot bind). The fold is located at the start's and
-the goal's centre (it moves by about 2.5 deg for 10 cm of ``y_c``, 0.5 deg for 5 cm of
+enters the alpha range near 65 deg and is steepest). Where no fold lies in the alpha
+range the value is ``alpha_max`` next to a node with a fold (the fold lies above the range
+there) and :data:`NO_FOLD` elsewhere (the row cannot bind). The fold is located at the
+start's and the goal's centre (it moves by about 2.5 deg for 10 cm of ``y_c``, 0.5 deg for 5 cm of
 ``x_c``; the margin covers that). The replay check and the fold test of the solution's
 knots (:func:`planner.strategies.optimal.crosses_fold`) stay as they were: this row steers
 the solver, it does not replace them.

@@ -52,6 +52,9 @@ class SmoothProfile:
     t_knots: np.ndarray
     segments: list
     duration: float
+    mirrored: bool = False
+    """The segments are the mirror image's (:func:`mirror_joints`): :meth:`sample` mirrors
+    them back."""
 
     def sample(self, rate_hz: float = CONTROL_RATE_HZ, time_scale: float = 1.0):
         """``(t, q, qdot, qddot)`` at ``rate_hz``, the last sample exactly at the end.
@@ -77,6 +80,9 @@ class SmoothProfile:
             pos, vel, acc = self.segments[k].at_time(min(max(ti - self.t_knots[k], 0.0),
                                                          self.segments[k].duration))
             q[i], qd[i], qa[i] = pos, vel, acc
+        if self.mirrored:
+            q, qd, qa = mirror_joints(q), mirror_joints(qd, rates=True), \
+                mirror_joints(qa, rates=True)
         return t, q, qd / s, qa / s ** 2
 
     def original_time(self, t: np.ndarray, time_scale: float = 1.0) -> np.ndarray:
@@ -89,10 +95,30 @@ class SmoothProfile:
         return np.minimum(tau, self.duration)
 
 
+def mirror_joints(q: np.ndarray, rates: bool = False) -> np.ndarray:
+    """Joint states (n, 4) ``(theta1, theta2, gamma1, gamma2)`` under the mirror ``x -> -x``
+    of a mirror-symmetric bed: ``(pi - theta2, pi - theta1, -gamma2, -gamma1)``; for
+    rates and accelerations (``rates``) ``(-theta2', -theta1', -gamma2', -gamma1')``. Its
+    own inverse."""
+    q = np.asarray(q, float)
+    off = 0.0 if rates else np.pi
+    return np.column_stack([off - q[:, 1], off - q[:, 0], -q[:, 3], -q[:, 2]])
+
+
 def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
-           limits: Limits) -> SmoothProfile:
+           limits: Limits, mirrored: bool = False) -> SmoothProfile:
     """Chain ruckig segments through the knots ``q`` (N+1, 4) with rates ``qdot`` and
-    accelerations ``qddot`` at times ``knot_t`` [s]."""
+    accelerations ``qddot`` at times ``knot_t`` [s]. ``mirrored``: the knots are those of
+    a right request on a mirror-symmetric bed; the chain is built through their mirror image
+    (the left request's knots) and sampled mirrored back, so that a left and a right
+    request give mirror-image profiles (ruckig's profile of a mirrored segment is another
+    valid profile of the same duration, not always the mirror image: measured, the
+    supine from 20 deg at FoS 2 smoothed to 4.9095 s on the left and 4.9009 s on the
+    right, 13 of the envelope's 216 left/right pairs apart by up to 1.5 s)."""
+    if mirrored:
+        prof = smooth(knot_t, mirror_joints(q), mirror_joints(qdot, rates=True),
+                      mirror_joints(qddot, rates=True), limits)
+        return SmoothProfile(prof.t_knots, prof.segments, prof.duration, mirrored=True)
     box = JointBox(limits)
     vmax, amax, jmax = box.vmax, box.amax, box.jmax
     # The chain follows the NLP's profile only if ruckig cannot take a very different,

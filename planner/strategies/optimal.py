@@ -336,7 +336,9 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         t0 = time.perf_counter()
         progress("smoothing the joint profiles (ruckig)")
         knots = joint_knots(context, sol, patient, sheet)
-        profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits)
+        profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits,
+                         mirrored=task.kind in MIRRORED and task.side == "right"
+                         and mirror_symmetric(context.bed))
         t, q, qd, qa = profile.sample(rate_hz)
         p_plan, _, _, jerk_plan = planned_pose(sol, profile, t)
         scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q, qd,

@@ -3,7 +3,8 @@ left one — ``x_c -> -x_c``, ``phi -> -phi`` (``y_c``, ``alpha`` kept) and, for
 ``theta1 <-> pi - theta2``, ``gamma1 <-> -gamma2`` — to 1e-6 (issue 11). Solved
 independently they differed at 60 degrees by 1.8e-5 in alpha and 2e-4 rad in gamma (IPOPT
 took 16 and 19 iterations to two points within its tolerance); a right request is now
-solved as its mirror image (planner.strategies.optimal.mirror_solution)."""
+solved as its mirror image (planner.strategies.optimal.mirror_solution), and smoothed as
+the mirror image of the left one (planner.smoothing.smooth, ``mirrored``)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from planner.params import Bed, Patient
+from planner.params import Bed, Limits, Patient
+from planner.smoothing import mirror_joints
 from planner.strategies.optimal import mirror_patient, mirror_symmetric, mirror_task
 from planner.tasks import Task
 
@@ -24,10 +26,15 @@ def mirror_q(q: np.ndarray) -> np.ndarray:
     return np.column_stack([np.pi - q[:, 1], np.pi - q[:, 0], -q[:, 3], -q[:, 2]])
 
 
-@pytest.mark.parametrize("angle", [30.0, 60.0])
-def test_left_and_right_turns_are_mirror_images(planner, angle):
-    left = planner.plan(Task.turn("left", angle))
-    right = planner.plan(Task.turn("right", angle))
+@pytest.mark.parametrize("kind, angle, limits", [
+    ("turn", 30.0, Limits()), ("turn", 60.0, Limits()),
+    # mirrored NLP solutions whose ruckig chains were not mirror images (4.9095 s on the
+    # left, 4.9009 s on the right): now smoothed through the left's knots and mirrored back
+    ("supine", 20.0, Limits(factor_of_safety=2.0))])
+def test_left_and_right_turns_are_mirror_images(planner, kind, angle, limits):
+    make = Task.turn if kind == "turn" else Task.supine
+    left = planner.plan(make("left", angle), Patient(), limits)
+    right = planner.plan(make("right", angle), Patient(), limits)
     assert left.valid and right.valid
     assert abs(left.duration_s - right.duration_s) <= 1e-6
     pl, pr = left.samples["p"], right.samples["p"]
@@ -46,3 +53,11 @@ def test_mirror_helpers():
     assert (m.side, m.x_start, m.angle) == ("left", -0.05, task.angle)
     assert mirror_task(m) == task
     assert mirror_patient(Patient(com_offset=(0.01, 0.02))).com_offset == (-0.01, 0.02)
+
+
+def test_mirror_joints_is_the_beds_mirror_and_its_own_inverse():
+    q = np.random.default_rng(1).uniform(-2.0, 4.0, (7, 4))
+    np.testing.assert_array_equal(mirror_joints(q), mirror_q(q))
+    np.testing.assert_allclose(mirror_joints(mirror_joints(q)), q, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(mirror_joints(q, rates=True),
+                                  -q[:, [1, 0, 3, 2]])
