@@ -29,6 +29,8 @@ VERIFY_BACKOFFS = 4
 """Attempts (each 3 % smaller) to confirm the largest turn with the whole pipeline."""
 VERIFY_BACKOFF_FACTOR = 0.97
 """Factor on the candidate angle after each attempt that did not plan valid."""
+PATH_REST_STEP = math.radians(2.5)
+"""Step [rad] of the inclinations at which a turn's way is checked for rest."""
 TURN_STATIC_BISECTIONS = 14
 """Bisection steps for the largest angle at which the body can rest at a turn's goal."""
 SHIFT_SCAN_STEP = 0.01
@@ -171,13 +173,54 @@ class RestChecks:
                 best = bad
         return False, [n for _, n in sorted(best or [(1.0, "workspace")], reverse=True)]
 
+    def path_rest_rows(self, task: Task, patient: Patient, limits: Limits):
+        """Can the body rest on the way of a turn? :meth:`goal_rest_rows` at every
+        :data:`PATH_REST_STEP` of inclination up to ``task.angle`` and at the angle itself,
+        all in one evaluation: returns ``(first, rows)``, the first angle [rad] at which no
+        alpha holds the body at rest and its rows violated at the best alpha, worst first,
+        or ``(None, [])``. A quasi-static turn passes through every inclination between
+        its start and its goal, so a turn beyond ``first`` is infeasible whatever its goal
+        allows: measured at mu 0.1 (FoS 1.5), the body rests at 80 deg but at no
+        inclination from 42 to 70 deg, and the 80-degree request cost three IPOPT solves
+        of 150 iterations (45 s under load) before it was refused."""
+        n = max(1, int(math.ceil(task.angle / PATH_REST_STEP - 1e-9)))
+        angles = np.minimum(np.arange(1, n + 1) * PATH_REST_STEP, task.angle)
+        alphas = np.linspace(limits.alpha_min, limits.alpha_max, 41)
+        poses, sheet = [], None
+        for angle in angles:
+            spec = task_spec(Task(task.kind, task.side, float(angle), task.dx, task.x_start),
+                             patient, self.bed, limits)
+            if sheet is None:
+                sheet = self.model.reference_sheet(spec.p_start, patient, limits)
+            x = spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0]
+            poses += [[x, spec.p_goal[1], spec.p_goal[2], a] for a in alphas]
+        try:
+            g = self.rest_rows_at(np.array(poses), patient, limits, sheet)
+        except CradleError:
+            return None, []          # the one-by-one check of the goal decides
+        g = g.reshape(len(angles), len(alphas), -1)
+        restable = np.any(np.all(g <= 0, axis=2), axis=1)
+        if restable.all():
+            return None, []
+        k = int(np.argmin(restable))
+        worst = g[k].max(axis=1)
+        best = g[k][int(np.argmin(worst))]
+        bad = sorted(((v, n) for n, v in zip(self.stage.names, best) if v > 0), reverse=True)
+        return float(angles[k]), [n for _, n in bad]
+
     def static_turn_limit(self, task: Task, patient: Patient, limits: Limits) -> float:
-        """Largest angle [rad] up to ``task.angle`` at which the body can rest at the goal
-        (:meth:`goal_rest_rows`), by :data:`TURN_STATIC_BISECTIONS` bisection steps; 0 if
-        none."""
-        if self.goal_rest_rows(task, patient, limits, task.angle)[0]:
-            return task.angle
-        lo, hi = 0.0, task.angle
+        """Largest angle [rad] up to ``task.angle`` up to which the body can rest at every
+        inclination (:meth:`path_rest_rows`, then :meth:`goal_rest_rows` by
+        :data:`TURN_STATIC_BISECTIONS` bisection steps between the last angle that rests and
+        the first that does not); 0 if none."""
+        first, _ = self.path_rest_rows(task, patient, limits)
+        if first is None:
+            if self.goal_rest_rows(task, patient, limits, task.angle)[0]:
+                return task.angle
+            first = task.angle
+        lo, hi = max(0.0, first - PATH_REST_STEP), first
+        if lo > 0.0 and not self.goal_rest_rows(task, patient, limits, lo)[0]:
+            lo = 0.0
         for _ in range(TURN_STATIC_BISECTIONS):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if self.goal_rest_rows(task, patient, limits, mid)[0] else (lo, mid)

@@ -253,21 +253,26 @@ class RepositioningNLP:
         return lbw, ubw
 
     # ------------------------------------------------------------------ solve
-    def solve(self, params: np.ndarray, w0: np.ndarray, warm: dict | None = None) -> NLPSolution:
+    def solve(self, params: np.ndarray, w0: np.ndarray, warm: dict | None = None,
+              max_iter: int | None = None) -> NLPSolution:
         """Solve from the initial guess ``w0``; ``warm`` (multipliers of an earlier solve)
-        turns on IPOPT's warm start."""
+        turns on IPOPT's warm start; ``max_iter`` (IPOPT only, not with ``warm``) caps the
+        iterations below :data:`MAX_ITER` (a solver built once per cap, from the same NLP
+        or compiled library)."""
         lbw, ubw = self.bounds()
         args = dict(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
         if warm is not None:
             args.update(lam_x0=warm["lam_x"], lam_g0=warm["lam_g"])
         t0 = time.perf_counter()
         if warm is not None and self.solver_name == "ipopt":
-            sol = self._warm_solver()(**args)
+            solver = self._warm_solver()
+        elif max_iter is not None and max_iter != MAX_ITER and self.solver_name == "ipopt":
+            solver = self._capped_solver(int(max_iter))
         else:
-            sol = self.solver(**args)
+            solver = self.solver
+        sol = solver(**args)
         dt = time.perf_counter() - t0
-        stats = (self._warm_solver() if (warm is not None and self.solver_name == "ipopt")
-                 else self.solver).stats()
+        stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()
         X, U, B, T = self.unpack(w)
         g = np.asarray(sol["g"]).ravel()
@@ -301,6 +306,16 @@ class RepositioningNLP:
     def violation(self, g: np.ndarray) -> float:
         """Largest violation of the constraints ``lbg <= g <= ubg`` [-]."""
         return float(np.max(np.maximum(self.lbg - g, g - self.ubg), initial=0.0))
+
+    def _capped_solver(self, max_iter: int):
+        """The solver with IPOPT's iterations capped at ``max_iter`` (built once per cap)."""
+        capped = self.__dict__.setdefault("_capped", {})
+        if max_iter not in capped:
+            opts = {k: (dict(v, max_iter=max_iter) if k == "ipopt" else v)
+                    for k, v in self.opts.items()}
+            capped[max_iter] = ca.nlpsol(f"repositioning_{max_iter}", "ipopt",
+                                         self._nlp_source(), opts)
+        return capped[max_iter]
 
     def _warm_solver(self):
         if self._warm is None:

@@ -32,6 +32,7 @@ from ..constraints import JointBox, limits_vector
 from ..document import build_document
 from ..errors import WorkspaceError
 from ..feasibility import (
+    ANGLE_SEARCH_TOL,
     VERIFY_BACKOFF_FACTOR,
     PlanInfeasible,
     binding_rows,
@@ -75,6 +76,12 @@ answers what is still exceeded."""
 MIRRORED = ("turn", "supine", "recenter+turn")
 """Tasks with a side: on a mirror-symmetric bed a right one is solved as its mirror image
 (:func:`mirror_solution`), so that left and right plans are mirror images."""
+SEARCH_MAX_ITER = 60
+"""IPOPT's iteration cap for a candidate of the largest-turn search (:func:`nlp_plans`;
+the request itself and the confirming plan keep :data:`planner.nlp.MAX_ITER`): a candidate
+that does not solve took all 150 iterations from each of the two guesses, 37 to 51 s under
+load for the 80-degree turn at mu 0.1 (five such candidates: 247 s in all); the candidates
+that solve take 15 to 45 iterations."""
 MIRROR_TOL = 1e-9
 """How much more a mirrored solution may violate its constraints than the solution it
 mirrors (rounding) before the request is solved directly instead."""
@@ -113,7 +120,7 @@ class OptimalStrategy:
 def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits,
               weights: Weights = Weights(), slip_tightening: float = 0.0,
               solves: list | None = None, retry_fold: bool = True,
-              guess_from: dict | None = None):
+              guess_from: dict | None = None, max_iter: int | None = None):
     """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
 
     The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
@@ -144,7 +151,8 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         fold_ceiling(context.model, patient, nlp_limits, spec))
     if task.kind in MIRRORED and task.side == "right" and mirror_symmetric(context.bed):
         left = solve_nlp(context, mirror_task(task), mirror_patient(patient), limits, weights,
-                         slip_tightening, solves, retry_fold, mirror_knots(guess_from))[0]
+                         slip_tightening, solves, retry_fold, mirror_knots(guess_from),
+                         max_iter)[0]
         mirrored = mirror_solution(nlp, left, params)
         if mirrored is not None:
             return mirrored, spec, sheet, params
@@ -152,13 +160,13 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
                                                           limits, guess_from)
     if w0 is None:
         w0 = initial_guess(context.model, nlp, spec, patient, limits)
-    sol = nlp.solve(params, w0)
+    sol = nlp.solve(params, w0, max_iter=max_iter)
     if solves is not None:
         solves.append((sol.iterations, sol.solve_time_s))
     if not sol.success or (retry_fold and crosses_fold(context, sol, spec, patient, sheet)):
         # a second guess: alpha following the no-slip-safe alpha
         second = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
-                                                 1.3, safe_path=True))
+                                                 1.3, safe_path=True), max_iter=max_iter)
         if solves is not None:
             solves.append((second.iterations, second.solve_time_s))
         if not sol.success or (second.success
@@ -210,7 +218,7 @@ def nlp_plans(context: PlanContext, task: Task, patient: Patient, limits: Limits
     (:func:`crosses_fold`; a crossing is not retried from the second guess, which measured
     at 80 deg and mu 0.35 crossed too): a candidate for the largest turn."""
     sol, spec, sheet, _ = solve_nlp(context, task, patient, limits, weights, NO_SLIP_MARGIN,
-                                    retry_fold=False)
+                                    retry_fold=False, max_iter=SEARCH_MAX_ITER)
     return sol.success and not crosses_fold(context, sol, spec, patient, sheet)
 
 
@@ -262,10 +270,15 @@ def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Lim
     plans do not search again); ``hint`` [rad] a likely answer to try first;
     ``upper_fails``: ``task.angle`` itself is known not to plan (not tried again). None if
     nothing can be planned."""
+    static = context.rest.static_turn_limit(task, patient, limits)
+    if hint is None and 0.0 < static < task.angle:
+        # below a static limit the largest turn is usually within a degree of it: one NLP
+        # solve there instead of a bisection from zero (measured at 80 deg and mu 0.1: the
+        # static limit 40.9 deg did not solve, 39.9 did; six bisection steps had followed)
+        hint = static - ANGLE_SEARCH_TOL
     candidate = largest_nlp_turn(
-        lambda t: nlp_plans(context, t, patient, limits, weights),
-        context.rest.static_turn_limit(task, patient, limits), task, progress=context.progress,
-        hint=hint, upper_fails=upper_fails)
+        lambda t: nlp_plans(context, t, patient, limits, weights), static, task,
+        progress=context.progress, hint=hint, upper_fails=upper_fails)
     return confirm_largest_turn(
         candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
                                           search=False).summary["valid"], task)
@@ -303,6 +316,15 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         if abs(task.dx) > abs(max_shift):
             raise PlanInfeasible(f"transfer by {task.dx:+.3f} m (largest shift the bed "
                                  f"geometry allows: {max_shift:+.3f} m)", stop)
+    if task.kind == "turn":       # every inclination on the way must hold at rest too
+        first, rows = context.rest.path_rest_rows(task, patient, limits)
+        if first is not None and first < task.angle - 1e-9:
+            if search:
+                progress(f"the body cannot rest at {math.degrees(first):.1f} deg on the way: "
+                         "searching the largest turn")
+            raise PlanInfeasible(f"{task.kind} by {math.degrees(task.angle):.1f} deg "
+                                 f"(no rest at {math.degrees(first):.1f} deg on the way)",
+                                 rows, largest(limits))
     if task.kind in TURNS:
         ok, rows = context.rest.goal_rest_rows(task, patient, limits, task.angle)
         if not ok:
