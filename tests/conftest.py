@@ -3,6 +3,7 @@ airborne reference pose ``p0`` with its sheet state (rollers at gamma = 0)."""
 
 from __future__ import annotations
 
+import copy
 import fcntl
 import json
 import math
@@ -167,3 +168,22 @@ def table_comparison(tmp_path_factory) -> dict:
     from planner import slip
 
     return _once_per_run(tmp_path_factory, "table_comparison.json", slip.compare_table)
+
+
+@pytest.fixture
+def shared_compare_table(table_comparison, monkeypatch):
+    """:func:`planner.slip.compare_table` answered from :func:`table_comparison` (the real
+    function's result, computed once per run) for the call with the default fit range, as
+    the ``cradle compare-table`` command makes it: the tests of the command check its output
+    and exit, not the ~15 s search again. Any other call goes to the real function."""
+    from planner import slip
+
+    real = slip.compare_table
+
+    def once(*args, **kwargs):
+        if args or kwargs:
+            return real(*args, **kwargs)
+        return copy.deepcopy(table_comparison)
+
+    monkeypatch.setattr(slip, "compare_table", once)
+    return table_comparison

@@ -152,13 +152,17 @@ def test_slip_curve_unwritable_output(tmp_path, capsys):
     assert "Traceback" not in err
 
 
-@pytest.fixture(scope="module")
-def compare_json():
+@pytest.fixture
+def compare_json(shared_compare_table):
+    """``cradle compare-table --json``, the comparison itself computed once per run
+    (tests/conftest.py shared_compare_table): the command prints it whole."""
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         code = main(["compare-table", "--json"])
     assert code == 0
-    return json.loads(out.getvalue())
+    data = json.loads(out.getvalue())
+    assert data == shared_compare_table
+    return data
 
 
 def test_compare_table_json(compare_json):
@@ -282,11 +286,17 @@ def test_show_failing_gif_leaves_no_picture(turn_plan_file, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
-def test_json_output_into_a_closed_pipe_is_not_an_error():
-    """``cradle compare-table --json | head -1``: the reader goes away early; no internal
-    error, no traceback, exit 0."""
-    proc = subprocess.run(f"{sys.executable} -m runtime.cli compare-table --json | head -1",
-                          shell=True, capture_output=True, text=True, timeout=120,
+@pytest.mark.parametrize("reader", ["head -1", "true"])
+def test_json_output_into_a_closed_pipe_is_not_an_error(reader):
+    """``cradle slip-limit ... --json | head -1``: the reader goes away early (``true``: before
+    anything is written); no internal error, no traceback, exit 0 (cradle's own status, not
+    the reader's). The pipe does not depend on the command: slip-limit answers in a second,
+    where compare-table searched for ~15 s before writing the same kind of JSON."""
+    cradle = f"{sys.executable} -m runtime.cli slip-limit --aspect 2.9 --mu 0.2 --alpha-deg 40 --json"
+    proc = subprocess.run(["bash", "-c", f"{cradle} | {reader}; exit ${{PIPESTATUS[0]}}"],
+                          capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
-    assert proc.stdout.strip() == "{"
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == ("{" if reader.startswith("head") else "")
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
+    assert proc.stderr == ""

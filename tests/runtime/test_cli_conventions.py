@@ -135,7 +135,8 @@ def test_the_detector_finds_a_bare_number():
     assert unlabelled("final error 1.2 mm, mu = 0.2, 3 of 4 turns") == []
 
 
-def test_slip_limit_and_table_numbers_are_labelled():
+def test_slip_limit_and_table_numbers_are_labelled(shared_compare_table):
+    # the comparison itself computed once per run (tests/conftest.py shared_compare_table)
     assert not unlabelled(_out(["slip-limit", "--aspect", "2.9", "--mu", "0.2", "--alpha-deg", "40"]))
     table = _out(["compare-table"]).splitlines()
     # the table's rows are columns under a header with their unit: [deg] in the title
