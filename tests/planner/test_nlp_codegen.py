@@ -80,7 +80,7 @@ def test_a_library_that_fails_its_checksum_or_its_index_is_not_loaded(cache):
 
 
 @pytest.mark.slow
-def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner):
+def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner, turn_plan):
     if cg.compiler() is None:
         pytest.skip("no C compiler")
     task = Task("turn", "left", math.radians(30.0))
@@ -89,12 +89,16 @@ def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner):
     assert not ref.nlp.compiled
     comp = Planner(compiled=True)
     assert comp.nlp.compiled and comp.nlp.codegen_status == "compiled", comp.nlp.codegen_status
-    sol_ref, *_ = ref.solve_nlp(task, patient, limits)
-    sol_cmp, *_ = comp.solve_nlp(task, patient, limits)
+    # the interpreted plan: the session's turn_plan (tests/conftest.py), which is
+    # ref.plan(task, patient, limits) made once; each plan carries its NLP solution
+    plan_ref = turn_plan
+    plan_cmp = comp.plan(task, patient, limits)
+    for key in ("task", "patient", "bed", "limits"):
+        assert plan_cmp.doc[key] == plan_ref.doc[key], key
+    sol_ref, sol_cmp = plan_ref.nlp, plan_cmp.nlp
+    assert plan_ref.attempts == plan_cmp.attempts
     assert sol_ref.success and sol_cmp.success
     np.testing.assert_allclose(sol_cmp.raw["w"], sol_ref.raw["w"], rtol=0, atol=1e-9)
-    plan_ref = ref.plan(task, patient, limits)
-    plan_cmp = comp.plan(task, patient, limits)
     assert plan_ref.summary["valid"] and plan_cmp.summary["valid"]
     assert abs(plan_ref.summary["duration_s"] - plan_cmp.summary["duration_s"]) <= 1e-9
     for name in ("p", "q"):
