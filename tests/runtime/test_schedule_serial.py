@@ -25,10 +25,15 @@ from runtime.schedule import SerialSession
 
 from bed_processes import CRADLE, final_state, kill_quietly, read_log, start_emulate, stop_emulate
 
-SCHEDULE = '''duration_h = 1
+TURN_DEG = 10.0
+"""The programme's turn in the end-to-end test: what it checks (the turn through the ports
+ends at the plan's goal, the dwell, the stop in it, the records) does not depend on the
+angle; 10 degrees takes less real time than the default 30."""
+
+SCHEDULE = f'''duration_h = 1
 [[step]]
 position = "left"
-angle_deg = 30
+angle_deg = {TURN_DEG:g}
 dwell_min = 30
 '''
 
@@ -138,10 +143,11 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     goal = planfile.load(logs / "plan_00.json")["samples"]["p"][-1]
     p = state["p_true"]
     assert 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]) < 3.0
-    assert math.degrees(abs(p[2] - goal[2])) < 1.0 and math.degrees(p[2]) > 29.0
+    assert math.degrees(abs(p[2] - goal[2])) < 1.0 and math.degrees(p[2]) > TURN_DEG - 1.0
     assert state["watchdog_trips"] == 0
     run = read_log(logs / "run_000.jsonl")
-    assert run[-1].get("halt_reason") is None and len(run) > 600
+    plan_ticks = round(float(planfile.load(logs / "plan_00.json")["samples"]["t"][-1]) / 0.01)
+    assert run[-1].get("halt_reason") is None and len(run) > plan_ticks   # every tick logged
     last = read_log(logs / "schedule.jsonl")[-1]
     assert last["end"] is True and last["stopped"] is True and last["bed"] == "serial"
     assert last["turns_done"] == 1 and last["max_slip_mm"] is None
