@@ -49,6 +49,15 @@ EXAMPLES = settings(max_examples=1000, deadline=None, derandomize=True,
                     suppress_health_check=list(HealthCheck))
 SOME = settings(max_examples=300, deadline=None, derandomize=True,
                 suppress_health_check=list(HealthCheck))
+OPTION_EXAMPLES = settings(max_examples=200, deadline=None, derandomize=True,
+                           suppress_health_check=list(HealthCheck))
+"""The numeric options' malformed values: 200 examples draw every class that 1000 drew for
+each option (measured: text that is no number, below and above the range, 15 or 16 of the
+16 special spellings, fractions for the counts, lists for the list: each 17+ times; the
+counts' in-range decimals such as '20.0': once, 2-3 times in 1000), in ~0.3 s instead of
+~3-6 s. The file kinds keep 1000: the plan's, the log's and the scenario's mutations are
+not exhausted by 1000 (the plan's: 486 distinct (mutation, path) pairs in 1000, 156 in
+300), so fewer would try fewer paths."""
 PARSER = build_parser()
 PLAN_SAMPLES = 12
 """Samples kept of the default turn for the plan kind (small: fast to write and read)."""
@@ -458,7 +467,7 @@ def test_malformed_option_value_is_a_usage_error(option, small_plan, tmp_path, c
     fill = {"out": str(tmp_path), "plan": str(small_plan[1])}
     argv0 = [a.format(**fill) for a in before]
 
-    @EXAMPLES
+    @OPTION_EXAMPLES
     @given(_malformed_values(lo, hi, integer, is_list).filter(
         lambda s: not _valid(s, lo, hi, lo_open, integer, is_list)))
     def prop(value):
