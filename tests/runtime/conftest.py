@@ -43,6 +43,17 @@ def make_run(plan_doc, sim_model, sim_forward):
     return make
 
 
+@pytest.fixture(scope="session")
+def demo_qp_run(plan_doc):
+    """``execute_on_virtual_bed(plan_doc, Scenario.demo(), "qp")``: the default turn on the
+    demo scenario with the QP tracker, run once per session (test_executor,
+    test_qp_on_the_demo and test_slip_observer read the same run; ~3 s each)."""
+    from runtime.sim.scenario import Scenario
+    from runtime.virtual_run import execute_on_virtual_bed
+
+    return execute_on_virtual_bed(plan_doc, Scenario.demo(), "qp")
+
+
 @pytest.fixture
 def emulator(plan_doc, sim_model, sim_forward):
     """The default turn's patient hanging at the plan's start, the bed served on two ptys in

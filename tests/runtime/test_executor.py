@@ -21,8 +21,9 @@ SHIFT = Scenario(disturbances=(Disturbance("com_shift", t_start=2.0, shift_m=0.0
 
 
 @pytest.fixture(scope="module")
-def demo_qp(plan_doc):
-    return execute_on_virtual_bed(plan_doc, Scenario.demo(), "qp")
+def demo_qp(demo_qp_run):
+    """The demo run in QP mode (tests/runtime/conftest.py: once per session)."""
+    return demo_qp_run
 
 
 @pytest.fixture(scope="module")

@@ -8,13 +8,10 @@ from __future__ import annotations
 
 import pytest
 
-from runtime.sim.scenario import Scenario
-from runtime.virtual_run import execute_on_virtual_bed
-
 
 @pytest.mark.slow
-def test_demo_run_has_no_qp_failure_and_keeps_its_figures(plan_doc):
-    run = execute_on_virtual_bed(plan_doc, Scenario.demo(), "qp")
+def test_demo_run_has_no_qp_failure_and_keeps_its_figures(demo_qp_run):
+    run = demo_qp_run      # execute_on_virtual_bed(plan_doc, Scenario.demo(), "qp"), once per session
     s = run.summary
     assert s["qp_failures"] == 0, s["qp_failures_by_status"]
     assert not any(f.startswith("qp ") for r in run.log for f in r["faults"])

@@ -35,11 +35,11 @@ def test_the_raw_slip_is_the_sheet_moved_between_the_sides(model, forward, patie
 
 
 @pytest.fixture(scope="module")
-def runs(plan_doc):
+def runs(plan_doc, demo_qp_run):
     """The default turn on the virtual bed (kinetic friction 0.8, a stretching sheet) under
-    the demo's noise, latency and push, for a few true patients."""
+    the demo's noise, latency and push, for a few true patients (the demo patient's run is
+    the session's demo_qp_run: the same call, tests/runtime/conftest.py)."""
     cases = {
-        "demo": Scenario.demo(),
         # the friction as planned: these patients do not slip (measured: 0.0 mm)
         # (without the push: 6 N m moves a 60 kg patient 15 mm off the plan, and the
         # supervisor's pose check stops that run; no slip)
@@ -54,7 +54,8 @@ def runs(plan_doc):
         "friction 50 %, larger": dataclasses.replace(Scenario.demo(), mu_factor=0.5,
                                                      a_factor=1.1, b_factor=1.1),
     }
-    runs = {k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()}
+    runs = {"demo": demo_qp_run}
+    runs.update({k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()})
     runs["friction 50 %, larger, no re-plan"] = execute_on_virtual_bed(
         plan_doc, cases["friction 50 %, larger"], replan_on_slip=False)
 
