@@ -439,7 +439,8 @@ def test_lost_tracker_records_are_counted_in_the_summary(turn_plan_file, emulato
     emu = emulator
     emu.tracker.set_faults(p_drop=0.002, p_dup=0.001, p_flip=0.001)
     code, s, err, _ = run_execute(turn_plan_file, emu.tracker_path, emu.motors_path)
-    assert code == 0, err
+    assert code == 0, (err, s and {k: s.get(k) for k in ("halt_reason", "outcome",
+                                                         "tracker_records_lost")})
     tr = emu.tracker
     injected = tr.bytes_dropped + tr.bytes_flipped + tr.bytes_duplicated + tr.overruns
     print(f"\ntracker faults injected {injected}, records lost {s['tracker_records_lost']} "
