@@ -72,3 +72,29 @@ def test_a_large_turn_at_high_friction_stays_below_the_fold_and_plans_valid(plan
     assert p[-1, 2] == pytest.approx(math.radians(80.0), abs=1e-6)
     side = fold_sign(planner.model, p[::10], Patient(mu=0.35), np.asarray(plan.doc["sheet"]))
     assert np.all(side == side[0])
+
+
+def test_the_way_of_a_turn_must_hold_at_rest(planner):
+    """At mu 0.1 (FoS 1.5) the body rests at 80 deg but at no inclination from 42 to 70
+    deg: the way is checked at every 2.5 deg (planner.feasibility.RestChecks.path_rest_rows);
+    with the planned friction every inclination of the envelope's turns rests."""
+    first, rows = planner.rest.path_rest_rows(Task.turn("left", 80.0), Patient(mu=0.1),
+                                              Limits())
+    assert first == pytest.approx(math.radians(42.5)) and rows[0] == "no_slip_-"
+    assert planner.rest.goal_rest_rows(Task.turn("left", 80.0), Patient(mu=0.1), Limits(),
+                                       math.radians(80.0))[0]
+    assert planner.rest.path_rest_rows(Task.turn("left", 80.0), Patient(), Limits()) == (None, [])
+
+
+def test_a_turn_through_inclinations_that_cannot_hold_is_refused_with_a_largest_angle(planner):
+    """It used to take three IPOPT solves of 150 iterations for the request and a bisection
+    with failing candidates (309 s wall under load); now refused before any solve of the
+    request, the largest turn searched from just below the static limit."""
+    with pytest.raises(PlanInfeasible) as info:
+        planner.plan(Task.turn("left", 80.0), Patient(mu=0.1), Limits())
+    assert "no rest at 42.5 deg on the way" in str(info.value)
+    assert info.value.binding[0] == "no_slip_-" and info.value.exit_code == 3
+    largest = info.value.largest_angle
+    assert math.radians(39.0) < largest < math.radians(42.5)
+    assert planner.plan(Task.turn("left", math.degrees(largest)), Patient(mu=0.1),
+                        Limits()).valid
