@@ -22,9 +22,10 @@ tensions ``T_i`` of the measured state and an unknown compliance ``c``
 (T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the
 tension ratio is below what the lowest plausible friction :data:`MU_FLOOR` holds,
 ``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)``, or below what a state held
-:data:`PROVEN_LAG_TICKS` ago without an alarm needed — and then runs a two-sided CUSUM, a jump test
-and a step test (a rise by :data:`STEP_THRESHOLD_M` within :data:`STEP_WINDOW_S`) on the
-residual ``r = s - s_bias``; an alarm is slip. At the onset the capstan
+:data:`PROVEN_LAG_TICKS` ago without an alarm needed — and then runs a two-sided CUSUM
+and a jump test on the residual ``r = s - s_bias``, and a step test on ``s`` with the
+present fit (a rise by :data:`STEP_THRESHOLD_M` within :data:`STEP_WINDOW_S`); an alarm is
+slip. At the onset the capstan
 condition holds with equality, so the friction is estimated as the largest
 ``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
 mu).

@@ -81,7 +81,8 @@ SEARCH_MAX_ITER = 60
 the request itself and the confirming plan keep :data:`planner.nlp.MAX_ITER`): a candidate
 that does not solve took all 150 iterations from each of the two guesses, 37 to 51 s under
 load for the 80-degree turn at mu 0.1 (five such candidates: 247 s in all); the candidates
-that solve take 15 to 45 iterations."""
+of that search that solved took 17 to 26 iterations (the hardest request of the envelope,
+80 deg at mu 0.35, 44)."""
 MIRROR_TOL = 1e-9
 """How much more a mirrored solution may violate its constraints than the solution it
 mirrors (rounding) before the request is solved directly instead."""
