@@ -35,6 +35,7 @@ import numpy as np
 
 from .constraints import LIMIT_FIELDS, StageConstraints, joint_acceleration_rows
 from .fold import FOLD_NODES, ceiling_function, inactive_values
+from .interrupts import interruptible
 from .model import statics as st
 from .params import Bed
 
@@ -270,7 +271,8 @@ class RepositioningNLP:
             solver = self._capped_solver(int(max_iter))
         else:
             solver = self.solver
-        sol = solver(**args)
+        with interruptible():     # a Ctrl-C inside IPOPT is not taken for a failed solve
+            sol = solver(**args)
         dt = time.perf_counter() - t0
         stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()

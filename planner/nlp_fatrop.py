@@ -58,6 +58,7 @@ import numpy as np
 
 from .constraints import LIMIT_FIELDS, StageConstraints, joint_acceleration_rows
 from .fold import FOLD_NODES, ceiling
+from .interrupts import interruptible
 from .model import statics as st
 from .nlp import EXPAND, STATE, NLPSolution, nlp_parameters, pack_nlp_params, triple_integrator_step
 from .params import Bed
@@ -271,7 +272,8 @@ class FatropRepositioningNLP:
         w0 = self.from_ipopt_layout(w0, params) if ipopt_layout else np.asarray(w0, float)
         lbw, ubw = self.bounds()
         t0 = time.perf_counter()
-        sol = self.solver(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
+        with interruptible():
+            sol = self.solver(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
         dt = time.perf_counter() - t0
         stats = self.solver.stats()
         w = np.asarray(sol["x"]).ravel()

@@ -1,0 +1,68 @@
+"""A Ctrl-C inside IPOPT is not lost (planner.interrupts): CasADi catches the
+KeyboardInterrupt raised in an NLP function and ends the solve as failed; around the solver
+call, interruptible() raises it once the solver has returned."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import casadi as ca
+import pytest
+
+from planner.interrupts import interruptible
+
+
+class SelfInterrupting(ca.Callback):
+    """f(x) = (x - 1)^2 that sends this process a SIGINT on its third evaluation: the
+    KeyboardInterrupt is raised inside IPOPT's loop, as a Ctrl-C during a plan's solve."""
+
+    def __init__(self):
+        ca.Callback.__init__(self)
+        self.calls = 0
+        self.construct("self_interrupting", {"enable_fd": True})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def eval(self, arg):
+        self.calls += 1
+        if self.calls == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+        return [(arg[0] - 1) ** 2]
+
+
+def solve_with_a_sigint():
+    f = SelfInterrupting()
+    x = ca.MX.sym("x")
+    solver = ca.nlpsol("s", "ipopt", {"x": x, "f": f(x)},
+                       {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes",
+                                                       "hessian_approximation": "limited-memory"}})
+    solver(x0=5.0)
+    return solver.stats()["return_status"]
+
+
+def test_casadi_swallows_a_ctrl_c_inside_ipopt():
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert solve_with_a_sigint() == "NonIpopt_Exception_Thrown"     # no KeyboardInterrupt
+
+
+def test_around_the_solver_the_ctrl_c_is_raised_after_it_returns():
+    with pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            solve_with_a_sigint()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+
+def test_a_program_s_own_sigint_handler_is_left_alone():
+    seen = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        with interruptible():
+            os.kill(os.getpid(), signal.SIGINT)
+        assert seen == [signal.SIGINT]
+    finally:
+        signal.signal(signal.SIGINT, old)
