@@ -7,6 +7,7 @@ The console script ``cradle`` is :func:`main`.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from planner import cli as planner_cli
@@ -48,7 +49,13 @@ def build_parser() -> Parser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``cradle`` with ``argv`` (default: the process's arguments); the exit code."""
+    """Run ``cradle`` with ``argv`` (default: the process's arguments); the exit code.
+
+    NumPy's BLAS gets one thread (set before NumPy is first imported, which this module
+    does not do): the tick's matrices are 4 x 4, and a BLAS worker thread would be one that
+    a SIGINT can land on while the tick QP holds it back from the main thread
+    (:mod:`runtime.qp`: OSQP's Ctrl-C listener would then take it)."""
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
     return run(build_parser(), argv)
 
 

@@ -64,6 +64,15 @@ class OperatorStop:
         self._previous = {}
 
 
+def leave_signals_to_the_main_thread() -> None:
+    """Called first in a thread's target: this thread blocks SIGINT and SIGTERM, so that a
+    signal sent to the process is delivered to the main thread (Python runs every handler
+    there anyway). In a process that runs the tick QP it is needed: while OSQP solves, the
+    main thread holds SIGINT back (:mod:`runtime.qp`), and one delivered to another thread
+    would meet OSQP's Ctrl-C listener, which takes it."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+
+
 def chain(*hooks):
     """One tick hook calling each of ``hooks`` (None skipped) in order."""
     hooks = tuple(h for h in hooks if h is not None)

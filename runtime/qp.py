@@ -34,10 +34,27 @@ an empty box.
 One OSQP object for the whole run, fixed sparsity (dense blocks), ``update`` + warm start
 each tick; the problem of every tick is inspectable (:meth:`TickQP.problem`) and a failed
 solve returns its status, not garbage.
+
+OSQP's Ctrl-C listener (compiled into the wheel, no run-time setting) replaces the process's
+SIGINT handler during each ``solve`` and restores it afterwards: a SIGINT that arrives
+inside a solve ends it as ``interrupted`` and never reaches the program. Measured on
+``cradle execute --bed sim`` with two SIGINTs at tick 150: 2 runs of 200 ran the whole plan
+to exit 0, the operator's stop lost, the log's one ``interrupted`` tick the only trace. So
+the main thread holds SIGINT back during each solve (``pthread_sigmask``; a signal that
+arrives meanwhile stays pending and is delivered to the program's own handler, e.g. the
+operator's stop, as soon as the solve returns and OSQP has put that handler back). That
+is the whole cure when no other thread of the process takes SIGINT (``cradle`` gives NumPy's
+BLAS one thread, and its own threads block it:
+:func:`runtime.operator_stop.leave_signals_to_the_main_thread`); where one does (a
+notebook's BLAS workers), OSQP's listener may still take the signal: an interrupted solve
+then passes it on (:data:`signal.SIGINT` raised again) and is solved again
+(:data:`INTERRUPT_RESOLVES` times at most). One arriving at such a thread after the
+solve's last check would still be lost there.
 """
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass
 
@@ -70,6 +87,11 @@ scaled problems (increments of 1e-4 rad against rows of order 1): 247 of 30000 r
 feasible ticks of the property test's kind were answered "primal infeasible", 0 with 1e-9."""
 SOFT_ROWS = ("alpha_min", "alpha_max", "clearance", "edge_left", "edge_right")
 OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
+_SIGINT = {signal.SIGINT}
+INTERRUPT_RESOLVES = 3
+"""How many times a solve that a SIGINT interrupted is solved again (each SIGINT passed on
+first); a tick still interrupted then is answered by the hold, as any failed solve."""
 
 
 @dataclass
@@ -174,18 +196,7 @@ class TickQP:
         Px = self._P_flat[self._P_idx]   # upper triangle in csc (column-major) order
         Ax = self._Ax                    # column-major (csc) order of the dense block
         t0 = time.perf_counter()
-        core = self._core
-        if core is not None:
-            lower_os = np.maximum(lower, -self._infty, out=self._l_os)
-            upper_os = np.minimum(upper, self._infty, out=self._u_os)
-            core.update_data_vec(q=qv, l=lower_os, u=upper_os)
-            core.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
-            core.solve()
-            info, x_all = core.info, core.solution.x
-        else:
-            self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
-            res = self.solver.solve(raise_error=False)
-            info, x_all = res.info, res.x
+        info, x_all = self._solve_passing_sigint(Px, Ax, qv, lower, upper)
         dt_s = time.perf_counter() - t0
         ok = info.status_val in OK_STATUSES
         x = np.array(x_all[:4], float) if ok else np.zeros(4)
@@ -195,3 +206,35 @@ class TickQP:
         # acceleration excess); a failed solve holds the correction as far as the box allows
         x = np.clip(x, lo, hi)
         return TickSolution(ok, x, str(info.status), dt_s, int(info.iter))
+
+    def _solve_passing_sigint(self, Px, Ax, qv, lower, upper):
+        """The data given to OSQP and solved, ``(info, x)``; a solve a SIGINT interrupted
+        raises that SIGINT again in this process (the program's handler runs) and is posed
+        and solved again (posed: OSQP marks a problem unsolved only when its data is
+        updated; a second solve of the same problem that ends at its iteration cap still
+        reports "interrupted"), at most :data:`INTERRUPT_RESOLVES` times (the module
+        docstring)."""
+        core = self._core
+        for _ in range(INTERRUPT_RESOLVES + 1):
+            if core is not None:
+                lower_os = np.maximum(lower, -self._infty, out=self._l_os)
+                upper_os = np.minimum(upper, self._infty, out=self._u_os)
+                core.update_data_vec(q=qv, l=lower_os, u=upper_os)
+                core.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            else:
+                self.solver.update(Px=Px, Ax=Ax, q=qv, l=lower, u=upper)
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT)
+            try:
+                if core is not None:
+                    core.solve()
+                    info, x_all = core.info, core.solution.x
+                else:
+                    res = self.solver.solve(raise_error=False)
+                    info, x_all = res.info, res.x
+            finally:    # a SIGINT held back meanwhile reaches the program's handler here
+                if signal.SIGINT not in held:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGINT)
+            if info.status_val != INTERRUPTED:
+                break
+            signal.raise_signal(signal.SIGINT)   # the handler runs here, before the re-solve
+        return info, x_all

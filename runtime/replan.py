@@ -462,6 +462,9 @@ class ReplanWorker:
         self._proc.stdin.flush()
 
     def _read(self, stream) -> None:
+        from .operator_stop import leave_signals_to_the_main_thread
+
+        leave_signals_to_the_main_thread()
         try:
             while True:
                 head = stream.read(8)

@@ -202,6 +202,7 @@ def _operator_signals(plan, log, signals, after_ticks=150):
             if os.path.exists(log) and log.read_text().count("\n") >= after_ticks:
                 break
             time.sleep(0.002)
+        takers = _threads_taking_sigint(proc.pid)
         for name in signals:
             proc.send_signal(getattr(signal, name))
         out, err = proc.communicate(timeout=60.0)
@@ -211,7 +212,27 @@ def _operator_signals(plan, log, signals, after_ticks=150):
         summary = json.loads(out)
     except json.JSONDecodeError:
         summary = None
+    assert takers == [proc.pid], "a thread besides the main one would take SIGINT"
     return proc.returncode, summary, err, read_log(log)
+
+
+def _threads_taking_sigint(pid: int) -> list[int]:
+    """The threads of process ``pid`` that do not block SIGINT (from ``/proc``): only the
+    main one should, or OSQP's Ctrl-C listener could take an operator's stop
+    (:mod:`runtime.qp`)."""
+    import os
+    import signal
+
+    takers = []
+    for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
+        try:
+            status = open(f"/proc/{pid}/task/{tid}/status").read()
+        except OSError:          # the thread ended meanwhile
+            continue
+        blocked = int(status.split("SigBlk:")[1].split()[0], 16)
+        if not blocked >> (signal.SIGINT - 1) & 1:
+            takers.append(tid)
+    return takers
 
 
 @pytest.mark.slow
@@ -283,6 +304,7 @@ def test_ctrl_c_while_the_bed_holds_for_a_re_plan_is_final(turn_plan_file, tmp_p
         end = time.monotonic() + 120.0
         while time.monotonic() < end and proc.poll() is None:
             if os.path.exists(log) and "holding (re-planning)" in log.read_text():
+                takers = _threads_taking_sigint(proc.pid)   # the re-plan's reader runs now
                 proc.send_signal(signal.SIGINT)
                 break
             time.sleep(0.01)
@@ -290,6 +312,7 @@ def test_ctrl_c_while_the_bed_holds_for_a_re_plan_is_final(turn_plan_file, tmp_p
     finally:
         kill_quietly(proc)
     assert proc.returncode == 5, err
+    assert takers == [proc.pid]
     s = json.loads(out)
     assert s["outcome"] == "stopped" and s["replans"] == 0 and s["slip_detected"] is True
     assert "operator stop (SIGINT)" in s["replan_refused"]

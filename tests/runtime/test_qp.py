@@ -266,3 +266,102 @@ def test_direct_solver_calls_are_the_wrappers(qp):
                 for t in (direct, wrapped))
         assert (a.found, a.status, a.iterations) == (b.found, b.status, b.iterations)
         assert np.array_equal(a.dq, b.dq)
+
+
+def _long_solve_interrupted(handler):
+    """A tick QP whose solve runs to a 300000-iteration cap (about 0.25 s), a real SIGINT
+    sent to this process 30 ms into it, ``handler`` the program's SIGINT handler:
+    ``(solution, iterations cap)``."""
+    import os
+    import signal
+    import threading
+
+    qp = TickQP(QP_ROWS)
+    cap = 300000
+    qp.solver.update_settings(max_iter=cap, eps_abs=1e-300, eps_rel=0.0)  # never converges
+    J_pq, error, base, q_meas, cmd_prev, v_prev, g0, G = _random_state(3, 1.0, False, False)
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        timer = threading.Timer(0.03, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        try:
+            return qp.solve(J_pq, error, 0.3, base, q_meas, cmd_prev, v_prev, DT, BOX, g0, G), cap
+        finally:
+            timer.join()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_a_sigint_inside_the_solve_reaches_the_programs_handler():
+    """OSQP's own Ctrl-C listener takes a SIGINT that arrives inside its solve (the solve
+    ends "interrupted", the program never sees it: the operator's stop was lost so in
+    2 of 200 ``cradle execute`` runs). The tick QP passes it on: the program's handler runs,
+    from the tick's solve, and the problem is solved again, to its own end."""
+    seen = []
+
+    def handler(signum, frame):
+        seen.append(frame.f_code.co_name)
+
+    sol, cap = _long_solve_interrupted(handler)
+    # passed on by the QP, once (raised again, or released when the solve returned: which
+    # one depends on the thread the kernel gave it to, :func:`..._held_back_...` below)
+    assert seen in (["_solve_passing_sigint"], ["pthread_sigmask"])
+    assert sol.status == "maximum iterations reached" and sol.iterations == cap  # re-solved
+    assert not sol.found and np.all(sol.dq == np.clip(np.zeros(4), *_hold_box()))
+
+
+def _hold_box():
+    J_pq, error, base, q_meas, cmd_prev, v_prev, g0, G = _random_state(3, 1.0, False, False)
+    lo, hi = BOX.tick_bounds(cmd_prev, v_prev, DT)
+    return lo - base, hi - base
+
+
+def test_a_sigint_inside_the_solve_is_a_keyboard_interrupt_under_pythons_handler():
+    import signal
+
+    with pytest.raises(KeyboardInterrupt):
+        _long_solve_interrupted(signal.default_int_handler)
+
+
+PENDING_SIGINT_SCRIPT = r"""
+import json, os, signal, sys, threading
+sys.path.insert(0, sys.argv[1])
+from test_qp import _long_solve_interrupted
+from runtime.operator_stop import leave_signals_to_the_main_thread
+seen = []
+start = threading.Thread.start
+def start_blocked(self):            # the timer's thread leaves SIGINT to the main thread
+    run = self.run
+    def blocked_run():
+        leave_signals_to_the_main_thread()
+        run()
+    self.run = blocked_run
+    start(self)
+threading.Thread.start = start_blocked
+sol, cap = _long_solve_interrupted(lambda s, f: seen.append(f.f_code.co_name))
+print(json.dumps({"seen": seen, "status": sol.status, "iterations": sol.iterations,
+                  "cap": cap}))
+"""
+
+
+def test_a_sigint_held_back_during_the_solve_reaches_the_handler_after_it():
+    """In a process whose other threads block SIGINT (as ``cradle``'s do) and with one
+    BLAS thread (as ``cradle`` sets), a SIGINT sent during the solve waits until the solve
+    has returned and reaches the program's handler then: OSQP never sees it (no
+    "Solver interrupted" on stderr, the solve runs to its own end, not solved twice)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join([str(here.parents[1]), str(here)]))
+    proc = subprocess.run([sys.executable, "-c", PENDING_SIGINT_SCRIPT, str(here)], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["seen"] == ["pthread_sigmask"]     # released by the QP's unblocking
+    assert out["status"] == "maximum iterations reached" and out["iterations"] == out["cap"]
+    assert "interrupted" not in proc.stderr
