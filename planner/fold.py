@@ -118,6 +118,14 @@ def ceiling_values(model, patient: Patient, limits: Limits, poses,
     (:func:`fold_alphas`) over the poses' centres, less ``margin``; ``alpha_max`` at a
     node without a fold in ``[alpha_min, alpha_max]`` next to one with a fold;
     :data:`NO_FOLD` at the others."""
+    return ceiling_and_folds(model, patient, limits, poses, margin)[0]
+
+
+def ceiling_and_folds(model, patient: Patient, limits: Limits, poses,
+                      margin: float = FOLD_ROW_MARGIN) -> tuple[np.ndarray, dict]:
+    """:func:`ceiling_values` and the fold alphas it was made from: ``{(x_c, y_c): (n,)}``
+    per centre of ``poses``, :func:`fold_alphas` at every node (``inf`` at a node not
+    computed, far from the motion), from the same one solve of the statics."""
     poses = np.atleast_2d(np.asarray(poses, float))
     phi_lo = min(0.0, float(poses[:, 2].min())) - 2 * FOLD_NODE_STEP
     phi_hi = max(0.0, float(poses[:, 2].max())) + 2 * FOLD_NODE_STEP
@@ -126,7 +134,12 @@ def ceiling_values(model, patient: Patient, limits: Limits, poses,
         (FOLD_NODES <= phi_hi + FOLD_NODE_STEP + 1e-12)
     fold = np.full(n, np.inf)
     centres = sorted({(float(p[0]), float(p[1])) for p in poses})
-    a = fold_alphas(model, patient, limits, centres, FOLD_NODES[near]).min(axis=0)
+    table = fold_alphas(model, patient, limits, centres, FOLD_NODES[near])
+    per_centre = {}
+    for c, row in zip(centres, table):
+        per_centre[c] = np.full(n, np.inf)
+        per_centre[c][near] = row
+    a = table.min(axis=0)
     fold[near] = np.where(a < limits.alpha_max, a, np.inf)   # inf: no fold inside the range
     values = inactive_values()
     for i in range(n):
@@ -136,4 +149,4 @@ def ceiling_values(model, patient: Patient, limits: Limits, poses,
             values[i] = float(fold[i]) - margin
         elif np.isfinite(fold[max(0, i - 1):i + 2]).any():
             values[i] = float(limits.alpha_max)     # the fold lies above the range here
-    return values
+    return values, per_centre

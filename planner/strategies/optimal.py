@@ -39,7 +39,7 @@ from ..feasibility import (
     confirm_largest_turn,
     largest_nlp_turn,
 )
-from ..fold import FOLD_NODES, NO_FOLD, ceiling_values, fold_alphas
+from ..fold import FOLD_NODES, NO_FOLD, ceiling_and_folds
 from ..guess import fold_sign, initial_guess, remainder_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
@@ -184,11 +184,12 @@ def fold_ceiling(model, patient: Patient, limits: Limits, spec) -> np.ndarray:
     :data:`planner.guess.FOLD_ALPHA_MARGIN` below the fold; a re-plan from a measured
     state) is not refused by the ceiling."""
     poses = np.array([spec.p_start, spec.p_goal], float)
-    values = ceiling_values(model, patient, limits, poses)
+    values, folds_at = ceiling_and_folds(model, patient, limits, poses)
     phi0, alpha0 = float(spec.p_start[2]), float(spec.p_start[3])
     i = int(np.clip(np.searchsorted(FOLD_NODES, phi0), 1, len(FOLD_NODES) - 1))
-    nodes = FOLD_NODES[i - 1:i + 1]
-    folds = fold_alphas(model, patient, limits, [spec.p_start[:2]], nodes)[0]
+    # the start's own folds (its centre's), at the two nodes around it: both lie within
+    # the motion's phi range, so the one solve above computed them
+    folds = folds_at[(float(spec.p_start[0]), float(spec.p_start[1]))][i - 1:i + 1]
     for j, fold in zip((i - 1, i), folds):
         if values[j] < NO_FOLD and fold > alpha0 + 1e-3:
             values[j] = max(values[j], alpha0 + 1e-3)
