@@ -168,3 +168,51 @@ def test_the_return_to_supine_starts_where_the_turn_ended(short_run):
     assert supine["task"]["start"]["source"] == "plan end"
     np.testing.assert_allclose(supine["samples"]["p"][0], turn["samples"]["p"][-1], atol=1e-9)
     np.testing.assert_allclose(supine["samples"]["q"][0], turn["samples"]["q"][-1], atol=1e-9)
+
+
+@pytest.mark.slow
+def test_schedule_signal_during_a_motion_is_a_controlled_stop(tmp_path):
+    """SIGINT while ``cradle schedule`` turns the patient (150 ticks into the turn's run
+    log, the joints moving): the executor's controlled stop, then the programme ends; the
+    reason in the run's log and the schedule's, exit 5, the bed at rest (no speed
+    commanded at the end), and no further motion started."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    sched = tmp_path / "s.toml"
+    sched.write_text('duration_h = 1\n[[step]]\nposition = "left"\nangle_deg = 30\n'
+                     'dwell_min = 30\n[[step]]\nposition = "supine"\ndwell_min = 30\n')
+    logs = tmp_path / "logs"
+    cradle = str(Path(sys.executable).with_name("cradle"))
+    proc = subprocess.Popen([cradle, "schedule", str(sched), "--time-scale", "60", "--log-dir",
+                             str(logs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        end = time.monotonic() + 120
+        while time.monotonic() < end and proc.poll() is None:
+            runs = sorted(logs.glob("run_*.jsonl"))
+            if runs and runs[0].read_text().count("\n") >= 150:
+                break
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 5, (out, err)
+    runs = sorted(logs.glob("run_*.jsonl"))
+    assert len(runs) == 1                                   # nothing moved after the stop
+    recs = read_log(runs[0])
+    states = [r["state"] for r in recs]
+    k = states.index("stopping")
+    assert k >= 150 and all(s == "stopping" for s in states[k:])
+    assert recs[k]["halt_reason"] == "operator stop (SIGINT)"
+    q = np.array([r["q_cmd"] for r in recs])
+    assert np.all(np.abs(q[-1] - q[-2]) < 1e-9)
+    last = read_log(logs / "schedule.jsonl")[-1]
+    assert last["end"] is True and "operator stop (SIGINT)" in (last["stop_reason"] or
+                                                               last["halt_reason"] or "")
