@@ -131,8 +131,14 @@ def number(text: str) -> float:
 
 
 def emit(obj, as_json: bool, text: str) -> None:
-    """Print ``obj`` as JSON when ``as_json``, else ``text``."""
-    print(json.dumps(obj, indent=2) if as_json else text)
+    """Print ``obj`` as JSON when ``as_json``, else ``text`` (dropped if stdout is a terminal
+    that closed: the exit code still tells; a closed pipe is :func:`run`'s)."""
+    try:
+        print(json.dumps(obj, indent=2) if as_json else text, flush=True)
+    except BrokenPipeError:
+        raise
+    except OSError:
+        drop_output(sys.stdout)
 
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
@@ -184,8 +190,26 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
 
 
 def progress(msg: str) -> None:
-    """Progress of long work, on stderr."""
-    print(f"  ... {msg}", file=sys.stderr, flush=True)
+    """Progress of long work, on stderr; dropped once stderr cannot be written (the
+    terminal closed: :func:`drop_output`), never an exception (it is called from the
+    executor's loop and from signal handlers)."""
+    try:
+        print(f"  ... {msg}", file=sys.stderr, flush=True)
+    except OSError:           # EIO (a closed terminal), EPIPE (a closed pipe)
+        drop_output(sys.stderr)
+
+
+def drop_output(stream) -> None:
+    """From now on ``stream``'s file descriptor (stdout or stderr) writes to ``/dev/null``:
+    where it went is gone (a closed terminal answers EIO, a closed pipe EPIPE), and what
+    follows (the stop's messages, the summary, the log handler, Python's flush at exit)
+    must not fail on it."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
 
 
 def add_common_options(parser: argparse.ArgumentParser, sub: argparse._SubParsersAction) -> None:
@@ -259,8 +283,7 @@ def _run_command(args) -> int:
         print(f"cradle {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:       # the reader went away (cradle ... --json | head): not an error
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())   # no second error when Python flushes at exit
+        drop_output(sys.stdout)   # no second error when Python flushes at exit
         return 0
     except Exception as exc:  # an internal error: one line, traceback on request
         if os.environ.get("CRADLE_DEBUG"):

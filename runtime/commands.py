@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from planner.cli import LIMITS_HELP
-from planner.commandline import bounded, emit, progress
+from planner.commandline import bounded, drop_output, emit, progress
 
 logger = logging.getLogger(__name__)
 
@@ -22,6 +22,14 @@ SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_viola
                 "realtime_factor", "qp_failures", "qp_failures_by_status",
                 "tracker_records_lost", "slip_detected", "slip_detected_at_s", "mu_estimate",
                 "replans", "replan_notes", "replan_wait_s", "replan_refused", "outcome")
+
+
+def _say(msg: str) -> None:
+    """A line on stderr, dropped if stderr is gone (:func:`planner.commandline.drop_output`)."""
+    try:
+        print(msg, file=sys.stderr, flush=True)
+    except OSError:
+        drop_output(sys.stderr)
 
 
 def _summary_text(s: dict) -> str:
@@ -37,8 +45,9 @@ def _summary_text(s: dict) -> str:
 
 
 def cmd_execute(args) -> int:
-    """SIGINT and SIGTERM during the run are the operator's stop
-    (:mod:`runtime.operator_stop`): a controlled stop, exit 5."""
+    """SIGINT and SIGTERM during the run are the operator's stop, and SIGHUP (the terminal
+    closed) unless it is ignored (nohup) (:mod:`runtime.operator_stop`): a controlled
+    stop, exit 5."""
     from .operator_stop import OperatorStop
 
     with OperatorStop(None if args.json else progress) as operator:
@@ -187,7 +196,7 @@ def cmd_demo(args) -> int:
     from .virtual_run import execute_on_virtual_bed
 
     out = Path(args.output_dir)
-    say = (lambda m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    say = (lambda m: None) if args.json else _say
     say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "
         "b = 0.11 m, mu = 0.2, FoS 1.5), then execute it on the virtual bed")
     planner = Planner(progress=None if args.json else progress)
@@ -257,7 +266,8 @@ def _serial_requested(args) -> bool:
 
 
 def cmd_schedule(args) -> int:
-    """SIGINT and SIGTERM are the operator's stop (:mod:`runtime.operator_stop`): a
+    """SIGINT and SIGTERM are the operator's stop, SIGHUP too unless ignored
+    (:mod:`runtime.operator_stop`): a
     motion under way ends in its controlled stop, a dwell ends at once; the reason in the
     report and the log, exit 5. On the serial bed (``--tracker``/``--motors``, else the
     configured ports): real time, the programme confirmed before anything moves (``--yes``
@@ -382,7 +392,8 @@ def add_commands(sub) -> None:
                                    "4, if anything fails, whatever its flags say), then track "
                                    "it with the OSQP correction each tick under the safety "
                                    "supervisor. SIGINT or SIGTERM is the operator's stop: a "
-                                   "controlled stop to a hold. Exit 0 when it completes, 5 "
+                                   "controlled stop to a hold; so is SIGHUP (its terminal "
+                                   "closed) unless started under nohup. Exit 0 when it completes, 5 "
                                    "when it ended in a controlled stop, 4 if the plan was "
                                    "refused.")
     p.add_argument("plan", help="plan file")
@@ -419,8 +430,9 @@ def add_commands(sub) -> None:
     p = sub.add_parser("schedule", help="run a repeating turning programme (virtual, or serial)",
                        description="Plan and execute a repeating programme of positions and "
                                    "dwell times (thesis 3.1.2 C), watching the patient during "
-                                   "each dwell. SIGINT or SIGTERM are the operator's stop: "
-                                   "the motion under way ends in its controlled stop, exit 5. "
+                                   "each dwell. SIGINT or SIGTERM are the operator's stop "
+                                   "(SIGHUP too, unless under nohup): the motion under way "
+                                   "ends in its controlled stop, exit 5. "
                                    "On the serial bed the programme runs in real time, is "
                                    "confirmed before anything moves and keeps its logs and "
                                    "an audit line by default.")

@@ -1,7 +1,8 @@
 """SIGINT and SIGTERM as the operator's stop during ``cradle execute`` and ``cradle
-schedule``.
+schedule``; SIGHUP (the terminal they run in closed: a window shut, an SSH session
+dropped) likewise.
 
-:class:`OperatorStop` installs handlers for both signals (a context manager: the previous
+:class:`OperatorStop` installs handlers for these signals (a context manager: the previous
 handlers are restored on exit). The first signal asks the executor's supervisor for a
 controlled stop, ``request_stop("operator stop (SIGINT)")``, at the next tick (through
 :meth:`OperatorStop.tick_hook`, or at once once a tick has bound the supervisor); the run
@@ -10,6 +11,13 @@ joints to a hold, the reason in the log and the summary, exit 5. Further signals
 the stop are noted and ignored: they never skip or shorten it (no ``KeyboardInterrupt``
 is raised). A signal before the first tick (while the plan is replayed or the sensors
 are awaited) stops the run at its first tick, before the joints have moved.
+
+SIGHUP: before, a closed terminal killed the process at once, mid-motion (measured: the
+virtual bed's run log ended in "tracking" at tick 151, exit -1; on the serial bed only the
+controller's watchdog would have held the motors). A process started with SIGHUP ignored
+(``nohup``) keeps it ignored: it was asked to outlive its terminal. Output to the closed
+terminal is dropped (:func:`planner.commandline.progress`), so the stop is not cut short
+by a failed write.
 """
 
 from __future__ import annotations
@@ -17,7 +25,7 @@ from __future__ import annotations
 import signal
 from collections.abc import Callable
 
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class OperatorStop:
@@ -55,7 +63,9 @@ class OperatorStop:
             executor.supervisor.request_stop(self.reason)
 
     def __enter__(self) -> OperatorStop:
-        self._previous = {sig: signal.signal(sig, self._handler) for sig in SIGNALS}
+        self._previous = {sig: signal.signal(sig, self._handler) for sig in SIGNALS
+                          if not (sig == signal.SIGHUP
+                                  and signal.getsignal(sig) is signal.SIG_IGN)}   # nohup
         return self
 
     def __exit__(self, *exc) -> None:
@@ -65,7 +75,7 @@ class OperatorStop:
 
 
 def leave_signals_to_the_main_thread() -> None:
-    """Called first in a thread's target: this thread blocks SIGINT and SIGTERM, so that a
+    """Called first in a thread's target: this thread blocks :data:`SIGNALS`, so that a
     signal sent to the process is delivered to the main thread (Python runs every handler
     there anyway). In a process that runs the tick QP it is needed: while OSQP solves, the
     main thread holds SIGINT back (:mod:`runtime.qp`), and one delivered to another thread

@@ -319,3 +319,76 @@ def test_ctrl_c_while_the_bed_holds_for_a_re_plan_is_final(turn_plan_file, tmp_p
     recs = read_log(log)
     assert not any("replan" in r for r in recs)
     assert recs[-1]["state"] != "tracking"
+
+
+def _execute_on_a_terminal(plan, log, close_after_ticks=150, ignore_hup=False):
+    """``cradle execute plan --log log`` on a pseudo-terminal of its own (its controlling
+    terminal, as in a terminal window or an SSH session), the terminal closed once
+    ``close_after_ticks`` ticks are logged (the kernel then sends SIGHUP);
+    ``ignore_hup``: started with SIGHUP ignored, as ``nohup`` does. ``(exit code,
+    records)``."""
+    import fcntl
+    import os
+    import pty
+    import select
+    import signal
+    import subprocess
+    import termios
+    import time
+
+    from bed_processes import CRADLE, kill_quietly, read_log
+
+    master, slave = pty.openpty()
+
+    def on_the_terminal():
+        os.setsid()
+        fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+        if ignore_hup:
+            signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+    proc = subprocess.Popen([CRADLE, "execute", str(plan), "--log", str(log)], stdin=slave,
+                            stdout=slave, stderr=slave, preexec_fn=on_the_terminal)
+    os.close(slave)
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and proc.poll() is None:
+            if os.path.exists(log) and log.read_text().count("\n") >= close_after_ticks:
+                break
+            if select.select([master], [], [], 0.002)[0]:
+                try:
+                    os.read(master, 65536)     # what it prints, read as a terminal would
+                except OSError:
+                    break
+        os.close(master)
+        code = proc.wait(timeout=60.0)
+    finally:
+        kill_quietly(proc)
+    return code, read_log(log)
+
+
+@pytest.mark.slow
+def test_a_closed_terminal_is_an_operator_stop(turn_plan_file, tmp_path):
+    """The terminal of ``cradle execute`` closes mid-turn (SIGHUP): a controlled stop to
+    rest, the reason in the log, exit 5; before, the process died at once, its log ending
+    in "tracking". Its messages to the closed terminal do not cut the stop short."""
+    import numpy as np
+
+    code, recs = _execute_on_a_terminal(turn_plan_file, tmp_path / "run.jsonl")
+    assert code == 5
+    states = [r["state"] for r in recs]
+    k = states.index("stopping")
+    assert k >= 150 and all(s == "stopping" for s in states[k:])
+    assert all(r["halt_reason"] == "operator stop (SIGHUP)" for r in recs[k:])
+    q = np.array([r["q_cmd"] for r in recs])
+    assert np.all(np.abs(q[-1] - q[-2]) < 1e-9)
+    assert recs[-1]["t"] - recs[k]["t"] > 0.2
+
+
+@pytest.mark.slow
+def test_under_nohup_a_closed_terminal_does_not_stop_the_run(turn_plan_file, tmp_path):
+    """Started with SIGHUP ignored (``nohup cradle execute ...``): asked to outlive its
+    terminal, it runs the plan to its end (exit 0)."""
+    code, recs = _execute_on_a_terminal(turn_plan_file, tmp_path / "run.jsonl",
+                                        ignore_hup=True)
+    assert code == 0
+    assert len(recs) > 800 and all(r["state"] != "stopping" for r in recs)

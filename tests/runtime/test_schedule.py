@@ -121,9 +121,9 @@ def test_unwritable_log_folder_is_a_data_error(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
 def test_schedule_signal_is_an_operator_stop(tmp_path, sig):
-    """SIGINT/SIGTERM during a dwell of ``cradle schedule``: the operator's stop, the reason
+    """SIGINT/SIGTERM/SIGHUP during a dwell of ``cradle schedule``: the operator's stop, the reason
     in the report and in the schedule's log, exit 5 (not 130, not a clean 0)."""
     import json
     import signal
