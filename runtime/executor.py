@@ -498,6 +498,10 @@ class Executor:
                 log.append(rec)
                 if recorder:
                     recorder.append(rec)
+                    if recorder.error and not self.supervisor.stop_requested:
+                        # the run is not continued unrecorded: a controlled stop, now
+                        self.supervisor.request_stop(f"flight recorder: {recorder.error}")
+                        self.progress(f"flight recorder: {recorder.error}; stopping the bed")
                 cmd_prev, v_prev = q_cmd, v_cmd
                 if time.perf_counter() - last_progress > 2.0:
                     last_progress = time.perf_counter()

@@ -45,7 +45,14 @@ def clean_record(obj):
 
 
 class FlightRecorder:
-    """Appends records to ``path`` (created or truncated)."""
+    """Appends records to ``path`` (created or truncated).
+
+    A write or sync that fails (the disk full, a file-size limit, the medium gone) never
+    raises: :attr:`error` names it (``cannot write the log <path>: <reason>``), and later
+    records are dropped (the file keeps every complete line written before). The executor
+    answers it with a controlled stop (a motion is not continued unrecorded, nor cut short
+    by an exception: measured before, ``--log /dev/full`` ended ``cradle execute`` with
+    an "internal error", exit 70)."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -57,9 +64,16 @@ class FlightRecorder:
                             hint="choose a writable --log path") from None
         self._last_sync = time.monotonic()
         self.lines = 0
+        self.error: str | None = None
 
     def append(self, record: dict) -> None:
-        self._fh.write(json.dumps(clean_record(record), separators=(",", ":")) + "\n")
+        if self.error is not None:
+            return
+        try:
+            self._fh.write(json.dumps(clean_record(record), separators=(",", ":")) + "\n")
+        except OSError as exc:
+            self._failed(exc)
+            return
         self.lines += 1
         now = time.monotonic()
         if now - self._last_sync >= SYNC_INTERVAL_S:
@@ -67,16 +81,26 @@ class FlightRecorder:
 
     def sync(self) -> None:
         """Force what was written to the disk."""
-        if self._fh.closed:
+        if self._fh.closed or self.error is not None:
             return
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        try:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as exc:
+            self._failed(exc)
         self._last_sync = time.monotonic()
 
     def close(self) -> None:
         if not self._fh.closed:
             self.sync()
-            self._fh.close()
+            try:
+                self._fh.close()
+            except OSError as exc:     # what the failed write left in the buffer
+                if self.error is None:
+                    self._failed(exc)
+
+    def _failed(self, exc: OSError) -> None:
+        self.error = f"cannot write the log {self.path}: {exc.strerror or exc}"
 
     def __enter__(self):
         return self

@@ -506,6 +506,9 @@ class ScheduleRunner:
                 slip = session.slip_mm()
                 events.append({"t_h": self._now() / 3600, "step": k, "position": step.position,
                                "late_s": max(late, 0.0), "slip_mm": slip})
+                if events.error:        # the programme does not go on unrecorded
+                    self.request_stop(f"flight recorder: {events.error}")
+                    break
                 self.progress(f"{self._now() / 3600:6.2f} h: {step.position} for "
                               f"{step.dwell / 60:.0f} min (step {k + 1})")
                 due += step.dwell

@@ -116,3 +116,56 @@ def test_non_finite_number_in_a_log_is_corruption(tmp_path):
     p.write_text('{"t": 0.0}\n{"t": NaN}\n')
     with pytest.raises(DataError, match="NaN"):
         read_log(p)
+
+
+def test_a_failed_write_is_named_not_raised(tmp_path):
+    """The disk full (``/dev/full``): no exception from append, sync or close; ``error``
+    names the file and the reason; nothing counted as written."""
+    rec = FlightRecorder("/dev/full")
+    for k in range(3):
+        rec.append({"t": 0.01 * k})
+    rec.sync()
+    rec.close()
+    assert rec.error == "cannot write the log /dev/full: No space left on device"
+    assert rec.lines == 0
+
+
+def test_a_log_that_cannot_be_written_mid_run_ends_in_a_controlled_stop(turn_plan_file,
+                                                                         tmp_path):
+    """``cradle execute`` whose log hits a file-size limit mid-turn (150 kB, about 120
+    ticks; the disk filling up would do the same): a controlled stop, the reason in the
+    summary, exit 5; the log keeps every complete line written before. Before, the
+    exception ended the run mid-motion as an internal error (exit 70)."""
+    import resource
+
+    log = tmp_path / "run.jsonl"
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
+
+    p = subprocess.run([str(CRADLE), "execute", str(turn_plan_file), "--log", str(log),
+                        "--json"], capture_output=True, text=True, preexec_fn=limited,
+                       timeout=120)
+    assert p.returncode == 5, p.stderr
+    s = json.loads(p.stdout)
+    assert s["halted"] is True
+    assert s["halt_reason"] == f"flight recorder: cannot write the log {log}: File too large"
+    recs = read_log(log)
+    assert 100 <= len(recs) < 200 and recs[-1]["state"] == "tracking"
+    assert s["ticks"] >= len(recs) + 20          # the stop ran on, unrecorded, to rest
+
+
+def test_a_schedule_whose_log_cannot_be_written_stops(tmp_path):
+    """``schedule.jsonl`` on a full disk (here a link to ``/dev/full``): the programme stops
+    at its first record, the reason in the report, no motion started."""
+    from runtime.schedule import Schedule, ScheduleRunner, Step
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "schedule.jsonl").symlink_to("/dev/full")
+    schedule = Schedule((Step("supine", 0.5, 600.0), Step("left", 0.5, 600.0)), 3600.0)
+    report = ScheduleRunner(schedule, time_scale=1e9, log_dir=logs).run()
+    assert report.stopped is True
+    assert report.stop_reason == ("flight recorder: cannot write the log "
+                                  f"{logs / 'schedule.jsonl'}: No space left on device")
+    assert report.turns_done == 1 and not list(logs.glob("run_*.jsonl"))
