@@ -45,8 +45,8 @@ def _summary_text(s: dict) -> str:
 
 
 def cmd_execute(args) -> int:
-    """SIGINT and SIGTERM during the run are the operator's stop, and SIGHUP (the terminal
-    closed) unless it is ignored (nohup) (:mod:`runtime.operator_stop`): a controlled
+    """SIGINT and SIGTERM during the run are the operator's stop, Ctrl-Z (SIGTSTP) and
+    SIGHUP (the terminal closed; unless it is ignored: nohup) too (:mod:`runtime.operator_stop`): a controlled
     stop, exit 5."""
     from .operator_stop import OperatorStop
 
@@ -392,8 +392,9 @@ def add_commands(sub) -> None:
                                    "4, if anything fails, whatever its flags say), then track "
                                    "it with the OSQP correction each tick under the safety "
                                    "supervisor. SIGINT or SIGTERM is the operator's stop: a "
-                                   "controlled stop to a hold; so is SIGHUP (its terminal "
-                                   "closed) unless started under nohup. Exit 0 when it completes, 5 "
+                                   "controlled stop to a hold; so are Ctrl-Z (SIGTSTP: the "
+                                   "bed stops, the program is not suspended) and SIGHUP (its "
+                                   "terminal closed) unless started under nohup. Exit 0 when it completes, 5 "
                                    "when it ended in a controlled stop, 4 if the plan was "
                                    "refused.")
     p.add_argument("plan", help="plan file")
@@ -431,7 +432,8 @@ def add_commands(sub) -> None:
                        description="Plan and execute a repeating programme of positions and "
                                    "dwell times (thesis 3.1.2 C), watching the patient during "
                                    "each dwell. SIGINT or SIGTERM are the operator's stop "
-                                   "(SIGHUP too, unless under nohup): the motion under way "
+                                   "(Ctrl-Z and SIGHUP too, SIGHUP unless under nohup): "
+                                   "the motion under way "
                                    "ends in its controlled stop, exit 5. "
                                    "On the serial bed the programme runs in real time, is "
                                    "confirmed before anything moves and keeps its logs and "

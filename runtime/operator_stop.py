@@ -1,6 +1,8 @@
 """SIGINT and SIGTERM as the operator's stop during ``cradle execute`` and ``cradle
 schedule``; SIGHUP (the terminal they run in closed: a window shut, an SSH session
-dropped) likewise.
+dropped) and SIGTSTP (Ctrl-Z) likewise: a suspended executor would stop commanding a
+moving bed and leave it to the controller's watchdog, so Ctrl-Z stops the bed instead of
+the program.
 
 :class:`OperatorStop` installs handlers for these signals (a context manager: the previous
 handlers are restored on exit). The first signal asks the executor's supervisor for a
@@ -25,7 +27,7 @@ from __future__ import annotations
 import signal
 from collections.abc import Callable
 
-SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGTSTP)
 
 
 class OperatorStop:

@@ -236,12 +236,14 @@ def _threads_taking_sigint(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signals", [("SIGINT",), ("SIGTERM",), ("SIGINT", "SIGINT")],
-                         ids=["sigint", "sigterm", "two_sigints"])
+@pytest.mark.parametrize("signals", [("SIGINT",), ("SIGTERM",), ("SIGINT", "SIGINT"),
+                                     ("SIGTSTP",)],
+                         ids=["sigint", "sigterm", "two_sigints", "ctrl_z"])
 def test_execute_signal_is_an_operator_stop(turn_plan_file, tmp_path, signals):
     """SIGINT or SIGTERM during cradle execute is the operator's stop: a controlled stop
     (a second Ctrl-C does not skip it), the reason in the summary and the log, exit 5 (not
-    130), and the bed ends at rest: the last records are "stopping" and command no speed."""
+    130), and the bed ends at rest: the last records are "stopping" and command no speed.
+    Ctrl-Z (SIGTSTP) too: before, it suspended the executor mid-motion."""
     import numpy as np
 
     code, summary, err, recs = _operator_signals(turn_plan_file, tmp_path / "run.jsonl",
