@@ -38,6 +38,7 @@ from .bird_codec import (
     RecordDecoder,
     check_full_scale,
 )
+from .port_lock import IN_USE_HINT, port_in_use
 
 _IO_ERRORS = (serial.SerialException, OSError, ValueError, _TermiosError)
 """What a failing port raises (pyserial, the OS, a closed descriptor, termios)."""
@@ -127,9 +128,13 @@ class FlockOfBirdsDriver:
             ser.xonxoff = ser.rtscts = ser.dsrdtr = False
             ser.timeout = 0
             ser.rts = False  # stored only; pyserial applies it while opening (RTS = reset)
+            ser.exclusive = True   # one program at a time (drivers/port_lock.py)
             try:
                 ser.open()
             except _IO_ERRORS as e:
+                if port_in_use(e):
+                    raise TrackerError(f"cannot open the tracker port {self.port_name}: it is "
+                                       "in use", hint=IN_USE_HINT) from None
                 raise TrackerError(f"cannot open the tracker port {self.port_name}: {e}",
                                    hint="check the port name and the cable") from None
             self._ser = ser

@@ -67,6 +67,7 @@ from .motor_protocol import (
     decode_message,
     encode_message,
 )
+from .port_lock import IN_USE_HINT, port_in_use
 
 DEFAULT_BAUDRATE = 1_000_000
 """Line rate of the controller [baud] (a SET_TARGETS frame takes 0.4 ms)."""
@@ -209,8 +210,10 @@ class MotorControllerDriver:
             self.port = port
             try:
                 self._ser = serial.Serial(port, baudrate=baudrate, timeout=self.poll_s,
-                                          write_timeout=self.timeout_s)
+                                          write_timeout=self.timeout_s, exclusive=True)
             except (serial.SerialException, OSError, ValueError) as e:
+                if port_in_use(e):         # one program at a time (drivers/port_lock.py)
+                    raise ControllerUnavailable(port, "open", IN_USE_HINT) from None
                 raise ControllerUnavailable(port, "open", str(e)) from None
         else:
             self._ser = port

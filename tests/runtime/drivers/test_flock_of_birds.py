@@ -126,3 +126,16 @@ def test_plausibility_gate_drops_a_jumping_record_and_follows_a_real_move(bare_p
     assert moved is not None
     drv.close()
     ser.close()
+
+
+def test_a_second_driver_on_the_same_tracker_port_is_refused(bare_pty):
+    """One program at a time on the tracker's port (:mod:`runtime.drivers.port_lock`)."""
+    _, path = bare_pty
+    first = FlockOfBirdsDriver(path)
+    try:
+        with pytest.raises(TrackerError, match="in use") as info:
+            FlockOfBirdsDriver(path)
+        assert "another program has it open" in info.value.one_line()
+    finally:
+        first.close()
+    FlockOfBirdsDriver(path).close()            # free again once the first is closed

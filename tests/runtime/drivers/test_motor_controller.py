@@ -331,3 +331,15 @@ def test_watchdog_after_the_host_process_is_killed(emu, motors):
             d.set_targets(Q0, ZERO)
         d.enable()
         d.set_targets(Q0, ZERO)
+
+
+def test_a_second_driver_on_the_same_port_is_refused(driver, emu):
+    """One program at a time on a controller (:mod:`runtime.drivers.port_lock`): a second
+    driver's open is refused, naming why, before it sends a byte; once the first closes,
+    the port opens again."""
+    with pytest.raises(ControllerUnavailable, match="another program has it open"):
+        MotorControllerDriver(emu.slave_path, timeout_s=FUNCTIONAL_TIMEOUT_S)
+    driver.read_status()                     # the first one is undisturbed
+    driver.close()
+    with MotorControllerDriver(emu.slave_path, timeout_s=FUNCTIONAL_TIMEOUT_S) as d:
+        assert d.read_status() is not None
