@@ -169,6 +169,9 @@ def cmd_plan(args) -> int:
     from .tasks import Task
 
     kind = "recenter+turn" if args.task == "recenter-turn" else args.task
+    from .files import output_path
+
+    output_path(args.output, "plan")     # a device or a folder refused before the planning
     if args.angle_deg is not None and not 0 < args.angle_deg <= 80:
         raise ParameterError("--angle-deg", args.angle_deg, "must lie in (0, 80]")
     if args.dx is not None and kind != "transfer":

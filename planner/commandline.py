@@ -143,7 +143,9 @@ def emit(obj, as_json: bool, text: str) -> None:
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     """Write ``rows`` under ``header`` to ``path`` (a :class:`DataError` if it cannot)."""
-    path = Path(path)
+    from .files import output_path
+
+    path = output_path(path, "the table")     # never over a device
     tmp = path.with_name(f".{path.name}.{os.getpid()}.part{path.suffix}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -165,7 +167,9 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
     folders and with the same suffixes; when the block ends they are all renamed to their
     final names, and on an error all removed: a command that fails leaves none of its
     outputs under a final name (not a picture without its companion CSV)."""
-    finals = [None if p is None else Path(p) for p in paths]
+    from .files import output_path
+
+    finals = [None if p is None else output_path(p, "the output") for p in paths]
     temps = [None if f is None else f.with_name(f".{f.name}.{os.getpid()}.part{f.suffix}")
              for f in finals]
     try:

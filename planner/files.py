@@ -72,3 +72,39 @@ def read_input_text(path: str | Path, what: str, max_bytes: int) -> str:
     except UnicodeDecodeError as exc:
         raise DataError(f"{p} is not a {what}: not UTF-8 text (byte {exc.start})",
                         hint=f"check that this is a {what}") from None
+
+
+def output_path(path: str | Path, what: str) -> Path:
+    """Where a file that cradle writes (a plan, a picture, a table) goes: ``path``, or the
+    file a symbolic link there points to (the link is kept); a :class:`DataError` naming the
+    path if something other than a regular file is there (a device, a pipe, a directory).
+
+    Every output is written to a temporary file beside it and renamed over it (a crash
+    leaves the old file or none). Measured before: ``cradle plan ... -o /dev/full`` run as
+    root replaced the device node with the plan ("VALID plan written to /dev/full", exit
+    0); ``-o /dev/null`` would have replaced ``/dev/null``."""
+    out = Path(path)
+    try:
+        if out.is_symlink():
+            out = out.resolve()
+        st = out.stat()
+    except FileNotFoundError:
+        return out
+    except OSError as exc:
+        raise DataError(f"cannot write {what} {path}: {exc}",
+                        hint="choose a writable path") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise DataError(f"cannot write {what} {path}: it is {_kind(st.st_mode)}",
+                        hint="give the name of a file")
+    return out
+
+
+def shareable(fd: int) -> None:
+    """Give the file open on ``fd`` the permissions a new file gets here (``0666`` less
+    the umask): a temporary file from :func:`tempfile.mkstemp` is ``0600``, and a plan or a
+    picture renamed from it would be readable by its author only."""
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)

@@ -92,11 +92,14 @@ def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder, fsync'ed and
     renamed: a crash leaves the old file or none, never half of one. A :class:`DataError`
     naming ``what`` if it cannot be written."""
-    out = Path(path)
+    from .files import output_path, shareable
+
+    out = output_path(path, what)     # a regular file (or none yet), never a device
     tmp = None
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+        shareable(fd)
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
             fh.flush()

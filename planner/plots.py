@@ -22,7 +22,13 @@ def pyplot():
 
 def save_figure(fig, path: str | Path) -> Path:
     """Write ``fig`` to ``path`` (PNG) and close it; a :class:`DataError` if it cannot."""
-    out = Path(path)
+    from .files import output_path
+
+    try:
+        out = output_path(path, "the picture")   # never over a device
+    except Exception:
+        pyplot().close(fig)
+        raise
     tmp = out.with_name(f".{out.name}.{os.getpid()}.part{out.suffix}")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,6 @@ import logging
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -74,18 +73,15 @@ def state_folder(cfg) -> Path:
 
 def write_atomic(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file in the same folder renamed over
-    it (a reader sees the old file or the new one, never half of one)."""
+    it (a reader sees the old file or the new one, never half of one):
+    :func:`planner.planfile.write_atomically`, with this folder's hint."""
+    from planner.planfile import write_atomically
+
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise DataError(f"cannot write {path}: {exc}",
-                        hint="set log_folder in cradle.toml to a writable folder") from None
+        write_atomically(path, text, "the state file")
+    except DataError as exc:
+        raise DataError(exc.message, hint="set log_folder in cradle.toml to a writable "
+                                          "folder") from None
 
 
 def read_homing(cfg) -> dict | None:

@@ -52,3 +52,79 @@ def test_an_unreadable_file_is_named_with_the_reason(tmp_path):
             read_input_text(f, "plan file", 100)
     finally:
         f.chmod(0o600)
+
+
+# ---------------------------------------------------------------- what cradle writes
+def _special_files(tmp_path):
+    """A pipe, and (as root, who may make one) a character device like ``/dev/null``, in
+    ``tmp_path``: where a regression would do its damage, not in ``/dev``."""
+    import os
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    out = [("a pipe", fifo)]
+    if os.geteuid() == 0:
+        dev = tmp_path / "null"
+        os.mknod(dev, 0o666 | __import__("stat").S_IFCHR, os.makedev(1, 3))
+        out.append(("a device", dev))
+    return out
+
+
+def test_a_plan_is_never_written_over_a_device_or_a_pipe(tmp_path, turn_plan):
+    """``cradle plan -o /dev/null`` run as root replaced ``/dev/null`` by the plan (the
+    atomic rename put a regular file where the device node was; measured with
+    ``/dev/full``: "VALID plan written", exit 0). Refused now, the node left as it was."""
+    import stat
+
+    from planner import planfile
+
+    for kind, path in _special_files(tmp_path):
+        mode = path.stat().st_mode
+        with pytest.raises(DataError, match=f"cannot write plan {path}: it is {kind}"):
+            planfile.save(turn_plan.doc, path)
+        assert path.stat().st_mode == mode and not stat.S_ISREG(path.stat().st_mode)
+    with pytest.raises(DataError, match="it is a directory"):
+        planfile.save(turn_plan.doc, tmp_path)
+
+
+def test_cradle_plan_refuses_a_device_before_it_plans(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    fifo = _special_files(tmp_path)[0][1]
+    cradle = str(Path(sys.executable).with_name("cradle"))
+    p = subprocess.run([cradle, "plan", "turn", "-o", str(fifo)], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2
+    assert p.stderr.strip() == (f"cradle plan: error: cannot write plan {fifo}: it is a pipe; "
+                                "give the name of a file")
+
+
+def test_pictures_and_tables_are_never_written_over_a_pipe(tmp_path):
+    from planner.commandline import write_csv
+    from planner.plots import pyplot, save_figure
+
+    fifo = _special_files(tmp_path)[0][1]
+    with pytest.raises(DataError, match="it is a pipe"):
+        write_csv(fifo, ["a"], [[1]])
+    with pytest.raises(DataError, match="it is a pipe"):
+        save_figure(pyplot().figure(), fifo)
+
+
+def test_a_plan_written_through_a_link_keeps_the_link_and_is_shareable(tmp_path, turn_plan):
+    """Through a symbolic link: the file it points to is written, the link stays; the plan
+    gets the permissions of a new file (0666 less the umask), not the temporary file's
+    0600 (another user on the bed's computer could not read it)."""
+    import os
+
+    from planner import planfile
+
+    target, link = tmp_path / "real.json", tmp_path / "link.json"
+    link.symlink_to(target)
+    out = planfile.save(turn_plan.doc, link)
+    assert link.is_symlink() and out == target.resolve()
+    assert planfile.load(link)["sha256"] == planfile.load(target)["sha256"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask
