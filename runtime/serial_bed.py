@@ -34,6 +34,7 @@ request); :meth:`~SerialBed.hold` still tries one STOP.
 
 from __future__ import annotations
 
+import os
 import select
 import time
 from collections.abc import Callable, Mapping
@@ -42,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import serial
 
-from planner.errors import CradleError
+from planner.errors import CradleError, ParameterError
 
 from .drivers.bird_calibration import Calibration
 from .drivers.flock_of_birds import FlockOfBirdsDriver, TrackerError
@@ -100,6 +101,11 @@ class SerialBed:
                  progress: Callable[[str], None] | None = None):
         self.progress = progress or (lambda m: None)
         self.faults: list[dict] = []
+        if isinstance(tracker_port, str) and isinstance(motors_port, str) and \
+                os.path.realpath(tracker_port) == os.path.realpath(motors_port):
+            raise ParameterError("--motors", motors_port, f"is the tracker's port too "
+                                 f"({tracker_port}): the tracker and the motor controller "
+                                 "are on two ports (cradle emulate prints both)")
         try:
             self.tracker = FlockOfBirdsDriver(tracker_port, full_scale_in, calibration,
                                               baudrate=tracker_baudrate,

@@ -447,3 +447,18 @@ def test_lost_tracker_records_are_counted_in_the_summary(turn_plan_file, emulato
           f"of {tr.records_sent}")
     assert 1 <= s["tracker_records_lost"] <= 2 * injected + 2
     assert "qp_failures_by_status" in s
+
+
+def test_one_port_for_the_tracker_and_the_motors_is_refused_before_opening(tmp_path):
+    """``--tracker P --motors P`` (a port typed twice): a parameter error naming both roles,
+    before either port is opened (with the ports' lock the second open would otherwise
+    say another program holds it); a link to the same port is the same port."""
+    from planner.errors import ParameterError
+    from runtime.serial_bed import SerialBed
+
+    link = tmp_path / "ttyLINK"
+    link.symlink_to("/dev/ttyS0")
+    for motors in ("/dev/ttyS0", str(link)):
+        with pytest.raises(ParameterError, match="is the tracker's port too") as info:
+            SerialBed("/dev/ttyS0", motors)
+        assert info.value.exit_code == 2
