@@ -3,9 +3,10 @@ one line, the number and list types of the options, the output helpers and the e
 handling of :func:`run` (one line on stderr and an exit code, never a traceback; set
 ``CRADLE_DEBUG=1`` to see one for an internal error).
 
-Exit codes: 0 done, 2 bad arguments or files, 3 a request the bed cannot do, 4 an invalid
-or refused plan, 5 an execution that ended in a controlled stop, 70 an internal error,
-130 interrupted.
+Exit codes: 0 done, 1 a numerical search that did not converge (e.g. ``cradle slip-limit``
+finding no limit), 2 bad arguments or files, 3 a request the bed cannot do, 4 an invalid
+or refused plan, 5 an execution that ended in a controlled stop (whether or not the
+summary's reader stayed to read it), 70 an internal error, 130 interrupted.
 
 Diagnostics. The library's modules log through :mod:`logging` (``logging.getLogger
 (__name__)``: loggers ``planner.*`` and ``runtime.*``); :func:`run` sends them to stderr
@@ -131,13 +132,13 @@ def number(text: str) -> float:
 
 
 def emit(obj, as_json: bool, text: str) -> None:
-    """Print ``obj`` as JSON when ``as_json``, else ``text`` (dropped if stdout is a terminal
-    that closed: the exit code still tells; a closed pipe is :func:`run`'s)."""
+    """Print ``obj`` as JSON when ``as_json``, else ``text``; dropped if stdout has gone (a
+    terminal that closed, a reader that left the pipe: ``cradle execute --json | head -1``),
+    and the command's exit code still tells (before, a closed pipe made every command exit
+    0, a controlled stop's 5 included)."""
     try:
         print(json.dumps(obj, indent=2) if as_json else text, flush=True)
-    except BrokenPipeError:
-        raise
-    except OSError:
+    except OSError:       # EIO, EPIPE
         drop_output(sys.stdout)
 
 

@@ -321,10 +321,13 @@ class Executor:
                 p_ref, q_ref, qd_ref = self.reference(t - t_plan0)
                 qp_status, qp_time, correction_step = "-", 0.0, np.zeros(4)
                 faults: list[str] = []
-                dev_faults = getattr(dev, "faults", None)   # a serial bed's port faults
-                if dev_faults is not None and len(dev_faults) > n_dev_faults:
+                dev_faults = getattr(dev, "faults", None)   # a serial bed's port faults,
+                if dev_faults is not None and len(dev_faults) > n_dev_faults:   # the sim's
                     faults += [str(f) for f in dev_faults[n_dev_faults:]]
                     n_dev_faults = len(dev_faults)
+                    reason = getattr(dev, "fault_reason", None)
+                    if reason and not self.supervisor.stop_requested:   # a device fault stops
+                        self.supervisor.request_stop(reason)
                 if late > dt:
                     faults.append(f"tick {1e3 * late:.0f} ms late: the plan delayed by as much")
                 if tr is None or enc is None:

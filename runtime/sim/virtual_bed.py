@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from planner.constraints import JointBox
+from planner.errors import SolverError
 from planner.model import kinematics as kin
 from planner.model import statics as st
 from planner.model.forward import ForwardModel
@@ -107,6 +108,10 @@ class VirtualBed:
         self.plant_time_s = 0.0
         """Wall time spent inside :meth:`wait_until` (motors, body, tracker) [s]: the
         plant's share of a virtual run, which the executor reports apart from its own."""
+        self.faults: list[dict] = []
+        """The simulation's own failures (as a serial bed's port faults): the body's
+        equilibrium not found at a step (:meth:`_settle_or_fault`); the executor stops on
+        the first."""
         self.tracker.update(0.0, self.p_true)
 
     # --------------------------------------------------------------- BedDevice
@@ -120,7 +125,7 @@ class VirtualBed:
             self.t += MOTOR_STEP_S
             n += 1
         self.motors.advance(MOTOR_STEP_S, n)   # n steps of MOTOR_STEP_S
-        self.settle(self.t)
+        self._settle_or_fault(self.t)
         self.tracker.update(self.t, self.p_true)
         self.plant_time_s += time.perf_counter() - t0
 
@@ -130,7 +135,7 @@ class VirtualBed:
         self.motors.hold()
         self.motors.v[:] = 0.0
         self.t = max(self.t, t)
-        self.settle(self.t)
+        self._settle_or_fault(self.t)
         self.tracker.next_t = max(self.tracker.next_t, self.t)
         self.tracker.pending.clear()
         self.tracker.latest = None      # nothing measured during the jump is delivered
@@ -187,6 +192,31 @@ class VirtualBed:
         self.max_step_slip = max(self.max_step_slip, abs(res.slip))
         self.margin_true = res.margin
         self._update_torques()
+
+    def _settle_or_fault(self, t: float) -> None:
+        """:meth:`settle` during a run: where the forward model finds no equilibrium (a
+        scenario's push beyond what the quasi-static model covers: measured, a 60 N m
+        moment pulse on the default turn), the body stays where it was last solved, the
+        clock moves on, and the failure is a fault of this device (:attr:`faults`,
+        :attr:`fault_reason`): the executor makes a controlled stop and the run reports it,
+        exit 5. Before, the error ended ``cradle execute`` mid-run with exit 1, an
+        undocumented code, and advice about the start that did not apply."""
+        try:
+            self.settle(t)
+        except SolverError as exc:
+            self.t = t
+            if not self.faults:
+                self.faults.append({"device": "virtual bed", "t": float(t), "message": (
+                    f"the simulated body found no equilibrium at t = {t:.2f} s ({exc.message}); "
+                    "the scenario goes beyond what the model covers")})
+
+    @property
+    def fault_reason(self) -> str | None:
+        """The first fault, as a halt reason (None if none)."""
+        if not self.faults:
+            return None
+        f = self.faults[0]
+        return f"{f['device']} fault: {f['message']}"
 
     def _update_torques(self) -> None:
         tau, lr = self._roller_torques(self.p_true, self.beta1, self.sheet, self.patient.vector())

@@ -272,3 +272,32 @@ def test_too_slippery_sheet_slips(plan_doc, sim_model, sim_forward):
         nominal.command(s["q"][k] + q_off, s["qdot"][k])
         nominal.wait_until(s["t"][k])
     assert nominal.slip_total == 0.0 and nominal.margin_true > 0.0
+
+
+def test_a_push_the_model_cannot_follow_is_a_fault_and_a_controlled_stop(turn_plan_file,
+                                                                          tmp_path):
+    """A 60 N m moment pulse at t = 1 s on the default turn: the simulated body finds no
+    equilibrium (the quasi-static model cannot follow it). The virtual bed reports it as its
+    fault, the executor stops (exit 5, the reason named), also when the JSON's reader
+    leaves the pipe early (``| true``: before, every command then exited 0). Before, the
+    solver's error ended the run with exit 1 (undocumented) and advice about the start."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    scenario = tmp_path / "push.toml"
+    scenario.write_text('[[disturbance]]\nkind = "moment_pulse"\nt_start = 1.0\n'
+                        'duration = 1.0\nmoment_nm = 60.0\n')
+    from runtime.recorder import read_log
+
+    cradle = str(Path(sys.executable).with_name("cradle"))
+    log = tmp_path / "run.jsonl"
+    cmd = [cradle, "execute", str(turn_plan_file), "--scenario", str(scenario), "--log",
+           str(log), "--json"]
+    p = subprocess.run(["bash", "-c", " ".join(cmd) + " | head -1; exit ${PIPESTATUS[0]}"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 5, p.stderr
+    assert p.stdout.strip() == "{" and "Traceback" not in p.stderr
+    last = read_log(log)[-1]
+    assert last["state"] == "stopping" and last["halt_reason"].startswith(
+        "virtual bed fault: the simulated body found no equilibrium at t = 1.0")
