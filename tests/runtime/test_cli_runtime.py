@@ -212,14 +212,16 @@ def _operator_signals(plan, log, signals, after_ticks=150):
         summary = json.loads(out)
     except json.JSONDecodeError:
         summary = None
-    assert takers == [proc.pid], "a thread besides the main one would take SIGINT"
+    # the main thread itself holds SIGINT back while OSQP solves (runtime.qp): it may be
+    # caught doing so; no other thread may take it
+    assert set(takers) <= {proc.pid}, "a thread besides the main one would take SIGINT"
     return proc.returncode, summary, err, read_log(log)
 
 
 def _threads_taking_sigint(pid: int) -> list[int]:
-    """The threads of process ``pid`` that do not block SIGINT (from ``/proc``): only the
-    main one should, or OSQP's Ctrl-C listener could take an operator's stop
-    (:mod:`runtime.qp`)."""
+    """The threads of process ``pid`` that do not block SIGINT (from ``/proc``): none but
+    the main one may (and it not while a QP solve holds SIGINT back), or OSQP's Ctrl-C
+    listener could take an operator's stop (:mod:`runtime.qp`)."""
     import os
     import signal
 
@@ -314,7 +316,7 @@ def test_ctrl_c_while_the_bed_holds_for_a_re_plan_is_final(turn_plan_file, tmp_p
     finally:
         kill_quietly(proc)
     assert proc.returncode == 5, err
-    assert takers == [proc.pid]
+    assert set(takers) <= {proc.pid}      # the main thread may be inside a QP solve
     s = json.loads(out)
     assert s["outcome"] == "stopped" and s["replans"] == 0 and s["slip_detected"] is True
     assert "operator stop (SIGINT)" in s["replan_refused"]
