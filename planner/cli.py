@@ -258,7 +258,7 @@ def cmd_show(args) -> int:
         assert png is not None    # -o is required
         plan_figure(doc, png)
         if gif:
-            plan_animation(doc, gif, fps=args.fps)
+            plan_animation(doc, gif, fps=args.fps, max_frames=args.frames)
     print(f"wrote {args.output}" + (f" and {args.gif}" if args.gif else ""))
     return 0
 
@@ -361,6 +361,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gif", help="GIF animation of the cross-section to write")
     p.add_argument("--fps", type=integer(1, 60), default=10,
                    help="animation frames per second [1/s] (1 to 60, default 10)")
+    p.add_argument("--frames", type=integer(1, 600), default=120,
+                   help="at most this many frames in the animation, evenly spread over the "
+                        "plan (1 to 600, default 120; fewer: a smaller, quicker GIF)")
     p.set_defaults(func=cmd_show)
 
 

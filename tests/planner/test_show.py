@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from planner import planfile
 from planner.cli import main
 from planner.errors import DataError, ParameterError
 from planner.model.functions import BedModel
@@ -119,14 +118,17 @@ def test_unwritable_paths_raise_data_error(plan_doc):
 
 
 def test_cli_show(turn_plan_file, tmp_path, capsys):
+    """``cradle show`` writes the picture and the animation, with ``--frames`` frames
+    (the default, 120, is :func:`frame_indices`'s, tested above; 24 here: the CLI's wiring
+    in a fifth of the time)."""
     png, gif = tmp_path / "cli.png", tmp_path / "cli.gif"
-    assert main(["show", str(turn_plan_file), "-o", str(png), "--gif", str(gif), "--fps", "20"]) == 0
+    assert main(["show", str(turn_plan_file), "-o", str(png), "--gif", str(gif), "--fps", "20",
+                 "--frames", "24"]) == 0
     out = capsys.readouterr().out
     assert f"wrote {png}" in out and str(gif) in out
     assert png.read_bytes()[:8] == PNG_MAGIC
-    n = planfile.load(turn_plan_file)["samples"]["t"].size
     with Image.open(gif) as im:
-        assert im.n_frames == min(120, n)
+        assert im.n_frames == 24
         assert im.size == GIF_PIXELS
 
 
