@@ -362,8 +362,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=integer(1, 60), default=10,
                    help="animation frames per second [1/s] (1 to 60, default 10)")
     p.add_argument("--frames", type=integer(1, 600), default=120,
-                   help="at most this many frames in the animation, evenly spread over the "
-                        "plan (1 to 600, default 120; fewer: a smaller, quicker GIF)")
+                   help="at most this many frames in the animation [count], evenly spread over "
+                        "the plan (1 to 600, default 120; fewer: a smaller, quicker GIF)")
     p.set_defaults(func=cmd_show)
 
 
