@@ -194,14 +194,19 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
                 t.unlink()
 
 
-def progress(msg: str) -> None:
-    """Progress of long work, on stderr; dropped once stderr cannot be written (the
-    terminal closed: :func:`drop_output`), never an exception (it is called from the
-    executor's loop and from signal handlers)."""
+def say(line: str) -> None:
+    """``line`` on stderr; dropped once stderr cannot be written (the terminal closed:
+    :func:`drop_output`), never an exception (it is called from the executor's loop and
+    from signal handlers)."""
     try:
-        print(f"  ... {msg}", file=sys.stderr, flush=True)
+        print(line, file=sys.stderr, flush=True)
     except OSError:           # EIO (a closed terminal), EPIPE (a closed pipe)
         drop_output(sys.stderr)
+
+
+def progress(msg: str) -> None:
+    """Progress of long work, on stderr (:func:`say`)."""
+    say(f"  ... {msg}")
 
 
 def drop_output(stream) -> None:

@@ -234,16 +234,14 @@ def plan_animation(doc: dict, path: str | Path, fps: int = 10, max_frames: int =
         raise ParameterError("fps", fps, "must be an integer >= 1")
     if not (isinstance(max_frames, (int, np.integer)) and max_frames >= 1):
         raise ParameterError("max_frames", max_frames, "must be an integer >= 1")
-    from .files import output_path
+    from .files import output_path, shareable
 
     out = output_path(path, "the animation")    # never over a device
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".gif")
+        shareable(fd)                      # mkstemp makes it 0600; a GIF is for sharing
         os.close(fd)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it 0600; a GIF is for sharing
     except OSError as exc:
         raise DataError(f"cannot write {out}: {exc}", hint="choose a writable .gif path") from None
 

@@ -9,11 +9,11 @@ import argparse
 import json
 import logging
 import math
-import sys
 from pathlib import Path
 
 from planner.cli import LIMITS_HELP
-from planner.commandline import bounded, drop_output, emit, progress
+from planner.commandline import bounded, emit, progress
+from planner.commandline import say as say_line
 
 logger = logging.getLogger(__name__)
 
@@ -22,14 +22,6 @@ SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_viola
                 "realtime_factor", "qp_failures", "qp_failures_by_status",
                 "tracker_records_lost", "slip_detected", "slip_detected_at_s", "mu_estimate",
                 "replans", "replan_notes", "replan_wait_s", "replan_refused", "outcome")
-
-
-def _say(msg: str) -> None:
-    """A line on stderr, dropped if stderr is gone (:func:`planner.commandline.drop_output`)."""
-    try:
-        print(msg, file=sys.stderr, flush=True)
-    except OSError:
-        drop_output(sys.stderr)
 
 
 def _summary_text(s: dict) -> str:
@@ -196,7 +188,7 @@ def cmd_demo(args) -> int:
     from .virtual_run import execute_on_virtual_bed
 
     out = Path(args.output_dir)
-    say = (lambda m: None) if args.json else _say
+    say = (lambda m: None) if args.json else say_line
     say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "
         "b = 0.11 m, mu = 0.2, FoS 1.5), then execute it on the virtual bed")
     planner = Planner(progress=None if args.json else progress)

@@ -14,6 +14,15 @@ from typing import Protocol
 import numpy as np
 
 
+def first_fault_reason(faults: list[dict]) -> str | None:
+    """A device's first fault as a halt reason, ``"<device> fault: <message>"`` (None if
+    ``faults`` is empty): the serial bed's port faults and the virtual bed's own
+    (their ``fault_reason``), which the executor stops on."""
+    if not faults:
+        return None
+    return f"{faults[0]['device']} fault: {faults[0]['message']}"
+
+
 @dataclass(frozen=True)
 class TrackerSample:
     """One record of the 6-axis magnetic tracker on the upper chest, in the bed frame:

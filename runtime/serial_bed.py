@@ -56,7 +56,7 @@ from .drivers.motor_controller import (
     MotorControllerDriver,
 )
 from .drivers.motor_protocol import NackReason
-from .interface import EncoderSample, TrackerSample
+from .interface import EncoderSample, TrackerSample, first_fault_reason
 
 _IO = (CradleError, serial.SerialException, OSError, ValueError)
 """What a driver call may raise (its own errors; the rest only defensively)."""
@@ -150,10 +150,7 @@ class SerialBed:
     @property
     def fault_reason(self) -> str | None:
         """The first fault, as a halt reason (None if none)."""
-        if not self.faults:
-            return None
-        f = self.faults[0]
-        return f"{f['device']} fault: {f['message']}"
+        return first_fault_reason(self.faults)
 
     @property
     def tracker_records_lost(self) -> int:

@@ -29,7 +29,7 @@ from planner.model.packed import PackedFunction
 from planner.model.trajectory import motor_torques
 from planner.params import Bed, Limits, Patient
 
-from ..interface import EncoderSample, TrackerSample
+from ..interface import EncoderSample, TrackerSample, first_fault_reason
 from .motors import RollerTorqueSensor, ServoMotors
 from .scenario import Scenario
 from .tracker import SimTracker
@@ -213,10 +213,7 @@ class VirtualBed:
     @property
     def fault_reason(self) -> str | None:
         """The first fault, as a halt reason (None if none)."""
-        if not self.faults:
-            return None
-        f = self.faults[0]
-        return f"{f['device']} fault: {f['message']}"
+        return first_fault_reason(self.faults)
 
     def _update_torques(self) -> None:
         tau, lr = self._roller_torques(self.p_true, self.beta1, self.sheet, self.patient.vector())
