@@ -58,13 +58,24 @@ def demo_qp_run(plan_doc):
 def emulator(plan_doc, sim_model, sim_forward):
     """The default turn's patient hanging at the plan's start, the bed served on two ptys in
     this process (:class:`runtime.emulate.BedEmulator`); stopped after the test."""
+    import sys
+
     from runtime.emulate import BedEmulator
 
     patient, bed, limits = plan_objects(plan_doc)
+    # the emulated devices answer from threads of this process, beside the physics thread:
+    # a short GIL switch interval keeps a reply from waiting behind it (with the default
+    # 5 ms, a starved reply missed the driver's 4 x 20 ms and a run stopped on "motors
+    # fault": 2 of about 45 runs of the tracker-noise test)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
     emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
                       forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
-    yield emu
-    emu.stop()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+        sys.setswitchinterval(interval)
 
 
 @pytest.fixture(autouse=True)
