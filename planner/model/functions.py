@@ -37,6 +37,35 @@ BETA_NEWTON_STEPS = 4
 """Newton polish steps after bisection (quadratic: to machine precision)."""
 
 
+def beta1_root(moment: ca.Function, dmoment: ca.Function, phi, alpha, pat):
+    """The root ``beta1`` [rad] of ``moment(phi, alpha, beta1, pat) = 0`` on the bracket
+    ``(pi/2, pi/2 + alpha)`` as one SX expression: :data:`BETA_BISECTION_STEPS` bisection
+    steps (keeping the end whose residual has the sign of the lower end's), then
+    :data:`BETA_NEWTON_STEPS` Newton steps, each kept only inside the bracket (a zero
+    derivative: no step). Built once, evaluated in one call for any number of points
+    (before, each step was a call from Python: 38 calls per solve)."""
+    lo = math.pi / 2 + 1e-12
+    hi = math.pi / 2 + alpha - 1e-12
+    f_lo = moment(phi, alpha, lo, pat)
+    lo = lo + 0 * alpha          # symbolic from here on
+    for _ in range(BETA_BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        f_mid = moment(phi, alpha, mid, pat)
+        same = ca.sign(f_mid) == ca.sign(f_lo)
+        lo = ca.if_else(same, mid, lo)
+        f_lo = ca.if_else(same, f_mid, f_lo)
+        hi = ca.if_else(same, hi, mid)
+    beta = 0.5 * (lo + hi)
+    for _ in range(BETA_NEWTON_STEPS):
+        f = moment(phi, alpha, beta, pat)
+        df = dmoment(phi, alpha, beta, pat)
+        step = ca.if_else(ca.fabs(df) > 1e-300, f / ca.if_else(df == 0, 1, df), 0)
+        cand = beta - step
+        ok = ca.logic_and(cand > math.pi / 2, cand < math.pi / 2 + alpha)
+        beta = ca.if_else(ok, cand, beta)
+    return beta
+
+
 @dataclass(frozen=True)
 class Statics:
     """Equilibrium of the airborne body at ``(phi, alpha)`` (arrays of equal shape).
@@ -72,6 +101,9 @@ class BedModel:
         self.moment = ca.Function("moment", [phi, alpha, beta1, pat], [F])
         self.dmoment_dbeta1 = ca.Function("dmoment_dbeta1", [phi, alpha, beta1, pat],
                                           [ca.jacobian(F, beta1)])
+        self.beta1_fn = ca.Function("beta1", [phi, alpha, pat],
+                                    [beta1_root(self.moment, self.dmoment_dbeta1, phi, alpha,
+                                                pat)])
         T1, T2 = st.tensions(alpha, beta1, pat[2])
         psi1, psi2 = st.contact_angles(phi, alpha, beta1, pat)
         self.statics_fn = ca.Function(
@@ -125,26 +157,7 @@ class BedModel:
         alpha_f = alpha_a.ravel().astype(float)
         n = phi_f.size
         pat = np.tile(_patient_vector(patient)[:, None], (1, n))
-        lo = np.full(n, math.pi / 2) + 1e-12
-        hi = math.pi / 2 + alpha_f - 1e-12
-        f_lo = np.asarray(self._eval_vec(self.moment, n, phi_f, alpha_f, lo, pat)).ravel()
-        for _ in range(BETA_BISECTION_STEPS):
-            mid = 0.5 * (lo + hi)
-            f_mid = np.asarray(self._eval_vec(self.moment, n, phi_f, alpha_f, mid, pat)).ravel()
-            same = np.sign(f_mid) == np.sign(f_lo)
-            lo = np.where(same, mid, lo)
-            f_lo = np.where(same, f_mid, f_lo)
-            hi = np.where(same, hi, mid)
-            if np.max(hi - lo) < 1e-14:
-                break
-        beta = 0.5 * (lo + hi)
-        for _ in range(BETA_NEWTON_STEPS):
-            f = np.asarray(self._eval_vec(self.moment, n, phi_f, alpha_f, beta, pat)).ravel()
-            df = np.asarray(self._eval_vec(self.dmoment_dbeta1, n, phi_f, alpha_f, beta, pat)).ravel()
-            step = np.where(np.abs(df) > 1e-300, f / np.where(df == 0, 1, df), 0.0)
-            cand = beta - step
-            ok = (cand > math.pi / 2) & (cand < math.pi / 2 + alpha_f)
-            beta = np.where(ok, cand, beta)
+        beta = np.asarray(self._eval_vec(self.beta1_fn, n, phi_f, alpha_f, pat)).ravel()
         return beta.reshape(shape)
 
     def statics(self, phi, alpha, patient: Patient | np.ndarray, mu_eff: float | None = None,
