@@ -44,6 +44,13 @@ EXPAND = True
 
 STATE = 12
 """Per-knot state size: p, pdot, pacc."""
+MUMPS_PIVOT_ORDER = 2
+"""MUMPS's fill-reducing ordering of IPOPT's KKT systems: 2 is approximate minimum fill
+(AMF). IPOPT's default (7, MUMPS's automatic choice) is slower on these systems at 100
+knots (measured side by side, one BLAS thread, medians of three, IPOPT wall time of four
+requests — 30 deg left, 60 deg right, 10 deg small patient, 50 deg large patient: automatic
+0.73/0.89/0.87/0.82 s, AMD 0.67/0.70/0.50/0.55 s, AMF 0.45/0.56/0.50/0.53 s), with the same
+iterations and the same durations; at 50 knots the three are alike (0.20-0.30 s)."""
 MAX_ITER = 150
 """IPOPT iteration cap: solvable requests converge in 15 to 40 iterations here; a request
 that needs more is treated as infeasible (and the planner tries its other guesses)."""
@@ -203,7 +210,7 @@ class RepositioningNLP:
         if solver == "ipopt":
             opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
                              "acceptable_tol": 1e-6, "mu_strategy": "adaptive",
-                             "linear_solver": "mumps"}
+                             "linear_solver": "mumps", "mumps_pivot_order": MUMPS_PIVOT_ORDER}
         else:
             from .errors import ParameterError
 
@@ -326,7 +333,8 @@ class RepositioningNLP:
                               "acceptable_tol": 1e-6, "warm_start_init_point": "yes",
                               "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8,
                               "warm_start_slack_bound_push": 1e-8, "mu_init": 1e-5,
-                              "linear_solver": "mumps"}}
+                              "linear_solver": "mumps",
+                              "mumps_pivot_order": MUMPS_PIVOT_ORDER}}
             if not self.compiled:
                 opts["expand"] = True
             self._warm = {"solver": ca.nlpsol("repositioning_warm", "ipopt", self._nlp_source(),
