@@ -145,15 +145,24 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         alpha_min=spec.alpha_min)
     context.rest.check_start(spec, patient, nlp_limits, sheet)
     nlp = context.nlp
+    mirrored_request = (task.kind in MIRRORED and task.side == "right"
+                        and mirror_symmetric(context.bed))
+    if mirrored_request:
+        left, _, _, left_params = solve_nlp(
+            context, mirror_task(task), mirror_patient(patient), limits, weights,
+            slip_tightening, solves, retry_fold, mirror_knots(guess_from), max_iter)
+        # the ceiling (the last NLP parameter, planner.nlp.PARAMETER_LAYOUT) has nodes
+        # symmetric about phi = 0: the right request's ceiling is
+        # the left one's reversed (equal to computing it anew, which costs a statics solve
+        # on the fold grid: 0.1-0.2 s)
+        fold = np.asarray(left_params[-len(FOLD_NODES):])[::-1]
+    else:
+        fold = fold_ceiling(context.model, patient, nlp_limits, spec)
     params = nlp.pack_params(
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
         limits_vector(nlp_limits, slip_tightening), spec.p_start, spec.p_goal,
-        spec.goal_mask, spec.phi_abs_max, weights.vector(),
-        fold_ceiling(context.model, patient, nlp_limits, spec))
-    if task.kind in MIRRORED and task.side == "right" and mirror_symmetric(context.bed):
-        left = solve_nlp(context, mirror_task(task), mirror_patient(patient), limits, weights,
-                         slip_tightening, solves, retry_fold, mirror_knots(guess_from),
-                         max_iter)[0]
+        spec.goal_mask, spec.phi_abs_max, weights.vector(), fold)
+    if mirrored_request:
         mirrored = mirror_solution(nlp, left, params)
         if mirrored is not None:
             return mirrored, spec, sheet, params

@@ -61,3 +61,24 @@ def test_mirror_joints_is_the_beds_mirror_and_its_own_inverse():
     np.testing.assert_allclose(mirror_joints(mirror_joints(q)), q, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(mirror_joints(q, rates=True),
                                   -q[:, [1, 0, 3, 2]])
+
+
+@pytest.mark.parametrize("angle, patient, x_start, binds", [
+    (30.0, Patient(), 0.0, False), (80.0, Patient(), 0.05, True),
+    (70.0, Patient(a=0.15, b=0.10, mass=55.0, com_offset=(0.01, 0.0)), -0.03, True),
+    (60.0, Patient(a=0.22, b=0.13, mass=110.0, com_offset=(0.01, 0.0)), -0.03, False)])
+def test_a_right_request_takes_the_left_ones_alpha_ceiling_reversed(planner, angle, patient,
+                                                                    x_start, binds):
+    """A right request's NLP parameters carry the mirrored left request's alpha ceiling
+    (reversed over the symmetric nodes, not computed again): it equals the ceiling
+    computed for the right request itself, exactly."""
+    from planner.fold import FOLD_NODES, NO_FOLD
+    from planner.strategies.optimal import fold_ceiling, solve_nlp
+
+    np.testing.assert_array_equal(FOLD_NODES[::-1], -FOLD_NODES)
+    task = Task.turn("right", angle, x_start=x_start)
+    params = solve_nlp(planner.context, task, patient, Limits(), max_iter=3)[3]
+    spec = planner.context.spec(task, patient, Limits())
+    own = fold_ceiling(planner.model, patient, Limits(), spec)
+    assert np.any(own < NO_FOLD) == binds     # a fold near the motion, or none
+    np.testing.assert_array_equal(params[-len(FOLD_NODES):], own)
