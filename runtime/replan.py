@@ -309,6 +309,29 @@ def replayed_as_verified(res, patient, bed, limits) -> bool:
                 and res.report.rows_skipped == document_rows_skip(doc))
 
 
+def compile_ahead(bed, progress=None) -> dict:
+    """Compile, into the cache, the NLPs a re-plan for ``bed`` solves (:data:`REST_INTERVALS`
+    and :data:`PLAN_INTERVALS` knots; :mod:`planner.nlp_codegen`) unless they are there
+    already, so that the re-planning process finds them (it never compiles: :func:`_planner`).
+    Called before a motion starts, the bed at rest: on a new installation or after an
+    update of the model, the re-plans would otherwise solve the interpreted NLP (measured
+    side by side, CPU medians of three, on the four re-plans of ``make bench``: 0.79-0.99 s
+    interpreted, 0.59-0.85 s compiled). Returns ``{knots: how the NLP was got}`` (empty when
+    code generation is off)."""
+    from planner.nlp import RepositioningNLP
+    from planner.nlp_codegen import codegen_default
+
+    if not codegen_default():
+        return {}
+    say = progress or (lambda msg: None)
+    out = {}
+    for n in (REST_INTERVALS, PLAN_INTERVALS):
+        nlp = RepositioningNLP(bed, n, compiled=True,
+                               progress=lambda msg: say(f"{msg} (for a re-plan after a slip)"))
+        out[n] = nlp.codegen_status
+    return out
+
+
 def _planner(bed, n_intervals: int = PLAN_INTERVALS):
     """The planner of this process for ``bed`` with ``n_intervals`` knot intervals, built on
     first use (its NLP too); planners of another bed are dropped. Its NLP is the compiled

@@ -245,3 +245,29 @@ def test_the_relief_move_is_worked_out_in_the_worker_and_fed_forward(shared_plan
         worker.close()
     assert isinstance(answer, ReliefMove)
     assert np.allclose(np.asarray(answer.dq, float), dq, atol=1e-12)
+
+
+
+def test_compile_ahead_compiles_the_re_plan_nlps_the_worker_only_loads(tmp_path, monkeypatch):
+    """Before a motion on the serial bed the NLPs a re-plan solves are compiled into the
+    cache (the re-planning process never compiles, :func:`runtime.replan._planner`), with
+    progress; a compiler that fails leaves the interpreted NLP and says why; with code
+    generation off nothing is tried. (A real compile takes about 30 s whatever the knot
+    count, so here the compiler fails at once: ``tests/planner/test_nlp_codegen.py``
+    compiles and loads for real.) Small knot counts stand in for 50 and 100."""
+    from planner.params import Bed
+
+    monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CRADLE_NLP_CODEGEN", "1")
+    monkeypatch.setenv("CC", "false")
+    monkeypatch.setattr(replan, "REST_INTERVALS", 3)
+    monkeypatch.setattr(replan, "PLAN_INTERVALS", 4)
+    said: list[str] = []
+    got = replan.compile_ahead(Bed(), said.append)
+    assert sorted(got) == [3, 4]
+    assert all(v.startswith("compile failed") for v in got.values())
+    assert [m.split("(")[1].split(" ")[0] for m in said] == ["3", "4"]
+    assert all(m.endswith("(for a re-plan after a slip)") for m in said)
+    monkeypatch.setenv("CRADLE_NLP_CODEGEN", "0")
+    assert replan.compile_ahead(Bed(), said.append) == {}
+    assert len(said) == 2
