@@ -45,6 +45,8 @@ FOLD_ROW_MARGIN = math.radians(3.0)
 fold's alpha is located as the first alpha of a :data:`FOLD_GRID_STEP` grid beyond it."""
 FOLD_GRID_STEP = math.radians(1.0)
 """Step [rad] of the alphas at which the fold is looked for."""
+FOLD_COARSE = 4
+"""Every how many grid alphas the coarse pass of :func:`fold_alphas` looks."""
 NO_FOLD = 10.0
 """The ceiling [rad] where no fold lies in the alpha range: far above any alpha."""
 
@@ -74,17 +76,24 @@ def inactive_values() -> np.ndarray:
     return np.full(len(FOLD_NODES), NO_FOLD)
 
 
-def fold_alphas(model, patient: Patient, limits: Limits, centres, phis) -> np.ndarray:
+def fold_alphas(model, patient: Patient, limits: Limits, centres, phis,
+                coarse: int | None = None) -> np.ndarray:
     """At each inclination of ``phis`` [rad] (n,) and each centre of ``centres`` (a
     sequence of ``(x_c, y_c)`` [m]): the first alpha [rad] of the grid from ``alpha_min``
     up (step :data:`FOLD_GRID_STEP`) on the other side of the fold than the flat pose
     ``(x_c, y_c, 0, alpha_max)`` (:func:`planner.guess.fold_sign`, that pose's reference
     sheet), ``alpha_max`` where the whole range is on the flat side, (len(centres), n):
-    :func:`planner.guess.branch_alpha_max` without its margin (on a coarser grid), for
-    every inclination and centre in one solve of the statics (``beta1`` does not depend on
-    the centre) and one evaluation of ``dq/dp`` per centre."""
+    :func:`planner.guess.branch_alpha_max` without its margin (on a coarser grid).
+
+    The grid is searched coarse to fine: every ``coarse``-th alpha (default
+    :data:`FOLD_COARSE`) and the last first, then the alphas between the first coarse one on
+    the other side and the coarse one before it (the fold crosses each inclination's alphas
+    once, so this is the full grid's answer at a third of its statics solves; ``coarse=1``:
+    the full grid). Each pass is one solve of the statics for every point (``beta1`` does not
+    depend on the centre) and one evaluation of ``dq/dp`` per centre."""
     from .guess import fold_sign
 
+    step = FOLD_COARSE if coarse is None else int(coarse)
     phis = np.atleast_1d(np.asarray(phis, float))
     centres = [(float(c[0]), float(c[1])) for c in centres]
     out = np.full((len(centres), phis.size), float(limits.alpha_max))
@@ -92,21 +101,52 @@ def fold_alphas(model, patient: Patient, limits: Limits, centres, phis) -> np.nd
         return out
     alphas = np.arange(limits.alpha_min, limits.alpha_max + 1e-12, FOLD_GRID_STEP)
     pv = patient.vector()
-    ph, al = np.meshgrid(phis, alphas, indexing="ij")          # (n_phi, n_alpha)
-    n = ph.size
-    beta = np.asarray(model.solve_beta1(ph.ravel(), al.ravel(), pv), float).ravel()
-    jac = model._mapped(model.jac_q_p, n)
-    pats = np.tile(pv[:, None], (1, n))
-    for k, (x, y) in enumerate(centres):
+    signs = []
+    for x, y in centres:
         flat = np.array([x, y, 0.0, limits.alpha_max])
         sheet = model.reference_sheet(flat, pv)
-        sign = fold_sign(model, flat, patient, sheet)[0]
-        poses = np.vstack([np.full(n, x), np.full(n, y), ph.ravel(), al.ravel()])
-        J = np.asarray(jac(poses, beta, np.tile(np.asarray(sheet, float)[:, None], (1, n)),
-                           pats))
-        other = np.sign(np.linalg.det(J.reshape(4, n, 4).transpose(1, 0, 2))) != sign
-        other = other.reshape(ph.shape)
-        out[k] = np.where(other.any(axis=1), alphas[np.argmax(other, axis=1)], out[k])
+        signs.append((fold_sign(model, flat, patient, sheet)[0], np.asarray(sheet, float)))
+
+    def other_side(i_phi, i_alpha):
+        """Whether each point ``(phis[i_phi], alphas[i_alpha])`` lies on the other side of
+        the fold than the flat pose, per centre: (len(centres), len(i_phi))."""
+        ph, al = phis[i_phi], alphas[i_alpha]
+        n = ph.size
+        if n == 0:
+            return np.zeros((len(centres), 0), bool)
+        beta = np.asarray(model.solve_beta1(ph, al, pv), float).ravel()
+        jac = model._mapped(model.jac_q_p, n)
+        pats = np.tile(pv[:, None], (1, n))
+        rows = []
+        for (x, y), (sign, sheet) in zip(centres, signs):
+            poses = np.vstack([np.full(n, x), np.full(n, y), ph, al])
+            J = np.asarray(jac(poses, beta, np.tile(sheet[:, None], (1, n)), pats))
+            rows.append(np.sign(np.linalg.det(J.reshape(4, n, 4).transpose(1, 0, 2))) != sign)
+        return np.array(rows)
+
+    coarse_idx = np.unique(np.r_[np.arange(0, alphas.size, max(step, 1)), alphas.size - 1])
+    ii, jj = np.meshgrid(np.arange(phis.size), coarse_idx, indexing="ij")
+    other = other_side(ii.ravel(), jj.ravel()).reshape(len(centres), phis.size,
+                                                       coarse_idx.size)
+    first = np.full((len(centres), phis.size), -1)      # index into alphas, -1: none
+    below = np.full((len(centres), phis.size), -1)      # the coarse index before it
+    for k in range(len(centres)):
+        for i in range(phis.size):
+            hit = np.flatnonzero(other[k, i])
+            if hit.size:
+                first[k, i] = coarse_idx[hit[0]]
+                below[k, i] = coarse_idx[hit[0] - 1] if hit[0] > 0 else first[k, i]
+    pts = sorted({(i, a) for k in range(len(centres)) for i in range(phis.size)
+                  for a in range(below[k, i] + 1, first[k, i])})
+    if pts:
+        idx = np.array(pts)
+        fine = other_side(idx[:, 0], idx[:, 1])
+        for k in range(len(centres)):
+            for (i, a), hit in zip(pts, fine[k]):      # ascending alpha per inclination
+                if hit and below[k, i] < a < first[k, i]:
+                    first[k, i] = a
+    found = first >= 0
+    out[found] = alphas[first[found]]
     return out
 
 

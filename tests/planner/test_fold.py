@@ -65,3 +65,19 @@ def test_the_nlp_row_is_the_numpy_ceiling():
         # linear interpolation of the node values, constant beyond the end nodes
         expected = alpha - np.interp(phi, FOLD_NODES, values)
         assert float(fn(phi, alpha, values)) == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize("patient", [Patient(), Patient(a=0.15, b=0.10, mass=55.0),
+                                     Patient(a=0.22, b=0.13, mass=110.0, com_offset=(0.02, 0.0))])
+def test_the_coarse_to_fine_search_finds_the_full_grids_fold(planner, patient):
+    """fold_alphas searches every FOLD_COARSE-th alpha first, then between: the same alphas
+    as the full grid (``coarse=1``) at every node and for several centres, folds found at
+    many nodes and the whole range on the flat side at the others."""
+    from planner.fold import FOLD_COARSE, fold_alphas
+
+    assert FOLD_COARSE > 1
+    centres = [(0.0, 0.15), (0.05, 0.13), (-0.04, 0.2)]
+    full = fold_alphas(planner.model, patient, Limits(), centres, FOLD_NODES, coarse=1)
+    fast = fold_alphas(planner.model, patient, Limits(), centres, FOLD_NODES)
+    np.testing.assert_array_equal(fast, full)
+    assert 0.2 < np.mean(full < Limits().alpha_max) < 1.0
