@@ -77,8 +77,12 @@ def _execute(args, operator) -> int:
         if args.scenario:
             raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
                                  "give it to cradle emulate")
-        from .commissioning import audit, confirm, serial_log_path
+        from planner.planfile import plan_objects
 
+        from .commissioning import audit, confirm, serial_log_path
+        from .replan import compile_ahead
+
+        compile_ahead(plan_objects(doc)[1], None if args.json else progress)  # before asking
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
         log = log or serial_log_path(cfg, args.plan)    # the real bed always keeps a log
         logger.debug("serial execution of %s on %s / %s, log %s", args.plan, args.tracker,

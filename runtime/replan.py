@@ -323,13 +323,21 @@ def compile_ahead(bed, progress=None) -> dict:
 
     if not codegen_default():
         return {}
+    key = (bed, REST_INTERVALS, PLAN_INTERVALS)
+    if key in _COMPILED_AHEAD:         # once per process (a schedule's every motion)
+        return dict(_COMPILED_AHEAD[key])
     say = progress or (lambda msg: None)
     out = {}
     for n in (REST_INTERVALS, PLAN_INTERVALS):
         nlp = RepositioningNLP(bed, n, compiled=True,
                                progress=lambda msg: say(f"{msg} (for a re-plan after a slip)"))
         out[n] = nlp.codegen_status
+    if all(v in ("cache", "compiled") for v in out.values()):
+        _COMPILED_AHEAD[key] = dict(out)
     return out
+
+
+_COMPILED_AHEAD: dict = {}
 
 
 def _planner(bed, n_intervals: int = PLAN_INTERVALS):

@@ -271,3 +271,17 @@ def test_compile_ahead_compiles_the_re_plan_nlps_the_worker_only_loads(tmp_path,
     monkeypatch.setenv("CRADLE_NLP_CODEGEN", "0")
     assert replan.compile_ahead(Bed(), said.append) == {}
     assert len(said) == 2
+
+
+def test_compile_ahead_is_done_once_per_process_when_it_succeeds(tmp_path, monkeypatch):
+    """A schedule runs compile_ahead before each motion: once the NLPs are there, the later
+    calls build nothing (they cost 0.3 s each otherwise)."""
+    from planner.params import Bed
+
+    monkeypatch.setenv("CRADLE_NLP_CODEGEN", "1")
+    monkeypatch.setattr(replan, "_COMPILED_AHEAD", {(Bed(), replan.REST_INTERVALS,
+                                                     replan.PLAN_INTERVALS): {50: "cache"}})
+    monkeypatch.setenv("CC", "false")
+    monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path))
+    assert replan.compile_ahead(Bed(), print) == {50: "cache"}
+    assert list(tmp_path.iterdir()) == []        # nothing built, nothing compiled
