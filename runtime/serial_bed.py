@@ -120,6 +120,19 @@ class SerialBed:
             if isinstance(exc, ControllerUnavailable):
                 raise BedPortError(exc.message, "check the port name and the cable") from None
             raise
+        try:       # a first exchange, before anything moves: is a controller there at all?
+            self.motors.identify()
+        except ControllerUnavailable as exc:
+            self.tracker.close()
+            self.motors.close()
+            raise BedPortError(
+                f"no motor controller answers on {motors_port} ({exc.command}: {exc.cause})",
+                "check the controller's cable and power, and that --motors names the "
+                "controller's port and --tracker the tracker's (not swapped)") from None
+        except BaseException:
+            self.tracker.close()
+            self.motors.close()
+            raise
         self._fd = getattr(self.tracker, "_fd", None)   # the tracker port, for select()
         self.tracker_ok = True
         self.motors_ok = True

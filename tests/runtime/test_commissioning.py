@@ -131,6 +131,25 @@ def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, config, turn_plan_f
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
 
+@pytest.mark.parametrize("command", [["execute", "PLAN", "--dry-run"],
+                                     ["execute", "PLAN", "--yes"]])
+def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_plan_file,
+                                                         command):
+    """``--tracker`` and ``--motors`` swapped: no controller answers on the tracker's port
+    (before, exit 1, a code that means a numerical search, and no word of a swap); now one
+    line naming the port and the swap, exit 2 like a port that cannot be opened, and the
+    controller driven by nothing."""
+    tracker, motors = emulator.tracker_path, emulator.motors_path
+    argv = [str(turn_plan_file) if a == "PLAN" else a for a in command]
+    code, out, err = _main(["--config", str(config), *argv, "--tracker", motors,
+                            "--motors", tracker])
+    assert code == 2, err
+    assert err.count("\n") == 1 and f"no motor controller answers on {tracker}" in err
+    assert "swapped" in err
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+    assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
+
+
 def test_serial_execute_without_a_terminal_or_yes_is_refused(emulator, config, turn_plan_file):
     code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
                             *ports(emulator)])
