@@ -554,6 +554,24 @@ class ReplanWorker:
                 proc.wait()
 
 
+WORKER_NICENESS = 10
+"""How much lower than the control loop's the re-planning process's scheduling priority is
+(``nice``): its solves take a core for seconds (building the interpreted NLPs at its
+warm-up: about 8 s of CPU), and on two cores beside the control loop and the devices the
+loop was held up past the motor controller's 100 ms watchdog (measured: a run on the
+serial bed stopped on WATCHDOG_TRIPPED, 1 of 6 runs of ``tests/runtime/test_serial_bed.py``).
+When the loop waits between its ticks the worker has the core all the same."""
+
+
+def lower_priority(niceness: int = WORKER_NICENESS) -> int:
+    """Lower this process's scheduling priority by ``niceness`` (``os.nice``); the new
+    niceness (unchanged where the system refuses)."""
+    try:
+        return os.nice(niceness)
+    except OSError:
+        return os.nice(0)
+
+
 def serve(stdin=None, stdout=None) -> None:
     """The worker's loop (``python -m runtime.replan``): read a length-prefixed pickle
     ``("warm", bed)``, ``("warm-relief", bed)``, ``("relief", ReliefRequest)`` or
@@ -561,6 +579,7 @@ def serve(stdin=None, stdout=None) -> None:
     :class:`ReplanResult` / :class:`ReplanRefused`, until the input ends."""
     stdin = stdin or sys.stdin.buffer
     stdout = stdout or sys.stdout.buffer
+    lower_priority()
     while True:
         head = stdin.read(8)
         if len(head) < 8:

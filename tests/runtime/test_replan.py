@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import time
 
 import numpy as np
 import pytest
@@ -103,10 +105,15 @@ def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shar
     try:
         assert worker.poll() is None and not worker.pending
         worker.start(plan_objects(plan_doc)[1])       # its planner built ahead of need
+        assert worker._proc is not None                # behind the control loop's priority
+        deadline = time.monotonic() + 30.0
+        while os.getpriority(os.PRIO_PROCESS, worker._proc.pid) == os.nice(0) and \
+                time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert os.getpriority(os.PRIO_PROCESS, worker._proc.pid) == \
+            min(19, os.nice(0) + replan.WORKER_NICENESS)
         worker.submit(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), mu))
         assert worker.pending
-        import time
-
         deadline = time.monotonic() + 120.0
         answer = None
         while answer is None and time.monotonic() < deadline:
