@@ -278,7 +278,11 @@ class SerialBed:
 
     def hold(self) -> None:
         """STOP: decelerate and hold (one attempt, bounded by the driver's retries, also
-        after a controller fault)."""
+        after a controller fault); then, the controller still answering, the drives are
+        disabled once the joints are at rest (:meth:`park`). The executor holds at the end
+        of every run: before, the drives stayed enabled and unfed while the executor closed
+        its log and wrote its summary, and the controller's 100 ms watchdog tripped when that
+        took longer (1 of 4 runs of ``tests/runtime/test_serial_bed.py``)."""
         if not self.enabled or self.closed:
             return
         try:
@@ -287,6 +291,22 @@ class SerialBed:
             if self.motors_ok:
                 self.motors_ok = False
                 self._fault("motors", exc)
+        self.park()
+
+    def park(self) -> None:
+        """Disable the drives (brakes on, the sheet held) once the joints are at rest
+        (:meth:`wait_at_rest`; after :data:`REST_TIMEOUT_S` at the latest: the controller's
+        STOP has been decelerating them meanwhile), if they are enabled and the controller
+        answers; the encoders are read every 5 ms meanwhile, which feeds the watchdog."""
+        if not (self.enabled and self.motors_ok) or self.closed:
+            return
+        if not self.wait_at_rest():
+            self.progress("the joints did not come to rest before the drives were disabled")
+        try:
+            self.motors.disable()
+        except _IO:
+            pass
+        self.enabled = False
 
     def wait_at_rest(self, timeout_s: float = REST_TIMEOUT_S) -> bool:
         """Read the encoders until the joints have moved less than :data:`REST_TOLERANCE`
@@ -315,13 +335,7 @@ class SerialBed:
         raises."""
         if self.closed:
             return
-        if self.enabled and self.motors_ok:
-            if not self.wait_at_rest():
-                self.progress("the joints did not come to rest before the drives were disabled")
-            try:
-                self.motors.disable()
-            except _IO:
-                pass
+        self.park()
         self.closed = True
         if self.streaming and self.tracker_ok:
             try:

@@ -131,6 +131,25 @@ def test_tracker_lost_is_a_recorded_fault_and_a_stop_request(emulator):
         bed.hold()
 
 
+def test_hold_disables_the_drives_at_rest_so_the_watchdog_never_trips(emulator):
+    """hold() (the end of every run) stops the motors and, once the joints are at rest,
+    disables the drives itself: nothing the host does afterwards (closing its log, writing
+    its summary) can leave enabled drives unfed for the controller's 100 ms watchdog."""
+    emu = emulator
+    with SerialBed(emu.tracker_path, emu.motors_path) as bed:
+        q = bed.read_encoders().q
+        for k in range(20):                       # a small move, then the end of the run
+            bed.command(q + np.array([0.0, 0.0, 0.002 * k, 0.0]), np.zeros(4))
+            bed.wait_until(bed.now() + 0.01)
+        assert emu.controller.enabled
+        bed.hold()
+        assert not emu.controller.enabled and not bed.enabled
+        assert emu.controller.speed_at_disable is not None
+        assert emu.controller.speed_at_disable < 1e-3
+        time.sleep(0.3)                           # the host busy elsewhere, the bed quiet
+        assert not emu.controller.watchdog_tripped and not bed.faults
+
+
 def test_silent_controller_is_a_bounded_fault(emulator):
     """A silent controller: read_encoders returns the last reading after the driver's
     bounded retries; afterwards no command is sent (no more waiting); nothing raises."""
