@@ -66,15 +66,24 @@ def emulator(plan_doc, sim_model, sim_forward):
     # the emulated devices answer from threads of this process, beside the physics thread:
     # a short GIL switch interval keeps a reply from waiting behind it (with the default
     # 5 ms, a starved reply missed the driver's 4 x 20 ms and a run stopped on "motors
-    # fault": 2 of about 45 runs of the tracker-noise test)
+    # fault", 2 of about 45 runs of the tracker-noise test); and the objects the session has
+    # made so far are frozen out of the garbage collector (gc.freeze, as the executor does
+    # for its loop): a full collection over them held every thread of this process for up to
+    # 62 ms in a run of tests/runtime/test_serial_bed.py alone, more after the whole suite,
+    # and a run stopped on "READ_SENSORS after 4 attempts: no answer within 0.02 s" (1 of 5)
+    import gc
+
     interval = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
+    gc.collect()
+    gc.freeze()
     emu = BedEmulator(patient=patient, bed=bed, limits=limits, model=sim_model,
                       forward=sim_forward, p_start=plan_doc["samples"]["p"][0]).start()
     try:
         yield emu
     finally:
         emu.stop()
+        gc.unfreeze()
         sys.setswitchinterval(interval)
 
 
