@@ -458,7 +458,10 @@ class ReplanWorker:
     answers without waiting (a reader thread waits on the pipe, outside the interpreter
     lock)."""
 
-    def __init__(self):
+    def __init__(self, niceness: int = 0):
+        """``niceness``: how much lower the worker's scheduling priority is than this
+        process's (:data:`WORKER_NICENESS` on the serial bed)."""
+        self.niceness = int(niceness)
         self._proc: subprocess.Popen | None = None
         self._answers: queue.Queue = queue.Queue()
         self._pending = False
@@ -469,7 +472,8 @@ class ReplanWorker:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
-        self._proc = subprocess.Popen([sys.executable, "-m", "runtime.replan"], env=env,
+        self._proc = subprocess.Popen([sys.executable, "-m", "runtime.replan",
+                                       str(self.niceness)], env=env,
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=subprocess.DEVNULL)
         threading.Thread(target=self._read, args=(self._proc.stdout,), daemon=True).start()
@@ -556,11 +560,12 @@ class ReplanWorker:
 
 WORKER_NICENESS = 10
 """How much lower than the control loop's the re-planning process's scheduling priority is
-(``nice``): its solves take a core for seconds (building the interpreted NLPs at its
-warm-up: about 8 s of CPU), and on two cores beside the control loop and the devices the
-loop was held up past the motor controller's 100 ms watchdog (measured: a run on the
-serial bed stopped on WATCHDOG_TRIPPED, 1 of 6 runs of ``tests/runtime/test_serial_bed.py``).
-When the loop waits between its ticks the worker has the core all the same."""
+on the serial bed (``nice``; :func:`runtime.serial_bed.execute_on_serial`): its solves take
+a core for seconds (building the interpreted NLPs at its warm-up: about 8 s of CPU), and on
+two cores beside a real-time control loop and the devices nothing of it may come first.
+When the loop waits between its ticks the worker has the core all the same. The virtual
+bed's loop runs in simulated time, as fast as it can: there the worker keeps the loop's
+priority (lower, it would only wait longer behind a busy loop)."""
 
 
 def lower_priority(niceness: int = WORKER_NICENESS) -> int:
@@ -572,14 +577,15 @@ def lower_priority(niceness: int = WORKER_NICENESS) -> int:
         return os.nice(0)
 
 
-def serve(stdin=None, stdout=None) -> None:
+def serve(stdin=None, stdout=None, niceness: int = 0) -> None:
     """The worker's loop (``python -m runtime.replan``): read a length-prefixed pickle
     ``("warm", bed)``, ``("warm-relief", bed)``, ``("relief", ReliefRequest)`` or
     ``("plan", ReplanRequest)``, answer ``"warm"``, a :class:`ReliefMove` or a
     :class:`ReplanResult` / :class:`ReplanRefused`, until the input ends."""
     stdin = stdin or sys.stdin.buffer
     stdout = stdout or sys.stdout.buffer
-    lower_priority()
+    if niceness:
+        lower_priority(niceness)
     while True:
         head = stdin.read(8)
         if len(head) < 8:
@@ -615,4 +621,4 @@ def as_tuple4(v) -> tuple[float, float, float, float]:
 if __name__ == "__main__":    # the classes pickled must be runtime.replan's, not __main__'s
     from runtime.replan import serve as _serve
 
-    _serve()
+    _serve(niceness=int(sys.argv[1]) if len(sys.argv) > 1 else 0)

@@ -371,13 +371,13 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
 
     from .executor import Executor
     from .operator_stop import chain
-    from .replan import ReplanWorker, compile_ahead
+    from .replan import WORKER_NICENESS, ReplanWorker, compile_ahead
 
     _, bed, _ = plan_objects(doc)
     model = BedModel(bed)
     compile_ahead(bed, progress)     # before the ports are opened: nothing moves meanwhile
     device = SerialBed(tracker_port, motors_port, progress=progress, **bed_kwargs)
-    worker = ReplanWorker()
+    worker = ReplanWorker(niceness=WORKER_NICENESS)    # behind the real-time loop
     try:
         worker.start(bed)
         executor = Executor(doc, device, patient=patient, model=model, mode=mode,

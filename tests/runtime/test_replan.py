@@ -96,12 +96,13 @@ def test_a_held_pose_too_close_to_slip_is_not_replanned(shared_planner, plan_doc
 
 
 def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shared_planner):
-    """Through the real process (python -m runtime.replan), started ahead of need: a refusal
+    """Through the real process (python -m runtime.replan), started ahead of need and at a
+    lower scheduling priority, as on the serial bed: a refusal
     comes back as the same exception with its reason, poll() does not block (and skips the
     answer of the warm-up), and the worker closes."""
     p, q = _held(plan_doc)
     mu = _mu_for(shared_planner, plan_doc, p, 1.0)
-    worker = ReplanWorker()
+    worker = ReplanWorker(niceness=replan.WORKER_NICENESS)     # as on the serial bed
     try:
         assert worker.poll() is None and not worker.pending
         worker.start(plan_objects(plan_doc)[1])       # its planner built ahead of need
