@@ -138,8 +138,8 @@ def test_hold_disables_the_drives_at_rest_so_the_watchdog_never_trips(emulator):
     emu = emulator
     with SerialBed(emu.tracker_path, emu.motors_path) as bed:
         q = bed.read_encoders().q
-        for k in range(20):                       # a small move, then the end of the run
-            bed.command(q + np.array([0.0, 0.0, 0.002 * k, 0.0]), np.zeros(4))
+        for k in range(50):       # a small move and its end held, as a controlled stop ends
+            bed.command(q + np.array([0.0, 0.0, 0.002 * min(k, 20), 0.0]), np.zeros(4))
             bed.wait_until(bed.now() + 0.01)
         assert emu.controller.enabled
         bed.hold()
