@@ -65,18 +65,20 @@ def final_state(out: str) -> dict:
     return json.loads(lines[-1])["stopped"]
 
 
-def execute_args(plan, tracker: str, motors: str, log=None) -> list[str]:
-    args = [CRADLE, "execute", str(plan), "--tracker", tracker, "--motors", motors, "--json",
-            "--yes"]
+def execute_args(plan, tracker: str, motors: str, log=None, config=None) -> list[str]:
+    args = [CRADLE, *(["--config", str(config)] if config is not None else []), "execute",
+            str(plan), "--tracker", tracker, "--motors", motors, "--json", "--yes"]
     if log is not None:
         args += ["--log", str(log)]
     return args
 
 
-def run_execute(plan, tracker: str, motors: str, log=None, timeout: float = 40.0):
-    """``cradle execute`` to its end: ``(exit code, summary or None, stderr, wall [s])``."""
+def run_execute(plan, tracker: str, motors: str, log=None, timeout: float = 40.0,
+                config=None):
+    """``cradle execute`` to its end (``config``: a cradle.toml): ``(exit code, summary or
+    None, stderr, wall [s])``."""
     t0 = time.monotonic()
-    p = subprocess.run(execute_args(plan, tracker, motors, log), capture_output=True,
+    p = subprocess.run(execute_args(plan, tracker, motors, log, config), capture_output=True,
                        text=True, timeout=timeout)
     try:
         summary = json.loads(p.stdout)

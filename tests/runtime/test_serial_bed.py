@@ -454,10 +454,17 @@ def test_lost_tracker_records_are_counted_in_the_summary(turn_plan_file, emulato
     resynchronises, the run completes, and the --json summary counts the records lost
     (at least one; a fault can cost two records: the one it hit and, when the phase is
     found again only at the next phasing byte or the plausibility gate drops the next,
-    that one too; and the stream may start or end mid-record)."""
+    that one too; and the stream may start or end mid-record). The motor link gets a 50 ms
+    reply timeout here ([serial] motor_timeout_s): this test is about the tracker line, and
+    with the default 20 ms the controller emulated in the test process missed it now and then
+    under the suite's load (READ_SENSORS unanswered 4 times: 4 of about 60 runs; the motor
+    link's own timing is tested by test_controller_silent_mid_turn and the driver's tests)."""
     emu = emulator
     emu.tracker.set_faults(p_drop=0.002, p_dup=0.001, p_flip=0.001)
-    code, s, err, _ = run_execute(turn_plan_file, emu.tracker_path, emu.motors_path)
+    config = tmp_path / "cradle.toml"
+    config.write_text("[serial]\nmotor_timeout_s = 0.05\n")
+    code, s, err, _ = run_execute(turn_plan_file, emu.tracker_path, emu.motors_path,
+                                  config=config)
     assert code == 0, (err, s and {k: s.get(k) for k in ("halt_reason", "outcome",
                                                          "tracker_records_lost")})
     tr = emu.tracker
