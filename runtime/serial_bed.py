@@ -122,16 +122,15 @@ class SerialBed:
             raise
         try:       # a first exchange, before anything moves: is a controller there at all?
             self.motors.identify()
-        except ControllerUnavailable as exc:
+        except BaseException as exc:
             self.tracker.close()
             self.motors.close()
-            raise BedPortError(
-                f"no motor controller answers on {motors_port} ({exc.command}: {exc.cause})",
-                "check the controller's cable and power, and that --motors names the "
-                "controller's port and --tracker the tracker's (not swapped)") from None
-        except BaseException:
-            self.tracker.close()
-            self.motors.close()
+            if isinstance(exc, ControllerUnavailable):
+                raise BedPortError(
+                    f"no motor controller answers on {motors_port} ({exc.command}: "
+                    f"{exc.cause})", "check the controller's cable and power, and that "
+                    "--motors names the controller's port and --tracker the tracker's (not "
+                    "swapped)") from None
             raise
         self._fd = getattr(self.tracker, "_fd", None)   # the tracker port, for select()
         self.tracker_ok = True
@@ -239,13 +238,11 @@ class SerialBed:
         """The joints now, and the roller torques from a controller that measures them
         (one READ_SENSORS; from a version-1 controller one READ_ENCODERS and ``tau`` None),
         stamped on the host's clock; after a controller fault the last good reading. The
-        first call asks the controller its version (HELLO, ``docs/protocol.md`` section 7)
-        before the reading."""
+        controller's version (HELLO, ``docs/protocol.md`` section 7) was asked when the
+        ports opened."""
         if not self.motors_ok:
             return self._last_encoders
         try:
-            if self.motors.info is None:
-                self.motors.identify()
             t0 = time.monotonic()
             r = self.motors.read_sensors()
         except _IO as exc:
