@@ -146,3 +146,57 @@ def test_check_refuses_a_plan_whose_time_runs_backwards(turn_plan_file, tmp_path
     out, err = capsys.readouterr()
     assert code == 2 and out == "" and "samples.t must increase" in err
     assert len(err.strip().split("\n")) == 1
+
+
+KILLER = """
+import json, sys
+from planner import planfile
+doc = json.loads(open(sys.argv[1]).read())
+for key in ("sha256", "schema_version", "units"):
+    doc.pop(key)
+texts = []
+for i in (1, 2):                  # two complete versions of the plan, as save writes them
+    doc["summary"]["rewrite"] = i
+    d = planfile._jsonable(doc)
+    d["schema_version"], d["units"] = planfile.SCHEMA_VERSION, planfile.UNITS
+    d["sha256"] = planfile.content_hash(d)
+    texts.append(json.dumps(d, indent=1, sort_keys=True))
+print("ready", flush=True)
+i = 0
+while True:                       # rewrite the plan until killed, as save does
+    planfile.write_atomically(sys.argv[2], texts[i % 2], "plan")
+    i += 1
+"""
+
+
+def test_a_plan_killed_mid_write_leaves_the_old_file_or_the_new_never_half(turn_plan_file,
+                                                                            tmp_path):
+    """H6: the process writing a plan is SIGKILLed at random moments (a crash, a power cut
+    of the process): the file under the plan's name always loads and verifies, the old
+    version or the new one. The kills do land inside writes: each leaves its temporary
+    file behind (the atomic write's ``.NAME.*.tmp``, never read by the loader). The child
+    prepares two versions first and then only writes, so that most kills land in a write."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    target = tmp_path / "plan.json"
+    rng = random.Random(7)
+    versions = set()
+    for _ in range(8):
+        child = subprocess.Popen([sys.executable, "-c", KILLER, str(turn_plan_file), str(target)],
+                                 stdout=subprocess.PIPE, text=True)
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        time.sleep(rng.uniform(0.15, 0.6))
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+        child.stdout.close()
+        if target.exists():
+            doc = planfile.load(target)          # complete, its hash verified
+            versions.add(doc["summary"]["rewrite"])
+            assert doc["samples"]["q"].shape == (len(doc["samples"]["t"]), 4)
+    assert versions, "no write ever completed before a kill"
+    left = list(tmp_path.glob(".plan.json.*.tmp"))
+    assert left, "no kill landed inside a write: the test did not test the crash"

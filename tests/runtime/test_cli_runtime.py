@@ -8,6 +8,7 @@ import io
 import json
 import math
 
+import numpy as np
 import pytest
 
 from planner import planfile
@@ -396,3 +397,47 @@ def test_under_nohup_a_closed_terminal_does_not_stop_the_run(turn_plan_file, tmp
                                         ignore_hup=True)
     assert code == 0
     assert len(recs) > 800 and all(r["state"] != "stopping" for r in recs)
+
+
+def test_an_internal_error_mid_run_holds_the_bed_and_keeps_the_log(turn_plan_file, tmp_path,
+                                                                   monkeypatch):
+    """An unexpected exception inside the control loop (a bug, here injected into the tick
+    QP at its 150th solve, mid-turn): the bed is held where it is at once (the executor's
+    ``finally``: the motors' hold, on the serial bed the controller's STOP), the flight
+    recorder's log is complete up to the last tick and readable, and ``cradle execute``
+    says so in one line with the internal-error exit code (70), no traceback."""
+    from planner.commandline import EXIT_INTERNAL
+    from runtime.qp import TickQP
+    from runtime.recorder import read_log
+    from runtime.sim.virtual_bed import VirtualBed
+
+    solve, calls, holds = TickQP.solve, [0], []
+
+    def failing_solve(self, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 150:
+            raise RuntimeError("injected fault")
+        return solve(self, *args, **kwargs)
+
+    hold = VirtualBed.hold
+
+    def watched_hold(self):
+        holds.append((self.t, self.motors.v.copy(), calls[0]))
+        hold(self)
+
+    monkeypatch.setattr(TickQP, "solve", failing_solve)
+    monkeypatch.setattr(VirtualBed, "hold", watched_hold)
+    log = tmp_path / "run.jsonl"
+    code, out, err = _run(["execute", str(turn_plan_file), "--bed", "sim", "--log", str(log)])
+    assert code == EXIT_INTERNAL
+    lines = err.strip("\n").split("\n")
+    assert lines[-1].startswith("cradle execute: internal error: RuntimeError: injected fault")
+    assert "Traceback" not in err and out == ""
+    assert holds, "the bed was not held after the fault"
+    t_hold, v_hold, at_call = holds[0]
+    assert at_call == 150                          # held right at the fault, not later
+    assert np.max(np.abs(v_hold)) > 1e-3          # mid-motion: the hold stopped a moving bed
+    records = read_log(log, ticks=True)            # complete and readable to the last tick
+    assert 140 <= len(records) <= 150
+    assert records[-1]["t"] <= t_hold + 1e-9
+    assert {r["state"] for r in records} == {"tracking"}
