@@ -30,10 +30,24 @@ def version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: print ``cradle VERSION`` and exit 0; the version is looked up only
+    then (reading the distribution's metadata costs about 60 ms, every command paid it)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show the program's version number and exit"):
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0,
+                         help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser._print_message(f"cradle {version()}\n", sys.stdout)
+        parser.exit()
+
+
 def build_parser() -> Parser:
     """Every ``cradle`` command."""
     parser, sub = top_parser()
-    parser.add_argument("--version", action="version", version=f"cradle {version()}")
+    parser.add_argument("--version", action=_VersionAction)
     planner_cli.add_commands(sub)
     runtime_commands.add_commands(sub)
     config_help = ("the bed's configuration (default: ./cradle.toml, then "
