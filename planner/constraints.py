@@ -261,6 +261,22 @@ class JointBox:
         return lo, hi
 
 
+def _build_stage_functions(bed: Bed) -> dict[str, ca.Function]:
+    """``fn``: :func:`stage_constraints` as a function of its inputs; ``names``: a function
+    without inputs whose outputs are named after the rows, in order."""
+    p, pdot, pacc = ca.SX.sym("p", 4), ca.SX.sym("pdot", 4), ca.SX.sym("pacc", 4)
+    beta1, mu_eff = ca.SX.sym("beta1"), ca.SX.sym("mu_eff")
+    pat, sheet = ca.SX.sym("pat", 6), ca.SX.sym("sheet", 2)
+    lim = ca.SX.sym("lim", len(LIMIT_FIELDS) + 1)
+    g, names, extra = stage_constraints(p, pdot, pacc, beta1, pat, mu_eff, sheet, lim, bed)
+    fn = ca.Function("stage_constraints", [p, pdot, pacc, beta1, pat, mu_eff, sheet, lim],
+                     [g, extra["q"], extra["qdot"], extra["tau"], extra["T"]],
+                     ["p", "pdot", "pacc", "beta1", "pat", "mu_eff", "sheet", "lim"],
+                     ["g", "q", "qdot", "tau", "T"])
+    labels = ca.Function("stage_row_names", [], [ca.SX(1, 1) for _ in names], [], list(names))
+    return {"fn": fn, "names": labels}
+
+
 @dataclass
 class StageConstraints:
     """:func:`stage_constraints` as one ``casadi.Function`` for a bed, with its row names.
@@ -271,17 +287,13 @@ class StageConstraints:
     bed: Bed
 
     def __post_init__(self):
-        p, pdot, pacc = ca.SX.sym("p", 4), ca.SX.sym("pdot", 4), ca.SX.sym("pacc", 4)
-        beta1, mu_eff = ca.SX.sym("beta1"), ca.SX.sym("mu_eff")
-        pat, sheet = ca.SX.sym("pat", 6), ca.SX.sym("sheet", 2)
-        lim = ca.SX.sym("lim", len(LIMIT_FIELDS) + 1)
-        g, names, extra = stage_constraints(p, pdot, pacc, beta1, pat, mu_eff, sheet, lim, self.bed)
-        self.names = names
-        self.fn = ca.Function(
-            "stage_constraints", [p, pdot, pacc, beta1, pat, mu_eff, sheet, lim],
-            [g, extra["q"], extra["qdot"], extra["tau"], extra["T"]],
-            ["p", "pdot", "pacc", "beta1", "pat", "mu_eff", "sheet", "lim"],
-            ["g", "q", "qdot", "tau", "T"])
+        # built, or read from the cache of an earlier process (planner.function_cache); the
+        # row names travel as a function without inputs whose output names they are
+        from .function_cache import cached_functions
+
+        fns = cached_functions("stage", self.bed, lambda: _build_stage_functions(self.bed))
+        self.fn = fns["fn"]
+        self.names = list(fns["names"].name_out())
 
     @property
     def size(self) -> int:

@@ -63,39 +63,52 @@ class ForwardResult:
     iterations: int
 
 
+def _build_functions(bed) -> dict[str, ca.Function]:
+    """:class:`ForwardModel`'s functions for ``bed``: ``stick`` (the stuck equations: the
+    joints of the pose on the shifted, stretched sheet equal ``q``, and the moment balance;
+    their Jacobian in ``(p, beta1)``, the margin and ``ln(T1/T2)``), ``slip`` (the same
+    with the capstan condition (2.44) at equality, in ``z = (p, beta1, delta)``) and
+    ``joints`` (the stretched inverse kinematics)."""
+    z = ca.SX.sym("z", 6)  # x_c, y_c, phi, alpha, beta1, delta
+    q = ca.SX.sym("q", 4)
+    sheet = ca.SX.sym("sheet", 2)
+    pat = ca.SX.sym("pat", 6)
+    sign = ca.SX.sym("sign")
+    compliance = ca.SX.sym("compliance")
+    p, beta1, delta = z[0:4], z[4], z[5]
+    shifted = sheet + ca.vertcat(delta, -delta)
+    qv = stretched_joint_angles(p, beta1, shifted, pat, bed, compliance)
+    moment = st.moment_residual(p[2], p[3], beta1, pat)
+    stick = ca.vertcat(qv - q, moment)
+    log_ratio = st.log_tension_ratio(p[3], beta1)
+    capstan = sign * log_ratio - pat[3] * st.wrap_angle_of_contact(p[3])
+    slip = ca.vertcat(stick, capstan)
+    zs = z[0:5]
+    margin = st.no_slip_margin(p[3], beta1, pat[3])
+    pose, b1 = ca.SX.sym("pose", 4), ca.SX.sym("b1")
+    return {"stick": ca.Function("forward_stick", [z, q, sheet, pat, compliance],
+                                 [stick, ca.jacobian(stick, zs), margin, log_ratio]),
+            "slip": ca.Function("forward_slip", [z, q, sheet, pat, sign, compliance],
+                                [slip, ca.jacobian(slip, z)]),
+            "joints": ca.Function("stretched_ik", [pose, b1, sheet, pat, compliance],
+                                  [stretched_joint_angles(pose, b1, sheet, pat, bed, compliance)])}
+
+
 class ForwardModel:
     """Solves the quasi-static pose for given joints, with stick–slip, for one bed."""
 
     def __init__(self, model: BedModel):
+        """The solver's functions for ``model``'s bed: built, or read from the cache of an
+        earlier process (:func:`planner.function_cache.cached_functions`)."""
+        from ..function_cache import cached_functions
+
         self.model = model
-        bed = model.bed
-        z = ca.SX.sym("z", 6)  # x_c, y_c, phi, alpha, beta1, delta
-        q = ca.SX.sym("q", 4)
-        sheet = ca.SX.sym("sheet", 2)
-        pat = ca.SX.sym("pat", 6)
-        sign = ca.SX.sym("sign")
-        compliance = ca.SX.sym("compliance")
-        p, beta1, delta = z[0:4], z[4], z[5]
-        shifted = sheet + ca.vertcat(delta, -delta)
-        qv = stretched_joint_angles(p, beta1, shifted, pat, bed, compliance)
-        moment = st.moment_residual(p[2], p[3], beta1, pat)
-        stick = ca.vertcat(qv - q, moment)
-        log_ratio = st.log_tension_ratio(p[3], beta1)
-        capstan = sign * log_ratio - pat[3] * st.wrap_angle_of_contact(p[3])
-        slip = ca.vertcat(stick, capstan)
-        zs = z[0:5]
-        margin = st.no_slip_margin(p[3], beta1, pat[3])
-        self._stick = ca.Function("forward_stick", [z, q, sheet, pat, compliance],
-                                  [stick, ca.jacobian(stick, zs), margin, log_ratio])
-        self._slip = ca.Function("forward_slip", [z, q, sheet, pat, sign, compliance],
-                                 [slip, ca.jacobian(slip, z)])
+        fns = cached_functions("forward", model.bed, lambda: _build_functions(model.bed))
+        self._stick, self._slip, self._joints = fns["stick"], fns["slip"], fns["joints"]
         # the same Functions called through one packed buffer each (no DM conversions)
         self._stick_packed = PackedFunction(self._stick)
         self._slip_packed = PackedFunction(self._slip)
         self._stick_maps: dict[int, ca.Function] = {}    # _stick mapped over n samples
-        pose, b1 = ca.SX.sym("pose", 4), ca.SX.sym("b1")
-        self._joints = ca.Function("stretched_ik", [pose, b1, sheet, pat, compliance],
-                                   [stretched_joint_angles(pose, b1, sheet, pat, bed, compliance)])
 
     def joints(self, p, beta1: float, sheet, patient: Patient | np.ndarray,
                compliance: float = 0.0) -> np.ndarray:

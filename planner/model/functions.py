@@ -85,51 +85,76 @@ class Statics:
     log_ratio: np.ndarray
 
 
+def _build_functions(bed: Bed) -> dict[str, ca.Function]:
+    """:class:`BedModel`'s functions for ``bed``, by name: ``moment`` (the moment balance, 2.21), its
+    ``dmoment_dbeta1``, ``beta1_fn`` (the root in beta1), ``statics_fn``, ``ik`` (the joints
+    of a pose), ``jac_q_p`` (dq/dp with beta1 on the moment balance), ``dbeta1_dp``,
+    ``sheet_fn``, ``gamma_rates``, ``geometry_fn``."""
+    phi, alpha, beta1, mu_eff = (ca.SX.sym(n) for n in ("phi", "alpha", "beta1", "mu_eff"))
+    pat = ca.SX.sym("pat", 6)
+    p = ca.SX.sym("p", 4)
+    sheet = ca.SX.sym("sheet", 2)
+    q = ca.SX.sym("q", 4)
+    out: dict[str, ca.Function] = {}
+
+    F = st.moment_residual(phi, alpha, beta1, pat)
+    out["moment"] = moment = ca.Function("moment", [phi, alpha, beta1, pat], [F])
+    out["dmoment_dbeta1"] = dmoment = ca.Function("dmoment_dbeta1", [phi, alpha, beta1, pat],
+                                                  [ca.jacobian(F, beta1)])
+    out["beta1_fn"] = ca.Function("beta1", [phi, alpha, pat],
+                                  [beta1_root(moment, dmoment, phi, alpha, pat)])
+    T1, T2 = st.tensions(alpha, beta1, pat[2])
+    psi1, psi2 = st.contact_angles(phi, alpha, beta1, pat)
+    out["statics_fn"] = ca.Function(
+        "statics", [phi, alpha, beta1, pat, mu_eff],
+        [ca.vertcat(beta1 - alpha, T1, T2, psi1, psi2,
+                    st.no_slip_margin(alpha, beta1, mu_eff),
+                    st.log_tension_ratio(alpha, beta1))])
+
+    qv, geo = kin.joint_angles(p, beta1, sheet, pat, bed)
+    out["ik"] = ca.Function("ik", [p, beta1, sheet, pat],
+                            [qv, ca.vertcat(*geo["disc"]), ca.vertcat(*geo["L"])])
+    Fp = st.moment_residual(p[2], p[3], beta1, pat)
+    dbeta_dp = -ca.jacobian(Fp, p) / ca.jacobian(Fp, beta1)
+    J = ca.jacobian(qv, p) + ca.mtimes(ca.jacobian(qv, beta1), dbeta_dp)
+    out["jac_q_p"] = ca.Function("jac_q_p", [p, beta1, sheet, pat], [J])
+    out["dbeta1_dp"] = ca.Function("dbeta1_dp", [p, beta1, pat], [dbeta_dp])
+    out["sheet_fn"] = ca.Function("sheet", [p, beta1, q, pat],
+                                  [kin.sheet_lengths(p, beta1, q, pat, bed)])
+    pdot = ca.SX.sym("pdot", 4)
+    thdot = ca.SX.sym("thdot", 2)
+    out["gamma_rates"] = ca.Function(
+        "gamma_rates", [p, pdot, beta1, thdot, pat],
+        [kin.gamma_rates_from_velocity(p, pdot, beta1, thdot, pat, bed)])
+    geo_fn_out = [ca.horzcat(*geo[k]) for k in ("B", "R", "E")]
+    out["geometry_fn"] = ca.Function("geometry", [p, beta1, sheet, pat], geo_fn_out,
+                                     ["p", "beta1", "sheet", "pat"], ["B", "R", "E"])
+    return out
+
+
 class BedModel:
     """The body–sheet–bed model for one bed geometry (patients are parameters)."""
 
+    moment: ca.Function
+    dmoment_dbeta1: ca.Function
+    beta1_fn: ca.Function
+    statics_fn: ca.Function
+    ik: ca.Function
+    jac_q_p: ca.Function
+    dbeta1_dp: ca.Function
+    sheet_fn: ca.Function
+    gamma_rates: ca.Function
+    geometry_fn: ca.Function
+
     def __init__(self, bed: Bed | None = None):
+        """The functions below, for ``bed`` (default :class:`Bed`): built, or read from the
+        cache of an earlier process (:func:`planner.function_cache.cached_functions`)."""
         self.bed = bed if bed is not None else Bed()
-        bed = self.bed
-        phi, alpha, beta1, mu_eff = (ca.SX.sym(n) for n in ("phi", "alpha", "beta1", "mu_eff"))
-        pat = ca.SX.sym("pat", 6)
-        p = ca.SX.sym("p", 4)
-        sheet = ca.SX.sym("sheet", 2)
-        q = ca.SX.sym("q", 4)
+        from ..function_cache import cached_functions
 
-        F = st.moment_residual(phi, alpha, beta1, pat)
-        self.moment = ca.Function("moment", [phi, alpha, beta1, pat], [F])
-        self.dmoment_dbeta1 = ca.Function("dmoment_dbeta1", [phi, alpha, beta1, pat],
-                                          [ca.jacobian(F, beta1)])
-        self.beta1_fn = ca.Function("beta1", [phi, alpha, pat],
-                                    [beta1_root(self.moment, self.dmoment_dbeta1, phi, alpha,
-                                                pat)])
-        T1, T2 = st.tensions(alpha, beta1, pat[2])
-        psi1, psi2 = st.contact_angles(phi, alpha, beta1, pat)
-        self.statics_fn = ca.Function(
-            "statics", [phi, alpha, beta1, pat, mu_eff],
-            [ca.vertcat(beta1 - alpha, T1, T2, psi1, psi2,
-                        st.no_slip_margin(alpha, beta1, mu_eff),
-                        st.log_tension_ratio(alpha, beta1))])
-
-        qv, geo = kin.joint_angles(p, beta1, sheet, pat, bed)
-        self.ik = ca.Function("ik", [p, beta1, sheet, pat],
-                              [qv, ca.vertcat(*geo["disc"]), ca.vertcat(*geo["L"])])
-        Fp = st.moment_residual(p[2], p[3], beta1, pat)
-        dbeta_dp = -ca.jacobian(Fp, p) / ca.jacobian(Fp, beta1)
-        J = ca.jacobian(qv, p) + ca.mtimes(ca.jacobian(qv, beta1), dbeta_dp)
-        self.jac_q_p = ca.Function("jac_q_p", [p, beta1, sheet, pat], [J])
-        self.dbeta1_dp = ca.Function("dbeta1_dp", [p, beta1, pat], [dbeta_dp])
-        self.sheet_fn = ca.Function("sheet", [p, beta1, q, pat],
-                                    [kin.sheet_lengths(p, beta1, q, pat, bed)])
-        pdot = ca.SX.sym("pdot", 4)
-        thdot = ca.SX.sym("thdot", 2)
-        self.gamma_rates = ca.Function(
-            "gamma_rates", [p, pdot, beta1, thdot, pat],
-            [kin.gamma_rates_from_velocity(p, pdot, beta1, thdot, pat, bed)])
-        geo_fn_out = [ca.horzcat(*geo[k]) for k in ("B", "R", "E")]
-        self.geometry_fn = ca.Function("geometry", [p, beta1, sheet, pat], geo_fn_out,
-                                       ["p", "beta1", "sheet", "pat"], ["B", "R", "E"])
+        for name, fn in cached_functions("bed-model", self.bed,
+                                         lambda: _build_functions(self.bed)).items():
+            setattr(self, name, fn)
 
     # ------------------------------------------------------------------ numerics
     @staticmethod

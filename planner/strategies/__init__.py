@@ -27,6 +27,7 @@ import numpy as np
 
 from ..constraints import StageConstraints
 from ..feasibility import RestChecks
+from ..function_cache import cached_functions
 from ..guess import branch_alpha_max, safe_alpha
 from ..model import trajectory as tr
 from ..model.forward import ForwardModel
@@ -39,6 +40,14 @@ from ..tasks import Task, TaskSpec, task_spec
 PlanResult = Plan
 """What a strategy returns: a :class:`planner.plan.Plan` (document, report, NLP solution,
 attempts, timings)."""
+
+
+def _build_qacc(bed: Bed) -> dict[str, ca.Function]:
+    """``qacc``: :func:`planner.model.trajectory.joint_acceleration` as a function."""
+    pdot, pacc = ca.SX.sym("pdot", 4), ca.SX.sym("pacc", 4)
+    p, b, pat = ca.SX.sym("p", 4), ca.SX.sym("b"), ca.SX.sym("pat", 6)
+    return {"qacc": ca.Function("qacc", [p, pdot, pacc, b, pat],
+                                [tr.joint_acceleration(p, pdot, pacc, b, pat, bed)])}
 
 
 class PlanContext:
@@ -65,10 +74,7 @@ class PlanContext:
         self.n_intervals = n_intervals
         self.progress = progress or (lambda msg: None)
         self._nlp: RepositioningNLP | None = None
-        pdot, pacc = ca.SX.sym("pdot", 4), ca.SX.sym("pacc", 4)
-        p, b, pat = ca.SX.sym("p", 4), ca.SX.sym("b"), ca.SX.sym("pat", 6)
-        self.qacc = ca.Function("qacc", [p, pdot, pacc, b, pat],
-                                [tr.joint_acceleration(p, pdot, pacc, b, pat, self.bed)])
+        self.qacc = cached_functions("qacc", self.bed, lambda: _build_qacc(self.bed))["qacc"]
 
     _parent: PlanContext | None = None
 

@@ -145,4 +145,5 @@ def test_cached_only_uses_no_compiler_when_the_library_is_not_there(tmp_path, mo
     nlp = RepositioningNLP(Bed(), n_intervals=8, compiled="cached")
     assert nlp.compiled is False and nlp.library is None
     assert "not in the cache" in nlp.codegen_status
-    assert list(tmp_path.iterdir()) == []          # nothing compiled, nothing written
+    # nothing compiled, no library written (the model's functions may be: planner.function_cache)
+    assert [p for p in tmp_path.iterdir() if not p.name.startswith("functions-")] == []

@@ -1,0 +1,112 @@
+"""The model's CasADi functions, built once per bed and source and kept on disk.
+
+Every ``cradle`` process used to build the model's symbolic functions anew
+(:class:`planner.model.functions.BedModel`, :class:`planner.model.forward.ForwardModel`,
+:class:`planner.constraints.StageConstraints`, the planner's joint-acceleration function):
+about 0.2 s of a 1.5 s ``cradle plan``, for the same expressions every time. They are now
+serialized (``casadi.Function.serialize``) into the cache directory of
+:func:`planner.nlp_codegen.cache_dir` and read back in about a tenth of that time.
+
+One file per kind of functions and key, ``functions-<kind>-<key>.bin``: a JSON header line
+(the names, their sizes and the SHA-256 of the payload), then the serialized functions. The
+key hashes the kind, the bed geometry, the model's source files
+(:data:`planner.nlp_codegen.SOURCES`: an edit there cannot re-use a stale file), the
+:data:`FORMAT` and the CasADi version. A file that is missing, unreadable, truncated,
+corrupted (its checksum), of other names than the builder gives, or that CasADi cannot read
+is not used: the functions are built, and the file written again (atomically: temporary
+file, fsync, rename; a concurrent writer of the same key writes the same bytes). A cache
+that cannot be written is no error: the built functions are used.
+
+``$CRADLE_FUNCTION_CACHE=0`` builds every time (the reference; a test shows both give the
+same values bit for bit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import casadi as ca
+
+FORMAT = "functions-1"
+"""Version of the file layout: bump it when the layout changes."""
+ENV = "CRADLE_FUNCTION_CACHE"
+"""Environment variable: ``0`` builds the functions in every process (no cache)."""
+
+_MEMORY: dict[str, dict[str, ca.Function]] = {}
+"""What this process has loaded or built, by file name (a second model for the same bed in
+one process, as the tests make, reads nothing)."""
+
+
+def enabled() -> bool:
+    """Whether the cache is used (``$CRADLE_FUNCTION_CACHE`` is not ``0``)."""
+    return os.environ.get(ENV, "").strip().lower() not in ("0", "no", "false", "off")
+
+
+def cache_key(kind: str, bed) -> str:
+    """Hash of ``kind``, the bed geometry, the model's sources, :data:`FORMAT` and the
+    CasADi version."""
+    from .nlp_codegen import _sources_digest
+
+    doc = {"kind": kind, "bed": dataclasses.asdict(bed), "format": FORMAT,
+           "sources": _sources_digest(), "casadi": ca.__version__}
+    text = json.dumps(doc, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
+                     ) -> dict[str, ca.Function]:
+    """The functions ``build()`` returns (a dict name -> ``casadi.Function``) for ``bed``:
+    read from the cache when a valid file is there, else built and written to it."""
+    if not enabled():
+        return build()
+    from .nlp_codegen import cache_dir
+
+    path = cache_dir() / f"functions-{kind}-{cache_key(kind, bed)}.bin"
+    memo = _MEMORY.get(str(path))
+    if memo is not None:
+        return dict(memo)
+    functions = _read(path)
+    if functions is None:
+        functions = build()
+        _write(path, functions)
+    _MEMORY[str(path)] = functions
+    return dict(functions)
+
+
+def _read(path: Path) -> dict[str, ca.Function] | None:
+    """The functions in ``path``, or None if it is missing or anything about it is wrong."""
+    try:
+        data = path.read_bytes()
+        head, _, payload = data.partition(b"\n")
+        header = json.loads(head)
+        if header.get("format") != FORMAT or hashlib.sha256(payload).hexdigest() != header["sha256"]:
+            return None
+        out, at = {}, 0
+        for name, size in zip(header["names"], header["sizes"]):
+            blob = payload[at:at + size]
+            at += size
+            if len(blob) != size:
+                return None
+            out[str(name)] = ca.Function.deserialize(blob.decode())
+        return out if at == len(payload) else None
+    except Exception:  # noqa: BLE001 - unreadable, truncated, foreign: not this cache
+        return None
+
+
+def _write(path: Path, functions: dict[str, ca.Function]) -> None:
+    from .nlp_codegen import _atomic_write
+
+    blobs = [f.serialize().encode() for f in functions.values()]
+    payload = b"".join(blobs)
+    header = {"format": FORMAT, "names": list(functions), "sizes": [len(b) for b in blobs],
+              "sha256": hashlib.sha256(payload).hexdigest()}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_write(path, json.dumps(header).encode() + b"\n" + payload)
+    except OSError:
+        pass      # a cache that cannot be written: the built functions serve this process
