@@ -14,7 +14,8 @@ Printed in one run on this machine:
 * the envelope (issue 11, :func:`envelope`): turns of 5 to 80 degrees, both sides, three
   patients, two friction coefficients (and two factors of safety with
   ``CRADLE_BENCH_ENVELOPE=full``), supine from each valid turn, recenter, transfer and
-  recenter-turn: outcome, attempts, solve time and duration of each request.
+  recenter-turn: outcome, attempts, solve time and duration of each request;
+* the whole ``cradle plan`` as a user runs it, one process per request (:func:`cli_timing`).
 """
 
 from __future__ import annotations
@@ -189,6 +190,71 @@ def envelope(planner: Planner | None = None, full: bool | None = None) -> list[d
     return rows
 
 
+CLI_REQUESTS = (
+    ("turn left 30 (default)", ["turn", "--side", "left", "--angle-deg", "30"], None),
+    ("turn right 30 (default)", ["turn", "--side", "right", "--angle-deg", "30"], None),
+    ("turn left 10 (default)", ["turn", "--side", "left", "--angle-deg", "10"], None),
+    ("turn left 50 (default)", ["turn", "--side", "left", "--angle-deg", "50"], None),
+    ("turn right 70 (default, mu 0.35)", ["turn", "--side", "right", "--angle-deg", "70"],
+     Patient(mu=0.35)),
+    ("turn left 30 (small)", ["turn", "--side", "left", "--angle-deg", "30"], "small"),
+    ("turn right 50 (small)", ["turn", "--side", "right", "--angle-deg", "50"], "small"),
+    ("turn left 30 (large)", ["turn", "--side", "left", "--angle-deg", "30"], "large"),
+    ("supine left 30 (default)", ["supine", "--side", "left", "--angle-deg", "30"], None),
+    ("recenter from x = 0.10", ["recenter", "--from-x", "0.10"], None),
+    ("transfer by +0.10", ["transfer", "--dx", "0.10"], None),
+)
+"""The requests :func:`cli_timing` runs through the whole ``cradle plan`` (a patient: a
+:class:`Patient`, a name of :data:`ENVELOPE_PATIENTS`, or None for the default)."""
+
+
+def cli_timing(repeats: int = 3) -> dict:
+    """The whole ``cradle plan`` (issue 11: start-up, model and NLP from the caches, solve,
+    smoothing, check, save) for each of :data:`CLI_REQUESTS`, each a new process: CPU
+    (user + system of the child) and wall time [s], the median of ``repeats``, after one run
+    that fills the caches (a first run after an installation compiles the NLP: about 30 s,
+    not counted here)."""
+    import resource
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    cradle = str(Path(sys.executable).with_name("cradle"))
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)      # as installed: the byte code is kept
+    print(f"\n== the whole cradle plan, one process per request (median of {repeats}; load "
+          f"average {os.getloadavg()[0]:.1f}) ==", flush=True)
+    print(f"{'request':<36} {'exit':>4} {'CPU s':>7} {'wall s':>7}", flush=True)
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, args, who in CLI_REQUESTS:
+            patient = ENVELOPE_PATIENTS.get(who, None) if isinstance(who, str) else who
+            argv = [cradle, "plan", *args, "-o", str(Path(tmp) / "plan.json")]
+            if patient is not None:
+                pfile = Path(tmp) / "patient.toml"
+                pfile.write_text("".join(f"{k} = {v!r}\n" for k, v in (
+                    ("a", patient.a), ("b", patient.b), ("mass", patient.mass), ("mu", patient.mu))))
+                argv += ["--patient", str(pfile)]
+            subprocess.run(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            cpu, wall, code = [], [], 0
+            for _ in range(repeats):
+                r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+                code = subprocess.run(argv, env=env, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL).returncode
+                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                wall.append(time.perf_counter() - t0)
+                cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+            rows[label] = {"exit": code, "cpu_s": float(np.median(cpu)),
+                           "wall_s": float(np.median(wall))}
+            print(f"{label:<36} {code:>4d} {rows[label]['cpu_s']:7.3f} "
+                  f"{rows[label]['wall_s']:7.3f}", flush=True)
+    cpus = [r["cpu_s"] for r in rows.values()]
+    print(f"whole cradle plan: median CPU {np.median(cpus):.3f} s, max {np.max(cpus):.3f} s "
+          f"over {len(rows)} requests (target: median <= 1 s)", flush=True)
+    return rows
+
+
 def compiled_vs_interpreted(task: Task, patient: Patient, limits: Limits) -> dict:
     """The NLP interpreted (expanded SX) and compiled (cached C), side by side: build or
     cache load [s], cold solve [s], and the largest difference of the solutions."""
@@ -250,6 +316,7 @@ def run() -> dict:
 
     codegen = compiled_vs_interpreted(task, patient, limits)
     env = envelope(planner)
+    cli = cli_timing()
 
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
@@ -264,7 +331,8 @@ def run() -> dict:
     return {"build_s": build, "cold_s": cold, "warm_s": warm.solve_time_s,
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
-            "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env}
+            "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env,
+            "cli": cli}
 
 
 if __name__ == "__main__":
