@@ -37,7 +37,10 @@ the speed at the signal and the travel and time to rest go to stderr and to the 
 JSON line (``operator_stop``). Exit 5 when the motors were moving at the signal (a motion
 was stopped), 0 when they were at rest. Further SIGINT/SIGTERM during the stop are counted
 and do not cut it short; SIGKILL is left to the host side (the emulator simply vanishes,
-its ports hang up).
+its ports hang up). SIGHUP (the terminal the emulator runs in closed) is the same stop:
+before, it ended the emulator at once, its motors mid-motion, the ports hung up, no final
+line; started with SIGHUP ignored (``nohup``) it keeps it ignored. Output to a closed
+terminal is dropped, so that the stop is not cut short by a failed write.
 """
 
 from __future__ import annotations
@@ -336,16 +339,28 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
 
     handlers = {signal.SIGINT: on_stop, signal.SIGTERM: on_stop,
                 signal.SIGUSR1: on_fault, signal.SIGUSR2: on_fault}
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:       # not under nohup
+        handlers[signal.SIGHUP] = on_stop
     previous = {s: signal.signal(s, h) for s, h in handlers.items()}
+    streams = {"err": err}
+
+    def say(msg: str) -> None:
+        """A line on stderr; once a write fails (a closed terminal, a reader gone), none."""
+        if streams["err"] is None:
+            return
+        try:
+            print(msg, file=streams["err"], flush=True)
+        except (OSError, ValueError):
+            streams["err"] = None
     report: dict | None = None
     try:
         emu.start()
         p = emu.p_start
         print(f"tracker={emu.tracker_path} motors={emu.motors_path}", file=out, flush=True)
-        print(f"cradle emulate: patient at x_c = {p[0]:.3f} m, y_c = {p[1]:.3f} m, "
-              f"phi = {math.degrees(p[2]):.1f} deg, alpha = {math.degrees(p[3]):.1f} deg; "
-              "SIGINT/SIGTERM: the operator's stop (motors to rest, then end), SIGUSR1 pulls "
-              "the tracker cable, SIGUSR2 silences the controller", file=err, flush=True)
+        say(f"cradle emulate: patient at x_c = {p[0]:.3f} m, y_c = {p[1]:.3f} m, "
+            f"phi = {math.degrees(p[2]):.1f} deg, alpha = {math.degrees(p[3]):.1f} deg; "
+            "SIGINT/SIGTERM/SIGHUP: the operator's stop (motors to rest, then end), SIGUSR1 "
+            "pulls the tracker cable, SIGUSR2 silences the controller")
         while not stop.is_set():
             wake.wait(1.0)
             wake.clear()
@@ -355,18 +370,17 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
                     emu.pull_tracker_cable()
                 else:
                     emu.silence_controller()
-                print(f"cradle emulate: {what} fault injected at t = {emu.time:.3f} s",
-                      file=err, flush=True)
+                say(f"cradle emulate: {what} fault injected at t = {emu.time:.3f} s")
         reason = f"operator stop ({signals[0]})"
         n_signals = len(signals)
         report = emu.operator_stop(reason)
         report["signals_during_stop"] = len(signals) - n_signals
         travel = math.degrees(max(report["peak_travel_rad"]))
-        print(f"cradle emulate: {reason} at t = {emu.time:.3f} s: "
-              + (f"motors stopped from {report['speed_at_stop_rad_s']:.3f} rad/s, "
-                 f"{'at rest' if report['at_rest'] else 'NOT at rest'} after "
-                 f"{report['rest_after_s']:.2f} s, travel {travel:.2f} deg"
-                 if report["moving"] else "motors at rest"), file=err, flush=True)
+        say(f"cradle emulate: {reason} at t = {emu.time:.3f} s: "
+            + (f"motors stopped from {report['speed_at_stop_rad_s']:.3f} rad/s, "
+               f"{'at rest' if report['at_rest'] else 'NOT at rest'} after "
+               f"{report['rest_after_s']:.2f} s, travel {travel:.2f} deg"
+               if report["moving"] else "motors at rest"))
     finally:
         emu.stop()
         for s, h in previous.items():

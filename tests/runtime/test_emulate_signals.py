@@ -2,7 +2,8 @@
 the operator's stop in the emulator's terms (runtime.emulate): the emulated controller
 stops the motors within their limits and holds (STOPPED), the emulator serves on until
 they are at rest, reports the stop in its final JSON line and exits 5 if they were moving,
-0 if they were at rest; a second signal during the stop does not cut it short."""
+0 if they were at rest; a second signal during the stop does not cut it short. SIGHUP (its
+terminal closed) is the same stop, also when the terminal can no longer be written."""
 
 from __future__ import annotations
 
@@ -61,8 +62,9 @@ def _speed(mot, dt: float = 0.02) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signals", [(signal.SIGTERM,), (signal.SIGINT, signal.SIGINT)],
-                         ids=["sigterm", "two_sigints"])
+@pytest.mark.parametrize("signals", [(signal.SIGTERM,), (signal.SIGINT, signal.SIGINT),
+                                     (signal.SIGHUP,)],
+                         ids=["sigterm", "two_sigints", "sighup"])
 def test_signal_mid_motion_stops_the_motors_within_their_limits(signals):
     """A host (the real driver) drives arm 1 towards a target 0.3 rad away through
     ``cradle emulate``; once it moves at 0.2 rad/s or more the emulator gets SIGTERM (or two SIGINTs 20 ms
@@ -128,3 +130,38 @@ def test_signal_mid_motion_stops_the_motors_within_their_limits(signals):
     assert np.all(np.asarray(stop["travel_rad"]) <= peak + 1e-9)
     assert peak[0] > 0.0 and np.all(peak[1:] < 1e-3)       # arm 1 ran on a little, no other
     assert stop["rest_after_s"] < 2.0
+
+
+def test_a_closed_terminal_is_the_operators_stop_and_nohup_keeps_running():
+    """SIGHUP with the emulator's stderr gone (its terminal closed: every write fails): the
+    operator's stop all the same, the final line on stdout, exit 0 at rest (before, SIGHUP
+    ended the emulator at once, no final line, exit -1). Started with SIGHUP ignored
+    (``nohup``), a SIGHUP changes nothing: it serves on until SIGTERM."""
+    import subprocess
+
+    from bed_processes import CRADLE, read_line
+
+    proc, _, _ = start_emulate()
+    try:
+        proc.stderr.close()                      # the terminal is gone: writes fail (EPIPE)
+        proc.send_signal(signal.SIGHUP)
+        out, _ = proc.communicate(timeout=10.0)
+    finally:
+        kill_quietly(proc)
+    assert proc.returncode == 0
+    stop = _final(out)["operator_stop"]
+    assert stop["reason"] == "operator stop (SIGHUP)" and stop["at_rest"] is True
+
+    proc = subprocess.Popen([CRADLE, "emulate"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    try:
+        read_line(proc, 15.0)
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(0.5)
+        assert proc.poll() is None               # still serving
+        code, _, out, err = stop_emulate(proc, signal.SIGTERM)
+    finally:
+        kill_quietly(proc)
+    assert code == 0, err
+    assert _final(out)["operator_stop"]["reason"] == "operator stop (SIGTERM)"
