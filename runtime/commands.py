@@ -207,7 +207,14 @@ def cmd_demo(args) -> int:
         "tracker noise 0.5 mm / 0.1 deg, 20 ms latency; the patient is pushed mid-turn "
         "(a 6 N m pulse from t = 3 s to 4 s)")
     doc = planfile.load(plan_path)
-    run = execute_on_virtual_bed(doc, scenario, "qp", out / "run.jsonl", None if args.json else progress)
+    # Ctrl-C (or SIGTERM, SIGHUP, Ctrl-Z) during the run is the operator's stop, as in
+    # cradle execute: a controlled stop, the figures of the run so far, exit 5
+    from .operator_stop import OperatorStop
+
+    with OperatorStop(None if args.json else progress) as operator:
+        run = execute_on_virtual_bed(doc, scenario, "qp", out / "run.jsonl",
+                                     None if args.json else progress,
+                                     tick_hook=operator.tick_hook)
     summary = {k: run.summary[k] for k in SUMMARY_KEYS}
     plan_figure(doc, out / "plan.png")
     execution_figure(run.log, run.summary, out / "execution.png",

@@ -441,3 +441,40 @@ def test_an_internal_error_mid_run_holds_the_bed_and_keeps_the_log(turn_plan_fil
     assert 140 <= len(records) <= 150
     assert records[-1]["t"] <= t_hold + 1e-9
     assert {r["state"] for r in records} == {"tracking"}
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_the_demo_is_the_operators_stop(tmp_path):
+    """``cradle demo``'s run on the virtual bed takes Ctrl-C as cradle execute does: a
+    controlled stop from where the bed is (before, the demo ended at once with exit 130 and
+    no summary, the bed left mid-motion), the reason in the summary, the figures of the run
+    so far drawn, exit 5."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bed_processes import CRADLE, kill_quietly, read_log
+
+    out_dir = tmp_path / "demo"
+    log = out_dir / "run.jsonl"
+    proc = subprocess.Popen([CRADLE, "demo", "--output-dir", str(out_dir), "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120.0
+        while time.monotonic() < end and proc.poll() is None:
+            if os.path.exists(log) and log.read_text().count("\n") >= 150:
+                break
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60.0)
+    finally:
+        kill_quietly(proc)
+    assert proc.returncode == 5, err
+    assert "Traceback" not in err
+    summary = json.loads(out)
+    assert summary["halted"] is True and summary["halt_reason"] == "operator stop (SIGINT)"
+    states = [r["state"] for r in read_log(log)]
+    k = states.index("stopping")
+    assert k >= 150 and all(s == "stopping" for s in states[k:])
+    assert (out_dir / "execution.png").stat().st_size > 0
