@@ -472,6 +472,7 @@ class ReplanWorker:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+        env[PARENT_ENV] = str(os.getpid())
         self._proc = subprocess.Popen([sys.executable, "-m", "runtime.replan",
                                        str(self.niceness)], env=env,
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -577,13 +578,50 @@ def lower_priority(niceness: int = WORKER_NICENESS) -> int:
         return os.nice(0)
 
 
+PARENT_ENV = "CRADLE_REPLAN_PARENT"
+"""Environment variable: the pid of the process a re-planning worker serves."""
+
+
+def end_with_parent(parent: int | None) -> None:
+    """End this process as soon as the process ``parent`` (a pid) is gone. A worker whose
+    executor was killed (SIGKILL, a crash) would otherwise build or solve on, orphaned, at
+    full speed on one of the two cores beside the next run's control loop (measured in
+    ``tests/runtime/test_serial_bed.py``: an orphan at 83-97 % CPU for more than 12 s after
+    its executor was killed, while the next test's executor missed the controller's 100 ms
+    watchdog). Linux: the kernel sends SIGTERM when the parent ends
+    (``prctl(PR_SET_PDEATHSIG)``); elsewhere, or in addition, a thread checks every 0.2 s
+    that the parent is still this process's parent."""
+    if not parent:
+        return
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)        # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:       # gone already, before the line above took effect
+        os._exit(0)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def serve(stdin=None, stdout=None, niceness: int = 0) -> None:
     """The worker's loop (``python -m runtime.replan``): read a length-prefixed pickle
     ``("warm", bed)``, ``("warm-relief", bed)``, ``("relief", ReliefRequest)`` or
     ``("plan", ReplanRequest)``, answer ``"warm"``, a :class:`ReliefMove` or a
-    :class:`ReplanResult` / :class:`ReplanRefused`, until the input ends."""
+    :class:`ReplanResult` / :class:`ReplanRefused`, until the input ends (or the process
+    that started it ends: :func:`end_with_parent`, ``$CRADLE_REPLAN_PARENT``)."""
     stdin = stdin or sys.stdin.buffer
     stdout = stdout or sys.stdout.buffer
+    parent = os.environ.get(PARENT_ENV, "")
+    end_with_parent(int(parent) if parent.isdigit() else None)
     if niceness:
         lower_priority(niceness)
     while True:

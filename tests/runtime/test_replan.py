@@ -293,3 +293,49 @@ def test_compile_ahead_is_done_once_per_process_when_it_succeeds(tmp_path, monke
     monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path))
     assert replan.compile_ahead(Bed(), print) == {50: "cache"}
     assert list(tmp_path.iterdir()) == []        # nothing built, nothing compiled
+
+
+PARENT = """
+import sys, time
+from planner.params import Bed
+from runtime.replan import ReplanWorker
+w = ReplanWorker(niceness=10)
+w.start(Bed())                      # the worker builds its planners: busy for seconds
+print(w._proc.pid, flush=True)
+time.sleep(60)
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, ended but not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_a_worker_ends_with_the_process_it_serves():
+    """The executor SIGKILLed while its re-planning worker builds its planners: the worker
+    ends within a second (before, it built on orphaned, at full speed on one of the two
+    cores beside the next run's control loop, for more than 12 s)."""
+    import signal
+    import subprocess
+    import sys
+
+    parent = subprocess.Popen([sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        worker = int(parent.stdout.readline())
+        time.sleep(0.5)
+        assert _alive(worker)                     # busy building
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=10)
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and _alive(worker):
+            time.sleep(0.02)
+        assert not _alive(worker), "the worker outlived the process it serves"
+    finally:
+        parent.kill()
+        parent.wait()
