@@ -194,14 +194,15 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
                 t.unlink()
 
 
-def say(line: str) -> None:
-    """``line`` on stderr; dropped once stderr cannot be written (the terminal closed:
-    :func:`drop_output`), never an exception (it is called from the executor's loop and
-    from signal handlers)."""
+def say(line: str, stream=None) -> None:
+    """``line`` on ``stream`` (default stderr); dropped once it cannot be written (the
+    terminal closed: :func:`drop_output`), never an exception (it is called from the
+    executor's loop and from signal handlers)."""
+    stream = sys.stderr if stream is None else stream
     try:
-        print(line, file=sys.stderr, flush=True)
-    except OSError:           # EIO (a closed terminal), EPIPE (a closed pipe)
-        drop_output(sys.stderr)
+        print(line, file=stream, flush=True)
+    except (OSError, ValueError):   # EIO (a closed terminal), EPIPE (a closed pipe), closed
+        drop_output(stream)
 
 
 def progress(msg: str) -> None:

@@ -55,6 +55,7 @@ from collections import deque
 
 import numpy as np
 
+from planner import commandline
 from planner.model.forward import ForwardModel
 from planner.model.functions import BedModel
 from planner.params import Bed, Limits, Patient
@@ -342,16 +343,9 @@ def serve(scenario_path: str | None = None, plan_path: str | None = None,
     if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:       # not under nohup
         handlers[signal.SIGHUP] = on_stop
     previous = {s: signal.signal(s, h) for s, h in handlers.items()}
-    streams = {"err": err}
 
-    def say(msg: str) -> None:
-        """A line on stderr; once a write fails (a closed terminal, a reader gone), none."""
-        if streams["err"] is None:
-            return
-        try:
-            print(msg, file=streams["err"], flush=True)
-        except (OSError, ValueError):
-            streams["err"] = None
+    def say(msg: str) -> None:      # dropped once err cannot be written (a closed terminal)
+        commandline.say(msg, err)
     report: dict | None = None
     try:
         emu.start()
