@@ -12,8 +12,7 @@ One file per kind of functions and key, ``functions-<kind>-<key>.bin``: a JSON h
 key hashes the kind, the bed geometry, the model's source files
 (:data:`planner.nlp_codegen.SOURCES`: an edit there cannot re-use a stale file), the
 :data:`FORMAT` and the CasADi version. A file that is missing, unreadable, truncated,
-corrupted (its checksum), of other names than the builder gives, or that CasADi cannot read
-is not used: the functions are built, and the file written again (atomically: temporary
+corrupted (its checksum), of another layout or that CasADi cannot read is not used: the functions are built, and the file written again (atomically: temporary
 file, fsync, rename; a concurrent writer of the same key writes the same bytes). A cache
 that cannot be written is no error: the built functions are used.
 
