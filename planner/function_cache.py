@@ -10,11 +10,13 @@ serialized (``casadi.Function.serialize``) into the cache directory of
 One file per kind of functions and key, ``functions-<kind>-<key>.bin``: a JSON header line
 (the names, their sizes and the SHA-256 of the payload), then the serialized functions. The
 key hashes the kind, the bed geometry, the model's source files
-(:data:`planner.nlp_codegen.SOURCES`: an edit there cannot re-use a stale file), the
-:data:`FORMAT` and the CasADi version. A file that is missing, unreadable, truncated,
-corrupted (its checksum), of another layout or that CasADi cannot read is not used: the functions are built, and the file written again (atomically: temporary
-file, fsync, rename; a concurrent writer of the same key writes the same bytes). A cache
-that cannot be written is no error: the built functions are used.
+(:data:`planner.nlp_codegen.SOURCES`: an edit there cannot re-use a stale file) and those
+of the module that builds them (the executor's tick function, the slip observer's
+observation), the :data:`FORMAT` and the CasADi version. A file that is missing,
+unreadable, truncated, corrupted (its checksum), of another layout or that CasADi cannot
+read is not used: the functions are built, and the file written again (atomically:
+temporary file, fsync, rename; a concurrent writer of the same key writes the same bytes).
+A cache that cannot be written is no error: the built functions are used.
 
 ``$CRADLE_FUNCTION_CACHE=0`` builds every time (the reference; a test shows both give the
 same values bit for bit).
@@ -46,26 +48,32 @@ def enabled() -> bool:
     return os.environ.get(ENV, "").strip().lower() not in ("0", "no", "false", "off")
 
 
-def cache_key(kind: str, bed) -> str:
-    """Hash of ``kind``, the bed geometry, the model's sources, :data:`FORMAT` and the
-    CasADi version."""
+def cache_key(kind: str, bed, sources: tuple[str | Path, ...] = ()) -> str:
+    """Hash of ``kind``, the bed geometry, the model's sources and the files ``sources``
+    (the module that builds the functions, where it is not the model's), :data:`FORMAT`
+    and the CasADi version."""
     from .nlp_codegen import _sources_digest
 
+    extra = hashlib.sha256()
+    for path in sources:
+        extra.update(Path(path).read_bytes())
     doc = {"kind": kind, "bed": dataclasses.asdict(bed), "format": FORMAT,
-           "sources": _sources_digest(), "casadi": ca.__version__}
+           "sources": _sources_digest(), "extra": extra.hexdigest(), "casadi": ca.__version__}
     text = json.dumps(doc, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
-def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
-                     ) -> dict[str, ca.Function]:
+def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]],
+                     sources: tuple[str | Path, ...] = ()) -> dict[str, ca.Function]:
     """The functions ``build()`` returns (a dict name -> ``casadi.Function``) for ``bed``:
-    read from the cache when a valid file is there, else built and written to it."""
+    read from the cache when a valid file is there, else built and written to it.
+    ``sources``: files besides the model's whose text the functions depend on (the module
+    of ``build``, when it is not in :data:`planner.nlp_codegen.SOURCES`)."""
     if not enabled():
         return build()
     from .nlp_codegen import cache_dir
 
-    path = cache_dir() / f"functions-{kind}-{cache_key(kind, bed)}.bin"
+    path = cache_dir() / f"functions-{kind}-{cache_key(kind, bed, sources)}.bin"
     memo = _MEMORY.get(str(path))
     if memo is not None:
         return dict(memo)

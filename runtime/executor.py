@@ -53,9 +53,9 @@ from .replan import (
     as_tuple4,
 )
 from .run_result import ExecutionResult
-from .slip_observer import SlipObserver, build_observation
+from .slip_observer import SlipObserver, cached_observation
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
-from .tick_model import build_tick_function
+from .tick_model import cached_tick_function
 from .torque_ratio import torque_log_ratio
 
 CORRECTION_GAIN = 0.05
@@ -115,7 +115,7 @@ class Executor:
         self.mode = mode
         self.dt = 1.0 / rate_hz
         self.model = model if model is not None and model.bed == self.bed else BedModel(self.bed)
-        self.tick_fn, self.row_names = build_tick_function(self.bed)
+        self.tick_fn, self.row_names = cached_tick_function(self.bed)
         self._tick = PackedFunction(self.tick_fn)   # the same Function, one buffer a call
         self.qp = TickQP(self.row_names)
         self.supervisor = Supervisor(self.limits, supervisor)
@@ -127,7 +127,7 @@ class Executor:
         self.progress = progress or (lambda m: None)
         self.failed_qp: list[dict] = []
         self.observer = (SlipObserver(self.bed, self.patient.vector(),
-                                      observation=PackedFunction(build_observation(self.bed)))
+                                      observation=PackedFunction(cached_observation(self.bed)))
                          if watch_slip else None)
         """The slip observer (:mod:`runtime.slip_observer`): a detected slip is a controlled
         stop, with the friction estimated at the onset in the summary."""

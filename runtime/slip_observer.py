@@ -114,6 +114,15 @@ def build_observation(bed: Bed) -> ca.Function:
                                                    alpha])
 
 
+def cached_observation(bed: Bed) -> ca.Function:
+    """:func:`build_observation`, read from the cache of an earlier process when it is there
+    (:func:`planner.function_cache.cached_functions`, keyed also by this file)."""
+    from planner.function_cache import cached_functions
+
+    return cached_functions("observe", bed, lambda: {"observe": build_observation(bed)},
+                            sources=(__file__,))["observe"]
+
+
 class SlipObserver:
     """Per-tick slip estimate for one patient (``patient_vector``) on one bed."""
 

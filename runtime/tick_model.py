@@ -69,3 +69,13 @@ def build_tick_function(bed: Bed) -> tuple[ca.Function, list[str]]:
                      ["meas", "q", "beta_guess", "pat", "mu_eff", "sheet", "lim"],
                      ["alpha", "beta1", "J", "g", "G", "log_ratio", "edges"])
     return fn.expand(), list(QP_ROWS)
+
+
+def cached_tick_function(bed: Bed) -> tuple[ca.Function, list[str]]:
+    """:func:`build_tick_function`, read from the cache of an earlier process when it is
+    there (:func:`planner.function_cache.cached_functions`, keyed also by this file)."""
+    from planner.function_cache import cached_functions
+
+    fn = cached_functions("tick", bed, lambda: {"tick": build_tick_function(bed)[0]},
+                          sources=(__file__,))["tick"]
+    return fn, list(QP_ROWS)

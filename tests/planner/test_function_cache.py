@@ -120,3 +120,29 @@ def test_the_cache_can_be_turned_off(tmp_path, monkeypatch, bed):
     monkeypatch.setenv(function_cache.ENV, "0")
     BedModel(Bed())
     assert not (tmp_path / "cache").exists()
+
+
+def test_the_executors_tick_and_observation_functions_are_cached_too(cache, monkeypatch, bed):
+    from runtime.slip_observer import build_observation, cached_observation
+    from runtime.tick_model import QP_ROWS, build_tick_function, cached_tick_function
+
+    rng = np.random.default_rng(5)
+    built_tick, rows = build_tick_function(bed)
+    cached_tick_function(bed)
+    function_cache._MEMORY.clear()
+    read_tick, read_rows = cached_tick_function(bed)    # from the disk
+    assert read_rows == rows == list(QP_ROWS)
+    _same_values(built_tick, read_tick, rng)
+    cached_observation(bed)
+    function_cache._MEMORY.clear()
+    _same_values(build_observation(bed), cached_observation(bed), rng)
+    assert len(list(cache.glob("functions-tick-*.bin"))) == 1
+    assert len(list(cache.glob("functions-observe-*.bin"))) == 1
+
+
+def test_the_key_follows_the_building_modules_text(tmp_path, bed):
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("x = 1\n")
+    b.write_text("x = 2\n")
+    assert (function_cache.cache_key("tick", bed, (a,)) != function_cache.cache_key("tick", bed, (b,))
+            != function_cache.cache_key("tick", bed))
