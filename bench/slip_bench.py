@@ -121,6 +121,10 @@ def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
     from runtime import replan
 
     replan.use_planner(planner)
+    # the re-plan's NLPs compiled, as on the serial bed before a motion
+    # (runtime.replan.compile_ahead): the re-planning process never compiles, so after an
+    # update of the model's sources it would otherwise time the interpreted 50-knot NLP
+    print(f"re-plan NLPs: {replan.compile_ahead(planner.bed, progress=print)}", flush=True)
     cases = replan_cases(doc)
     for n in {v.get("rest_intervals", replan.REST_INTERVALS) for v in REPLAN_VARIANTS.values()}:
         _ = replan._planner(planner.bed, n).nlp
