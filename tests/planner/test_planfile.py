@@ -200,3 +200,32 @@ def test_a_plan_killed_mid_write_leaves_the_old_file_or_the_new_never_half(turn_
     assert versions, "no write ever completed before a kill"
     left = list(tmp_path.glob(".plan.json.*.tmp"))
     assert left, "no kill landed inside a write: the test did not test the crash"
+
+
+def _json_values():
+    from hypothesis import strategies as st
+
+    scalars = (st.none() | st.booleans() | st.integers(-10**12, 10**12)
+               | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8))
+    return st.recursive(scalars, lambda inner: st.lists(inner, max_size=5)
+                        | st.dictionaries(st.text(max_size=6), inner, max_size=5), max_leaves=40)
+
+
+def test_the_readable_writer_gives_the_same_values_as_json(turn_plan_file):
+    """planfile.readable_json is JSON with the same values as json.dumps, for any JSON value
+    (property test: nested lists of numbers, of strings that look like its row separator,
+    empty containers, dicts in lists), and for a whole plan."""
+    from hypothesis import given, settings
+
+    @settings(max_examples=300, deadline=None)
+    @given(_json_values())
+    def same(value):
+        assert json.loads(planfile.readable_json(value)) == value
+
+    same()
+    for tricky in ([["a], [b"], [1]], [[1, 2], [3, [4]]], [[], [1]], [[1e-320, -0.0], [2.5]]):
+        assert json.loads(planfile.readable_json(tricky)) == tricky
+    doc = json.loads(turn_plan_file.read_text())
+    assert json.loads(planfile.readable_json(doc)) == doc
+    with pytest.raises(ValueError):
+        planfile.readable_json([[float("nan"), 1.0]])
