@@ -590,7 +590,11 @@ def end_with_parent(parent: int | None) -> None:
     its executor was killed, while the next test's executor missed the controller's 100 ms
     watchdog). Linux: the kernel sends SIGTERM when the parent ends
     (``prctl(PR_SET_PDEATHSIG)``); elsewhere, or in addition, a thread checks every 0.2 s
-    that the parent is still this process's parent."""
+    that the parent is still this process's parent. The kernel's signal follows the thread
+    that started the worker, not its process: :meth:`ReplanWorker.start` belongs in a thread
+    that lives as long as the worker is needed (the executors start it from the main thread);
+    from a thread that ends earlier the worker would end with it (its requests are then
+    refused, "the re-planning process ended": the bed stays stopped, as when it fails)."""
     if not parent:
         return
     try:

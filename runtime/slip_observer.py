@@ -128,7 +128,7 @@ class SlipObserver:
 
     def __init__(self, bed: Bed, patient_vector: np.ndarray, mu_floor: float = MU_FLOOR,
                  observation: ca.Function | None = None):
-        self.observe = observation if observation is not None else build_observation(bed)
+        self.observe = observation if observation is not None else cached_observation(bed)
         self.pv = np.asarray(patient_vector, float)
         self.mu_floor = mu_floor
         self.l0: np.ndarray | None = None

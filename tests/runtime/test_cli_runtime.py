@@ -180,8 +180,9 @@ def test_execute_help():
     assert "--bed" not in out    # the geometry file of cradle plan; --bed sim|serial is a hidden alias
 
 
-def _operator_signals(plan, log, signals, after_ticks=150):
-    """``cradle execute plan --bed sim --log log --json`` as a subprocess, sent ``signals``
+def _operator_signals(plan, log, signals, after_ticks=150, command=None):
+    """``cradle execute plan --bed sim --log log --json`` (or ``command``, a cradle command
+    line that logs its run to ``log``) as a subprocess, sent ``signals``
     back to back once ``after_ticks`` ticks are logged (1.5 s into the turn, the joints
     move): ``(exit code, summary or None, stderr, records)``. (The virtual bed runs faster
     than real time: its whole stop takes milliseconds of wall time, so a second signal
@@ -194,9 +195,8 @@ def _operator_signals(plan, log, signals, after_ticks=150):
 
     from bed_processes import CRADLE, kill_quietly, read_log
 
-    proc = subprocess.Popen([CRADLE, "execute", str(plan), "--bed", "sim", "--log", str(log),
-                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    argv = command or [CRADLE, "execute", str(plan), "--bed", "sim", "--log", str(log), "--json"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 60.0
         while time.monotonic() < end and proc.poll() is None:
@@ -449,32 +449,16 @@ def test_ctrl_c_during_the_demo_is_the_operators_stop(tmp_path):
     controlled stop from where the bed is (before, the demo ended at once with exit 130 and
     no summary, the bed left mid-motion), the reason in the summary, the figures of the run
     so far drawn, exit 5."""
-    import os
-    import signal
-    import subprocess
-    import time
-
-    from bed_processes import CRADLE, kill_quietly, read_log
+    from bed_processes import CRADLE
 
     out_dir = tmp_path / "demo"
     log = out_dir / "run.jsonl"
-    proc = subprocess.Popen([CRADLE, "demo", "--output-dir", str(out_dir), "--json"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        end = time.monotonic() + 120.0
-        while time.monotonic() < end and proc.poll() is None:
-            if os.path.exists(log) and log.read_text().count("\n") >= 150:
-                break
-            time.sleep(0.002)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60.0)
-    finally:
-        kill_quietly(proc)
-    assert proc.returncode == 5, err
+    code, summary, err, recs = _operator_signals(
+        None, log, ("SIGINT",), command=[CRADLE, "demo", "--output-dir", str(out_dir), "--json"])
+    assert code == 5, err
     assert "Traceback" not in err
-    summary = json.loads(out)
     assert summary["halted"] is True and summary["halt_reason"] == "operator stop (SIGINT)"
-    states = [r["state"] for r in read_log(log)]
+    states = [r["state"] for r in recs]
     k = states.index("stopping")
     assert k >= 150 and all(s == "stopping" for s in states[k:])
     assert (out_dir / "execution.png").stat().st_size > 0
