@@ -54,6 +54,7 @@ from .replan import (
 )
 from .run_result import ExecutionResult
 from .slip_observer import SlipObserver, cached_observation
+from .slip_stop import SlipStop
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
 from .tick_model import cached_tick_function
 from .torque_ratio import torque_log_ratio
@@ -100,7 +101,7 @@ class Executor:
                  progress: Callable[[str], None] | None = None,
                  tick_hook: Callable[[Executor, float], None] | None = None,
                  watch_slip: bool = True, replan_on_slip: bool = True,
-                 replan_worker: ReplanWorker | None = None):
+                 replan_worker: ReplanWorker | None = None, relieve_on_slip: bool = True):
         if mode not in MODES:
             from planner.errors import ParameterError
 
@@ -137,6 +138,10 @@ class Executor:
         """After a detected slip and its controlled stop, re-plan the rest of the task from
         the held state with the estimated friction (:mod:`runtime.replan`, in its own
         process) and go on with that plan (at most :data:`MAX_SLIP_REPLANS` times)."""
+        self.relieve_on_slip = relieve_on_slip
+        """The stop that answers a detected slip first turns the joints towards more no-slip
+        margin (:class:`runtime.slip_stop.SlipStop`); False: the plain controlled stop (for
+        comparison)."""
         self.replan_worker = replan_worker
         """The re-planning process (:class:`runtime.replan.ReplanWorker`): given (and then
         left running for the caller to close), or started at the first re-plan and closed
@@ -398,7 +403,7 @@ class Executor:
                     if reason:
                         halt_reason = slip_reason if reason == "holding for the re-plan" else reason
                         q0, v0 = self._stop_start(enc, enc_hist, cmd_prev, v_prev, t_start + t)
-                        stop = ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
+                        stop = self._stop_for(reason, slip_reason, q0, v0, m)
                         stop_t0 = t - dt   # this tick is the stop's first step
                         # the stop's commands are judged (limits, logged rate) from its own
                         # start, the measured state: the set point's move from the last
@@ -406,6 +411,11 @@ class Executor:
                         cmd_prev, v_prev = q0, v0
                         self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
                 if stop is not None:
+                    if isinstance(stop, SlipStop) and m is not None:
+                        # the relief ends where the measured tension ratio changes sign
+                        follow = stop.after_measuring(t - stop_t0 - dt, float(m[5]))
+                        if follow is not stop:
+                            stop, stop_t0 = follow, t - dt
                     q_cmd, qd_cmd = stop.at(t - stop_t0)
                     if m is not None and t - stop_t0 > stop.duration:
                         p_held = m[0]
@@ -547,6 +557,24 @@ class Executor:
         plant_s = None if plant is None or plant0 is None else float(plant) - float(plant0)
         return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall,
                                              plant_s), log)
+
+    def _stop_for(self, reason: str, slip_reason: str | None, q0: np.ndarray, v0: np.ndarray,
+                  m) -> ControlledStop | SlipStop:
+        """The stop for ``reason`` from the measured joints ``q0`` and velocity ``v0``: for
+        the slip the observer detected (``reason`` is ``slip_reason``, with this tick's
+        measurement ``m``), with :attr:`relieve_on_slip`, the stop that first turns the joints
+        towards more no-slip margin (:class:`runtime.slip_stop.SlipStop`, along the violated
+        no-slip row's gradient ``dg/dq = dg/dp (dq/dp)^-1`` at the measured state); for
+        anything else the plain controlled stop."""
+        if self.relieve_on_slip and m is not None and reason == slip_reason:
+            _, _, J, _, G, log_ratio, _ = m
+            row = self.row_names.index("no_slip_+" if log_ratio >= 0.0 else "no_slip_-")
+            try:
+                dg_dq = G[row] @ np.linalg.inv(J)
+            except np.linalg.LinAlgError:
+                dg_dq = np.full(4, np.nan)          # no direction: the plain stop
+            return SlipStop(self.limits, q0, v0, dg_dq, reason, side=1.0 if log_ratio >= 0.0 else -1.0)
+        return ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
 
     def _stop_start(self, enc, enc_hist, cmd_prev, v_prev, now: float):
         """Where a controlled stop starts: the measured joints and their measured velocity

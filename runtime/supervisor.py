@@ -216,6 +216,28 @@ class Supervisor:
         return None
 
 
+def velocity_trajectory(box: JointBox, q: np.ndarray, v: np.ndarray, a: np.ndarray,
+                        v_target: np.ndarray) -> Trajectory | None:
+    """Ruckig's jerk-limited trajectory from ``(q, v, a)`` [rad, rad/s, rad/s^2] to the
+    velocity ``v_target`` [rad/s] at zero acceleration (velocity interface, the box's speed,
+    acceleration and jerk limits; each joint as fast as its limits allow: no time
+    synchronisation); None if ruckig finds none."""
+    inp = InputParameter(4)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position = np.asarray(q, float)
+    inp.current_velocity = np.clip(v, -box.vmax, box.vmax)
+    inp.current_acceleration = np.clip(a, -box.amax, box.amax)
+    inp.target_velocity = np.clip(v_target, -box.vmax, box.vmax)
+    inp.target_acceleration = np.zeros(4)
+    inp.max_velocity = box.vmax
+    inp.max_acceleration = box.amax
+    inp.max_jerk = box.jmax
+    inp.synchronization = Synchronization.No
+    traj = Trajectory(4)
+    res = Ruckig(4).calculate(inp, traj)
+    return traj if res in (Result.Working, Result.Finished) else None
+
+
 class ControlledStop:
     """A jerk-limited deceleration of the command to zero speed (ruckig, velocity
     interface, limits from :class:`~planner.constraints.JointBox`), then a hold at the
@@ -227,21 +249,9 @@ class ControlledStop:
 
     def __init__(self, limits: Limits, q: np.ndarray, v: np.ndarray, a: np.ndarray, reason: str):
         box = JointBox(limits)
-        vmax, amax, jmax = box.vmax, box.amax, box.jmax
-        inp = InputParameter(4)
-        inp.control_interface = ControlInterface.Velocity
-        inp.current_position = q
-        inp.current_velocity = np.clip(v, -vmax, vmax)
-        inp.current_acceleration = np.clip(a, -amax, amax)
-        inp.target_velocity = np.zeros(4)
-        inp.target_acceleration = np.zeros(4)
-        inp.max_velocity = vmax
-        inp.max_acceleration = amax
-        inp.max_jerk = jmax
-        inp.synchronization = Synchronization.No
-        self.traj = Trajectory(4)
-        res = Ruckig(4).calculate(inp, self.traj)
-        self.ok = res in (Result.Working, Result.Finished)
+        traj = velocity_trajectory(box, q, v, a, np.zeros(4))
+        self.ok = traj is not None
+        self.traj = traj if traj is not None else Trajectory(4)
         self.q_hold = np.asarray(q, float).copy()
         self.reason = reason
 

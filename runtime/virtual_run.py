@@ -26,7 +26,8 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
                            patient: Patient | None = None,
                            supervisor: SupervisorConfig | None = None,
                            replan_on_slip: bool = True,
-                           replan_worker: ReplanWorker | None = None) -> ExecutionResult:
+                           replan_worker: ReplanWorker | None = None,
+                           relieve_on_slip: bool = True) -> ExecutionResult:
     """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual
     bed under ``scenario`` (default: the nominal one), with the executor in ``mode``
     (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given;
@@ -35,7 +36,8 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     patient and the virtual bed's nominal one (its start check refuses a plan made for
     another); ``supervisor``: the supervisor's thresholds; ``replan_on_slip`` and
     ``replan_worker``: the executor's (after a slip: re-plan the rest of the task, in this
-    worker process if given)."""
+    worker process if given); ``relieve_on_slip``: the executor's (the stop of a detected
+    slip turns the joints towards more margin first, :mod:`runtime.slip_stop`)."""
     doc = as_document(plan)
     scenario = scenario if scenario is not None else Scenario()
     plan_patient, bed, limits = plan_objects(doc)
@@ -44,4 +46,5 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
     return Executor(doc, device, patient=patient, model=model, mode=mode, log_path=log_path,
                     progress=progress, tick_hook=tick_hook, supervisor=supervisor,
-                    replan_on_slip=replan_on_slip, replan_worker=replan_worker).run()
+                    replan_on_slip=replan_on_slip, replan_worker=replan_worker,
+                    relieve_on_slip=relieve_on_slip).run()

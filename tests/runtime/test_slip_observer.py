@@ -116,11 +116,12 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
         assert 15.0 < goal_deg < 25.0
     assert run.log[-1]["p_true"][2] == pytest.approx(math.radians(goal_deg), abs=math.radians(0.5))
     states = [r["state"] for r in run.log]
-    # the relief move (none at 50 %: the held pose has the margin), worked out in the worker
+    # the relief move, worked out in the worker: none, because the slip's stop has already
+    # turned the joints towards more margin (runtime.slip_stop) and the held pose has it
+    # (with the plain stop, at 35 % the held pose lacked it and a relief move followed)
     relief = states.index("holding (relief)")
     assert states.index("stopping") < relief < states.index("holding (re-planning)")
-    if mu_factor == 0.35:
-        assert relief < states.index("relieving") < states.index("holding (re-planning)")
+    assert "relieving" not in states
     assert run.log[-1]["slip_total"] - run.log[relief]["slip_total"] < 1e-4
     switch = next(i for i, r in enumerate(run.log) if "replan" in r)
     assert states[switch + 1] == "tracking"
@@ -160,7 +161,7 @@ def test_an_operator_stop_while_re_planning_is_final(runs):
     assert s["slip_detected"] is True and s["outcome"] == "stopped" and s["replans"] == 0
     assert "operator stop (test)" in s["halt_reason"] and "operator stop" in s["replan_refused"]
     states = [r["state"] for r in run.log]
-    assert "relieving" in states and states[-1] == "stopping"     # the run ends in the hold
+    assert "holding (relief)" in states and states[-1] == "stopping"   # ends in the hold
     assert not any("replan" in r for r in run.log)
     q = np.array([r["q_cmd"] for r in run.log[-10:]])
     assert np.abs(q - q[0]).max() < 1e-12

@@ -1,0 +1,139 @@
+"""The stop that answers a detected slip (runtime.slip_stop): the relief direction, the
+trajectory inside the joint box, the arms' range, and on the virtual bed less slip than the
+plain controlled stop."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planner.constraints import JointBox
+from planner.params import Limits
+from runtime.sim.scenario import Scenario
+from runtime.slip_stop import RELIEF_SPEED_FRACTION, SlipStop, relief_velocity
+from runtime.supervisor import ControlledStop
+from runtime.virtual_run import execute_on_virtual_bed
+
+LIMITS = Limits()
+BOX = JointBox(LIMITS)
+# measured at the detection of the slip at 50 % of the planned friction (demo scenario,
+# 30-degree left turn): the no-slip row's gradient dg/dq [1/rad] and the joints' velocity
+# [rad/s], the rollers winding fast
+GRAD = np.array([0.31640513, 0.12751323, -0.01960835, -0.02357458])
+V0 = np.array([-0.07669904, 0.23009712, -0.49854376, -2.6269421])
+Q0 = np.array([1.2, 1.9, 3.0, -4.0])
+
+
+def sampled(stop, step=0.001):
+    ts = np.arange(0.0, stop.duration + 0.2, step)
+    qs = np.array([stop.at(t)[0] for t in ts])
+    vs = np.array([stop.at(t)[1] for t in ts])
+    return ts, qs, vs
+
+
+def test_the_relief_is_the_steepest_descent_in_the_box_speeds():
+    v = relief_velocity(GRAD, BOX)
+    assert float(GRAD @ v) < 0.0
+    assert np.max(np.abs(v) / BOX.vmax) == pytest.approx(RELIEF_SPEED_FRACTION)
+    d = -(BOX.vmax ** 2) * GRAD
+    assert np.allclose(v / np.linalg.norm(v), d / np.linalg.norm(d))
+    # the rollers, nine times faster, take the larger part
+    assert np.all(np.abs(v[2:]) > np.abs(v[:2]))
+    assert relief_velocity(np.zeros(4), BOX) is None
+    assert relief_velocity(np.array([np.nan, 0.0, 0.0, 1.0]), BOX) is None
+    assert relief_velocity(np.ones(3), BOX) is None
+
+
+def test_the_stop_starts_where_the_joints_are_stays_in_the_box_and_ends_at_rest():
+    stop = SlipStop(LIMITS, Q0, V0, GRAD, "slip")
+    assert stop.ok and stop.relief is not None
+    ts, qs, vs = sampled(stop)
+    assert np.allclose(qs[0], Q0) and np.allclose(vs[0], V0)
+    v_fd = np.diff(qs, axis=0) / np.diff(ts)[:, None]
+    a_fd = np.diff(vs, axis=0) / np.diff(ts)[:, None]
+    assert np.all(np.abs(v_fd) <= BOX.vmax * (1 + 1e-6))
+    assert np.all(np.abs(a_fd) <= BOX.amax * (1 + 1e-6))
+    after = ts > stop.duration
+    assert np.all(vs[after] == 0.0) and np.allclose(qs[after], qs[after][0], atol=0.0)
+    # every joint reaches the relief velocity before the deceleration begins
+    turn = stop._turn.duration
+    assert np.allclose(stop.at(turn)[1], stop.relief, atol=1e-9)
+
+
+def test_the_stop_gains_margin_where_the_plain_stop_loses_it():
+    """To first order, the row's change along the stop is dg/dq (q_end - q0): negative (more
+    margin) for the slip's stop, positive (the rollers winding on) for the plain one."""
+    slip = SlipStop(LIMITS, Q0, V0, GRAD, "slip")
+    plain = ControlledStop(LIMITS, Q0, V0, np.zeros(4), "slip")
+    dg_slip = float(GRAD @ (slip.at(slip.duration + 1.0)[0] - Q0))
+    dg_plain = float(GRAD @ (plain.at(plain.duration + 1.0)[0] - Q0))
+    assert dg_plain > 0.0 > dg_slip
+    # ... and at every instant of the turn towards the relief it is no worse than the plain one
+    for t in np.arange(0.0, slip._turn.duration, 0.01):
+        assert GRAD @ (slip.at(t)[0] - Q0) <= GRAD @ (plain.at(t)[0] - Q0) + 1e-12
+
+
+def test_an_arm_at_the_end_of_its_range_only_decelerates():
+    grad = np.array([-0.3, 0.1, -0.02, -0.02])       # the relief would raise theta1
+    q0 = np.array([BOX.theta_max - 0.01, 1.5, 0.0, 0.0])
+    stop = SlipStop(LIMITS, q0, np.zeros(4), grad, "slip")
+    assert stop.relief is not None and stop.relief[0] == 0.0 and stop.relief[1] < 0.0
+    _, qs, _ = sampled(stop)
+    assert qs[:, 0].max() <= BOX.theta_max
+    # both arms at their ends: no relief through the arms, the rollers' alone
+    stop = SlipStop(LIMITS, np.array([BOX.theta_max - 0.01, BOX.theta_min + 0.01, 0, 0]),
+                    np.zeros(4), np.array([-0.3, 0.1, 0.0, 0.0]), "slip")
+    assert stop.relief is None and stop.ok
+    assert np.allclose(stop.at(1.0)[0], [BOX.theta_max - 0.01, BOX.theta_min + 0.01, 0, 0])
+
+
+def test_without_a_direction_it_is_the_plain_stop():
+    for grad in (np.zeros(4), np.full(4, np.nan)):
+        stop = SlipStop(LIMITS, Q0, V0, grad, "slip")
+        plain = ControlledStop(LIMITS, Q0, V0, np.zeros(4), "slip")
+        assert stop.relief is None and stop.duration == pytest.approx(plain.duration)
+        for t in (0.0, 0.1, 0.3, plain.duration, plain.duration + 1.0):
+            assert np.allclose(stop.at(t)[0], plain.at(t)[0])
+            assert np.allclose(stop.at(t)[1], plain.at(t)[1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mu_factor, at_most_mm", [(0.5, 45.0), (0.35, 25.0)])
+def test_on_the_virtual_bed_it_slides_less_than_the_plain_stop(plan_doc, mu_factor, at_most_mm):
+    """The demo's scenario (its push goes on growing after the onset) with the friction at
+    50 and 35 % of the planned: measured 42.4 mm of slip against 49.5 mm with the plain stop,
+    and 22.6 against 28.7 mm (the onset's jump, 22 and 15.5 mm within a tick, is the same);
+    the held pose keeps more margin; no limit broken."""
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=mu_factor)
+    runs = {rel: execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False, relieve_on_slip=rel)
+            for rel in (True, False)}
+    new, old = runs[True].summary, runs[False].summary
+    for s in (new, old):
+        assert s["slip_detected"] is True and s["outcome"] == "stopped"
+        assert s["limit_violations"] == 0
+    assert new["max_slip_mm"] < at_most_mm < old["max_slip_mm"]
+    assert new["max_slip_mm"] < old["max_slip_mm"] - 5.0
+    assert runs[True].log[-1]["margin_true"] > runs[False].log[-1]["margin_true"]
+
+
+def test_the_relief_ends_where_the_measured_ratio_changes_sign():
+    """After the ratio's sign change the plain stop takes over from the command reached
+    (position, velocity, acceleration: no jump); before it, and after the turn, it goes on."""
+    stop = SlipStop(LIMITS, Q0, V0, GRAD, "slip", side=1.0)
+    tau = 0.5 * stop._turn.duration
+    assert stop.after_measuring(tau, 0.2) is stop                 # still the slip's side
+    assert stop.after_measuring(stop._turn.duration + 0.01, -0.2) is stop   # decelerating
+    follow = stop.after_measuring(tau, -0.01)
+    assert isinstance(follow, ControlledStop) and follow.reason == "slip"
+    q, v, a = stop.state(tau)
+    dt = 0.001
+    q1, v1 = follow.at(dt)
+    assert np.allclose(q1, q + v * dt, atol=1e-3 * dt) and np.allclose(v1, v + a * dt, atol=0.05)
+    # from there every joint comes to rest
+    assert np.allclose(follow.at(follow.duration + 0.1)[1], 0.0)
+    # the other side: a slip with T2 > T1 ends when the ratio becomes positive
+    other = SlipStop(LIMITS, Q0, V0, GRAD, "slip", side=-1.0)
+    assert other.after_measuring(tau, -0.2) is other
+    assert isinstance(other.after_measuring(tau, 0.0), ControlledStop)
