@@ -27,6 +27,17 @@ JERK_HEADROOM = 2.0
 knots (never above the joint's jerk limit)."""
 JERK_FLOOR_FRACTION = 0.02
 """... and never below this fraction of the joint's jerk limit."""
+STRETCH_TOLERANCE = 0.01
+"""A segment longer than its knot interval by more than this fraction is calculated again
+with the joints' full jerk limits, and the shorter of the two kept: the jerk cap near the
+knots' own jerk (:data:`JERK_HEADROOM`) can leave ruckig's time synchronisation no duration
+near the interval's (ruckig's blocked intervals of a joint's feasible durations), while a
+joint that rides its speed limit needs a segment a little longer than the interval (its
+knot speed is clipped to :data:`TARGET_LIMIT_FRACTION` of the limit). Measured: the re-plan
+of a 17-degree turn from the pose held after a slip at 35 % of the planned friction, 100
+knots, roller 2 at its speed limit for a second: 14 segments stretched 67-fold, a 3.65 s
+motion smoothed to 37.5 s and refused after three NLP solves (8.3 s) though 50 knots planned
+it in one; with this, 3.648 s."""
 TARGET_LIMIT_FRACTION = 0.999
 """Knot rates and accelerations are clipped to this fraction of the limits: ruckig
 refuses a target state outside its limits."""
@@ -121,6 +132,7 @@ def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarra
         return SmoothProfile(prof.t_knots, prof.segments, prof.duration, mirrored=True)
     box = JointBox(limits)
     vmax, amax, jmax = box.vmax, box.amax, box.jmax
+    jmax_full = jmax.copy()
     # The chain follows the NLP's profile only if ruckig cannot take a very different,
     # high-jerk route between knots: cap each joint's jerk near the knots' own jerk.
     knot_jerk = np.max(np.abs(np.diff(qddot, axis=0)) / np.diff(knot_t)[:, None], axis=0)
@@ -148,6 +160,13 @@ def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarra
         res = otg.calculate(inp, traj)
         if res not in (Result.Working, Result.Finished):
             raise SmoothingError(k, str(res))
+        if traj.duration > (1.0 + STRETCH_TOLERANCE) * inp.minimum_duration:
+            inp.max_jerk = jmax_full          # the segment again, with the full jerk limits
+            retry = Trajectory(4)
+            if otg.calculate(inp, retry) in (Result.Working, Result.Finished) and \
+                    retry.duration < traj.duration:
+                traj = retry
+            inp.max_jerk = jmax
         segments.append(traj)
         end = traj.at_time(traj.duration)
         state = (np.array(end[0]), np.array(end[1]), np.array(end[2]))

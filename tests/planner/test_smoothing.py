@@ -1,0 +1,48 @@
+"""The chained ruckig profile (planner.smoothing): a joint riding its speed limit does not
+stretch the motion (ruckig's blocked durations under the knot-jerk cap)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import planner.smoothing as smoothing
+from planner.constraints import JointBox
+from planner.params import Limits
+
+DATA = Path(__file__).parent / "data" / "speed_limit_knots.json"
+
+
+def knots():
+    d = json.loads(DATA.read_text())
+    return tuple(np.asarray(d[k], float) for k in ("t", "q", "qdot", "qddot"))
+
+
+def test_a_joint_at_its_speed_limit_keeps_the_motion_as_long_as_planned():
+    """The knots of a re-plan (100 knots) whose roller 2 rides its speed limit: before, 14
+    segments came out 67 times their interval and the 3.65 s motion 37.5 s long (the plan
+    was then refused); each segment is now within 1 % of its interval, the whole within
+    0.1 %, and inside every joint limit."""
+    t, q, qd, qa = knots()
+    box = JointBox(Limits())
+    assert np.max(np.abs(qd[:, 3]) / box.vmax[3]) == pytest.approx(1.0, abs=1e-6)
+    prof = smoothing.smooth(t, q, qd, qa, Limits())
+    ratio = np.diff(prof.t_knots) / np.diff(t)
+    assert ratio.max() <= 1.0 + smoothing.STRETCH_TOLERANCE
+    assert prof.duration == pytest.approx(t[-1], rel=1e-3)
+    ts, qs, qds, qas = prof.sample(1000.0)
+    assert np.all(np.abs(qds) <= box.vmax * (1 + 1e-9))
+    assert np.all(np.abs(qas) <= box.amax * (1 + 1e-9))
+    assert np.allclose(qs[-1], q[-1], atol=1e-9)
+
+
+def test_without_the_second_calculation_those_knots_stretch(monkeypatch):
+    """The same knots with the retry off (the former behaviour): the stretch the retry
+    answers is real, so the test above can fail."""
+    monkeypatch.setattr(smoothing, "STRETCH_TOLERANCE", float("inf"))
+    t, q, qd, qa = knots()
+    prof = smoothing.smooth(t, q, qd, qa, Limits())
+    assert prof.duration > 5.0 * t[-1]
