@@ -14,10 +14,14 @@ first knot: with ``mu_est`` the start affords only
 at the held ``(alpha, beta1)``. The re-plan demands ``min(FoS, SHARE * FoS_start)`` along the
 whole rest of the task (never less than :data:`MIN_REPLAN_FOS`; below it nothing is
 re-planned and the bed stays stopped). Its goal, in order: the task's own goal; for a turn
-half-way from the held angle to the goal; back to supine. A turn whose goal the body
-cannot rest at (:meth:`planner.feasibility.RestChecks.goal_rest_rows`) is not solved;
-each other candidate goes through the whole pipeline (NLP, smoothing, replay check; no
-largest-angle search, whose dozen solves would keep the patient waiting), with
+whose goal the body cannot rest at with the estimate, the largest turn it allows — from
+the held angle :data:`LARGEST_TURN_SHARE` of the way to the largest angle up to which the
+body rests at every inclination (:meth:`planner.feasibility.RestChecks.static_turn_limit`:
+static checks only, tens of milliseconds, not the planner's largest-angle search, whose
+dozen solves would keep the patient waiting); for a turn, half-way from the held angle to
+the goal (or to that largest angle); back to supine. A turn whose goal the body cannot
+rest at (:meth:`planner.feasibility.RestChecks.goal_rest_rows`) is not solved; each other
+candidate goes through the whole pipeline (NLP, smoothing, replay check), with
 :data:`REST_INTERVALS` knots first and the planner's own :data:`PLAN_INTERVALS` if that
 does not plan. A plan is returned only VALID by the replay that
 :func:`runtime.supervisor.verify_plan` makes of its document: its own check is that replay
@@ -57,6 +61,14 @@ MIN_REPLAN_FOS = 1.1
 """Smallest factor of safety [-] a re-plan may demand; below it the bed stays stopped."""
 MIN_PROGRESS_DEG = 3.0
 """A smaller turn is tried only if it turns at least this much further [deg]."""
+LARGEST_TURN_SHARE = 0.9
+"""The largest turn a re-plan tries goes this fraction of the way from the held angle to
+the static turn limit [-] (its goal must be reached at rest, and the NLP needs room to
+slow down before the limit). Measured on the poses held after a slip at 35 % of the
+planned friction, 9 runs (90/100/110 % size, seeds 0-2), the 30-degree turn: the limit
+28.0-28.5 deg; at the limit itself no run planned (IPOPT's iteration cap, 3.4-3.9 s each);
+at 0.95 all planned, 3 of 9 in a second attempt; at 0.9 all in one attempt (0.38-0.42 s),
+25.6-26.1 deg, against 15.8-16.5 deg for half-way."""
 PLAN_INTERVALS = 100
 """Knot intervals of the planner's NLP (:class:`planner.planning.Planner`'s default)."""
 REST_INTERVALS = 50
@@ -194,7 +206,7 @@ def relief_move(request: ReliefRequest, forward=None) -> ReliefMove:
 @dataclass(frozen=True)
 class ReplanResult:
     """A verified plan of the rest of the task: ``doc`` (a plan document), ``goal`` (what it
-    reaches: ``task``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
+    reaches: ``task``, ``largest turn``, ``smaller turn`` or ``supine``), ``factor_of_safety`` [-] it demands,
     ``note`` (one line for the operator), ``solve_s`` (its wall time in the worker [s]);
     ``timings`` [s]: ``start_s`` (the held state through the model), ``plan_s`` (each
     candidate's NLP, smoothing and check, in order, one per knot count tried: ``knots``
@@ -392,9 +404,22 @@ def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
     side = task.side
     phi = start.p[2]
     candidates = [("task", dataclasses.replace(task, start=start))]
+    goal_rests: dict = {}      # the task's own goal checked once (the loop below reuses it)
     if task.kind in ("turn", "recenter+turn"):
-        mid = 0.5 * (abs(phi) + task.angle)
-        if mid - abs(phi) > math.radians(MIN_PROGRESS_DEG):
+        progress = math.radians(MIN_PROGRESS_DEG)
+        reach = task.angle
+        goal_rests[task.angle] = planner.rest.goal_rest_rows(candidates[0][1], patient, limits,
+                                                             task.angle)
+        if not goal_rests[task.angle][0]:
+            # the largest turn the estimate allows (static checks only)
+            reach = min(task.angle, planner.rest.static_turn_limit(candidates[0][1], patient,
+                                                                   limits))
+            largest = abs(phi) + LARGEST_TURN_SHARE * (reach - abs(phi))
+            if largest - abs(phi) > progress:
+                candidates.append(("largest turn",
+                                   dataclasses.replace(task, angle=largest, start=start)))
+        mid = 0.5 * (abs(phi) + reach)
+        if mid - abs(phi) > progress:
             candidates.append(("smaller turn", dataclasses.replace(task, angle=mid, start=start)))
     if task.kind != "supine" and abs(phi) > math.radians(1.0):
         candidates.append(("supine", Task("supine", "left" if phi > 0 else "right",
@@ -404,7 +429,8 @@ def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
     timings["knots"] = []
     for goal, t in candidates:
         if t.kind in ("turn", "recenter+turn"):     # a goal it cannot rest at: no solve
-            ok, rows = planner.rest.goal_rest_rows(t, patient, limits, t.angle)
+            ok, rows = goal_rests.get(t.angle) or planner.rest.goal_rest_rows(t, patient, limits,
+                                                                             t.angle)
             if not ok:
                 tried.append(f"{goal}: "
                              + str(PlanInfeasible(f"{t.kind} by {math.degrees(t.angle):.1f} deg",
@@ -440,8 +466,11 @@ def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
             except PlanRefused as exc:
                 tried.append(f"{goal}: {exc}")
                 continue
-        what = {"task": f"the {task.kind}", "smaller turn":
-                f"a smaller turn, {math.degrees(t.angle):.1f} deg", "supine": "back to supine"}[goal]
+        what = {"task": f"the {task.kind}",
+                "largest turn": f"the largest turn the estimate allows, "
+                                f"{math.degrees(t.angle):.1f} deg",
+                "smaller turn": f"a smaller turn, {math.degrees(t.angle):.1f} deg",
+                "supine": "back to supine"}[goal]
         note = (f"re-planned {what} from the held pose with mu = {request.mu_estimate:.3f} and "
                 f"a factor of safety of {fos:.2f} ({side}; {res.summary['duration_s']:.1f} s)")
         timings["verify_s"] = time.perf_counter() - t1

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from planner.planfile import plan_objects
+from planner.tasks import Task
 from runtime import replan
 from runtime.replan import (
     MIN_REPLAN_FOS,
@@ -81,6 +82,32 @@ def test_the_rest_of_the_turn_is_planned_from_the_held_state(shared_planner, pla
     # the rest of the turn is shorter than the whole
     assert doc["summary"]["duration_s"] < plan_doc["summary"]["duration_s"]
     assert "mu = 0.200" in res.note and "factor of safety of 1.50" in res.note
+
+
+@pytest.mark.slow
+def test_a_goal_the_estimate_cannot_hold_gives_the_largest_turn_it_allows(shared_planner,
+                                                                        plan_doc):
+    """Early in the turn with a third of the planned friction: the 30-degree goal cannot be
+    rested at with the plan's FoS, so the re-plan goes LARGEST_TURN_SHARE of the way from the
+    held angle to the static turn limit (runtime.replan), further than half-way (what it did
+    before), VALID, and says so."""
+    p, q = _held(plan_doc, 0.1)
+    patient = plan_objects(plan_doc)[0]
+    mu = 0.35 * patient.mu
+    res = plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), mu))
+    assert res.goal == "largest turn" and res.doc["summary"]["valid"] is True
+    est, _, limits = plan_objects(res.doc)
+    assert est.mu == pytest.approx(mu)
+    task = Task.from_dict(res.doc["task"])
+    full = dataclasses.replace(task, angle=math.radians(30.0))
+    assert not shared_planner.rest.goal_rest_rows(full, est, limits, full.angle)[0]
+    limit = shared_planner.rest.static_turn_limit(full, est, limits)
+    held = abs(p[2])
+    assert task.angle == pytest.approx(held + replan.LARGEST_TURN_SHARE * (limit - held),
+                                       abs=math.radians(0.2))
+    assert 0.5 * (held + math.radians(30.0)) + math.radians(3.0) < task.angle < limit
+    assert res.doc["samples"]["p"][-1][2] == pytest.approx(task.angle, abs=1e-6)
+    assert f"the largest turn the estimate allows, {math.degrees(task.angle):.1f} deg" in res.note
 
 
 def test_a_held_pose_too_close_to_slip_is_not_replanned(shared_planner, plan_doc):

@@ -90,11 +90,12 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     """Detected within five ticks of the onset, the friction estimated within 10 %; the bed
     stops, relieves, holds, re-plans the rest of the turn with the estimate and the plan's
     FoS or what the held pose affords (runtime.replan) and completes it: at half the planned
-    friction the 30-degree goal, at 35 % (30 degrees cannot be held with FoS 1.5) a turn
-    half-way from the held angle, with FoS 1.42 (the relief is fed forward: the 10 % larger
-    patient ends short of the model's relief pose); within millimetres, no limit broken, no
-    jump in the command at the switch. From the relief on, no more slip: the relief tracked
-    by the QP wound the sheet against the push at 35 % (a second onset, 19 mm more)."""
+    friction the 30-degree goal, at 35 % (30 degrees cannot be held with FoS 1.5) the
+    largest turn the estimate allows (0.9 of the way to the static limit; half-way before,
+    17.8-18.6 deg); within millimetres, no limit broken, no jump in the command at the
+    switch. From the stop on, no more slip (the stop turned the joints towards more margin
+    first, runtime.slip_stop; a relief tracked by the QP once wound the sheet against the
+    push at 35 %: a second onset, 19 mm more)."""
     run = runs[case]
     s = run.summary
     onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
@@ -111,9 +112,10 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     # the hold lasts as long as the re-plan really takes (wall time), so the tracker noise
     # after it is drawn differently from run to run: measured 0.1 to 1.3 mm
     assert s["final_error_mm"] < 2.5 and s["final_error_deg"] < 0.2
-    if goal_deg is None:        # a smaller turn: half-way from the held angle (17.8-18.6 deg)
-        goal_deg = float(re.search(r"a smaller turn, ([0-9.]+) deg", note).group(1))
-        assert 15.0 < goal_deg < 25.0
+    if goal_deg is None:        # the largest turn the estimate allows (measured 25.7 deg)
+        goal_deg = float(re.search(r"the largest turn the estimate allows, ([0-9.]+) deg",
+                                   note).group(1))
+        assert 24.0 < goal_deg < 28.5
     assert run.log[-1]["p_true"][2] == pytest.approx(math.radians(goal_deg), abs=math.radians(0.5))
     states = [r["state"] for r in run.log]
     # the relief move, worked out in the worker: none, because the slip's stop has already
