@@ -9,7 +9,8 @@ non-slipping runs
 the last column is how long the bed held waiting for the re-plan [s]. First, the re-plan of
 the rest of the turn itself (:func:`replan_timing`): CPU and wall time of
 :func:`runtime.replan.plan_rest` on the held states of the slip tests, cold and warm-started,
-at 100 and 50 knots, side by side."""
+at 100 and 50 knots, side by side; then the stop of a detected slip, the plain one against
+the one that turns the joints towards more margin first (:func:`stop_comparison`)."""
 
 from __future__ import annotations
 
@@ -163,10 +164,41 @@ def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
     return rows
 
 
+STOP_SEEDS = int(os.environ.get("CRADLE_BENCH_STOP_SEEDS", "5"))
+
+
+def stop_comparison(plan, seeds: int = STOP_SEEDS) -> dict:
+    """The stop of a detected slip side by side: the plain controlled stop against the stop
+    that turns the joints towards more margin first (:mod:`runtime.slip_stop`), same seeds,
+    the planned patient, without re-plan (the run ends in the hold): max slip [mm] (median /
+    max over the seeds) and the true no-slip margin held at the end."""
+    print(f"\n== the slip's stop, plain against towards more margin first (runtime.slip_stop; "
+          f"{seeds} seeds, no re-plan) ==", flush=True)
+    print(f"{'mu %':>5} {'stop':>22} {'max slip mm (med/max)':>22} {'margin held (med)':>18} "
+          f"{'violations':>10}")
+    rows = {}
+    for mu_f in (0.5, 0.35):
+        for relieve in (False, True):
+            slips, margins, viol = [], [], 0
+            for seed in range(seeds):
+                sc = dataclasses.replace(Scenario.demo(), mu_factor=mu_f, seed=seed)
+                run_ = execute_on_virtual_bed(plan, sc, replan_on_slip=False,
+                                              relieve_on_slip=relieve)
+                slips.append(run_.summary["max_slip_mm"])
+                margins.append(run_.log[-1]["margin_true"])
+                viol += run_.summary["limit_violations"]
+            rows[(mu_f, relieve)] = slips
+            print(f"{100 * mu_f:5.0f} {'towards margin first' if relieve else 'plain':>22} "
+                  f"{np.median(slips):10.1f}/{np.max(slips):<11.1f} {np.median(margins):18.3f} "
+                  f"{viol:10d}", flush=True)
+    return rows
+
+
 def run(planner: Planner | None = None) -> dict:
     planner = planner or Planner()
     plan = planner.plan(Task.turn("left", angle_deg=30))
     replan_timing(planner, plan.doc)
+    stop_comparison(plan)
     mu = plan.patient.mu
     print(f"\n== slip: 30-degree left turn, planned mu {mu}, FoS "
           f"{plan.limits.factor_of_safety:g}, {SEEDS} seeds per cell ==", flush=True)
