@@ -48,6 +48,27 @@ from planner.errors import ParameterError
 from planner.params import GRAVITY, Patient, read_toml
 
 DISTURBANCE_KINDS = ("moment_pulse", "com_shift", "phi_perturbation")
+SECTION_KEYS = {
+    "patient": ("a_factor", "b_factor", "mu_factor", "mass_factor", "com_offset"),
+    "tracker": ("rate_hz", "latency_s", "noise_pos_m", "noise_phi_deg", "mount"),
+    "motors": ("lag_s", "encoder_counts", "torque_gain_error", "torque_noise_nm",
+               "drive_friction_nm", "drive_viscous_nms"),
+    "sheet": ("mu_kinetic_factor", "stiffness_n"),
+}
+"""The keys of each table of a scenario file (the module docstring)."""
+
+
+def _where_it_goes(key: str) -> str:
+    """For a key found at the top of a scenario file: the table it belongs in, when it is
+    one of a table's keys (``a_factor``) or a table's key prefixed with the table's name
+    (``tracker_noise_pos_m``); else nothing."""
+    if key in ("disturbances", "disturbance_list"):
+        return ": a disturbance is a [[disturbance]] table"
+    for table, keys in SECTION_KEYS.items():
+        name = key[len(table) + 1:] if key.startswith(table + "_") else key
+        if name in keys:
+            return f": it belongs in the [{table}] table, as {name}"
+    return ""
 MAX_TIME_S = 24 * 3600.0
 """Latest start and longest duration of a disturbance [s]."""
 
@@ -254,7 +275,7 @@ class Scenario:
         kw: dict = {}
         pat = _table("scenario.patient", data.pop("patient", {}))
         for k, v in pat.items():
-            if k not in ("a_factor", "b_factor", "mu_factor", "mass_factor", "com_offset"):
+            if k not in SECTION_KEYS["patient"]:
                 raise ParameterError(f"scenario.patient.{k}", v, "unknown key")
             kw[k] = pair("patient", k, v) if k == "com_offset" else num("patient", k, v)
         tr = _table("scenario.tracker", data.pop("tracker", {}))
@@ -306,5 +327,5 @@ class Scenario:
             kw["seed"] = num("", "seed", data.pop("seed"), int)
         if data:
             k = sorted(data)[0]
-            raise ParameterError(f"scenario.{k}", data[k], "unknown key")
+            raise ParameterError(f"scenario.{k}", data[k], "unknown key" + _where_it_goes(k))
         return cls(**kw)

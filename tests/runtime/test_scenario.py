@@ -79,6 +79,34 @@ def test_unknown_key_is_named(tmp_path, text, name):
     assert "unknown key" in str(info.value)
 
 
+@pytest.mark.parametrize("text, name, where", [
+    ("mu_factor = 0.35\n", "scenario.mu_factor", "[patient] table, as mu_factor"),
+    ("tracker_noise_pos_m = 0.0005\n", "scenario.tracker_noise_pos_m",
+     "[tracker] table, as noise_pos_m"),
+    ("mu_kinetic_factor = 0.8\n", "scenario.mu_kinetic_factor", "[sheet] table"),
+    ('[[disturbances]]\nkind = "com_shift"\n', "scenario.disturbances", "[[disturbance]]"),
+])
+def test_a_key_out_of_its_table_is_told_where_it_belongs(tmp_path, text, name, where):
+    """A careless file puts a table's key at the top (or names the dataclass's field): the
+    error names the key and the table it goes in."""
+    with pytest.raises(ParameterError) as info:
+        Scenario.from_toml(_write(tmp_path, text))
+    assert info.value.name == name and "unknown key" in str(info.value)
+    assert where in str(info.value)
+
+
+def test_every_table_key_the_hint_names_is_read_in_its_table(tmp_path):
+    """SECTION_KEYS (the hint's list) and the reader agree: each key, in its table, is read."""
+    values = {"com_offset": "[0.0, 0.0]", "mount": "[0.0, 0.11]", "encoder_counts": "16384",
+              "stiffness_n": "20000.0", "mu_kinetic_factor": "0.8", "rate_hz": "50.0",
+              "lag_s": "0.03", **{k: "1.0" for k in ("a_factor", "b_factor", "mu_factor",
+                                                     "mass_factor")}}
+    for table, keys in scenario_module.SECTION_KEYS.items():
+        for key in keys:
+            text = f"[{table}]\n{key} = {values.get(key, '0.05')}\n"
+            Scenario.from_toml(_write(tmp_path, text))       # no error
+
+
 @pytest.mark.parametrize("text, name", [
     ("[patient]\nmu_factor = -0.5\n", "mu_factor"),
     ("[patient]\na_factor = 0.0\n", "a_factor"),
