@@ -410,6 +410,9 @@ class Executor:
                         # command back onto the measured joints is not a motion of the joints
                         cmd_prev, v_prev = q0, v0
                         self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
+                        if isinstance(stop, SlipStop) and stop.relief is not None:
+                            self.progress("the stop turns the joints towards more no-slip "
+                                          "margin first (less tilt, more wrap)")
                 if stop is not None:
                     if isinstance(stop, SlipStop) and m is not None:
                         # the relief ends where the measured tension ratio changes sign
@@ -573,7 +576,8 @@ class Executor:
                 dg_dq = G[row] @ np.linalg.inv(J)
             except np.linalg.LinAlgError:
                 dg_dq = np.full(4, np.nan)          # no direction: the plain stop
-            return SlipStop(self.limits, q0, v0, dg_dq, reason, side=1.0 if log_ratio >= 0.0 else -1.0)
+            return SlipStop(self.limits, q0, v0, dg_dq, reason,
+                            side=1.0 if log_ratio >= 0.0 else -1.0)
         return ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
 
     def _stop_start(self, enc, enc_hist, cmd_prev, v_prev, now: float):
