@@ -258,9 +258,15 @@ def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: 
     larger turn crossed the fold), then bisection of the bracket, at most
     :data:`ANGLE_SEARCH_STEPS` steps and until it is :data:`ANGLE_SEARCH_TOL` narrow;
     None if none solves. ``upper_fails``: ``task.angle`` is known not to plan (the request
-    itself), so it is not tried again (a lower static limit still is)."""
+    itself), so it is not tried again (a lower static limit still is, unless a ``hint`` below
+    it is given: a turn to the static limit itself rests at a single alpha with nothing to
+    spare, and its NLP did not solve in any case measured — 41.5 deg at mu 0.1, 3.5 s of
+    failed solves before the hint's 40.5 solved; the 9 poses held after a slip at 35 % of
+    the planned friction, :data:`runtime.replan.LARGEST_TURN_SHARE` — so the search starts
+    at the hint)."""
     upper = task.angle if upper is None else upper
-    known = upper_fails and upper <= static_limit
+    known = (upper_fails and upper <= static_limit) or (
+        static_limit < upper and hint is not None and 0.0 < hint < static_limit)
     upper = min(upper, static_limit)
     if upper <= 0:
         return None

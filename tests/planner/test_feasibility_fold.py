@@ -97,3 +97,23 @@ def test_largest_turn_search_does_not_retry_a_request_known_to_fail():
     assert largest_nlp_turn(solves, 55 * DEG, Task.turn("left", 70.0), upper_fails=True) \
         == 55 * DEG
     assert tried == [55 * DEG]
+
+
+def test_a_binding_static_limit_is_not_tried_when_a_hint_lies_below_it():
+    """A static limit below the request, hinted just below it (largest_turn's hint): the
+    limit itself is not solved (its goal rests at one alpha with nothing to spare; at mu 0.1
+    its failed solves cost 3.5 s of the 6.75 s `cradle plan` took), the search starts at the
+    hint and bisects up to the tolerance."""
+    tried = []
+
+    def solves(task):
+        tried.append(task.angle)
+        return task.angle <= 41.2 * DEG
+
+    best = largest_nlp_turn(solves, 41.5 * DEG, Task.turn("left", 60.0), hint=40.5 * DEG)
+    assert 41.5 * DEG not in tried and tried[0] == pytest.approx(40.5 * DEG)
+    assert 40.5 * DEG <= best <= 41.2 * DEG
+    # without a hint the static limit is still the first candidate
+    tried.clear()
+    largest_nlp_turn(solves, 41.5 * DEG, Task.turn("left", 60.0))
+    assert tried[0] == pytest.approx(41.5 * DEG)
