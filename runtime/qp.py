@@ -35,6 +35,15 @@ One OSQP object for the whole run, fixed sparsity (dense blocks), ``update`` + w
 each tick; the problem of every tick is inspectable (:meth:`TickQP.problem`) and a failed
 solve returns its status, not garbage.
 
+OSQP's settings, tried side by side on the 866 ticks of one demo run (their problems
+recorded and solved again in sequence, warm-started as in the loop; session 9): as set here
+75 iterations median, 250 at the 99th percentile, 71-73 us / 211-228 us a solve;
+``check_termination`` 5, ``alpha`` 1.8, ``rho`` 1 or 0.01, ``scaling`` 25,
+``adaptive_rho_interval`` 10, and the variables scaled by the box and the rows normalised
+by hand, all took as long or longer at the 99th percentile (232-860 us); ``eps`` 1e-5 took
+fewer iterations (175 at p99) but no less time at p99 (232 us) and moved the answer by 1 %.
+So OSQP alone takes about 0.2 ms of a hard tick here.
+
 OSQP's Ctrl-C listener (compiled into the wheel, no run-time setting) replaces the process's
 SIGINT handler during each ``solve`` and restores it afterwards: a SIGINT that arrives
 inside a solve ends it as ``interrupted`` and never reaches the program. Measured on
