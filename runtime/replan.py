@@ -485,7 +485,13 @@ class ReplanWorker:
     ahead of need (``bed``: and builds the planners there, :data:`REST_INTERVALS` and
     :data:`PLAN_INTERVALS` knots); :meth:`submit` asks; :meth:`poll`
     answers without waiting (a reader thread waits on the pipe, outside the interpreter
-    lock)."""
+    lock). Neither ever waits for the worker: a writer thread puts each message into the
+    pipe. The worker reads its next message only when it has finished the one before, and a
+    request (it carries the whole plan) is larger than the pipe's buffer, so a write from
+    the control loop waited for as long as the worker was busy (measured on the serial bed,
+    a slip 2.5 s into the turn while the worker, at its lower priority, still built its
+    planners: one tick 4.1 s late, the motor controller's 100 ms watchdog tripped, and the
+    bed stopped instead of re-planning)."""
 
     def __init__(self, niceness: int = 0):
         """``niceness``: how much lower the worker's scheduling priority is than this
@@ -493,6 +499,7 @@ class ReplanWorker:
         self.niceness = int(niceness)
         self._proc: subprocess.Popen | None = None
         self._answers: queue.Queue = queue.Queue()
+        self._outbox: queue.Queue = queue.Queue()
         self._pending = False
 
     def start(self, bed=None) -> None:
@@ -507,6 +514,8 @@ class ReplanWorker:
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=subprocess.DEVNULL)
         threading.Thread(target=self._read, args=(self._proc.stdout,), daemon=True).start()
+        threading.Thread(target=self._write, args=(self._proc.stdin, self._outbox),
+                         daemon=True).start()
         if bed is not None:
             self._send(("warm", bed))
 
@@ -515,16 +524,32 @@ class ReplanWorker:
         needs (the model and its forward model; not the planners), so that the relief
         request after the stop is answered at once: called when a slip is detected."""
         self.start()
-        try:
-            self._send(("warm-relief", bed))
-        except OSError as exc:
-            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+        self._send(("warm-relief", bed))
 
     def _send(self, message) -> None:
-        assert self._proc is not None and self._proc.stdin is not None
-        data = pickle.dumps(message)
-        self._proc.stdin.write(len(data).to_bytes(8, "little") + data)
-        self._proc.stdin.flush()
+        """Queue ``message`` for the writer thread (:meth:`_write`): never waits."""
+        assert self._proc is not None
+        self._outbox.put(message)
+
+    def _write(self, stream, outbox: queue.Queue) -> None:
+        """The writer thread: each queued message, pickled, into the worker's standard
+        input, in order, for as long as it takes; None ends it (and closes the pipe). A
+        broken pipe (the worker died) is the refusal of what is pending."""
+        from .operator_stop import leave_signals_to_the_main_thread
+
+        leave_signals_to_the_main_thread()
+        try:
+            while (message := outbox.get()) is not None:
+                data = pickle.dumps(message)
+                stream.write(len(data).to_bytes(8, "little") + data)
+                stream.flush()
+        except (OSError, ValueError) as exc:   # ValueError: the pipe closed meanwhile
+            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+        finally:
+            try:
+                stream.close()
+            except OSError:
+                pass
 
     def _read(self, stream) -> None:
         from .operator_stop import leave_signals_to_the_main_thread
@@ -545,10 +570,7 @@ class ReplanWorker:
         :class:`ReliefRequest`); :meth:`poll` gives the answer."""
         self.start()
         self._pending = True
-        try:
-            self._send(("relief" if isinstance(request, ReliefRequest) else "plan", request))
-        except OSError as exc:
-            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+        self._send(("relief" if isinstance(request, ReliefRequest) else "plan", request))
 
     @property
     def pending(self) -> bool:
@@ -576,11 +598,7 @@ class ReplanWorker:
     def close(self) -> None:
         if self._proc is not None:
             proc, self._proc = self._proc, None
-            try:
-                if proc.stdin is not None:
-                    proc.stdin.close()
-            except OSError:
-                pass
+            self._outbox.put(None)        # the writer closes the pipe after what is queued
             try:
                 proc.wait(timeout=2.0)
             except subprocess.TimeoutExpired:

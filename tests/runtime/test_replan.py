@@ -122,6 +122,45 @@ def test_a_held_pose_too_close_to_slip_is_not_replanned(shared_planner, plan_doc
         plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), float("nan")))
 
 
+def test_a_request_never_waits_for_a_busy_worker(plan_doc):
+    """The worker reads its next message only when it is done with the one before, and a
+    request (the whole plan) is larger than the pipe's buffer: with the worker stopped
+    (SIGSTOP: busy, reading nothing), submit returns at once (it used to wait in the control
+    loop as long as the worker was busy: 4.1 s on the serial bed, the watchdog tripped); the
+    request is delivered and answered once the worker goes on."""
+    import pickle
+    import signal
+    import threading
+
+    p, q = _held(plan_doc)
+    request = ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), float("nan"))
+    assert len(pickle.dumps(request)) > 65536     # larger than a pipe's buffer (64 KiB)
+    worker = ReplanWorker()
+    worker.start()
+    os.kill(worker._proc.pid, signal.SIGSTOP)
+    try:
+        done = threading.Event()
+
+        def ask():
+            for _ in range(3):
+                worker.submit(request)
+            done.set()
+
+        threading.Thread(target=ask, daemon=True).start()
+        assert done.wait(5.0), "submit waited for the stopped worker"
+        assert worker.poll() is None                        # nothing answered yet
+    finally:
+        os.kill(worker._proc.pid, signal.SIGCONT)
+    end = time.monotonic() + 60.0
+    answer = None
+    while answer is None and time.monotonic() < end:
+        answer = worker.poll()
+        time.sleep(0.01)
+    assert isinstance(answer, ReplanRefused) and "friction estimate" in answer.reason
+    worker.close()
+    assert not worker.running
+
+
 def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shared_planner):
     """Through the real process (python -m runtime.replan), started ahead of need and at a
     lower scheduling priority, as on the serial bed: a refusal

@@ -297,6 +297,39 @@ def test_execute_turn_through_ptys_on_the_demo_scenario(turn_plan_file, plan_doc
     assert state["slip_total_m"] < 0.5e-3 and state["watchdog_trips"] == 0
 
 
+@pytest.mark.slow
+def test_a_slip_on_the_serial_bed_is_stopped_towards_margin_and_re_planned(turn_plan_file,
+                                                                          plan_doc, tmp_path):
+    """The demo's scenario with 35 % of the planned friction behind the serial protocols:
+    the slip is detected from the tracker and the encoders read over the ports, the stop
+    turns the joints towards more margin, the re-planning process (lowered priority) plans
+    the largest turn the estimate allows, and the bed completes it; the emulator's own
+    figures: the sheet slid no more than on the virtual bed (22-23 mm there), its motors
+    never missed the watchdog (before the re-planning process was written to by a thread of
+    its own, the relief request waited 4.1 s in the control loop for the busy worker, the
+    watchdog tripped and the bed stopped)."""
+    sc = tmp_path / "slip35.toml"
+    sc.write_text(DEMO_TOML.replace("mu_factor = 0.9", "mu_factor = 0.35"))
+    log = tmp_path / "run.jsonl"
+    proc, tracker, motors = start_emulate("--plan", str(turn_plan_file), "--scenario", str(sc))
+    try:
+        code, s, err, _ = run_execute(turn_plan_file, tracker, motors, log=log, timeout=90.0)
+        ecode, _, out, eerr = stop_emulate(proc)
+    finally:
+        kill_quietly(proc)
+    assert code == 0, (err, s and s.get("halt_reason"))
+    assert ecode == 0, eerr
+    assert s["slip_detected"] is True and s["outcome"] == "replanned" and s["replans"] == 1
+    assert s["mu_estimate"] == pytest.approx(0.35 * plan_doc["patient"]["mu"], rel=0.10)
+    assert "the largest turn the estimate allows" in s["replan_notes"][0]
+    assert s["limit_violations"] == 0 and s["final_error_mm"] < 3.0
+    states = [r["state"] for r in read_log(log)]
+    assert "stopping" in states and states[-1] == "tracking"
+    state = final_state(out)
+    assert 0.010 < state["slip_total_m"] < 0.030
+    assert state["watchdog_trips"] == 0
+
+
 def start_execute(plan, emu, log):
     return subprocess.Popen(execute_args(plan, emu.tracker_path, emu.motors_path, log),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
