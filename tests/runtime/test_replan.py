@@ -161,6 +161,35 @@ def test_a_request_never_waits_for_a_busy_worker(plan_doc):
     assert not worker.running
 
 
+@pytest.mark.slow
+def test_a_worker_killed_while_re_planning_leaves_the_bed_held(plan_doc):
+    """The re-planning process SIGKILLed while the bed holds for its re-plan (virtual bed,
+    35 % of the planned friction): the run ends stopped, naming the lost process, and
+    nothing moves after the hold."""
+    import signal
+
+    from runtime.sim.scenario import Scenario
+    from runtime.virtual_run import execute_on_virtual_bed
+
+    killed = []
+
+    def kill_the_worker(executor, t):
+        worker = executor.replan_worker
+        if (worker is not None and worker.pending and executor.awaiting == "re-plan"
+                and not killed):
+            os.kill(worker._proc.pid, signal.SIGKILL)
+            killed.append(t)
+
+    run = execute_on_virtual_bed(plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35),
+                                 tick_hook=kill_the_worker)
+    s = run.summary
+    assert killed and s["slip_detected"] is True and s["replans"] == 0
+    assert s["outcome"] == "stopped" and "the re-planning process ended" in s["replan_refused"]
+    assert "plan the rest by hand" in s["halt_reason"] and s["limit_violations"] == 0
+    q = np.array([r["q_cmd"] for r in run.log[-20:]])
+    assert np.abs(q - q[0]).max() == 0.0
+
+
 def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shared_planner):
     """Through the real process (python -m runtime.replan), started ahead of need and at a
     lower scheduling priority, as on the serial bed: a refusal
