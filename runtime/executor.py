@@ -414,9 +414,16 @@ class Executor:
                             self.progress("the stop turns the joints towards more no-slip "
                                           "margin first (less tilt, more wrap)")
                 if stop is not None:
-                    if isinstance(stop, SlipStop) and m is not None:
-                        # the relief ends where the measured tension ratio changes sign
-                        follow = stop.after_measuring(t - stop_t0 - dt, float(m[5]))
+                    if isinstance(stop, SlipStop):
+                        # the relief ends where the measured tension ratio changes sign, and
+                        # at once when another stop is asked for (the operator's: the bed
+                        # comes to rest as soon as it can, no relief motion after the button)
+                        tau = t - stop_t0 - dt
+                        other = self.supervisor.stop_requested
+                        follow = (stop.plain_from(tau) if other is not None
+                                  and other != stop.reason and stop.turning(tau) else
+                                  stop.after_measuring(tau, float(m[5])) if m is not None
+                                  else stop)
                         if follow is not stop:
                             stop, stop_t0 = follow, t - dt
                     q_cmd, qd_cmd = stop.at(t - stop_t0)

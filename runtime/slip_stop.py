@@ -137,9 +137,14 @@ class SlipStop:
         model's ratio, which a push the model does not know makes smaller than the true
         one, changes sign first)."""
         if self.turning(tau) and log_ratio * self.side <= 0.0:
-            q, v, a = self.state(tau)
-            return ControlledStop(self.limits, q, v, a, self.reason)
+            return self.plain_from(tau)
         return self
+
+    def plain_from(self, tau: float) -> ControlledStop:
+        """The plain controlled stop from the command ``tau`` seconds into this one (its
+        position, velocity and acceleration: no jump), for the same reason."""
+        q, v, a = self.state(tau)
+        return ControlledStop(self.limits, q, v, a, self.reason)
 
     def turning(self, tau: float) -> bool:
         """Whether ``tau`` seconds into the stop the joints still turn towards the relief

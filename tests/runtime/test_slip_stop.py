@@ -137,3 +137,33 @@ def test_the_relief_ends_where_the_measured_ratio_changes_sign():
     other = SlipStop(LIMITS, Q0, V0, GRAD, "slip", side=-1.0)
     assert other.after_measuring(tau, -0.2) is other
     assert isinstance(other.after_measuring(tau, 0.0), ControlledStop)
+
+
+@pytest.mark.slow
+def test_an_operators_stop_ends_the_turn_towards_margin(plan_doc):
+    """The operator's stop 0.1 s after the slip's stop began (35 % of the planned friction,
+    no re-plan): the relief motion ends there and the plain stop brings the joints to rest
+    from the command reached (measured: at rest 0.46 s sooner, arm 1 travelling 2.2 instead
+    of 7.3 degrees after the detection), within the limits."""
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35)
+
+    def operator(executor, t):
+        asked = executor.supervisor.stop_requested
+        if executor.slip_detected_at is not None and t >= executor.slip_detected_at + 0.1 \
+                and asked is not None and not asked.startswith("operator"):
+            executor.supervisor.request_stop("operator stop (test)")
+
+    def at_rest_and_travel(run):
+        t = np.array([r["t"] for r in run.log])
+        q = np.array([r["q_cmd"] for r in run.log])
+        moving = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1) > 1e-9)
+        after = q[np.searchsorted(t, run.summary["slip_detected_at_s"]):]
+        return t[moving[-1] + 1], after.max(axis=0) - after.min(axis=0)
+
+    relief = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
+    stopped = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False, tick_hook=operator)
+    rest_relief, travel_relief = at_rest_and_travel(relief)
+    rest_stopped, travel_stopped = at_rest_and_travel(stopped)
+    assert rest_stopped < rest_relief - 0.2
+    assert travel_stopped[0] < 0.5 * travel_relief[0]
+    assert stopped.summary["limit_violations"] == 0 and stopped.summary["outcome"] == "stopped"
