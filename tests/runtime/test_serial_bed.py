@@ -330,6 +330,47 @@ def test_a_slip_on_the_serial_bed_is_stopped_towards_margin_and_re_planned(turn_
     assert state["watchdog_trips"] == 0
 
 
+@pytest.mark.slow
+def test_a_tracker_pulled_while_the_bed_holds_for_a_re_plan_keeps_it_stopped(turn_plan_file,
+                                                                             tmp_path):
+    """After a slip (35 % of the planned friction, through the ports) the tracker's cable is
+    pulled while the bed holds for the re-plan (SIGUSR1 to ``cradle emulate``): the re-plan
+    is not used, the bed stays stopped and says why (exit 5), nothing moves after the hold,
+    and the controller's watchdog never trips."""
+    import signal
+
+    sc = tmp_path / "slip35.toml"
+    sc.write_text(DEMO_TOML.replace("mu_factor = 0.9", "mu_factor = 0.35"))
+    log = tmp_path / "run.jsonl"
+    proc, tracker, motors = start_emulate("--plan", str(turn_plan_file), "--scenario", str(sc))
+    execute = subprocess.Popen(execute_args(turn_plan_file, tracker, motors, log),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pulled = False
+        end = time.monotonic() + 60.0
+        while not pulled and time.monotonic() < end and execute.poll() is None:
+            lines = log.read_text().splitlines() if log.exists() else []
+            if any('"holding (re-planning)"' in line for line in lines[-3:]):
+                proc.send_signal(signal.SIGUSR1)
+                pulled = True
+            time.sleep(0.002)
+        out, err = execute.communicate(timeout=60)
+        ecode, _, eout, eerr = stop_emulate(proc)
+    finally:
+        kill_quietly(execute)
+        kill_quietly(proc)
+    assert pulled, err
+    assert execute.returncode == 5, err
+    s = json.loads(out)
+    assert s["slip_detected"] is True and s["replans"] == 0 and s["outcome"] == "stopped"
+    assert "tracker" in s["replan_refused"] and "plan the rest by hand" in s["halt_reason"]
+    rows = read_log(log)
+    q = np.array([r["q_cmd"] for r in rows if r["state"] != "tracking"][-5:])
+    assert np.abs(q - q[0]).max() < 1e-12
+    state = final_state(eout)
+    assert state["watchdog_trips"] == 0 and not state["enabled"]
+
+
 def start_execute(plan, emu, log):
     return subprocess.Popen(execute_args(plan, emu.tracker_path, emu.motors_path, log),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
