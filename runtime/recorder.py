@@ -4,7 +4,13 @@ Each line is one JSON object (time, measured pose, estimated alpha, reference an
 joints, QP status and time, margin, supervisor state, faults). The file is line-buffered,
 so every complete line reaches the operating system when it is written (a run killed with
 SIGKILL loses nothing but a line being written, and its last line is at most one tick
-old); it is fsync'ed to the disk every :data:`SYNC_INTERVAL_S` and on a stop or at exit.
+old); it is fsync'ed to the disk every :data:`SYNC_INTERVAL_S` by a thread of its own, and
+at the end. Never by the control loop: an fsync waits for the disk, and while another
+process writes it took 128-618 ms on this machine (measured: 20 files of 200 MB written
+beside a log of 100 lines a second; 0.5-0.8 ms without). From the loop that held a tick on
+the serial bed beyond the motor controller's 100 ms watchdog (measured once in four runs of
+the real-time tests: ``cradle schedule``'s turn held 185 ms at t = 1.0 s, the first fsync,
+the watchdog tripped and the bed stopped).
 :func:`read_log` reads such a file back, ignoring a truncated last line.
 """
 
@@ -13,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import time
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +28,8 @@ from planner.errors import DataError
 from planner.files import LOG_MAX_BYTES, read_input_text
 
 SYNC_INTERVAL_S = 1.0
-"""How often the log is forced to the disk (fsync) while running [s]."""
+"""How often the log is forced to the disk (fsync) while running, by the recorder's own
+thread [s]."""
 
 
 def clean_record(obj):
@@ -52,7 +59,8 @@ class FlightRecorder:
     records are dropped (the file keeps every complete line written before). The executor
     answers it with a controlled stop (a motion is not continued unrecorded, nor cut short
     by an exception: measured before, ``--log /dev/full`` ended ``cradle execute`` with
-    an "internal error", exit 70)."""
+    an "internal error", exit 70). A failed fsync of the sync thread is named the same
+    way, at the next :meth:`append`."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -62,11 +70,20 @@ class FlightRecorder:
         except OSError as exc:
             raise DataError(f"cannot write the log {self.path}: {exc}",
                             hint="choose a writable --log path") from None
-        self._last_sync = time.monotonic()
         self.lines = 0
         self.error: str | None = None
+        self.syncs = 0
+        """How many times the sync thread has forced the log to the disk."""
+        self._fd = self._fh.fileno()
+        self._lock = threading.Lock()      # the descriptor is not closed during an fsync
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._sync_every_interval, daemon=True,
+                                        name="flight-recorder-sync")
+        self._thread.start()
 
     def append(self, record: dict) -> None:
+        """One record, as a line (line-buffered: it reaches the operating system now; the
+        disk at the sync thread's next fsync)."""
         if self.error is not None:
             return
         try:
@@ -75,23 +92,42 @@ class FlightRecorder:
             self._failed(exc)
             return
         self.lines += 1
-        now = time.monotonic()
-        if now - self._last_sync >= SYNC_INTERVAL_S:
-            self.sync()
+
+    def _sync_every_interval(self) -> None:
+        """The sync thread: every :data:`SYNC_INTERVAL_S`, fsync of what the lines written
+        so far put into the file (each complete line was handed to the operating system by
+        its write; the file object itself is left to the writing thread)."""
+        from .operator_stop import leave_signals_to_the_main_thread
+
+        leave_signals_to_the_main_thread()
+        while not self._closing.wait(SYNC_INTERVAL_S):
+            with self._lock:
+                if self._closing.is_set() or self.error is not None:
+                    return
+                try:
+                    os.fsync(self._fd)
+                    self.syncs += 1
+                except OSError as exc:
+                    self._failed(exc)
+                    return
 
     def sync(self) -> None:
-        """Force what was written to the disk."""
+        """Force what was written to the disk, now, in the calling thread (the end of a run;
+        never from the control loop)."""
         if self._fh.closed or self.error is not None:
             return
         try:
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            with self._lock:
+                self._fh.flush()
+                os.fsync(self._fd)
         except OSError as exc:
             self._failed(exc)
-        self._last_sync = time.monotonic()
 
     def close(self) -> None:
+        """Stop the sync thread, force the log to the disk and close it."""
         if not self._fh.closed:
+            self._closing.set()
+            self._thread.join()
             self.sync()
             try:
                 self._fh.close()

@@ -169,3 +169,60 @@ def test_a_schedule_whose_log_cannot_be_written_stops(tmp_path):
     assert report.stop_reason == ("flight recorder: cannot write the log "
                                   f"{logs / 'schedule.jsonl'}: No space left on device")
     assert report.turns_done == 1 and not list(logs.glob("run_*.jsonl"))
+
+
+def test_the_log_is_forced_to_the_disk_by_its_own_thread_never_by_the_writer(tmp_path,
+                                                                           monkeypatch):
+    """fsync waits for the disk (128-618 ms on this machine while another process wrote; a
+    tick held that long on the serial bed trips the controller's watchdog): while running,
+    every fsync is the sync thread's; the writer's append never calls it. close() forces
+    the rest; every line is in the file."""
+    import threading
+
+    import runtime.recorder as recorder
+
+    callers = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        callers.append(threading.current_thread().name)
+        return real_fsync(fd)
+
+    monkeypatch.setattr(recorder, "SYNC_INTERVAL_S", 0.01)
+    monkeypatch.setattr(os, "fsync", fsync)
+    rec = FlightRecorder(tmp_path / "run.jsonl")
+    for k in range(40):
+        rec.append({"t": 0.01 * k})
+        time.sleep(0.005)
+    end = time.monotonic() + 5.0
+    while rec.syncs < 2 and time.monotonic() < end:
+        time.sleep(0.01)
+    running = list(callers)
+    rec.close()
+    assert rec.syncs >= 2 and rec.error is None
+    assert running and set(running) == {"flight-recorder-sync"}
+    assert callers[-1] == threading.current_thread().name       # close's own, at the end
+    assert [r["t"] for r in read_log(tmp_path / "run.jsonl")] == [0.01 * k for k in range(40)]
+
+
+def test_a_failed_fsync_of_the_sync_thread_is_named_at_the_next_append(tmp_path, monkeypatch):
+    """The medium gone under the sync thread (fsync raises EIO): ``error`` names the log and
+    the reason, later records are dropped, close() raises nothing."""
+    import errno
+
+    import runtime.recorder as recorder
+
+    def fsync(fd):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(recorder, "SYNC_INTERVAL_S", 0.01)
+    monkeypatch.setattr(os, "fsync", fsync)
+    rec = FlightRecorder(tmp_path / "run.jsonl")
+    rec.append({"t": 0.0})
+    end = time.monotonic() + 5.0
+    while rec.error is None and time.monotonic() < end:
+        time.sleep(0.01)
+    assert rec.error == f"cannot write the log {tmp_path / 'run.jsonl'}: Input/output error"
+    rec.append({"t": 0.01})
+    rec.close()
+    assert rec.lines == 1
