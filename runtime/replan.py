@@ -513,9 +513,13 @@ class ReplanWorker:
                                        str(self.niceness)], env=env,
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=subprocess.DEVNULL)
-        threading.Thread(target=self._read, args=(self._proc.stdout,), daemon=True).start()
-        threading.Thread(target=self._write, args=(self._proc.stdin, self._outbox),
+        # this process's queues: what an earlier, closed process's threads put or left in
+        # theirs ("the re-planning process ended", the None that ended its writer) is not read
+        self._answers, self._outbox = queue.Queue(), queue.Queue()
+        threading.Thread(target=self._read, args=(self._proc.stdout, self._answers),
                          daemon=True).start()
+        threading.Thread(target=self._write, args=(self._proc.stdin, self._outbox,
+                                                   self._answers), daemon=True).start()
         if bed is not None:
             self._send(("warm", bed))
 
@@ -531,7 +535,7 @@ class ReplanWorker:
         assert self._proc is not None
         self._outbox.put(message)
 
-    def _write(self, stream, outbox: queue.Queue) -> None:
+    def _write(self, stream, outbox: queue.Queue, answers: queue.Queue) -> None:
         """The writer thread: each queued message, pickled, into the worker's standard
         input, in order, for as long as it takes; None ends it (and closes the pipe). A
         broken pipe (the worker died) is the refusal of what is pending."""
@@ -544,14 +548,14 @@ class ReplanWorker:
                 stream.write(len(data).to_bytes(8, "little") + data)
                 stream.flush()
         except (OSError, ValueError) as exc:   # ValueError: the pipe closed meanwhile
-            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+            answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
         finally:
             try:
                 stream.close()
             except OSError:
                 pass
 
-    def _read(self, stream) -> None:
+    def _read(self, stream, answers: queue.Queue) -> None:
         from .operator_stop import leave_signals_to_the_main_thread
 
         leave_signals_to_the_main_thread()
@@ -560,10 +564,10 @@ class ReplanWorker:
                 head = stream.read(8)
                 if len(head) < 8:
                     break
-                self._answers.put(pickle.loads(stream.read(int.from_bytes(head, "little"))))
+                answers.put(pickle.loads(stream.read(int.from_bytes(head, "little"))))
         except Exception as exc:   # a broken pipe: the worker died
-            self._answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
-        self._answers.put(ReplanRefused("the re-planning process ended"))
+            answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
+        answers.put(ReplanRefused("the re-planning process ended"))
 
     def submit(self, request: ReplanRequest | ReliefRequest) -> None:
         """Ask for a re-plan (a :class:`ReplanRequest`) or a relief move (a

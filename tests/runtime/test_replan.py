@@ -190,6 +190,24 @@ def test_a_worker_killed_while_re_planning_leaves_the_bed_held(plan_doc):
     assert np.abs(q - q[0]).max() == 0.0
 
 
+def test_a_closed_worker_started_again_answers(plan_doc):
+    """close() ends the writer thread of that process; a submit after it starts a new
+    process whose requests are delivered and answered (a refusal here: no usable estimate)."""
+    p, q = _held(plan_doc)
+    request = ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), float("nan"))
+    worker = ReplanWorker()
+    for _ in range(2):
+        worker.submit(request)
+        end = time.monotonic() + 60.0
+        answer = None
+        while answer is None and time.monotonic() < end:
+            answer = worker.poll()
+            time.sleep(0.01)
+        assert isinstance(answer, ReplanRefused) and "friction estimate" in answer.reason
+        worker.close()
+        assert not worker.running
+
+
 def test_the_worker_process_answers_and_its_refusals_travel_whole(plan_doc, shared_planner):
     """Through the real process (python -m runtime.replan), started ahead of need and at a
     lower scheduling priority, as on the serial bed: a refusal
