@@ -366,6 +366,7 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
     from planner.model.functions import BedModel
     from planner.planfile import plan_objects
 
+    from .console import BackgroundLines
     from .executor import Executor
     from .operator_stop import chain
     from .replan import WORKER_NICENESS, ReplanWorker, compile_ahead
@@ -373,12 +374,21 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
     _, bed, _ = plan_objects(doc)
     model = BedModel(bed)
     compile_ahead(bed, progress)     # before the ports are opened: nothing moves meanwhile
-    device = SerialBed(tracker_port, motors_port, progress=progress, **bed_kwargs)
+    # from here on the progress lines are written by a thread: a terminal that does not take
+    # them (Ctrl-S) must not hold a tick (runtime.console)
+    lines = BackgroundLines(progress) if progress is not None else None
+    say = lines.put if lines is not None else None
+    try:
+        device = SerialBed(tracker_port, motors_port, progress=say, **bed_kwargs)
+    except BaseException:
+        if lines is not None:
+            lines.close()
+        raise
     worker = ReplanWorker(niceness=WORKER_NICENESS)    # behind the real-time loop
     try:
         worker.start(bed)
         executor = Executor(doc, device, patient=patient, model=model, mode=mode,
-                            log_path=log_path, progress=progress,
+                            log_path=log_path, progress=say,
                             tick_hook=chain(device.tick_hook, tick_hook),
                             supervisor=supervisor, tracker_mount=tracker_mount,
                             replan_worker=worker)
@@ -386,6 +396,8 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
     finally:
         device.close()
         worker.close()
+        if lines is not None:
+            lines.close()
     result.summary["device_faults"] = list(device.faults)
     return result
 
