@@ -153,7 +153,8 @@ class SlipStop:
 
     def state(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, qdot, qddot)`` [rad, rad/s, rad/s^2] of the command ``tau`` seconds into
-        the stop (where a plain stop takes over once the margin is back)."""
+        the stop (where a plain stop takes over); at rest after :attr:`duration`, the
+        start's joints if no trajectory was found."""
         if self._stop is None:
             return self.q_hold.copy(), np.zeros(4), np.zeros(4)
         tau = max(float(tau), 0.0)
@@ -173,13 +174,5 @@ class SlipStop:
     def at(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
         """The command ``(q, qdot)`` [rad, rad/s] at ``tau`` seconds into the stop (the hold
         at the rest position after :attr:`duration`; the start's joints if no trajectory)."""
-        if self._stop is None:
-            return self.q_hold.copy(), np.zeros(4)
-        tau = max(float(tau), 0.0)
-        t_turn = self._turn.duration if self._turn is not None else 0.0
-        if self._turn is not None and tau < t_turn:
-            pos, vel, _ = self._turn.at_time(tau)
-            return np.asarray(pos), np.asarray(vel)
-        rest = tau - t_turn
-        pos, vel, _ = self._stop.at_time(min(rest, self._stop.duration))
-        return np.asarray(pos), (np.asarray(vel) if rest < self._stop.duration else np.zeros(4))
+        q, v, _ = self.state(tau)
+        return q, (v if max(float(tau), 0.0) < self.duration else np.zeros(4))

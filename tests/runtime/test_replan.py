@@ -122,6 +122,17 @@ def test_a_held_pose_too_close_to_slip_is_not_replanned(shared_planner, plan_doc
         plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), float("nan")))
 
 
+def _answer_within(worker, seconds):
+    """The worker's answer (:meth:`ReplanWorker.poll`) once it is there, at most ``seconds``
+    [s] later (None if it is not)."""
+    end = time.monotonic() + seconds
+    answer = worker.poll()
+    while answer is None and time.monotonic() < end:
+        time.sleep(0.01)
+        answer = worker.poll()
+    return answer
+
+
 def test_a_request_never_waits_for_a_busy_worker(plan_doc):
     """The worker reads its next message only when it is done with the one before, and a
     request (the whole plan) is larger than the pipe's buffer: with the worker stopped
@@ -151,11 +162,7 @@ def test_a_request_never_waits_for_a_busy_worker(plan_doc):
         assert worker.poll() is None                        # nothing answered yet
     finally:
         os.kill(worker._proc.pid, signal.SIGCONT)
-    end = time.monotonic() + 60.0
-    answer = None
-    while answer is None and time.monotonic() < end:
-        answer = worker.poll()
-        time.sleep(0.01)
+    answer = _answer_within(worker, 60.0)
     assert isinstance(answer, ReplanRefused) and "friction estimate" in answer.reason
     worker.close()
     assert not worker.running
@@ -198,11 +205,7 @@ def test_a_closed_worker_started_again_answers(plan_doc):
     worker = ReplanWorker()
     for _ in range(2):
         worker.submit(request)
-        end = time.monotonic() + 60.0
-        answer = None
-        while answer is None and time.monotonic() < end:
-            answer = worker.poll()
-            time.sleep(0.01)
+        answer = _answer_within(worker, 60.0)
         assert isinstance(answer, ReplanRefused) and "friction estimate" in answer.reason
         worker.close()
         assert not worker.running
