@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import errno
 import json
 import logging
 import math
@@ -135,11 +136,16 @@ def emit(obj, as_json: bool, text: str) -> None:
     """Print ``obj`` as JSON when ``as_json``, else ``text``; dropped if stdout has gone (a
     terminal that closed, a reader that left the pipe: ``cradle execute --json | head -1``),
     and the command's exit code still tells (before, a closed pipe made every command exit
-    0, a controlled stop's 5 included)."""
+    0, a controlled stop's 5 included). Where stdout is there but cannot take it (a file on
+    a full disk: ``--json > /dev/full``), one line on stderr says so: the result is lost,
+    which the exit code alone does not tell."""
     try:
         print(json.dumps(obj, indent=2) if as_json else text, flush=True)
-    except OSError:       # EIO, EPIPE
+    except OSError as exc:
         drop_output(sys.stdout)
+        if exc.errno not in (errno.EPIPE, errno.EIO):   # not a reader or a terminal gone
+            say(f"cradle: cannot write the {'JSON ' if as_json else ''}result to standard "
+                f"output: {exc.strerror or exc}")
 
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:

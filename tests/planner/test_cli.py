@@ -300,3 +300,15 @@ def test_json_output_into_a_closed_pipe_is_not_an_error(reader):
     assert proc.stdout.strip() == ("{" if reader.startswith("head") else "")
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
     assert proc.stderr == ""
+
+
+def test_json_output_into_a_full_disk_says_so():
+    """``--json > /dev/full``: the result cannot be written; one line on stderr says so (the
+    exit code is the command's own: it did its work), no traceback."""
+    cradle = f"{sys.executable} -m runtime.cli slip-limit --aspect 2.9 --mu 0.2 --alpha-deg 40 --json"
+    proc = subprocess.run(["bash", "-c", f"{cradle} > /dev/full"], capture_output=True,
+                          text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    assert proc.returncode == 0
+    assert proc.stderr == ("cradle: cannot write the JSON result to standard output: "
+                           "No space left on device\n")
