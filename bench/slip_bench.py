@@ -167,29 +167,44 @@ def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
 STOP_SEEDS = int(os.environ.get("CRADLE_BENCH_STOP_SEEDS", "5"))
 
 
-def stop_comparison(plan, seeds: int = STOP_SEEDS) -> dict:
+def stop_comparison(plan, seeds: int = STOP_SEEDS, hold_s: float = 3.0) -> dict:
     """The stop of a detected slip side by side: the plain controlled stop against the stop
     that turns the joints towards more margin first (:mod:`runtime.slip_stop`), same seeds,
     the planned patient, without re-plan (the run ends in the hold): max slip [mm] (median /
-    max over the seeds) and the true no-slip margin held at the end."""
+    max over the seeds) at the run's end and after the bed has held ``hold_s`` [s] more (the
+    demo's push goes on to t = 4 s), and the true no-slip margin held at the end."""
+    from planner.model.functions import BedModel
+    from planner.planfile import plan_objects
+    from runtime.executor import Executor
+    from runtime.sim.virtual_bed import VirtualBed
+
+    doc = plan.doc
+    patient, bed_geometry, limits = plan_objects(doc)
     print(f"\n== the slip's stop, plain against towards more margin first (runtime.slip_stop; "
-          f"{seeds} seeds, no re-plan) ==", flush=True)
-    print(f"{'mu %':>5} {'stop':>22} {'max slip mm (med/max)':>22} {'margin held (med)':>18} "
-          f"{'violations':>10}")
+          f"{seeds} seeds, no re-plan, then {hold_s:g} s of hold) ==", flush=True)
+    print(f"{'mu %':>5} {'stop':>22} {'slip at the end mm':>19} {'after the hold mm':>18} "
+          f"{'margin held (med)':>18} {'violations':>10}")
     rows = {}
     for mu_f in (0.5, 0.35):
         for relieve in (False, True):
-            slips, margins, viol = [], [], 0
+            slips, held, margins, viol = [], [], [], 0
             for seed in range(seeds):
                 sc = dataclasses.replace(Scenario.demo(), mu_factor=mu_f, seed=seed)
-                run_ = execute_on_virtual_bed(plan, sc, replan_on_slip=False,
-                                              relieve_on_slip=relieve)
+                model = BedModel(bed_geometry)
+                bed = VirtualBed(model, patient, limits, sc, doc["samples"]["p"][0])
+                run_ = Executor(doc, bed, model=model, replan_on_slip=False,
+                                relieve_on_slip=relieve).run()
                 slips.append(run_.summary["max_slip_mm"])
-                margins.append(run_.log[-1]["margin_true"])
                 viol += run_.summary["limit_violations"]
-            rows[(mu_f, relieve)] = slips
+                t = bed.now()
+                for k in range(int(round(hold_s / 0.01))):
+                    bed.wait_until(t + 0.01 * (k + 1))
+                held.append(1e3 * bed.slip_total)
+                margins.append(bed.margin_true)
+            rows[(mu_f, relieve)] = {"end": slips, "held": held}
             print(f"{100 * mu_f:5.0f} {'towards margin first' if relieve else 'plain':>22} "
-                  f"{np.median(slips):10.1f}/{np.max(slips):<11.1f} {np.median(margins):18.3f} "
+                  f"{np.median(slips):9.1f}/{np.max(slips):<9.1f} "
+                  f"{np.median(held):8.1f}/{np.max(held):<9.1f} {np.median(margins):18.3f} "
                   f"{viol:10d}", flush=True)
     return rows
 

@@ -414,16 +414,13 @@ class Executor:
                             self.progress("the stop turns the joints towards more no-slip "
                                           "margin first (less tilt, more wrap)")
                 if stop is not None:
-                    if isinstance(stop, SlipStop):
-                        # the relief ends where the measured tension ratio changes sign, and
-                        # at once when another stop is asked for (the operator's: the bed
-                        # comes to rest as soon as it can, no relief motion after the button)
-                        tau = t - stop_t0 - dt
-                        other = self.supervisor.stop_requested
-                        follow = (stop.plain_from(tau) if other is not None
-                                  and other != stop.reason and stop.turning(tau) else
-                                  stop.after_measuring(tau, float(m[5])) if m is not None
-                                  else stop)
+                    if isinstance(stop, SlipStop) and m is not None:
+                        # the relief ends where the measured tension ratio changes sign; not
+                        # when another stop is asked for meanwhile: it is what keeps the
+                        # patient from sliding on during the hold (measured, the operator's
+                        # stop 0.1 s into it ending it: 41.4 mm of slip after 3 s of hold
+                        # at 35 % of the planned friction, against 22.6 mm relieved)
+                        follow = stop.after_measuring(t - stop_t0 - dt, float(m[5]))
                         if follow is not stop:
                             stop, stop_t0 = follow, t - dt
                     q_cmd, qd_cmd = stop.at(t - stop_t0)

@@ -10,8 +10,12 @@ import numpy as np
 import pytest
 
 from planner.constraints import JointBox
+from planner.model.functions import BedModel
 from planner.params import Limits
+from planner.planfile import plan_objects
+from runtime.executor import Executor
 from runtime.sim.scenario import Scenario
+from runtime.sim.virtual_bed import VirtualBed
 from runtime.slip_stop import RELIEF_SPEED_FRACTION, SlipStop, relief_velocity
 from runtime.supervisor import ControlledStop
 from runtime.virtual_run import execute_on_virtual_bed
@@ -139,12 +143,40 @@ def test_the_relief_ends_where_the_measured_ratio_changes_sign():
     assert isinstance(other.after_measuring(tau, 0.0), ControlledStop)
 
 
+def _run_then_hold(plan_doc, scenario, hold_s=3.0, **executor_kw):
+    """The executor's run on the virtual bed, then ``hold_s`` [s] more of the bed holding
+    where the run left it (the push of the demo goes on to t = 4 s): ``(result, bed)``."""
+    patient, bed_geometry, limits = plan_objects(plan_doc)
+    model = BedModel(bed_geometry)
+    bed = VirtualBed(model, patient, limits, scenario, plan_doc["samples"]["p"][0])
+    result = Executor(plan_doc, bed, model=model, replan_on_slip=False, **executor_kw).run()
+    t = bed.now()
+    for k in range(int(round(hold_s / 0.01))):
+        bed.wait_until(t + 0.01 * (k + 1))
+    return result, bed
+
+
 @pytest.mark.slow
-def test_an_operators_stop_ends_the_turn_towards_margin(plan_doc):
-    """The operator's stop 0.1 s after the slip's stop began (35 % of the planned friction,
-    no re-plan): the relief motion ends there and the plain stop brings the joints to rest
-    from the command reached (measured: at rest 0.46 s sooner, arm 1 travelling 2.2 instead
-    of 7.3 degrees after the detection), within the limits."""
+def test_after_the_stop_the_patient_slides_on_under_the_push_unless_relieved(plan_doc):
+    """35 % of the planned friction, no re-plan, the bed holding 3 s after its run: relieved,
+    the sheet slides no further (measured 22.6 mm at the run's end and 3 s later); after the
+    plain stop it went on sliding under the push (28.7 mm, then 47.5 mm)."""
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35)
+    relieved_run, relieved = _run_then_hold(plan_doc, sc)
+    plain_run, plain = _run_then_hold(plan_doc, sc, relieve_on_slip=False)
+    assert relieved.slip_total == pytest.approx(1e-3 * relieved_run.summary["max_slip_mm"],
+                                                abs=1e-4)
+    assert relieved.slip_total < 0.025
+    assert plain.slip_total > 1e-3 * plain_run.summary["max_slip_mm"] + 0.010
+    assert plain.slip_total > relieved.slip_total + 0.015
+
+
+@pytest.mark.slow
+def test_an_operators_stop_during_the_turn_towards_margin_does_not_cut_it(plan_doc):
+    """The operator's stop 0.1 s into the slip's stop (35 % of the planned friction): the
+    turn towards margin goes on to its end (cut there, the patient slid on under the push
+    while the bed held: 41.4 mm after 3 s, against 22.6 mm relieved); the run ends stopped,
+    within the limits."""
     sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35)
 
     def operator(executor, t):
@@ -153,17 +185,12 @@ def test_an_operators_stop_ends_the_turn_towards_margin(plan_doc):
                 and asked is not None and not asked.startswith("operator"):
             executor.supervisor.request_stop("operator stop (test)")
 
-    def at_rest_and_travel(run):
-        t = np.array([r["t"] for r in run.log])
-        q = np.array([r["q_cmd"] for r in run.log])
-        moving = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1) > 1e-9)
-        after = q[np.searchsorted(t, run.summary["slip_detected_at_s"]):]
-        return t[moving[-1] + 1], after.max(axis=0) - after.min(axis=0)
-
-    relief = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
-    stopped = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False, tick_hook=operator)
-    rest_relief, travel_relief = at_rest_and_travel(relief)
-    rest_stopped, travel_stopped = at_rest_and_travel(stopped)
-    assert rest_stopped < rest_relief - 0.2
-    assert travel_stopped[0] < 0.5 * travel_relief[0]
-    assert stopped.summary["limit_violations"] == 0 and stopped.summary["outcome"] == "stopped"
+    run, bed = _run_then_hold(plan_doc, sc, tick_hook=operator)
+    uncut_run, _ = _run_then_hold(plan_doc, sc, hold_s=0.0)
+    assert run.summary["outcome"] == "stopped" and run.summary["limit_violations"] == 0
+    assert bed.slip_total < 0.025
+    commands = lambda r: np.array([x["q_cmd"] for x in r.log])  # noqa: E731
+    stop_at = lambda r: next(i for i, x in enumerate(r.log) if x["state"] == "stopping")  # noqa: E731
+    travel = np.ptp(commands(run)[stop_at(run):], axis=0)
+    relief_travel = np.ptp(commands(uncut_run)[stop_at(uncut_run):], axis=0)
+    assert travel[0] == pytest.approx(relief_travel[0], rel=0.05)     # arm 1, the whole relief
