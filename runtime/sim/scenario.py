@@ -55,14 +55,15 @@ SECTION_KEYS = {
                "drive_friction_nm", "drive_viscous_nms"),
     "sheet": ("mu_kinetic_factor", "stiffness_n"),
 }
-"""The keys of each table of a scenario file (the module docstring)."""
+"""The keys of each table of a scenario file (the module docstring): the reader accepts
+these and no others."""
 
 
 def _where_it_goes(key: str) -> str:
     """For a key found at the top of a scenario file: the table it belongs in, when it is
     one of a table's keys (``a_factor``) or a table's key prefixed with the table's name
     (``tracker_noise_pos_m``); else nothing."""
-    if key in ("disturbances", "disturbance_list"):
+    if key == "disturbances":
         return ": a disturbance is a [[disturbance]] table"
     for table, keys in SECTION_KEYS.items():
         name = key[len(table) + 1:] if key.startswith(table + "_") else key
@@ -273,43 +274,33 @@ class Scenario:
             return tuple(num(section, key, x) for x in value)
 
         kw: dict = {}
-        pat = _table("scenario.patient", data.pop("patient", {}))
-        for k, v in pat.items():
-            if k not in SECTION_KEYS["patient"]:
-                raise ParameterError(f"scenario.patient.{k}", v, "unknown key")
+        tables = {t: _table(f"scenario.{t}", data.pop(t, {})) for t in SECTION_KEYS}
+        for table, entries in tables.items():       # every key of a table: SECTION_KEYS
+            for k, v in entries.items():
+                if k not in SECTION_KEYS[table]:
+                    raise ParameterError(f"scenario.{table}.{k}", v, "unknown key")
+        for k, v in tables["patient"].items():
             kw[k] = pair("patient", k, v) if k == "com_offset" else num("patient", k, v)
-        tr = _table("scenario.tracker", data.pop("tracker", {}))
-        for k, v in tr.items():
+        for k, v in tables["tracker"].items():
             if k == "noise_phi_deg":
                 kw["tracker_noise_phi"] = math.radians(num("tracker", k, v))
-            elif k in ("rate_hz", "latency_s", "noise_pos_m"):
-                kw[f"tracker_{k}"] = num("tracker", k, v)
             elif k == "mount":
                 kw["tracker_mount"] = pair("tracker", k, v)
-            else:
-                raise ParameterError(f"scenario.tracker.{k}", v, "unknown key")
-        mo = _table("scenario.motors", data.pop("motors", {}))
-        for k, v in mo.items():
+            else:                                   # rate_hz, latency_s, noise_pos_m
+                kw[f"tracker_{k}"] = num("tracker", k, v)
+        for k, v in tables["motors"].items():
             if k == "lag_s":
                 kw["motor_lag_s"] = num("motors", k, v)
-            elif k == "encoder_counts":
-                kw["encoder_counts"] = num("motors", k, v, int)
-            elif k in ("torque_gain_error", "torque_noise_nm", "drive_friction_nm",
-                       "drive_viscous_nms"):
-                kw[k] = num("motors", k, v)
-            else:
-                raise ParameterError(f"scenario.motors.{k}", v, "unknown key")
-        sh = _table("scenario.sheet", data.pop("sheet", {}))
-        for k, v in sh.items():
-            if k == "mu_kinetic_factor":
-                kw["mu_kinetic_factor"] = num("sheet", k, v)
-            elif k == "stiffness_n":
+            else:                                   # encoder_counts and the torque sensing
+                kw[k] = num("motors", k, v, int if k == "encoder_counts" else float)
+        for k, v in tables["sheet"].items():
+            if k == "stiffness_n":
                 kw["sheet_stiffness_n"] = num("sheet", k, v)
                 if not math.isfinite(kw["sheet_stiffness_n"]):
                     raise ParameterError("scenario.sheet.stiffness_n", v,
                                          "must be a finite number in [1e3, 1e8] N")
-            else:
-                raise ParameterError(f"scenario.sheet.{k}", v, "unknown key")
+            else:                                   # mu_kinetic_factor
+                kw[k] = num("sheet", k, v)
         dist = data.pop("disturbance", [])
         if not isinstance(dist, list):
             raise ParameterError("scenario.disturbance", dist, "must be a list of [[disturbance]] tables")
