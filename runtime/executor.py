@@ -41,6 +41,7 @@ from planner.saturation import saturate
 from planner.smoothing import CONTROL_RATE_HZ
 
 from .interface import BedDevice, chest_to_centre
+from .joint_history import JointHistory
 from .qp import TickQP
 from .recorder import FlightRecorder
 from .replan import (
@@ -291,6 +292,8 @@ class Executor:
         relief = "none"          # after a slip's stop: "moving" while relieving, then "done"
         slip_reason = None
         enc_hist: list[tuple[float, np.ndarray]] = [(enc.t, q_meas0.copy())]
+        joint_history = JointHistory()      # the joints at a tracker record's time
+        joint_history.add(enc.t, q_meas0)
         stop: ControlledStop | None = None
         stop_t0 = 0.0
         halt_reason = None
@@ -323,6 +326,8 @@ class Executor:
                 if enc is not None and (not enc_hist or enc.t > enc_hist[-1][0]):
                     enc_hist.append((enc.t, enc.q.copy()))
                     del enc_hist[:-(VELOCITY_WINDOW + 1)]
+                if enc is not None:
+                    joint_history.add(enc.t, enc.q)
                 p_ref, q_ref, qd_ref = self.reference(t - t_plan0)
                 qp_status, qp_time, correction_step = "-", 0.0, np.zeros(4)
                 faults: list[str] = []
@@ -342,7 +347,10 @@ class Executor:
                     # judged with the configured mu (no factor of safety)
                     margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
                     if self.observer is not None:
-                        slip_est = self.observer.update(t - t_plan0, p_meas, enc.q)
+                        # the joints of the tracker record's own time (it is older than
+                        # this tick's encoders by the tracker's latency)
+                        slip_est = self.observer.update(t - t_plan0, p_meas,
+                                                        joint_history.at(tr.t), sample_t=tr.t)
                         if slip_est.detected and not slip_stop and stop is None:
                             if self.slip_detected_at is None:
                                 self.slip_detected_at, self.mu_estimate = t, slip_est.mu_low

@@ -1,5 +1,5 @@
 """The slip observer: how far the sheet has slid over the body, from the tracker and the
-encoders, each control tick.
+encoders, at each tracker record.
 
 Slip moves sheet from one side of the body to the other and conserves its length
 (:mod:`planner.model.forward`: ``l_side_1 + delta``, ``l_side_2 - delta``). The sheet state
@@ -22,13 +22,20 @@ tensions ``T_i`` of the measured state and an unknown compliance ``c``
 (T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the
 tension ratio is below what the lowest plausible friction :data:`MU_FLOOR` holds,
 ``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)``, or below what a state held
-:data:`PROVEN_LAG_TICKS` ago without an alarm needed — and then runs a two-sided CUSUM
-and a jump test on the residual ``r = s - s_bias``, and a step test on ``s`` with the
-present fit (a rise by :data:`STEP_THRESHOLD_M` within :data:`STEP_WINDOW_S`); an alarm is
-slip. At the onset the capstan
+:data:`PROVEN_LAG_RECORDS` ago without an alarm needed — and then runs a two-sided CUSUM
+and a jump test on the residual ``r = s - s_bias``, a step test on ``s`` with the
+present fit (a rise by :data:`STEP_THRESHOLD_M` within :data:`STEP_WINDOW_S`) and a slide
+test (the residual's rise over :data:`SLIDE_WINDOW_S`, averaged, beyond what the measured
+noise explains); an alarm is slip. At the onset the capstan
 condition holds with equality, so the friction is estimated as the largest
 ``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
 mu).
+
+Each tracker record is paired with the joints of its own time (it is measured 20-40 ms
+before it is read: :mod:`runtime.joint_history`) and seen once (:meth:`SlipObserver.update`
+with the record's time): paired with the present joints, and with the 50 Hz tracker read
+twice by the 100 Hz loop, the residual rose by up to 2.7 mm in 100 ms on runs without
+slip; paired by time, by at most 1.9 mm (400 seeded runs).
 
 What this cannot do: see slip before it starts. A sheet whose kinetic friction is below its
 static friction jumps at the onset (on the virtual bed with ``mu_kinetic_factor`` 0.8, 19 to
@@ -53,10 +60,11 @@ MU_FLOOR = 0.1
 MIN_SIGMA_M = 0.0005
 """Floor of the residual's noise estimate [m]."""
 CUSUM_DRIFT_M = 0.007
-"""CUSUM allowance ``k`` per tick [m], plus three standard deviations: above what the
-mismatch model leaves unexplained on the virtual bed's non-slipping runs (up to 7.3 mm late
-in a turn for a patient 10 % off in size, 20 % off in mass and the centre of mass 1 cm off;
-4 mm gave one false detection in 30 such runs, 7 mm none in 100)."""
+"""CUSUM allowance ``k`` per record [m] (chosen when the observer ran each control tick), plus
+three standard deviations: above what the mismatch model leaves unexplained on the virtual
+bed's non-slipping runs (up to 7.3 mm late in a turn for a patient 10 % off in size, 20 %
+off in mass and the centre of mass 1 cm off; 4 mm gave one false detection in 30 such runs,
+7 mm none in 100)."""
 CUSUM_THRESHOLD_M = 0.02
 """CUSUM alarm threshold ``h`` [m of accumulated excess]."""
 JUMP_THRESHOLD_M = 0.009
@@ -73,17 +81,44 @@ stretch changes by up to 6.5 mm in 30 ms), the test holds where the fit absorbs 
 below :data:`MU_FLOOR` the fit runs while the sheet slides (a 10 % smaller patient at 35 %
 of the planned friction, seed 3 of the benchmark, was seen only by the pose check)."""
 STEP_WINDOW_S = 0.03
-"""Window of the step test [s] (three control ticks)."""
+"""Window of the step test [s] (two records of the 50 Hz tracker)."""
+SLIDE_WINDOW_S = 0.1
+"""Window of the slide test [s] (six records of the 50 Hz tracker)."""
+SLIDE_MEAN_RECORDS = 3
+"""The slide test compares the mean of the window's last this many residuals with the mean
+of its first as many (the tracker's noise averaged) [-]."""
+SLIDE_NOISE_SIGMAS = 4.0
+"""Standard deviations of the slide test's statistic (the measured noise's, :attr:`SlipObserver.noise`)
+added to :data:`SLIDE_THRESHOLD_M` [-]."""
+SLIDE_THRESHOLD_M = 0.0008
+"""A rise of the residual (with the present fit) by this much plus
+:data:`SLIDE_NOISE_SIGMAS` standard deviations within :data:`SLIDE_WINDOW_S`, in the
+direction the tension ratio slides the sheet, is slip [m] (:meth:`SlipObserver._slide`).
+A sheet whose kinetic friction equals its static one does not jump at the onset: it slides
+on as the rollers wind (on the virtual bed at ``mu_kinetic_factor`` 1, 0.4 to 1.2 mm a
+control tick). Before this test the CUSUM, whose allowance covers the mismatch's drift over
+a whole turn, saw that at half the planned friction only after 14-19 mm, and at 35 % never
+(30 of 30 seeded runs: the pose check stopped them, at 57-63 mm). With it, measured on the
+same runs' records: 7.8-9.0 mm (median per patient size; 10.1 at most) at half, 4.8-6.6
+(10.5) at 35 %. On 400 seeded runs without slip (the benchmark's 200 and 200 more) the
+statistic reached 1.9 mm, the alarm level with the demo's tracker noise 2.4 mm; with the
+tracker's noise doubled, 3.9 mm against 4.0 (60 runs; one alarm with three standard
+deviations)."""
+MIN_NOISE_M = 0.0001
+"""Floor of the measurement noise estimate [m]."""
+NOISE_MEMORY_RECORDS = 200
+"""Memory of the measurement noise's exponential mean [records]
+(:meth:`SlipObserver._update_noise`)."""
 MIN_FIT_SAMPLES = 20
-"""Ticks of identification before the mismatch model is trusted."""
-PROVEN_LAG_TICKS = 20
-"""A state held this many ticks ago without an alarm proves that mu is at least what it
+"""Records of identification before the mismatch model is trusted."""
+PROVEN_LAG_RECORDS = 20
+"""A state held this many records ago without an alarm proves that mu is at least what it
 needed; states that need no more are slip-free too and keep the identification going [-]."""
 
 
 @dataclass
 class SlipEstimate:
-    """One tick's estimate: ``slip_m`` (signed, the sheet moved to side 1 when positive,
+    """One record's estimate: ``slip_m`` (signed, the sheet moved to side 1 when positive,
     the mismatch removed) [m], ``rate_m_s`` [m/s], ``sigma_m`` (its standard deviation)
     [m], ``detected``, ``mu_low`` (the largest held ``|ln(T1/T2)| / (pi - alpha)``: a lower
     bound on mu, the estimate once slip is detected) [-]."""
@@ -124,7 +159,7 @@ def cached_observation(bed: Bed) -> ca.Function:
 
 
 class SlipObserver:
-    """Per-tick slip estimate for one patient (``patient_vector``) on one bed."""
+    """Slip estimate at each tracker record for one patient (``patient_vector``) on one bed."""
 
     def __init__(self, bed: Bed, patient_vector: np.ndarray, mu_floor: float = MU_FLOOR,
                  observation: ca.Function | None = None):
@@ -145,6 +180,14 @@ class SlipObserver:
         self._last: tuple[float, float] | None = None
         self._history: list[tuple[float, float, np.ndarray]] = []   # (t, s, x) in the window
         self.step = 0.0
+        self.slide = 0.0
+        self._sample_t: float | None = None
+        self._last_estimate: SlipEstimate | None = None
+        self.noise = MIN_SIGMA_M
+        """The measurement noise of the raw slip [m] (:meth:`_update_noise`)."""
+        self._raw: list[float] = []
+        self._noise_n = 0
+        self._noise_var = 0.0
         self._recent: list[float] = []
         self.proven = 0.0
         self.rate = 0.0
@@ -163,9 +206,62 @@ class SlipObserver:
         r0, r1 = float(rhs[0]), float(rhs[1])
         return np.array([(d * r0 - b * r1) / det, (a * r1 - c * r0) / det])
 
-    def update(self, t: float, meas: np.ndarray, q: np.ndarray) -> SlipEstimate:
+    def _slide(self, direction: float) -> float:
+        """The slide test's statistic [m]: over the history (:data:`SLIDE_WINDOW_S`), the
+        mean of the last :data:`SLIDE_MEAN_RECORDS` residuals with the present fit, ``s - c
+        x``, less the mean of the first as many, in ``direction`` (+1: the sheet slides to
+        side 1); 0 while the window holds fewer than twice as many records."""
+        m = SLIDE_MEAN_RECORDS
+        h = self._history
+        if len(h) < 2 * m:
+            return 0.0
+        c0, c1 = float(self.c[0]), float(self.c[1])
+        late = sum(sv - c0 * xv[0] - c1 * xv[1] for _, sv, xv in h[-m:])
+        early = sum(sv - c0 * xv[0] - c1 * xv[1] for _, sv, xv in h[:m])
+        return direction * (late - early) / m
+
+    @property
+    def slide_threshold(self) -> float:
+        """The slide test's alarm level [m]: :data:`SLIDE_THRESHOLD_M` plus
+        :data:`SLIDE_NOISE_SIGMAS` standard deviations of the difference of two means of
+        :data:`SLIDE_MEAN_RECORDS` samples of the measurement noise,
+        ``noise sqrt(2 / m)`` (:attr:`noise`: a noisier tracker raises it)."""
+        return SLIDE_THRESHOLD_M + SLIDE_NOISE_SIGMAS * self.noise * math.sqrt(
+            2.0 / SLIDE_MEAN_RECORDS)
+
+    def _update_noise(self, s: float) -> None:
+        """The measurement noise of the raw slip, :attr:`noise` [m], from its second
+        differences ``d = s_k - 2 s_(k-1) + s_(k-2)`` (``var(d) = 6 var(s)`` for white
+        noise; a drift or a slide at a steady rate cancels in ``d``): an exponential mean of
+        ``d^2 / 6`` over about :data:`NOISE_MEMORY_RECORDS` records (a plain mean for the
+        first), not below :data:`MIN_SIGMA_M`."""
+        h = self._raw
+        h.append(s)
+        if len(h) > 3:
+            h.pop(0)
+        if len(h) == 3:
+            d = h[2] - 2.0 * h[1] + h[0]
+            self._noise_n += 1
+            w = max(1.0 / self._noise_n, 1.0 / NOISE_MEMORY_RECORDS)
+            self._noise_var += w * (d * d / 6.0 - self._noise_var)
+            self.noise = max(MIN_NOISE_M, math.sqrt(self._noise_var))
+
+    def update(self, t: float, meas: np.ndarray, q: np.ndarray,
+               sample_t: float | None = None) -> SlipEstimate:
         """The estimate at time ``t`` [s] from the measured ``(x_c, y_c, phi)`` [m, m, rad]
-        of the body's centre and the encoders ``q`` [rad]."""
+        of the body's centre and the joints ``q`` [rad] at the time of that measurement
+        (:class:`runtime.joint_history.JointHistory`). ``sample_t``: the tracker record's
+        own time [s]; a record already seen (a tick between two records) changes nothing and
+        returns the last estimate, so each test sees every record once."""
+        if sample_t is not None and self._last_estimate is not None and \
+                sample_t == self._sample_t:
+            return self._last_estimate
+        self._sample_t = sample_t
+        estimate = self._update(t, meas, q)
+        self._last_estimate = estimate
+        return estimate
+
+    def _update(self, t: float, meas: np.ndarray, q: np.ndarray) -> SlipEstimate:
         lv_dm, x_dm, lr_dm, alpha_dm = self.observe(meas[:3], q, self.pv)
         lv = np.asarray(lv_dm).ravel()
         x = np.asarray(x_dm).ravel()
@@ -186,6 +282,8 @@ class SlipObserver:
             if self._n >= MIN_FIT_SAMPLES:   # residual variance from the running sums
                 var = (self._syy - 2 * self.c @ self._b + self.c @ self._A @ self.c) / self._n
                 self.sigma = max(MIN_SIGMA_M, math.sqrt(max(var, 0.0)))
+        if self.detected_at is None:
+            self._update_noise(s)
         r = s - float(self.c @ x)
         if self._last is not None and t > self._last[0]:
             self.rate = 0.8 * self.rate + 0.2 * (r - self._last[1]) / (t - self._last[0])
@@ -194,11 +292,13 @@ class SlipObserver:
         # slide the sheet, less what the regressors' change explains with the present fit
         # (so that a fit that moves does not look like a step)
         self._history.append((t, s, x))
-        while len(self._history) > 1 and t - self._history[0][0] > STEP_WINDOW_S + 1e-9:
+        while len(self._history) > 1 and t - self._history[0][0] > SLIDE_WINDOW_S + 1e-9:
             self._history.pop(0)
         direction = 1.0 if log_ratio >= 0.0 else -1.0
         self.step = max(direction * ((s - s_old) - float(self.c @ (x - x_old)))
-                        for _, s_old, x_old in self._history)
+                        for t_old, s_old, x_old in self._history
+                        if t - t_old <= STEP_WINDOW_S + 1e-9)
+        self.slide = self._slide(direction)
         extrap = 0.0
         if self._n >= MIN_FIT_SAMPLES:    # the fit's uncertainty at x: sigma sqrt(x^T A^-1 x)
             extrap = self.sigma * math.sqrt(max(float(x @ self._solve(x)),
@@ -210,14 +310,15 @@ class SlipObserver:
             self.g_pos = max(0.0, self.g_pos + r - k) if fitted else 0.0
             self.g_neg = max(0.0, self.g_neg - r - k) if fitted else 0.0
             jump = fitted and (abs(r) > JUMP_THRESHOLD_M + 3 * sigma
-                               or self.step > STEP_THRESHOLD_M)
+                               or self.step > STEP_THRESHOLD_M
+                               or self.slide > self.slide_threshold)
             if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
                 self.detected_at = t
                 self.mu_at_onset = self.mu_low
             else:
                 self.mu_low = max(self.mu_low, held_ratio)
                 self._recent.append(held_ratio)
-                if len(self._recent) > PROVEN_LAG_TICKS:
+                if len(self._recent) > PROVEN_LAG_RECORDS:
                     self.proven = max(self.proven, self._recent.pop(0))
         return SlipEstimate(r, self.rate, sigma,
                             self.detected_at is not None,

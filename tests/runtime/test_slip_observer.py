@@ -58,6 +58,9 @@ def runs(plan_doc, demo_qp_run):
     runs.update({k: execute_on_virtual_bed(plan_doc, sc) for k, sc in cases.items()})
     runs["friction 50 %, larger, no re-plan"] = execute_on_virtual_bed(
         plan_doc, cases["friction 50 %, larger"], replan_on_slip=False)
+    runs["kinetic = static, friction 35 %, no re-plan"] = execute_on_virtual_bed(
+        plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35, mu_kinetic_factor=1.0),
+        replan_on_slip=False)
     runs["friction 35 %, smaller, seed 3, no re-plan"] = execute_on_virtual_bed(
         plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35, a_factor=0.9,
                                       b_factor=0.9, seed=3), replan_on_slip=False)
@@ -144,6 +147,71 @@ def test_a_slip_the_mismatch_fit_absorbs_is_seen_by_the_step_test(runs):
     assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
     assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.03
     assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.10)
+
+
+@pytest.mark.slow
+def test_a_slide_without_a_jump_is_seen_by_the_slide_test(runs):
+    """Kinetic friction equal to static: at the onset the sheet does not jump, it slides on
+    as the rollers wind (about 0.4 mm a tick at 35 % of the planned friction). The CUSUM
+    alone never saw it (the pose check stopped the run at 16 mm of pose error, the sheet
+    had slid 57 mm); the slide test does within a fifth of a second (measured 0.18 s, at
+    8.1 mm: below MU_FLOOR the mismatch fit runs on and takes up part of the slide), with
+    the friction right; the stop ends it (measured 14.3 mm in all)."""
+    run = runs["kinetic = static, friction 35 %, no re-plan"]
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
+    assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.2
+    at_detection = next(r["slip_total"] for r in run.log if r["slip_detected"])
+    assert at_detection < 0.012
+    assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.05)
+    assert s["max_slip_mm"] < 20.0
+
+
+def test_a_record_is_paired_with_the_joints_of_its_own_time(plan_doc, bed, patient):
+    """Along the planned turn (no slip, the model's own states), a pose read 20 ms late
+    with the joints of its time leaves the sheet where it was; with the present joints it
+    reads as a slide of a third of a millimetre (the tracker's latency on the virtual bed)."""
+    samples = plan_doc["samples"]
+    t, P, Q = (np.asarray(samples[k], float) for k in ("t", "p", "q"))
+    lag = int(round(0.02 / (t[1] - t[0])))
+    obs = SlipObserver(bed, patient.vector())
+
+    def raw_slip(p, q):
+        lv = np.asarray(obs.observe(p[:3], q, obs.pv)[0]).ravel()
+        return lv
+
+    l0 = raw_slip(P[0], Q[0])
+    paired = [0.5 * abs(float((raw_slip(P[i - lag], Q[i - lag]) - l0) @ [1.0, -1.0]))
+              for i in range(lag, len(t))]
+    present = [0.5 * abs(float((raw_slip(P[i - lag], Q[i]) - l0) @ [1.0, -1.0]))
+               for i in range(lag, len(t))]
+    assert max(paired) < 1e-6
+    assert max(present) > 2e-4
+
+
+def test_a_record_read_twice_is_seen_once(model, patient, bed):
+    phi = math.radians(10.0)
+    p = np.array([0.0, hang_height(patient, bed, Limits(), phi), phi, math.radians(85.0)])
+    sheet = model.reference_sheet(p, patient, Limits())
+    q = model.inverse_kinematics(p, sheet, patient)
+    obs = SlipObserver(bed, patient.vector())
+    first = obs.update(0.00, p, q, sample_t=0.00)
+    again = obs.update(0.01, p + 0.01, q, sample_t=0.00)    # the same record, a tick later
+    assert again is first and obs._n == 1
+    later = obs.update(0.02, p, q, sample_t=0.02)
+    assert later is not first and obs._n == 2
+
+
+def test_the_noise_is_measured_from_second_differences():
+    """White noise of 0.3 mm on a slide of 1 mm a record and a slow drift: the estimate is
+    the noise's (a steady slide or a drift cancels in the second difference)."""
+    rng = np.random.default_rng(4)
+    obs = SlipObserver.__new__(SlipObserver)
+    obs._raw, obs._noise_n, obs._noise_var = [], 0, 0.0
+    for k in range(2000):
+        obs._update_noise(0.001 * k + 0.002 * math.sin(0.01 * k) + 0.0003 * rng.normal())
+    assert obs.noise == pytest.approx(0.0003, rel=0.15)
 
 
 @pytest.mark.slow

@@ -1,0 +1,57 @@
+"""The encoders' recent readings, to pair a tracker record with the joints of its own time.
+
+A tracker record is measured at its time ``t`` and arrives later (the magnetic tracker's
+latency, 20 ms on the virtual bed, and its period, 20 ms at 50 Hz), while each encoder
+reading is the joints of the present tick. Quantities that combine the two, as the slip
+observer's sheet state ``l(p, beta1, q)`` (:mod:`runtime.slip_observer`), are only
+consistent for the joints at the record's time: paired with the present joints, a pose
+20-40 ms old reads as a change of the sheet while the joints move (measured on the default
+turn's non-slipping runs: the slip observer's 100 ms rise up to 2.7 mm where the noise
+alone, 0.3 mm a sample, explains 1 mm).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+HISTORY_LENGTH = 16
+"""Readings kept (160 ms at the 100 Hz control rate: beyond any tracker latency the
+supervisor lets pass)."""
+
+
+class JointHistory:
+    """The last :data:`HISTORY_LENGTH` encoder readings ``(t [s], q [rad])``, in time order."""
+
+    def __init__(self, length: int = HISTORY_LENGTH):
+        self._t: deque[float] = deque(maxlen=length)
+        self._q: deque[np.ndarray] = deque(maxlen=length)
+
+    def add(self, t: float, q) -> None:
+        """A reading at ``t`` [s]; one not later than the newest is ignored (a repeated
+        reply)."""
+        if self._t and t <= self._t[-1]:
+            return
+        self._t.append(float(t))
+        self._q.append(np.array(q, float))
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def at(self, t: float) -> np.ndarray | None:
+        """The joints at ``t`` [s]: linear between the two readings around it; the oldest
+        reading before the history, the newest after it; None when empty."""
+        if not self._t:
+            return None
+        ts = self._t
+        if t >= ts[-1]:
+            return self._q[-1].copy()
+        if t <= ts[0]:
+            return self._q[0].copy()
+        i = len(ts) - 1
+        while ts[i - 1] > t:
+            i -= 1
+        t0, t1 = ts[i - 1], ts[i]
+        w = (t - t0) / (t1 - t0)
+        return (1.0 - w) * self._q[i - 1] + w * self._q[i]

@@ -1,0 +1,43 @@
+"""The encoders' recent readings: the joints at a tracker record's own time."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from runtime.joint_history import JointHistory
+
+
+def test_the_joints_between_two_readings_are_interpolated():
+    h = JointHistory()
+    h.add(0.00, [0.0, 0.0, 0.0, 0.0])
+    h.add(0.01, [0.1, -0.2, 1.0, 2.0])
+    h.add(0.02, [0.3, -0.2, 1.0, 4.0])
+    assert h.at(0.005) == pytest.approx([0.05, -0.1, 0.5, 1.0])
+    assert h.at(0.015) == pytest.approx([0.2, -0.2, 1.0, 3.0])
+    assert h.at(0.01) == pytest.approx([0.1, -0.2, 1.0, 2.0])
+
+
+def test_outside_the_history_the_nearest_reading():
+    h = JointHistory(length=3)
+    assert h.at(1.0) is None
+    for k in range(5):
+        h.add(0.01 * k, [float(k)] * 4)
+    assert len(h) == 3                         # the oldest dropped
+    assert h.at(-1.0) == pytest.approx([2.0] * 4)
+    assert h.at(0.5) == pytest.approx([4.0] * 4)
+
+
+def test_a_repeated_or_older_reading_is_ignored_and_results_are_copies():
+    h = JointHistory()
+    h.add(0.01, [1.0, 1.0, 1.0, 1.0])
+    h.add(0.01, [9.0, 9.0, 9.0, 9.0])
+    h.add(0.005, [7.0, 7.0, 7.0, 7.0])
+    assert len(h) == 1
+    q = h.at(0.01)
+    q[:] = 5.0
+    assert h.at(0.01) == pytest.approx([1.0] * 4)
+    src = np.array([2.0, 2.0, 2.0, 2.0])
+    h.add(0.02, src)
+    src[:] = 0.0
+    assert h.at(0.02) == pytest.approx([2.0] * 4)
