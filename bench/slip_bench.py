@@ -2,8 +2,9 @@
 friction 0.8 of static, a stretching sheet, the demo's noise, latency and push), with the
 true friction at 100/85/70/50/35 % of the planned and the patient 90/100/110 % of the
 planned size, over seeds: max slip, time from the onset to the detection, outcome, final
-error, the friction estimated at the onset against the truth; then the false detections over
-non-slipping runs
+error, the friction estimated at the onset against the truth; the same table again for a
+sheet whose kinetic friction equals its static one (no jump at the onset: a slide); then the
+false detections over non-slipping runs
 (size, mass, centre of mass and seed varied; the demo among them). The outcome of a slip is
 ``replanned`` when the rest of the turn was re-planned (one worker process for all runs);
 the last column is how long the bed held waiting for the re-plan [s]. First, the re-plan of
@@ -214,22 +215,37 @@ def run(planner: Planner | None = None) -> dict:
     plan = planner.plan(Task.turn("left", angle_deg=30))
     replan_timing(planner, plan.doc)
     stop_comparison(plan)
+    worker = ReplanWorker()      # one re-planning process for every run (planner built once)
+    worker.start(plan.bed)
+    t0 = time.perf_counter()
+    cells = slip_table(plan, worker, Scenario.demo().mu_kinetic_factor)
+    # a sheet whose kinetic friction is its static one: no jump at the onset, a slide
+    cells_static = slip_table(plan, worker, 1.0)
+    worker.close()
+    false = false_detections(plan)
+    print(f"targets (issue 9): max slip <= 5 mm in every cell down to 35 %; 0 false "
+          f"detections; mu estimate within 10 %  [{time.perf_counter() - t0:.0f} s]")
+    return {"cells": cells, "cells_kinetic_static": cells_static, "false_detections": false}
+
+
+def slip_table(plan, worker: ReplanWorker, kinetic_factor: float) -> dict:
+    """The table over true friction x patient size x :data:`SEEDS` seeds with the sheet's
+    kinetic friction ``kinetic_factor`` of its static one."""
     mu = plan.patient.mu
     print(f"\n== slip: 30-degree left turn, planned mu {mu}, FoS "
-          f"{plan.limits.factor_of_safety:g}, {SEEDS} seeds per cell ==", flush=True)
+          f"{plan.limits.factor_of_safety:g}, kinetic friction {kinetic_factor:g} of static, "
+          f"{SEEDS} seeds per cell ==", flush=True)
     print(f"{'mu %':>5} {'size %':>6} {'max slip mm (med/max)':>22} {'detect ms (med/max)':>20} "
           f"{'outcomes':>28} {'final mm (med)':>14} {'mu est err % (med/max)':>23} "
           f"{'re-plan s (med/max)':>20}")
-    worker = ReplanWorker()      # one re-planning process for every run (planner built once)
-    worker.start(plan.bed)
     cells = {}
-    t0 = time.perf_counter()
     for mu_f in (1.0, 0.85, 0.7, 0.5, 0.35):
         for size in (0.9, 1.0, 1.1):
             slips, delays, outcomes, finals, errs, waits = [], [], {}, [], [], []
             for seed in range(SEEDS):
                 sc = dataclasses.replace(Scenario.demo(), mu_factor=mu_f, a_factor=size,
-                                         b_factor=size, seed=seed)
+                                         b_factor=size, seed=seed,
+                                         mu_kinetic_factor=kinetic_factor)
                 run_ = execute_on_virtual_bed(plan, sc, replan_worker=worker)
                 s = run_.summary
                 waits += s["replan_wait_s"]
@@ -248,7 +264,12 @@ def run(planner: Planner | None = None) -> dict:
             print(f"{100 * mu_f:5.0f} {100 * size:6.0f} {fmt(slips):>22} {fmt(delays):>20} "
                   f"{', '.join(f'{k} {v}' for k, v in sorted(outcomes.items())):>28} "
                   f"{np.median(finals):14.2f} {fmt(errs):>23} {fmt(waits):>20}", flush=True)
-    worker.close()
+    return cells
+
+
+def false_detections(plan) -> int:
+    """Slip detections over :data:`NON_SLIP_RUNS` seeded runs that do not slip (size, mass,
+    centre of mass, push and seed varied; the demo among them), printed with the count."""
     rng = np.random.default_rng(2026)
     false, slipped, stopped = 0, 0, 0
     for i in range(NON_SLIP_RUNS):
@@ -273,6 +294,4 @@ def run(planner: Planner | None = None) -> dict:
     print(f"false detections: {false} of {NON_SLIP_RUNS - slipped} runs without slip "
           f"({slipped} runs of the sample slid and are left out; {stopped} of the others "
           f"were stopped by another check)")
-    print(f"targets (issue 9): max slip <= 5 mm in every cell down to 35 %; 0 false "
-          f"detections; mu estimate within 10 %  [{time.perf_counter() - t0:.0f} s]")
-    return {"cells": cells, "false_detections": false}
+    return false
