@@ -207,10 +207,11 @@ class SlipObserver:
         return np.array([(d * r0 - b * r1) / det, (a * r1 - c * r0) / det])
 
     def _slide(self, direction: float) -> float:
-        """The slide test's statistic [m]: over the history (:data:`SLIDE_WINDOW_S`), the
-        mean of the last :data:`SLIDE_MEAN_RECORDS` residuals with the present fit, ``s - c
-        x``, less the mean of the first as many, in ``direction`` (+1: the sheet slides to
-        side 1); 0 while the window holds fewer than twice as many records."""
+        """The slide test's statistic [m]: over the history (the records of the last
+        :data:`SLIDE_WINDOW_S`, at least ``2 m`` of them), the mean of the last ``m =``
+        :data:`SLIDE_MEAN_RECORDS` residuals with the present fit, ``s - c x``, less the mean
+        of the first ``m``, in ``direction`` (+1: the sheet slides to side 1); 0 until
+        ``2 m`` records have been seen."""
         m = SLIDE_MEAN_RECORDS
         h = self._history
         if len(h) < 2 * m:
@@ -292,7 +293,10 @@ class SlipObserver:
         # slide the sheet, less what the regressors' change explains with the present fit
         # (so that a fit that moves does not look like a step)
         self._history.append((t, s, x))
-        while len(self._history) > 1 and t - self._history[0][0] > SLIDE_WINDOW_S + 1e-9:
+        # the window: SLIDE_WINDOW_S, or the last 2 SLIDE_MEAN_RECORDS records where a slower
+        # or jittering tracker has fewer within it (the slide test then still runs)
+        while len(self._history) > 2 * SLIDE_MEAN_RECORDS and \
+                t - self._history[0][0] > SLIDE_WINDOW_S + 1e-9:
             self._history.pop(0)
         direction = 1.0 if log_ratio >= 0.0 else -1.0
         self.step = max(direction * ((s - s_old) - float(self.c @ (x - x_old)))

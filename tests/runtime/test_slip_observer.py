@@ -61,6 +61,9 @@ def runs(plan_doc, demo_qp_run):
     runs["kinetic = static, friction 35 %, no re-plan"] = execute_on_virtual_bed(
         plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35, mu_kinetic_factor=1.0),
         replan_on_slip=False)
+    runs["kinetic = static, friction 35 %, tracker 20 Hz, no re-plan"] = execute_on_virtual_bed(
+        plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35, mu_kinetic_factor=1.0,
+                                      tracker_rate_hz=20.0), replan_on_slip=False)
     runs["friction 35 %, smaller, seed 3, no re-plan"] = execute_on_virtual_bed(
         plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.35, a_factor=0.9,
                                       b_factor=0.9, seed=3), replan_on_slip=False)
@@ -166,6 +169,20 @@ def test_a_slide_without_a_jump_is_seen_by_the_slide_test(runs):
     assert at_detection < 0.012
     assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.05)
     assert s["max_slip_mm"] < 20.0
+
+
+@pytest.mark.slow
+def test_the_slide_test_runs_with_a_slower_tracker(runs):
+    """At 20 Hz the 100 ms window holds two or three records, fewer than the two means of
+    three need: the window then reaches back six records (250 ms). Without that the slide
+    test never ran and nothing saw this slide before the pose check (measured on 5 seeds of
+    each of 35 and 50 % of the planned friction: 0 of 10 detected; with it, 6.9 and 12.2 mm
+    median, and 0 alarms on 40 runs without slip)."""
+    s = runs["kinetic = static, friction 35 %, tracker 20 Hz, no re-plan"].summary
+    assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
+    log = runs["kinetic = static, friction 35 %, tracker 20 Hz, no re-plan"].log
+    assert next(r["slip_total"] for r in log if r["slip_detected"]) < 0.012
+    assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.05)
 
 
 def test_a_record_is_paired_with_the_joints_of_its_own_time(plan_doc, bed, patient):
