@@ -12,6 +12,7 @@ alone, 0.3 mm a sample, explains 1 mm).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -30,8 +31,8 @@ class JointHistory:
 
     def add(self, t: float, q) -> None:
         """A reading at ``t`` [s]; one not later than the newest is ignored (a repeated
-        reply)."""
-        if self._t and t <= self._t[-1]:
+        reply), and so is one at a time that is not a number."""
+        if not math.isfinite(t) or (self._t and t <= self._t[-1]):
             return
         self._t.append(float(t))
         self._q.append(np.array(q, float))
@@ -41,11 +42,12 @@ class JointHistory:
 
     def at(self, t: float) -> np.ndarray | None:
         """The joints at ``t`` [s]: linear between the two readings around it; the oldest
-        reading before the history, the newest after it; None when empty."""
+        reading before the history, the newest after it (and for a time that is not a
+        number); None when empty."""
         if not self._t:
             return None
         ts = self._t
-        if t >= ts[-1]:
+        if not math.isfinite(t) or t >= ts[-1]:
             return self._q[-1].copy()
         if t <= ts[0]:
             return self._q[0].copy()

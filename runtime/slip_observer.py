@@ -235,7 +235,9 @@ class SlipObserver:
         differences ``d = s_k - 2 s_(k-1) + s_(k-2)`` (``var(d) = 6 var(s)`` for white
         noise; a drift or a slide at a steady rate cancels in ``d``): an exponential mean of
         ``d^2 / 6`` over about :data:`NOISE_MEMORY_RECORDS` records (a plain mean for the
-        first), not below :data:`MIN_SIGMA_M`."""
+        first), not below :data:`MIN_NOISE_M`; a non-finite ``s`` is left out."""
+        if not math.isfinite(s):      # a record the geometry cannot place: not noise
+            return
         h = self._raw
         h.append(s)
         if len(h) > 3:

@@ -41,3 +41,13 @@ def test_a_repeated_or_older_reading_is_ignored_and_results_are_copies():
     h.add(0.02, src)
     src[:] = 0.0
     assert h.at(0.02) == pytest.approx([2.0] * 4)
+
+
+def test_a_time_that_is_not_a_number_reads_the_newest_and_is_not_kept():
+    h = JointHistory()
+    h.add(0.0, [0.0] * 4)
+    h.add(0.01, [1.0] * 4)
+    h.add(float("nan"), [9.0] * 4)
+    assert len(h) == 2
+    assert h.at(float("nan")) == pytest.approx([1.0] * 4)
+    assert h.at(float("inf")) == pytest.approx([1.0] * 4)

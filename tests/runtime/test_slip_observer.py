@@ -229,6 +229,9 @@ def test_the_noise_is_measured_from_second_differences():
     for k in range(2000):
         obs._update_noise(0.001 * k + 0.002 * math.sin(0.01 * k) + 0.0003 * rng.normal())
     assert obs.noise == pytest.approx(0.0003, rel=0.15)
+    obs._update_noise(float("nan"))        # a record the geometry could not place
+    obs._update_noise(0.001 * 2000)
+    assert obs.noise == pytest.approx(0.0003, rel=0.15)
 
 
 @pytest.mark.slow
