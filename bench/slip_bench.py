@@ -31,7 +31,7 @@ from runtime.replan import (
     relief_move,
 )
 from runtime.sim.scenario import Scenario
-from runtime.virtual_run import execute_on_virtual_bed
+from runtime.virtual_run import execute_on_virtual_bed, execute_then_hold
 
 SEEDS = int(os.environ.get("CRADLE_BENCH_SLIP_SEEDS", "10"))
 NON_SLIP_RUNS = int(os.environ.get("CRADLE_BENCH_NON_SLIP_RUNS", "200"))
@@ -174,13 +174,6 @@ def stop_comparison(plan, seeds: int = STOP_SEEDS, hold_s: float = 3.0) -> dict:
     the planned patient, without re-plan (the run ends in the hold): max slip [mm] (median /
     max over the seeds) at the run's end and after the bed has held ``hold_s`` [s] more (the
     demo's push goes on to t = 4 s), and the true no-slip margin held at the end."""
-    from planner.model.functions import BedModel
-    from planner.planfile import plan_objects
-    from runtime.executor import Executor
-    from runtime.sim.virtual_bed import VirtualBed
-
-    doc = plan.doc
-    patient, bed_geometry, limits = plan_objects(doc)
     print(f"\n== the slip's stop, plain against towards more margin first (runtime.slip_stop; "
           f"{seeds} seeds, no re-plan, then {hold_s:g} s of hold) ==", flush=True)
     print(f"{'mu %':>5} {'stop':>22} {'slip at the end mm':>19} {'after the hold mm':>18} "
@@ -191,15 +184,9 @@ def stop_comparison(plan, seeds: int = STOP_SEEDS, hold_s: float = 3.0) -> dict:
             slips, held, margins, viol = [], [], [], 0
             for seed in range(seeds):
                 sc = dataclasses.replace(Scenario.demo(), mu_factor=mu_f, seed=seed)
-                model = BedModel(bed_geometry)
-                bed = VirtualBed(model, patient, limits, sc, doc["samples"]["p"][0])
-                run_ = Executor(doc, bed, model=model, replan_on_slip=False,
-                                relieve_on_slip=relieve).run()
+                run_, bed = execute_then_hold(plan, sc, hold_s, relieve_on_slip=relieve)
                 slips.append(run_.summary["max_slip_mm"])
                 viol += run_.summary["limit_violations"]
-                t = bed.now()
-                for k in range(int(round(hold_s / 0.01))):
-                    bed.wait_until(t + 0.01 * (k + 1))
                 held.append(1e3 * bed.slip_total)
                 margins.append(bed.margin_true)
             rows[(mu_f, relieve)] = {"end": slips, "held": held}

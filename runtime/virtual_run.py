@@ -48,3 +48,21 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
                     progress=progress, tick_hook=tick_hook, supervisor=supervisor,
                     replan_on_slip=replan_on_slip, replan_worker=replan_worker,
                     relieve_on_slip=relieve_on_slip).run()
+
+
+def execute_then_hold(plan: Plan | dict, scenario: Scenario, hold_s: float = 3.0,
+                      **executor_kw) -> tuple[ExecutionResult, VirtualBed]:
+    """Run ``plan`` on a fresh virtual bed under ``scenario`` without re-plan (the
+    executor's other keywords: ``executor_kw``), then let the bed hold ``hold_s`` [s] more
+    where the run left it, in 10 ms steps (the scenario's disturbances go on): ``(result,
+    bed)``, the bed's :attr:`~runtime.sim.virtual_bed.VirtualBed.slip_total` and
+    ``margin_true`` those after the hold."""
+    doc = as_document(plan)
+    patient, bed_geometry, limits = plan_objects(doc)
+    model = BedModel(bed_geometry)
+    bed = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
+    result = Executor(doc, bed, model=model, replan_on_slip=False, **executor_kw).run()
+    t = bed.now()
+    for k in range(int(round(hold_s / 0.01))):
+        bed.wait_until(t + 0.01 * (k + 1))
+    return result, bed

@@ -10,15 +10,11 @@ import numpy as np
 import pytest
 
 from planner.constraints import JointBox
-from planner.model.functions import BedModel
 from planner.params import Limits
-from planner.planfile import plan_objects
-from runtime.executor import Executor
 from runtime.sim.scenario import Scenario
-from runtime.sim.virtual_bed import VirtualBed
 from runtime.slip_stop import RELIEF_SPEED_FRACTION, SlipStop, relief_velocity
 from runtime.supervisor import ControlledStop
-from runtime.virtual_run import execute_on_virtual_bed
+from runtime.virtual_run import execute_on_virtual_bed, execute_then_hold
 
 LIMITS = Limits()
 BOX = JointBox(LIMITS)
@@ -143,27 +139,14 @@ def test_the_relief_ends_where_the_measured_ratio_changes_sign():
     assert isinstance(other.after_measuring(tau, 0.0), ControlledStop)
 
 
-def _run_then_hold(plan_doc, scenario, hold_s=3.0, **executor_kw):
-    """The executor's run on the virtual bed, then ``hold_s`` [s] more of the bed holding
-    where the run left it (the push of the demo goes on to t = 4 s): ``(result, bed)``."""
-    patient, bed_geometry, limits = plan_objects(plan_doc)
-    model = BedModel(bed_geometry)
-    bed = VirtualBed(model, patient, limits, scenario, plan_doc["samples"]["p"][0])
-    result = Executor(plan_doc, bed, model=model, replan_on_slip=False, **executor_kw).run()
-    t = bed.now()
-    for k in range(int(round(hold_s / 0.01))):
-        bed.wait_until(t + 0.01 * (k + 1))
-    return result, bed
-
-
 @pytest.mark.slow
 def test_after_the_stop_the_patient_slides_on_under_the_push_unless_relieved(plan_doc):
     """35 % of the planned friction, no re-plan, the bed holding 3 s after its run: relieved,
     the sheet slides no further (measured 22.6 mm at the run's end and 3 s later); after the
     plain stop it went on sliding under the push (28.7 mm, then 47.5 mm)."""
     sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35)
-    relieved_run, relieved = _run_then_hold(plan_doc, sc)
-    plain_run, plain = _run_then_hold(plan_doc, sc, relieve_on_slip=False)
+    relieved_run, relieved = execute_then_hold(plan_doc, sc)
+    plain_run, plain = execute_then_hold(plan_doc, sc, relieve_on_slip=False)
     assert relieved.slip_total == pytest.approx(1e-3 * relieved_run.summary["max_slip_mm"],
                                                 abs=1e-4)
     assert relieved.slip_total < 0.025
@@ -185,8 +168,8 @@ def test_an_operators_stop_during_the_turn_towards_margin_does_not_cut_it(plan_d
                 and asked is not None and not asked.startswith("operator"):
             executor.supervisor.request_stop("operator stop (test)")
 
-    run, bed = _run_then_hold(plan_doc, sc, tick_hook=operator)
-    uncut_run, _ = _run_then_hold(plan_doc, sc, hold_s=0.0)
+    run, bed = execute_then_hold(plan_doc, sc, tick_hook=operator)
+    uncut_run, _ = execute_then_hold(plan_doc, sc, hold_s=0.0)
     assert run.summary["outcome"] == "stopped" and run.summary["limit_violations"] == 0
     assert bed.slip_total < 0.025
     commands = lambda r: np.array([x["q_cmd"] for x in r.log])  # noqa: E731
