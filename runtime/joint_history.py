@@ -5,9 +5,10 @@ latency, 20 ms on the virtual bed, and its period, 20 ms at 50 Hz), while each e
 reading is the joints of the present tick. Quantities that combine the two, as the slip
 observer's sheet state ``l(p, beta1, q)`` (:mod:`runtime.slip_observer`), are only
 consistent for the joints at the record's time: paired with the present joints, a pose
-20-40 ms old reads as a change of the sheet while the joints move (measured on the default
-turn's non-slipping runs: the slip observer's 100 ms rise up to 2.7 mm where the noise
-alone, 0.3 mm a sample, explains 1 mm).
+20 ms old reads as a change of the sheet while the joints move (along the planned 30-degree
+turn, up to 0.33 mm: ``tests/runtime/test_slip_observer.py``). On the virtual bed's runs
+without slip that is a small part of what the slip observer's slide test sees (its largest
+rise 1.80 mm unpaired, 1.77 mm paired, on the benchmark's 200 runs).
 """
 
 from __future__ import annotations

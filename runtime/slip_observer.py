@@ -33,9 +33,9 @@ mu).
 
 Each tracker record is paired with the joints of its own time (it is measured 20-40 ms
 before it is read: :mod:`runtime.joint_history`) and seen once (:meth:`SlipObserver.update`
-with the record's time): paired with the present joints, and with the 50 Hz tracker read
-twice by the 100 Hz loop, the residual rose by up to 2.7 mm in 100 ms on runs without
-slip; paired by time, by at most 1.9 mm (400 seeded runs).
+with the record's time). Read twice by the 100 Hz loop, each 50 Hz record paired with two
+different joints, the residual rose by up to 2.45 mm in 100 ms on the benchmark's 200 runs
+without slip; seen once, 1.80 mm; paired by time as well, 1.77 mm (1.90 mm on 200 more).
 
 What this cannot do: see slip before it starts. A sheet whose kinetic friction is below its
 static friction jumps at the onset (on the virtual bed with ``mu_kinetic_factor`` 0.8, 19 to
