@@ -41,7 +41,7 @@ from planner.saturation import saturate
 from planner.smoothing import CONTROL_RATE_HZ
 
 from .interface import BedDevice, chest_to_centre
-from .joint_history import JointHistory
+from .joint_history import JointHistory, history_length
 from .qp import TickQP
 from .recorder import FlightRecorder
 from .replan import (
@@ -292,7 +292,9 @@ class Executor:
         relief = "none"          # after a slip's stop: "moving" while relieving, then "done"
         slip_reason = None
         enc_hist: list[tuple[float, np.ndarray]] = [(enc.t, q_meas0.copy())]
-        joint_history = JointHistory()      # the joints at a tracker record's time
+        # the joints at a tracker record's time, as far back as the supervisor lets a
+        # record be old
+        joint_history = JointHistory(history_length(self.supervisor.cfg.tracker_timeout_s, dt))
         joint_history.add(enc.t, q_meas0)
         stop: ControlledStop | None = None
         stop_t0 = 0.0

@@ -19,8 +19,18 @@ from collections import deque
 import numpy as np
 
 HISTORY_LENGTH = 16
-"""Readings kept (160 ms at the 100 Hz control rate: beyond any tracker latency the
-supervisor lets pass)."""
+"""Readings kept at least (160 ms at the 100 Hz control rate: beyond the 0.1 s a tracker
+record may be old by the supervisor's default; the executor keeps more where its
+``tracker_timeout_s`` is longer)."""
+
+
+def history_length(tracker_timeout_s: float, dt: float) -> int:
+    """Readings to keep so that a record as old as the supervisor lets one be
+    (``tracker_timeout_s`` [s]) still finds the joints of its time at a control period of
+    ``dt`` [s]: at least :data:`HISTORY_LENGTH`."""
+    if not (math.isfinite(tracker_timeout_s) and math.isfinite(dt) and dt > 0):
+        return HISTORY_LENGTH
+    return max(HISTORY_LENGTH, int(math.ceil(tracker_timeout_s / dt)) + 2)
 
 
 class JointHistory:

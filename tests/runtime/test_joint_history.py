@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.joint_history import JointHistory
+from runtime.joint_history import HISTORY_LENGTH, JointHistory, history_length
 
 
 def test_the_joints_between_two_readings_are_interpolated():
@@ -51,3 +51,14 @@ def test_a_time_that_is_not_a_number_reads_the_newest_and_is_not_kept():
     assert len(h) == 2
     assert h.at(float("nan")) == pytest.approx([1.0] * 4)
     assert h.at(float("inf")) == pytest.approx([1.0] * 4)
+
+
+def test_the_history_reaches_as_far_back_as_a_record_may_be_old():
+    assert history_length(0.1, 0.01) == HISTORY_LENGTH          # the supervisor's default
+    assert history_length(0.5, 0.01) == 52
+    assert history_length(0.5, 0.02) == HISTORY_LENGTH + 11
+    assert history_length(float("inf"), 0.01) == HISTORY_LENGTH
+    h = JointHistory(history_length(0.5, 0.01))
+    for k in range(100):
+        h.add(0.01 * k, [float(k)] * 4)
+    assert h.at(0.99 - 0.45) == pytest.approx([54.0] * 4)       # 0.45 s back: still there
