@@ -291,9 +291,8 @@ class Executor:
         p_held = None
         relief = "none"          # after a slip's stop: "moving" while relieving, then "done"
         slip_reason = None
-        enc_hist: list[tuple[float, np.ndarray]] = [(enc.t, q_meas0.copy())]
-        # the joints at a tracker record's time, as far back as the supervisor lets a
-        # record be old
+        # the encoders' readings: the joints at a tracker record's time (as far back as the
+        # supervisor lets a record be old) and the measured velocity
         joint_history = JointHistory(history_length(self.supervisor.cfg.tracker_timeout_s, dt))
         joint_history.add(enc.t, q_meas0)
         stop: ControlledStop | None = None
@@ -325,9 +324,6 @@ class Executor:
                 c0 = time.perf_counter()
                 tr, enc, m = self.measure(beta)
                 slip_est = None
-                if enc is not None and (not enc_hist or enc.t > enc_hist[-1][0]):
-                    enc_hist.append((enc.t, enc.q.copy()))
-                    del enc_hist[:-(VELOCITY_WINDOW + 1)]
                 if enc is not None:
                     joint_history.add(enc.t, enc.q)
                 p_ref, q_ref, qd_ref = self.reference(t - t_plan0)
@@ -370,10 +366,8 @@ class Executor:
                                 self.replan_worker.prepare_relief(self.bed)
                 torque = None      # ln(T1/T2) from the roller torques, when measured
                 if enc is not None and enc.tau is not None:
-                    gd = None
-                    if len(enc_hist) >= 2:
-                        (ta, qa), (tb, qb) = enc_hist[0], enc_hist[-1]
-                        gd = (qb[2:4] - qa[2:4]) / max(tb - ta, 1e-9)
+                    v_meas = joint_history.velocity(VELOCITY_WINDOW)
+                    gd = None if v_meas is None else v_meas[2:4]
                     torque = torque_log_ratio(enc.tau, gd, self.bed)
                 if stop is None:
                     # (a relief move is fed forward: :meth:`_start_relief`)
@@ -412,7 +406,8 @@ class Executor:
                         relief = "done"
                     if reason:
                         halt_reason = slip_reason if reason == "holding for the re-plan" else reason
-                        q0, v0 = self._stop_start(enc, enc_hist, cmd_prev, v_prev, t_start + t)
+                        q0, v0 = self._stop_start(enc, joint_history, cmd_prev, v_prev,
+                                                     t_start + t)
                         stop = self._stop_for(reason, slip_reason, q0, v0, m)
                         stop_t0 = t - dt   # this tick is the stop's first step
                         # the stop's commands are judged (limits, logged rate) from its own
@@ -594,19 +589,18 @@ class Executor:
                             side=1.0 if log_ratio >= 0.0 else -1.0)
         return ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
 
-    def _stop_start(self, enc, enc_hist, cmd_prev, v_prev, now: float):
+    def _stop_start(self, enc, joint_history: JointHistory, cmd_prev, v_prev, now: float):
         """Where a controlled stop starts: the measured joints and their measured velocity
         (the encoders' difference over the last :data:`VELOCITY_WINDOW` readings), so that
         a stop after a following error does not first drive the joints back towards a far
         command. Without a fresh encoder reading (stale encoders: younger than the
         supervisor's ``encoder_timeout_s``, and two readings to difference) the joints'
         state is not known and the stop starts from the last command, as commanded."""
-        fresh = (enc is not None and len(enc_hist) >= 2
+        v = joint_history.velocity(VELOCITY_WINDOW)
+        fresh = (enc is not None and v is not None
                  and now - enc.t <= self.supervisor.cfg.encoder_timeout_s)
         if not fresh:
             return cmd_prev.copy(), v_prev.copy()
-        (t0, q0), (t1, q1) = enc_hist[0], enc_hist[-1]
-        v = (q1 - q0) / max(t1 - t0, 1e-9)
         return enc.q.copy(), np.clip(v, -self.box.vmax, self.box.vmax)
 
     def _violates(self, q, v, a) -> bool:

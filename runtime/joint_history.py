@@ -1,4 +1,5 @@
-"""The encoders' recent readings, to pair a tracker record with the joints of its own time.
+"""The encoders' recent readings: the joints at a tracker record's own time, and the joints'
+measured velocity.
 
 A tracker record is measured at its time ``t`` and arrives later (the magnetic tracker's
 latency, 20 ms on the virtual bed, and its period, 20 ms at 50 Hz), while each encoder
@@ -68,3 +69,13 @@ class JointHistory:
         t0, t1 = ts[i - 1], ts[i]
         w = (t - t0) / (t1 - t0)
         return (1.0 - w) * self._q[i - 1] + w * self._q[i]
+
+    def velocity(self, readings: int) -> np.ndarray | None:
+        """The joints' velocity [rad/s]: the difference of the newest reading and the one
+        ``readings`` before it (the oldest kept, when fewer), over their times; None with
+        fewer than two readings."""
+        if len(self._t) < 2:
+            return None
+        k = max(0, len(self._t) - 1 - readings)
+        dt = self._t[-1] - self._t[k]
+        return (self._q[-1] - self._q[k]) / max(dt, 1e-9)

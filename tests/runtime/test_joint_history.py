@@ -62,3 +62,16 @@ def test_the_history_reaches_as_far_back_as_a_record_may_be_old():
     for k in range(100):
         h.add(0.01 * k, [float(k)] * 4)
     assert h.at(0.99 - 0.45) == pytest.approx([54.0] * 4)       # 0.45 s back: still there
+
+
+def test_the_velocity_is_the_difference_over_the_last_readings():
+    h = JointHistory()
+    assert h.velocity(2) is None
+    h.add(0.00, [0.0, 0.0, 0.0, 0.0])
+    assert h.velocity(2) is None                          # one reading: no difference
+    h.add(0.01, [0.01, 0.0, 0.1, -0.1])
+    assert h.velocity(2) == pytest.approx([1.0, 0.0, 10.0, -10.0])    # the two there are
+    h.add(0.02, [0.03, 0.0, 0.2, -0.2])
+    h.add(0.03, [0.06, 0.0, 0.3, -0.3])
+    assert h.velocity(2) == pytest.approx([2.5, 0.0, 10.0, -10.0])    # 0.01 -> 0.03 s
+    assert h.velocity(1) == pytest.approx([3.0, 0.0, 10.0, -10.0])
