@@ -462,3 +462,20 @@ def test_ctrl_c_during_the_demo_is_the_operators_stop(tmp_path):
     k = states.index("stopping")
     assert k >= 150 and all(s == "stopping" for s in states[k:])
     assert (out_dir / "execution.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_cradle_execute_sees_a_slide_without_a_jump_and_re_plans(turn_plan_file, tmp_path):
+    """``cradle execute --json`` with a scenario file whose sheet's kinetic friction equals
+    its static one and the friction 35 % of the planned: the slide is detected (the
+    observer's slide test; before it, none of 30 seeded runs was, and the pose check
+    stopped them at 57-63 mm, exit 5), the rest re-planned and completed, exit 0."""
+    scenario = tmp_path / "slide.toml"
+    scenario.write_text("[patient]\nmu_factor = 0.35\n\n[sheet]\nmu_kinetic_factor = 1.0\n")
+    code, out, err = _run(["execute", str(turn_plan_file), "--scenario", str(scenario),
+                           "--json"])
+    assert code == 0, err
+    s = json.loads(out)
+    assert s["slip_detected"] is True and s["outcome"] == "replanned" and s["replans"] == 1
+    assert s["max_slip_mm"] < 20.0
+    assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.05)
