@@ -208,12 +208,12 @@ CLI_REQUESTS = (
 :class:`Patient`, a name of :data:`ENVELOPE_PATIENTS`, or None for the default)."""
 
 
-def cli_timing(repeats: int = 3) -> dict:
+def cli_timing(repeats: int = 3, extra_env: dict | None = None, label: str = "") -> dict:
     """The whole ``cradle plan`` (issue 11: start-up, model and NLP from the caches, solve,
     smoothing, check, save) for each of :data:`CLI_REQUESTS`, each a new process: CPU
     (user + system of the child) and wall time [s], the median of ``repeats``, after one run
     that fills the caches (a first run after an installation compiles the NLP: about 30 s,
-    not counted here)."""
+    not counted here). ``extra_env``: variables set for the child (``label`` names them)."""
     import resource
     import subprocess
     import sys
@@ -223,8 +223,9 @@ def cli_timing(repeats: int = 3) -> dict:
     cradle = str(Path(sys.executable).with_name("cradle"))
     env = dict(os.environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)      # as installed: the byte code is kept
-    print(f"\n== the whole cradle plan, one process per request (median of {repeats}; load "
-          f"average {os.getloadavg()[0]:.1f}) ==", flush=True)
+    env.update(extra_env or {})
+    print(f"\n== the whole cradle plan{label}, one process per request (median of {repeats}; "
+          f"load average {os.getloadavg()[0]:.1f}) ==", flush=True)
     print(f"{'request':<36} {'exit':>4} {'CPU s':>7} {'wall s':>7}", flush=True)
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -250,9 +251,90 @@ def cli_timing(repeats: int = 3) -> dict:
             print(f"{label:<36} {code:>4d} {rows[label]['cpu_s']:7.3f} "
                   f"{rows[label]['wall_s']:7.3f}", flush=True)
     cpus = [r["cpu_s"] for r in rows.values()]
-    print(f"whole cradle plan: median CPU {np.median(cpus):.3f} s, max {np.max(cpus):.3f} s "
-          f"over {len(rows)} requests (target: median <= 1 s)", flush=True)
+    print(f"whole cradle plan{label}: median CPU {np.median(cpus):.3f} s, max "
+          f"{np.max(cpus):.3f} s over {len(rows)} requests (target: median <= 1 s)", flush=True)
     return rows
+
+
+KNOT_REQUESTS = (
+    ("turn left 30 (default)", Task("turn", "left", math.radians(30.0)), Patient()),
+    ("turn left 10 (default)", Task("turn", "left", math.radians(10.0)), Patient()),
+    ("turn left 60 (default)", Task("turn", "left", math.radians(60.0)), Patient()),
+    ("turn right 70 (default, mu 0.35)", Task("turn", "right", math.radians(70.0)),
+     Patient(mu=0.35)),
+    ("turn left 50 (small)", Task("turn", "left", math.radians(50.0)), "small"),
+    ("turn left 30 (large)", Task("turn", "left", math.radians(30.0)), "large"),
+)
+"""The requests :func:`knots_side_by_side` plans at each knot count."""
+KNOT_COUNTS = (100, 50, 30)
+
+
+def knots_side_by_side(counts: tuple[int, ...] = KNOT_COUNTS) -> dict:
+    """Fewer knots, weighed (issue 11): each of :data:`KNOT_REQUESTS` planned at each of
+    ``counts`` knots (the NLP compiled, in this process): IPOPT's time [s] and iterations,
+    the NLP solves used, the smoothed duration [s] (the smoothing's time scale stretches a
+    coarser plan more: its profile overshoots the limits more between knots), VALID."""
+    print(f"\n== fewer knots (in process, the NLP compiled; load average "
+          f"{os.getloadavg()[0]:.1f}) ==", flush=True)
+    print(f"{'request':<36} {'knots':>5} {'solve s':>8} {'it':>4} {'att':>3} {'dur s':>7} "
+          f"{'scale':>6} {'valid':>6}", flush=True)
+    rows: dict = {}
+    for n in counts:
+        planner = Planner(n_intervals=n, progress=lambda msg: None)
+        _ = planner.nlp
+        for label, task, who in KNOT_REQUESTS:
+            patient = ENVELOPE_PATIENTS[who] if isinstance(who, str) else who
+            s = planner.plan(task, patient, Limits()).summary
+            rows[(label, n)] = s
+            print(f"{label:<36} {n:5d} {s['solve_time_s']:8.3f} {s['iterations']:4d} "
+                  f"{s['attempts']:3d} {s['duration_s']:7.3f} {s.get('time_scale', 1.0):6.3f} "
+                  f"{str(s['valid']):>6}", flush=True)
+    for n in counts:
+        solve = [rows[(label, n)]["solve_time_s"] for label, *_ in KNOT_REQUESTS]
+        longer = [rows[(label, n)]["duration_s"] / rows[(label, counts[0])]["duration_s"] - 1
+                  for label, *_ in KNOT_REQUESTS]
+        print(f"{n:3d} knots: median solve {np.median(solve):.3f} s, duration "
+              f"{100 * min(longer):+.1f} to {100 * max(longer):+.1f} % against {counts[0]} knots",
+              flush=True)
+    return rows
+
+
+def check_side_by_side(planner: Planner, doc: dict, repeats: int = 5) -> dict:
+    """The replay check of one plan with the model's functions compiled and interpreted
+    (:mod:`planner.function_codegen`), interleaved: CPU medians [s] and whether the two
+    reports are the same."""
+    from planner.checker import check_document
+    from planner.constraints import StageConstraints
+    from planner.model.forward import ForwardModel
+    from planner.model.functions import BedModel
+
+    def parts():
+        model = BedModel(planner.bed)
+        return model, ForwardModel(model), StageConstraints(planner.bed)
+
+    compiled = parts()
+    saved = os.environ.get("CRADLE_FUNCTION_CODEGEN")
+    os.environ["CRADLE_FUNCTION_CODEGEN"] = "0"
+    try:
+        interpreted = parts()
+    finally:
+        if saved is None:
+            del os.environ["CRADLE_FUNCTION_CODEGEN"]
+        else:
+            os.environ["CRADLE_FUNCTION_CODEGEN"] = saved
+    times: dict = {"compiled": [], "interpreted": []}
+    reports = {}
+    for _ in range(repeats):
+        for name, fns in (("compiled", compiled), ("interpreted", interpreted)):
+            c0 = time.process_time()
+            reports[name] = check_document(doc, *fns)
+            times[name].append(time.process_time() - c0)
+    same = bool(np.array_equal(reports["compiled"].p_replayed, reports["interpreted"].p_replayed))
+    n = len(reports["compiled"].p_replayed)
+    print(f"\nreplay check of the 60-degree turn ({n} samples): model functions compiled "
+          f"{np.median(times['compiled']):.3f} s, interpreted {np.median(times['interpreted']):.3f} s "
+          f"CPU (medians of {repeats}, interleaved); the same replay: {same}", flush=True)
+    return {k: float(np.median(v)) for k, v in times.items()} | {"same": same}
 
 
 def compiled_vs_interpreted(task: Task, patient: Patient, limits: Limits) -> dict:
@@ -315,8 +397,13 @@ def run() -> dict:
           f"without FoS {s['min_margin']:.4f}")
 
     codegen = compiled_vs_interpreted(task, patient, limits)
+    check = check_side_by_side(planner, planner.plan(Task("turn", "left", math.radians(60.0)),
+                                                     patient, limits).doc)
     env = envelope(planner)
     cli = cli_timing()
+    cli_interpreted = cli_timing(extra_env={"CRADLE_FUNCTION_CODEGEN": "0"},
+                                 label=" (model functions interpreted)")
+    knots = knots_side_by_side()
 
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
@@ -332,7 +419,7 @@ def run() -> dict:
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
             "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env,
-            "cli": cli}
+            "cli": cli, "cli_interpreted": cli_interpreted, "check": check, "knots": knots}
 
 
 if __name__ == "__main__":

@@ -161,7 +161,7 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     pacc = np.gradient(pdot, t, axis=0) if n > 2 else np.zeros_like(pdot)
     mu_eff = patient.mu / limits.factor_of_safety
     lim = limits_vector(limits)
-    out = stage.fn.map(n)(p_rep.T, pdot.T, pacc.T, beta, np.tile(pv[:, None], (1, n)),
+    out = stage.numeric.map(n)(p_rep.T, pdot.T, pacc.T, beta, np.tile(pv[:, None], (1, n)),
                           np.full(n, mu_eff), np.tile(np.asarray(sheet)[:, None], (1, n)),
                           np.tile(lim[:, None], (1, n)))
     G = np.asarray(out[0]).T  # (n, rows)

@@ -281,7 +281,9 @@ def _build_stage_functions(bed: Bed) -> dict[str, ca.Function]:
 class StageConstraints:
     """:func:`stage_constraints` as one ``casadi.Function`` for a bed, with its row names.
 
-    ``fn(p, pdot, pacc, beta1, pat, mu_eff, sheet, lim) -> (g, q, qdot, tau, T)``.
+    ``fn(p, pdot, pacc, beta1, pat, mu_eff, sheet, lim) -> (g, q, qdot, tau, T)``
+    (symbolic: the NLP's); ``numeric`` the same, compiled where a C compiler is found, for
+    evaluating at numbers.
     """
 
     bed: Bed
@@ -294,6 +296,11 @@ class StageConstraints:
         fns = cached_functions("stage", self.bed, lambda: _build_stage_functions(self.bed))
         self.fn = fns["fn"]
         self.names = list(fns["names"].name_out())
+        # the same function compiled, for numeric evaluation (planner.function_codegen);
+        # ``fn`` stays symbolic: the NLP is built from it and differentiates it
+        self.numeric = cached_functions("stage", self.bed,
+                                        lambda: _build_stage_functions(self.bed),
+                                        compiled=True)["fn"]
 
     @property
     def size(self) -> int:

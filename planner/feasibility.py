@@ -72,7 +72,7 @@ class RestChecks:
         ``beta1`` from the statics, ``mu_eff = mu / FoS``."""
         pv = patient.vector()
         b1 = float(self.model.solve_beta1(p[2], p[3], pv))
-        return np.asarray(self.stage.fn(p, np.zeros(4), np.zeros(4), b1, pv,
+        return np.asarray(self.stage.numeric(p, np.zeros(4), np.zeros(4), b1, pv,
                                         patient.mu / limits.factor_of_safety, sheet,
                                         limits_vector(limits))[0]).ravel()
 
@@ -85,7 +85,7 @@ class RestChecks:
         pv = patient.vector()
         b1 = np.asarray(self.model.solve_beta1(poses[:, 2], poses[:, 3], pv), float).ravel()
         tile = lambda v: np.tile(np.asarray(v, float).reshape(-1, 1), (1, n))  # noqa: E731
-        out = self.stage.fn.map(n)(poses.T, np.zeros((4, n)), np.zeros((4, n)), b1, tile(pv),
+        out = self.stage.numeric.map(n)(poses.T, np.zeros((4, n)), np.zeros((4, n)), b1, tile(pv),
                                    np.full(n, patient.mu / limits.factor_of_safety),
                                    tile(sheet), tile(limits_vector(limits)))
         return np.asarray(out[0]).T

@@ -19,7 +19,8 @@ temporary file, fsync, rename; a concurrent writer of the same key writes the sa
 A cache that cannot be written is no error: the built functions are used.
 
 ``$CRADLE_FUNCTION_CACHE=0`` builds every time (the reference; a test shows both give the
-same values bit for bit).
+same values bit for bit) and interprets them. Where asked (``compiled``), the functions read
+or built are handed on as compiled C (:mod:`planner.function_codegen`).
 """
 
 from __future__ import annotations
@@ -64,25 +65,40 @@ def cache_key(kind: str, bed, sources: tuple[str | Path, ...] = ()) -> str:
 
 
 def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]],
-                     sources: tuple[str | Path, ...] = ()) -> dict[str, ca.Function]:
+                     sources: tuple[str | Path, ...] = (),
+                     compiled: bool = False) -> dict[str, ca.Function]:
     """The functions ``build()`` returns (a dict name -> ``casadi.Function``) for ``bed``:
     read from the cache when a valid file is there, else built and written to it.
     ``sources``: files besides the model's whose text the functions depend on (the module
-    of ``build``, when it is not in :data:`planner.nlp_codegen.SOURCES`)."""
+    of ``build``, when it is not in :data:`planner.nlp_codegen.SOURCES`). ``compiled``:
+    the same functions as compiled C where a C compiler is found
+    (:func:`planner.function_codegen.compiled_functions`; for numeric calls only, a compiled
+    function has no symbolic derivatives)."""
     if not enabled():
-        return build()
+        return build()      # the reference: built here, interpreted
     from .nlp_codegen import cache_dir
 
-    path = cache_dir() / f"functions-{kind}-{cache_key(kind, bed, sources)}.bin"
+    stem = f"functions-{kind}-{cache_key(kind, bed, sources)}"
+    path = cache_dir() / f"{stem}.bin"
     memo = _MEMORY.get(str(path))
-    if memo is not None:
-        return dict(memo)
-    functions = _read(path)
-    if functions is None:
-        functions = build()
-        _write(path, functions)
-    _MEMORY[str(path)] = functions
-    return dict(functions)
+    if memo is None:
+        memo = _read(path)
+        if memo is None:
+            memo = build()
+            _write(path, memo)
+        _MEMORY[str(path)] = memo
+    functions = dict(memo)
+    if not compiled:
+        return functions
+    from . import function_codegen
+
+    key = str(path) + ".so"
+    if function_codegen.enabled() and key in _MEMORY:
+        return dict(_MEMORY[key])
+    out = function_codegen.compiled_functions(stem, functions)
+    if out is not functions:        # compiled (not the interpreted ones handed back)
+        _MEMORY[key] = out
+    return dict(out)
 
 
 def _read(path: Path) -> dict[str, ca.Function] | None:

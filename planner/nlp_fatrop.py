@@ -293,7 +293,7 @@ class FatropRepositioningNLP:
         pat, mu, sheet, lim = self._split_params(params)[:4]
         n = X.shape[0]
         tile = lambda v: np.tile(np.asarray(v, float).reshape(-1, 1), (1, n))  # noqa: E731
-        return self.stage.fn.map(n)(X[:, 0:4].T, X[:, 4:8].T, X[:, 8:12].T,
+        return self.stage.numeric.map(n)(X[:, 0:4].T, X[:, 4:8].T, X[:, 8:12].T,
                                     np.asarray(B, float).reshape(1, -1),
                                     tile(pat), tile(mu), tile(sheet), tile(lim))
 

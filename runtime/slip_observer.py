@@ -155,7 +155,7 @@ def cached_observation(bed: Bed) -> ca.Function:
     from planner.function_cache import cached_functions
 
     return cached_functions("observe", bed, lambda: {"observe": build_observation(bed)},
-                            sources=(__file__,))["observe"]
+                            sources=(__file__,), compiled=True)["observe"]
 
 
 class SlipObserver:

@@ -77,5 +77,5 @@ def cached_tick_function(bed: Bed) -> tuple[ca.Function, list[str]]:
     from planner.function_cache import cached_functions
 
     fn = cached_functions("tick", bed, lambda: {"tick": build_tick_function(bed)[0]},
-                          sources=(__file__,))["tick"]
+                          sources=(__file__,), compiled=True)["tick"]
     return fn, list(QP_ROWS)

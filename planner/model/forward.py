@@ -103,7 +103,8 @@ class ForwardModel:
         from ..function_cache import cached_functions
 
         self.model = model
-        fns = cached_functions("forward", model.bed, lambda: _build_functions(model.bed))
+        fns = cached_functions("forward", model.bed, lambda: _build_functions(model.bed),
+                               compiled=True)
         self._stick, self._slip, self._joints = fns["stick"], fns["slip"], fns["joints"]
         # the same Functions called through one packed buffer each (no DM conversions)
         self._stick_packed = PackedFunction(self._stick)

@@ -153,7 +153,8 @@ class BedModel:
         from ..function_cache import cached_functions
 
         for name, fn in cached_functions("bed-model", self.bed,
-                                         lambda: _build_functions(self.bed)).items():
+                                         lambda: _build_functions(self.bed),
+                                         compiled=True).items():
             setattr(self, name, fn)
 
     # ------------------------------------------------------------------ numerics

@@ -74,7 +74,8 @@ class PlanContext:
         self.n_intervals = n_intervals
         self.progress = progress or (lambda msg: None)
         self._nlp: RepositioningNLP | None = None
-        self.qacc = cached_functions("qacc", self.bed, lambda: _build_qacc(self.bed))["qacc"]
+        self.qacc = cached_functions("qacc", self.bed, lambda: _build_qacc(self.bed),
+                                     compiled=True)["qacc"]
 
     _parent: PlanContext | None = None
 

@@ -447,7 +447,7 @@ def joint_knots(context: PlanContext, sol: NLPSolution, patient: Patient, sheet)
     P, Pd, Pa = sol.x[:, 0:4].T, sol.x[:, 4:8].T, sol.x[:, 8:12].T
     tile = lambda v: np.tile(np.asarray(v)[:, None], (1, n))  # noqa: E731
     q = np.asarray(context.model.ik.map(n)(P, sol.beta1, tile(sheet), tile(pv))[0]).T
-    out = context.stage.fn.map(n)(P, Pd, Pa, sol.beta1, tile(pv), np.zeros(n), tile(sheet),
+    out = context.stage.numeric.map(n)(P, Pd, Pa, sol.beta1, tile(pv), np.zeros(n), tile(sheet),
                                   tile(limits_vector(Limits())))
     qd = np.asarray(out[2]).T
     qa = np.asarray(context.qacc.map(n)(P, Pd, Pa, sol.beta1, tile(pv))).T

@@ -1,0 +1,175 @@
+"""The model's functions compiled to C (planner.function_codegen): the interpreted values,
+a damaged, foreign or stale library never used, no compiler or codegen off: interpreted."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from planner import function_cache, function_codegen
+from planner.checker import check_document
+from planner.constraints import StageConstraints
+from planner.model.forward import ForwardModel
+from planner.model.functions import BedModel
+
+pytestmark = pytest.mark.skipif(not function_codegen.enabled(),
+                                reason="no C compiler on this machine")
+
+PATIENT = np.array([0.18, 0.11, 75.0, 0.2, 0.0, 0.0])
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv(function_cache.ENV, "1")
+    monkeypatch.delenv(function_codegen.ENV, raising=False)
+    monkeypatch.setattr(function_cache, "_MEMORY", {})
+    monkeypatch.setattr(function_codegen, "STATUS", {})
+    return tmp_path / "cache"
+
+
+def _interpreted(monkeypatch, make):
+    with monkeypatch.context() as m:
+        m.setenv(function_codegen.ENV, "0")
+        m.setattr(function_cache, "_MEMORY", {})
+        return make()
+
+
+def _replace(path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".new")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _is_compiled(fn: ca.Function) -> bool:
+    return fn.is_a("External")
+
+
+def test_the_compiled_bed_model_gives_the_interpreted_values(cache, monkeypatch, bed):
+    interp = _interpreted(monkeypatch, lambda: BedModel(bed))
+    model = BedModel(bed)
+    assert function_codegen.STATUS["bed-model"] == "compiled"
+    assert _is_compiled(model.beta1_fn) and not _is_compiled(interp.beta1_fn)
+    assert len(list(cache.glob("functions-bed-model-*.so"))) == 1
+    rng = np.random.default_rng(11)
+    phi = rng.uniform(-1.2, 1.2, 300)
+    alpha = rng.uniform(0.6, 2.4, 300)
+    np.testing.assert_array_equal(model.solve_beta1(phi, alpha, PATIENT),
+                                  interp.solve_beta1(phi, alpha, PATIENT))
+    s_c, s_i = model.statics(phi, alpha, PATIENT), interp.statics(phi, alpha, PATIENT)
+    np.testing.assert_array_equal(s_c.margin, s_i.margin)
+    p = np.array([0.01, 0.19, math.radians(20.0), 1.3])
+    np.testing.assert_array_equal(model.inverse_kinematics(p, np.zeros(2), PATIENT),
+                                  interp.inverse_kinematics(p, np.zeros(2), PATIENT))
+    # a second process reads the library instead of compiling
+    function_cache._MEMORY.clear()
+    function_codegen.STATUS.clear()
+    again = BedModel(bed)
+    assert function_codegen.STATUS["bed-model"] == "cache" and _is_compiled(again.beta1_fn)
+
+
+def test_a_plans_check_is_the_same_with_compiled_and_interpreted_functions(
+        cache, monkeypatch, planner, plan_doc):
+    """The replay of the default turn through the forward model and the stage rows."""
+    def parts():
+        model = BedModel(planner.bed)
+        return model, ForwardModel(model), StageConstraints(planner.bed)
+
+    compiled = parts()
+    interp = _interpreted(monkeypatch, parts)
+    assert all(_is_compiled(f) for f in (compiled[0].beta1_fn, compiled[1]._stick,
+                                         compiled[2].numeric))
+    assert not any(_is_compiled(f) for f in (interp[0].beta1_fn, interp[1]._stick,
+                                             interp[2].numeric))
+    rep_c = check_document(plan_doc, *compiled)
+    rep_i = check_document(plan_doc, *interp)
+    assert rep_c.valid and rep_i.valid
+    np.testing.assert_allclose(rep_c.p_replayed, rep_i.p_replayed, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rep_c.margin_fos_per_sample, rep_i.margin_fos_per_sample,
+                               rtol=0, atol=1e-12)
+    assert rep_c.max_slip_m == pytest.approx(rep_i.max_slip_m, abs=1e-12)
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "index elsewhere", "index garbage"])
+def test_a_damaged_library_is_compiled_again_not_used(cache, monkeypatch, bed, damage):
+    ForwardModel(BedModel(bed))
+    index = next(cache.glob("functions-forward-*.so.json"))
+    lib = cache / json.loads(index.read_text())["lib"]
+    # the damaged library is a new file (this process has the good one loaded: writing into
+    # a loaded library's pages would crash it, as it would any program)
+    if damage == "flip":
+        raw = bytearray(lib.read_bytes())
+        raw[len(raw) // 2] ^= 0x10
+        _replace(lib, bytes(raw))
+    elif damage == "truncate":
+        _replace(lib, lib.read_bytes()[:1000])
+    elif damage == "index elsewhere":
+        index.write_text(json.dumps({"lib": "../elsewhere.so", "sha256": "0" * 64}))
+    else:
+        index.write_text("{not json")
+    function_cache._MEMORY.clear()
+    function_codegen.STATUS.clear()
+    fwd = ForwardModel(BedModel(bed))
+    assert function_codegen.STATUS["forward"] == "compiled"      # not "cache"
+    assert _is_compiled(fwd._stick)
+    interp = _interpreted(monkeypatch, lambda: ForwardModel(BedModel(bed)))
+    q = interp.model.inverse_kinematics(np.array([0.0, 0.19, 0.3, 1.3]), np.zeros(2), PATIENT)
+    r_c = fwd.solve(q, np.zeros(2), PATIENT, np.array([0.0, 0.19, 0.3, 1.3]))
+    r_i = interp.solve(q, np.zeros(2), PATIENT, np.array([0.0, 0.19, 0.3, 1.3]))
+    np.testing.assert_array_equal(r_c.p, r_i.p)
+
+
+def test_a_library_that_disagrees_is_not_used(cache, monkeypatch, bed):
+    """A library of other functions under this key (a key collision, an edit the key missed):
+    the test points catch it."""
+    StageConstraints(bed)
+    index = next(cache.glob("functions-stage-*.so.json"))
+    stem = index.name[: -len(".so.json")]
+    model = BedModel(bed)     # compiled: a real library, of other functions
+    other_index = next(cache.glob("functions-bed-model-*.so.json"))
+    index.write_text(other_index.read_text())
+    functions = function_cache.cached_functions(
+        "stage", bed, lambda: pytest.fail("read from the .bin"), compiled=False)
+    assert function_codegen._load(cache, stem, functions) is None
+    assert model is not None
+
+
+def test_without_a_compiler_the_interpreted_functions_are_used(cache, monkeypatch, tmp_path, bed):
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))         # neither gcc nor cc
+    assert not function_codegen.enabled()
+    model = BedModel(bed)
+    assert not _is_compiled(model.beta1_fn)
+    assert function_codegen.STATUS["bed-model"].startswith("interpreted")
+    assert not list(cache.glob("*.so"))
+    assert float(model.solve_beta1(0.5, 1.2, PATIENT)) > math.pi / 2
+
+
+def test_codegen_can_be_turned_off(cache, monkeypatch, bed):
+    monkeypatch.setenv(function_codegen.ENV, "0")
+    stage = StageConstraints(bed)
+    assert not _is_compiled(stage.numeric) and not _is_compiled(stage.fn)
+    assert not list(cache.glob("*.so"))
+
+
+def test_the_stage_rows_stay_symbolic_for_the_nlp_and_compiled_for_numbers(cache, bed):
+    stage = StageConstraints(bed)
+    assert stage.fn.is_a("SXFunction") and _is_compiled(stage.numeric)
+    p = ca.SX.sym("p", 4)
+    z = ca.DM.zeros(4)
+    out = stage.fn(p, z, z, 1.8, PATIENT, 0.13, np.zeros(2), np.ones(stage.fn.size1_in(7)))
+    assert ca.jacobian(out[0], p).shape == (stage.size, 4)      # differentiable
+
+
+def test_turning_codegen_off_in_a_process_that_compiled_gives_the_interpreted(cache,
+                                                                             monkeypatch, bed):
+    assert _is_compiled(BedModel(bed).beta1_fn)
+    monkeypatch.setenv(function_codegen.ENV, "0")
+    assert not _is_compiled(BedModel(bed).beta1_fn)
+    monkeypatch.delenv(function_codegen.ENV)
+    assert _is_compiled(BedModel(bed).beta1_fn)
