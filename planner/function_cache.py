@@ -14,7 +14,8 @@ key hashes the kind, the bed geometry, the model's source files
 of the module that builds them (the executor's tick function, the slip observer's
 observation), the :data:`FORMAT` and the CasADi version. A file that is missing,
 unreadable, truncated, corrupted (its checksum), of another layout or that CasADi cannot
-read is not used: the functions are built, and the file written again (atomically:
+read, or that another user owns or may write (:func:`planner.nlp_codegen.private`), is not
+used: the functions are built, and the file written again (atomically:
 temporary file, fsync, rename; a concurrent writer of the same key writes the same bytes).
 A cache that cannot be written is no error: the built functions are used.
 
@@ -103,7 +104,11 @@ def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
 
 def _read(path: Path) -> dict[str, ca.Function] | None:
     """The functions in ``path``, or None if it is missing or anything about it is wrong."""
+    from .nlp_codegen import private
+
     try:
+        if not private(path.parent, path):
+            return None
         data = path.read_bytes()
         head, _, payload = data.partition(b"\n")
         header = json.loads(head)
@@ -129,7 +134,7 @@ def _write(path: Path, functions: dict[str, ca.Function]) -> None:
     header = {"format": FORMAT, "names": list(functions), "sizes": [len(b) for b in blobs],
               "sha256": hashlib.sha256(payload).hexdigest()}
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         _atomic_write(path, json.dumps(header).encode() + b"\n" + payload)
     except OSError:
         pass      # a cache that cannot be written: the built functions serve this process

@@ -18,9 +18,11 @@ builds them, the CasADi version): ``functions-<kind>-<key>-<sha>.so`` and its in
 NLP's library is (:mod:`planner.nlp_codegen`): the key changes with the sources, the
 library's SHA-256 is checked before it is loaded, the file name carries it (the dynamic
 loader never hands back another library of the same path), and every loaded function is
-compared with the interpreted one at fixed test points (:func:`agrees`); anything wrong and
-the library is compiled again. Without a C compiler, when the compile fails, or with
-``$CRADLE_FUNCTION_CODEGEN=0``, the interpreted functions are used: never a wrong answer.
+compared with the interpreted one at fixed test points (:func:`agrees`); a library, index
+or folder another user owns or may write is not loaded
+(:func:`planner.nlp_codegen.private`); anything wrong and the library is compiled again.
+Without a C compiler, when the compile fails, or with ``$CRADLE_FUNCTION_CODEGEN=0``, the
+interpreted functions are used: never a wrong answer.
 """
 
 from __future__ import annotations
@@ -102,12 +104,14 @@ def agrees(compiled: dict[str, ca.Function], reference: dict[str, ca.Function]) 
 
 def _load(root: Path, stem: str, reference: dict[str, ca.Function]) -> dict | None:
     """The compiled functions of ``stem`` if its index, checksum and test points agree."""
-    from .nlp_codegen import _sha256
+    from .nlp_codegen import _sha256, private
 
     try:
         index = json.loads(_index(root, stem).read_text())
         lib = root / str(index["lib"])
-        if lib.parent != root or not lib.is_file() or _sha256(lib) != index["sha256"]:
+        if lib.parent != root or not lib.is_file() or not private(root, _index(root, stem), lib):
+            return None
+        if _sha256(lib) != index["sha256"]:
             return None
         compiled = {name: ca.external(fn.name(), str(lib)) for name, fn in reference.items()}
     except Exception:  # noqa: BLE001 - unreadable index, foreign library, missing symbol
@@ -135,7 +139,7 @@ def compiled_functions(stem: str, functions: dict[str, ca.Function],
     else compiled and written to it; the interpreted ``functions`` themselves when
     compiling is off (:func:`enabled`), fails or its result does not agree.
     :data:`STATUS` records which."""
-    from .nlp_codegen import _atomic_write, _sha256, cache_dir, compiler
+    from .nlp_codegen import _atomic_write, _sha256, cache_dir, compiler, private
 
     kind = stem.split("-", 1)[-1].rsplit("-", 1)[0]
     if not enabled():
@@ -151,12 +155,17 @@ def compiled_functions(stem: str, functions: dict[str, ca.Function],
         STATUS[kind] = "interpreted (no C compiler)"
         return functions
     try:
-        root.mkdir(parents=True, exist_ok=True)
+        root.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not private(root):
+            STATUS[kind] = f"interpreted (the cache folder {root} is another user's or " \
+                           "writable by others)"
+            return functions
         progress(f"compiling the model's {kind} functions (once, ~1 s)")
         with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:
             built = _compile(functions, cc, Path(tmp))
             digest = _sha256(built)
             lib = root / f"{stem}-{digest[:16]}.so"
+            os.chmod(built, 0o755)      # whatever the umask: only its owner may write it
             os.replace(built, lib)
         _atomic_write(_index(root, stem), json.dumps({"lib": lib.name, "sha256": digest}).encode())
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:

@@ -204,6 +204,9 @@ class RepositioningNLP:
             self.library, self.codegen_status = nlp_codegen.compiled_library(
                 bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None),
                 compile_missing=compiled != "cached")
+            if self.library is None and compiled != "cached" and progress is not None:
+                progress(f"the NLP is not compiled ({self.codegen_status}): interpreted, "
+                         "about 4 s to build in every process")
         self.compiled = self.library is not None
 
         opts = {"expand": EXPAND and not self.compiled, "print_time": False}

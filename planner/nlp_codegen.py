@@ -16,7 +16,9 @@ stale or corrupted cache:
 * the library's SHA-256 is stored in an index next to it and checked before loading;
 * a loaded library's objective and constraints are compared with the MX NLP's at a test
   point (:func:`agrees`) — a key collision or a forgotten version bump is caught here;
-* both files are written atomically (a temporary file, then :func:`os.replace`).
+* both files are written atomically (a temporary file, then :func:`os.replace`);
+* a library, an index or a cache folder that another user owns or may write is not loaded
+  (:func:`private`): the library is code this process runs.
 
 On any failure to load, the library is rebuilt; if no C compiler is found (``$CC``,
 ``gcc``, ``cc``) or the compile fails, :func:`compiled_library` returns ``None`` and the
@@ -101,6 +103,24 @@ def cache_key(bed, n_intervals: int) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
+def private(*paths: Path) -> bool:
+    """Whether each of ``paths`` (a cached file, its index, their folder) exists, belongs to
+    this user (or root) and is writable by nobody else. A library in the cache is code this
+    process runs and a serialized function is physics it trusts: one that another user could
+    have written is not loaded (the checksum beside it would be theirs too)."""
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    try:
+        for path in paths:
+            st = path.stat()
+            if uid is not None and st.st_uid not in (uid, 0):
+                return False
+            if st.st_mode & 0o022:
+                return False
+    except OSError:
+        return False
+    return True
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -157,7 +177,9 @@ def _load(root: Path, key: str, nlp_def: dict, n_p: int) -> str | None:
     try:
         index = json.loads(_index(root, key).read_text())
         lib = root / str(index["lib"])
-        if lib.parent != root or not lib.is_file() or _sha256(lib) != index["sha256"]:
+        if lib.parent != root or not lib.is_file() or not private(root, _index(root, key), lib):
+            return None
+        if _sha256(lib) != index["sha256"]:
             return None
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -214,7 +236,9 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
     if cc is None:
         return None, "no C compiler found"
     try:
-        root.mkdir(parents=True, exist_ok=True)
+        root.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not private(root):
+            return None, f"the cache folder {root} is another user's or writable by others"
         remove_stale_builds(root, timeout_s + 60.0)
         progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; ~20 s)")
         solver = ca.nlpsol("nlp", "ipopt", nlp_def, {"expand": False})
@@ -224,6 +248,7 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
             _compile(solver, "nlp", cc, work, built, timeout_s)
             digest = _sha256(built)
             lib = root / f"nlp-{key}-{digest[:16]}.so"
+            os.chmod(built, 0o755)      # whatever the umask: only its owner may write it
             os.replace(built, lib)
         _atomic_write(_index(root, key),
                       json.dumps({"lib": lib.name, "sha256": digest}).encode())

@@ -173,3 +173,49 @@ def test_turning_codegen_off_in_a_process_that_compiled_gives_the_interpreted(ca
     assert not _is_compiled(BedModel(bed).beta1_fn)
     monkeypatch.delenv(function_codegen.ENV)
     assert _is_compiled(BedModel(bed).beta1_fn)
+
+
+def test_a_cache_folder_others_may_write_is_not_trusted(cache, monkeypatch, bed):
+    """A library in the cache is code the process runs: one another user could have put
+    there (with its checksum) is not loaded, and nothing is compiled into that folder."""
+    interp = _interpreted(monkeypatch, lambda: BedModel(bed))
+    assert _is_compiled(BedModel(bed).beta1_fn)
+    cache.chmod(0o777)
+    function_cache._MEMORY.clear()
+    function_codegen.STATUS.clear()
+    model = BedModel(bed)
+    assert not _is_compiled(model.beta1_fn)
+    assert "writable by others" in function_codegen.STATUS["bed-model"]
+    np.testing.assert_array_equal(model.solve_beta1(0.4, 1.3, PATIENT),
+                                  interp.solve_beta1(0.4, 1.3, PATIENT))
+    # the folder private again, the library itself writable by others: not loaded either
+    cache.chmod(0o700)
+    lib = next(cache.glob("functions-bed-model-*.so"))
+    lib.chmod(0o777)
+    function_cache._MEMORY.clear()
+    stem = lib.name.rsplit("-", 1)[0]
+    reference = function_cache.cached_functions("bed-model", bed, lambda: pytest.fail("built"))
+    assert function_codegen._load(cache, stem, reference) is None
+    lib.chmod(0o755)
+    assert function_codegen._load(cache, stem, reference) is not None
+
+
+def test_the_nlp_library_is_not_compiled_into_a_folder_others_may_write(cache, bed):
+    from planner import nlp_codegen
+
+    cache.mkdir(parents=True)
+    cache.chmod(0o777)
+    lib, why = nlp_codegen.compiled_library(bed, 100, {}, 0)
+    assert lib is None and "writable by others" in why
+    assert not list(cache.iterdir())
+    assert not nlp_codegen.private(cache) and nlp_codegen.private(cache.parent)
+    assert not nlp_codegen.private(cache / "missing")
+
+
+def test_a_serialized_function_file_others_may_write_is_not_read(cache, monkeypatch, bed):
+    BedModel(bed)
+    path = next(cache.glob("functions-bed-model-*.bin"))
+    path.chmod(0o666)
+    assert function_cache._read(path) is None
+    path.chmod(0o644)
+    assert function_cache._read(path) is not None
