@@ -390,11 +390,14 @@ def test_compile_ahead_compiles_the_re_plan_nlps_the_worker_only_loads(tmp_path,
     got = replan.compile_ahead(Bed(), said.append)
     assert sorted(got) == [3, 4]
     assert all(v.startswith("compile failed") for v in got.values())
-    assert [m.split("(")[1].split(" ")[0] for m in said] == ["3", "4"]
+    compiling = [m for m in said if m.startswith("compiling")]
+    assert [m.split("(")[1].split(" ")[0] for m in compiling] == ["3", "4"]
+    failed = [m for m in said if m.startswith("the NLP is not compiled (compile failed")]
+    assert len(failed) == 2 and len(said) == 4      # each failure said, and why
     assert all(m.endswith("(for a re-plan after a slip)") for m in said)
     monkeypatch.setenv("CRADLE_NLP_CODEGEN", "0")
     assert replan.compile_ahead(Bed(), said.append) == {}
-    assert len(said) == 2
+    assert len(said) == 4
 
 
 def test_compile_ahead_is_done_once_per_process_when_it_succeeds(tmp_path, monkeypatch):
