@@ -279,6 +279,9 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     or the project error's one line and code, or 130 on Ctrl-C, or :data:`EXIT_INTERNAL`.
     Diagnostics: :func:`logging_to_stderr` at :func:`log_level`."""
     args = parser.parse_args(argv)
+    from . import function_codegen
+
+    function_codegen.REPORT = progress       # a first run compiles the model's functions
     with logging_to_stderr(log_level(args)):
         logger.debug("cradle %s: %s", args.command,
                   {k: v for k, v in vars(args).items() if k != "func"})

@@ -50,6 +50,10 @@ TOLERANCE = 1e-12
 """Largest difference at a test point, relative to ``1 + |value|`` [-] (measured: 0, the
 compiled code performs the same operations in the same order)."""
 
+REPORT = None
+"""Where a compile is said when the caller passes no ``progress`` (a callable of one line;
+the command line sets its progress lines, :func:`planner.commandline.run`); None: nowhere."""
+
 STATUS: dict[str, str] = {}
 """How each kind's functions were got in this process: ``"cache"``, ``"compiled"``, or
 why they are interpreted."""
@@ -133,12 +137,12 @@ def _compile(functions: dict[str, ca.Function], cc: str, work: Path) -> Path:
 
 
 def compiled_functions(stem: str, functions: dict[str, ca.Function],
-                       progress=lambda msg: None) -> dict[str, ca.Function]:
+                       progress=None) -> dict[str, ca.Function]:
     """``functions`` (name -> SX ``casadi.Function``) compiled: read from the cache
     directory under ``stem`` (``functions-<kind>-<key>``) when a valid library is there,
     else compiled and written to it; the interpreted ``functions`` themselves when
     compiling is off (:func:`enabled`), fails or its result does not agree.
-    :data:`STATUS` records which."""
+    :data:`STATUS` records which; ``progress(line)`` (else :data:`REPORT`) hears of a compile."""
     from .nlp_codegen import _atomic_write, _sha256, cache_dir, compiler, private
 
     kind = stem.split("-", 1)[-1].rsplit("-", 1)[0]
@@ -160,7 +164,9 @@ def compiled_functions(stem: str, functions: dict[str, ca.Function],
             STATUS[kind] = f"interpreted (the cache folder {root} is another user's or " \
                            "writable by others)"
             return functions
-        progress(f"compiling the model's {kind} functions (once, ~1 s)")
+        say = progress or REPORT
+        if say is not None:
+            say(f"compiling the model's {kind} functions (once, ~1 s)")
         with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:
             built = _compile(functions, cc, Path(tmp))
             digest = _sha256(built)
