@@ -208,12 +208,12 @@ CLI_REQUESTS = (
 :class:`Patient`, a name of :data:`ENVELOPE_PATIENTS`, or None for the default)."""
 
 
-def cli_timing(repeats: int = 3, extra_env: dict | None = None, label: str = "") -> dict:
+def cli_timing(repeats: int = 3, extra_env: dict | None = None, title: str = "") -> dict:
     """The whole ``cradle plan`` (issue 11: start-up, model and NLP from the caches, solve,
     smoothing, check, save) for each of :data:`CLI_REQUESTS`, each a new process: CPU
     (user + system of the child) and wall time [s], the median of ``repeats``, after one run
     that fills the caches (a first run after an installation compiles the NLP: about 30 s,
-    not counted here). ``extra_env``: variables set for the child (``label`` names them)."""
+    not counted here). ``extra_env``: variables set for the child (``title`` names them)."""
     import resource
     import subprocess
     import sys
@@ -224,7 +224,7 @@ def cli_timing(repeats: int = 3, extra_env: dict | None = None, label: str = "")
     env = dict(os.environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)      # as installed: the byte code is kept
     env.update(extra_env or {})
-    print(f"\n== the whole cradle plan{label}, one process per request (median of {repeats}; "
+    print(f"\n== the whole cradle plan{title}, one process per request (median of {repeats}; "
           f"load average {os.getloadavg()[0]:.1f}) ==", flush=True)
     print(f"{'request':<36} {'exit':>4} {'CPU s':>7} {'wall s':>7}", flush=True)
     rows = {}
@@ -251,7 +251,7 @@ def cli_timing(repeats: int = 3, extra_env: dict | None = None, label: str = "")
             print(f"{label:<36} {code:>4d} {rows[label]['cpu_s']:7.3f} "
                   f"{rows[label]['wall_s']:7.3f}", flush=True)
     cpus = [r["cpu_s"] for r in rows.values()]
-    print(f"whole cradle plan{label}: median CPU {np.median(cpus):.3f} s, max "
+    print(f"whole cradle plan{title}: median CPU {np.median(cpus):.3f} s, max "
           f"{np.max(cpus):.3f} s over {len(rows)} requests (target: median <= 1 s)", flush=True)
     return rows
 
@@ -402,7 +402,7 @@ def run() -> dict:
     env = envelope(planner)
     cli = cli_timing()
     cli_interpreted = cli_timing(extra_env={"CRADLE_FUNCTION_CODEGEN": "0"},
-                                 label=" (model functions interpreted)")
+                                 title=" (model functions interpreted)")
     knots = knots_side_by_side()
 
     small = Planner(n_intervals=20)
