@@ -208,26 +208,37 @@ CLI_REQUESTS = (
 :class:`Patient`, a name of :data:`ENVELOPE_PATIENTS`, or None for the default)."""
 
 
-def cli_timing(repeats: int = 3, extra_env: dict | None = None, title: str = "") -> dict:
+CLI_VARIANTS = {"as installed": {},
+                "model functions interpreted": {"CRADLE_FUNCTION_CODEGEN": "0"}}
+"""The ways :func:`cli_timing` runs each request, interleaved: the variables set for the child."""
+
+
+def cli_timing(repeats: int = 3, variants: dict | None = None) -> dict:
     """The whole ``cradle plan`` (issue 11: start-up, model and NLP from the caches, solve,
     smoothing, check, save) for each of :data:`CLI_REQUESTS`, each a new process: CPU
     (user + system of the child) and wall time [s], the median of ``repeats``, after one run
     that fills the caches (a first run after an installation compiles the NLP: about 30 s,
-    not counted here). ``extra_env``: variables set for the child (``title`` names them)."""
+    not counted here); each of ``variants`` (:data:`CLI_VARIANTS`) in turn for every repeat,
+    so that they share the machine's drift. Returns ``{variant: {request: row}}``."""
     import resource
     import subprocess
     import sys
     import tempfile
     from pathlib import Path
 
+    variants = CLI_VARIANTS if variants is None else variants
     cradle = str(Path(sys.executable).with_name("cradle"))
-    env = dict(os.environ)
-    env.pop("PYTHONDONTWRITEBYTECODE", None)      # as installed: the byte code is kept
-    env.update(extra_env or {})
-    print(f"\n== the whole cradle plan{title}, one process per request (median of {repeats}; "
-          f"load average {os.getloadavg()[0]:.1f}) ==", flush=True)
-    print(f"{'request':<36} {'exit':>4} {'CPU s':>7} {'wall s':>7}", flush=True)
-    rows = {}
+    base = dict(os.environ)
+    base.pop("PYTHONDONTWRITEBYTECODE", None)      # as installed: the byte code is kept
+    envs = {name: dict(base, **extra) for name, extra in variants.items()}
+    names = list(variants)
+    print(f"\n== the whole cradle plan, one process per request (median of {repeats}, the "
+          f"variants interleaved; load average {os.getloadavg()[0]:.1f}) ==", flush=True)
+    print(f"{'request':<36} {'exit':>4} " + " ".join(f"{'CPU s ' + str(k + 1):>8} "
+                                                      f"{'wall s ' + str(k + 1):>8}"
+                                                      for k in range(len(names))), flush=True)
+    print("  " + "; ".join(f"{k + 1}: {n}" for k, n in enumerate(names)), flush=True)
+    rows: dict = {n: {} for n in names}
     with tempfile.TemporaryDirectory() as tmp:
         for label, args, who in CLI_REQUESTS:
             patient = ENVELOPE_PATIENTS.get(who, None) if isinstance(who, str) else who
@@ -237,22 +248,32 @@ def cli_timing(repeats: int = 3, extra_env: dict | None = None, title: str = "")
                 pfile.write_text("".join(f"{k} = {v!r}\n" for k, v in (
                     ("a", patient.a), ("b", patient.b), ("mass", patient.mass), ("mu", patient.mu))))
                 argv += ["--patient", str(pfile)]
-            subprocess.run(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            cpu, wall, code = [], [], 0
+            for name in names:
+                subprocess.run(argv, env=envs[name], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+            cpu: dict = {n: [] for n in names}
+            wall: dict = {n: [] for n in names}
+            codes = {n: 0 for n in names}
             for _ in range(repeats):
-                r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
-                code = subprocess.run(argv, env=env, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL).returncode
-                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                wall.append(time.perf_counter() - t0)
-                cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
-            rows[label] = {"exit": code, "cpu_s": float(np.median(cpu)),
-                           "wall_s": float(np.median(wall))}
-            print(f"{label:<36} {code:>4d} {rows[label]['cpu_s']:7.3f} "
-                  f"{rows[label]['wall_s']:7.3f}", flush=True)
-    cpus = [r["cpu_s"] for r in rows.values()]
-    print(f"whole cradle plan{title}: median CPU {np.median(cpus):.3f} s, max "
-          f"{np.max(cpus):.3f} s over {len(rows)} requests (target: median <= 1 s)", flush=True)
+                for name in names:
+                    r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+                    codes[name] = subprocess.run(argv, env=envs[name], stdout=subprocess.DEVNULL,
+                                                 stderr=subprocess.DEVNULL).returncode
+                    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    wall[name].append(time.perf_counter() - t0)
+                    cpu[name].append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+            for name in names:
+                rows[name][label] = {"exit": codes[name], "cpu_s": float(np.median(cpu[name])),
+                                     "wall_s": float(np.median(wall[name]))}
+            code = max(codes.values(), key=abs)
+            print(f"{label:<36} {code:>4d} " + " ".join(
+                f"{rows[n][label]['cpu_s']:8.3f} {rows[n][label]['wall_s']:8.3f}" for n in names),
+                flush=True)
+    for name in names:
+        cpus = [r["cpu_s"] for r in rows[name].values()]
+        print(f"whole cradle plan, {name}: median CPU {np.median(cpus):.3f} s, max "
+              f"{np.max(cpus):.3f} s over {len(cpus)} requests (target: median <= 1 s)",
+              flush=True)
     return rows
 
 
@@ -401,8 +422,6 @@ def run() -> dict:
                                                      patient, limits).doc)
     env = envelope(planner)
     cli = cli_timing()
-    cli_interpreted = cli_timing(extra_env={"CRADLE_FUNCTION_CODEGEN": "0"},
-                                 title=" (model functions interpreted)")
     knots = knots_side_by_side()
 
     small = Planner(n_intervals=20)
@@ -419,7 +438,7 @@ def run() -> dict:
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
             "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env,
-            "cli": cli, "cli_interpreted": cli_interpreted, "check": check, "knots": knots}
+            "cli": cli, "check": check, "knots": knots}
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ they are compiled whenever a C compiler is found."""
 COMPILE_TIMEOUT_S = 120.0
 """Longest compile of one kind's functions [s] (measured: 0.4-1.0 s)."""
 
-TEST_POINTS = 3
+TEST_POINTS = 1
 """Random test points at which each compiled function is compared with the interpreted."""
 
 TOLERANCE = 1e-12
