@@ -221,20 +221,19 @@ def test_a_serialized_function_file_others_may_write_is_not_read(cache, monkeypa
     assert function_cache._read(path) is not None
 
 
-def test_the_command_line_says_when_it_compiles_the_model(cache, monkeypatch, tmp_path):
+def test_the_command_line_says_when_it_compiles_the_model(cache, monkeypatch, turn_plan_file):
     """A first ``cradle`` run on a fresh cache compiles the model's functions (a few
     seconds): each kind is said on stderr, and a second run compiles nothing."""
     import subprocess
     import sys
 
-    env = dict(os.environ, CRADLE_NLP_CODEGEN="0")
-    argv = [sys.executable, "-m", "planner.cli", "plan", "recenter", "--from-x", "0.05",
-            "-o", str(tmp_path / "plan.json")]
-    first = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    argv = [sys.executable, "-m", "planner.cli", "check", str(turn_plan_file)]
+    first = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert first.returncode == 0, first.stderr
     said = [ln for ln in first.stderr.splitlines() if "compiling the model's" in ln]
-    assert {ln.split("model's ")[1].split(" functions")[0] for ln in said} >= {
-        "bed-model", "forward", "stage", "qacc"}
-    again = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    assert {ln.split("model's ")[1].split(" functions")[0] for ln in said} == {
+        "bed-model", "forward", "stage"}
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "compiling the model's" not in again.stderr
-    assert len(list(cache.glob("functions-*.so"))) >= 4
+    assert again.stdout == first.stdout                  # the same report
+    assert len(list(cache.glob("functions-*.so"))) == 3
