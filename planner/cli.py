@@ -340,7 +340,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "thesis's sequential strategy (3.2: alpha first, then the body), for "
                         "comparison")
     p.add_argument("--knots", type=integer(10, 1000), default=100,
-                   help="number of NLP intervals [count] (10 to 1000, default 100)")
+                   help="number of NLP intervals [count] (10 to 1000, default 100; fewer plan "
+                        "faster and the turn longer: 50 solved about 3 times faster, the turns "
+                        "1-16 %% longer in make bench's 'fewer knots')")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_plan)
