@@ -31,6 +31,7 @@ import json
 import os
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -50,7 +51,7 @@ TOLERANCE = 1e-12
 """Largest difference at a test point, relative to ``1 + |value|`` [-] (measured: 0, the
 compiled code performs the same operations in the same order)."""
 
-REPORT = None
+REPORT: Callable[[str], None] | None = None
 """Where a compile is said when the caller passes no ``progress`` (a callable of one line;
 the command line sets its progress lines, :func:`planner.commandline.run`); None: nowhere."""
 
