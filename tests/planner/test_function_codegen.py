@@ -237,3 +237,14 @@ def test_the_command_line_says_when_it_compiles_the_model(cache, monkeypatch, tu
     assert again.returncode == 0 and "compiling the model's" not in again.stderr
     assert again.stdout == first.stdout                  # the same report
     assert len(list(cache.glob("functions-*.so"))) == 3
+
+
+def test_a_compiler_that_fails_leaves_the_interpreted_functions(cache, monkeypatch, bed):
+    monkeypatch.setenv("CC", "false")          # found on the path, compiles nothing
+    interp = _interpreted(monkeypatch, lambda: BedModel(bed))
+    model = BedModel(bed)
+    assert not _is_compiled(model.beta1_fn)
+    assert function_codegen.STATUS["bed-model"].startswith("interpreted (compile failed")
+    assert not list(cache.glob("*.so")) and not list(cache.glob("build-*"))
+    np.testing.assert_array_equal(model.solve_beta1(0.4, 1.3, PATIENT),
+                                  interp.solve_beta1(0.4, 1.3, PATIENT))
