@@ -97,7 +97,7 @@ def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
     if function_codegen.enabled() and key in _MEMORY:
         return dict(_MEMORY[key])
     out = function_codegen.compiled_functions(stem, functions)
-    if out is not functions:        # compiled (not the interpreted ones handed back)
+    if function_codegen.enabled():  # compiled, or a compile that failed: not tried again here
         _MEMORY[key] = out
     return dict(out)
 

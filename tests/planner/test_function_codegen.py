@@ -248,3 +248,8 @@ def test_a_compiler_that_fails_leaves_the_interpreted_functions(cache, monkeypat
     assert not list(cache.glob("*.so")) and not list(cache.glob("build-*"))
     np.testing.assert_array_equal(model.solve_beta1(0.4, 1.3, PATIENT),
                                   interp.solve_beta1(0.4, 1.3, PATIENT))
+    # tried once a process: the next model does not run the failing compiler again
+    calls = []
+    real = function_codegen._compile
+    monkeypatch.setattr(function_codegen, "_compile", lambda *a: calls.append(a) or real(*a))
+    assert not _is_compiled(BedModel(bed).beta1_fn) and calls == []
