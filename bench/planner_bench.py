@@ -320,6 +320,36 @@ def knots_side_by_side(counts: tuple[int, ...] = KNOT_COUNTS) -> dict:
     return rows
 
 
+def fatrop_side_by_side(n_intervals: int = 50) -> dict:
+    """fatrop against IPOPT on the same NLP (the default 30-degree turn, ``n_intervals``
+    knots, the same guess and parameters): solve time [s], iterations, the time in the NLP's
+    functions [s] and the optimum's duration [s]. IPOPT's functions are the compiled
+    library; fatrop's are interpreted (its structure detection needs the symbolic NLP, and
+    generating C from the expanded NLP is not viable: at 50 knots CasADi's jit wrote 68 MB of
+    C, on which gcc -O1 had used 11 GB and 8 minutes without finishing, session 11)."""
+    from planner.guess import initial_guess
+    from planner.nlp_fatrop import FatropRepositioningNLP
+
+    planner = Planner(n_intervals=n_intervals, progress=lambda msg: None)
+    task, patient, limits = Task("turn", "left", math.radians(30.0)), Patient(), Limits()
+    sol, spec, _, params = planner.solve_nlp(task, patient, limits)
+    w0 = initial_guess(planner.model, planner.nlp, spec, patient, limits)
+    again = planner.nlp.solve(params, w0)
+    fns = sum(v for k, v in planner.nlp.solver.stats().items()
+              if k.startswith("t_proc_nlp") and isinstance(v, float))
+    fat = FatropRepositioningNLP(planner.bed, n_intervals)
+    fs = min((fat.solve(params, w0) for _ in range(2)), key=lambda r: r.solve_time_s)
+    fat_fns = sum(v for k, v in fs.raw["stats"].items()
+                  if k.startswith("t_proc_nlp") and isinstance(v, float))
+    print(f"\nIPOPT (compiled) against fatrop (interpreted), {n_intervals} knots, 30-degree turn: "
+          f"IPOPT {again.solve_time_s:.3f} s ({again.iterations} it, functions {fns:.3f} s), "
+          f"fatrop {fs.solve_time_s:.3f} s ({fs.iterations} it, functions {fat_fns:.3f} s; its "
+          f"own {fs.solve_time_s - fat_fns:.3f} s); durations {again.duration:.4f} / "
+          f"{fs.duration:.4f} s", flush=True)
+    return {"ipopt_s": again.solve_time_s, "ipopt_functions_s": fns,
+            "fatrop_s": fs.solve_time_s, "fatrop_functions_s": fat_fns}
+
+
 def check_side_by_side(planner: Planner, doc: dict, repeats: int = 5) -> dict:
     """The replay check of one plan with the model's functions compiled and interpreted
     (:mod:`planner.function_codegen`), interleaved: CPU medians [s] and whether the two
@@ -423,6 +453,7 @@ def run() -> dict:
     env = envelope(planner)
     cli = cli_timing()
     knots = knots_side_by_side()
+    fatrop = fatrop_side_by_side()
 
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
@@ -438,7 +469,8 @@ def run() -> dict:
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
             "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env,
-            "cli": cli, "check": check, "knots": knots}
+            "cli": cli, "check": check, "knots": knots,
+            "fatrop": fatrop}
 
 
 if __name__ == "__main__":
