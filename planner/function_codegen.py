@@ -27,7 +27,6 @@ interpreted functions are used: never a wrong answer.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import tempfile
@@ -109,15 +108,12 @@ def agrees(compiled: dict[str, ca.Function], reference: dict[str, ca.Function]) 
 
 def _load(root: Path, stem: str, reference: dict[str, ca.Function]) -> dict | None:
     """The compiled functions of ``stem`` if its index, checksum and test points agree."""
-    from .nlp_codegen import _sha256, private
+    from .nlp_codegen import indexed_library
 
+    lib = indexed_library(root, _index(root, stem))
+    if lib is None:
+        return None
     try:
-        index = json.loads(_index(root, stem).read_text())
-        lib = root / str(index["lib"])
-        if lib.parent != root or not lib.is_file() or not private(root, _index(root, stem), lib):
-            return None
-        if _sha256(lib) != index["sha256"]:
-            return None
         compiled = {name: ca.external(fn.name(), str(lib)) for name, fn in reference.items()}
     except Exception:  # noqa: BLE001 - unreadable index, foreign library, missing symbol
         return None
@@ -144,7 +140,7 @@ def compiled_functions(stem: str, functions: dict[str, ca.Function],
     else compiled and written to it; the interpreted ``functions`` themselves when
     compiling is off (:func:`enabled`), fails or its result does not agree.
     :data:`STATUS` records which; ``progress(line)`` (else :data:`REPORT`) hears of a compile."""
-    from .nlp_codegen import _atomic_write, _sha256, cache_dir, compiler, private
+    from .nlp_codegen import cache_dir, compiler, private, store_library
 
     kind = stem.split("-", 1)[-1].rsplit("-", 1)[0]
     if not enabled():
@@ -169,18 +165,10 @@ def compiled_functions(stem: str, functions: dict[str, ca.Function],
         if say is not None:
             say(f"compiling the model's {kind} functions (once, ~1 s)")
         with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:
-            built = _compile(functions, cc, Path(tmp))
-            digest = _sha256(built)
-            lib = root / f"{stem}-{digest[:16]}.so"
-            os.chmod(built, 0o755)      # whatever the umask: only its owner may write it
-            os.replace(built, lib)
-        _atomic_write(_index(root, stem), json.dumps({"lib": lib.name, "sha256": digest}).encode())
+            store_library(root, stem, _index(root, stem), _compile(functions, cc, Path(tmp)))
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         STATUS[kind] = f"interpreted (compile failed: {exc})"
         return functions
-    for old in root.glob(f"{stem}-*.so"):
-        if old != lib:
-            old.unlink(missing_ok=True)
     found = _load(root, stem, functions)
     if found is None:
         STATUS[kind] = "interpreted (the compiled functions failed their check)"

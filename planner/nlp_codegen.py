@@ -172,18 +172,46 @@ def _index(root: Path, key: str) -> Path:
     return root / f"nlp-{key}.json"
 
 
+def indexed_library(root: Path, index_path: Path) -> Path | None:
+    """The library in ``root`` that the index ``index_path`` names (``{"lib", "sha256"}``),
+    if it is there, in ``root`` itself, private (:func:`private`, with the index and the
+    folder) and of that checksum; else None. (Whether it computes the right things is the
+    caller's test.)"""
+    try:
+        index = json.loads(index_path.read_text())
+        lib = root / str(index["lib"])
+        if lib.parent != root or not lib.is_file() or not private(root, index_path, lib):
+            return None
+        return lib if _sha256(lib) == index["sha256"] else None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def store_library(root: Path, prefix: str, index_path: Path, built: Path) -> Path:
+    """Put the freshly built library ``built`` into the cache folder ``root`` as
+    ``<prefix>-<its checksum>.so`` (only its owner may write it, whatever the umask), write
+    the index ``index_path`` naming it (atomically) and remove the older libraries of
+    ``prefix``; returns the library's path. The file name carries the checksum: a process
+    never loads two different libraries from one path (the dynamic loader would hand back
+    the first)."""
+    digest = _sha256(built)
+    lib = root / f"{prefix}-{digest[:16]}.so"
+    os.chmod(built, 0o755)
+    os.replace(built, lib)
+    _atomic_write(index_path, json.dumps({"lib": lib.name, "sha256": digest}).encode())
+    for old in root.glob(f"{prefix}-*.so"):
+        if old != lib:
+            try:
+                old.unlink(missing_ok=True)
+            except OSError:
+                pass
+    return lib
+
+
 def _load(root: Path, key: str, nlp_def: dict, n_p: int) -> str | None:
     """The cached library of ``key`` if its index, checksum and test point all agree."""
-    try:
-        index = json.loads(_index(root, key).read_text())
-        lib = root / str(index["lib"])
-        if lib.parent != root or not lib.is_file() or not private(root, _index(root, key), lib):
-            return None
-        if _sha256(lib) != index["sha256"]:
-            return None
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return str(lib) if agrees(str(lib), nlp_def, n_p) else None
+    lib = indexed_library(root, _index(root, key))
+    return str(lib) if lib is not None and agrees(str(lib), nlp_def, n_p) else None
 
 
 def _compile(solver, name: str, cc: str, workdir: Path, out: Path, timeout_s: float) -> None:
@@ -246,17 +274,9 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
             work = Path(tmp)
             built = work / "nlp.so"
             _compile(solver, "nlp", cc, work, built, timeout_s)
-            digest = _sha256(built)
-            lib = root / f"nlp-{key}-{digest[:16]}.so"
-            os.chmod(built, 0o755)      # whatever the umask: only its owner may write it
-            os.replace(built, lib)
-        _atomic_write(_index(root, key),
-                      json.dumps({"lib": lib.name, "sha256": digest}).encode())
+            store_library(root, f"nlp-{key}", _index(root, key), built)
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         return None, f"compile failed: {exc}"
-    for old in root.glob(f"nlp-{key}-*.so"):
-        if old != lib:
-            old.unlink(missing_ok=True)
     found = _load(root, key, nlp_def, n_p)
     if found is None:
         return None, "the compiled library failed its check"
