@@ -93,13 +93,12 @@ def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
         return functions
     from . import function_codegen
 
+    if not function_codegen.enabled():
+        return function_codegen.compiled_functions(stem, functions)   # interpreted, says why
     key = str(path) + ".so"
-    if function_codegen.enabled() and key in _MEMORY:
-        return dict(_MEMORY[key])
-    out = function_codegen.compiled_functions(stem, functions)
-    if function_codegen.enabled():  # compiled, or a compile that failed: not tried again here
-        _MEMORY[key] = out
-    return dict(out)
+    if key not in _MEMORY:          # compiled, or a compile that failed: not tried again here
+        _MEMORY[key] = function_codegen.compiled_functions(stem, functions)
+    return dict(_MEMORY[key])
 
 
 def _read(path: Path) -> dict[str, ca.Function] | None:
