@@ -36,6 +36,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .interrupts import interruptible
+
 ENV = "CRADLE_FUNCTION_CODEGEN"
 """Environment variable: ``0`` keeps the interpreted functions (the reference); otherwise
 they are compiled whenever a C compiler is found."""
@@ -115,7 +117,7 @@ def _load(root: Path, stem: str, reference: dict[str, ca.Function]) -> dict | No
         return None
     try:
         compiled = {name: ca.external(fn.name(), str(lib)) for name, fn in reference.items()}
-    except Exception:  # noqa: BLE001 - unreadable index, foreign library, missing symbol
+    except Exception:  # noqa: BLE001 - a foreign library, a missing symbol
         return None
     return compiled if agrees(compiled, reference) else None
 
@@ -164,7 +166,8 @@ def compiled_functions(stem: str, functions: dict[str, ca.Function],
         say = progress or REPORT
         if say is not None:
             say(f"compiling the model's {kind} functions (once, ~1 s)")
-        with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:
+        # a Ctrl-C meanwhile (the compiler killed with us) is the user's, not a failed compile
+        with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp, interruptible():
             store_library(root, stem, _index(root, stem), _compile(functions, cc, Path(tmp)))
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         STATUS[kind] = f"interpreted (compile failed: {exc})"

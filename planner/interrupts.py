@@ -7,7 +7,11 @@ failed solve like any other. Measured on ``cradle plan turn``: a Ctrl-C during t
 IPOPT solve made the planner try its second guess and save a VALID plan (exit 0); during
 the largest-turn search it counted as a candidate that does not solve, and the search went
 on. :func:`interruptible` notes a SIGINT that arrives while it is active and raises the
-``KeyboardInterrupt`` once the solver has returned.
+``KeyboardInterrupt`` once the solver has returned, also when the call ended in an exception
+(what the SIGINT became: CasADi's ``RuntimeError``, or the C compiler that a Ctrl-C at the
+terminal killed too, :mod:`planner.nlp_codegen`, :mod:`planner.function_codegen`: measured
+before, a Ctrl-C during the first run's compile of the model's functions was taken for a
+failed compile and the plan went on, exit 0).
 """
 
 from __future__ import annotations
@@ -37,6 +41,10 @@ def interruptible() -> Iterator[None]:
     signal.signal(signal.SIGINT, note)
     try:
         yield
+    except Exception as exc:    # what the SIGINT turned into (a failed solve, a killed compiler)
+        if received:
+            raise KeyboardInterrupt from exc
+        raise
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if received:

@@ -40,6 +40,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .interrupts import interruptible
+
 FORMULATION = "nlp-2"
 """Version of the NLP's formulation: bump it when the NLP changes (its variables,
 constraints, objective or parameter layout), so that a cached library is not re-used."""
@@ -270,7 +272,7 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
         remove_stale_builds(root, timeout_s + 60.0)
         progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; ~20 s)")
         solver = ca.nlpsol("nlp", "ipopt", nlp_def, {"expand": False})
-        with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp:
+        with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp, interruptible():
             work = Path(tmp)
             built = work / "nlp.so"
             _compile(solver, "nlp", cc, work, built, timeout_s)

@@ -253,3 +253,35 @@ def test_a_compiler_that_fails_leaves_the_interpreted_functions(cache, monkeypat
     real = function_codegen._compile
     monkeypatch.setattr(function_codegen, "_compile", lambda *a: calls.append(a) or real(*a))
     assert not _is_compiled(BedModel(bed).beta1_fn) and calls == []
+
+
+def test_ctrl_c_during_the_first_runs_compile_ends_the_command(cache, tmp_path, turn_plan_file):
+    """A Ctrl-C at the terminal reaches the compiler too (the whole foreground group): the
+    killed compiler is the user's interrupt, not a failed compile after which the command
+    goes on interpreted (measured before: exit 0, the plan checked to its end). Here the
+    compiler is gcc behind a 3 s pause, so that the signal comes while it runs."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cc = tmp_path / "slow-cc"
+    cc.write_text('#!/bin/sh\nsleep 3\nexec gcc "$@"\n')
+    cc.chmod(0o755)
+    env = dict(os.environ, CC=str(cc))
+    proc = subprocess.Popen([sys.executable, "-m", "planner.cli", "check", str(turn_plan_file)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert proc.stderr is not None
+    seen = []
+    for line in proc.stderr:              # until the first compile has started
+        seen.append(line)
+        if "compiling the model's" in line:
+            break
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGINT)    # as the terminal does: the compiler too
+    rest, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, "".join(seen) + err
+    assert "interrupted" in err and not rest.strip()
+    assert not list(cache.glob("*.so")) and not list(cache.glob("build-*"))

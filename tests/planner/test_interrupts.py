@@ -66,3 +66,26 @@ def test_a_program_s_own_sigint_handler_is_left_alone():
         assert seen == [signal.SIGINT]
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+def test_a_ctrl_c_that_ended_the_call_in_another_exception_is_raised_as_the_interrupt():
+    """What a SIGINT becomes inside a call may be another exception (a compiler that the
+    terminal's Ctrl-C killed too: CalledProcessError; CasADi's RuntimeError): the caller's
+    ``except`` of those must not take the user's interrupt for a failure."""
+    import subprocess
+    import time
+
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            with interruptible():
+                try:
+                    os.kill(os.getpid(), signal.SIGINT)    # the terminal signals us ...
+                    time.sleep(1.0)
+                except KeyboardInterrupt:    # ... inside the call, which makes it a failure
+                    raise subprocess.CalledProcessError(-2, "gcc") from None
+        except (OSError, subprocess.SubprocessError, RuntimeError):
+            pytest.fail("the Ctrl-C was taken for a failed compile")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+    with pytest.raises(subprocess.CalledProcessError):                     # no SIGINT: as is
+        with interruptible():
+            raise subprocess.CalledProcessError(1, "gcc")
