@@ -55,6 +55,24 @@ MAX_ITER = 150
 """IPOPT iteration cap: solvable requests converge in 15 to 40 iterations here; a request
 that needs more is treated as infeasible (and the planner tries its other guesses)."""
 
+IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
+                 "acceptable_tol": 1e-6, "mu_strategy": "adaptive",
+                 "adaptive_mu_globalization": "never-monotone-mode",
+                 "alpha_for_y": "min-dual-infeas",
+                 "linear_solver": "mumps", "mumps_pivot_order": MUMPS_PIVOT_ORDER}
+"""IPOPT's options for every solve. Besides the adaptive barrier strategy, two differ from
+IPOPT's defaults:
+``adaptive_mu_globalization = never-monotone-mode`` (the adaptive barrier update is not
+switched to the monotone mode when a step makes too little progress) and ``alpha_for_y =
+min-dual-infeas`` (the multipliers' step the one that least leaves the dual infeasible).
+Measured side by side on the envelope subset (147 requests, 100 knots, one run each, one
+BLAS thread): all VALID either way, IPOPT iterations per plan median 18 -> 17, 90th
+percentile 50 -> 29, largest 106 -> 56; the slowest solve 2.46 -> 1.27 s; durations within
+-0.001 to +0.059 s. At 50 knots: 90th percentile 35 -> 28, largest 86 -> 58, all VALID. On
+the 70- and 80-degree left turns (default patient): 39 and 67 iterations with IPOPT's
+defaults, 23 and 41 with never-monotone-mode alone, 40 and 32 with alpha_for_y alone, 24 and
+25 with both."""
+
 
 def triple_integrator_step(p, v, a, j, h):
     """The state after ``h`` seconds of constant jerk ``j`` from ``(p, v, a)``, exactly:
@@ -211,9 +229,7 @@ class RepositioningNLP:
 
         opts = {"expand": EXPAND and not self.compiled, "print_time": False}
         if solver == "ipopt":
-            opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
-                             "acceptable_tol": 1e-6, "mu_strategy": "adaptive",
-                             "linear_solver": "mumps", "mumps_pivot_order": MUMPS_PIVOT_ORDER}
+            opts["ipopt"] = dict(IPOPT_OPTIONS)
         else:
             from .errors import ParameterError
 
@@ -332,12 +348,9 @@ class RepositioningNLP:
     def _warm_solver(self):
         if self._warm is None:
             opts = {"print_time": False,
-                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
-                              "acceptable_tol": 1e-6, "warm_start_init_point": "yes",
+                    "ipopt": {**IPOPT_OPTIONS, "warm_start_init_point": "yes",
                               "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8,
-                              "warm_start_slack_bound_push": 1e-8, "mu_init": 1e-5,
-                              "linear_solver": "mumps",
-                              "mumps_pivot_order": MUMPS_PIVOT_ORDER}}
+                              "warm_start_slack_bound_push": 1e-8, "mu_init": 1e-5}}
             if not self.compiled:
                 opts["expand"] = True
             self._warm = {"solver": ca.nlpsol("repositioning_warm", "ipopt", self._nlp_source(),
