@@ -43,6 +43,7 @@ from ..fold import FOLD_NODES, NO_FOLD, ceiling_and_folds
 from ..guess import fold_sign, initial_guess, remainder_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
+from ..refine import refined, refinement
 from ..smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
 from ..tasks import Task
 from . import PlanContext, PlanResult
@@ -57,9 +58,10 @@ TIGHTENABLE = ("theta_rate", "theta_acc", "gamma_rate", "gamma_acc", "phi_rate",
                "phi_jerk", "com_speed", "com_acc")
 """The rate-type :class:`planner.params.Limits` fields a re-plan may lower."""
 NO_SLIP_MARGIN = 1e-4
-"""No-slip margin [-] the first NLP solve already keeps: the checker gives the no-slip
-rows no tolerance, and an NLP solved to its constraint tolerance (~1e-8) with the no-slip
-row active would otherwise fail its check by that much and be re-planned."""
+"""No-slip margin [-] the first NLP solve already keeps at 100 knots: the checker gives
+the no-slip rows no tolerance, and an NLP solved to its constraint tolerance (~1e-8) with
+the no-slip row active would otherwise fail its check by that much and be re-planned.
+Fewer knots keep more (:func:`no_slip_margin`)."""
 TIME_SCALE_MARGIN = 0.01
 """``eps`` of :func:`time_scale`: the slowed profile stays this fraction inside its
 rate-type limits."""
@@ -223,13 +225,26 @@ def crosses_fold(context: PlanContext, sol: NLPSolution, spec, patient: Patient,
     return bool(np.any(side != side[0]))
 
 
+def no_slip_margin(n_intervals: int) -> float:
+    """The no-slip margin [-] the first NLP solve of ``n_intervals`` knot intervals keeps:
+    :data:`NO_SLIP_MARGIN` ``(100 / N)^2`` (never less). The NLP imposes the no-slip rows
+    at its knots; between two knots the margin of the smooth motion dips below the knots'
+    by about its curvature times ``h^2 / 8``, which grows with the square of the interval
+    ``h = T / N``. Measured (smoothed through 100 sub-intervals, :mod:`planner.refine`):
+    with 1e-4 at every knot count, the check found the no-slip rows exceeded by 2.4e-7 to
+    3.2e-4 at 30 knots (turns of 50, 70 and 80 degrees) and by 1.5e-5 at 50 knots (80
+    degrees), each answered by a second NLP solve."""
+    return NO_SLIP_MARGIN * max(1.0, (100.0 / float(n_intervals)) ** 2)
+
+
 def nlp_plans(context: PlanContext, task: Task, patient: Patient, limits: Limits,
               weights: Weights = Weights()) -> bool:
     """Whether ``task``'s NLP solves and its solution stays on one side of the fold
     (:func:`crosses_fold`; a crossing is not retried from the second guess, which measured
     at 80 deg and mu 0.35 crossed too): a candidate for the largest turn."""
-    sol, spec, sheet, _ = solve_nlp(context, task, patient, limits, weights, NO_SLIP_MARGIN,
-                                    retry_fold=False, max_iter=SEARCH_MAX_ITER)
+    sol, spec, sheet, _ = solve_nlp(context, task, patient, limits, weights,
+                                    no_slip_margin(context.n_intervals), retry_fold=False,
+                                    max_iter=SEARCH_MAX_ITER)
     return sol.success and not crosses_fold(context, sol, spec, patient, sheet)
 
 
@@ -314,7 +329,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
     timings are ``nlp_s``, ``smooth_s``, ``check_s`` [s]. Raises :class:`PlanInfeasible`."""
     rate_hz = CONTROL_RATE_HZ if rate_hz is None else rate_hz
     progress = context.progress
-    tightening = NO_SLIP_MARGIN
+    tightening = no_slip_margin(context.n_intervals)
     nlp_limits = limits
     timings = {"nlp_s": 0.0, "smooth_s": 0.0, "check_s": 0.0}
     max_shift = None
@@ -368,12 +383,16 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                  largest(limits, hint) if task.kind in TURNS else None)
         t0 = time.perf_counter()
         progress("smoothing the joint profiles (ruckig)")
-        knots = joint_knots(context, sol, patient, sheet)
+        # the NLP's motion between its knots too, so that ruckig's segments are as short
+        # as at 100 knots (planner.refine)
+        motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha, patient),
+                         refinement(len(sol.jerk)))
+        knots = joint_knots(context, motion, patient, sheet)
         profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits,
                          mirrored=task.kind in MIRRORED and task.side == "right"
                          and mirror_symmetric(context.bed))
         t, q, qd, qa = profile.sample(rate_hz)
-        p_plan, _, _, jerk_plan = planned_pose(sol, profile, t)
+        p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
         scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q, qd,
                                            qa, jerk_plan)), MAX_TIME_SCALE)
         timings["smooth_s"] += time.perf_counter() - t0
@@ -381,7 +400,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         for _ in range(MAX_RESCALES + 1):
             t0 = time.perf_counter()
             t, q, qd, qa = profile.sample(rate_hz, scale)
-            p_plan, pd_plan, pa_plan, jerk_plan = scaled_planned_pose(sol, profile, t, scale)
+            p_plan, pd_plan, pa_plan, jerk_plan = scaled_planned_pose(motion, profile, t, scale)
             timings["smooth_s"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             progress(f"checking: replaying {len(t)} samples through the forward model"
