@@ -5,7 +5,7 @@ Printed in one run on this machine:
   warm re-solve for another patient;
 * the same NLP solved with scipy's SLSQP and finite-difference gradients (values from the
   same CasADi functions, no derivatives), at a small knot count where it can finish and at
-  100 knots under a time budget, and the ratio to IPOPT at the same size;
+  the planner's default knots under a time budget, and the ratio to IPOPT at the same size;
 * the smoothed turn's duration against the ruckig time-optimal profile of phi alone under
   the same comfort limits (a lower bound), and against the thesis strategy's duration;
 * the minimum no-slip margin with the factor of safety on the smoothed samples;
@@ -30,6 +30,7 @@ import numpy as np
 
 from planner.feasibility import PlanInfeasible
 from planner.guess import initial_guess
+from planner.knots import DEFAULT_INTERVALS
 from planner.params import Limits, Patient
 from planner.planning import Planner
 from planner.tasks import Task
@@ -320,7 +321,7 @@ def knots_side_by_side(counts: tuple[int, ...] = KNOT_COUNTS) -> dict:
     return rows
 
 
-def fatrop_side_by_side(n_intervals: int = 50) -> dict:
+def fatrop_side_by_side(n_intervals: int = DEFAULT_INTERVALS) -> dict:
     """fatrop against IPOPT on the same NLP (the default 30-degree turn, ``n_intervals``
     knots, the same guess and parameters): solve time [s], iterations, the time in the NLP's
     functions [s] and the optimum's duration [s]. IPOPT's functions are the compiled
@@ -414,9 +415,10 @@ def compiled_vs_interpreted(task: Task, patient: Patient, limits: Limits) -> dic
 def run() -> dict:
     task = Task("turn", "left", math.radians(30.0))
     patient, limits = Patient(), Limits()
-    print("== planner: 30-degree left turn, default patient, 100 knots ==", flush=True)
     t0 = time.perf_counter()
     planner = Planner()
+    print(f"== planner: 30-degree left turn, default patient, {planner.n_intervals} knots ==",
+          flush=True)
     nlp = planner.nlp
     build = time.perf_counter() - t0
     sol, *_ = planner.solve_nlp(task, patient, limits)
@@ -460,15 +462,15 @@ def run() -> dict:
     print(f"SLSQP + finite differences, 20 knots {r20['time_s']:8.3f} s   ({r20['iterations']} iterations, "
           f"{r20['message']}); "
           f"IPOPT same NLP {r20['ipopt_time_s']:.3f} s; ratio {r20['time_s'] / r20['ipopt_time_s']:.0f}x")
-    r100 = slsqp_solve(planner, task, patient, limits, SLSQP_BUDGET_S)
-    print(f"SLSQP + finite differences, 100 knots {r100['time_s']:7.3f} s   "
-          f"({r100['iterations']} iterations, "
-          f"{r100['message']}); "
-          f"IPOPT {r100['ipopt_time_s']:.3f} s; ratio >= {r100['time_s'] / r100['ipopt_time_s']:.0f}x")
+    r_def = slsqp_solve(planner, task, patient, limits, SLSQP_BUDGET_S)
+    print(f"SLSQP + finite differences, {planner.n_intervals} knots {r_def['time_s']:8.3f} s   "
+          f"({r_def['iterations']} iterations, "
+          f"{r_def['message']}); "
+          f"IPOPT {r_def['ipopt_time_s']:.3f} s; ratio {r_def['time_s'] / r_def['ipopt_time_s']:.0f}x")
     return {"build_s": build, "cold_s": cold, "warm_s": warm.solve_time_s,
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
-            "slsqp_20": r20, "slsqp_100": r100, "codegen": codegen, "envelope": env,
+            "slsqp_20": r20, "slsqp_default": r_def, "codegen": codegen, "envelope": env,
             "cli": cli, "check": check, "knots": knots,
             "fatrop": fatrop}
 

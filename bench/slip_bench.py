@@ -23,6 +23,7 @@ import numpy as np
 
 from planner import Planner, Task
 from runtime.replan import (
+    REST_INTERVALS,
     ReliefRequest,
     ReplanRefused,
     ReplanRequest,
@@ -106,11 +107,13 @@ def replan_cases(doc: dict) -> dict:
 
 REPLAN_VARIANTS = {"cold, 100 knots": {"rest_intervals": 100},
                    "warm, 100 knots": {"rest_intervals": 100, "warm_start": True},
-                   "cold, 50 knots": {},
-                   "warm, 50 knots": {"warm_start": True}}
+                   "cold, 50 knots": {"rest_intervals": 50},
+                   f"cold, {REST_INTERVALS} knots": {},
+                   f"warm, {REST_INTERVALS} knots": {"warm_start": True}}
 """The ways :func:`runtime.replan.plan_rest` is timed side by side: knots of the first NLP,
 and the NLP's guess (cold: minimum-jerk; warm: the running plan's rest,
-:func:`planner.guess.remainder_guess`). ``cold, 50 knots`` is the re-plan's default."""
+:func:`planner.guess.remainder_guess`). ``cold, 30 knots`` (:data:`runtime.replan.REST_INTERVALS`) is
+the re-plan's default."""
 
 
 def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:

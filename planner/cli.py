@@ -26,6 +26,7 @@ from .commandline import (
     written_together,
 )
 from .errors import ParameterError
+from .knots import DEFAULT_INTERVALS
 
 
 # ---------------------------------------------------------------------------- commands
@@ -339,10 +340,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="optimal: one NLP over the whole motion (the default); thesis: the "
                         "thesis's sequential strategy (3.2: alpha first, then the body), for "
                         "comparison")
-    p.add_argument("--knots", type=integer(10, 1000), default=100,
-                   help="number of NLP intervals [count] (10 to 1000, default 100; fewer plan "
-                        "faster and the turn longer: 50 solved about 3 times faster, the turns "
-                        "1-16 %% longer in make bench's 'fewer knots')")
+    p.add_argument("--knots", type=integer(10, 1000), default=DEFAULT_INTERVALS,
+                   help=f"number of NLP intervals [count] (10 to 1000, default "
+                        f"{DEFAULT_INTERVALS}; the plan is smoothed through at least 100 "
+                        "segments whatever the count; more knots solve slower and seldom "
+                        "plan shorter: make bench's 'fewer knots' table)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_plan)

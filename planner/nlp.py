@@ -36,6 +36,7 @@ import numpy as np
 from .constraints import LIMIT_FIELDS, StageConstraints, joint_acceleration_rows
 from .fold import FOLD_NODES, ceiling_function, inactive_values
 from .interrupts import interruptible
+from .knots import DEFAULT_INTERVALS
 from .model import statics as st
 from .params import Bed
 
@@ -143,7 +144,7 @@ class NLPSolution:
 class RepositioningNLP:
     """The NLP for one bed geometry and ``n_intervals``; :meth:`solve` for each request."""
 
-    def __init__(self, bed: Bed, n_intervals: int = 100, solver: str = "ipopt",
+    def __init__(self, bed: Bed, n_intervals: int = DEFAULT_INTERVALS, solver: str = "ipopt",
                  solver_options: dict | None = None, compiled: bool | str | None = None,
                  progress=None):
         """``compiled``: the NLP's functions as C compiled once per bed and cached

@@ -60,7 +60,15 @@ from .constraints import LIMIT_FIELDS, StageConstraints, joint_acceleration_rows
 from .fold import FOLD_NODES, ceiling
 from .interrupts import interruptible
 from .model import statics as st
-from .nlp import EXPAND, STATE, NLPSolution, nlp_parameters, pack_nlp_params, triple_integrator_step
+from .nlp import (
+    DEFAULT_INTERVALS,
+    EXPAND,
+    STATE,
+    NLPSolution,
+    nlp_parameters,
+    pack_nlp_params,
+    triple_integrator_step,
+)
 from .params import Bed
 
 NU = 4 + 1
@@ -85,7 +93,7 @@ class FatropRepositioningNLP:
     1e-8, ``tol_acceptable`` 1e-6, ``mu_init`` 1e-4, ``print_level`` 0).
     """
 
-    def __init__(self, bed: Bed, n_intervals: int = 100, solver_options: dict | None = None,
+    def __init__(self, bed: Bed, n_intervals: int = DEFAULT_INTERVALS, solver_options: dict | None = None,
                  fatrop_options: dict | None = None, lift_joint_rates: bool = True):
         t_build = time.perf_counter()
         self.bed = bed

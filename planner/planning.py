@@ -26,7 +26,7 @@ from .feasibility import PlanInfeasible, RestChecks, binding_rows
 from .guess import SAFE_ALPHA_MARGIN, safe_alpha, safe_alpha_path
 from .model.forward import ForwardModel
 from .model.functions import BedModel
-from .nlp import NLPSolution, RepositioningNLP, Weights
+from .nlp import DEFAULT_INTERVALS, NLPSolution, RepositioningNLP, Weights
 from .params import Bed, Limits, Patient
 from .smoothing import CONTROL_RATE_HZ, SmoothProfile
 from .strategies import PlanContext, PlanResult, Strategy, optimal
@@ -46,7 +46,7 @@ class Planner:
     ``context`` is what the strategies plan with; the other
     attributes and methods reach into it."""
 
-    def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
+    def __init__(self, bed: Bed | None = None, n_intervals: int = DEFAULT_INTERVALS,
                  progress: Callable[[str], None] | None = None, compiled: bool | str | None = None):
         self.context = PlanContext(bed, n_intervals, progress, compiled)
 

@@ -37,7 +37,7 @@ from .nlp import NLPSolution, triple_integrator_step
 
 SMOOTHING_SEGMENTS = 100
 """ruckig segments a plan is smoothed through at least [-]: an NLP of ``N`` intervals is
-refined ``ceil(SMOOTHING_SEGMENTS / N)`` times (none at the planner's default 100)."""
+refined ``ceil(SMOOTHING_SEGMENTS / N)`` times (4 at the planner's default 30, none at 100)."""
 
 
 def refinement(n_intervals: int, segments: int = SMOOTHING_SEGMENTS) -> int:

@@ -22,11 +22,11 @@ dozen solves would keep the patient waiting); for a turn, half-way from the held
 the goal (or to that largest angle); back to supine. A turn whose goal the body cannot
 rest at (:meth:`planner.feasibility.RestChecks.goal_rest_rows`) is not solved; each other
 candidate goes through the whole pipeline (NLP, smoothing, replay check), with
-:data:`REST_INTERVALS` knots first and the planner's own :data:`PLAN_INTERVALS` if that
-does not plan. A plan is returned only VALID by the replay that
-:func:`runtime.supervisor.verify_plan` makes of its document: its own check is that replay
-when :func:`replayed_as_verified` says so (the same function on the same samples, patient,
-bed, limits, sheet and rows), else :func:`~runtime.supervisor.verify_plan` replays it again.
+:data:`REST_INTERVALS` knots first and :data:`FALLBACK_INTERVALS` if that does not plan. A
+plan is returned only VALID by the replay that :func:`runtime.supervisor.verify_plan` makes
+of its document: its own check is that replay when :func:`replayed_as_verified` says so (the
+same function on the same samples, patient, bed, limits, sheet and rows), else
+:func:`~runtime.supervisor.verify_plan` replays it again.
 The executor switches only to a :class:`ReplanResult`, which exists only for such a plan.
 
 The work runs beside the control loop in a separate process (:class:`ReplanWorker`): a
@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import CradleError
+from planner.knots import DEFAULT_INTERVALS
 from planner.model.statics import wrap_angle_of_contact
 from planner.planfile import plan_objects
 from planner.tasks import Task, start_of_measured
@@ -69,16 +70,19 @@ planned friction, 9 runs (90/100/110 % size, seeds 0-2), the 30-degree turn: the
 28.0-28.5 deg; at the limit itself no run planned (IPOPT's iteration cap, 3.4-3.9 s each);
 at 0.95 all planned, 3 of 9 in a second attempt; at 0.9 all in one attempt (0.38-0.42 s),
 25.6-26.1 deg, against 15.8-16.5 deg for half-way."""
-PLAN_INTERVALS = 100
-"""Knot intervals of the planner's NLP (:class:`planner.planning.Planner`'s default)."""
-REST_INTERVALS = 50
-"""Knot intervals of the NLP a re-plan solves first: the rest of a turn is shorter than a
-turn, and 50 knots keep its smoothed duration within 2-3 % of 100 knots' in one attempt
-(measured on the re-plans after a slip at 35 and 50 % of the planned friction and from
-mid-turn; 40 knots needed a second attempt in two of four, 30 in three of four), at a
-third to a half of the IPOPT time. A candidate that does not plan with them is planned
-again with :data:`PLAN_INTERVALS` (unless its goal cannot be rested at, which no knot
-count changes)."""
+REST_INTERVALS = DEFAULT_INTERVALS
+"""Knot intervals of the NLP a re-plan solves first: the planner's own
+(:data:`planner.knots.DEFAULT_INTERVALS`, 30), smoothed through at least 100 segments
+(:mod:`planner.refine`). Measured side by side on the re-plans of ``make bench`` (held
+mid-turn, and after a slip at 50 % and 35 % of the planned friction): 30 knots median
+0.18 s CPU, each in one attempt, durations 4.392/5.525/5.609/5.071 s against 100 knots'
+4.392/5.524/5.619/5.084 s (0.45 s CPU); 20 knots 0.15 s, the slip at 35 % in a second
+attempt (0.50 s); 50 knots 0.27 s, that one in a second attempt too. A candidate that does
+not plan with them is planned again with :data:`FALLBACK_INTERVALS` (unless its goal cannot
+be rested at, which no knot count changes)."""
+FALLBACK_INTERVALS = 100
+"""Knot intervals of the NLP a candidate is solved with when :data:`REST_INTERVALS` did not
+plan it."""
 
 _PLANNERS: dict = {}
 
@@ -323,7 +327,7 @@ def replayed_as_verified(res, patient, bed, limits) -> bool:
 
 def compile_ahead(bed, progress=None) -> dict:
     """Compile, into the cache, the NLPs a re-plan for ``bed`` solves (:data:`REST_INTERVALS`
-    and :data:`PLAN_INTERVALS` knots; :mod:`planner.nlp_codegen`) unless they are there
+    and :data:`FALLBACK_INTERVALS` knots; :mod:`planner.nlp_codegen`) unless they are there
     already, so that the re-planning process finds them (it never compiles: :func:`_planner`).
     Called before a motion starts, the bed at rest: on a new installation or after an
     update of the model, the re-plans would otherwise solve the interpreted NLP (measured
@@ -335,12 +339,12 @@ def compile_ahead(bed, progress=None) -> dict:
 
     if not codegen_default():
         return {}
-    key = (bed, REST_INTERVALS, PLAN_INTERVALS)
+    key = (bed, REST_INTERVALS, FALLBACK_INTERVALS)
     if key in _COMPILED_AHEAD:         # once per process (a schedule's every motion)
         return dict(_COMPILED_AHEAD[key])
     say = progress or (lambda msg: None)
     out = {}
-    for n in (REST_INTERVALS, PLAN_INTERVALS):
+    for n in (REST_INTERVALS, FALLBACK_INTERVALS):
         nlp = RepositioningNLP(bed, n, compiled=True,
                                progress=lambda msg: say(f"{msg} (for a re-plan after a slip)"))
         out[n] = nlp.codegen_status
@@ -352,7 +356,7 @@ def compile_ahead(bed, progress=None) -> dict:
 _COMPILED_AHEAD: dict = {}
 
 
-def _planner(bed, n_intervals: int = PLAN_INTERVALS):
+def _planner(bed, n_intervals: int = REST_INTERVALS):
     """The planner of this process for ``bed`` with ``n_intervals`` knot intervals, built on
     first use (its NLP too); planners of another bed are dropped. Its NLP is the compiled
     one only if that is already in the cache (:mod:`planner.nlp_codegen`), else the
@@ -437,9 +441,9 @@ def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
                                                   rows)))
                 continue
         res, why = None, ""
-        for n in dict.fromkeys((rest_intervals, PLAN_INTERVALS)):   # fewer knots first
+        for n in dict.fromkeys((rest_intervals, FALLBACK_INTERVALS)):   # fewer knots first
             t1 = time.perf_counter()
-            pl = _planner(bed, n)      # the planner's own 100 knots built only if needed
+            pl = _planner(bed, n)      # the fallback's planner built only if needed
             try:
                 res = plan_optimal(pl.context.for_task(t), t, patient, limits, search=False,
                                    guess_from=guess_from)
@@ -483,7 +487,7 @@ class ReplanWorker:
     nothing of the control loop's state is shared, and no ``__main__`` guard is needed of
     the caller), talking pickles over its standard input and output. :meth:`start` starts it
     ahead of need (``bed``: and builds the planners there, :data:`REST_INTERVALS` and
-    :data:`PLAN_INTERVALS` knots); :meth:`submit` asks; :meth:`poll`
+    :data:`FALLBACK_INTERVALS` knots); :meth:`submit` asks; :meth:`poll`
     answers without waiting (a reader thread waits on the pipe, outside the interpreter
     lock). Neither ever waits for the worker: a writer thread puts each message into the
     pipe. The worker reads its next message only when it has finished the one before, and a
@@ -687,7 +691,7 @@ def serve(stdin=None, stdout=None, niceness: int = 0) -> None:
         answer: object
         if kind == "warm":
             _planner(payload, REST_INTERVALS)     # what a re-plan solves first
-            _planner(payload)                     # and if that does not plan
+            _planner(payload, FALLBACK_INTERVALS)  # and if that does not plan
             _relief_model(payload)                # and the relief before it
             answer = "warm"
         elif kind == "warm-relief":

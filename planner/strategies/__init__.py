@@ -32,7 +32,7 @@ from ..guess import branch_alpha_max, safe_alpha
 from ..model import trajectory as tr
 from ..model.forward import ForwardModel
 from ..model.functions import BedModel
-from ..nlp import RepositioningNLP, Weights
+from ..nlp import DEFAULT_INTERVALS, RepositioningNLP, Weights
 from ..params import Bed, Limits, Patient
 from ..plan import Plan
 from ..tasks import Task, TaskSpec, task_spec
@@ -63,7 +63,7 @@ class PlanContext:
     rad/s], ``pacc`` [m/s^2, rad/s^2], ``beta1`` [rad], ``patient`` the 6-vector of
     :meth:`planner.params.Patient.vector`)."""
 
-    def __init__(self, bed: Bed | None = None, n_intervals: int = 100,
+    def __init__(self, bed: Bed | None = None, n_intervals: int = DEFAULT_INTERVALS,
                  progress: Callable[[str], None] | None = None, compiled: bool | str | None = None):
         self.bed = bed or Bed()
         self.compiled = compiled

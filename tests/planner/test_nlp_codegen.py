@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from planner import nlp_codegen as cg
-from planner.nlp import RepositioningNLP
+from planner.nlp import DEFAULT_INTERVALS, RepositioningNLP
 from planner.params import Bed, Limits, Patient
 from planner.planning import Planner
 from planner.tasks import Task
@@ -105,9 +105,9 @@ def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner, turn_p
         np.testing.assert_allclose(plan_cmp.samples[name], plan_ref.samples[name], rtol=0,
                                    atol=1e-9)
     # the next process loads it from the cache; a corrupted library is not loaded
-    again = RepositioningNLP(Bed(), 100, compiled=True)
+    again = RepositioningNLP(Bed(), DEFAULT_INTERVALS, compiled=True)
     assert again.compiled and again.codegen_status == "cache"
-    key = cg.cache_key(Bed(), 100)
+    key = cg.cache_key(Bed(), DEFAULT_INTERVALS)
     lib = Path(again.library or "")
     data = lib.read_bytes()
     lib.unlink()  # a new file: this process has the old one mapped

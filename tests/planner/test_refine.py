@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from planner.knots import DEFAULT_INTERVALS
 from planner.model import statics as st
 from planner.nlp import triple_integrator_step
 from planner.planning import Planner
@@ -30,10 +31,10 @@ def test_no_slip_margin_grows_with_the_interval():
 
 
 @pytest.fixture(scope="module")
-def coarse():
-    """A 30-knot planner and its plan of the 30-degree left turn."""
-    planner = Planner(n_intervals=30)
-    return planner, planner.plan(Task("turn", "left", math.radians(30.0)))
+def coarse(planner, turn_plan):
+    """The session's planner (the default 30 knots) and its 30-degree left turn."""
+    assert planner.n_intervals == DEFAULT_INTERVALS == 30
+    return planner, turn_plan
 
 
 def test_refined_is_the_nlp_motion_between_its_knots(coarse, patient):
@@ -67,12 +68,13 @@ def test_refined_is_the_nlp_motion_between_its_knots(coarse, patient):
     assert np.max(np.abs(np.diff(fine.beta1))) < 0.05
 
 
-def test_a_plan_of_30_knots_keeps_the_duration_of_100(coarse, turn_plan):
+def test_a_plan_of_30_knots_keeps_the_duration_of_100(coarse):
     """Smoothed through the refined motion, 30 knots plan the default turn in one attempt
     as long as 100 knots do, to 1 % (unrefined: 7.10 s against 6.66 s)."""
     _, plan = coarse
-    s, ref = plan.summary, turn_plan.summary
-    assert s["valid"] and s["attempts"] == 1
+    ref = Planner(n_intervals=100).plan(Task("turn", "left", math.radians(30.0))).summary
+    s = plan.summary
+    assert s["valid"] and s["attempts"] == 1 and ref["valid"]
     assert abs(s["duration_s"] / ref["duration_s"] - 1) < 0.01
     # the plan's knots are the refined ones: 4 sub-intervals of each of the 30
     assert len(plan.doc["knots"]["t"]) == 30 * 4 + 1

@@ -288,11 +288,12 @@ def test_a_plan_is_taken_as_verified_only_if_its_check_was_verify_plans_replay(t
 def test_the_rest_with_fewer_knots_warm_or_cold_is_valid_and_verified_once(shared_planner,
                                                                           plan_doc):
     """From the mid-turn state with the planned friction: the re-plan at REST_INTERVALS knots
-    (the default), at the planner's 100 and warm-started from the running plan's rest are
+    (the default), at 100 and warm-started from the running plan's rest are
     each VALID by a fresh replay of their document (what verify_plan does) with the FoS
     plan_rest chose, the default verified by its own check (no second replay) with the very
-    figures a fresh replay gives; fewer knots lengthen the rest by less than 5 %, and the
-    warm start finds the same plan as the cold one (duration to 1e-4, the same goal pose)."""
+    figures a fresh replay gives; fewer knots (smoothed through as many segments) change the
+    rest's duration by less than 5 %, and the warm start finds the same plan as the cold one
+    (duration to 1e-4, the same goal pose)."""
     from planner.checker import check_document
     from runtime.replan import REST_INTERVALS
     from runtime.supervisor import verify_plan
@@ -316,7 +317,7 @@ def test_the_rest_with_fewer_knots_warm_or_cold_is_valid_and_verified_once(share
         verify_plan(res.doc, shared_planner.model)
         np.testing.assert_allclose(res.doc["samples"]["q"][0], q, atol=1e-9)
     d_cold, d_full = cold.doc["summary"]["duration_s"], full.doc["summary"]["duration_s"]
-    assert d_full <= d_cold < 1.05 * d_full
+    assert abs(d_cold / d_full - 1) < 0.05
     assert warm.doc["summary"]["duration_s"] == pytest.approx(d_cold, rel=1e-4)
     np.testing.assert_allclose(warm.doc["samples"]["p"][-1], cold.doc["samples"]["p"][-1],
                                atol=1e-6)
@@ -385,7 +386,7 @@ def test_compile_ahead_compiles_the_re_plan_nlps_the_worker_only_loads(tmp_path,
     monkeypatch.setenv("CRADLE_NLP_CODEGEN", "1")
     monkeypatch.setenv("CC", "false")
     monkeypatch.setattr(replan, "REST_INTERVALS", 3)
-    monkeypatch.setattr(replan, "PLAN_INTERVALS", 4)
+    monkeypatch.setattr(replan, "FALLBACK_INTERVALS", 4)
     said: list[str] = []
     got = replan.compile_ahead(Bed(), said.append)
     assert sorted(got) == [3, 4]
@@ -407,7 +408,7 @@ def test_compile_ahead_is_done_once_per_process_when_it_succeeds(tmp_path, monke
 
     monkeypatch.setenv("CRADLE_NLP_CODEGEN", "1")
     monkeypatch.setattr(replan, "_COMPILED_AHEAD", {(Bed(), replan.REST_INTERVALS,
-                                                     replan.PLAN_INTERVALS): {50: "cache"}})
+                                                     replan.FALLBACK_INTERVALS): {50: "cache"}})
     monkeypatch.setenv("CC", "false")
     monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path))
     assert replan.compile_ahead(Bed(), print) == {50: "cache"}
