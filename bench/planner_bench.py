@@ -288,36 +288,49 @@ KNOT_REQUESTS = (
     ("turn left 30 (large)", Task("turn", "left", math.radians(30.0)), "large"),
 )
 """The requests :func:`knots_side_by_side` plans at each knot count."""
-KNOT_COUNTS = (100, 50, 30)
+KNOT_VARIANTS = ((100, True), (50, True), (30, True), (50, False), (30, False))
+"""The knot counts :func:`knots_side_by_side` plans at, each smoothed through at least
+:data:`planner.refine.SMOOTHING_SEGMENTS` segments (True) or through the NLP's knots alone
+(False, as before session 12)."""
 
 
-def knots_side_by_side(counts: tuple[int, ...] = KNOT_COUNTS) -> dict:
+def knots_side_by_side(variants: tuple[tuple[int, bool], ...] = KNOT_VARIANTS) -> dict:
     """Fewer knots, weighed (issue 11): each of :data:`KNOT_REQUESTS` planned at each of
-    ``counts`` knots (the NLP compiled, in this process): IPOPT's time [s] and iterations,
-    the NLP solves used, the smoothed duration [s] (the smoothing's time scale stretches a
-    coarser plan more: its profile overshoots the limits more between knots), VALID."""
+    ``variants`` (knots, refined; the NLP compiled, in this process): IPOPT's time [s] and
+    iterations, the NLP solves used, the smoothed duration [s] and the smoothing's time
+    scale (unrefined, a coarser plan is stretched more: its profile overshoots the limits
+    more between knots), VALID."""
+    from planner import refine
+
     print(f"\n== fewer knots (in process, the NLP compiled; load average "
           f"{os.getloadavg()[0]:.1f}) ==", flush=True)
-    print(f"{'request':<36} {'knots':>5} {'solve s':>8} {'it':>4} {'att':>3} {'dur s':>7} "
-          f"{'scale':>6} {'valid':>6}", flush=True)
+    print(f"{'request':<36} {'knots':>5} {'refined':>7} {'solve s':>8} {'it':>4} {'att':>3} "
+          f"{'dur s':>7} {'scale':>6} {'valid':>6}", flush=True)
     rows: dict = {}
-    for n in counts:
-        planner = Planner(n_intervals=n, progress=lambda msg: None)
-        _ = planner.nlp
-        for label, task, who in KNOT_REQUESTS:
-            patient = ENVELOPE_PATIENTS[who] if isinstance(who, str) else who
-            s = planner.plan(task, patient, Limits()).summary
-            rows[(label, n)] = s
-            print(f"{label:<36} {n:5d} {s['solve_time_s']:8.3f} {s['iterations']:4d} "
-                  f"{s['attempts']:3d} {s['duration_s']:7.3f} {s.get('time_scale', 1.0):6.3f} "
-                  f"{str(s['valid']):>6}", flush=True)
-    for n in counts:
-        solve = [rows[(label, n)]["solve_time_s"] for label, *_ in KNOT_REQUESTS]
-        longer = [rows[(label, n)]["duration_s"] / rows[(label, counts[0])]["duration_s"] - 1
-                  for label, *_ in KNOT_REQUESTS]
-        print(f"{n:3d} knots: median solve {np.median(solve):.3f} s, duration "
-              f"{100 * min(longer):+.1f} to {100 * max(longer):+.1f} % against {counts[0]} knots",
-              flush=True)
+    segments = refine.SMOOTHING_SEGMENTS
+    planners: dict = {}
+    try:
+        for n, refined in variants:
+            refine.SMOOTHING_SEGMENTS = segments if refined else 1
+            planner = planners.setdefault(n, Planner(n_intervals=n, progress=lambda msg: None))
+            _ = planner.nlp
+            for label, task, who in KNOT_REQUESTS:
+                patient = ENVELOPE_PATIENTS[who] if isinstance(who, str) else who
+                s = planner.plan(task, patient, Limits()).summary
+                rows[(label, n, refined)] = s
+                print(f"{label:<36} {n:5d} {str(refined):>7} {s['solve_time_s']:8.3f} "
+                      f"{s['iterations']:4d} {s['attempts']:3d} {s['duration_s']:7.3f} "
+                      f"{s.get('time_scale', 1.0):6.3f} {str(s['valid']):>6}", flush=True)
+    finally:
+        refine.SMOOTHING_SEGMENTS = segments
+    first = variants[0]
+    for n, refined in variants:
+        solve = [rows[(label, n, refined)]["solve_time_s"] for label, *_ in KNOT_REQUESTS]
+        longer = [rows[(label, n, refined)]["duration_s"]
+                  / rows[(label, *first)]["duration_s"] - 1 for label, *_ in KNOT_REQUESTS]
+        print(f"{n:3d} knots{'' if refined else ', unrefined'}: median solve "
+              f"{np.median(solve):.3f} s, duration {100 * min(longer):+.1f} to "
+              f"{100 * max(longer):+.1f} % against {first[0]} knots", flush=True)
     return rows
 
 

@@ -40,8 +40,10 @@ SMOOTHING_SEGMENTS = 100
 refined ``ceil(SMOOTHING_SEGMENTS / N)`` times (4 at the planner's default 30, none at 100)."""
 
 
-def refinement(n_intervals: int, segments: int = SMOOTHING_SEGMENTS) -> int:
-    """Sub-intervals per NLP interval, ``ceil(segments / n_intervals)``, at least 1."""
+def refinement(n_intervals: int, segments: int | None = None) -> int:
+    """Sub-intervals per NLP interval, ``ceil(segments / n_intervals)``, at least 1
+    (``segments`` default: :data:`SMOOTHING_SEGMENTS`)."""
+    segments = SMOOTHING_SEGMENTS if segments is None else segments
     return max(1, -(-int(segments) // int(n_intervals)))
 
 
