@@ -48,6 +48,17 @@ from ..smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
 from ..tasks import Task
 from . import PlanContext, PlanResult
 
+SMOOTHING_CHOICE = 1e-6
+"""The profile through the NLP's knots alone is kept instead of the one through its refined
+motion (:mod:`planner.refine`) only when it needs a time scale smaller by more than this
+fraction [-] (mirror-image requests choose alike). Why both are tried: between knots the
+refined motion is the NLP's exactly, but the NLP bounds the joint rates at its knots only,
+and a sub-knot may sit just above a limit, where ruckig is given a target it must clip;
+measured, the re-plan of the largest turn after a slip at 35 % of the planned friction (a
+sheet without kinetic drop, patient 10 % smaller, seed 0): a theta1 rate of 1.002 times its
+limit between two knots, the refined profile capped at the time scale 1.5 and 11 times the
+allowed deviation from the plan in each of three NLP solves (then 100 knots, 2.2 s in all),
+against 1.11 and valid at once through the knots alone (0.30 s)."""
 MAX_REPLANS = 2
 """How many times a plan that fails its check is re-planned with tightened margins."""
 SLIP_TIGHTENING_STEP = 0.002
@@ -383,18 +394,24 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                  largest(limits, hint) if task.kind in TURNS else None)
         t0 = time.perf_counter()
         progress("smoothing the joint profiles (ruckig)")
-        # the NLP's motion between its knots too, so that ruckig's segments are as short
-        # as at 100 knots (planner.refine)
-        motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha, patient),
-                         refinement(len(sol.jerk)))
-        knots = joint_knots(context, motion, patient, sheet)
-        profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits,
-                         mirrored=task.kind in MIRRORED and task.side == "right"
-                         and mirror_symmetric(context.bed))
-        t, q, qd, qa = profile.sample(rate_hz)
-        p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
-        scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q, qd,
-                                           qa, jerk_plan)), MAX_TIME_SCALE)
+        # through the NLP's motion between its knots too, so that ruckig's segments are as
+        # short as at 100 knots (planner.refine), or through its knots alone, whichever
+        # needs the smaller time scale (SMOOTHING_CHOICE)
+        best = None
+        for m in dict.fromkeys((refinement(len(sol.jerk)), 1)):
+            motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
+                                                                               patient), m)
+            knots = joint_knots(context, motion, patient, sheet)
+            profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits,
+                             mirrored=task.kind in MIRRORED and task.side == "right"
+                             and mirror_symmetric(context.bed))
+            t, q, qd, qa = profile.sample(rate_hz)
+            p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
+            scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q,
+                                               qd, qa, jerk_plan)), MAX_TIME_SCALE)
+            if best is None or scale < best[0] * (1.0 - SMOOTHING_CHOICE):
+                best = (scale, motion, knots, profile)
+        scale, motion, knots, profile = best
         timings["smooth_s"] += time.perf_counter() - t0
         skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)
         for _ in range(MAX_RESCALES + 1):

@@ -459,3 +459,27 @@ def test_a_worker_ends_with_the_process_it_serves():
     finally:
         parent.kill()
         parent.wait()
+
+
+HELD_AFTER_A_SLIDE = ((0.021761027623949596, 0.1329964885318304, 0.06042654292863513,
+                       1.4728835877580124),
+                      (2.1362469060929947, 1.105437993906339, -0.2695971377045975,
+                       -2.564048872717172), 0.07062216044729873)
+"""A held state, ``(p, q, mu_estimate)``, after a slip on the default turn (the virtual
+bed, a sheet without kinetic drop at 35 % of the planned friction, the patient 10 %
+smaller, seed 0): its largest turn's NLP solution has a theta1 rate 1.002 times its limit
+between two of its 30 knots."""
+
+
+@pytest.mark.slow
+def test_a_sub_knot_above_a_rate_limit_does_not_cost_the_re_plan_its_knots(shared_planner,
+                                                                          plan_doc):
+    """Where the motion between the NLP's knots rides above a joint's rate limit, the
+    smoothing goes through the knots alone (planner.strategies.optimal.SMOOTHING_CHOICE):
+    the re-plan plans the largest turn with its 30 knots in one attempt (through the refined
+    motion alone it failed three checks and fell back to 100 knots, 2.2 s)."""
+    p, q, mu = HELD_AFTER_A_SLIDE
+    res = plan_rest(ReplanRequest(plan_doc, p, q, mu))
+    assert res.goal == "largest turn" and res.timings["knots"] == [30]
+    assert res.doc["summary"]["attempts"] == 1 and res.doc["summary"]["valid"]
+    assert res.doc["summary"]["time_scale"] < 1.2
