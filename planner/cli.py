@@ -342,9 +342,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "comparison")
     p.add_argument("--knots", type=integer(10, 1000), default=DEFAULT_INTERVALS,
                    help=f"number of NLP intervals [count] (10 to 1000, default "
-                        f"{DEFAULT_INTERVALS}; the plan is smoothed through at least 100 "
-                        "segments whatever the count; more knots solve slower and seldom "
-                        "plan shorter: make bench's 'fewer knots' table)")
+                        f"{DEFAULT_INTERVALS}; the plan is smoothed through the NLP's motion at "
+                        "100 or more points whatever the count, or through its knots alone "
+                        "where that is shorter; more knots solve slower and seldom plan "
+                        "shorter: make bench's 'fewer knots' table)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_plan)

@@ -36,8 +36,10 @@ import numpy as np
 from .nlp import NLPSolution, triple_integrator_step
 
 SMOOTHING_SEGMENTS = 100
-"""ruckig segments a plan is smoothed through at least [-]: an NLP of ``N`` intervals is
-refined ``ceil(SMOOTHING_SEGMENTS / N)`` times (4 at the planner's default 30, none at 100)."""
+"""ruckig segments [-] the refined motion has at least: an NLP of ``N`` intervals is refined
+``ceil(SMOOTHING_SEGMENTS / N)`` times (4 at the planner's default 30, none at 100). The
+planner smooths through it, or through the NLP's knots alone where that needs the smaller
+time scale (:data:`planner.strategies.optimal.SMOOTHING_CHOICE`)."""
 
 
 def refinement(n_intervals: int, segments: int | None = None) -> int:
