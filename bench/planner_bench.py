@@ -20,6 +20,7 @@ Printed in one run on this machine:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -338,9 +339,10 @@ def fatrop_side_by_side(n_intervals: int = DEFAULT_INTERVALS) -> dict:
     """fatrop against IPOPT on the same NLP (the default 30-degree turn, ``n_intervals``
     knots, the same guess and parameters): solve time [s], iterations, the time in the NLP's
     functions [s] and the optimum's duration [s]. IPOPT's functions are the compiled
-    library; fatrop's are interpreted (its structure detection needs the symbolic NLP, and
-    generating C from the expanded NLP is not viable: at 50 knots CasADi's jit wrote 68 MB of
-    C, on which gcc -O1 had used 11 GB and 8 minutes without finishing, session 11)."""
+    library; fatrop's both interpreted (its structure detected in the expanded NLP) and
+    compiled (the un-expanded NLP's functions as C, cached, its stage sizes given:
+    :class:`planner.nlp_fatrop.FatropRepositioningNLP` with ``compiled=True``). Returns also
+    the compiled fatrop NLP (``fatrop_nlp``) for :func:`fatrop_over_envelope`."""
     from planner.guess import initial_guess
     from planner.nlp_fatrop import FatropRepositioningNLP
 
@@ -351,17 +353,80 @@ def fatrop_side_by_side(n_intervals: int = DEFAULT_INTERVALS) -> dict:
     again = planner.nlp.solve(params, w0)
     fns = sum(v for k, v in planner.nlp.solver.stats().items()
               if k.startswith("t_proc_nlp") and isinstance(v, float))
-    fat = FatropRepositioningNLP(planner.bed, n_intervals)
-    fs = min((fat.solve(params, w0) for _ in range(2)), key=lambda r: r.solve_time_s)
-    fat_fns = sum(v for k, v in fs.raw["stats"].items()
-                  if k.startswith("t_proc_nlp") and isinstance(v, float))
-    print(f"\nIPOPT (compiled) against fatrop (interpreted), {n_intervals} knots, 30-degree turn: "
-          f"IPOPT {again.solve_time_s:.3f} s ({again.iterations} it, functions {fns:.3f} s), "
-          f"fatrop {fs.solve_time_s:.3f} s ({fs.iterations} it, functions {fat_fns:.3f} s; its "
-          f"own {fs.solve_time_s - fat_fns:.3f} s); durations {again.duration:.4f} / "
-          f"{fs.duration:.4f} s", flush=True)
-    return {"ipopt_s": again.solve_time_s, "ipopt_functions_s": fns,
-            "fatrop_s": fs.solve_time_s, "fatrop_functions_s": fat_fns}
+    line = (f"\nIPOPT (compiled) against fatrop, {n_intervals} knots, 30-degree turn: "
+            f"IPOPT {again.solve_time_s:.3f} s ({again.iterations} it, functions {fns:.3f} s, "
+            f"duration {again.duration:.4f} s)")
+    out = {"ipopt_s": again.solve_time_s, "ipopt_functions_s": fns}
+    t0 = time.perf_counter()
+    compiled = FatropRepositioningNLP(planner.bed, n_intervals, compiled=True,
+                                      progress=lambda msg: print(msg, flush=True))
+    out["fatrop_compiled_build_s"] = time.perf_counter() - t0
+    for name, fat in (("interpreted", FatropRepositioningNLP(planner.bed, n_intervals)),
+                      (f"compiled ({compiled.codegen_status}, "
+                       f"{out['fatrop_compiled_build_s']:.1f} s)", compiled)):
+        fs = min((fat.solve(params, w0) for _ in range(2)), key=lambda r: r.solve_time_s)
+        fat_fns = sum(v for k, v in fs.raw["stats"].items()
+                      if k.startswith("t_proc_nlp") and isinstance(v, float))
+        line += (f"; fatrop {name} {fs.solve_time_s:.3f} s ({fs.iterations} it, functions "
+                 f"{fat_fns:.3f} s, its own {fs.solve_time_s - fat_fns:.3f} s, duration "
+                 f"{fs.duration:.4f} s)")
+        key = "fatrop" if fat is not compiled else "fatrop_compiled"
+        out.update({f"{key}_s": fs.solve_time_s, f"{key}_functions_s": fat_fns})
+    print(line, flush=True)
+    out["fatrop_nlp"] = compiled
+    return out
+
+
+@contextlib.contextmanager
+def recording_solves(nlp):
+    """Within the block, every cold solve of ``nlp`` (:meth:`planner.nlp.RepositioningNLP.solve`
+    without multipliers) appends ``(params, w0, max_iter)`` to the yielded list: the NLP
+    problems a pipeline posed, to be solved again by another solver."""
+    problems: list = []
+    solve = nlp.solve
+
+    def recorded(params, w0, warm=None, max_iter=None):
+        if warm is None:
+            problems.append((np.array(params, float), np.array(w0, float), max_iter))
+        return solve(params, w0, warm=warm, max_iter=max_iter)
+
+    nlp.solve = recorded
+    try:
+        yield problems
+    finally:
+        del nlp.solve       # the method again
+
+
+def fatrop_over_envelope(planner: Planner, fatrop_nlp, problems: list) -> dict:
+    """Every NLP problem the envelope posed (:func:`recording_solves`) solved again by IPOPT
+    (``planner.nlp``, compiled) and by fatrop (``fatrop_nlp``, compiled), interleaved, from
+    the same guess: per solver the solves that succeeded, the median, 90th percentile and
+    largest solve time [s] and iteration count, and how many reached IPOPT's optimum
+    (objective within 1e-6 relative)."""
+    ip, fa = [], []
+    for params, w0, max_iter in problems:
+        a = planner.nlp.solve(params, w0, max_iter=max_iter)
+        b = fatrop_nlp.solve(params, w0)
+        ip.append((a.solve_time_s, a.iterations, a.success, a.objective))
+        fa.append((b.solve_time_s, b.iterations, b.success, b.objective))
+    out: dict = {"problems": len(problems)}
+    for name, rows in (("IPOPT", ip), ("fatrop", fa)):
+        r = np.array(rows, float).reshape(-1, 4)
+        same = np.abs(r[:, 3] - np.array([x[3] for x in ip])) <= 1e-6 * np.abs(r[:, 3])
+        out[name] = {"succeeded": int(r[:, 2].sum()), "same_optimum": int((same & (r[:, 2] > 0)).sum()),
+                     "median_s": float(np.median(r[:, 0])), "p90_s": float(np.percentile(r[:, 0], 90)),
+                     "max_s": float(r[:, 0].max()), "median_it": float(np.median(r[:, 1])),
+                     "max_it": int(r[:, 1].max()), "total_s": float(r[:, 0].sum())}
+    print(f"\n== IPOPT against fatrop (both compiled), the envelope's {len(problems)} NLP solves "
+          f"posed again, interleaved, the same guesses ==", flush=True)
+    print(f"{'solver':8} {'succeeded':>9} {'same opt':>8} {'median s':>8} {'p90 s':>7} "
+          f"{'max s':>7} {'total s':>7} {'med it':>6} {'max it':>6}")
+    for name in ("IPOPT", "fatrop"):
+        o = out[name]
+        print(f"{name:8} {o['succeeded']:9d} {o['same_optimum']:8d} {o['median_s']:8.3f} "
+              f"{o['p90_s']:7.3f} {o['max_s']:7.3f} {o['total_s']:7.1f} {o['median_it']:6.0f} "
+              f"{o['max_it']:6d}", flush=True)
+    return out
 
 
 def check_side_by_side(planner: Planner, doc: dict, repeats: int = 5) -> dict:
@@ -465,10 +530,12 @@ def run() -> dict:
     codegen = compiled_vs_interpreted(task, patient, limits)
     check = check_side_by_side(planner, planner.plan(Task("turn", "left", math.radians(60.0)),
                                                      patient, limits).doc)
-    env = envelope(planner)
+    with recording_solves(planner.nlp) as problems:
+        env = envelope(planner)
     cli = cli_timing()
     knots = knots_side_by_side()
     fatrop = fatrop_side_by_side()
+    fatrop["envelope"] = fatrop_over_envelope(planner, fatrop.pop("fatrop_nlp"), problems)
 
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)

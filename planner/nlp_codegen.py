@@ -49,6 +49,10 @@ constraints, objective or parameter layout), so that a cached library is not re-
 CFLAGS = ("-O1", "-fPIC", "-shared")
 """Compiler flags (gcc -O1: ~15-20 s for N = 100; -O2/-O3 take much longer)."""
 
+COMPILE_NOTE = {"ipopt": "~20 s", "fatrop": "about a minute"}
+"""What a compile costs, as the progress line says it (measured: IPOPT's NLP at 30 knots
+~20 s; fatrop's stage-wise NLP at 30 knots 12 MB of C, gcc -O1 50 s)."""
+
 ENV_CODEGEN = "CRADLE_NLP_CODEGEN"
 """Environment variable: ``1`` compiles the NLP (the default when a C compiler is found),
 ``0`` keeps the interpreted path."""
@@ -96,11 +100,16 @@ def _sources_digest() -> str:
     return h.hexdigest()
 
 
-def cache_key(bed, n_intervals: int) -> str:
+def cache_key(bed, n_intervals: int, solver: str = "ipopt") -> str:
     """Hash of the bed geometry, the knot count, :data:`FORMULATION`, the source of the NLP
-    (:data:`SOURCES`) and the CasADi version."""
+    (:data:`SOURCES`) and the CasADi version; for another ``solver`` than IPOPT (fatrop:
+    its own, stage-wise NLP, :mod:`planner.nlp_fatrop`) also the solver's name and the
+    source of its NLP."""
     doc = {"bed": dataclasses.asdict(bed), "N": int(n_intervals), "formulation": FORMULATION,
            "sources": _sources_digest(), "casadi": ca.__version__}
+    if solver != "ipopt":
+        doc.update(solver=solver, solver_source=hashlib.sha256(
+            (Path(__file__).parent / f"nlp_{solver}.py").read_bytes()).hexdigest())
     text = json.dumps(doc, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
@@ -246,16 +255,19 @@ def remove_stale_builds(root: Path, max_age_s: float) -> list[Path]:
 
 def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
                      progress=lambda msg: None, timeout_s: float = 600.0,
-                     compile_missing: bool = True) -> tuple[str | None, str]:
+                     compile_missing: bool = True, solver: str = "ipopt",
+                     solver_options: dict | None = None) -> tuple[str | None, str]:
     """The path of the cached, checked shared library of the NLP ``nlp_def`` (MX, parameters of
     size ``n_p``) for ``bed`` and ``n_intervals``, compiled if need be; and how it was got:
-    ``"cache"``, ``"compiled"`` or why there is none (then the path is ``None``).
+    ``"cache"``, ``"compiled"`` or why there is none (then the path is ``None``). The
+    functions are those the ``solver`` plugin of ``nlpsol`` asks for (built with
+    ``solver_options``: fatrop's structure detection needs the symbolic NLP once, here).
 
     The library's file name carries its checksum (``nlp-<key>-<sha>.so``) and the index
     ``nlp-<key>.json`` names it: a process never loads two different libraries from one path
     (the dynamic loader would hand back the first). ``compile_missing`` False: only a
     library already in the cache is used (none: ``None`` and why), nothing is compiled."""
-    key = cache_key(bed, n_intervals)
+    key = cache_key(bed, n_intervals, solver)
     root = cache_dir()
     found = _load(root, key, nlp_def, n_p)
     if found is not None:
@@ -270,12 +282,13 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
         if not private(root):
             return None, f"the cache folder {root} is another user's or writable by others"
         remove_stale_builds(root, timeout_s + 60.0)
-        progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; ~20 s)")
-        solver = ca.nlpsol("nlp", "ipopt", nlp_def, {"expand": False})
+        progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; "
+                 f"{COMPILE_NOTE.get(solver, '~20 s')})")
+        generator = ca.nlpsol("nlp", solver, nlp_def, {"expand": False, **(solver_options or {})})
         with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp, interruptible():
             work = Path(tmp)
             built = work / "nlp.so"
-            _compile(solver, "nlp", cc, work, built, timeout_s)
+            _compile(generator, "nlp", cc, work, built, timeout_s)
             store_library(root, f"nlp-{key}", _index(root, key), built)
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         return None, f"compile failed: {exc}"

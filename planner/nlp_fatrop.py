@@ -91,10 +91,19 @@ class FatropRepositioningNLP:
 
     ``fatrop_options`` update the defaults passed to fatrop (``max_iter`` 500, ``tol``
     1e-8, ``tol_acceptable`` 1e-6, ``mu_init`` 1e-4, ``print_level`` 0).
+
+    ``compiled`` (True; ``"cached"``: only if already in the cache) hands fatrop the
+    un-expanded (MX) NLP's functions as C compiled once per bed and cached
+    (:func:`planner.nlp_codegen.compiled_library`, keyed also by this file), with the stage
+    sizes given (``structure_detection = manual``: :attr:`ng` per stage, ``nx`` and ``nu``)
+    since a library has no symbols to detect them in; without a compiler, or when that
+    fails (:attr:`codegen_status` says why), the expanded SX NLP. Measured at 30 knots:
+    12 MB of C, gcc -O1 about 50 s once.
     """
 
     def __init__(self, bed: Bed, n_intervals: int = DEFAULT_INTERVALS, solver_options: dict | None = None,
-                 fatrop_options: dict | None = None, lift_joint_rates: bool = True):
+                 fatrop_options: dict | None = None, lift_joint_rates: bool = True,
+                 compiled: bool | str = False, progress=None):
         t_build = time.perf_counter()
         self.bed = bed
         self.N = N = int(n_intervals)
@@ -202,9 +211,29 @@ class FatropRepositioningNLP:
                 "equality": equality, "fatrop": fatrop}
         if solver_options:
             opts.update(solver_options)
-        self.opts = opts
         self._nlp_def = {"x": w, "p": P, "f": f, "g": g}
-        self.solver = ca.nlpsol("repositioning_fatrop", "fatrop", self._nlp_def, opts)
+        # the stage sizes, as fatrop's structure detection finds them: stage 0's path rows
+        # with the start pose, the middle stages', the last stage's (goal and rest)
+        self.ng = [len(eq_first) + 12] + [len(eq_mid)] * (N - 1) + [len(eq_last)]
+        assert N * nx + sum(self.ng) == len(equality)
+        from . import nlp_codegen
+
+        self.library: str | None = None
+        self.codegen_status = "interpreted"
+        if compiled:
+            self.library, self.codegen_status = nlp_codegen.compiled_library(
+                bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None),
+                compile_missing=compiled != "cached", solver="fatrop",
+                solver_options={"structure_detection": "auto", "equality": equality})
+        self.compiled = self.library is not None
+        if self.compiled:
+            # the library has no symbols to detect the structure in: it is given (manual)
+            opts = {**{k: v for k, v in opts.items() if k != "expand"},
+                    "structure_detection": "manual", "N": N, "nx": [nx] * (N + 1),
+                    "nu": [nu] * N + [0], "ng": self.ng}
+        self.opts = opts
+        self.solver = ca.nlpsol("repositioning_fatrop", "fatrop",
+                                self.library if self.compiled else self._nlp_def, opts)
         self.n_w = int(w.numel())
         self.build_time_s = time.perf_counter() - t_build
 
