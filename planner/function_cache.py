@@ -35,6 +35,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from .interrupts import interruptible
+
 FORMAT = "functions-1"
 """Version of the file layout: bump it when the layout changes."""
 ENV = "CRADLE_FUNCTION_CACHE"
@@ -105,24 +107,25 @@ def _read(path: Path) -> dict[str, ca.Function] | None:
     """The functions in ``path``, or None if it is missing or anything about it is wrong."""
     from .nlp_codegen import private
 
-    try:
-        if not private(path.parent, path):
-            return None
-        data = path.read_bytes()
-        head, _, payload = data.partition(b"\n")
-        header = json.loads(head)
-        if header.get("format") != FORMAT or hashlib.sha256(payload).hexdigest() != header["sha256"]:
-            return None
-        out, at = {}, 0
-        for name, size in zip(header["names"], header["sizes"]):
-            blob = payload[at:at + size]
-            at += size
-            if len(blob) != size:
+    with interruptible():   # a Ctrl-C here is not taken for a bad cache
+        try:
+            if not private(path.parent, path):
                 return None
-            out[str(name)] = ca.Function.deserialize(blob.decode())
-        return out if at == len(payload) else None
-    except Exception:  # noqa: BLE001 - unreadable, truncated, foreign: not this cache
-        return None
+            data = path.read_bytes()
+            head, _, payload = data.partition(b"\n")
+            header = json.loads(head)
+            if header.get("format") != FORMAT or hashlib.sha256(payload).hexdigest() != header["sha256"]:
+                return None
+            out, at = {}, 0
+            for name, size in zip(header["names"], header["sizes"]):
+                blob = payload[at:at + size]
+                at += size
+                if len(blob) != size:
+                    return None
+                out[str(name)] = ca.Function.deserialize(blob.decode())
+            return out if at == len(payload) else None
+        except Exception:  # noqa: BLE001 - unreadable, truncated, foreign: not this cache
+            return None
 
 
 def _write(path: Path, functions: dict[str, ca.Function]) -> None:

@@ -85,27 +85,28 @@ def _test_point(fn: ca.Function, rng) -> list[np.ndarray]:
 def agrees(compiled: dict[str, ca.Function], reference: dict[str, ca.Function]) -> bool:
     """Whether every compiled function has the reference's inputs and outputs and gives its
     values at :data:`TEST_POINTS` fixed random points (NaN where it is NaN)."""
-    try:
-        rng = np.random.default_rng(20261222)
-        for name, ref in reference.items():
-            fn = compiled[name]
-            if (fn.n_in(), fn.n_out()) != (ref.n_in(), ref.n_out()) or any(
-                    fn.sparsity_in(i) != ref.sparsity_in(i) for i in range(ref.n_in())) or any(
-                    fn.sparsity_out(i) != ref.sparsity_out(i) for i in range(ref.n_out())):
-                return False
-            for _ in range(TEST_POINTS if ref.n_in() else 1):
-                args = _test_point(ref, rng)
-                for a, b in zip(ref.call(args), fn.call(args)):
-                    a, b = np.asarray(a, float).ravel(), np.asarray(b, float).ravel()
-                    nan = np.isnan(a)
-                    if not np.array_equal(nan, np.isnan(b)):
-                        return False
-                    err = np.abs(a[~nan] - b[~nan]) / (1.0 + np.abs(a[~nan]))
-                    if err.size and not (np.all(np.isfinite(err)) and err.max() <= TOLERANCE):
-                        return False
-        return True
-    except Exception:  # noqa: BLE001 - any failure to load or evaluate: not this library
-        return False
+    with interruptible():   # a Ctrl-C here is not taken for a bad cache
+        try:
+            rng = np.random.default_rng(20261222)
+            for name, ref in reference.items():
+                fn = compiled[name]
+                if (fn.n_in(), fn.n_out()) != (ref.n_in(), ref.n_out()) or any(
+                        fn.sparsity_in(i) != ref.sparsity_in(i) for i in range(ref.n_in())) or any(
+                        fn.sparsity_out(i) != ref.sparsity_out(i) for i in range(ref.n_out())):
+                    return False
+                for _ in range(TEST_POINTS if ref.n_in() else 1):
+                    args = _test_point(ref, rng)
+                    for a, b in zip(ref.call(args), fn.call(args)):
+                        a, b = np.asarray(a, float).ravel(), np.asarray(b, float).ravel()
+                        nan = np.isnan(a)
+                        if not np.array_equal(nan, np.isnan(b)):
+                            return False
+                        err = np.abs(a[~nan] - b[~nan]) / (1.0 + np.abs(a[~nan]))
+                        if err.size and not (np.all(np.isfinite(err)) and err.max() <= TOLERANCE):
+                            return False
+            return True
+        except Exception:  # noqa: BLE001 - any failure to load or evaluate: not this library
+            return False
 
 
 def _load(root: Path, stem: str, reference: dict[str, ca.Function]) -> dict | None:
@@ -115,10 +116,11 @@ def _load(root: Path, stem: str, reference: dict[str, ca.Function]) -> dict | No
     lib = indexed_library(root, _index(root, stem))
     if lib is None:
         return None
-    try:
-        compiled = {name: ca.external(fn.name(), str(lib)) for name, fn in reference.items()}
-    except Exception:  # noqa: BLE001 - a foreign library, a missing symbol
-        return None
+    with interruptible():   # a Ctrl-C here is not taken for a bad cache
+        try:
+            compiled = {name: ca.external(fn.name(), str(lib)) for name, fn in reference.items()}
+        except Exception:  # noqa: BLE001 - a foreign library, a missing symbol
+            return None
     return compiled if agrees(compiled, reference) else None
 
 

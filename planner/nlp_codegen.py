@@ -156,27 +156,28 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 def agrees(lib: str, nlp_def: dict, n_p: int, tol: float = 1e-9) -> bool:
     """Whether the library's ``nlp_f`` and ``nlp_g`` equal the MX NLP's at a fixed test point."""
-    try:
-        w, p = nlp_def["x"], nlp_def["p"]
-        ref = ca.Function("ref", [w, p], [nlp_def["f"], nlp_def["g"]])
-        rng = np.random.default_rng(20261216)
-        w0 = rng.uniform(0.1, 1.0, int(w.numel()))
-        p0 = rng.uniform(0.5, 1.5, n_p)
-        f_ref, g_ref = (np.asarray(v).ravel() for v in ref(w0, p0))
-        f_lib = np.asarray(ca.external("nlp_f", lib)(w0, p0)).ravel()
-        g_lib = np.asarray(ca.external("nlp_g", lib)(w0, p0)).ravel()
-        if f_lib.shape != f_ref.shape or g_lib.shape != g_ref.shape:
+    with interruptible():   # a Ctrl-C here is not taken for a bad cache
+        try:
+            w, p = nlp_def["x"], nlp_def["p"]
+            ref = ca.Function("ref", [w, p], [nlp_def["f"], nlp_def["g"]])
+            rng = np.random.default_rng(20261216)
+            w0 = rng.uniform(0.1, 1.0, int(w.numel()))
+            p0 = rng.uniform(0.5, 1.5, n_p)
+            f_ref, g_ref = (np.asarray(v).ravel() for v in ref(w0, p0))
+            f_lib = np.asarray(ca.external("nlp_f", lib)(w0, p0)).ravel()
+            g_lib = np.asarray(ca.external("nlp_g", lib)(w0, p0)).ravel()
+            if f_lib.shape != f_ref.shape or g_lib.shape != g_ref.shape:
+                return False
+            ref_v, lib_v = np.concatenate([f_ref, g_ref]), np.concatenate([f_lib, g_lib])
+            # the test point is arbitrary: some rows are NaN there (out of their domain), and
+            # must be NaN in both
+            nan = np.isnan(ref_v)
+            if not np.array_equal(nan, np.isnan(lib_v)) or nan.mean() > 0.5:
+                return False
+            err = np.abs(lib_v[~nan] - ref_v[~nan]) / (1.0 + np.abs(ref_v[~nan]))
+            return bool(np.all(np.isfinite(err)) and err.max() <= tol)
+        except Exception:  # noqa: BLE001 - any failure to load or evaluate: not this library
             return False
-        ref_v, lib_v = np.concatenate([f_ref, g_ref]), np.concatenate([f_lib, g_lib])
-        # the test point is arbitrary: some rows are NaN there (out of their domain), and
-        # must be NaN in both
-        nan = np.isnan(ref_v)
-        if not np.array_equal(nan, np.isnan(lib_v)) or nan.mean() > 0.5:
-            return False
-        err = np.abs(lib_v[~nan] - ref_v[~nan]) / (1.0 + np.abs(ref_v[~nan]))
-        return bool(np.all(np.isfinite(err)) and err.max() <= tol)
-    except Exception:  # noqa: BLE001 - any failure to load or evaluate: not this library
-        return False
 
 
 def _index(root: Path, key: str) -> Path:

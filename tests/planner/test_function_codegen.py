@@ -285,3 +285,45 @@ def test_ctrl_c_during_the_first_runs_compile_ends_the_command(cache, tmp_path, 
     assert proc.returncode == 130, "".join(seen) + err
     assert "interrupted" in err and not rest.strip()
     assert not list(cache.glob("*.so")) and not list(cache.glob("build-*"))
+
+
+def _interrupted_inside_casadi(*args, **kwargs):
+    """What a Ctrl-C does inside a CasADi evaluation: the signal reaches Python's handler,
+    CasADi catches the KeyboardInterrupt and raises its own RuntimeError instead."""
+    import signal
+
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except KeyboardInterrupt:
+        raise RuntimeError("KeyboardInterruptException") from None
+    raise AssertionError("SIGINT did not reach Python's handler")
+
+
+@pytest.mark.parametrize("where", ["codegen", "nlp", "cache"])
+def test_a_ctrl_c_while_a_cached_library_is_checked_is_not_taken_for_a_bad_library(
+        cache, monkeypatch, bed, where):
+    """Measured before: a SIGINT during the check of the cached compiled functions was caught
+    as a failed check (``except Exception``), the library compiled again and the plan saved,
+    exit 0. Each check of a cache (compiled functions, the NLP's library, the serialized
+    functions) now lets the Ctrl-C end the command."""
+    from planner import nlp_codegen
+
+    model = BedModel(bed)
+    if where == "codegen":
+        monkeypatch.setattr(function_codegen, "_test_point", _interrupted_inside_casadi)
+        ref = {"moment": model.moment}
+        with pytest.raises(KeyboardInterrupt):
+            function_codegen.agrees(ref, ref)
+    elif where == "nlp":
+        monkeypatch.setattr(nlp_codegen.ca, "external", _interrupted_inside_casadi)
+        x, p = ca.MX.sym("x", 2), ca.MX.sym("p", 1)
+        with pytest.raises(KeyboardInterrupt):
+            nlp_codegen.agrees("nlp.so", {"x": x, "p": p, "f": ca.sumsqr(x), "g": x * p}, 1)
+    else:
+        cache.mkdir(mode=0o700, parents=True, exist_ok=True)
+        function_cache._write(cache / "f.bin", {"moment": model.moment})
+        assert function_cache._read(cache / "f.bin") is not None
+        monkeypatch.setattr(function_cache.ca.Function, "deserialize",
+                            staticmethod(_interrupted_inside_casadi))
+        with pytest.raises(KeyboardInterrupt):
+            function_cache._read(cache / "f.bin")
