@@ -64,6 +64,12 @@ class CheckReport:
                 "violations": self.violations}
 
 
+SAMPLE_CONSISTENCY_SLACK = 2.0
+"""How far the samples' positions, rates and accelerations may disagree with each other,
+as a multiple of what any profile within the joint jerk limit allows
+(:func:`sample_inconsistency`) [-]: ruckig's profiles reach 1.0 where the jerk is at its
+limit throughout an interval (the thesis's strategy), 0.15-0.35 for the optimal strategy."""
+
 BATCH_MARGIN_GUARD = 1e-9
 """:func:`replay_stuck` answers only where every sample's true-friction no-slip margin is at
 least this [-] (the sample-by-sample replay's roots agree with its to ~1e-11: no sample
@@ -107,6 +113,34 @@ def replay_stuck(model: BedModel, forward: ForwardModel, q: np.ndarray, sheet: n
         return None
     return p, b
 
+
+def sample_inconsistency(t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
+                         jmax: np.ndarray) -> tuple[float, float]:
+    """How far sampled joints ``q`` (n, 4) [rad], rates ``qdot`` [rad/s] and accelerations
+    ``qddot`` [rad/s^2] at the times ``t`` (n,) [s] are from being one motion, as the
+    largest ratio to what a motion whose jerk stays within ``jmax`` (4,) [rad/s^3] allows,
+    and the time [s] where it is largest. Over each step ``dt`` the trapezoidal rule errs by
+    at most ``jmax dt^3 / 12`` on the position (``q'' = qdddot`` bounded) and ``jmax dt^2 /
+    4`` on the rate (``qddot`` Lipschitz with ``jmax``)::
+
+        |q_{i+1} - q_i - dt (qdot_i + qdot_{i+1}) / 2| <= jmax dt^3 / 12
+        |qdot_{i+1} - qdot_i - dt (qddot_i + qddot_{i+1}) / 2| <= jmax dt^2 / 4
+
+    The checker judges the stored rates and accelerations against the limits; without this
+    a file whose ``q`` runs ten times faster than its ``qdot`` says (edited and given a new
+    checksum) would pass. 0 for fewer than two samples."""
+    t = np.asarray(t, float)
+    if len(t) < 2:
+        return 0.0, float("nan")
+    q, v, a = (np.asarray(x, float) for x in (q, qdot, qddot))
+    dt = np.diff(t)[:, None]
+    jmax = np.asarray(jmax, float)
+    err_q = np.abs(q[1:] - q[:-1] - 0.5 * dt * (v[1:] + v[:-1]))
+    err_v = np.abs(v[1:] - v[:-1] - 0.5 * dt * (a[1:] + a[:-1]))
+    ratio = np.maximum(err_q / (jmax * dt ** 3 / 12 + 1e-12),
+                       err_v / (jmax * dt ** 2 / 4 + 1e-12)).max(axis=1)
+    i = int(np.argmax(ratio))
+    return float(ratio[i]), float(t[i + 1])
 
 def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.ndarray,
                   t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
@@ -186,6 +220,12 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
         if GJ[worst, j] > ROW_TOLERANCE:
             violations.append({"limit": name, "excess": float(GJ[worst, j]),
                                "t_s": float(t[worst])})
+    # the rates and accelerations judged are those of the positions (one motion)
+    ratio, t_worst = sample_inconsistency(t, q, qdot, qddot, JointBox(limits).jmax)
+    if not ratio <= SAMPLE_CONSISTENCY_SLACK:       # NaN too
+        violations.append({"limit": "sample_consistency",
+                           "excess": float(ratio / SAMPLE_CONSISTENCY_SLACK - 1.0),
+                           "t_s": t_worst})
     if max_slip > 0:
         violations.append({"limit": "slip", "excess": float(max_slip), "t_s": float("nan")})
     # the motion must not cross the fold of the equilibrium (planner.guess): there the body
@@ -229,9 +269,41 @@ def check_document(doc: dict, model: BedModel | None = None,
     if model is None or model.bed != bed:
         model, forward, stage = BedModel(bed), None, None
     s = doc["samples"]
-    return check_samples(model, patient, limits, np.asarray(doc["sheet"], float), s["t"], s["q"],
-                         s["qdot"], s["qddot"], s["p"], forward, stage,
-                         task_rows_skip=document_rows_skip(doc))
+    report = check_samples(model, patient, limits, np.asarray(doc["sheet"], float), s["t"],
+                           s["q"], s["qdot"], s["qddot"], s["p"], forward, stage,
+                           task_rows_skip=document_rows_skip(doc))
+    extra = task_violations(doc, report.p_replayed, np.asarray(s["t"], float))
+    if extra:
+        report.violations.extend(extra)
+        report.valid = False
+    return report
+
+
+def task_violations(doc: dict, p_replayed: np.ndarray, t: np.ndarray) -> list[dict]:
+    """The plan against the task its document says it carries out: its samples start at
+    ``t = 0`` (``time_origin``, the excess in seconds), and the replayed pose ``p_replayed``
+    (n, 4) starts where the task starts (``task_start``: ``x_c`` and ``phi``) and ends at
+    its goal (``task_goal``: the components the task fixes, :func:`planner.tasks.task_spec`),
+    each within :data:`MAX_DEVIATION_M` [m] or :data:`MAX_DEVIATION_RAD` [rad] (the excess a
+    fraction of that). Without this a file whose task says a 60-degree turn (or a right
+    turn) while its motion turns 30 degrees left, or whose samples stop after the first two,
+    was VALID."""
+    from .planfile import plan_objects
+    from .tasks import Task, task_spec
+
+    out: list[dict] = []
+    if abs(float(t[0])) > 1e-9:
+        out.append({"limit": "time_origin", "excess": abs(float(t[0])), "t_s": float(t[0])})
+    patient, bed, limits = plan_objects(doc)
+    spec = task_spec(Task.from_dict(doc["task"]), patient, bed, limits)
+    tol = np.array([MAX_DEVIATION_M, MAX_DEVIATION_M, MAX_DEVIATION_RAD, MAX_DEVIATION_RAD])
+    start = np.abs(p_replayed[0] - spec.p_start) / tol * np.array([1.0, 0.0, 1.0, 0.0])
+    goal = np.abs(p_replayed[-1] - spec.p_goal) / tol * (np.asarray(spec.goal_mask) > 0)
+    for name, ratio, when in (("task_start", start, t[0]), ("task_goal", goal, t[-1])):
+        if not float(np.max(ratio)) <= 1.0:       # NaN too
+            out.append({"limit": name, "excess": float(np.max(ratio)) - 1.0,
+                        "t_s": float(when)})
+    return out
 
 
 def document_rows_skip(doc: dict) -> tuple[str, ...]:

@@ -222,6 +222,22 @@ def violation_text(v: dict) -> str:
     when = f" at t = {v['t_s']:.2f} s" if math.isfinite(v["t_s"]) else ""
     if v["limit"] == "slip":
         return f"slip: the replayed patient slides {1e3 * v['excess']:.2f} mm in all"
+    if v["limit"] == "sample_consistency":
+        from .checker import SAMPLE_CONSISTENCY_SLACK
+
+        return (f"sample_consistency: the samples' joint rates and accelerations are not those "
+                f"of their joint angles ({(1 + v['excess']) * SAMPLE_CONSISTENCY_SLACK:.3g} "
+                f"times what a motion within the jerk limit allows){when}")
+    if v["limit"] in ("task_start", "task_goal"):
+        where = "start where the task starts" if v["limit"] == "task_start" else \
+            "end at the task's goal"
+        from .checker import MAX_DEVIATION_M, MAX_DEVIATION_RAD
+
+        return (f"{v['limit']}: the replayed motion does not {where} "
+                f"({1 + v['excess']:.3g} times the allowed deviation of "
+                f"{1e3 * MAX_DEVIATION_M:g} mm / {math.degrees(MAX_DEVIATION_RAD):g} deg){when}")
+    if v["limit"] == "time_origin":
+        return f"time_origin: the samples start at t = {v['t_s']:.6g} s, not at 0"
     if v["limit"] == "replay_unconverged":
         return (f"replay_unconverged: the forward model did not converge, residual "
                 f"{v['excess']:.3g} (dimensionless){when}")

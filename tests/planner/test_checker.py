@@ -107,3 +107,92 @@ def test_a_slipping_plan_is_replayed_sample_by_sample(plan_doc, planner, monkeyp
     ref = check_document(doc, planner.model, planner.forward, planner.stage)
     assert not rep.valid and rep.max_slip_m > 0
     assert json.dumps(rep.to_dict(), default=float) == json.dumps(ref.to_dict(), default=float)
+
+
+def test_a_plan_whose_joints_run_faster_than_its_rates_say_is_invalid(turn_plan_file, tmp_path,
+                                                                      planner):
+    """Found by a hostile test: the time axis compressed ten times and the stored rates and
+    accelerations zeroed, the checksum recomputed. The rows judged the stored (zero) rates,
+    and the plan, whose arms really ran at 2 rad/s against a limit of 0.35, was VALID and
+    started on the virtual bed. The samples must now be one motion."""
+    from planner.checker import SAMPLE_CONSISTENCY_SLACK, sample_inconsistency
+    from planner.constraints import JointBox
+    from planner.planfile import plan_objects
+
+    doc = json.loads(turn_plan_file.read_text())
+    s = doc["samples"]
+    box = JointBox(plan_objects(doc)[2])
+    jmax = box.jmax
+    ratio, _ = sample_inconsistency(s["t"], s["q"], s["qdot"], s["qddot"], jmax)
+    assert 0.0 < ratio <= 1.0            # the planner's own profile: one motion
+    n = len(s["t"])
+    s["t"] = [0.1 * t for t in s["t"]]
+    s["qdot"] = s["qddot"] = [[0.0] * 4] * n
+    doc["sha256"] = planfile.content_hash(doc)
+    out = tmp_path / "fast.json"
+    out.write_text(json.dumps(doc))
+    rep = check_document(planfile.load(out), planner.model, planner.forward, planner.stage)
+    assert not rep.valid
+    (v,) = [v for v in rep.violations if v["limit"] == "sample_consistency"]
+    assert v["excess"] > 1e3
+    assert main(["check", str(out)]) == 4
+    # rates kept but one of them off by a tenth of its limit: caught too
+    doc = json.loads(turn_plan_file.read_text())
+    qd = np.array(doc["samples"]["qdot"])
+    qd[len(qd) // 2, 2] += 0.1 * box.vmax[2]
+    doc["samples"]["qdot"] = qd.tolist()
+    ratio, _ = sample_inconsistency(doc["samples"]["t"], doc["samples"]["q"], qd,
+                                    doc["samples"]["qddot"], jmax)
+    assert ratio > SAMPLE_CONSISTENCY_SLACK
+
+
+def test_the_thesis_strategys_samples_are_one_motion(planner):
+    """The bound of :func:`planner.checker.sample_inconsistency` is met by a profile at its
+    jerk limit throughout (the thesis's strategy, bang-bang jerk): ratio at most 1."""
+    from planner.checker import sample_inconsistency
+    from planner.constraints import JointBox
+    from planner.tasks import Task
+
+    plan = planner.plan(Task.turn("left", 30), strategy="thesis")
+    s = plan.doc["samples"]
+    ratio, _ = sample_inconsistency(s["t"], s["q"], s["qdot"], s["qddot"],
+                                    JointBox(plan.limits).jmax)
+    assert 0.5 < ratio <= 1.0 + 1e-6
+    assert plan.summary["valid"]
+
+
+def _rehashed(turn_plan_file, tmp_path, name, edit):
+    doc = json.loads(turn_plan_file.read_text())
+    edit(doc)
+    doc["sha256"] = planfile.content_hash(doc)
+    out = tmp_path / f"{name}.json"
+    out.write_text(json.dumps(doc))
+    return out
+
+
+def _samples_cut(doc, n):
+    m = len(doc["samples"]["t"])
+    for k, v in doc["samples"].items():
+        if isinstance(v, list) and len(v) == m:
+            doc["samples"][k] = v[:n]
+        elif isinstance(v, list) and v and all(isinstance(r, list) and len(r) == m for r in v):
+            doc["samples"][k] = [r[:n] for r in v]
+
+
+@pytest.mark.parametrize("name, edit, limit", [
+    ("right", lambda d: d["task"].update(side="right"), "task_goal"),
+    ("sixty", lambda d: d["task"].update(angle=math.radians(60.0), angle_deg=60.0), "task_goal"),
+    ("two_samples", lambda d: _samples_cut(d, 2), "task_goal"),
+    ("late", lambda d: d["samples"].update(t=[t + 1e6 for t in d["samples"]["t"]]), "time_origin"),
+    ("supine", lambda d: d["task"].update(kind="supine"), "task_start"),
+])
+def test_a_plan_whose_motion_is_not_its_task_is_invalid(turn_plan_file, tmp_path, planner, name,
+                                                        edit, limit):
+    """Found by a hostile test: with the checksum recomputed, a plan whose task says a right
+    turn, or 60 degrees, or supine, while its motion turns 30 degrees left, one that stops
+    after two samples and one that starts at t = 1e6 s were all VALID."""
+    out = _rehashed(turn_plan_file, tmp_path, name, edit)
+    rep = check_document(planfile.load(out), planner.model, planner.forward, planner.stage)
+    assert not rep.valid
+    assert limit in {v["limit"] for v in rep.violations}
+    assert main(["check", str(out)]) == 4
