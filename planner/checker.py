@@ -281,7 +281,9 @@ def check_document(doc: dict, model: BedModel | None = None,
 
 def task_violations(doc: dict, p_replayed: np.ndarray, t: np.ndarray) -> list[dict]:
     """The plan against the task its document says it carries out: its samples start at
-    ``t = 0`` (``time_origin``, the excess in seconds), and the replayed pose ``p_replayed``
+    ``t = 0`` (``time_origin``, the excess in seconds) and follow one sampling period, the last
+    step perhaps shorter (``sample_spacing``: a file whose last sample was moved to
+    ``t = 1e9 s`` passed the replay and ran for 200 000 ticks), and the replayed pose ``p_replayed``
     (n, 4) starts where the task starts (``task_start``: ``x_c`` and ``phi``) and ends at
     its goal (``task_goal``: the components the task fixes, :func:`planner.tasks.task_spec`),
     each within :data:`MAX_DEVIATION_M` [m] or :data:`MAX_DEVIATION_RAD` [rad] (the excess a
@@ -294,6 +296,13 @@ def task_violations(doc: dict, p_replayed: np.ndarray, t: np.ndarray) -> list[di
     out: list[dict] = []
     if abs(float(t[0])) > 1e-9:
         out.append({"limit": "time_origin", "excess": abs(float(t[0])), "t_s": float(t[0])})
+    if len(t) > 2:      # one sampling period throughout (the last step may be shorter)
+        dt = np.diff(t)
+        period = float(np.median(dt))
+        worst = int(np.argmax(dt))
+        if not dt[worst] <= period * (1.0 + 1e-6):
+            out.append({"limit": "sample_spacing", "excess": float(dt[worst] / period - 1.0),
+                        "t_s": float(t[worst])})
     patient, bed, limits = plan_objects(doc)
     spec = task_spec(Task.from_dict(doc["task"]), patient, bed, limits)
     tol = np.array([MAX_DEVIATION_M, MAX_DEVIATION_M, MAX_DEVIATION_RAD, MAX_DEVIATION_RAD])

@@ -236,6 +236,9 @@ def violation_text(v: dict) -> str:
         return (f"{v['limit']}: the replayed motion does not {where} "
                 f"({1 + v['excess']:.3g} times the allowed deviation of "
                 f"{1e3 * MAX_DEVIATION_M:g} mm / {math.degrees(MAX_DEVIATION_RAD):g} deg){when}")
+    if v["limit"] == "sample_spacing":
+        return (f"sample_spacing: a step between samples {1 + v['excess']:.3g} times the "
+                f"plan's sampling period{when}")
     if v["limit"] == "time_origin":
         return f"time_origin: the samples start at t = {v['t_s']:.6g} s, not at 0"
     if v["limit"] == "replay_unconverged":
@@ -267,16 +270,32 @@ def cmd_check(args) -> int:
 
 
 def cmd_show(args) -> int:
+    """Draw the plan as its replay finds it (:func:`planner.show.as_replayed`); exit 4 when
+    the replay finds it invalid (drawn all the same, in red, for the diagnosis)."""
     from . import planfile
-    from .show import plan_animation, plan_figure
+    from .checker import check_document
+    from .show import as_replayed, plan_animation, plan_figure
 
     doc = planfile.load(args.plan)
+    report = check_document(doc)
+    shown = as_replayed(doc, report)
     with written_together(args.output, args.gif) as (png, gif):
         assert png is not None    # -o is required
-        plan_figure(doc, png)
+        plan_figure(shown, png)
         if gif:
-            plan_animation(doc, gif, fps=args.fps, max_frames=args.frames)
+            plan_animation(shown, gif, fps=args.fps, max_frames=args.frames)
     print(f"wrote {args.output}" + (f" and {args.gif}" if args.gif else ""))
+    claimed = bool(doc.get("summary", {}).get("valid"))
+    if claimed != report.valid:
+        print(f"{args.plan}: the file says {'VALID' if claimed else 'INVALID'}, its replay "
+              f"finds it {'VALID' if report.valid else 'INVALID'}: drawn as replayed"
+              + ("" if report.valid else f" (cradle check {args.plan} says why)"),
+              file=sys.stderr)
+    if not report.valid:
+        why = "; ".join(violation_text(v) for v in report.violations) or \
+            f"no-slip margin with FoS {report.min_margin_with_fos:.3g} (below 0: slips)"
+        print(f"{args.plan}: INVALID: {why}", file=sys.stderr)
+        return 4
     return 0
 
 

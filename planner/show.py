@@ -13,9 +13,11 @@ around the lower side of the body from ``B1`` to ``B2``, eccentric angle increas
 ``psi1`` to ``psi2``), the body ellipse with its major axis, and the pose and margin as text.
 The axes limits are fixed over the whole plan so the picture does not jump.
 
-Data come from a loaded plan (:func:`planner.planfile.load`): SI units inside, degrees and
-millimetres only on the pictures. matplotlib is imported lazily (Agg backend) through
-:mod:`planner.plots`; an unwritable output raises :class:`~planner.errors.DataError`.
+Data come from a loaded plan (:func:`planner.planfile.load`) as the replay found it
+(:func:`as_replayed`: `cradle show` draws the check's verdict, margins and tensions, not the
+file's): SI units inside, degrees and millimetres only on the pictures. matplotlib is
+imported lazily (Agg backend) through :mod:`planner.plots`; an unwritable output raises
+:class:`~planner.errors.DataError`.
 """
 
 from __future__ import annotations
@@ -73,6 +75,23 @@ def _header(doc: dict) -> str:
     return (f"{task_label(doc.get('task', {}))}, strategy {doc.get('strategy', '?')}, "
             f"{duration:.2f} s, {valid}")
 
+
+def as_replayed(doc: dict, report) -> dict:
+    """The plan ``doc`` with what the replay ``report`` (:func:`planner.checker.check_document`)
+    found in place of what the file says: the verdict, the margins [-], the tension [N] and
+    the replayed pose of the samples, and the check. A picture shows what the bed's own check
+    says, never a file's claim (found by a hostile test: a plan edited to mu 0.05 and marked
+    valid, re-hashed, was drawn "VALID" with a positive margin while the replay slips 87 mm)."""
+    shown = dict(doc)
+    shown["samples"] = {**doc["samples"], "margin": report.margin_per_sample,
+                        "margin_with_fos": report.margin_fos_per_sample,
+                        "tension": report.tensions, "p_replayed": report.p_replayed}
+    shown["summary"] = {**doc.get("summary", {}), "valid": bool(report.valid),
+                        "min_margin": report.min_margin,
+                        "min_margin_with_fos": report.min_margin_with_fos,
+                        "max_tension_n": report.max_tension_n}
+    shown["check"] = report.to_dict()
+    return shown
 
 # ------------------------------------------------------------------------- figure
 def plan_figure(doc: dict, path: str | Path) -> Path:

@@ -185,12 +185,14 @@ def _samples_cut(doc, n):
     ("two_samples", lambda d: _samples_cut(d, 2), "task_goal"),
     ("late", lambda d: d["samples"].update(t=[t + 1e6 for t in d["samples"]["t"]]), "time_origin"),
     ("supine", lambda d: d["task"].update(kind="supine"), "task_start"),
+    ("last_late", lambda d: d["samples"]["t"].__setitem__(-1, 1e9), "sample_spacing"),
 ])
 def test_a_plan_whose_motion_is_not_its_task_is_invalid(turn_plan_file, tmp_path, planner, name,
                                                         edit, limit):
     """Found by a hostile test: with the checksum recomputed, a plan whose task says a right
     turn, or 60 degrees, or supine, while its motion turns 30 degrees left, one that stops
-    after two samples and one that starts at t = 1e6 s were all VALID."""
+    after two samples, one that starts at t = 1e6 s and one whose last sample is at t = 1e9 s
+    (it ran for 200 000 ticks on the virtual bed) were all VALID."""
     out = _rehashed(turn_plan_file, tmp_path, name, edit)
     rep = check_document(planfile.load(out), planner.model, planner.forward, planner.stage)
     assert not rep.valid

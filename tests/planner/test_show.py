@@ -146,3 +146,61 @@ def test_model_geometry_signature(plan_doc):
     st = model.statics(plan_doc["samples"]["p"][:3, 2], plan_doc["samples"]["p"][:3, 3], patient)
     assert st.psi1.shape == st.psi2.shape == (3,)
     assert np.all(st.psi1 < -math.pi / 2) and np.all(st.psi2 > -math.pi / 2)
+
+
+def _rehashed_plan(turn_plan_file, tmp_path, name, edit):
+    import json
+
+    from planner import planfile
+
+    doc = json.loads(turn_plan_file.read_text())
+    edit(doc)
+    doc["sha256"] = planfile.content_hash(doc)
+    out = tmp_path / f"{name}.json"
+    out.write_text(json.dumps(doc))
+    return out
+
+
+def _slippery_marked_valid(doc):
+    from planner.planfile import fingerprint, plan_objects
+
+    doc["patient"]["mu"] = doc["mu"] = 0.05
+    doc["summary"]["valid"] = doc["check"]["valid"] = True
+    patient, bed, _ = plan_objects(doc)
+    doc["fingerprint"] = fingerprint(patient, bed)
+
+
+def test_show_draws_the_replays_verdict_not_the_files(turn_plan_file, tmp_path, capsys,
+                                                     monkeypatch):
+    """Found by a hostile test: a plan edited to mu 0.05 and marked valid (re-hashed) was
+    drawn "VALID" with the file's positive margin while its replay slips 87 mm; a good plan
+    marked invalid was drawn "INVALID". show now draws the replay: exit 4 for the first,
+    0 for the second, and says where the file and the replay disagree."""
+    import planner.show as show
+
+    drawn = []
+    real = show.plan_figure
+    monkeypatch.setattr(show, "plan_figure", lambda doc, path: drawn.append(doc) or real(doc, path))
+    bad = _rehashed_plan(turn_plan_file, tmp_path, "slippery", _slippery_marked_valid)
+    capsys.readouterr()
+    assert main(["show", str(bad), "-o", str(tmp_path / "bad.png")]) == 4
+    err = capsys.readouterr().err
+    assert "the file says VALID, its replay finds it INVALID" in err and "slip" in err
+    assert (tmp_path / "bad.png").read_bytes()[:8] == PNG_MAGIC
+    assert drawn[-1]["summary"]["valid"] is False
+    assert drawn[-1]["summary"]["min_margin_with_fos"] < 0
+    assert float(np.min(drawn[-1]["samples"]["margin_with_fos"])) < 0
+    good = _rehashed_plan(turn_plan_file, tmp_path, "good",
+                          lambda d: d["summary"].update(valid=False))
+    assert main(["show", str(good), "-o", str(tmp_path / "good.png")]) == 0
+    assert "the file says INVALID, its replay finds it VALID" in capsys.readouterr().err
+    assert drawn[-1]["summary"]["valid"] is True
+
+
+def test_show_of_a_plan_with_a_missing_margin_draws_the_replays(turn_plan_file, tmp_path):
+    """A null in the file's margins (the loader allows them) made show exit 70 (NaN axis
+    limits); the margins drawn are the replay's."""
+    out = _rehashed_plan(turn_plan_file, tmp_path, "null_margin",
+                         lambda d: d["samples"]["margin"].__setitem__(3, None))
+    assert main(["show", str(out), "-o", str(tmp_path / "m.png")]) == 0
+    assert (tmp_path / "m.png").read_bytes()[:8] == PNG_MAGIC
