@@ -155,6 +155,10 @@ def _task_from_where_the_patient_is(args, kind: str):
     phi = start.p[2]
     side, angle = args.side, math.radians(args.angle_deg or 30.0)
     if kind == "supine":
+        if args.angle_deg is not None:
+            raise ParameterError("--angle-deg", args.angle_deg, "a supine from "
+                                 + ("--from-plan" if args.from_plan else "--from-log")
+                                 + " returns from the inclination the patient is at; leave it out")
         if abs(phi) < math.radians(0.5):
             raise ParameterError("--from-plan" if args.from_plan else "--from-log",
                                  args.from_plan or args.from_log,

@@ -70,6 +70,17 @@ def test_from_plan_refuses_a_level_start_for_supine(tmp_path, capsys):
     assert "already lies level" in capsys.readouterr().err
 
 
+def test_from_plan_refuses_an_angle_for_supine(turn_plan, tmp_path, capsys):
+    """A supine from a plan returns from where that plan ends: an --angle-deg given as well
+    was silently ignored (found by a hostile test); it is refused."""
+    _, turn = turn_plan
+    capsys.readouterr()
+    out = tmp_path / "s.json"
+    assert main(["plan", "supine", "--from-plan", str(turn), "--angle-deg", "45",
+                 "-o", str(out)]) == 2
+    assert "--angle-deg" in capsys.readouterr().err and not out.exists()
+
+
 def test_supine_from_the_log_of_a_stopped_turn(turn_plan, capsys):
     tmp, turn = turn_plan
     log = tmp / "stopped.jsonl"
