@@ -11,20 +11,35 @@ left out of the lower bound (the slide may have begun before it was seen).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from planner.errors import DataError
+from planner.params import PATIENT_RANGES
+
+from .recorder import is_number
 
 ONSET_GUARD_TICKS = 5
 """Ticks before a detection that do not count as held [-]."""
+FRICTION_NEEDED_MAX = PATIENT_RANGES["mu"][1]
+"""The most friction a state of a run log can have needed [-]: the largest friction
+coefficient a patient may have (:data:`planner.params.PATIENT_RANGES`; skin or a garment on
+a sheet is 0.1 to 0.6). A state held without slip, or the onset of a slip, needed at
+most the sheet's mu, so a larger ``friction_needed`` there is no measurement (a corrupted
+log: measured before, ``1e300`` gave a bound of 300 digits, exit 0)."""
+MU_LOWEST = PATIENT_RANGES["mu"][0]
+"""The lowest friction coefficient a patient may have (:data:`planner.params.PATIENT_RANGES`)
+[-]: a lower bound below it says nothing about the patient."""
 
 
 @dataclass
 class FrictionInterval:
-    """``mu_low`` (every run's held states), ``mu_high`` (None without an onset),
-    ``mu_estimate`` (the mean of the onsets' estimates, None without one), ``runs``,
-    ``onsets`` (per run with slip: the file and its estimate), the patient's fingerprint."""
+    """``mu_low`` (every run's held states; 0 without one), ``mu_high`` (None without an
+    onset), ``mu_estimate`` (the mean of the onsets' estimates, None without one), ``runs``,
+    ``onsets`` (per run with slip: the file and its estimate), the patient's fingerprint; all
+    mu dimensionless. :attr:`bounded_below`: whether ``mu_low`` says anything (at least
+    :data:`MU_LOWEST`)."""
 
     mu_low: float
     mu_high: float | None
@@ -33,8 +48,13 @@ class FrictionInterval:
     patient_fingerprint: str
     onsets: list[dict] = field(default_factory=list)
 
+    @property
+    def bounded_below(self) -> bool:
+        return self.mu_low >= MU_LOWEST
+
     def to_dict(self) -> dict:
-        return {"mu_low": self.mu_low, "mu_high": self.mu_high, "mu_estimate": self.mu_estimate,
+        return {"mu_low": self.mu_low, "bounded_below": self.bounded_below,
+                "mu_high": self.mu_high, "mu_estimate": self.mu_estimate,
                 "runs": self.runs, "patient_fingerprint": self.patient_fingerprint,
                 "onsets": self.onsets, "source": "calibrated from run logs"}
 
@@ -50,6 +70,31 @@ def _run_header(path: str | Path, log: list[dict]) -> dict:
     return head
 
 
+def _check_needed(path, log: list[dict], upto: int) -> None:
+    """Refuse (:class:`DataError`) a ``friction_needed`` below 0 in ``log`` (it is
+    ``|ln(T1/T2)| / (pi - alpha)``), or above :data:`FRICTION_NEEDED_MAX` in its first
+    ``upto`` records (the states held and the onset). Its type is the tick's
+    (:func:`runtime.recorder.check_tick`)."""
+    for i, r in enumerate(log):
+        v = r.get("friction_needed")
+        if is_number(v) and (v < 0.0 or (i < upto and v > FRICTION_NEEDED_MAX)):
+            raise DataError(f"{path} line {i + 1}: friction_needed = {v:g} is not a friction "
+                            f"a state can need (0 to {FRICTION_NEEDED_MAX:g})",
+                            hint="the log is corrupted")
+
+
+def _same_runs(logs) -> None:
+    """Refuse a run given twice (the same file under two names, or a copy): each counts as
+    one run."""
+    seen = {}
+    for path, log in logs:
+        first = json.dumps(log[0], sort_keys=True)   # its wall-clock time tells the run
+        if first in seen:
+            raise DataError(f"{path} is the same run as {seen[first]}",
+                            hint="give each run's log once")
+        seen[first] = path
+
+
 def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInterval:
     """The interval of mu consistent with ``logs`` (``(name, records)`` of one patient)."""
     if not logs:
@@ -57,6 +102,7 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
     fingerprints = {}
     for path, log in logs:
         fingerprints[str(path)] = _run_header(path, log)["patient_fingerprint"]
+    _same_runs(logs)
     if len(set(fingerprints.values())) > 1:
         names = ", ".join(f"{p} ({fp[:12]})" for p, fp in fingerprints.items())
         raise DataError(f"the logs are of different patients or beds: {names}",
@@ -67,11 +113,12 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
         needed = [r.get("friction_needed") for r in log]
         detected = next((i for i, r in enumerate(log) if r.get("slip_detected")), None)
         held_until = len(log) if detected is None else max(detected - ONSET_GUARD_TICKS, 0)
-        held = [v for v in needed[:held_until] if isinstance(v, (int, float))]
+        _check_needed(path, log, len(log) if detected is None else detected + 1)
+        held = [v for v in needed[:held_until] if is_number(v)]
         if held:
             mu_low = max(mu_low, max(held))
         if detected is not None:
-            upto = [v for v in needed[:detected + 1] if isinstance(v, (int, float))]
+            upto = [v for v in needed[:detected + 1] if is_number(v)]
             if upto:
                 onsets.append({"log": str(path), "t_s": log[detected].get("t"),
                                "mu": max(upto)})

@@ -67,6 +67,8 @@ def _execute(args, operator) -> int:
             + "; motors not driven")
         return 0
     log = args.log or _default_log(cfg, args.plan)
+    if log is not None:     # refused, or the previous log kept, before anything moves
+        log = _prepared_log(log, args.plan)
     if _serial_requested(args):   # ports not given: configured
         args.tracker = args.tracker or cfg.serial.tracker
         args.motors = args.motors or cfg.serial.motors
@@ -84,7 +86,7 @@ def _execute(args, operator) -> int:
 
         compile_ahead(plan_objects(doc)[1], None if args.json else progress)  # before asking
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
-        log = log or serial_log_path(cfg, args.plan)    # the real bed always keeps a log
+        log = log or _prepared_log(serial_log_path(cfg, args.plan), args.plan)  # always one
         logger.debug("serial execution of %s on %s / %s, log %s", args.plan, args.tracker,
                    args.motors, log)
         try:
@@ -165,6 +167,15 @@ def with_bed_config(func):
     return planned
 
 
+def _prepared_log(path, plan_path) -> Path:
+    """``path`` checked for a new run log (:func:`runtime.recorder.prepare_log`): not the
+    plan, nor a device, nor another file; a previous run's log there moved aside, in one
+    line on stderr."""
+    from .recorder import prepare_log
+
+    return prepare_log(path, plan_path, say_line)
+
+
 def _default_log(cfg, plan_path) -> Path | None:
     """A per-run log in the configured log folder (None without one)."""
     if cfg.log_folder is None:
@@ -192,6 +203,7 @@ def cmd_demo(args) -> int:
     from .virtual_run import execute_on_virtual_bed
 
     out = Path(args.output_dir)
+    log = _prepared_log(out / "run.jsonl", None)    # a previous demo's log kept beside it
     say = (lambda m: None) if args.json else say_line
     say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "
         "b = 0.11 m, mu = 0.2, FoS 1.5), then execute it on the virtual bed")
@@ -212,7 +224,7 @@ def cmd_demo(args) -> int:
     from .operator_stop import OperatorStop
 
     with OperatorStop(None if args.json else progress) as operator:
-        run = execute_on_virtual_bed(doc, scenario, "qp", out / "run.jsonl",
+        run = execute_on_virtual_bed(doc, scenario, "qp", log,
                                      None if args.json else progress,
                                      tick_hook=operator.tick_hook)
     summary = {k: run.summary[k] for k in SUMMARY_KEYS}
@@ -223,18 +235,20 @@ def cmd_demo(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(_summary_text(summary))
-        print(f"pictures: {out / 'plan.png'}, {out / 'execution.png'}; per-tick log: {out / 'run.jsonl'}")
+        print(f"pictures: {out / 'plan.png'}, {out / 'execution.png'}; per-tick log: {log}")
     return 5 if summary["halted"] else 0
 
 
 def cmd_calibrate_mu(args) -> int:
-    from .calibrate_mu import friction_interval
+    from .calibrate_mu import MU_LOWEST, friction_interval
     from .recorder import read_log
 
-    result = friction_interval([(path, read_log(path)) for path in args.logs]).to_dict()
+    result = friction_interval([(path, read_log(path, ticks=True)) for path in args.logs]).to_dict()
     hi = "none seen (no slip in these runs)" if result["mu_high"] is None else f"{result['mu_high']:.3f}"
-    text = (f"friction of this patient from {result['runs']} run(s): mu >= {result['mu_low']:.3f} "
-            f"(states held), mu <= {hi} (slip onsets)"
+    lo = (f"mu >= {result['mu_low']:.3f} (states held)" if result["bounded_below"] else
+          f"no lower bound (no state held needed more than the lowest plausible friction, "
+          f"{MU_LOWEST:g}: runs too short or too gentle)")
+    text = (f"friction of this patient from {result['runs']} run(s): {lo}, mu <= {hi} (slip onsets)"
             + ("" if result["mu_estimate"] is None else f"; estimate mu = {result['mu_estimate']:.3f}")
             + " (mu: the sheet's friction coefficient, dimensionless)")
     emit(result, args.json, text)
@@ -248,6 +262,9 @@ def cmd_replay(args) -> int:
     from .recorder import read_log
 
     log = read_log(args.log, ticks=True)
+    # the recorder writes a true margin it could not compute (NaN) as null: drawn as a gap
+    log = [{**r, "margin_true": math.nan} if "margin_true" in r and r["margin_true"] is None
+           else r for r in log]
     last = log[-1]
     end = np.asarray(last.get("p_true") or last["p_meas"] or last["p_ref"], float)
     ref = np.asarray(last["p_ref"], float)

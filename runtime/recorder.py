@@ -19,13 +19,15 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
 
 from planner.errors import DataError
-from planner.files import LOG_MAX_BYTES, read_input_text
+from planner.files import LOG_MAX_BYTES, output_path, read_input_text
 
 SYNC_INTERVAL_S = 1.0
 """How often the log is forced to the disk (fsync) while running, by the recorder's own
@@ -51,8 +53,30 @@ def clean_record(obj):
     return obj
 
 
+def _open_log(path: Path):
+    """``path`` opened for writing, line-buffered, created or truncated; a pipe is refused
+    (:class:`DataError`). Opened without blocking: measured before, ``--log FIFO`` without a
+    reader hung in the open (SIGTERM and SIGINT did not end it, only SIGKILL), and with a
+    reader the run would have been logged into the pipe. A device is written to (the
+    command refuses one before anything moves, :func:`prepare_log`; ``/dev/full`` stands
+    for a full disk here)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o666)
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISFIFO(mode):
+            raise DataError(f"cannot write the log {path}: it is a pipe",
+                            hint="give --log the name of a file")
+        os.set_blocking(fd, True)
+        if stat.S_ISREG(mode):
+            os.ftruncate(fd, 0)
+        return os.fdopen(fd, "w", buffering=1)
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 class FlightRecorder:
-    """Appends records to ``path`` (created or truncated).
+    """Appends records to ``path`` (created or truncated; never a pipe).
 
     A write or sync that fails (the disk full, a file-size limit, the medium gone) never
     raises: :attr:`error` names it (``cannot write the log <path>: <reason>``), and later
@@ -66,7 +90,7 @@ class FlightRecorder:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = self.path.open("w", buffering=1)
+            self._fh = _open_log(self.path)
         except OSError as exc:
             raise DataError(f"cannot write the log {self.path}: {exc}",
                             hint="choose a writable --log path") from None
@@ -148,14 +172,19 @@ class FlightRecorder:
 TICK_FIELDS = {"t": "number", "p_ref": "pose", "p_meas": "pose?", "correction": "pose",
                "margin_est": "number?"}
 """The fields every tick record of an execution log holds, and their types (``?``: may be
-null): what ``cradle replay`` reads. ``p_true``, ``slip_total``, ``margin_true`` and
-``halt_reason`` are optional."""
-OPTIONAL_TICK_FIELDS = {"p_true": "pose?", "slip_total": "number?", "margin_true": "number?",
-                        "halt_reason": "string?"}
+null; a pose is a list of 4 finite numbers, a number is finite, true or false or a string
+is never a number): what ``cradle replay`` reads. ``p_true``, ``slip_total``,
+``margin_true``, ``halt_reason``, ``friction_needed`` and ``slip_detected`` are optional
+(``cradle calibrate-mu`` reads the last two)."""
+OPTIONAL_TICK_FIELDS = {"p_true": "pose", "slip_total": "number?", "margin_true": "number?",
+                        "halt_reason": "string?", "friction_needed": "number?",
+                        "slip_detected": "boolean"}
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+def is_number(v) -> bool:
+    """A finite number, not a boolean (``True`` is an int in Python; ``1e999`` reads as
+    infinity)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _type_error(value, kind: str) -> str | None:
@@ -165,13 +194,21 @@ def _type_error(value, kind: str) -> str | None:
             return None
         kind = kind[:-1]
     if kind == "number":
-        return None if _is_number(value) else "must be a number"
+        return None if is_number(value) else "must be a number" + (
+            ", not a string" if isinstance(value, str) else
+            " (finite)" if isinstance(value, float) else "")
     if kind == "string":
         return None if isinstance(value, str) else "must be a string"
-    if not (isinstance(value, list) and len(value) == 4
-            and all(v is None or _is_number(v) for v in value)):
-        return "must be a list of 4 numbers"
+    if kind == "boolean":
+        return None if isinstance(value, bool) else "must be true or false"
+    if not (isinstance(value, list) and len(value) == 4 and all(is_number(v) for v in value)):
+        return "must be a list of 4 numbers (finite, none null)"
     return None
+
+
+def _shown(value) -> str:
+    """``value`` as the error names it: a string as it is, anything else as JSON."""
+    return value if isinstance(value, str) else json.dumps(value)
 
 
 def check_tick(rec: dict, where: str) -> None:
@@ -181,15 +218,69 @@ def check_tick(rec: dict, where: str) -> None:
         if name not in rec:
             if name in TICK_FIELDS:
                 raise DataError(f"{where} has no field {name!r}",
-                                hint="this is not an execution log (cradle execute --log)")
+                                hint="this is not a run log (cradle execute --log writes them)")
             continue
         why = _type_error(rec[name], kind)
-        if why is None and name in ("t", "p_ref") and not all(
-                math.isfinite(v) for v in (rec[name] if isinstance(rec[name], list) else [rec[name]])):
-            why = "must be finite"
         if why is not None:
-            raise DataError(f"{where}: {name} = {str(rec[name])[:40]} {why}",
+            raise DataError(f"{where}: {name} = {_shown(rec[name])[:40]} {why}",
                             hint="the log is corrupted or not an execution log")
+
+
+def _is_run_log(path: Path) -> bool:
+    """Whether the first line of the regular file ``path`` is a tick record (read up to
+    64 kB: a tick is about 1.2 kB)."""
+    try:
+        with open(path, "rb") as f:
+            rec = json.loads(f.read(65536).split(b"\n", 1)[0], parse_constant=_no_constant)
+        check_tick(rec, str(path))
+    except (OSError, ValueError, RecursionError, TypeError, DataError):
+        return False
+    return isinstance(rec, dict)
+
+
+def prepare_log(path: str | Path, plan: str | Path | None = None, say=None) -> Path:
+    """Where a new run log ``path`` goes, checked before anything moves so that nothing is
+    lost: refused (:class:`DataError`) if something other than a regular file is there (a
+    device, a pipe, a socket, a directory), if it is ``plan`` (the plan file itself) or if
+    it is a file that is not a run log (another input given by mistake); an existing run
+    log is moved aside to a new name beside it, ``<stem>-<its time>[-n].jsonl``, and
+    ``say`` (one line) names it. An empty file is written over. Measured before: ``--log
+    plan.json`` replaced the plan by the log, and a second run with the same ``--log`` lost
+    the first run's log."""
+    out = output_path(path, "the log")
+    try:
+        st = out.stat()
+    except FileNotFoundError:
+        return out
+    except OSError as exc:
+        raise DataError(f"cannot write the log {path}: {exc.strerror or exc}",
+                        hint="choose a writable --log path") from None
+    try:
+        is_plan = plan is not None and os.path.samefile(out, plan)
+    except OSError:
+        is_plan = False
+    if is_plan:
+        raise DataError(f"the log {path} is the plan file itself: writing the log there would "
+                        "lose the plan", hint="give --log another name")
+    if st.st_size == 0:
+        return out
+    if not _is_run_log(out):
+        raise DataError(f"the log {path} exists and is not a run log: writing the log there "
+                        "would lose it", hint="give --log a new name, or move that file")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(st.st_mtime))
+    names = (out.with_name(f"{out.stem}-{stamp}{'' if n == 1 else f'-{n}'}{out.suffix}")
+             for n in range(1, 1000))
+    aside = next((a for a in names if not a.exists()), None)
+    try:
+        if aside is None:
+            raise OSError("too many logs of the same time beside it")
+        os.rename(out, aside)      # in one folder: the file itself, under its new name
+    except OSError as exc:
+        raise DataError(f"cannot move the previous log {out} aside: {exc.strerror or exc}",
+                        hint="move it, or give --log a new name") from None
+    if say is not None:
+        say(f"the log {path} exists: the previous run's log is kept as {aside}")
+    return out
 
 
 class _NonFinite(ValueError):
@@ -201,13 +292,28 @@ def _no_constant(name: str):
     raise _NonFinite(name)
 
 
+def _not_a_log(path: Path, text: str) -> None:
+    """Name what ``path``, whose first line is not JSON, is when it is one JSON document (a
+    plan: ``cradle calibrate-mu plan.json`` said "line 1 is not JSON; the log is
+    corrupted"); return otherwise."""
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        return
+    what = ("a plan file" if isinstance(doc, dict) and "samples" in doc and "sha256" in doc
+            else "one JSON document")
+    raise DataError(f"{path} is {what}, not a run log (JSON lines, one record a tick)",
+                    hint="give the log written by cradle execute --log")
+
+
 def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
     """The records of a flight-recorder log; a truncated last line (a killed run) is
     ignored, any other unparsable line is an error, and so is a line that is not a JSON
     object. ``ticks``: the log of an execution, every record a tick (:func:`check_tick`) and
     time never running backwards."""
     p = Path(path)
-    lines = read_input_text(p, "log", LOG_MAX_BYTES).splitlines()
+    text = read_input_text(p, "log", LOG_MAX_BYTES)
+    lines = text.splitlines()
     out = []
     for i, line in enumerate(lines):
         try:
@@ -218,14 +324,21 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
         except (json.JSONDecodeError, RecursionError):
             if i == len(lines) - 1:
                 break
+            if i == 0:
+                _not_a_log(p, text)
             raise DataError(f"{p} line {i + 1} is not JSON", hint="the log is corrupted") from None
         if not isinstance(rec, dict):
             raise DataError(f"{p} line {i + 1} is not a JSON object", hint="the log is corrupted")
         if ticks:
             check_tick(rec, f"{p} line {i + 1}")
+            if out and "run" in rec:      # the executor writes it on the first tick only
+                raise DataError(f"{p} line {i + 1} starts another run (a second header)",
+                                hint="give each run's log as a file of its own (were two "
+                                     "logs concatenated?)")
             if out and rec["t"] < out[-1]["t"]:
                 raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s runs backwards (after "
-                                f"{out[-1]['t']:g} s)", hint="the log is corrupted")
+                                f"{out[-1]['t']:g} s)", hint="the log is corrupted, or two "
+                                "logs were concatenated")
         out.append(rec)
     if not out:
         raise DataError(f"{p} holds no records", hint="was the run started?")
