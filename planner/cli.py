@@ -150,6 +150,18 @@ def _task_from_where_the_patient_is(args, kind: str):
         if last is None:
             raise ParameterError("--from-log", args.from_log, "holds no record with both a "
                                  "measured pose (p_meas) and measured joints (q_meas)")
+        # the run's end must be measured: after a controller or tracker fault the log repeats
+        # the last good readings (marked not fresh), while the bed may have moved on
+        # (found by a hostile test: joints 10 deg off what the controller then reported)
+        end = records[-1]
+        stale = [name for name, key in (("joints", "q_meas_fresh"), ("pose", "p_meas_fresh"))
+                 if end.get(key) is False]
+        if stale or last is not end:
+            what = " and ".join(stale) or "pose or joints"
+            raise ParameterError("--from-log", args.from_log, f"the run ended without measured "
+                                 f"{what} (t = {end.get('t', float('nan')):.3f} s: a device "
+                                 f"fault?); where the patient is now is not in the log: read "
+                                 f"the bed (cradle status) and plan from a new run or a plan")
         start = start_of_measured(last["p_meas"], last["q_meas"], patient, BedModel(bed),
                                   f"{args.from_log} at t = {last.get('t', float('nan')):.3f} s")
     phi = start.p[2]

@@ -489,6 +489,12 @@ class Executor:
                        "alpha_est": None if m is None else float(m[0][3]),
                        "p_ref": p_ref.tolist(), "q_ref": q_ref.tolist(), "q_cmd": q_cmd.tolist(),
                        "q_meas": None if enc is None else enc.q.tolist(),
+                       # whether the readings are of this tick (the supervisor's timeouts):
+                       # after a controller fault a serial bed repeats its last good joints
+                       "q_meas_fresh": enc is not None and t_start + t - enc.t
+                       <= self.supervisor.cfg.encoder_timeout_s,
+                       "p_meas_fresh": m is not None and tr is not None and t_start + t - tr.t
+                       <= self.supervisor.cfg.tracker_timeout_s,
                        "correction": corr.tolist(), "qp": qp_status, "qp_time_ms": 1e3 * qp_time,
                        "margin_est": margin_est,
                        "slip_est_mm": None if slip_est is None else 1e3 * slip_est.slip_m,

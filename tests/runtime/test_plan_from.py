@@ -115,3 +115,29 @@ def test_planner_api_chains(turn_plan, patient, limits):
     res = planner.plan(Task("supine", "left", abs(start.p[2]), start=start), patient, limits,
                        strategy="thesis")
     assert np.max(np.abs(res.doc["samples"]["q"][0] - doc["samples"]["q"][-1])) < 1e-9
+
+
+def test_from_log_refuses_a_run_that_ended_without_fresh_joints(turn_plan, capsys):
+    """After a controller fault the serial bed repeats its last good encoder reading
+    (runtime.serial_bed.SerialBed.read_encoders); the log then showed those joints as the
+    run's end, and plan --from-log planned from them although the bed had moved on (found by
+    a hostile test: 10 degrees on a roller). The same repetition on the virtual bed, from
+    t = 3 s: the log marks the joints not fresh, and --from-log refuses the run."""
+    tmp, turn = turn_plan
+    log = tmp / "encoders_frozen.jsonl"
+
+    def freeze(ex, t):
+        if t > 3.0 and not hasattr(ex, "_frozen"):
+            last = ex.device.read_encoders()
+            ex._frozen = True
+            ex.device.read_encoders = lambda: last      # what a faulted controller leaves
+
+    run = execute_on_virtual_bed(planfile.load(turn), log_path=log, tick_hook=freeze)
+    assert run.summary["halted"] and "encoders stale" in run.summary["halt_reason"]
+    recs = read_log(log)
+    assert all(r["q_meas_fresh"] for r in recs if r["t"] < 3.0)
+    assert recs[-1]["q_meas_fresh"] is False and recs[-1]["p_meas_fresh"] is True
+    capsys.readouterr()
+    out = tmp / "from_frozen.json"
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "-o", str(out)]) == 2
+    assert "without measured joints" in capsys.readouterr().err and not out.exists()
