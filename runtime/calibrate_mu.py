@@ -7,6 +7,13 @@ observer detected slip had, at the onset, a state that needed at least mu (the c
 condition holds with equality there): the largest ``friction_needed`` up to the detection is
 an upper bound, and an estimate. States within :data:`ONSET_GUARD_TICKS` of a detection are
 left out of the lower bound (the slide may have begun before it was seen).
+
+What it assumes: the tensions are those of the quasi-static body on the sheet. A push, or a
+centre of mass far off, moves the body by a force the model does not see, so a slip it
+causes is taken for an onset at a smaller friction: measured by a hostile test, a run with
+a 0.3 m shift of the centre of mass (true mu 0.2) gave ``mu <= 0.160``, a 200 N m push the
+same. The error is on the safe side (a lower mu plans more cautiously), but such a run says
+nothing about the sheet: leave it out of the calibration.
 """
 
 from __future__ import annotations
