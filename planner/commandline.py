@@ -40,7 +40,13 @@ logger = logging.getLogger(__name__)
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error as one line and exit code 2."""
+    """argparse that reports a usage error as one line and exit code 2, and reads no
+    abbreviated option (``--angle`` was read as ``--angle-deg``: a value in radians taken as
+    degrees)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):  # noqa: D401 - argparse API
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
@@ -288,8 +294,31 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
         return _run_command(args)
 
 
+SWITCHES = ("CRADLE_NLP_CODEGEN", "CRADLE_FUNCTION_CACHE", "CRADLE_FUNCTION_CODEGEN")
+"""The environment's on/off switches (:mod:`planner.nlp_codegen`, :mod:`planner.
+function_cache`, :mod:`planner.function_codegen`)."""
+SWITCH_VALUES = ("0", "no", "false", "off", "1", "yes", "true", "on")
+"""What they accept (any case; unset or empty: the default)."""
+
+
+def warn_unknown_switches(env=None) -> None:
+    """A warning for each of :data:`SWITCHES` set to something else than
+    :data:`SWITCH_VALUES` (``CRADLE_NLP_CODEGEN=maybe`` was taken as the default, silently)."""
+    env = os.environ if env is None else env
+    for name in SWITCHES:
+        value = env.get(name, "")
+        if value.strip() and value.strip().lower() not in SWITCH_VALUES:
+            logger.warning("%s=%r is not one of %s (or empty): the default is used", name,
+                           value, ", ".join(SWITCH_VALUES))
+
+
 def _run_command(args) -> int:
     try:
+        warn_unknown_switches()
+        if getattr(args, "config", None) is not None:    # an explicit file must be there
+            from .params import read_toml
+
+            read_toml(args.config, "configuration file")
         return int(args.func(args) or 0)
     except CradleError as exc:
         logger.debug("%s", type(exc).__name__, exc_info=True)

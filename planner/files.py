@@ -21,6 +21,10 @@ PLAN_MAX_BYTES = 256 * MiB
 room for plans hundreds of times longer."""
 TOML_MAX_BYTES = 4 * MiB
 """Largest TOML file read [bytes] (patients, beds, scenarios and schedules are a few kB)."""
+TOML_MAX_DEPTH = 32
+"""Deepest nesting of tables, arrays and dotted keys read from a TOML file (cradle's nest 3
+deep; a key of 10 000 dotted parts took tomllib 400 MB, one of 100 000 parts more memory
+than the machine had, arrays nested 100 000 deep exhausted Python's recursion)."""
 LOG_MAX_BYTES = 2048 * MiB
 """Largest run log or saved run read [bytes]: the recorder writes about 1.2 kB a tick, so
 this is about four and a half hours at 100 Hz."""

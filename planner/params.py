@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .errors import DataError, ParameterError
-from .files import TOML_MAX_BYTES, read_input_text
+from .files import TOML_MAX_BYTES, TOML_MAX_DEPTH, read_input_text
 
 GRAVITY = 9.81
 """Gravitational acceleration [m/s^2]."""
@@ -56,15 +57,47 @@ def _point(name: str, value) -> tuple[float, float]:
     return (_check_finite(f"{name}[0]", x), _check_finite(f"{name}[1]", y))
 
 
+_DOTTED_KEY = re.compile(r"""(?:(?:[A-Za-z0-9_-]+|"[^"\n]*"|'[^'\n]*')[ \t]*\.[ \t]*)"""
+                         f"{{{TOML_MAX_DEPTH}}}")
+"""A key of more than :data:`~planner.files.TOML_MAX_DEPTH` dotted parts (``x.x.x...``)."""
+
+
+def _depth(obj) -> int:
+    """How deep tables and arrays nest in ``obj`` (0: a scalar), without recursion."""
+    deepest, stack = 0, [(obj, 0)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, dict):
+            o = list(o.values())
+        if isinstance(o, list):
+            deepest = max(deepest, d + 1)
+            if deepest > TOML_MAX_DEPTH:
+                break
+            stack.extend((v, d + 1) for v in o)
+    return deepest
+
+
 def read_toml(path: str | Path, what: str = "file") -> dict:
     """The table of a TOML file; a missing or malformed file is a :class:`DataError` that
     names it (``what`` says which kind of file, e.g. "scenario file")."""
     p = Path(path)
     text = read_input_text(p, what, TOML_MAX_BYTES)
+    too_deep = DataError(f"{p} nests tables, arrays or dotted keys more than {TOML_MAX_DEPTH} "
+                         f"deep: not a {what}", hint=f"check that this is a {what}")
+    if _DOTTED_KEY.search(text):     # tomllib's memory grows with the square of a key's parts
+        raise too_deep
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DataError(f"{p} is not valid TOML: {exc}", hint="fix the file") from None
+    except RecursionError:           # arrays or inline tables nested thousands deep
+        raise too_deep from None
+    except ValueError:               # an integer of more digits than Python converts (4300)
+        raise DataError(f"{p} holds a number of thousands of digits: not a {what}",
+                        hint=f"check that this is a {what}") from None
+    if _depth(data) > TOML_MAX_DEPTH:
+        raise too_deep
+    return data
 
 
 class _Params:
@@ -87,6 +120,10 @@ class _Params:
         names = {f.name for f in fields(cls)}  # type: ignore[arg-type]  # subclasses are dataclasses
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
+            if key.endswith("_deg") and key[:-4] in cls._angle_fields and key[:-4] in data:
+                raise ParameterError(f"{source}.{key}", value,
+                                     f"{key[:-4]} = {data[key[:-4]]!r:.40} is given too: give "
+                                     f"one of {key[:-4]} [rad] and {key} [deg], not both")
             if key.endswith("_deg") and key[:-4] in cls._angle_fields:
                 kwargs[key[:-4]] = math.radians(_check_finite(key, value))
             elif key in names:
@@ -151,6 +188,16 @@ class _Params:
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
 
+PATIENT_RANGES = {"a": (0.05, 0.4), "b": (0.05, 0.4), "mass": (20.0, 250.0), "mu": (0.05, 1.5)}
+"""The plausible patient, defined once [SI]: an adult or a child, semi-axes 5 to 40 cm, 20
+to 250 kg, friction 0.05 (satin) to 1.5 (rubber). What a patient file or a plan brings in
+must lie in it (:meth:`Patient.check_plausible`); a patient profile's ranges in centimetres
+and kilograms are these (:mod:`planner.patient_profile`)."""
+PATIENT_FILE_KEYS = ("a", "b", "mass", "mu")
+"""What an SI patient file must give: the quantities without a safe default (the centre of
+mass offset may be left out: the chest's centre)."""
+
+
 @dataclass(frozen=True)
 class Patient(_Params):
     """The patient's cross-section: an ellipse on the sheet (thesis 2.C).
@@ -170,10 +217,8 @@ class Patient(_Params):
     """Centre of mass relative to the ellipse centre, in the body frame (x', y') [m]."""
 
     _prefix = "patient"
-    _plausible = {"a": (0.05, 0.4), "b": (0.05, 0.4), "mass": (20.0, 250.0), "mu": (0.05, 1.5)}
+    _plausible = PATIENT_RANGES
     _units = {"a": " m", "b": " m", "mass": " kg"}
-    """An adult or a child: semi-axes 5 to 40 cm, 20 to 250 kg, friction 0.05 (satin) to
-    1.5 (rubber)."""
 
     def _length(self, name: str) -> bool:
         return name in ("a", "b")
@@ -391,4 +436,5 @@ def check_finite_array(values, name: str) -> np.ndarray:
     return arr
 
 
-__all__ = ["GRAVITY", "Patient", "Bed", "Limits", "check_alpha", "check_finite_array"]
+__all__ = ["GRAVITY", "PATIENT_RANGES", "PATIENT_FILE_KEYS", "Patient", "Bed", "Limits",
+           "check_alpha", "check_finite_array"]

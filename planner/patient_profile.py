@@ -22,27 +22,28 @@ and depth swapped.
 
 The older SI patient file (``a``, ``b``, ``mass``, ``mu``, ``com_offset``;
 :meth:`planner.params.Patient.from_toml`) is still read: :func:`load_patient` tells the two
-apart by the profile's ``id`` or ``chest_width_cm``.
+apart by the profile's ``id`` or ``chest_width_cm``, and refuses an SI file that does not
+give each of :data:`~planner.params.PATIENT_FILE_KEYS` (an empty file is no patient).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .errors import ParameterError
-from .params import Patient, read_toml
+from .params import PATIENT_FILE_KEYS, PATIENT_RANGES, Patient, _check_finite, read_toml
 
-CHEST_WIDTH_CM = (12.0, 70.0)
-"""Plausible full chest width, a small child to a large adult [cm]."""
-CHEST_DEPTH_CM = (8.0, 50.0)
-"""Plausible full chest depth [cm]."""
-MASS_KG = (8.0, 300.0)
+CHEST_WIDTH_CM = (200.0 * PATIENT_RANGES["a"][0], 200.0 * PATIENT_RANGES["a"][1])
+"""Plausible full chest width, a child to a large adult [cm]: twice the model's semi-axis
+``a`` (:data:`planner.params.PATIENT_RANGES`, which a plan's patient must lie in)."""
+CHEST_DEPTH_CM = (200.0 * PATIENT_RANGES["b"][0], 200.0 * PATIENT_RANGES["b"][1])
+"""Plausible full chest depth [cm]: twice the model's semi-axis ``b``."""
+MASS_KG = PATIENT_RANGES["mass"]
 """Plausible mass carried by the sheet [kg]."""
-MU = (0.05, 1.5)
+MU = PATIENT_RANGES["mu"]
 """Plausible friction coefficient between skin or garment and the sheet [-]."""
 MU_SOURCES = ("entered", "table", "calibrated")
 """Where mu came from: entered by hand, read from a table of sheets and garments, or
@@ -54,15 +55,8 @@ REQUIRED = ("id", "chest_width_cm", "chest_depth_cm", "mass_kg", "mu", "mu_sourc
 
 
 def _number(name: str, value) -> float:
-    if isinstance(value, bool):
-        raise ParameterError(name, value, "must be a number")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, "must be a number") from None
-    if not math.isfinite(v):
-        raise ParameterError(name, value, "must be finite (not NaN or infinite)")
-    return v
+    """A finite number, strictly: true/false or a string (``"120"``) is refused."""
+    return _check_finite(name, value)
 
 
 def _length_cm(name: str, value, rng: tuple[float, float], what: str) -> float:
@@ -150,7 +144,7 @@ class PatientProfile:
         object.__setattr__(self, "com_offset_cm",
                            (_number(f"{self.source}.com_offset_cm[0]", ox),
                             _number(f"{self.source}.com_offset_cm[1]", oy)))
-        self.patient()  # the model's own checks (the offset inside the ellipse)
+        self.patient().check_plausible()  # the model's own checks and a plan's ranges
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -201,10 +195,17 @@ def is_profile(data: Mapping[str, Any]) -> bool:
 def load_patient(path: str | Path) -> tuple[Patient, PatientIdentity | None]:
     """The patient of a patient file, either kind, and its identity (None for an SI file)."""
     data = read_toml(path, "patient file")
+    source = Path(path).name
     if is_profile(data):
-        profile = PatientProfile.from_mapping(data, source=Path(path).name)
+        profile = PatientProfile.from_mapping(data, source=source)
         return profile.patient(), profile.identity
-    return Patient.from_mapping(data, source=Path(path).name), None
+    missing = [k for k in PATIENT_FILE_KEYS if k not in data]
+    if missing:     # no default patient: an empty file planned for 75 kg
+        raise ParameterError(f"{source}.{missing[0]}", None,
+                             f"missing {', '.join(missing)}: an SI patient file gives "
+                             f"{', '.join(PATIENT_FILE_KEYS)} (or write a patient profile: "
+                             f"{', '.join(REQUIRED)})")
+    return Patient.from_mapping(data, source=source), None
 
 
 __all__ = ["PatientIdentity", "PatientProfile", "is_profile", "load_patient", "MU_SOURCES"]

@@ -150,6 +150,12 @@ def load(path: str | Path) -> dict:
     except json.JSONDecodeError as exc:
         raise DataError(f"{p} is not a complete JSON plan (truncated or corrupted at line "
                         f"{exc.lineno}, column {exc.colno})", hint="re-create it with cradle plan") from None
+    except RecursionError:      # arrays or objects nested thousands deep
+        raise DataError(f"{p} is not a plan (arrays or objects nested thousands deep)",
+                        hint="re-create it with cradle plan") from None
+    except ValueError:          # an integer of more digits than Python converts (4300)
+        raise DataError(f"{p} is not a plan (a number of thousands of digits)",
+                        hint="re-create it with cradle plan") from None
     if not isinstance(doc, dict):
         raise DataError(f"{p} is not a plan (top level is not an object)",
                         hint="re-create it with cradle plan")
@@ -158,18 +164,18 @@ def load(path: str | Path) -> dict:
         raise DataError(f"{p} is not a valid plan: missing {', '.join(missing)}",
                         hint="re-create it with cradle plan")
     if type(doc["schema_version"]) is not int or doc["schema_version"] != SCHEMA_VERSION:
-        raise DataError(f"{p} has schema_version {doc['schema_version']!r}, this cradle reads "
+        raise DataError(f"{p} has schema_version {doc['schema_version']!r:.40}, this cradle reads "
                         f"{SCHEMA_VERSION}", hint="re-create the plan with this version")
     try:
         actual = content_hash(doc)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, RecursionError) as exc:
         raise DataError(f"{p} holds values that are not plain JSON: {exc}", hint="re-create it") from None
     if actual != doc["sha256"]:
         raise DataError(f"{p} fails its SHA-256 check: it was edited or corrupted after it "
                         "was saved", hint="re-create it with cradle plan; never edit a plan by hand")
     try:
         samples, knots = _check_schema(doc)
-    except (TypeError, ValueError, KeyError) as exc:
+    except (TypeError, ValueError, KeyError, RecursionError) as exc:
         raise DataError(f"{p} is not a valid plan: {exc}", hint="re-create it with cradle plan") from None
     doc["samples"] = samples
     doc["knots"] = knots

@@ -1,0 +1,284 @@
+"""Findings of a hostile test of the inputs: each is refused as bad input (exit 2, one line
+naming the value and the reason), never planned with a guess nor an internal error."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import pytest
+
+from planner import patient_profile
+from planner.errors import DataError, ParameterError
+from planner.params import PATIENT_FILE_KEYS, PATIENT_RANGES, Bed, Limits, Patient, read_toml
+from planner.patient_profile import PatientProfile, load_patient
+from runtime.cli import build_parser, main
+
+ADULT = {"id": "P1", "chest_width_cm": 36.0, "chest_depth_cm": 22.0, "mass_kg": 75.0,
+         "mu": 0.2, "mu_source": "table"}
+
+
+def run(argv, capsys):
+    """Run main(argv); returns (exit code, stdout, stderr) whether it returns or exits."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def refused(argv, capsys, *words) -> str:
+    """``argv`` exits 2 with one line on stderr holding ``words``; that line."""
+    code, out, err = run(argv, capsys)
+    assert (code, out) == (2, ""), err
+    assert len(err.splitlines()) == 1 and "internal error" not in err, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+def toml(mapping: dict) -> str:
+    """``mapping`` as TOML (strings, numbers, booleans, lists of them)."""
+    return "".join(f"{k} = {json.dumps(v)}\n" for k, v in mapping.items())
+
+
+# ---------------------------------------------------------------- 1. one range, refused at once
+def test_profile_ranges_are_the_plan_loaders():
+    assert patient_profile.CHEST_WIDTH_CM == (200 * PATIENT_RANGES["a"][0], 200 * PATIENT_RANGES["a"][1])
+    assert patient_profile.CHEST_DEPTH_CM == (200 * PATIENT_RANGES["b"][0], 200 * PATIENT_RANGES["b"][1])
+    assert patient_profile.MASS_KG == PATIENT_RANGES["mass"] == Patient._plausible["mass"]
+    assert patient_profile.MU == PATIENT_RANGES["mu"]
+
+
+@pytest.mark.parametrize("key,lo,hi", [("chest_width_cm", 10.0, 80.0), ("chest_depth_cm", 10.0, 80.0),
+                                       ("mass_kg", 20.0, 250.0), ("mu", 0.05, 1.5)])
+def test_profile_accepts_what_a_plan_carries_and_nothing_else(key, lo, hi):
+    base = {**ADULT, "chest_width_cm": 80.0, "chest_depth_cm": 10.0}
+    for v in (lo, hi):
+        if key == "chest_depth_cm" and v == hi:
+            continue                  # deeper than wide: refused as swapped
+        prof = PatientProfile.from_mapping({**base, key: v}, source="p.toml")
+        Patient.from_mapping(prof.patient().to_dict(), "patient")   # a plan can carry it
+    for v in (lo * (1 - 1e-6), hi * (1 + 1e-6)):
+        with pytest.raises(ParameterError) as exc:
+            PatientProfile.from_mapping({**base, key: v}, source="p.toml")
+        assert exc.value.name == f"p.toml.{key}" and exc.value.exit_code == 2
+
+
+def test_child_profile_a_plan_could_not_carry_is_refused_before_planning(tmp_path, capsys):
+    child = tmp_path / "p_child.toml"
+    child.write_text(toml({**ADULT, "id": "child", "chest_width_cm": 20, "chest_depth_cm": 14,
+                           "mass_kg": 15}))
+    refused(["plan", "turn", "--patient", str(child), "-o", str(tmp_path / "child.json")],
+            capsys, "p_child.toml.mass_kg", "20 to 250 kg")
+    assert not (tmp_path / "child.json").exists()
+
+
+# ---------------------------------------------------------------- 2. no string is a number
+@pytest.mark.parametrize("key,value,words", [
+    ("mass_kg", "120", "not a string"), ("mu", "0.3", "not a string"),
+    ("chest_width_cm", "40", "not a string"), ("chest_depth_cm", "22", "not a string"),
+    ("com_offset_cm", ["1", 0.0], "not a string"), ("mass_kg", True, "true/false"),
+    ("mu", False, "true/false")])
+def test_profile_refuses_strings_and_booleans_as_numbers(tmp_path, key, value, words):
+    f = tmp_path / "p.toml"
+    f.write_text(toml({**ADULT, key: value}))
+    with pytest.raises(ParameterError) as exc:
+        PatientProfile.from_toml(f)
+    assert words in exc.value.reason and exc.value.name.startswith(f"p.toml.{key}")
+
+
+def test_plan_refuses_a_profile_mass_in_quotes(tmp_path, capsys):
+    f = tmp_path / "p.toml"
+    f.write_text(toml({**ADULT, "mass_kg": "120"}))
+    refused(["plan", "turn", "--patient", str(f), "-o", str(tmp_path / "p.json")], capsys,
+            "p.toml.mass_kg", "'120'", "not a string")
+
+
+# ---------------------------------------------------------------- 3. no default patient
+@pytest.mark.parametrize("text,missing", [("", "a, b, mass, mu"), ("# nothing\n", "a, b, mass, mu"),
+                                          ("\n\n", "a, b, mass, mu"), ("mu = 0.9\n", "a, b, mass"),
+                                          ("a = 0.2\nb = 0.1\nmass = 60\n", "mu")])
+def test_si_patient_file_must_give_every_quantity(tmp_path, text, missing):
+    f = tmp_path / "si.toml"
+    f.write_text(text)
+    with pytest.raises(ParameterError) as exc:
+        load_patient(f)
+    assert f"missing {missing}:" in exc.value.reason and exc.value.exit_code == 2
+
+
+def test_complete_si_patient_file_still_loads(tmp_path):
+    f = tmp_path / "si.toml"
+    f.write_text("a = 0.17\nb = 0.1\nmass = 70\nmu = 0.3\n")
+    assert load_patient(f) == (Patient(a=0.17, b=0.1, mass=70.0, mu=0.3), None)
+    assert PATIENT_FILE_KEYS == ("a", "b", "mass", "mu")
+
+
+@pytest.mark.parametrize("text", ["", "mu = 0.9\n"])
+def test_plan_refuses_an_empty_or_partial_si_patient_file(tmp_path, capsys, text):
+    f = tmp_path / "si.toml"
+    f.write_text(text)
+    refused(["plan", "turn", "--patient", str(f), "-o", str(tmp_path / "p.json")], capsys,
+            "si.toml", "missing a, b, mass")
+
+
+# ---------------------------------------------------------------- 4. one spelling per quantity
+@pytest.mark.parametrize("cls,data,key,other", [
+    (Limits, {"alpha_min": 0.4, "alpha_min_deg": 25}, "alpha_min_deg", "alpha_min"),
+    (Limits, {"theta_max_deg": 150, "theta_max": 2.6}, "theta_max_deg", "theta_max"),
+    (Bed, {"sheet_wrap": 25.0, "sheet_wrap_deg": 1440}, "sheet_wrap_deg", "sheet_wrap")])
+def test_both_spellings_of_an_angle_are_refused(cls, data, key, other):
+    with pytest.raises(ParameterError) as exc:
+        cls.from_mapping(data, "f.toml")
+    assert exc.value.name == f"f.toml.{key}" and f"{other} = " in exc.value.reason
+    assert "not both" in exc.value.reason
+
+
+@pytest.mark.parametrize("opt,text,keys", [
+    ("--limits", "alpha_min = 0.4\nalpha_min_deg = 25\n", ("alpha_min_deg", "alpha_min =")),
+    ("--bed", "sheet_wrap_deg = 1440\nsheet_wrap = 25.0\n", ("sheet_wrap_deg", "sheet_wrap ="))])
+def test_plan_refuses_both_spellings(tmp_path, capsys, opt, text, keys):
+    f = tmp_path / "f.toml"
+    f.write_text(text)
+    refused(["plan", "turn", opt, str(f), "-o", str(tmp_path / "p.json")], capsys, *keys)
+
+
+# ---------------------------------------------------------------- 5. no abbreviated option
+def _parsers(parser):
+    yield parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for p in action.choices.values():
+                yield from _parsers(p)
+
+
+def test_no_parser_reads_abbreviations():
+    parsers = list(_parsers(build_parser()))
+    assert len(parsers) > 10 and all(p.allow_abbrev is False for p in parsers)
+
+
+@pytest.mark.parametrize("argv,word", [
+    (["slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha-deg", "40", "--alpha", "0.698"],
+     "--alpha"),
+    (["slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha", "0.698"], "--alpha"),
+    (["plan", "turn", "--angle", "0.52", "-o", "{tmp}/p.json"], "--angle"),
+    (["plan", "turn", "--angle-deg", "30", "--angle", "0.52", "-o", "{tmp}/p.json"], "--angle"),
+    (["compare-table", "--conf", "x.toml"], "--conf")])
+def test_abbreviated_options_are_usage_errors(tmp_path, capsys, argv, word):
+    refused([a.format(tmp=tmp_path) for a in argv], capsys, word)
+
+
+def test_short_flags_still_group(capsys):
+    code, out, _ = run(["-vv", "slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha-deg", "40",
+                        "--json"], capsys)
+    assert code == 0 and "phi_max_deg" in out
+
+
+# ---------------------------------------------------------------- 6. malformed, not internal
+@pytest.mark.parametrize("text,words", [
+    ("[" * 200000 + "]" * 200000, "nested thousands deep"),
+    ('{"a": ' * 100000 + "1" + "}" * 100000, "nested thousands deep"),
+    ('{"schema_version": 1' + "0" * 5000 + "}", "thousands of digits")])
+def test_pathological_plan_file_is_bad_input(tmp_path, capsys, text, words):
+    f = tmp_path / "plan.json"
+    f.write_text(text)
+    refused(["check", str(f)], capsys, "plan.json", words)
+
+
+DOTTED_PARTS = 2000
+"""Dotted keys of 2000 parts, not 100 000: tomllib's memory grows with the square of the parts
+(100 000 took more than 24 GB before tomllib was spared them); 2000 still ended in an
+internal error (RecursionError) before."""
+DEEP = {"arrays": "a = " + "[" * 100000 + "]" * 100000 + "\n",
+        "tables": "a = " + "{b = " * 100000 + "1" + "}" * 100000 + "\n",
+        "dotted": "x" + ".x" * DOTTED_PARTS + " = 1\n",
+        "quoted-dotted": '"x"' + '."x"' * DOTTED_PARTS + " = 1\n",
+        "headers": "[x" + ".x" * DOTTED_PARTS + "]\n",
+        "shallow-arrays": "a = " + "[" * 100 + "]" * 100 + "\n"}
+
+
+@pytest.mark.parametrize("kind", list(DEEP))
+@pytest.mark.parametrize("argv", [["plan", "turn", "--patient", "{f}", "-o", "{tmp}/p.json"],
+                                  ["plan", "turn", "--limits", "{f}", "-o", "{tmp}/p.json"],
+                                  ["--config", "{f}", "plan", "turn", "-o", "{tmp}/p.json"]])
+def test_deeply_nested_toml_is_bad_input(tmp_path, capsys, kind, argv):
+    f = tmp_path / "deep.toml"
+    f.write_text(DEEP[kind])
+    refused([a.format(f=f, tmp=tmp_path) for a in argv], capsys, "deep.toml", "more than 32 deep")
+
+
+@pytest.mark.parametrize("opt", ["--patient", "--limits", "--bed"])
+def test_integer_of_thousands_of_digits_is_bad_input(tmp_path, capsys, opt):
+    f = tmp_path / "big.toml"
+    f.write_text("mass = 1" + "0" * 5000 + "\n")
+    refused(["plan", "turn", opt, str(f), "-o", str(tmp_path / "p.json")], capsys, "big.toml",
+            "thousands of digits")
+
+
+def test_ordinary_nesting_and_dotted_keys_still_read(tmp_path):
+    f = tmp_path / "ok.toml"
+    f.write_text('a.b.c = 1\n[t.u.v]\nw = [[1.5, 2.5], [3, 4]]\nx = "1.2.3.4"\n')
+    assert read_toml(f) == {"a": {"b": {"c": 1}}, "t": {"u": {"v": {"w": [[1.5, 2.5], [3, 4]],
+                                                                   "x": "1.2.3.4"}}}}
+    f.write_text("x" + ".x" * 31 + " = 1\n")
+    read_toml(f)
+    f.write_text("x" + ".x" * 32 + " = 1\n")
+    with pytest.raises(DataError, match="more than 32 deep"):
+        read_toml(f)
+
+
+# ---------------------------------------------------------------- 7. an explicit --config is read
+@pytest.mark.parametrize("argv", [["check", "{plan}"], ["show", "{plan}", "-o", "{tmp}/s.png"],
+                                  ["slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha-deg", "40"],
+                                  ["slip-curve", "-o", "{tmp}/c.png"], ["compare-table"],
+                                  ["check", "{plan}", "--config", "{cfg}"]])
+@pytest.mark.parametrize("content", [None, "not = = toml\n"])
+def test_explicit_config_missing_or_malformed_is_refused_by_every_command(
+        tmp_path, capsys, turn_plan_file, shared_compare_table, argv, content):
+    cfg = tmp_path / "cfg.toml"
+    if content is not None:
+        cfg.write_text(content)
+    args = [a.format(plan=turn_plan_file, tmp=tmp_path, cfg=cfg) for a in argv]
+    if "--config" not in args:
+        args = ["--config", str(cfg), *args]
+    refused(args, capsys, "cfg.toml", "not found" if content is None else "not valid TOML")
+    assert not (tmp_path / "s.png").exists() and not (tmp_path / "c.png").exists()
+
+
+def test_without_config_the_default_locations_stay_optional(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "none"))
+    code, out, err = run(["slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha-deg", "40",
+                          "--json"], capsys)
+    assert code == 0 and err == "" and "phi_max_deg" in out
+
+
+# ---------------------------------------------------------------- 8. unknown switch values
+@pytest.mark.parametrize("name", ["CRADLE_NLP_CODEGEN", "CRADLE_FUNCTION_CACHE",
+                                  "CRADLE_FUNCTION_CODEGEN"])
+def test_unrecognised_switch_value_is_warned_about(capsys, monkeypatch, name):
+    monkeypatch.setenv(name, "maybe")
+    code, out, err = run(["slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha-deg", "40",
+                          "--json"], capsys)
+    assert code == 0 and "phi_max_deg" in out
+    assert len(err.splitlines()) == 1
+    assert f"{name}='maybe'" in err and "0, no, false, off, 1, yes, true, on" in err
+
+
+@pytest.mark.parametrize("value", ["0", "off", " TRUE ", "1", ""])
+def test_recognised_switch_values_are_quiet(capsys, monkeypatch, value):
+    monkeypatch.setenv("CRADLE_NLP_CODEGEN", value)
+    code, _, err = run(["slip-limit", "--aspect", "2", "--mu", "0.2", "--alpha-deg", "40",
+                        "--json"], capsys)
+    assert code == 0 and err == ""
+
+
+def test_profile_edge_patient_is_within_the_plan_ranges():
+    """A profile's extreme patient (the smallest chest) is what a plan file carries."""
+    prof = PatientProfile.from_mapping({**ADULT, "chest_width_cm": 10.0, "chest_depth_cm": 10.0,
+                                        "mass_kg": 20.0, "mu": 0.05})
+    pat = prof.patient()
+    assert (pat.a, pat.b, pat.mass, pat.mu) == (0.05, 0.05, 20.0, 0.05)
+    assert math.isclose(pat.a, PATIENT_RANGES["a"][0])
