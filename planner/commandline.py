@@ -294,22 +294,17 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
         return _run_command(args)
 
 
-SWITCHES = ("CRADLE_NLP_CODEGEN", "CRADLE_FUNCTION_CACHE", "CRADLE_FUNCTION_CODEGEN")
-"""The environment's on/off switches (:mod:`planner.nlp_codegen`, :mod:`planner.
-function_cache`, :mod:`planner.function_codegen`)."""
-SWITCH_VALUES = ("0", "no", "false", "off", "1", "yes", "true", "on")
-"""What they accept (any case; unset or empty: the default)."""
-
-
 def warn_unknown_switches(env=None) -> None:
-    """A warning for each of :data:`SWITCHES` set to something else than
-    :data:`SWITCH_VALUES` (``CRADLE_NLP_CODEGEN=maybe`` was taken as the default, silently)."""
+    """A warning for each of :data:`planner.switches.SWITCHES` set to something else than
+    what it accepts (``CRADLE_NLP_CODEGEN=maybe`` was taken as the default, silently)."""
+    from .switches import OFF, ON, SWITCHES, switch
+
     env = os.environ if env is None else env
     for name in SWITCHES:
         value = env.get(name, "")
-        if value.strip() and value.strip().lower() not in SWITCH_VALUES:
+        if value.strip() and switch(name, env) is None:
             logger.warning("%s=%r is not one of %s (or empty): the default is used", name,
-                           value, ", ".join(SWITCH_VALUES))
+                           value, ", ".join(OFF + ON))
 
 
 def _run_command(args) -> int:

@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -49,7 +48,9 @@ one process, as the tests make, reads nothing)."""
 
 def enabled() -> bool:
     """Whether the cache is used (``$CRADLE_FUNCTION_CACHE`` is not ``0``)."""
-    return os.environ.get(ENV, "").strip().lower() not in ("0", "no", "false", "off")
+    from .switches import switch
+
+    return switch(ENV) is not False
 
 
 def cache_key(kind: str, bed, sources: tuple[str | Path, ...] = ()) -> str:

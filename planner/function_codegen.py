@@ -65,8 +65,9 @@ def enabled() -> bool:
     """Whether the functions are compiled: ``$CRADLE_FUNCTION_CODEGEN`` is not ``0`` and a
     C compiler is found."""
     from .nlp_codegen import compiler
+    from .switches import switch
 
-    if os.environ.get(ENV, "").strip().lower() in ("0", "no", "false", "off"):
+    if switch(ENV) is False:
         return False
     return compiler() is not None
 

@@ -77,12 +77,10 @@ def compiler() -> str | None:
 def codegen_default() -> bool:
     """Whether a :class:`planner.nlp.RepositioningNLP` is compiled unless told: ``$CRADLE_NLP_CODEGEN``
     (``0``/``1``), else whenever a C compiler is found."""
-    env = os.environ.get(ENV_CODEGEN, "").strip().lower()
-    if env in ("0", "no", "false", "off"):
-        return False
-    if env in ("1", "yes", "true", "on"):
-        return True
-    return compiler() is not None
+    from .switches import switch
+
+    on = switch(ENV_CODEGEN)
+    return compiler() is not None if on is None else on
 
 
 SOURCES = ("nlp.py", "fold.py", "constraints.py", "params.py", "model/*.py")
