@@ -282,3 +282,17 @@ def test_profile_edge_patient_is_within_the_plan_ranges():
     pat = prof.patient()
     assert (pat.a, pat.b, pat.mass, pat.mu) == (0.05, 0.05, 20.0, 0.05)
     assert math.isclose(pat.a, PATIENT_RANGES["a"][0])
+
+
+def test_two_outputs_of_one_name_are_refused_before_anything_is_written(turn_plan_file, tmp_path,
+                                                                        capsys):
+    """Found by a hostile test: ``show -o same.png --gif same.png`` and ``slip-curve -o
+    c.png --csv c.png`` exited 2 but left one of the two under that name."""
+    from planner.cli import main
+
+    same = tmp_path / "same.png"
+    assert main(["show", str(turn_plan_file), "-o", str(same), "--gif", str(same)]) == 2
+    assert "two outputs" in capsys.readouterr().err and not same.exists()
+    c = tmp_path / "c.png"
+    assert main(["slip-curve", "-o", str(c), "--csv", str(tmp_path / "." / "c.png")]) == 2
+    assert not c.exists()
