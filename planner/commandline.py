@@ -183,10 +183,10 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
     from .files import output_path
 
     finals = [None if p is None else output_path(p, "the output") for p in paths]
-    given = [f for f in finals if f is not None]
-    for i, f in enumerate(given):       # two outputs of one name: the last would win
-        if any(os.path.abspath(f) == os.path.abspath(g) for g in given[:i]):
-            raise DataError(f"two outputs are both {f}", hint="give each output its own name")
+    given = [os.path.abspath(x) for x in finals if x is not None]
+    twice = next((x for i, x in enumerate(given) if x in given[:i]), None)
+    if twice is not None:       # two outputs of one name: the last would win
+        raise DataError(f"two outputs are both {twice}", hint="give each output its own name")
     temps = [None if f is None else f.with_name(f".{f.name}.{os.getpid()}.part{f.suffix}")
              for f in finals]
     try:
