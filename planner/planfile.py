@@ -140,13 +140,35 @@ def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:
     return out
 
 
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
+def _object_without_duplicates(pairs: list) -> dict:
+    """A JSON object's pairs as a dict, refusing a key given twice (``json`` keeps the last:
+    found by a hostile test, a plan with ``"mu": 0.9`` before its real ``"mu": 0.2`` loaded,
+    its checksum taken over the parsed document)."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def load(path: str | Path) -> dict:
     """Read and verify a plan file; returns the document with arrays as NumPy arrays under
     ``knots`` and ``samples``."""
     p = Path(path)
     text = read_input_text(p, "plan file", PLAN_MAX_BYTES)
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=_object_without_duplicates)
+    except _DuplicateKey as exc:
+        raise DataError(f"{p} is not a valid plan: the key {exc.key!r} is given twice in one "
+                        "object (an edit: the checksum covers the last one only)",
+                        hint="re-create it with cradle plan; never edit a plan by hand") from None
     except json.JSONDecodeError as exc:
         raise DataError(f"{p} is not a complete JSON plan (truncated or corrupted at line "
                         f"{exc.lineno}, column {exc.colno})", hint="re-create it with cradle plan") from None

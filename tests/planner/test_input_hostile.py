@@ -296,3 +296,21 @@ def test_two_outputs_of_one_name_are_refused_before_anything_is_written(turn_pla
     c = tmp_path / "c.png"
     assert main(["slip-curve", "-o", str(c), "--csv", str(tmp_path / "." / "c.png")]) == 2
     assert not c.exists()
+
+
+def test_a_plan_with_a_key_given_twice_is_refused(turn_plan_file, tmp_path, capsys):
+    """Found by a hostile test: ``"mu": 0.9,`` added before the real ``"mu": 0.2,`` loaded
+    and checked VALID (json keeps the last value; the checksum is over the parsed document)."""
+    from planner import planfile
+    from planner.cli import main
+    from planner.errors import DataError
+
+    text = turn_plan_file.read_text()
+    assert text.count('"mu": ') >= 1
+    edited = tmp_path / "dup.json"
+    edited.write_text(text.replace('"mu": ', '"mu": 0.9, "mu": ', 1))
+    with pytest.raises(DataError, match="given twice"):
+        planfile.load(edited)
+    assert main(["check", str(edited)]) == 2
+    assert "'mu' is given twice" in capsys.readouterr().err
+    assert planfile.load(turn_plan_file)["mu"] > 0       # the plan itself still loads
