@@ -203,7 +203,10 @@ def cmd_plan(args) -> int:
         task = Task(kind=kind, side=args.side, angle=math.radians(args.angle_deg or 30.0),
                     dx=args.dx or 0.0, x_start=args.from_x)
     if not args.json:
-        print(f"planning {kind} ({args.strategy}) for a {patient.mass:g} kg patient, "
+        from .show import task_label
+
+        print(f"planning {task_label(task.to_dict())} ({args.strategy}) for a {patient.mass:g} "
+              f"kg patient, "
               f"a = {patient.a:g} m, b = {patient.b:g} m, mu = {patient.mu:g}, FoS = "
               f"{limits.factor_of_safety:g}", file=sys.stderr)
     planner = Planner(bed, n_intervals=args.knots, progress=progress)
@@ -225,7 +228,8 @@ no_slip_margin_of`)."""
 def plan_text(s: dict, out) -> str:
     """``cradle plan``'s line about the saved plan (its summary ``s``)."""
     state = "VALID" if s["valid"] else "INVALID (see cradle check)"
-    return (f"{state} plan written to {out}: duration {s['duration_s']:.2f} s, no-slip margin "
+    return (f"{state} plan written to {out}: duration {s['duration_s']:.2f} s, final "
+            f"inclination {s['final_phi_deg']:.1f} deg, no-slip margin "
             f"with FoS {s['min_margin_with_fos']:.3f} (without {s['min_margin']:.3f}; "
             f"{MARGIN_MEANING}), peak phi rate {s['peak_phi_rate_deg_s']:.2f} deg/s, max "
             f"tension {s['max_tension_n']:.0f} N")

@@ -53,12 +53,13 @@ def task_label(task: dict) -> str:
     """Human-readable task of a plan document, e.g. ``turn left 30 deg``."""
     kind = task.get("kind", "?")
     side = task.get("side", "")
-    angle = task.get("angle_deg", math.degrees(task.get("angle", 0.0)))
+    angle = float(task.get("angle_deg", math.degrees(task.get("angle", 0.0))))
+    angle = round(angle) if abs(angle - round(angle)) < 0.05 else round(angle, 1)
     x0 = 1000.0 * float(task.get("x_start", 0.0))
     if kind == "supine":
-        text = f"supine from {side} {angle:.0f} deg"
+        text = f"supine from {side} {angle:g} deg"
     elif kind in ("turn", "recenter+turn"):
-        text = f"{kind} {side} {angle:.0f} deg"
+        text = f"{kind} {side} {angle:g} deg"
     elif kind == "transfer":
         text = f"transfer {1000.0 * float(task.get('dx', 0.0)):+.0f} mm"
     else:

@@ -314,3 +314,16 @@ def test_a_plan_with_a_key_given_twice_is_refused(turn_plan_file, tmp_path, caps
     assert main(["check", str(edited)]) == 2
     assert "'mu' is given twice" in capsys.readouterr().err
     assert planfile.load(turn_plan_file)["mu"] > 0       # the plan itself still loads
+
+
+def test_the_plan_says_which_angle_it_plans(tmp_path, capsys):
+    """Found by a hostile test: ``--angle-deg 0.5236`` (radians typed as degrees) planned a
+    half-degree turn, and neither the progress line nor the result line said the angle."""
+    from planner.cli import main as plan_main
+
+    out = tmp_path / "half.json"
+    assert plan_main(["plan", "turn", "--side", "left", "--angle-deg", "0.5236", "--knots",
+                      "10", "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "planning turn left 0.5 deg" in cap.err
+    assert "final inclination 0.5 deg" in cap.out
