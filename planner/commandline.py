@@ -156,10 +156,10 @@ def emit(obj, as_json: bool, text: str) -> None:
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     """Write ``rows`` under ``header`` to ``path`` (a :class:`DataError` if it cannot)."""
-    from .files import output_path
+    from .files import output_path, temporary_beside
 
     path = output_path(path, "the table")     # never over a device
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part{path.suffix}")
+    tmp = temporary_beside(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with tmp.open("w", newline="") as fh:
@@ -180,15 +180,14 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
     folders and with the same suffixes; when the block ends they are all renamed to their
     final names, and on an error all removed: a command that fails leaves none of its
     outputs under a final name (not a picture without its companion CSV)."""
-    from .files import output_path
+    from .files import output_path, temporary_beside
 
     finals = [None if p is None else output_path(p, "the output") for p in paths]
     given = [os.path.abspath(x) for x in finals if x is not None]
     twice = next((x for i, x in enumerate(given) if x in given[:i]), None)
     if twice is not None:       # two outputs of one name: the last would win
         raise DataError(f"two outputs are both {twice}", hint="give each output its own name")
-    temps = [None if f is None else f.with_name(f".{f.name}.{os.getpid()}.part{f.suffix}")
-             for f in finals]
+    temps = [None if f is None else temporary_beside(f) for f in finals]
     try:
         try:
             yield temps

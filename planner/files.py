@@ -87,12 +87,15 @@ def output_path(path: str | Path, what: str) -> Path:
     leaves the old file or none). Measured before: ``cradle plan ... -o /dev/full`` run as
     root replaced the device node with the plan ("VALID plan written to /dev/full", exit
     0); ``-o /dev/null`` would have replaced ``/dev/null``."""
+    if not str(path).strip():
+        raise DataError(f"cannot write {what}: no file name given", hint="give the name of a file")
     out = Path(path)
     try:
         if out.is_symlink():
             out = out.resolve()
         st = out.stat()
     except FileNotFoundError:
+        _writable_folder(out, what, path)
         return out
     except OSError as exc:
         raise DataError(f"cannot write {what} {path}: {exc}",
@@ -101,6 +104,36 @@ def output_path(path: str | Path, what: str) -> Path:
         raise DataError(f"cannot write {what} {path}: it is {_kind(st.st_mode)}",
                         hint="give the name of a file")
     return out
+
+
+def temporary_beside(path: Path) -> Path:
+    """The temporary name an output is written under before it is renamed to ``path``: in
+    its folder, hidden, of this process, with ``path``'s own suffix (the picture's format
+    follows the suffix; ``.out.123.part`` for ``-o out`` made matplotlib refuse the format
+    'part')."""
+    import os
+
+    return path.with_name(f".{path.stem}-{os.getpid()}-part{path.suffix}")
+
+
+def _writable_folder(out: Path, what: str, path) -> None:
+    """Refuse (:class:`DataError`) a new file ``out`` whose folder exists but takes no new
+    file, found by making and removing one there (permissions alone do not tell: as root,
+    ``-o /proc/x`` was refused only after the whole plan had been computed, naming a
+    temporary file). A folder that does not exist yet is made by the writer."""
+    import os
+    import tempfile
+
+    folder = out.parent
+    if not folder.is_dir():
+        return
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".cradle-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise DataError(f"cannot write {what} {path}: the folder {folder} takes no new file "
+                        f"({exc.strerror or exc})", hint="choose a writable folder") from None
 
 
 def shareable(fd: int) -> None:

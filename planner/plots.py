@@ -22,17 +22,19 @@ def pyplot():
 
 def save_figure(fig, path: str | Path) -> Path:
     """Write ``fig`` to ``path`` (PNG) and close it; a :class:`DataError` if it cannot."""
-    from .files import output_path
+    from .files import output_path, temporary_beside
 
     try:
         out = output_path(path, "the picture")   # never over a device
     except Exception:
         pyplot().close(fig)
         raise
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.part{out.suffix}")
+    tmp = temporary_beside(out)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+        # the format of the final name (PNG without a suffix): matplotlib would infer it from
+        # the temporary name, and append ".png" to one without a suffix
+        fig.savefig(tmp, dpi=120, bbox_inches="tight", format=Path(path).suffix[1:] or "png")
         os.replace(tmp, out)      # never half a picture under the final name
     except (OSError, ValueError) as exc:
         raise DataError(f"cannot write {out}: {exc}", hint="choose a writable .png path") from None

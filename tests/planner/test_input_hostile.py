@@ -327,3 +327,23 @@ def test_the_plan_says_which_angle_it_plans(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "planning turn left 0.5 deg" in cap.err
     assert "final inclination 0.5 deg" in cap.out
+
+
+def test_outputs_are_checked_before_the_work_and_named_as_given(turn_plan_file, tmp_path,
+                                                                capsys):
+    """Found by a hostile test: ``show -o out`` failed with "Format 'part' is not supported"
+    (the temporary name's suffix), ``plan -o /proc/x`` only after the whole plan, naming a
+    temporary file, and ``-o ''`` said "it is a directory"."""
+    from planner.cli import main as plan_main
+
+    out = tmp_path / "out"
+    assert plan_main(["show", str(turn_plan_file), "-o", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    capsys.readouterr()
+    assert plan_main(["plan", "turn", "--side", "left", "--angle-deg", "30", "-o",
+                      "/proc/cradle-x.json"]) == 2
+    cap = capsys.readouterr()
+    assert "takes no new file" in cap.err and "planning" not in cap.err and ".part" not in cap.err
+    assert plan_main(["plan", "turn", "-o", ""]) == 2
+    assert "no file name given" in capsys.readouterr().err
+    assert not [p for p in tmp_path.iterdir() if "part" in p.name]

@@ -134,7 +134,8 @@ def test_cli_show(turn_plan_file, tmp_path, capsys):
 
 def test_cli_show_unwritable(turn_plan_file, capsys):
     assert main(["show", str(turn_plan_file), "-o", "/proc/forbidden.png"]) == DataError.exit_code
-    assert "cannot write /proc/forbidden.png" in capsys.readouterr().err
+    err = capsys.readouterr().err     # refused before the replay and the drawing
+    assert "cannot write the output /proc/forbidden.png" in err and "takes no new file" in err
 
 
 def test_model_geometry_signature(plan_doc):
