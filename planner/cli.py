@@ -209,7 +209,9 @@ def cmd_plan(args) -> int:
               f"kg patient, "
               f"a = {patient.a:g} m, b = {patient.b:g} m, mu = {patient.mu:g}, FoS = "
               f"{limits.factor_of_safety:g}", file=sys.stderr)
-    planner = Planner(bed, n_intervals=args.knots, progress=progress)
+    # with --json, stderr holds the one JSON line of an error and nothing else (the README)
+    planner = Planner(bed, n_intervals=args.knots,
+                      progress=(lambda msg: None) if args.json else progress)
     result = planner.plan(task, patient, limits, strategy=args.strategy)
     identity = getattr(args, "patient_identity", None)
     if identity is not None:

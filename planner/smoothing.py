@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from .constraints import JointBox
 from .errors import CradleError
@@ -106,6 +106,22 @@ class SmoothProfile:
         return np.minimum(tau, self.duration)
 
 
+def reachable_acceleration(qd: np.ndarray, qa: np.ndarray, vmax: np.ndarray,
+                           jmax: np.ndarray) -> np.ndarray:
+    """The target accelerations ``qa`` [rad/s^2] limited so that the motion through each
+    target state stays within the speed limit: with the jerk at most ``jmax`` [rad/s^3],
+    an acceleration ``qa`` at a rate ``qd`` [rad/s] means the rate was (decelerating into
+    the target) or will be (accelerating out of it) ``|qd| + qa^2 / (2 jmax)``, so ``|qa| <=
+    sqrt(2 jmax (vmax - |qd|))`` [rad/s^2]. ruckig refuses a target state that breaks it
+    (found by a hostile test: a 10-knot largest-turn search ended in an internal error,
+    "DoF 1 will inevitably have reached a velocity 0.349245 from the target kinematic state
+    that will exceed its maximum velocity limit 0.349066", a rate clipped to 0.999 of the
+    limit with a deceleration of 0.041 rad/s^2 at a jerk limit of 1.58)."""
+    qd, qa = np.asarray(qd, float), np.asarray(qa, float)
+    cap = np.sqrt(2.0 * jmax * np.maximum(vmax - np.abs(qd), 0.0))
+    return np.clip(qa, -cap, cap)
+
+
 def mirror_joints(q: np.ndarray, rates: bool = False) -> np.ndarray:
     """Joint states (n, 4) ``(theta1, theta2, gamma1, gamma2)`` under the mirror ``x -> -x``
     of a mirror-symmetric bed: ``(pi - theta2, pi - theta1, -gamma2, -gamma1)``; for
@@ -145,6 +161,7 @@ def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarra
     inp.synchronization = Synchronization.Time
     qd = np.clip(qdot, -TARGET_LIMIT_FRACTION * vmax, TARGET_LIMIT_FRACTION * vmax)
     qa = np.clip(qddot, -TARGET_LIMIT_FRACTION * amax, TARGET_LIMIT_FRACTION * amax)
+    qa = reachable_acceleration(qd, qa, TARGET_LIMIT_FRACTION * vmax, jmax)
     qd[0] = qd[-1] = 0.0
     qa[0] = qa[-1] = 0.0
     state = (q[0].copy(), qd[0].copy(), qa[0].copy())
@@ -157,7 +174,10 @@ def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarra
         inp.target_acceleration = qa[k + 1]
         inp.minimum_duration = float(knot_t[k + 1] - knot_t[k])
         traj = Trajectory(4)
-        res = otg.calculate(inp, traj)
+        try:
+            res = otg.calculate(inp, traj)
+        except RuckigError as exc:        # an input it refuses outright: not a crash
+            raise SmoothingError(k, str(exc).strip()) from None
         if res not in (Result.Working, Result.Finished):
             raise SmoothingError(k, str(res))
         if traj.duration > (1.0 + STRETCH_TOLERANCE) * inp.minimum_duration:

@@ -347,3 +347,18 @@ def test_outputs_are_checked_before_the_work_and_named_as_given(turn_plan_file, 
     assert plan_main(["plan", "turn", "-o", ""]) == 2
     assert "no file name given" in capsys.readouterr().err
     assert not [p for p in tmp_path.iterdir() if "part" in p.name]
+
+
+def test_plan_json_error_is_the_only_line_on_stderr(tmp_path, capsys):
+    """With --json an error is one JSON line on stderr (README); the planner's progress lines
+    (the largest-turn search) came before it (found by a hostile test)."""
+    from planner.cli import main as plan_main
+
+    patient = tmp_path / "low_mu.toml"
+    patient.write_text("a = 0.18\nb = 0.11\nmass = 75.0\nmu = 0.1\n")
+    code = plan_main(["plan", "turn", "--side", "left", "--angle-deg", "80", "--patient",
+                      str(patient), "--fos", "2", "--knots", "10", "-o",
+                      str(tmp_path / "p.json"), "--json"])
+    assert code == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and json.loads(err[0])["exit_code"] == 3

@@ -46,3 +46,37 @@ def test_without_the_second_calculation_those_knots_stretch(monkeypatch):
     t, q, qd, qa = knots()
     prof = smoothing.smooth(t, q, qd, qa, Limits())
     assert prof.duration > 5.0 * t[-1]
+
+
+def test_a_knot_at_the_speed_limit_while_decelerating_is_smoothed():
+    """Found by a hostile test (a 10-knot largest-turn search, exit 70): a knot whose rate
+    is above the speed limit (clipped to 0.999 of it) while it decelerates made ruckig raise
+    "DoF 1 will inevitably have reached a velocity 0.349245 ... exceed its maximum velocity
+    limit 0.349066". The knot's acceleration is now limited so that the motion through it
+    stays within the limit (planner.smoothing.reachable_acceleration), and an input ruckig
+    refuses outright would be a SmoothingError (exit 3), never an internal error."""
+    from planner.params import Limits
+    from planner.smoothing import smooth
+
+    lim = Limits()
+    vmax = lim.theta_rate
+    t = np.array([0.0, 1.0, 2.0])
+    q = np.zeros((3, 4))
+    q[:, 1] = [0.0, 0.5 * vmax, 0.95 * vmax]
+    qd = np.zeros((3, 4))
+    qd[1, 1] = 1.038 * vmax               # as in the search: above the limit
+    qa = np.zeros((3, 4))
+    qa[1, 1] = -0.0409
+    prof = smooth(t, q, qd, qa, lim)      # raised RuckigError before
+    _, _, v, _ = prof.sample(100.0)
+    assert np.max(np.abs(v[:, 1])) <= vmax * (1 + 1e-9)
+    # the bound itself: |qd| + qa^2 / (2 jmax) <= vmax
+    from planner.smoothing import reachable_acceleration
+
+    j = np.array([1.58])
+    capped = reachable_acceleration(np.array([0.999 * vmax]), np.array([-0.0409]),
+                                    np.array([0.999 * vmax]), j)
+    assert capped[0] == 0.0
+    free = reachable_acceleration(np.array([0.5 * vmax]), np.array([-0.0409]),
+                                  np.array([0.999 * vmax]), j)
+    assert free[0] == -0.0409            # far from the limit: unchanged
