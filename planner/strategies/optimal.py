@@ -44,7 +44,7 @@ from ..guess import fold_sign, initial_guess, remainder_guess
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
 from ..refine import refined, refinement
-from ..smoothing import CONTROL_RATE_HZ, SmoothProfile, smooth
+from ..smoothing import CONTROL_RATE_HZ, SmoothingError, SmoothProfile, smooth
 from ..tasks import Task
 from . import PlanContext, PlanResult
 
@@ -397,20 +397,28 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         # through the NLP's motion between its knots too, so that ruckig's segments are as
         # short as at 100 knots (planner.refine), or through its knots alone, whichever
         # needs the smaller time scale (SMOOTHING_CHOICE)
-        best = None
+        best, unsmoothed = None, None
         for m in dict.fromkeys((refinement(len(sol.jerk)), 1)):
             motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
                                                                                patient), m)
             knots = joint_knots(context, motion, patient, sheet)
-            profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"], nlp_limits,
-                             mirrored=task.kind in MIRRORED and task.side == "right"
-                             and mirror_symmetric(context.bed))
+            try:
+                profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"],
+                                 nlp_limits, mirrored=task.kind in MIRRORED
+                                 and task.side == "right" and mirror_symmetric(context.bed))
+            except SmoothingError as exc:     # the other profile may still be smoothed
+                unsmoothed = exc
+                continue
             t, q, qd, qa = profile.sample(rate_hz)
             p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
             scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q,
                                                qd, qa, jerk_plan)), MAX_TIME_SCALE)
             if best is None or scale < best[0] * (1.0 - SMOOTHING_CHOICE):
                 best = (scale, motion, knots, profile)
+        if best is None:      # neither profile could be smoothed: no plan from this solve
+            progress(f"smoothing failed ({unsmoothed}); infeasible")
+            raise PlanInfeasible(what, ["smoothing"], largest(limits) if task.kind in TURNS
+                                 else None)
         scale, motion, knots, profile = best
         timings["smooth_s"] += time.perf_counter() - t0
         skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)

@@ -80,3 +80,35 @@ def test_a_knot_at_the_speed_limit_while_decelerating_is_smoothed():
     free = reachable_acceleration(np.array([0.5 * vmax]), np.array([-0.0409]),
                                   np.array([0.999 * vmax]), j)
     assert free[0] == -0.0409            # far from the limit: unchanged
+
+
+def test_a_profile_ruckig_cannot_smooth_leaves_the_other_or_an_infeasible_request(
+        planner, monkeypatch):
+    """A SmoothingError of the refined profile is not the end of the plan: the profile
+    through the knots alone is tried; when neither can be smoothed the request is
+    PlanInfeasible (exit 3) naming "smoothing", never an internal error."""
+    import planner.strategies.optimal as optimal
+    from planner.feasibility import PlanInfeasible
+    from planner.smoothing import SmoothingError
+    from planner.tasks import Task
+
+    real = optimal.smooth
+    calls = []
+
+    def first_fails(t, *args, **kwargs):
+        calls.append(len(t))
+        if len(calls) == 1:
+            raise SmoothingError(3, "injected")
+        return real(t, *args, **kwargs)
+
+    monkeypatch.setattr(optimal, "smooth", first_fails)
+    plan = planner.plan(Task.turn("left", 30))
+    assert plan.summary["valid"] and len(calls) == 2 and calls[0] > calls[1]  # refined first
+
+    def always_fails(*args, **kwargs):
+        raise SmoothingError(0, "injected")
+
+    monkeypatch.setattr(optimal, "smooth", always_fails)
+    with pytest.raises(PlanInfeasible) as exc:
+        planner.plan(Task.supine("left", 30))
+    assert "smoothing" in exc.value.binding and exc.value.exit_code == 3
