@@ -142,6 +142,7 @@ def sample_inconsistency(t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: 
     i = int(np.argmax(ratio))
     return float(ratio[i]), float(t[i + 1])
 
+
 def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.ndarray,
                   t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
                   p_planned: np.ndarray, forward: ForwardModel | None = None,
@@ -264,6 +265,7 @@ def check_document(doc: dict, model: BedModel | None = None,
     """Check a loaded plan document (:func:`planner.planfile.load`) against its own
     patient, bed and limits: replay its sampled ``q`` through the forward model."""
     from .planfile import plan_objects
+    from .tasks import Task
 
     patient, bed, limits = plan_objects(doc)
     if model is None or model.bed != bed:
@@ -272,15 +274,18 @@ def check_document(doc: dict, model: BedModel | None = None,
     report = check_samples(model, patient, limits, np.asarray(doc["sheet"], float), s["t"],
                            s["q"], s["qdot"], s["qddot"], s["p"], forward, stage,
                            task_rows_skip=document_rows_skip(doc))
-    extra = task_violations(doc, report.p_replayed, np.asarray(s["t"], float))
+    extra = task_violations(Task.from_dict(doc["task"]), patient, bed, limits,
+                            report.p_replayed, np.asarray(s["t"], float))
     if extra:
         report.violations.extend(extra)
         report.valid = False
     return report
 
 
-def task_violations(doc: dict, p_replayed: np.ndarray, t: np.ndarray) -> list[dict]:
-    """The plan against the task its document says it carries out: its samples start at
+def task_violations(task, patient: Patient, bed, limits: Limits, p_replayed: np.ndarray,
+                    t: np.ndarray) -> list[dict]:
+    """A plan against the ``task`` (:class:`planner.tasks.Task`) its document says it carries
+    out for ``patient`` on ``bed`` under ``limits``: its samples start at
     ``t = 0`` (``time_origin``, the excess in seconds) and follow one sampling period, the last
     step perhaps shorter (``sample_spacing``: a file whose last sample was moved to
     ``t = 1e9 s`` passed the replay and ran for 200 000 ticks), and the replayed pose ``p_replayed``
@@ -290,8 +295,7 @@ def task_violations(doc: dict, p_replayed: np.ndarray, t: np.ndarray) -> list[di
     fraction of that). Without this a file whose task says a 60-degree turn (or a right
     turn) while its motion turns 30 degrees left, or whose samples stop after the first two,
     was VALID."""
-    from .planfile import plan_objects
-    from .tasks import Task, task_spec
+    from .tasks import task_spec
 
     out: list[dict] = []
     if abs(float(t[0])) > 1e-9:
@@ -303,8 +307,7 @@ def task_violations(doc: dict, p_replayed: np.ndarray, t: np.ndarray) -> list[di
         if not dt[worst] <= period * (1.0 + 1e-6):
             out.append({"limit": "sample_spacing", "excess": float(dt[worst] / period - 1.0),
                         "t_s": float(t[worst])})
-    patient, bed, limits = plan_objects(doc)
-    spec = task_spec(Task.from_dict(doc["task"]), patient, bed, limits)
+    spec = task_spec(task, patient, bed, limits)
     tol = np.array([MAX_DEVIATION_M, MAX_DEVIATION_M, MAX_DEVIATION_RAD, MAX_DEVIATION_RAD])
     start = np.abs(p_replayed[0] - spec.p_start) / tol * np.array([1.0, 0.0, 1.0, 0.0])
     goal = np.abs(p_replayed[-1] - spec.p_goal) / tol * (np.asarray(spec.goal_mask) > 0)

@@ -145,21 +145,22 @@ def _task_from_where_the_patient_is(args, kind: str):
         if records is None:
             raise ParameterError("--from-log", args.from_log, "is read by the whole cradle "
                                  "command (runtime.cli)")
-        last = next((r for r in reversed(records)
-                     if r.get("p_meas") is not None and r.get("q_meas") is not None), None)
-        if last is None:
+        def measured(r):
+            return r.get("p_meas") is not None and r.get("q_meas") is not None
+
+        if not any(measured(r) for r in records):
             raise ParameterError("--from-log", args.from_log, "holds no record with both a "
                                  "measured pose (p_meas) and measured joints (q_meas)")
         # the run's end must be measured: after a controller or tracker fault the log repeats
         # the last good readings (marked not fresh), while the bed may have moved on
         # (found by a hostile test: joints 10 deg off what the controller then reported)
-        end = records[-1]
+        last = records[-1]
         stale = [name for name, key in (("joints", "q_meas_fresh"), ("pose", "p_meas_fresh"))
-                 if end.get(key) is False]
-        if stale or last is not end:
+                 if last.get(key) is False]
+        if stale or not measured(last):
             what = " and ".join(stale) or "pose or joints"
             raise ParameterError("--from-log", args.from_log, f"the run ended without measured "
-                                 f"{what} (t = {end.get('t', float('nan')):.3f} s: a device "
+                                 f"{what} (t = {last.get('t', float('nan')):.3f} s: a device "
                                  f"fault?); where the patient is now is not in the log: read "
                                  f"the bed (cradle status) and plan from a new run or a plan")
         start = start_of_measured(last["p_meas"], last["q_meas"], patient, BedModel(bed),

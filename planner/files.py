@@ -10,7 +10,9 @@ is read into memory.
 
 from __future__ import annotations
 
+import os
 import stat
+import tempfile
 from pathlib import Path
 
 from .errors import DataError
@@ -111,8 +113,6 @@ def temporary_beside(path: Path) -> Path:
     its folder, hidden, of this process, with ``path``'s own suffix (the picture's format
     follows the suffix; ``.out.123.part`` for ``-o out`` made matplotlib refuse the format
     'part')."""
-    import os
-
     return path.with_name(f".{path.stem}-{os.getpid()}-part{path.suffix}")
 
 
@@ -121,9 +121,6 @@ def _writable_folder(out: Path, what: str, path) -> None:
     file, found by making and removing one there (permissions alone do not tell: as root,
     ``-o /proc/x`` was refused only after the whole plan had been computed, naming a
     temporary file). A folder that does not exist yet is made by the writer."""
-    import os
-    import tempfile
-
     folder = out.parent
     if not folder.is_dir():
         return
@@ -140,8 +137,6 @@ def shareable(fd: int) -> None:
     """Give the file open on ``fd`` the permissions a new file gets here (``0666`` less
     the umask): a temporary file from :func:`tempfile.mkstemp` is ``0600``, and a plan or a
     picture renamed from it would be readable by its author only."""
-    import os
-
     umask = os.umask(0)
     os.umask(umask)
     os.fchmod(fd, 0o666 & ~umask)

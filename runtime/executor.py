@@ -484,6 +484,8 @@ class Executor:
                     violations += 1
                 dev.command(q_cmd, qd_cmd)
                 tick_times.append(time.perf_counter() - c0)
+                tracker_fresh, encoders_fresh = self.supervisor.fresh(
+                    t_start + t, tr.t if tr else None, enc.t if enc else None)
                 rec = {"t": round(t, 6), "wall": time.time(),
                        "p_meas": None if m is None else m[0].tolist(),
                        "alpha_est": None if m is None else float(m[0][3]),
@@ -491,10 +493,8 @@ class Executor:
                        "q_meas": None if enc is None else enc.q.tolist(),
                        # whether the readings are of this tick (the supervisor's timeouts):
                        # after a controller fault a serial bed repeats its last good joints
-                       "q_meas_fresh": enc is not None and t_start + t - enc.t
-                       <= self.supervisor.cfg.encoder_timeout_s,
-                       "p_meas_fresh": m is not None and tr is not None and t_start + t - tr.t
-                       <= self.supervisor.cfg.tracker_timeout_s,
+                       "q_meas_fresh": encoders_fresh,
+                       "p_meas_fresh": m is not None and tracker_fresh,
                        "correction": corr.tolist(), "qp": qp_status, "qp_time_ms": 1e3 * qp_time,
                        "margin_est": margin_est,
                        "slip_est_mm": None if slip_est is None else 1e3 * slip_est.slip_m,

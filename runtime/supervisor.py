@@ -185,6 +185,15 @@ class Supervisor:
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_requested = reason
 
+    def fresh(self, t: float, tracker_t: float | None,
+              encoder_t: float | None) -> tuple[bool, bool]:
+        """Whether the tracker's and the encoders' last readings (their times [s]) are of
+        time ``t`` [s]: no older than :attr:`SupervisorConfig.tracker_timeout_s` and
+        :attr:`SupervisorConfig.encoder_timeout_s` (None: no reading)."""
+        c = self.cfg
+        return (tracker_t is not None and t - tracker_t <= c.tracker_timeout_s,
+                encoder_t is not None and t - encoder_t <= c.encoder_timeout_s)
+
     def check(self, t: float, tracker_t: float | None, encoder_t: float | None,
               q_cmd: np.ndarray, q_meas: np.ndarray | None, margin: float | None,
               pose_error: np.ndarray | None, edge_distance: float | None) -> str | None:
@@ -194,9 +203,10 @@ class Supervisor:
         c = self.cfg
         if self.stop_requested:
             return self.stop_requested
-        if tracker_t is None or t - tracker_t > c.tracker_timeout_s:
+        tracker_fresh, encoders_fresh = self.fresh(t, tracker_t, encoder_t)
+        if not tracker_fresh:
             return "tracker stale" if tracker_t is not None else "no tracker data"
-        if encoder_t is None or t - encoder_t > c.encoder_timeout_s or q_meas is None:
+        if not encoders_fresh or q_meas is None:
             return "encoders stale"
         err = np.abs(q_cmd - q_meas)
         if np.any(err[:2] > c.following_error_arm) or np.any(err[2:] > c.following_error_roller):

@@ -8,25 +8,16 @@ import json
 import math
 
 import pytest
+from test_cli import run  # main(argv) -> (exit code, stdout, stderr)
 
 from planner import patient_profile
 from planner.errors import DataError, ParameterError
 from planner.params import PATIENT_FILE_KEYS, PATIENT_RANGES, Bed, Limits, Patient, read_toml
 from planner.patient_profile import PatientProfile, load_patient
-from runtime.cli import build_parser, main
+from runtime.cli import build_parser
 
 ADULT = {"id": "P1", "chest_width_cm": 36.0, "chest_depth_cm": 22.0, "mass_kg": 75.0,
          "mu": 0.2, "mu_source": "table"}
-
-
-def run(argv, capsys):
-    """Run main(argv); returns (exit code, stdout, stderr) whether it returns or exits."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def refused(argv, capsys, *words) -> str:

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from PIL import Image
+from test_checker import _rehashed  # a plan edited and given a new checksum
 
 from planner.cli import main
 from planner.errors import DataError, ParameterError
@@ -149,19 +150,6 @@ def test_model_geometry_signature(plan_doc):
     assert np.all(st.psi1 < -math.pi / 2) and np.all(st.psi2 > -math.pi / 2)
 
 
-def _rehashed_plan(turn_plan_file, tmp_path, name, edit):
-    import json
-
-    from planner import planfile
-
-    doc = json.loads(turn_plan_file.read_text())
-    edit(doc)
-    doc["sha256"] = planfile.content_hash(doc)
-    out = tmp_path / f"{name}.json"
-    out.write_text(json.dumps(doc))
-    return out
-
-
 def _slippery_marked_valid(doc):
     from planner.planfile import fingerprint, plan_objects
 
@@ -182,7 +170,7 @@ def test_show_draws_the_replays_verdict_not_the_files(turn_plan_file, tmp_path, 
     drawn = []
     real = show.plan_figure
     monkeypatch.setattr(show, "plan_figure", lambda doc, path: drawn.append(doc) or real(doc, path))
-    bad = _rehashed_plan(turn_plan_file, tmp_path, "slippery", _slippery_marked_valid)
+    bad = _rehashed(turn_plan_file, tmp_path, "slippery", _slippery_marked_valid)
     capsys.readouterr()
     assert main(["show", str(bad), "-o", str(tmp_path / "bad.png")]) == 4
     err = capsys.readouterr().err
@@ -191,7 +179,7 @@ def test_show_draws_the_replays_verdict_not_the_files(turn_plan_file, tmp_path, 
     assert drawn[-1]["summary"]["valid"] is False
     assert drawn[-1]["summary"]["min_margin_with_fos"] < 0
     assert float(np.min(drawn[-1]["samples"]["margin_with_fos"])) < 0
-    good = _rehashed_plan(turn_plan_file, tmp_path, "good",
+    good = _rehashed(turn_plan_file, tmp_path, "good",
                           lambda d: d["summary"].update(valid=False))
     assert main(["show", str(good), "-o", str(tmp_path / "good.png")]) == 0
     assert "the file says INVALID, its replay finds it VALID" in capsys.readouterr().err
@@ -201,7 +189,7 @@ def test_show_draws_the_replays_verdict_not_the_files(turn_plan_file, tmp_path, 
 def test_show_of_a_plan_with_a_missing_margin_draws_the_replays(turn_plan_file, tmp_path):
     """A null in the file's margins (the loader allows them) made show exit 70 (NaN axis
     limits); the margins drawn are the replay's."""
-    out = _rehashed_plan(turn_plan_file, tmp_path, "null_margin",
+    out = _rehashed(turn_plan_file, tmp_path, "null_margin",
                          lambda d: d["samples"]["margin"].__setitem__(3, None))
     assert main(["show", str(out), "-o", str(tmp_path / "m.png")]) == 0
     assert (tmp_path / "m.png").read_bytes()[:8] == PNG_MAGIC

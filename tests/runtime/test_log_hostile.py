@@ -6,8 +6,6 @@ shared by the module (~1 s), one more keeps its predecessor's log."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import shutil
@@ -16,24 +14,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_cli_runtime import _run  # main(argv) -> (exit code, stdout, stderr)
 
 from planner.errors import DataError
-from runtime.cli import main
 from runtime.recorder import FlightRecorder
 
 LINE = 101
 """The line of the run log the tests damage (1-based), mid-turn."""
-
-
-def _run(argv):
-    """main(argv) -> (exit code, stdout, stderr), whether it returns or exits."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def _refused(result, *words):
