@@ -190,6 +190,7 @@ def cmd_plan(args) -> int:
     from .files import output_path
 
     output_path(args.output, "plan")     # a device or a folder refused before the planning
+    planfile.replaceable(args.output)    # and a file that is not a plan: it would be lost
     if args.angle_deg is not None and not 0 < args.angle_deg <= 80:
         raise ParameterError("--angle-deg", args.angle_deg, "must lie in (0, 80]")
     if args.dx is not None and kind != "transfer":

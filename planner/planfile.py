@@ -116,6 +116,24 @@ def save(doc: dict, path: str | Path) -> Path:
     return write_atomically(path, readable_json(doc) + "\n", "plan")
 
 
+def replaceable(path: str | Path) -> None:
+    """Refuse (:class:`DataError`) to write a plan over ``path`` when a non-empty file there
+    is not a plan (a plan is replaced: planning again under one name is the usual case).
+    Found by a hostile test: ``cradle plan ... -o run.jsonl`` replaced a run's flight
+    recorder by the plan, exit 0."""
+    p = Path(path)
+    try:
+        if not p.is_file() or p.stat().st_size == 0:
+            return
+        doc = json.loads(read_input_text(p, "file", PLAN_MAX_BYTES))
+        if isinstance(doc, dict) and "schema_version" in doc and "sha256" in doc:
+            return
+    except (DataError, OSError, ValueError, RecursionError):
+        pass
+    raise DataError(f"{p} exists and is not a plan: writing the plan there would lose it",
+                    hint="give -o a new name, or move that file")
+
+
 def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder, fsync'ed and
     renamed: a crash leaves the old file or none, never half of one. A :class:`DataError`

@@ -353,3 +353,24 @@ def test_plan_json_error_is_the_only_line_on_stderr(tmp_path, capsys):
     assert code == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and json.loads(err[0])["exit_code"] == 3
+
+
+def test_plan_is_never_written_over_a_file_that_is_not_a_plan(turn_plan_file, tmp_path, capsys):
+    """Found by a hostile test: ``cradle plan ... -o run.jsonl`` replaced a run's flight
+    recorder by the plan (exit 0). A file that is not a plan is refused before the planning
+    and left as it was; an earlier plan and an empty file are replaced as before."""
+    import shutil
+
+    log = tmp_path / "run.jsonl"
+    log.write_text('{"t": 0.0, "p_ref": [0, 0.1, 0, 1.7]}\n{"t": 0.01, "p_ref": [0, 0.1, 0, 1.7]}\n')
+    before = log.read_bytes()
+    code, _, err = run(["plan", "turn", "--knots", "10", "-o", str(log)], capsys)
+    assert code == 2 and "is not a plan" in err and "planning" not in err
+    assert log.read_bytes() == before
+    old = shutil.copy(turn_plan_file, tmp_path / "old.json")
+    empty = tmp_path / "empty.json"
+    empty.write_text("")
+    for target in (old, empty):
+        code, _, _ = run(["plan", "turn", "--angle-deg", "10", "--knots", "10", "-o",
+                          str(target)], capsys)
+        assert code == 0
