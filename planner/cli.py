@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 
@@ -183,6 +184,7 @@ def _task_from_where_the_patient_is(args, kind: str):
 
 def cmd_plan(args) -> int:
     from . import planfile
+    from .params import MIN_EXECUTION_FOS
     from .planning import Planner
     from .tasks import Task
 
@@ -204,6 +206,11 @@ def cmd_plan(args) -> int:
         patient, bed, limits = _load_params(args)
         task = Task(kind=kind, side=args.side, angle=math.radians(args.angle_deg or 30.0),
                     dx=args.dx or 0.0, x_start=args.from_x)
+    if limits.factor_of_safety < MIN_EXECUTION_FOS:
+        logging.getLogger(__name__).warning(
+            "a factor of safety of %g plans at the limit of the entered friction: cradle "
+            "execute refuses such a plan (it needs at least %g)", limits.factor_of_safety,
+            MIN_EXECUTION_FOS)
     if not args.json:
         from .show import task_label
 

@@ -328,6 +328,13 @@ class Bed(_Params):
                          self.roller2, self.mattress_y, self.width, self.sheet_wrap])
 
 
+MIN_EXECUTION_FOS = 1.1
+"""Smallest no-slip factor of safety [-] of a plan that moves a patient: the executor
+refuses a plan made with less (``cradle plan --fos 1`` plans at the very limit of the
+entered friction, for analysis), and a re-plan after a slip never demands less
+(:data:`runtime.replan.MIN_REPLAN_FOS`). The thesis recommends 1.5 to 2."""
+
+
 @dataclass(frozen=True)
 class Limits(_Params):
     """Every limit, defined once: the planner's NLP and the executor's QP both read these.

@@ -53,13 +53,15 @@ import numpy as np
 from planner.errors import CradleError
 from planner.knots import DEFAULT_INTERVALS
 from planner.model.statics import wrap_angle_of_contact
+from planner.params import MIN_EXECUTION_FOS
 from planner.planfile import plan_objects
 from planner.tasks import Task, start_of_measured
 
 SHARE = 0.95
 """Fraction of the factor of safety the held start affords that a re-plan demands [-]."""
-MIN_REPLAN_FOS = 1.1
-"""Smallest factor of safety [-] a re-plan may demand; below it the bed stays stopped."""
+MIN_REPLAN_FOS = MIN_EXECUTION_FOS
+"""Smallest factor of safety [-] a re-plan may demand; below it the bed stays stopped
+(the executor's minimum, :data:`planner.params.MIN_EXECUTION_FOS`)."""
 MIN_PROGRESS_DEG = 3.0
 """A smaller turn is tried only if it turns at least this much further [deg]."""
 LARGEST_TURN_SHARE = 0.9

@@ -23,7 +23,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 
 from planner.constraints import JointBox
 from planner.errors import CradleError
-from planner.params import Limits
+from planner.params import MIN_EXECUTION_FOS, Limits
 
 _VERIFIED: dict[str, str | None] = {}
 """Replay verdicts of this process, by the SHA-256 of the document's content computed here
@@ -115,12 +115,18 @@ def verify_plan(doc: dict, model=None) -> None:
 
 def check_start(doc: dict, patient_fp: str, p_measured: np.ndarray,
                 cfg: SupervisorConfig) -> None:
-    """Refuse a plan that failed its check, whose fingerprint differs from the configured
+    """Refuse a plan that failed its check, made with a factor of safety below
+    :data:`planner.params.MIN_EXECUTION_FOS`, whose fingerprint differs from the configured
     patient and bed, or whose start is off by more than the tolerance from the measured pose
     ``(x_c, y_c, phi, alpha)``."""
     if not doc.get("summary", {}).get("valid", False):
         raise PlanRefused("the plan failed its check (cradle check says why): an invalid plan "
                           "is never executed")
+    fos = doc.get("limits", {}).get("factor_of_safety")
+    if not (isinstance(fos, (int, float)) and fos >= MIN_EXECUTION_FOS):
+        raise PlanRefused(f"the plan was made with a factor of safety of {fos!r} on the friction; "
+                          f"a plan that moves a patient needs at least {MIN_EXECUTION_FOS:g} "
+                          "(the default is 1.5)")
     if doc["fingerprint"] != patient_fp:
         raise PlanRefused("the plan was made for another patient or bed (fingerprint "
                           f"{doc['fingerprint'][:12]} != configured {patient_fp[:12]})")

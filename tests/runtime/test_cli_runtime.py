@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from planner import planfile
+from planner.checker import check_document
 from runtime.cli import SUMMARY_KEYS, main
 from runtime.executor import SETTLE_S
 
@@ -130,6 +131,22 @@ def test_execute_plan_failing_its_replay_exits_4(turn_plan_file, tmp_path):
     _one_line_error(code, out, err, 4, "replay")
     assert "failed rows" in err and "slip" in err
     assert not log.exists() or log.read_text() == ""
+
+
+def test_a_plan_made_with_fos_1_is_refused_by_execute(tmp_path):
+    """cradle plan --fos 1 (at the very limit of the entered friction) warns that execute
+    will refuse the plan; its own check passes (it judges the plan with its own FoS), and
+    execute refuses it before anything moves (exit 4; the serial bed's execute runs the same
+    check_start, tests/runtime/test_supervisor.py)."""
+    plan = tmp_path / "p.json"
+    code, out, err = _run(["plan", "turn", "--side", "left", "--angle-deg", "10", "--fos", "1",
+                           "-o", str(plan)])
+    assert code == 0, err
+    assert "cradle execute refuses such a plan (it needs at least 1.1)" in err
+    assert check_document(planfile.load(plan)).valid
+    code, out, err = _run(["execute", str(plan), "--bed", "sim", "--json"])
+    assert code == 4, err
+    assert "factor of safety of 1.0" in json.loads(err.strip().splitlines()[-1])["error"]
 
 
 def test_execute_real_bed_is_refused(turn_plan_file):

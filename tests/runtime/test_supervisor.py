@@ -6,13 +6,14 @@ The executor runs are shared per module (one per kind of stop)."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 import pytest
 
 from planner.constraints import JointBox
-from planner.params import Limits, Patient
+from planner.params import MIN_EXECUTION_FOS, Limits, Patient
 from planner.planfile import fingerprint, plan_objects
 from runtime.executor import SETTLE_S, VELOCITY_WINDOW
 from runtime.sim.scenario import Scenario
@@ -283,6 +284,22 @@ def test_plan_starting_away_from_the_patient_is_refused(make_run, plan_doc):
     assert "30.0 mm" in info.value.reason
     assert np.array_equal(bed.motors.q, q0)
     assert np.array_equal(bed.motors.v, np.zeros(4))
+
+
+@pytest.mark.parametrize("fos", [1.0, 1.09, "1.5", None])
+def test_a_plan_made_without_a_factor_of_safety_is_refused(make_run, plan_doc, fos):
+    """A plan made with --fos 1 (at the very limit of the entered friction) passes its
+    replay, which judges it with its own FoS; it is refused before anything moves, and so is
+    a factor of safety that is not a number."""
+    doc = copy.deepcopy(plan_doc)
+    doc["limits"]["factor_of_safety"] = fos
+    patient, bed_params, _ = plan_objects(plan_doc)
+    p0 = np.asarray(doc["samples"]["p"][0], float)
+    with pytest.raises(PlanRefused, match="factor of safety") as info:
+        check_start(doc, fingerprint(patient, bed_params), p0, SupervisorConfig())
+    assert f"{MIN_EXECUTION_FOS:g}" in info.value.reason and repr(fos) in info.value.reason
+    doc["limits"]["factor_of_safety"] = MIN_EXECUTION_FOS      # the minimum itself moves
+    check_start(doc, fingerprint(patient, bed_params), p0, SupervisorConfig())
 
 
 def test_no_sensor_data_is_refused(make_run):
