@@ -144,6 +144,9 @@ class _Params:
         """The likely mistake behind an implausible ``value`` of field ``name``."""
         if name in self._angle_fields and lo <= math.radians(value) <= hi:
             return f"degrees given as radians? write {name}_deg = {value:g}"
+        if name in self._angle_fields and lo <= math.degrees(value) <= hi:
+            return (f"radians given as degrees? write {name} = {math.degrees(value):g} or "
+                    f"{name}_deg = {math.degrees(math.degrees(value)):.3g}")
         for factor, unit in ((1e-2, "centimetres"), (1e-3, "millimetres")):
             if name not in self._angle_fields and lo <= value * factor <= hi and self._length(name):
                 return f"{unit} given as metres?"
@@ -161,6 +164,8 @@ class _Params:
             v = getattr(self, name)
             if not lo <= v <= hi:
                 unit = self._units.get(name, "")
+                if name in self._angle_fields:
+                    unit += f" ({math.degrees(lo):.3g} to {math.degrees(hi):.3g} in degrees)"
                 raise ParameterError(f"{self._prefix}.{name}", v,
                                      f"implausible: expected {lo:g} to {hi:g}{unit} "
                                      f"({self._mistake(name, v, lo, hi)})")
@@ -392,9 +397,12 @@ class Limits(_Params):
     @property
     def _plausible(self) -> dict[str, tuple[float, float]]:  # type: ignore[override]
         """Each positive limit within a hundredth and ten times its default (a degree given as
-        a radian is 57 times too large); the joint range inside (0, pi); FoS 1 to 10."""
+        a radian is 57 times too large); the joint range inside (0, pi); the sheet's angle
+        limits from a tenth of their default to pi (a radian given as a degree, 0.436 for
+        25 deg, is 57 times too small); FoS 1 to 10."""
         out = {"factor_of_safety": (1.0, 10.0), "theta_min": (0.0, math.pi),
-               "theta_max": (0.0, math.pi)}
+               "theta_max": (0.0, math.pi),
+               "alpha_min": (math.radians(2.5), math.pi), "alpha_max": (math.radians(10.0), math.pi)}
         for f in fields(self):
             if f.name not in out and f.name not in ("alpha_min", "alpha_max"):
                 out[f.name] = (f.default / 100, f.default * 10)  # type: ignore[operator]

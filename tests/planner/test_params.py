@@ -283,6 +283,8 @@ def test_from_mapping_needs_a_table():
     (Bed, {"sheet_wrap": 1e6}, "bed.sheet_wrap", ["rad"]),
     (Limits, {"theta_rate": 20}, "limits.theta_rate", ["degrees given as radians", "theta_rate_deg"]),
     (Limits, {"theta_max": 160}, "limits.theta_max", ["degrees given as radians"]),
+    (Limits, {"alpha_min_deg": 0.436}, "limits.alpha_min",
+     ["radians given as degrees", "alpha_min = 0.436", "alpha_min_deg = 25", "2.5 to 180 in degrees"]),
     (Limits, {"factor_of_safety": 50}, "limits.factor_of_safety", ["1 to 10"]),
     (Limits, {"edge_margin": 3}, "limits.edge_margin", ["centimetres"]),
     (Limits, {"arm_torque": 1e-6}, "limits.arm_torque", ["4 to 4000"]),
