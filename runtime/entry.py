@@ -1,0 +1,29 @@
+"""The ``cradle`` console script's entry point: :func:`runtime.cli.main`, imported and run
+inside a guard. Importing the command and building its parser take about two tenths of a
+second; a Ctrl-C in that time ended the process with a ``KeyboardInterrupt``
+traceback and exit -2 (killed by SIGINT) or 1 instead of the one line and exit 130 that
+a Ctrl-C later gets (:func:`planner.commandline.run`). Only the interpreter's own start-up,
+before this module runs, is left outside the guard."""
+
+from __future__ import annotations
+
+import sys
+
+INTERRUPTED = 130
+"""Exit code of a Ctrl-C outside a motion (the README's exit codes; 128 + SIGINT)."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Import and run the ``cradle`` command; a Ctrl-C before :func:`planner.commandline.run`
+    takes over is one line on stderr and exit :data:`INTERRUPTED`."""
+    try:
+        from runtime.cli import main as cradle_main
+
+        return cradle_main(argv)
+    except KeyboardInterrupt:     # importing, or building the parser (run() takes the rest)
+        print("cradle: interrupted while starting", file=sys.stderr)
+        return INTERRUPTED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

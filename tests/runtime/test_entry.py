@@ -1,0 +1,50 @@
+"""The console script's entry point (runtime/entry.py): a Ctrl-C while ``cradle`` imports
+its modules or builds its parser is one line and exit 130, never a traceback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from runtime import entry
+
+CHILD = ("import sys; from runtime.entry import main; sys.stderr.write('ready\\n'); "
+         "sys.stderr.flush(); sys.exit(main(['plan', 'turn', '-o', 'x.json']))")
+"""The console script's two lines (the import of :mod:`runtime.entry`, light, is the only
+part outside the guard), with a line to say the guard is reached."""
+
+
+def test_an_interrupt_before_the_command_runs_is_one_line_and_130(monkeypatch, capsys):
+    import runtime.cli
+
+    def interrupted(argv=None):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(runtime.cli, "main", interrupted)
+    assert entry.main(["plan", "turn"]) == 130
+    err = capsys.readouterr().err
+    assert err == "cradle: interrupted while starting\n"
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3])
+def test_ctrl_c_while_cradle_starts_is_not_a_traceback(tmp_path, delay_s):
+    """A real SIGINT at several moments after the entry point is imported (the import of
+    the command takes about 0.1 s, building the parser as long again): before, exit -2 or
+    1 with a KeyboardInterrupt traceback."""
+    p = subprocess.Popen([sys.executable, "-c", CHILD], cwd=tmp_path, stderr=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert p.stderr is not None
+    assert p.stderr.readline() == "ready\n"
+    time.sleep(delay_s)
+    os.kill(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert err.strip().splitlines()[-1] in ("cradle: interrupted while starting",
+                                            "cradle plan: interrupted")
+    assert not (tmp_path / "x.json").exists()
