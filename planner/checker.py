@@ -20,7 +20,7 @@ import numpy as np
 from .constraints import JointBox, StageConstraints, limits_vector
 from .errors import CradleError, SolverError
 from .model.forward import ForwardModel
-from .model.functions import BedModel
+from .model.functions import BedModel, mapped
 from .model.statics import no_slip_margin_of
 from .params import Limits, Patient
 
@@ -188,7 +188,7 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
         max_slip = max(max_slip, slip_total)
         guess, guess_beta1 = res.p, res.beta1
     # rates of the replayed body from the joint rates: pdot = J^-1 qdot
-    J = model.jac_q_p.map(n)(p_rep.T, beta, np.tile(cur_sheet[:, None], (1, n)),
+    J = mapped(model.jac_q_p, n)(p_rep.T, beta, np.tile(cur_sheet[:, None], (1, n)),
                              np.tile(pv[:, None], (1, n)))
     J = np.asarray(J)  # (4, 4 n): one 4x4 block per sample
     pdot = np.linalg.solve(J.reshape(4, n, 4).transpose(1, 0, 2),
@@ -196,7 +196,7 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
     pacc = np.gradient(pdot, t, axis=0) if n > 2 else np.zeros_like(pdot)
     mu_eff = patient.mu / limits.factor_of_safety
     lim = limits_vector(limits)
-    out = stage.numeric.map(n)(p_rep.T, pdot.T, pacc.T, beta, np.tile(pv[:, None], (1, n)),
+    out = mapped(stage.numeric, n)(p_rep.T, pdot.T, pacc.T, beta, np.tile(pv[:, None], (1, n)),
                           np.full(n, mu_eff), np.tile(np.asarray(sheet)[:, None], (1, n)),
                           np.tile(lim[:, None], (1, n)))
     G = np.asarray(out[0]).T  # (n, rows)

@@ -16,6 +16,7 @@ import numpy as np
 
 from .constraints import StageConstraints, limits_vector
 from .errors import CradleError
+from .model.functions import mapped
 from .params import Bed, Limits, Patient
 from .tasks import Task, TaskSpec, task_spec
 
@@ -85,7 +86,7 @@ class RestChecks:
         pv = patient.vector()
         b1 = np.asarray(self.model.solve_beta1(poses[:, 2], poses[:, 3], pv), float).ravel()
         tile = lambda v: np.tile(np.asarray(v, float).reshape(-1, 1), (1, n))  # noqa: E731
-        out = self.stage.numeric.map(n)(poses.T, np.zeros((4, n)), np.zeros((4, n)), b1, tile(pv),
+        out = mapped(self.stage.numeric, n)(poses.T, np.zeros((4, n)), np.zeros((4, n)), b1, tile(pv),
                                    np.full(n, patient.mu / limits.factor_of_safety),
                                    tile(sheet), tile(limits_vector(limits)))
         return np.asarray(out[0]).T

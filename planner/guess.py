@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from .model.functions import mapped
 from .params import Limits, Patient
 from .tasks import TaskSpec
 
@@ -48,7 +49,7 @@ def fold_sign(model, p: np.ndarray, patient: Patient, sheet) -> np.ndarray:
     beta = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], pv), float).ravel()
     sh = np.asarray(sheet, float)
     sh = np.tile(sh[:, None], (1, n)) if sh.ndim == 1 else sh.T
-    J = np.asarray(model.jac_q_p.map(n)(p.T, beta, sh, np.tile(pv[:, None], (1, n))))
+    J = np.asarray(mapped(model.jac_q_p, n)(p.T, beta, sh, np.tile(pv[:, None], (1, n))))
     return np.sign(np.linalg.det(J.reshape(4, n, 4).transpose(1, 0, 2)))
 
 

@@ -41,6 +41,7 @@ from ..feasibility import (
 )
 from ..fold import FOLD_NODES, NO_FOLD, ceiling_and_folds
 from ..guess import fold_sign, initial_guess, remainder_guess
+from ..model.functions import mapped
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
 from ..refine import refined, refinement
@@ -490,11 +491,11 @@ def joint_knots(context: PlanContext, sol: NLPSolution, patient: Patient, sheet)
     n = sol.x.shape[0]
     P, Pd, Pa = sol.x[:, 0:4].T, sol.x[:, 4:8].T, sol.x[:, 8:12].T
     tile = lambda v: np.tile(np.asarray(v)[:, None], (1, n))  # noqa: E731
-    q = np.asarray(context.model.ik.map(n)(P, sol.beta1, tile(sheet), tile(pv))[0]).T
-    out = context.stage.numeric.map(n)(P, Pd, Pa, sol.beta1, tile(pv), np.zeros(n), tile(sheet),
+    q = np.asarray(mapped(context.model.ik, n)(P, sol.beta1, tile(sheet), tile(pv))[0]).T
+    out = mapped(context.stage.numeric, n)(P, Pd, Pa, sol.beta1, tile(pv), np.zeros(n), tile(sheet),
                                   tile(limits_vector(Limits())))
     qd = np.asarray(out[2]).T
-    qa = np.asarray(context.qacc.map(n)(P, Pd, Pa, sol.beta1, tile(pv))).T
+    qa = np.asarray(mapped(context.qacc, n)(P, Pd, Pa, sol.beta1, tile(pv))).T
     return {"t": sol.t, "p": sol.x[:, 0:4], "pdot": sol.x[:, 4:8], "pacc": sol.x[:, 8:12],
             "beta1": sol.beta1, "q": q, "qdot": qd, "qddot": qa}
 
@@ -536,7 +537,7 @@ def rate_ratios(context: PlanContext, patient: Patient, limits: Limits, sheet, t
     pv = patient.vector()
     n = len(t)
     beta = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], pv), float).ravel()
-    J = np.asarray(model.jac_q_p.map(n)(p.T, beta, np.tile(np.asarray(sheet)[:, None], (1, n)),
+    J = np.asarray(mapped(model.jac_q_p, n)(p.T, beta, np.tile(np.asarray(sheet)[:, None], (1, n)),
                                         np.tile(pv[:, None], (1, n))))
     pdot = np.linalg.solve(J.reshape(4, n, 4).transpose(1, 0, 2),
                            np.asarray(qdot, float)[:, :, None])[:, :, 0]
