@@ -3,10 +3,12 @@ inside a guard. Importing the command and building its parser take about two ten
 second; a Ctrl-C in that time ended the process with a ``KeyboardInterrupt``
 traceback and exit -2 (killed by SIGINT) or 1 instead of the one line and exit 130 that
 a Ctrl-C later gets (:func:`planner.commandline.run`). Only the interpreter's own start-up,
-before this module runs, is left outside the guard."""
+before this module runs, is left outside the guard. Once the command has returned, SIGINT
+is ignored: the exit code is the command's."""
 
 from __future__ import annotations
 
+import signal
 import sys
 
 INTERRUPTED = 130
@@ -19,10 +21,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from runtime.cli import main as cradle_main
 
-        return cradle_main(argv)
+        code = cradle_main(argv)
     except KeyboardInterrupt:     # importing, or building the parser (run() takes the rest)
         print("cradle: interrupted while starting", file=sys.stderr)
         return INTERRUPTED
+    # the command has ended (a motion's controlled stop too): a Ctrl-C now, while the
+    # interpreter exits, no longer changes its exit code (a second Ctrl-C pressed 50 ms
+    # after the one that stopped a fast virtual schedule killed it, exit -2 instead of 5)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -48,3 +48,19 @@ def test_ctrl_c_while_cradle_starts_is_not_a_traceback(tmp_path, delay_s):
     assert err.strip().splitlines()[-1] in ("cradle: interrupted while starting",
                                             "cradle plan: interrupted")
     assert not (tmp_path / "x.json").exists()
+
+
+def test_once_the_command_has_returned_a_ctrl_c_does_not_change_its_exit_code(monkeypatch):
+    """A second Ctrl-C that comes after a fast controlled stop has ended the command (a
+    virtual schedule at a large time scale is over in 50 ms) killed the exiting process
+    (exit -2 instead of 5): SIGINT is ignored once the command has returned."""
+    import runtime.cli
+
+    monkeypatch.setattr(runtime.cli, "main", lambda argv=None: 5)
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        assert entry.main(["schedule", "x.toml"]) == 5
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.raise_signal(signal.SIGINT)       # ignored: no KeyboardInterrupt
+    finally:
+        signal.signal(signal.SIGINT, previous)
