@@ -303,6 +303,8 @@ def cmd_schedule(args) -> int:
 
     cfg, configured = _configured_patient(args)
     schedule = Schedule.from_toml(args.schedule)
+    if args.log_dir is not None:
+        _check_schedule_log_dir(args.log_dir, args.schedule)
     patient, identity = configured if configured else (None, None)
     limits = Limits.from_toml(args.limits) if args.limits else Limits()
     say = None if args.json else progress
@@ -360,6 +362,32 @@ def cmd_schedule(args) -> int:
               Path(log_dir) / "schedule.jsonl", command="schedule")
     emit(d, args.json, schedule_text(d))
     return 5 if d["halted"] or d["stop_reason"] else 0
+
+
+def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
+    """Refuse an empty ``--log-dir`` (it fell back to the default folder silently) and a
+    folder in which the programme file itself bears a name the schedule writes (given as
+    ``schedule.jsonl`` in it, it was replaced by the event log)."""
+    import os
+
+    from planner.errors import ParameterError
+
+    from .schedule import earlier_outputs
+
+    if not str(log_dir).strip():
+        raise ParameterError("--log-dir", log_dir, "is empty: give a folder (or leave it out "
+                             "for the default)")
+    folder = Path(log_dir)
+    if folder.is_dir():
+        for p in earlier_outputs(folder):
+            try:
+                same = os.path.samefile(p, programme)
+            except OSError:
+                same = False
+            if same:
+                raise ParameterError("--log-dir", log_dir, f"holds the programme file itself "
+                                     f"as {p.name}, a name the schedule writes its logs under: "
+                                     "keep the programme in another folder")
 
 
 def schedule_text(d: dict) -> str:

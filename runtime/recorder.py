@@ -93,7 +93,8 @@ class FlightRecorder:
             self._fh = _open_log(self.path)
         except OSError as exc:
             raise DataError(f"cannot write the log {self.path}: {exc}",
-                            hint="choose a writable --log path") from None
+                            hint="choose a writable place for the log (--log, or a "
+                                 "schedule's --log-dir)") from None
         self.lines = 0
         self.error: str | None = None
         self.syncs = 0

@@ -7,9 +7,15 @@ minutes each of supine, left and right). The runner moves the patient from the c
 position to the next (supine -> side: a turn; side -> supine: back; side -> other side:
 back, then a turn), holds for the dwell while it keeps watching the patient (every
 :data:`WATCH_INTERVAL_S` of bed time) and re-centres them when they drift towards an edge,
-and reports turns done, due and overdue. Plans are made once per transition and re-used
-(the planner's check runs on each). A stop request (SIGINT/SIGTERM in the CLI) ends it
-cleanly after the current motion has come to rest.
+and reports turns done, due and overdue. Every motion of the programme is planned before
+anything moves (:meth:`ScheduleRunner.plan_programme`: a step that cannot be planned is
+refused at once, :class:`ProgrammeInfeasible`) and re-used (the planner's check runs on
+each); a step to the side the patient lies on at another angle goes back to supine and
+turns anew. The programme ends at its duration, within a dwell too. A stop request
+(SIGINT/SIGTERM in the CLI) ends it cleanly after the current motion has come to rest, and
+starts no motion after it. Earlier files in the log folder (a previous schedule's plans,
+runs and event log) are moved into a folder ``earlier-<time>`` inside it, never written
+over.
 
 ``time_scale``: bed time runs this many times faster than the wall clock (the virtual bed
 runs as fast as it can; the runner waits when it would run ahead of the scale).
@@ -85,6 +91,16 @@ class Step:
                                  "must lie in (0, 80]")
         if not (math.isfinite(self.dwell) and DWELL_MIN_S <= self.dwell <= DWELL_MAX_S):
             raise ParameterError("schedule.step.dwell_min", self.dwell / 60, "must lie in [1, 360] minutes")
+
+
+def step_angle_deg(step: Step) -> float | None:
+    """The step's tilt in degrees, rounded to 0.1 mdeg (None for supine: no tilt)."""
+    return None if step.position == "supine" else round(math.degrees(step.angle), 4)
+
+
+def step_label(step: Step) -> str:
+    """``supine``, or ``left 30 deg``: what a step holds, in words."""
+    return "supine" if step.position == "supine" else f"{step.position} {step_angle_deg(step):g} deg"
 
 
 @dataclass(frozen=True)
@@ -284,6 +300,51 @@ class SerialSession:
         return None
 
 
+OUTPUT_PATTERNS = ("schedule.jsonl", "plan_[0-9][0-9].json", "run_[0-9][0-9][0-9].jsonl")
+"""The files a schedule writes into its log folder: its event log, its plans, its runs."""
+
+
+def earlier_outputs(log_dir: Path) -> list[Path]:
+    """The files in ``log_dir`` that a schedule would write over (:data:`OUTPUT_PATTERNS`)."""
+    return sorted(p for pattern in OUTPUT_PATTERNS for p in log_dir.glob(pattern)
+                  if p.is_file() or p.is_symlink())
+
+
+def move_earlier_logs(log_dir: Path) -> Path | None:
+    """Move the files an earlier schedule left in ``log_dir`` (or any file of the names this
+    one writes) into a new folder ``earlier-<time of the newest>`` inside it, and return that
+    folder (None: nothing to move). Before, a second schedule with the same folder wrote over
+    the first one's plans, runs and event log, leaving a mix of two patients' files."""
+    old = earlier_outputs(log_dir)
+    if not old:
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(max(p.lstat().st_mtime for p in old)))
+    dest = log_dir / f"earlier-{stamp}"
+    k = 1
+    while dest.exists():
+        k += 1
+        dest = log_dir / f"earlier-{stamp}-{k}"
+    dest.mkdir()
+    for p in old:
+        p.rename(dest / p.name)
+    return dest
+
+
+class ProgrammeInfeasible(CradleError):
+    """A step of the programme that cannot be planned, found before anything moves
+    (:meth:`ScheduleRunner.plan_programme`): ``step`` the step in words, ``cause`` the
+    planner's error; the exit code is the cause's (3 for an infeasible turn)."""
+
+    exit_code = 3
+
+    def __init__(self, step: str, cause: CradleError):
+        self.step, self.cause = step, cause
+        self.exit_code = cause.exit_code
+        super().__init__(f"the programme's step {step} cannot be planned, nothing has moved: "
+                         f"{cause}" + (f" ({cause.hint})" if cause.hint else ""),
+                         hint="change the programme, or the patient's limits")
+
+
 class ScheduleRunner:
     """Runs a :class:`Schedule` on the virtual bed, or on ``session`` (a
     :class:`SerialSession`: the real bed). ``patient_id``: the patient's identity, written
@@ -351,6 +412,27 @@ class ScheduleRunner:
             self._plans[key] = planfile.load(path)
         return self._plans[key]
 
+    def plan_programme(self) -> None:
+        """Plan every motion of the programme before anything moves: each side and angle it
+        turns to, from the bed's centre, and the return to supine from that turn's end (the
+        plans :meth:`_transition` then re-uses while the patient lies centred). Raises
+        :class:`ProgrammeInfeasible` naming the first step that cannot be planned (before,
+        it was found when reached: a turn infeasible with the patient's limits halted the
+        programme after an hour of bed time, exit 5, with the patient left supine)."""
+        turns = list(dict.fromkeys(st for st in self.schedule.steps if st.position != "supine"))
+        seen: set = set()
+        for step in turns:
+            key = (step.position, round(step.angle, 9))
+            if key in seen or self.stop_requested:
+                continue
+            seen.add(key)
+            try:
+                doc = self._plan(Task("turn", step.position, step.angle, 0.0, 0.0))
+                self._plan(Task("supine", step.position, step.angle,
+                                start=start_of_plan_end(doc, self.planner.model)))
+            except CradleError as exc:
+                raise ProgrammeInfeasible(step_label(step), exc) from None
+
     def _measured(self) -> np.ndarray:
         """The measured ``(x_c, y_c, phi)``; no tracker record is a :class:`CradleError`."""
         assert self.session is not None
@@ -371,6 +453,8 @@ class ScheduleRunner:
         n = len(report.events)
         try:
             doc = self._plan(task)
+            if self.stop_requested:     # asked for while it was planned: start no motion
+                return False
             s = self.session.execute(doc, {
                 "patient": self.patient, "limits": self.limits, "model": self.planner.model,
                 "log_path": self.log_dir / f"run_{n:03d}.jsonl", "tick_hook": self.tick_hook})
@@ -409,11 +493,18 @@ class ScheduleRunner:
             return None
         return Task("supine", task.side, task.angle, start=start_of_plan_end(last, self.planner.model))
 
+    def _holds(self, step: Step) -> bool:
+        """The patient is already where ``step`` puts them: supine, or turned to its side by
+        its angle (before, a step to the same side at another angle was counted as done
+        without a motion)."""
+        return step.position == self.position and (
+            step.position == "supine" or math.isclose(step.angle, self.angle, abs_tol=1e-9))
+
     def _transition(self, target: Step, report: ScheduleReport) -> bool:
         tasks = []
-        if self.position != "supine" and target.position != self.position:
+        if self.position != "supine" and not self._holds(target):
             tasks.append(Task("supine", self.position, self.angle))
-        if target.position != "supine" and target.position != self.position:
+        if target.position != "supine" and not self._holds(target):
             tasks.append(Task("turn", target.position, target.angle))
         for task in tasks:
             meas = self._measured()
@@ -474,9 +565,14 @@ class ScheduleRunner:
         report = ScheduleReport()
         try:
             self.log_dir.mkdir(parents=True, exist_ok=True)
+            earlier = move_earlier_logs(self.log_dir)
         except OSError as exc:
             raise DataError(f"cannot create the log folder {self.log_dir}: {exc}",
                             hint="choose a writable --log-dir") from None
+        if earlier is not None:
+            self.progress(f"{self.log_dir} held an earlier schedule's files: moved to {earlier}")
+        self.progress("planning every motion of the programme before anything moves")
+        self.plan_programme()
         if self.session is None:
             self.session = VirtualSession(self.planner, self.patient, self.limits, self.scenario)
         session = self.session
@@ -492,7 +588,7 @@ class ScheduleRunner:
                 late = self._now() - due
                 if late > OVERDUE_S:
                     report.overdue += 1
-                if step.position != self.position:
+                if not self._holds(step):
                     try:
                         moved = self._transition(step, report)
                     except CradleError as exc:      # no measurement before the move
@@ -505,14 +601,17 @@ class ScheduleRunner:
                     report.turns_done += 1  # nothing to move: the position is already held
                 slip = session.slip_mm()
                 events.append({"t_h": self._now() / 3600, "step": k, "position": step.position,
+                               "angle_deg": step_angle_deg(step),
                                "late_s": max(late, 0.0), "slip_mm": slip})
                 if events.error:        # the programme does not go on unrecorded
                     self.request_stop(f"flight recorder: {events.error}")
                     break
-                self.progress(f"{self._now() / 3600:6.2f} h: {step.position} for "
+                self.progress(f"{self._now() / 3600:6.2f} h: {step_label(step)} for "
                               f"{step.dwell / 60:.0f} min (step {k + 1})")
                 due += step.dwell
-                if not self._watch(due, report, wall0):
+                # the programme ends at its duration, within a dwell too (before, the last
+                # dwell always ran to its end: 6 h of a programme of 0.01 h)
+                if not self._watch(min(due, self.schedule.duration), report, wall0):
                     break
                 k += 1
         finally:

@@ -216,3 +216,132 @@ def test_schedule_signal_during_a_motion_is_a_controlled_stop(tmp_path):
     last = read_log(logs / "schedule.jsonl")[-1]
     assert last["end"] is True and "operator stop (SIGINT)" in (last["stop_reason"] or
                                                                last["halt_reason"] or "")
+
+
+# ------------------------------------------------------------------ found by a hostile test
+def _angles_turned(logs) -> list[float]:
+    """The largest |phi| [deg] of each run of a schedule's log folder, in order."""
+    return [round(max(abs(math.degrees(r["p_ref"][2])) for r in read_log(p)), 1)
+            for p in sorted(logs.glob("run_*.jsonl"))]
+
+
+@pytest.mark.slow
+def test_a_step_to_the_same_side_at_another_angle_is_moved_to(planner, tmp_path):
+    """left 15 deg then left 40 deg: before, the second step was counted as done without a
+    motion (the patient stayed at 15 deg, "3 of 3 turns done"). Now the patient goes back to
+    supine and turns to 40, and the schedule's log names each step's angle."""
+    schedule = Schedule((Step("left", 15 * DEG, 60.0), Step("left", 40 * DEG, 60.0)), 180.0)
+    runner = ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner)
+    report = runner.run()
+    assert not report.halted and report.turns_done == 3
+    assert _angles_turned(tmp_path) == [15.0, 15.0, 40.0, 40.0, 15.0]
+    steps = [e for e in read_log(tmp_path / "schedule.jsonl") if "step" in e]
+    assert [e["angle_deg"] for e in steps] == [15.0, 40.0, 15.0]
+    assert math.degrees(runner.bed.p_true[2]) == pytest.approx(15.0, abs=0.5)
+
+
+def test_a_step_that_cannot_be_planned_is_refused_before_anything_moves(planner, tmp_path):
+    """With a factor of safety of 4 the right turn by 60 deg cannot be planned: before, it was
+    found when reached, an hour of bed time into the programme (HALTED, exit 5); now the
+    programme is refused before the bed is built or moved, naming the step (exit 3)."""
+    from planner.params import Limits
+    from runtime.schedule import ProgrammeInfeasible
+
+    schedule = Schedule((Step("supine", 30 * DEG, 1800.0), Step("left", 20 * DEG, 1800.0),
+                         Step("right", 60 * DEG, 1800.0)), 7200.0)
+    runner = ScheduleRunner(schedule, limits=Limits(factor_of_safety=4.0), time_scale=1e9,
+                            log_dir=tmp_path, planner=planner)
+    with pytest.raises(ProgrammeInfeasible) as info:
+        runner.run()
+    assert info.value.exit_code == 3 and info.value.step == "right 60 deg"
+    assert "nothing has moved" in str(info.value) and "largest turn" in str(info.value)
+    assert runner.bed is None and not list(tmp_path.glob("run_*.jsonl"))
+
+
+def test_a_second_schedule_in_the_same_folder_moves_the_first_ones_files_aside(planner, tmp_path):
+    """Before, a second schedule with the same --log-dir wrote over the first one's plans,
+    runs and event log (a mix of two patients' files), and over any file of those names."""
+    schedule = Schedule((Step("supine", 30 * DEG, 60.0),), 60.0)
+    ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner).run()
+    first = (tmp_path / "schedule.jsonl").read_text()
+    (tmp_path / "plan_00.json").write_text("a plan of the user's")
+    messages: list[str] = []
+    ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner,
+                   progress=messages.append).run()
+    earlier = list(tmp_path.glob("earlier-*"))
+    assert len(earlier) == 1
+    assert (earlier[0] / "schedule.jsonl").read_text() == first
+    assert (earlier[0] / "plan_00.json").read_text() == "a plan of the user's"
+    assert read_log(tmp_path / "schedule.jsonl")[-1]["end"] is True      # the second's own
+    assert not (tmp_path / "plan_00.json").exists()          # a supine programme plans nothing
+    assert any("earlier schedule's files: moved to" in m for m in messages)
+
+
+def test_the_programme_ends_at_its_duration_within_a_dwell(planner, tmp_path):
+    """duration_h shorter than the dwell: before, the dwell ran to its end (6 h of bed time
+    for a programme of 0.01 h)."""
+    schedule = Schedule((Step("supine", 30 * DEG, 3600.0),), 36.0)
+    report = ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner).run()
+    assert not report.halted
+    assert report.bed_time_h * 3600 == pytest.approx(36.0, abs=WATCH_TOLERANCE_S)
+
+
+WATCH_TOLERANCE_S = 1.0
+"""How far past its end a dwell's watch may look [s of bed time]."""
+
+
+@pytest.mark.slow
+def test_a_stop_asked_for_while_a_motion_is_planned_starts_no_motion(planner, tmp_path):
+    """A stop requested while the next motion was planned: before, that motion was still
+    started (on the serial bed: the ports opened and the drives enabled for a cancelled
+    motion) and at once stopped."""
+    schedule = Schedule((Step("left", 30 * DEG, 60.0),), 60.0)
+    runner = ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner)
+    plan, calls = runner._plan, []
+
+    def planning(task):
+        calls.append(task.kind)
+        doc = plan(task)
+        if len(calls) > 2:          # the programme's own plans (turn, back) done: now a move
+            runner.request_stop("operator stop (test)")
+        return doc
+    runner._plan = planning          # type: ignore[method-assign]
+    report = runner.run()
+    assert calls == ["turn", "supine", "turn"]
+    assert report.stopped and report.turns_done == 0
+    assert not list(tmp_path.glob("run_*.jsonl"))
+
+
+def _cradle(argv):
+    """``cradle argv`` in this process: (exit code, stderr)."""
+    import contextlib
+    import io
+
+    from runtime.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code
+    return code, err.getvalue()
+
+
+def test_an_empty_log_dir_is_refused(tmp_path):
+    """Before, --log-dir "" fell back to the default folder silently."""
+    sched = tmp_path / "s.toml"
+    sched.write_text('duration_h = 0.02\n[[step]]\nposition = "supine"\ndwell_min = 1\n')
+    code, err = _cradle(["schedule", str(sched), "--log-dir", ""])
+    assert code == 2 and "--log-dir" in err and "empty" in err
+
+
+def test_a_programme_file_where_the_schedule_writes_its_log_is_refused(tmp_path):
+    """The programme given as schedule.jsonl inside its --log-dir: before, it was replaced by
+    the schedule's event log (exit 0)."""
+    text = 'duration_h = 0.02\n[[step]]\nposition = "supine"\ndwell_min = 1\n'
+    sched = tmp_path / "schedule.jsonl"
+    sched.write_text(text)
+    code, err = _cradle(["schedule", str(sched), "--log-dir", str(tmp_path)])
+    assert code == 2 and "holds the programme file itself" in err
+    assert sched.read_text() == text
