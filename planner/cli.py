@@ -105,6 +105,34 @@ def _load_params(args):
     return patient, bed, limits
 
 
+def _check_log_patient(args, records: list, patient, bed) -> None:
+    """``plan --from-log``: the run must have been recorded for the patient and bed planned
+    for (its ``run`` record's ``patient_fingerprint``) and, when both name one, for the same
+    patient id; the run's id is carried over when none is given. Before, a run of one
+    patient (mu 0.15) was re-planned for the default patient (mu 0.2), and a run of one
+    patient id for another patient's profile, VALID and exit 0."""
+    from . import planfile
+
+    run = next((r["run"] for r in records if isinstance(r.get("run"), dict)), None)
+    if run is None:
+        raise ParameterError("--from-log", args.from_log, "names no patient (its first record "
+                             "has no 'run' entry): plan from a run log of cradle execute")
+    if run.get("patient_fingerprint") != planfile.fingerprint(patient, bed):
+        raise ParameterError("--from-log", args.from_log, "was recorded for another patient or "
+                             "bed than the one planned for now (its patient fingerprint "
+                             f"{str(run.get('patient_fingerprint'))[:12]}): give that "
+                             "patient's profile with --patient (and the bed with --bed)")
+    run_id = run.get("patient_id")
+    identity = getattr(args, "patient_identity", None)
+    if run_id is not None and identity is not None and identity.id != run_id:
+        raise ParameterError("--from-log", args.from_log, f"was recorded for patient "
+                             f"{run_id!r}, not {identity.id!r}")
+    if run_id is not None and identity is None:
+        from .patient_profile import PatientIdentity
+
+        args.patient_identity = PatientIdentity(run_id)
+
+
 def _task_from_where_the_patient_is(args, kind: str):
     """``(patient, bed, limits, task)`` for ``plan --from-plan`` / ``--from-log``: the task
     starts at the earlier plan's end, or at the last measured state of a run (the records
@@ -164,6 +192,7 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"{what} (t = {last.get('t', float('nan')):.3f} s: a device "
                                  f"fault?); where the patient is now is not in the log: read "
                                  f"the bed (cradle status) and plan from a new run or a plan")
+        _check_log_patient(args, records, patient, bed)
         start = start_of_measured(last["p_meas"], last["q_meas"], patient, BedModel(bed),
                                   f"{args.from_log} at t = {last.get('t', float('nan')):.3f} s")
     phi = start.p[2]

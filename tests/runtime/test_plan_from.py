@@ -141,3 +141,55 @@ def test_from_log_refuses_a_run_that_ended_without_fresh_joints(turn_plan, capsy
     out = tmp / "from_frozen.json"
     assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "-o", str(out)]) == 2
     assert "without measured joints" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def stopped_low_friction_run(tmp_path_factory):
+    """A turn of the low-friction example patient (id W3-B2-0417, mu 0.15), stopped at 3 s,
+    logged."""
+    from pathlib import Path
+
+    tmp = tmp_path_factory.mktemp("from_log_patient")
+    profile = Path(__file__).parents[2] / "examples" / "patient-low-friction.toml"
+    plan = tmp / "turn.json"
+    assert main(["plan", "turn", "--angle-deg", "20", "--knots", KNOTS, "--patient",
+                 str(profile), "-o", str(plan), "--json"]) == 0
+    log = tmp / "run.jsonl"
+
+    def stop(ex, t):
+        if t > 3.0:
+            ex.supervisor.request_stop("test: operator stop")
+
+    from planner.patient_profile import load_patient
+
+    patient, _ = load_patient(profile)
+    execute_on_virtual_bed(planfile.load(plan), patient=patient, log_path=log, tick_hook=stop)
+    return tmp, profile, log
+
+
+def test_from_log_plans_for_the_runs_patient_only(stopped_low_friction_run, capsys):
+    """Found by a hostile test: plan --from-log planned for the default patient (mu 0.2, no
+    id) from the run of a patient with mu 0.15, and for another patient's profile from it,
+    VALID, exit 0. Now the run's patient must be the one planned for, and its id is carried
+    into the plan."""
+    from pathlib import Path
+
+    tmp, profile, log = stopped_low_friction_run
+    capsys.readouterr()
+    out = tmp / "back.json"
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "-o", str(out)]) == 2
+    assert "another patient" in capsys.readouterr().err and not out.exists()
+    other = Path(__file__).parents[2] / "examples" / "patient-small.toml"
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "--patient",
+                 str(other), "-o", str(out)]) == 2
+    assert "another patient" in capsys.readouterr().err and not out.exists()
+    renamed = tmp / "same-measurements-other-id.toml"
+    renamed.write_text(profile.read_text().replace("W3-B2-0417", "W1-B1-9999"))
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "--patient",
+                 str(renamed), "-o", str(out)]) == 2
+    assert "recorded for patient 'W3-B2-0417', not 'W1-B1-9999'" in capsys.readouterr().err
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "--patient",
+                 str(profile), "-o", str(out), "--json"]) == 0
+    doc = planfile.load(out)
+    assert doc["patient_id"] == "W3-B2-0417" and doc["patient"]["mu"] == 0.15
+    capsys.readouterr()
