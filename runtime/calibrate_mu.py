@@ -54,6 +54,8 @@ class FrictionInterval:
     runs: int
     patient_fingerprint: str
     onsets: list[dict] = field(default_factory=list)
+    patient_id: str | None = None
+    """The patient's id, as the runs name it (None: the runs name none)."""
 
     @property
     def bounded_below(self) -> bool:
@@ -63,6 +65,7 @@ class FrictionInterval:
         return {"mu_low": self.mu_low, "bounded_below": self.bounded_below,
                 "mu_high": self.mu_high, "mu_estimate": self.mu_estimate,
                 "runs": self.runs, "patient_fingerprint": self.patient_fingerprint,
+                "patient_id": self.patient_id,
                 "onsets": self.onsets, "source": "calibrated from run logs"}
 
 
@@ -106,13 +109,22 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
     """The interval of mu consistent with ``logs`` (``(name, records)`` of one patient)."""
     if not logs:
         raise DataError("no run logs given", hint="give one or more logs of cradle execute --log")
-    fingerprints = {}
+    fingerprints, ids = {}, {}
     for path, log in logs:
-        fingerprints[str(path)] = _run_header(path, log)["patient_fingerprint"]
+        head = _run_header(path, log)
+        fingerprints[str(path)] = head["patient_fingerprint"]
+        ids[str(path)] = head.get("patient_id")
     _same_runs(logs)
     if len(set(fingerprints.values())) > 1:
         names = ", ".join(f"{p} ({fp[:12]})" for p, fp in fingerprints.items())
         raise DataError(f"the logs are of different patients or beds: {names}",
+                        hint="calibrate one patient at a time")
+    # the same measurements and mu, but different patients by their ids (found by a hostile
+    # test: two patients' runs were pooled as "this patient")
+    named = {i for i in ids.values() if i is not None}
+    if len(named) > 1 or (named and None in ids.values()):
+        names = ", ".join(f"{p} ({'no id' if i is None else repr(i)})" for p, i in ids.items())
+        raise DataError(f"the logs are of different patients by their ids: {names}",
                         hint="calibrate one patient at a time")
     mu_low = 0.0
     onsets = []
@@ -136,4 +148,5 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
                         f"slip began at {mu_high:.3f}",
                         hint="are these runs of one patient on the same sheet?")
     return FrictionInterval(float(mu_low), mu_high, estimate, len(logs),
-                            next(iter(fingerprints.values())), onsets)
+                            next(iter(fingerprints.values())), onsets,
+                            next(iter(named), None))

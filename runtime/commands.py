@@ -248,7 +248,9 @@ def cmd_calibrate_mu(args) -> int:
     lo = (f"mu >= {result['mu_low']:.3f} (states held)" if result["bounded_below"] else
           f"no lower bound (no state held needed more than the lowest plausible friction, "
           f"{MU_LOWEST:g}: runs too short or too gentle)")
-    text = (f"friction of this patient from {result['runs']} run(s): {lo}, mu <= {hi} (slip onsets)"
+    who = ("this patient" if result["patient_id"] is None
+           else f"patient {result['patient_id']}")
+    text = (f"friction of {who} from {result['runs']} run(s): {lo}, mu <= {hi} (slip onsets)"
             + ("" if result["mu_estimate"] is None else f"; estimate mu = {result['mu_estimate']:.3f}")
             + " (mu: the sheet's friction coefficient, dimensionless)")
     emit(result, args.json, text)

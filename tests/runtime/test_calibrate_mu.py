@@ -76,6 +76,33 @@ def test_logs_of_different_patients_are_refused(logs, tmp_path, capsys):
     assert code == 2 and out == "" and "different patients" in err and len(err.splitlines()) == 1
 
 
+def _with_id(log, tmp_path, name, patient_id):
+    lines = log.read_text().splitlines()
+    first = json.loads(lines[0])
+    first["run"]["patient_id"] = patient_id
+    out = tmp_path / name
+    out.write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
+    return out
+
+
+@pytest.mark.slow
+def test_logs_of_patients_with_different_ids_are_refused(logs, tmp_path, capsys):
+    """The same measurements and friction, but two patients by their ids: before, pooled as
+    "this patient" (found by a hostile test). One patient's runs name it in the result."""
+    a = _with_id(logs[0], tmp_path, "a.jsonl", "W3-B2-0417")
+    b = _with_id(logs[1], tmp_path, "b.jsonl", "W1-B1-9999")
+    code, out, err = _json(["calibrate-mu", str(a), str(b)], capsys)
+    assert code == 2 and "different patients by their ids" in err and "W1-B1-9999" in err
+    anonymous = _with_id(logs[1], tmp_path, "c.jsonl", None)
+    code, out, err = _json(["calibrate-mu", str(a), str(anonymous)], capsys)
+    assert code == 2 and "no id" in err
+    same = _with_id(logs[1], tmp_path, "d.jsonl", "W3-B2-0417")
+    code, out, err = _json(["calibrate-mu", str(a), str(same), "--json"], capsys)
+    assert code == 0 and json.loads(out)["patient_id"] == "W3-B2-0417"
+    code, out, err = _json(["calibrate-mu", str(a), str(same)], capsys)
+    assert code == 0 and out.startswith("friction of patient W3-B2-0417 from 2 run(s)")
+
+
 def test_a_file_that_is_not_a_run_log_is_refused(tmp_path, capsys):
     f = tmp_path / "x.jsonl"
     f.write_text('{"a": 1}\n')
