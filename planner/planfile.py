@@ -116,7 +116,7 @@ def save(doc: dict, path: str | Path) -> Path:
     return write_atomically(path, readable_json(doc) + "\n", "plan")
 
 
-def replaceable(path: str | Path) -> None:
+def replaceable(path: str | Path, option: str = "-o") -> None:
     """Refuse (:class:`DataError`) to write a plan over ``path`` when a non-empty file there
     is not a plan (a plan is replaced: planning again under one name is the usual case).
     Found by a hostile test: ``cradle plan ... -o run.jsonl`` replaced a run's flight
@@ -131,7 +131,7 @@ def replaceable(path: str | Path) -> None:
     except (DataError, OSError, ValueError, RecursionError):
         pass
     raise DataError(f"{p} exists and is not a plan: writing the plan there would lose it",
-                    hint="give -o a new name, or move that file")
+                    hint=f"give {option} a new name, or move that file")
 
 
 def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:

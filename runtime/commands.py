@@ -192,6 +192,30 @@ def cmd_emulate(args) -> int:
     return serve(args.scenario, args.plan)
 
 
+def _demo_folder(name: str) -> Path:
+    """The demo's output folder, made, and its outputs checked before the planning (found by
+    a hostile test: an empty name wrote into the current folder, a folder that cannot be
+    made failed only after the plan, and a ``plan.json`` there that is not a plan was
+    replaced by the demo's plan)."""
+    from planner import planfile
+    from planner.errors import DataError, ParameterError
+    from planner.files import output_path
+
+    if not str(name).strip():
+        raise ParameterError("--output-dir", name, "is empty: give a folder (or leave it out "
+                             "for demo-output)")
+    out = Path(name)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DataError(f"cannot make the demo's folder {name}: {exc.strerror or exc}",
+                        hint="choose a writable --output-dir") from None
+    for file in ("plan.json", "plan.png", "execution.png"):
+        output_path(out / file, "the demo's output")
+    planfile.replaceable(out / "plan.json", "--output-dir")
+    return out
+
+
 def cmd_demo(args) -> int:
     from planner import planfile
     from planner.planning import Planner
@@ -202,7 +226,7 @@ def cmd_demo(args) -> int:
     from .sim.scenario import Scenario
     from .virtual_run import execute_on_virtual_bed
 
-    out = Path(args.output_dir)
+    out = _demo_folder(args.output_dir)
     log = _prepared_log(out / "run.jsonl", None)    # a previous demo's log kept beside it
     say = (lambda m: None) if args.json else say_line
     say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "

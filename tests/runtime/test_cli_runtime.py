@@ -496,3 +496,21 @@ def test_cradle_execute_sees_a_slide_without_a_jump_and_re_plans(turn_plan_file,
     assert s["slip_detected"] is True and s["outcome"] == "replanned" and s["replans"] == 1
     assert s["max_slip_mm"] < 20.0
     assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.05)
+
+
+@pytest.mark.parametrize("case", ["empty", "not a plan", "cannot be made"])
+def test_demo_outputs_are_checked_before_the_planning(tmp_path, case):
+    """Found by a hostile test: --output-dir "" wrote into the current folder, a plan.json
+    there that is not a plan was replaced, and a folder that cannot be made failed only after
+    the planning. Each is refused at once (exit 2), the file kept."""
+    folder = {"empty": "", "not a plan": str(tmp_path), "cannot be made": str(tmp_path / "f" / "d")}[case]
+    if case == "not a plan":
+        (tmp_path / "plan.json").write_text("duration_h = 1\n")
+    if case == "cannot be made":
+        (tmp_path / "f").write_text("a file, not a folder")
+    code, out, err = _run(["demo", "--output-dir", folder])
+    assert code == 2, err
+    assert "planning" not in err and len(err.strip().splitlines()) == 1
+    if case == "not a plan":
+        assert (tmp_path / "plan.json").read_text() == "duration_h = 1\n"
+        assert "--output-dir" in err
