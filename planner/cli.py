@@ -213,7 +213,7 @@ def _task_from_where_the_patient_is(args, kind: str):
 
 def cmd_plan(args) -> int:
     from . import planfile
-    from .params import MIN_EXECUTION_FOS
+    from .params import MIN_EXECUTION_FOS, check_turn_deg
     from .planning import Planner
     from .tasks import Task
 
@@ -222,8 +222,8 @@ def cmd_plan(args) -> int:
 
     output_path(args.output, "plan")     # a device or a folder refused before the planning
     planfile.replaceable(args.output)    # and a file that is not a plan: it would be lost
-    if args.angle_deg is not None and not 0 < args.angle_deg <= 80:
-        raise ParameterError("--angle-deg", args.angle_deg, "must lie in (0, 80]")
+    if args.angle_deg is not None:
+        check_turn_deg("--angle-deg", args.angle_deg)
     if args.dx is not None and kind != "transfer":
         raise ParameterError("--dx", args.dx, f"is the shift of a transfer; a {kind} does not "
                              "use it (leave it out, or plan a transfer)")

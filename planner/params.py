@@ -340,6 +340,25 @@ entered friction, for analysis), and a re-plan after a slip never demands less
 (:data:`runtime.replan.MIN_REPLAN_FOS`). The thesis recommends 1.5 to 2."""
 
 
+MIN_TURN_DEG, MAX_TURN_DEG = 1.0, 80.0
+"""The turns a user may ask for [deg] (``cradle plan --angle-deg``, a schedule's
+``angle_deg``): below a degree it is no repositioning, and 0.5236 is 30 degrees typed in
+radians; above 80 the quasi-static model no longer holds (:class:`planner.tasks.Task`)."""
+
+
+def check_turn_deg(name: str, value: float) -> float:
+    """``value`` [deg] within :data:`MIN_TURN_DEG` and :data:`MAX_TURN_DEG`, else a
+    :class:`ParameterError` naming ``name`` (and, below a degree, the likely mistake:
+    radians given as degrees)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value)
+            and MIN_TURN_DEG <= value <= MAX_TURN_DEG):
+        hint = (f" (radians given as degrees? {value:g} rad is {math.degrees(value):.4g} deg)"
+                if isinstance(value, (int, float)) and 0 < value < MIN_TURN_DEG else "")
+        raise ParameterError(name, value, f"must lie in [{MIN_TURN_DEG:g}, {MAX_TURN_DEG:g}] "
+                             f"degrees{hint}")
+    return float(value)
+
+
 @dataclass(frozen=True)
 class Limits(_Params):
     """Every limit, defined once: the planner's NLP and the executor's QP both read these.

@@ -45,7 +45,7 @@ import numpy as np
 from planner import planfile
 from planner.errors import CradleError, DataError, ParameterError
 from planner.model.trajectory import edge_distances
-from planner.params import Limits, Patient, read_toml
+from planner.params import Limits, Patient, check_turn_deg, read_toml
 from planner.planning import Planner
 from planner.tasks import Task, start_of_plan_end
 
@@ -86,9 +86,9 @@ class Step:
         if self.position not in POSITIONS:
             raise ParameterError("schedule.step.position", self.position,
                                  f"must be one of {', '.join(POSITIONS)}")
-        if not (math.isfinite(self.angle) and 0 < self.angle <= math.radians(80)):
-            raise ParameterError("schedule.step.angle_deg", math.degrees(self.angle),
-                                 "must lie in (0, 80]")
+        if not math.isfinite(self.angle):
+            raise ParameterError("schedule.step.angle_deg", self.angle, "must be a number")
+        check_turn_deg("schedule.step.angle_deg", round(math.degrees(self.angle), 9))
         if not (math.isfinite(self.dwell) and DWELL_MIN_S <= self.dwell <= DWELL_MAX_S):
             raise ParameterError("schedule.step.dwell_min", self.dwell / 60, "must lie in [1, 360] minutes")
 

@@ -309,15 +309,20 @@ def test_a_plan_with_a_key_given_twice_is_refused(turn_plan_file, tmp_path, caps
 
 def test_the_plan_says_which_angle_it_plans(tmp_path, capsys):
     """Found by a hostile test: ``--angle-deg 0.5236`` (radians typed as degrees) planned a
-    half-degree turn, and neither the progress line nor the result line said the angle."""
+    half-degree turn, and neither the progress line nor the result line said the angle. A
+    turn below a degree is refused with the likely mistake named; the plan names its angle."""
     from planner.cli import main as plan_main
 
     out = tmp_path / "half.json"
     assert plan_main(["plan", "turn", "--side", "left", "--angle-deg", "0.5236", "--knots",
+                      "10", "-o", str(out)]) == 2
+    assert "radians given as degrees? 0.5236 rad is 30 deg" in capsys.readouterr().err
+    assert not out.exists()
+    assert plan_main(["plan", "turn", "--side", "left", "--angle-deg", "12.5", "--knots",
                       "10", "-o", str(out)]) == 0
     cap = capsys.readouterr()
-    assert "planning turn left 0.5 deg" in cap.err
-    assert "final inclination 0.5 deg" in cap.out
+    assert "planning turn left 12.5 deg" in cap.err
+    assert "final inclination 12.5 deg" in cap.out
 
 
 def test_outputs_are_checked_before_the_work_and_named_as_given(turn_plan_file, tmp_path,

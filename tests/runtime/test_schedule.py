@@ -345,3 +345,17 @@ def test_a_programme_file_where_the_schedule_writes_its_log_is_refused(tmp_path)
     code, err = _cradle(["schedule", str(sched), "--log-dir", str(tmp_path)])
     assert code == 2 and "holds the programme file itself" in err
     assert sched.read_text() == text
+
+
+def test_a_turn_below_a_degree_is_refused_naming_radians(tmp_path):
+    """angle_deg = 0.5236 (30 degrees typed in radians) was a half-degree turn; -30 was echoed
+    as -29.999999999999996."""
+    f = tmp_path / "s.toml"
+    f.write_text('[[step]]\nposition = "left"\nangle_deg = 0.5236\ndwell_min = 30\n')
+    with pytest.raises(ParameterError, match="radians given as degrees") as info:
+        Schedule.from_toml(f)
+    assert "0.5236 rad is 30 deg" in info.value.reason
+    f.write_text('[[step]]\nposition = "left"\nangle_deg = -30\ndwell_min = 30\n')
+    with pytest.raises(ParameterError) as info:
+        Schedule.from_toml(f)
+    assert info.value.value == -30.0
