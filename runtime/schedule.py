@@ -578,6 +578,14 @@ class ScheduleRunner:
         session = self.session
         report.bed = session.name
         events = FlightRecorder(self.log_dir / "schedule.jsonl")
+        # who is on the bed and what the programme is (found by a hostile test: the
+        # schedule's log named neither)
+        events.append({"t_h": 0.0, "patient_id": self.patient_id,
+                       "patient_fingerprint": planfile.fingerprint(self.patient, self.planner.bed),
+                       "patient": self.patient.to_dict(),
+                       "programme": {"duration_h": self.schedule.duration / 3600, "steps": [
+                           {"position": st.position, "angle_deg": step_angle_deg(st),
+                            "dwell_min": st.dwell / 60} for st in self.schedule.steps]}})
         wall0 = time.monotonic()
         due = 0.0
         k = 0

@@ -155,19 +155,22 @@ def test_a_log_that_cannot_be_written_mid_run_ends_in_a_controlled_stop(turn_pla
     assert s["ticks"] >= len(recs) + 20          # the stop ran on, unrecorded, to rest
 
 
-def test_a_schedule_whose_log_cannot_be_written_stops(tmp_path):
-    """``schedule.jsonl`` on a full disk (here a link to ``/dev/full``): the programme stops
-    at its first record, the reason in the report, no motion started."""
+def test_a_schedule_whose_log_cannot_be_written_stops(tmp_path, monkeypatch):
+    """``schedule.jsonl`` on a full disk (here written to ``/dev/full``; a link of that name
+    left in the folder is now moved aside with an earlier schedule's files): the programme
+    stops at its first step, the reason in the report, no motion started."""
+    import runtime.schedule as schedule_module
     from runtime.schedule import Schedule, ScheduleRunner, Step
 
     logs = tmp_path / "logs"
     logs.mkdir()
-    (logs / "schedule.jsonl").symlink_to("/dev/full")
+    real = schedule_module.FlightRecorder
+    monkeypatch.setattr(schedule_module, "FlightRecorder", lambda path: real("/dev/full"))
     schedule = Schedule((Step("supine", 0.5, 600.0), Step("left", 0.5, 600.0)), 3600.0)
     report = ScheduleRunner(schedule, time_scale=1e9, log_dir=logs).run()
     assert report.stopped is True
-    assert report.stop_reason == ("flight recorder: cannot write the log "
-                                  f"{logs / 'schedule.jsonl'}: No space left on device")
+    assert report.stop_reason == ("flight recorder: cannot write the log /dev/full: No space "
+                                  "left on device")
     assert report.turns_done == 1 and not list(logs.glob("run_*.jsonl"))
 
 

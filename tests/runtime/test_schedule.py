@@ -235,8 +235,13 @@ def test_a_step_to_the_same_side_at_another_angle_is_moved_to(planner, tmp_path)
     report = runner.run()
     assert not report.halted and report.turns_done == 3
     assert _angles_turned(tmp_path) == [15.0, 15.0, 40.0, 40.0, 15.0]
-    steps = [e for e in read_log(tmp_path / "schedule.jsonl") if "step" in e]
+    events = read_log(tmp_path / "schedule.jsonl")
+    steps = [e for e in events if "step" in e]
     assert [e["angle_deg"] for e in steps] == [15.0, 40.0, 15.0]
+    # the log names the programme and the patient first
+    assert events[0]["programme"]["steps"][1] == {"position": "left", "angle_deg": 40.0,
+                                                  "dwell_min": 1.0}
+    assert events[0]["patient"]["mu"] == 0.2 and len(events[0]["patient_fingerprint"]) == 64
     assert math.degrees(runner.bed.p_true[2]) == pytest.approx(15.0, abs=0.5)
 
 

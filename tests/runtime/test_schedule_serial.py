@@ -108,12 +108,13 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     try:
         lines = []
         end = time.monotonic() + 120
+        dwell = f"left {TURN_DEG:g} deg for 30 min"
         while time.monotonic() < end:       # progress is on stderr: wait for the dwell
             line = proc.stderr.readline()
             lines.append(line)
-            if "left for 30 min" in line or not line:
+            if dwell in line or not line:
                 break
-        assert "left for 30 min" in lines[-1], "".join(lines)
+        assert dwell in lines[-1], "".join(lines)
         time.sleep(1.0)
         t_sig = time.monotonic()
         proc.send_signal(signal.SIGINT)
@@ -138,8 +139,9 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     assert rec["halt_reason"] == "operator stop (SIGINT)" and rec["plan"] == str(schedule_file)
     logs = Path(rec["log"]).parent
     assert logs.parent == folder and logs.name.startswith("ward-")
-    assert sorted(p.name for p in logs.iterdir()) == ["plan_00.json", "run_000.jsonl",
-                                                      "schedule.jsonl"]
+    # the turn and its return planned before anything moved; only the turn run
+    assert sorted(p.name for p in logs.iterdir()) == ["plan_00.json", "plan_01.json",
+                                                      "run_000.jsonl", "schedule.jsonl"]
     goal = planfile.load(logs / "plan_00.json")["samples"]["p"][-1]
     p = state["p_true"]
     assert 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]) < 3.0
