@@ -52,11 +52,18 @@ def _execute(args, operator) -> int:
 
     cfg, patient = _configured_patient(args)
     doc = planfile.load(args.plan)
-    if patient is not None:      # refused before any device is opened, nothing moves
+    # the bed the plan is checked against: the configured one, and on the serial bed always
+    # (the nominal bed when none is configured: that is the geometry the drivers assume);
+    # before, without a configured patient, a plan for another bed geometry ran on the
+    # serial bed (found by a hostile test)
+    bed = cfg.bed if cfg.bed_configured or _serial_requested(args) else None
+    if patient is not None or bed is not None:   # refused before any device is opened
         from .supervisor import check_patient
 
-        check_patient(doc, patient[0], cfg.bed if cfg.bed_configured else None,
-                      patient[1].id if patient[1] is not None else None)
+        if patient is not None:
+            check_patient(doc, patient[0], bed, patient[1].id if patient[1] is not None else None)
+        else:
+            check_patient(doc, planfile.plan_objects(doc)[0], bed)
     if getattr(args, "dry_run", False):    # devices read, the plan checked; nothing moves
         from .commissioning import dry_run
 

@@ -225,10 +225,17 @@ def cmd_status(args) -> int:
 
 def cmd_home(args) -> int:
     cfg = _config(args)
+    from .drivers.motor_protocol import FaultBit
+
     with open_bed(args, cfg) as bed:
         st = bed.motors.read_status()
         if st.enabled and not st.holding:
             raise BedRequestError("the drives are moving", hint="wait for them to hold")
+        faults = _flag_names(FaultBit, st.faults)
+        if faults:     # an encoder fault above all: its angles are no zero to keep
+            raise BedRequestError(f"faults latched at the controller: {', '.join(faults)}; "
+                                  "no zero recorded", hint="remove the cause and clear them at "
+                                  "the controller, then home again")
         enc = bed.motors.read_encoders()
     q = np.asarray(enc.q, float)
     import getpass
@@ -290,11 +297,15 @@ def jog_profile(q0: float, target: float, vmax: float, amax: float, jmax: float)
     return traj
 
 
-def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None) -> float:
+def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None,
+               bed=None) -> float:
     """The target of a jog of ``joint`` by ``by`` [rad] from ``q``; refused beyond the
     joint's range: the arms' ``theta_min``..``theta_max`` (:class:`~planner.constraints.
     JointBox`), the rollers one turn at a time and, once homed, within the sheet wound
-    (``Bed.sheet_wrap`` less the turn that must stay) from the zero."""
+    (``bed.sheet_wrap`` less the turn that must stay; ``bed`` the configured
+    :class:`~planner.params.Bed`, default the nominal one) from the zero. Before, the
+    nominal bed's four turns were allowed on a bed configured with two (found by a hostile
+    test: a roller jogged 900 degrees from home)."""
     from planner.constraints import JointBox
     from planner.params import Bed
 
@@ -313,7 +324,7 @@ def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None
     if homing is not None:
         from planner.constraints import MIN_SHEET_ON_ROLLER
 
-        reach = Bed().sheet_wrap - MIN_SHEET_ON_ROLLER
+        reach = (bed or Bed()).sheet_wrap - MIN_SHEET_ON_ROLLER
         g = target - homing["roller_offset_rad"][joint - 2]
         if abs(g) > reach:
             raise BedRequestError(f"{name} would be {math.degrees(g):.0f} deg from home, "
@@ -322,12 +333,14 @@ def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None
 
 
 def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
-            say=lambda m: None) -> dict:
+            say=lambda m: None, bed_params=None, stop=lambda: None) -> dict:
     """Jog ``joint`` by ``by`` [rad] on ``bed`` (a :class:`~runtime.serial_bed.SerialBed`):
     a ruckig profile at :data:`JOG_FRACTION` of the joint's limits, commanded every
     :data:`JOG_TICK_S` with the supervisor's checks each tick (device faults, stale
-    encoders, following error, the arms' range); any breach is a STOP (hold). The result:
-    ``{"completed", "halt_reason", "q_start_deg", "q_end_deg", "duration_s"}``."""
+    encoders, following error, the arms' range) and ``stop()`` (the operator's stop: its
+    reason, or None); any of them is a STOP (hold). ``bed_params``: the configured
+    :class:`~planner.params.Bed` (:func:`jog_target`). The result: ``{"completed",
+    "halt_reason", "q_start_deg", "q_end_deg", "duration_s"}``."""
     from planner.constraints import JointBox
 
     from .supervisor import Supervisor
@@ -337,7 +350,7 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
     if enc0 is None:
         raise BedRequestError(f"no encoder reading: {bed.fault_reason}")
     q0 = enc0.q.copy()
-    target = jog_target(joint, q0, by, limits, homing)
+    target = jog_target(joint, q0, by, limits, homing, bed_params)
     f = JOG_FRACTION
     traj = jog_profile(float(q0[joint]), target, f * box.vmax[joint], f * box.amax[joint],
                        f * box.jmax[joint])
@@ -359,7 +372,9 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
         enc = bed.read_encoders()
         now = bed.now()
         c = sup.cfg
-        if bed.faults:
+        if stop() is not None:
+            reason = stop()
+        elif bed.faults:
             reason = bed.fault_reason
         elif enc is None or now - enc.t > c.encoder_timeout_s:
             reason = "encoders stale"
@@ -401,10 +416,17 @@ def cmd_jog(args) -> int:
     joint = JOINT_NAMES.index(args.joint)
     by = math.radians(args.by_deg)
     say = (lambda m: None) if args.json else progress
-    with open_bed(args, cfg) as bed:
+    from .operator_stop import OperatorStop
+
+    # SIGINT, SIGTERM, SIGHUP and Ctrl-Z are the operator's stop, as for cradle execute:
+    # the joint held, exit 5 (before, SIGTERM and SIGHUP killed the jog with the drives
+    # enabled, Ctrl-Z suspended it mid-motion holding the ports, found by a hostile test)
+    with OperatorStop(say) as operator, open_bed(args, cfg) as bed:
+        homing = read_homing(cfg)
         jog_target(joint, np.asarray(bed.motors.read_encoders().q, float), by, limits,
-                   read_homing(cfg))     # refused before anything moves
-        d = run_jog(bed, joint, by, limits, cfg.supervisor, read_homing(cfg), say)
+                   homing, cfg.bed)     # refused before anything moves
+        d = run_jog(bed, joint, by, limits, cfg.supervisor, homing, say, cfg.bed,
+                    stop=lambda: operator.reason)
     state = "done" if d["completed"] else f"STOPPED ({d['halt_reason']})"
     emit(d, args.json, f"jog {d['joint']} by {d['by_deg']:.2f} deg {state}: "
                        f"{d['q_start_deg']:.2f} -> {d['q_end_deg']:.2f} deg "

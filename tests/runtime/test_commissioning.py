@@ -199,3 +199,86 @@ def test_errors_are_one_json_line_with_json(tmp_path):
     assert code == 2 and err.count("\n") == 1
     d = json.loads(err)
     assert d["exit_code"] == 2 and "missing.json" in d["error"]
+
+
+# ------------------------------------------------------------------ found by a hostile test
+def test_jog_keeps_the_rollers_within_the_configured_sheet(emulator, tmp_path):
+    """A bed configured with two turns of sheet: jog_target took the nominal four, and three
+    jogs of 300 degrees left a roller 900 degrees from home."""
+    cfg = tmp_path / "cradle.toml"
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\nsheet_wrap_deg = 720\n')
+    assert _main(["--config", str(cfg), "home", *ports(emulator)])[0] == 0
+    code, out, err = _main(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
+                            "--by-deg", "300"])
+    assert code == 0, err
+    code, out, err = _main(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
+                            "--by-deg", "300"])
+    assert code == 3 and "beyond the +-360 deg of sheet" in err
+
+
+def test_home_with_a_fault_latched_records_no_zero(emulator, config, tmp_path):
+    """An ENCODER fault latched: home wrote homing.json from the faulty angles, exit 0."""
+    emulator.controller.inject_fault(FaultBit.ENCODER)
+    code, out, err = _main(["--config", str(config), "home", *ports(emulator)])
+    assert code == 3 and "ENCODER" in err and "no zero recorded" in err
+    assert not (tmp_path / "logs" / "homing.json").exists()
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGTSTP", "SIGINT"])
+def test_a_signal_during_a_jog_is_the_operators_stop(turn_plan_file, tmp_path, sig):
+    """SIGTERM and SIGHUP killed a jog at once with the drives enabled, Ctrl-Z suspended it
+    mid-motion holding the ports, SIGINT ended it as 'interrupted' (exit 130): each is now
+    the operator's stop, the joint held short of its target, exit 5, the drives disabled."""
+    import os
+    import signal
+    import time
+
+    emu, tracker, motors = start_emulate("--plan", str(turn_plan_file))
+    cfg = tmp_path / "cradle.toml"
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n')
+    try:
+        proc = subprocess.Popen([CRADLE, "--config", str(cfg), "jog", "--tracker", tracker,
+                                 "--motors", motors, "--joint", "theta1", "--by-deg", "10"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        end = time.monotonic() + 60
+        assert proc.stderr is not None
+        while time.monotonic() < end:          # the jog has begun to move
+            line = proc.stderr.readline()
+            if "jog theta1 by" in line or not line:
+                break
+        time.sleep(0.8)
+        os.kill(proc.pid, getattr(signal, sig))
+        out, err = proc.communicate(timeout=30)
+        status = subprocess.run([CRADLE, "--config", str(cfg), "status", "--tracker", tracker,
+                                 "--motors", motors, "--json"], capture_output=True, text=True,
+                                timeout=30)
+    finally:
+        kill_quietly(proc)
+        stop_emulate(emu)
+        kill_quietly(emu)
+    assert proc.returncode == 5, (out, err)
+    assert f"STOPPED (operator stop ({sig}))" in out
+    import re
+
+    end, target = (float(v) for v in re.search(r"-> (\S+) deg \(target (\S+) deg", out).groups())
+    assert abs(end - target) > 1.0          # held short of the target
+    assert status.returncode == 0, status.stderr
+    assert "ENABLED" not in json.loads(status.stdout)["controller_state"]
+
+
+def test_a_plan_for_another_bed_is_refused_on_the_serial_bed_without_a_patient(
+        emulator, tmp_path, turn_plan_file):
+    """No patient configured, a [bed] of other arms and pivots: the nominal bed's plan was
+    dry-run (exit 0) and executed with --yes (exit 0, 'completed'). Refused, exit 4, before
+    anything moves, naming what differs."""
+    cfg = tmp_path / "cradle.toml"
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\narm1 = 0.7\narm2 = 0.7\n'
+                   'pivot1 = [-0.6, 0.3]\npivot2 = [0.6, 0.3]\n')
+    for extra in (["--dry-run"], ["--yes"]):
+        code, out, err = _main(["--config", str(cfg), "execute", str(turn_plan_file),
+                                *ports(emulator), *extra])
+        assert code == 4, err
+        assert "another patient or bed" in err and "arm1 plan 0.6, this bed 0.7" in err
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
