@@ -54,7 +54,7 @@ from planner.errors import DataError, ParameterError
 from planner.params import Bed, read_toml
 
 from .drivers.bird_calibration import Calibration
-from .supervisor import SupervisorConfig
+from .supervisor import SUPERVISOR_RANGES, SupervisorConfig, plausible
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +83,15 @@ def _refuse_unknown(table: Mapping, known, where: str) -> None:
         if key not in known:
             raise ParameterError(f"{where}.{key}", table[key],
                                  f"unknown key; known keys: {', '.join(sorted(known))}")
+
+
+MAX_TRACKER_LATENCY_S = 0.5
+"""Largest tracker latency a configuration may state [s] (the bird's is tens of ms)."""
+MAX_MOUNT_M = 0.5
+"""Largest offset of the tracker's sensor from the body's centre [m] (a chest is ~0.2 m)."""
+MAX_MOTOR_TIMEOUT_S = 0.5
+"""Longest reply timeout of the motor controller [s]: with retries, a silent controller
+is seen within a few of these (5 typed for 5 ms let a silent controller go unseen 20 s)."""
 
 
 def _int(name: str, value, lo: int = 1) -> int:
@@ -124,7 +133,9 @@ class SerialConfig:
             if key in d:
                 out[key] = _int(f"{where}.{key}", d[key], 300)
         if "motor_timeout_s" in d:
-            out["motor_timeout_s"] = _float(f"{where}.motor_timeout_s", d["motor_timeout_s"], 1e-3)
+            out["motor_timeout_s"] = plausible(
+                f"{where}.motor_timeout_s", _float(f"{where}.motor_timeout_s", d["motor_timeout_s"]),
+                1e-3, MAX_MOTOR_TIMEOUT_S, "s")
         if "motor_retries" in d:
             out["motor_retries"] = _int(f"{where}.motor_retries", d["motor_retries"], 0)
         return cls(**out)
@@ -161,13 +172,16 @@ class TrackerConfig:
                                      "must be 36 or 72 (the bird's position range in inches)")
             out["full_scale_in"] = int(d["full_scale_in"])
         if "latency_s" in d:
-            out["latency_s"] = _float(f"{where}.latency_s", d["latency_s"])
+            out["latency_s"] = plausible(f"{where}.latency_s",
+                                         _float(f"{where}.latency_s", d["latency_s"]),
+                                         0.0, MAX_TRACKER_LATENCY_S, "s")
         if "mount" in d:
             m = d["mount"]
             if not isinstance(m, list) or len(m) != 2:
                 raise ParameterError(f"{where}.mount", m, "must be [x, y] in metres")
-            out["mount"] = (_float(f"{where}.mount[0]", m[0], -math.inf),
-                            _float(f"{where}.mount[1]", m[1], -math.inf))
+            out["mount"] = tuple(
+                plausible(f"{where}.mount[{i}]", _float(f"{where}.mount[{i}]", v, -math.inf),
+                          -MAX_MOUNT_M, MAX_MOUNT_M, "m") for i, v in enumerate(m))
         if "calibration" in d:
             try:
                 out["calibration"] = Calibration.from_dict(d["calibration"])
@@ -189,6 +203,14 @@ def _supervisor(d: Mapping, where: str) -> SupervisorConfig:
             kw[deg_keys[key]] = math.radians(_float(f"{where}.{key}", value, -math.inf))
         else:
             kw[key] = _float(f"{where}.{key}", value, -math.inf)
+    for key, value in kw.items():      # each threshold plausible (SUPERVISOR_RANGES)
+        lo, hi, unit = SUPERVISOR_RANGES[key]
+        given = next((k for k in d if deg_keys.get(k) == key), key)
+        if given != key:               # given in degrees: judged and named in degrees
+            plausible(f"{where}.{given}", float(d[given]), math.degrees(lo),
+                      math.degrees(hi), "deg")
+        else:
+            plausible(f"{where}.{key}", value, lo, hi, unit)
     return SupervisorConfig(**kw)
 
 

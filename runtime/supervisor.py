@@ -63,6 +63,46 @@ class SupervisorConfig:
     limit_tolerance: float = 1e-6
 
 
+SUPERVISOR_RANGES: dict[str, tuple[float, float, str]] = {
+    "tracker_timeout_s": (0.02, 1.0, "s"),
+    "encoder_timeout_s": (0.01, 0.5, "s"),
+    "following_error_arm": (math.radians(0.1), math.radians(20.0), "rad"),
+    "following_error_roller": (math.radians(1.0), math.radians(180.0), "rad"),
+    "min_margin": (0.0, 0.5, "-"),
+    "min_edge_distance": (0.0, 0.2, "m"),
+    "max_pose_error_m": (0.002, 0.05, "m"),
+    "max_pose_error_rad": (math.radians(0.5), math.radians(15.0), "rad"),
+    "start_tolerance_m": (0.001, 0.03, "m"),
+    "start_tolerance_rad": (math.radians(0.2), math.radians(10.0), "rad"),
+    "limit_tolerance": (0.0, 1e-3, "-"),
+}
+"""What a configured threshold of :class:`SupervisorConfig` may be (low, high, unit; SI): a
+check loosened beyond it is no check (found by a hostile test: ``start_tolerance_rad = 3``
+and ``max_pose_error_m = 15``, degrees and millimetres typed into radian and metre keys,
+let a supine patient be tilted by a plan that started 30 degrees away)."""
+
+
+def plausible(name: str, value: float, lo: float, hi: float, unit: str) -> float:
+    """``value`` (SI) within ``[lo, hi]``, else a :class:`planner.errors.ParameterError`
+    naming ``name``, the range and the likely unit mistake."""
+    from planner.errors import ParameterError
+
+    if lo <= value <= hi:
+        return value
+    hint = "a mistyped value?"
+    if unit == "rad" and lo <= math.radians(value) <= hi:
+        hint = "degrees given as radians? use the _deg key"
+    elif unit == "m" and lo <= value / 1000 <= hi:
+        hint = "millimetres given as metres?"
+    elif unit == "m" and lo <= value / 100 <= hi:
+        hint = "centimetres given as metres?"
+    elif unit == "s" and lo <= value / 1000 <= hi:
+        hint = "milliseconds given as seconds?"
+    shown = (f"{lo:g} to {hi:g} rad ({math.degrees(lo):.3g} to {math.degrees(hi):.3g} deg)"
+             if unit == "rad" else f"{lo:g} to {hi:g}" + ("" if unit == "-" else f" {unit}"))
+    raise ParameterError(name, value, f"implausible: expected {shown} ({hint})")
+
+
 def _replay_verdict(doc: dict, model=None) -> str | None:
     """Replay ``doc`` (:func:`planner.checker.check_document`): None if it passes, else why
     not (the failed rows, each with its excess and time)."""

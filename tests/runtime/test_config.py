@@ -95,6 +95,33 @@ def test_strict_keys_and_values(tmp_path, text, name):
     assert exc.value.name == name and exc.value.exit_code == 2
 
 
+@pytest.mark.parametrize("text,name,words", [
+    ("[supervisor]\nstart_tolerance_rad = 3\n", "supervisor.start_tolerance_rad",
+     "degrees given as radians"),
+    ("[supervisor]\nmax_pose_error_m = 15\n", "supervisor.max_pose_error_m",
+     "millimetres given as metres"),
+    ("[supervisor]\nstart_tolerance_m = 10\n", "supervisor.start_tolerance_m", "0.001 to 0.03 m"),
+    ("[supervisor]\nmax_pose_error_rad = 3\n", "supervisor.max_pose_error_rad", "0.5 to 15 deg"),
+    ("[supervisor]\nstart_tolerance_deg = 30\n", "supervisor.start_tolerance_deg", "0.2 to 10 deg"),
+    ("[supervisor]\nmin_margin = -1\n", "supervisor.min_margin", "0 to 0.5"),
+    ("[supervisor]\ntracker_timeout_s = 0\n", "supervisor.tracker_timeout_s", "0.02 to 1 s"),
+    ("[tracker]\nmount = [0, 110]\n", "tracker.mount[1]", "millimetres given as metres"),
+    ("[tracker]\nlatency_s = 20\n", "tracker.latency_s", "milliseconds given as seconds"),
+    ("[serial]\nmotor_timeout_s = 5\n", "serial.motor_timeout_s", "milliseconds given as seconds"),
+])
+def test_implausible_thresholds_are_refused_naming_the_unit(tmp_path, text, name, words):
+    """Found by a hostile test: degrees and millimetres typed into radian and metre keys of
+    [supervisor] loosened its checks until a supine patient was tilted by a plan that started
+    30 degrees away; a mount in millimetres, a latency or a reply timeout in milliseconds were
+    taken as metres and seconds (a silent controller unseen for 20 s)."""
+    f = tmp_path / "bed.toml"
+    f.write_text(text)
+    with pytest.raises(ParameterError) as exc:
+        BedConfig.load(f)
+    assert exc.value.name == f"bed.toml.{name}" and words in exc.value.reason
+    assert exc.value.exit_code == 2
+
+
 def test_missing_given_file(tmp_path):
     with pytest.raises(DataError, match="configuration file not found"):
         BedConfig.load(tmp_path / "nope.toml")
