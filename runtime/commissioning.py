@@ -504,8 +504,12 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
                                   + ", ".join(state["controller_faults"]),
                                   hint="cradle clear-faults")
     else:
+        from .commands import warn_virtual_despite_ports
+
+        warn_virtual_despite_ports(cfg)
         d["bed"] = "sim"
-    d["would"] = (f"execute {Path(plan_path).name} ({d['plan_summary']}) on the {d['bed']} bed")
+    d["would"] = (f"execute {Path(plan_path).name} ({d['plan_summary']}) on the "
+                  + ("virtual (sim) bed, no device read" if d["bed"] == "sim" else "serial bed"))
     return d
 
 

@@ -282,3 +282,17 @@ def test_a_plan_for_another_bed_is_refused_on_the_serial_bed_without_a_patient(
         assert code == 4, err
         assert "another patient or bed" in err and "arm1 plan 0.6, this bed 0.7" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
+def test_configured_ports_without_device_serial_warn_that_the_bed_is_virtual(tmp_path,
+                                                                            turn_plan_file):
+    """Found by a hostile test: with the ports in cradle.toml, the dry run and the execution
+    that docs/hardware.md's steps showed ran on the virtual bed without a word, exit 0,
+    while nobody was turned. They still run there (the virtual bed is the default), and
+    say so."""
+    cfg = tmp_path / "cradle.toml"
+    cfg.write_text('[serial]\ntracker = "/dev/ttyNONE0"\nmotors = "/dev/ttyNONE1"\n')
+    code, out, err = _main(["--config", str(cfg), "execute", str(turn_plan_file), "--dry-run"])
+    assert code == 0, err
+    assert "on the VIRTUAL bed" in err and "/dev/ttyNONE0" in err
+    assert "virtual (sim) bed, no device read" in out
