@@ -16,6 +16,7 @@ the watchdog tripped and the bed stopped).
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -53,6 +54,30 @@ def clean_record(obj):
     return obj
 
 
+def _try_lock(fd: int) -> bool:
+    """An exclusive advisory lock (``flock``) on ``fd`` without waiting: False when another
+    open file holds one (a run writing that log now)."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    except OSError:      # a file system without locks: no protection, as before
+        return True
+    return True
+
+
+def being_written(path: Path) -> bool:
+    """Whether a cradle run holds ``path`` open as its log now (its lock, :func:`_open_log`)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        return not _try_lock(fd)
+    finally:
+        os.close(fd)        # and with it the lock taken here
+
+
 def _open_log(path: Path):
     """``path`` opened for writing, line-buffered, created or truncated; a pipe is refused
     (:class:`DataError`). Opened without blocking: measured before, ``--log FIFO`` without a
@@ -68,6 +93,9 @@ def _open_log(path: Path):
                             hint="give --log the name of a file")
         os.set_blocking(fd, True)
         if stat.S_ISREG(mode):
+            if not _try_lock(fd):      # held until closed, or the process ends
+                raise DataError(f"cannot write the log {path}: a cradle run is writing it now",
+                                hint="give --log another name, or wait for that run to end")
             os.ftruncate(fd, 0)
         return os.fdopen(fd, "w", buffering=1)
     except BaseException:
@@ -263,6 +291,10 @@ def prepare_log(path: str | Path, plan: str | Path | None = None, say=None) -> P
     if is_plan:
         raise DataError(f"the log {path} is the plan file itself: writing the log there would "
                         "lose the plan", hint="give --log another name")
+    if being_written(out):      # before anything is moved: that run's log stays its own
+        raise DataError(f"the log {path} is being written by a cradle run now (another execute "
+                        "or schedule on this bed?)", hint="give --log another name, or wait "
+                        "for that run to end")
     if st.st_size == 0:
         return out
     if not _is_run_log(out):

@@ -229,3 +229,45 @@ def test_a_failed_fsync_of_the_sync_thread_is_named_at_the_next_append(tmp_path,
     rec.append({"t": 0.01})
     rec.close()
     assert rec.lines == 1
+
+
+def test_the_log_of_a_running_run_is_neither_moved_nor_written_over(tmp_path):
+    """Found by a hostile test: a second cradle execute with the same --log, refused because
+    the bed's ports were busy, had already moved the running run's log aside (its audit line
+    then named a file that no longer existed). The running run's log is locked while open:
+    another run is refused before anything is moved, and once it has ended, its log is moved
+    aside as before."""
+    from runtime.recorder import FlightRecorder, being_written, prepare_log
+
+    path = tmp_path / "run.jsonl"
+    running = FlightRecorder(path)
+    running.append({"t": 0.0, "state": "tracking"})
+    with pytest.raises(DataError, match="being written by a cradle run now"):
+        prepare_log(path)
+    with pytest.raises(DataError, match="a cradle run is writing it now"):
+        FlightRecorder(path)
+    assert path.exists() and not list(tmp_path.glob("run-*.jsonl"))
+    running.close()
+    assert not being_written(path)
+    FlightRecorder(path).close()          # a new run may write it (prepare_log moves a
+    #                                       finished run's log aside first: its own tests)
+
+
+def test_a_run_log_held_by_another_process_is_refused(tmp_path):
+    """The same across processes (flock binds open files, in any process)."""
+    from runtime.recorder import being_written, prepare_log
+
+    path = tmp_path / "run.jsonl"
+    code = ("import sys, time; from runtime.recorder import FlightRecorder; "
+            "r = FlightRecorder(sys.argv[1]); r.append({'t': 0.0}); print('ready', flush=True); "
+            "time.sleep(30)")
+    p = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE,
+                         text=True)
+    try:
+        assert p.stdout is not None and p.stdout.readline() == "ready\n"
+        with pytest.raises(DataError, match="being written"):
+            prepare_log(path)
+    finally:
+        p.kill()
+        p.wait()
+    assert not being_written(path)       # the holder gone, its lock with it
