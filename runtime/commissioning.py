@@ -467,9 +467,29 @@ def confirm_text(what: str, args, stdin=None, out=None) -> None:
                            hint="pass --yes (no terminal to ask on)")
     print(what, file=out)
     print("Proceed? [y/N] ", end="", file=out, flush=True)
-    answer = stdin.readline().strip().lower()
+    answer = _answer(stdin)
     if answer not in ("y", "yes"):
         raise NotConfirmed("not confirmed: nothing moved")
+
+
+def _answer(stdin) -> str:
+    """The line typed at the question; Ctrl-C or SIGTERM while it waits is a "no" at once
+    (found by a hostile test: the operator's stop handler took the Ctrl-C, printed "stopping
+    the bed" and the question waited on; a "y" typed then started the motion)."""
+    import signal
+    import threading
+
+    def refuse(signum, frame):
+        raise NotConfirmed(f"{signal.Signals(signum).name} at the question: nothing moved")
+
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    main = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.signal(sig, refuse) for sig in sigs} if main else {}
+    try:
+        return stdin.readline().strip().lower()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:

@@ -296,3 +296,25 @@ def test_configured_ports_without_device_serial_warn_that_the_bed_is_virtual(tmp
     assert code == 0, err
     assert "on the VIRTUAL bed" in err and "/dev/ttyNONE0" in err
     assert "virtual (sim) bed, no device read" in out
+
+
+class _CtrlCThenYes(_Tty):
+    """A terminal at which the operator presses Ctrl-C, then types y."""
+
+    def readline(self):
+        import signal
+
+        signal.raise_signal(signal.SIGINT)
+        return "y\n"
+
+
+def test_ctrl_c_at_the_question_is_a_no_at_once(plan_doc):
+    """Under the operator's stop handler (as in cradle execute), a Ctrl-C at Proceed? printed
+    "stopping the bed" and the question waited on; a y typed then enabled the drives."""
+    from runtime.operator_stop import OperatorStop
+
+    args = type("A", (), {"yes": False})()
+    with OperatorStop() as operator:
+        with pytest.raises(NotConfirmed, match="SIGINT at the question: nothing moved"):
+            confirm(plan_doc, "plan.json", args, stdin=_CtrlCThenYes(""), out=io.StringIO())
+        assert operator.reason is None       # the question took it, not the stop handler
