@@ -231,11 +231,9 @@ def cmd_home(args) -> int:
         st = bed.motors.read_status()
         if st.enabled and not st.holding:
             raise BedRequestError("the drives are moving", hint="wait for them to hold")
-        faults = _flag_names(FaultBit, st.faults)
-        if faults:     # an encoder fault above all: its angles are no zero to keep
-            raise BedRequestError(f"faults latched at the controller: {', '.join(faults)}; "
-                                  "no zero recorded", hint="remove the cause and clear them at "
-                                  "the controller, then home again")
+        # an encoder fault above all: its angles are no zero to keep
+        refuse_latched_faults(_flag_names(FaultBit, st.faults), "then home again",
+                              "no zero recorded")
         enc = bed.motors.read_encoders()
     q = np.asarray(enc.q, float)
     import getpass
@@ -256,6 +254,17 @@ def cmd_home(args) -> int:
     return 0
 
 
+def refuse_latched_faults(faults: list[str], then: str = "then try again",
+                          what: str = "nothing moved") -> None:
+    """A :class:`BedRequestError` (exit 3) naming ``faults`` latched at the controller, if
+    any: ``cradle clear-faults`` cannot clear them (the protocol has no clearing message;
+    before, the dry run's hint sent the operator there)."""
+    if faults:
+        raise BedRequestError(f"faults latched at the controller: {', '.join(faults)}; {what}",
+                              hint="remove the cause and clear them at the controller (the "
+                                   f"protocol has no clearing message); {then}")
+
+
 def cmd_clear_faults(args) -> int:
     from .drivers.motor_protocol import FaultBit, StateFlag
 
@@ -263,11 +272,7 @@ def cmd_clear_faults(args) -> int:
     with open_bed(args, cfg) as bed:
         st = bed.motors.read_status()
         faults = _flag_names(FaultBit, st.faults)
-        if faults:
-            raise BedRequestError(f"faults latched at the controller: {', '.join(faults)}",
-                                  hint="remove the cause and clear them at the controller "
-                                       "(the protocol has no clearing message); then run "
-                                       "cradle clear-faults again")
+        refuse_latched_faults(faults, "then run cradle clear-faults again")
         before = _flag_names(StateFlag, st.state)
         cleared = [f for f in before if f in ("WATCHDOG_TRIPPED", "STOPPED")]
         if cleared:
@@ -416,12 +421,16 @@ def cmd_jog(args) -> int:
     joint = JOINT_NAMES.index(args.joint)
     by = math.radians(args.by_deg)
     say = (lambda m: None) if args.json else progress
-    from .operator_stop import OperatorStop
-
     # SIGINT, SIGTERM, SIGHUP and Ctrl-Z are the operator's stop, as for cradle execute:
     # the joint held, exit 5 (before, SIGTERM and SIGHUP killed the jog with the drives
     # enabled, Ctrl-Z suspended it mid-motion holding the ports, found by a hostile test)
+    from .drivers.motor_protocol import FaultBit
+    from .operator_stop import OperatorStop
+
     with OperatorStop(say) as operator, open_bed(args, cfg) as bed:
+        # refused before anything moves (the controller would refuse ENABLE; found by a
+        # hostile test: the jog was not refused up front)
+        refuse_latched_faults(_flag_names(FaultBit, bed.motors.read_status().faults))
         homing = read_homing(cfg)
         jog_target(joint, np.asarray(bed.motors.read_encoders().q, float), by, limits,
                    homing, cfg.bed)     # refused before anything moves
@@ -519,10 +528,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
                  joints_deg=state["joints_deg"],
                  start_offset_mm=float(1e3 * np.hypot(*(p0[:2] - meas[:2]))),
                  start_offset_deg=float(math.degrees(abs(p0[2] - meas[2]))))
-        if state["controller_faults"]:
-            raise BedRequestError("faults latched at the controller: "
-                                  + ", ".join(state["controller_faults"]),
-                                  hint="cradle clear-faults")
+        refuse_latched_faults(state["controller_faults"])
     else:
         from .commands import warn_virtual_despite_ports
 

@@ -216,6 +216,14 @@ def test_jog_keeps_the_rollers_within_the_configured_sheet(emulator, tmp_path):
     assert code == 3 and "beyond the +-360 deg of sheet" in err
 
 
+def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
+    emulator.controller.inject_fault(FaultBit.OVERCURRENT)
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "2"])
+    assert code == 3 and "OVERCURRENT" in err and "clear them at the controller" in err
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
 def test_home_with_a_fault_latched_records_no_zero(emulator, config, tmp_path):
     """An ENCODER fault latched: home wrote homing.json from the faulty angles, exit 0."""
     emulator.controller.inject_fault(FaultBit.ENCODER)
