@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import os
+import re
 import sys
 import traceback
 from collections.abc import Iterator
@@ -39,6 +40,10 @@ LOG_FORMAT = "cradle %(levelname)s %(name)s: %(message)s"
 logger = logging.getLogger(__name__)
 
 
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+"""What a negative number on the command line looks like: -20, -2.5, -.5, -1e1, -2.5E-3."""
+
+
 class Parser(argparse.ArgumentParser):
     """argparse that reports a usage error as one line and exit code 2, and reads no
     abbreviated option (``--angle`` was read as ``--angle-deg``: a value in radians taken as
@@ -47,6 +52,9 @@ class Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        # a negative number with an exponent is a value, not an option (argparse's own
+        # pattern knows only -20 and -.5: "--by-deg -1e1" was "expected one argument")
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):  # noqa: D401 - argparse API
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")

@@ -312,3 +312,13 @@ def test_json_output_into_a_full_disk_says_so():
     assert proc.returncode == 0
     assert proc.stderr == ("cradle: cannot write the JSON result to standard output: "
                            "No space left on device\n")
+
+
+@pytest.mark.parametrize("value", ["-1e1", "-2.5E-3", "-.5", "-20"])
+def test_a_negative_number_with_an_exponent_is_a_value(value):
+    """argparse took "-1e1" for an option ("expected one argument"); -20 and -.5 it knew."""
+    from planner.commandline import Parser
+
+    p = Parser(prog="t")
+    p.add_argument("--by-deg", type=float)
+    assert p.parse_args(["--by-deg", value]).by_deg == float(value)
