@@ -108,20 +108,8 @@ def _execute(args, operator) -> int:
         return 5 if s["halted"] else 0
     if args.device != "sim":
         raise ParameterError("--device", args.device, "must be sim or serial")
-    warn_virtual_despite_ports(cfg)
+    cfg.warn_virtual_despite_ports()
     return _execute_virtual(doc, args, operator, log, patient, cfg)
-
-
-def warn_virtual_despite_ports(cfg) -> None:
-    """A warning when the configuration names serial ports but the command runs on the
-    virtual bed (the default; the real bed is ``--device serial``, or ``--tracker`` and
-    ``--motors``): found by a hostile test, a dry run and an execution that followed
-    docs/hardware.md's steps with the ports in cradle.toml ran on the virtual bed, exit 0,
-    "execution completed", while nobody was turned."""
-    if cfg.serial.tracker or cfg.serial.motors:
-        logger.warning("on the VIRTUAL bed: cradle.toml configures the serial ports %s, %s, "
-                       "but no device is driven without --device serial", cfg.serial.tracker,
-                       cfg.serial.motors)
 
 
 def _run_serial(doc, args, operator, log, patient, cfg):
@@ -383,7 +371,7 @@ def cmd_schedule(args) -> int:
     else:
         if args.device != "sim":
             raise ParameterError("--device", args.device, "must be sim or serial")
-        warn_virtual_despite_ports(cfg)
+        cfg.warn_virtual_despite_ports()
         log_dir = log_dir or (cfg.log_folder / "schedule" if cfg.log_folder else "schedule-logs")
         time_scale = 600.0 if args.time_scale is None else args.time_scale
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()

@@ -530,9 +530,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
                  start_offset_deg=float(math.degrees(abs(p0[2] - meas[2]))))
         refuse_latched_faults(state["controller_faults"])
     else:
-        from .commands import warn_virtual_despite_ports
-
-        warn_virtual_despite_ports(cfg)
+        cfg.warn_virtual_despite_ports()
         d["bed"] = "sim"
     d["would"] = (f"execute {Path(plan_path).name} ({d['plan_summary']}) on the "
                   + ("virtual (sim) bed, no device read" if d["bed"] == "sim" else "serial bed"))

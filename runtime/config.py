@@ -278,5 +278,16 @@ class BedConfig:
                   "configured" if cfg.bed_configured else "nominal")
         return dataclasses.replace(cfg, path=found)
 
+    def warn_virtual_despite_ports(self) -> None:
+        """A warning when this configuration names serial ports but the command runs on the
+        virtual bed (the default; the real bed is ``--device serial``, or ``--tracker`` and
+        ``--motors``): found by a hostile test, a dry run and an execution that followed
+        docs/hardware.md's steps with the ports in cradle.toml ran on the virtual bed, exit
+        0, "execution completed", while nobody was turned."""
+        if self.serial.tracker or self.serial.motors:
+            logger.warning("on the VIRTUAL bed: cradle.toml configures the serial ports %s, "
+                           "%s, but no device is driven without --device serial",
+                           self.serial.tracker, self.serial.motors)
+
 
 __all__ = ["BedConfig", "SerialConfig", "TrackerConfig", "search_paths", "FILE_NAME"]
