@@ -164,6 +164,7 @@ def emit(obj, as_json: bool, text: str) -> None:
 
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     """Write ``rows`` under ``header`` to ``path`` (a :class:`DataError` if it cannot)."""
+    from . import interrupts
     from .files import output_path, temporary_beside
 
     path = output_path(path, "the table")     # never over a device
@@ -174,6 +175,7 @@ def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
             w = csv.writer(fh)
             w.writerow(header)
             w.writerows(rows)
+        interrupts.before_commit()
         os.replace(tmp, path)
     except OSError as exc:
         raise DataError(f"cannot write {path}: {exc}", hint="choose a writable path") from None
@@ -188,6 +190,7 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
     folders and with the same suffixes; when the block ends they are all renamed to their
     final names, and on an error all removed: a command that fails leaves none of its
     outputs under a final name (not a picture without its companion CSV)."""
+    from . import interrupts
     from .files import output_path, temporary_beside
 
     finals = [None if p is None else output_path(p, "the output") for p in paths]
@@ -205,6 +208,7 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
                 if t is not None:
                     msg = msg.replace(str(t), str(f))
             raise DataError(msg, hint=exc.hint) from None
+        interrupts.before_commit()     # after a Ctrl-C, none of them
         for t, f in zip(temps, finals):
             if t is not None:
                 try:
@@ -296,10 +300,11 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     or the project error's one line and code, or 130 on Ctrl-C, or :data:`EXIT_INTERNAL`.
     Diagnostics: :func:`logging_to_stderr` at :func:`log_level`."""
     args = parser.parse_args(argv)
-    from . import function_codegen
+    from . import function_codegen, interrupts
 
     function_codegen.REPORT = progress       # a first run compiles the model's functions
-    with logging_to_stderr(log_level(args)):
+    # a Ctrl-C is remembered, whatever CasADi makes of it
+    with interrupts.command(), logging_to_stderr(log_level(args)):
         logger.debug("cradle %s: %s", args.command,
                   {k: v for k, v in vars(args).items() if k != "func"})
         return _run_command(args)
@@ -319,6 +324,28 @@ def warn_unknown_switches(env=None) -> None:
 
 
 def _run_command(args) -> int:
+    from . import interrupts
+
+    code = _command_code(args)
+    if interrupts.requested() and code != INTERRUPTED:
+        # a Ctrl-C that CasADi turned into an error, or that a broad handler took for a
+        # failure: the command was interrupted (no output committed after it, before_commit)
+        return _interrupted(args)
+    return code
+
+
+INTERRUPTED = 130
+"""Exit code of a command that Ctrl-C ended (128 + SIGINT)."""
+
+
+def _interrupted(args) -> int:
+    print(f"cradle {args.command}: interrupted", file=sys.stderr)
+    return INTERRUPTED
+
+
+def _command_code(args) -> int:
+    from . import interrupts
+
     try:
         warn_unknown_switches()
         if getattr(args, "config", None) is not None:    # an explicit file must be there
@@ -328,6 +355,8 @@ def _run_command(args) -> int:
         return int(args.func(args) or 0)
     except CradleError as exc:
         logger.debug("%s", type(exc).__name__, exc_info=True)
+        if interrupts.requested():         # what a Ctrl-C became inside CasADi
+            return _interrupted(args)
         if getattr(args, "json", False):   # one JSON line on stderr
             print(json.dumps({"error": exc.one_line(), "exit_code": exc.exit_code,
                               "command": args.command}), file=sys.stderr)
@@ -335,12 +364,14 @@ def _run_command(args) -> int:
             print(f"cradle {args.command}: error: {exc.one_line()}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print(f"cradle {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(args)
     except BrokenPipeError:       # the reader went away (cradle ... --json | head): not an error
         drop_output(sys.stdout)   # no second error when Python flushes at exit
         return 0
     except Exception as exc:  # an internal error: one line, traceback on request
+        if interrupts.requested():       # a Ctrl-C that CasADi turned into an exception
+            logger.debug("interrupted", exc_info=True)
+            return _interrupted(args)
         if os.environ.get("CRADLE_DEBUG"):
             traceback.print_exc()
         else:

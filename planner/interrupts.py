@@ -21,21 +21,81 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+_requested = False
+"""Whether a SIGINT has reached :func:`on_sigint` (or :func:`interruptible`) in this
+process: it stays so."""
+
+
+def on_sigint(signum, frame) -> None:
+    """The command line's SIGINT handler (:func:`install`): Python's default (a
+    ``KeyboardInterrupt``), and the Ctrl-C remembered. CasADi turns a ``KeyboardInterrupt``
+    raised inside its calls into a ``RuntimeError`` or a ``SystemError``, which code around
+    it may take for a failed computation and go on (measured: of 24 Ctrl-Cs at 0.2-1.0 s into
+    ``cradle plan``, 6 saved the plan with exit 0 and 4 ended in an internal error, exit 70);
+    remembered, it still ends the command (:func:`requested`) and no output is committed
+    after it (:func:`before_commit`)."""
+    global _requested
+    _requested = True
+    signal.default_int_handler(signum, frame)
+
+
+def install() -> bool:
+    """:func:`on_sigint` as the SIGINT handler, where Python's default one is installed (the
+    main thread of a process that has not chosen another: an executor's operator stop
+    installs its own for the motion). Whether it did."""
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, on_sigint)
+        return True
+    return False
+
+
+@contextmanager
+def command() -> Iterator[None]:
+    """Around one command: no Ctrl-C remembered at its start, :func:`on_sigint` installed
+    (:func:`install`) and, if it was installed here, Python's default handler back at the
+    end (a command run in a process that goes on, a test, leaves no trace)."""
+    global _requested
+    _requested = False
+    installed = install()
+    try:
+        yield
+    finally:
+        if installed and signal.getsignal(signal.SIGINT) is on_sigint:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def requested() -> bool:
+    """Whether a Ctrl-C has been received (:func:`on_sigint`)."""
+    return _requested
+
+
+def before_commit() -> None:
+    """Called before an output is renamed to its final name: after a Ctrl-C, raise
+    ``KeyboardInterrupt`` instead (the temporary file is removed, no output is left)."""
+    if _requested:
+        raise KeyboardInterrupt
+
+
+_DEFAULTS = (signal.default_int_handler, on_sigint)
+
 
 @contextmanager
 def interruptible() -> Iterator[None]:
     """Around a solver call: a SIGINT received meanwhile raises ``KeyboardInterrupt``
-    after the call returns (only where Python's default SIGINT handler is installed, in
-    the main thread; elsewhere a no-op: a handler of the program's own, e.g. the
-    executor's operator stop, keeps its meaning)."""
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    after the call returns (only where Python's default SIGINT handler or
+    :func:`on_sigint` is installed, in the main thread; elsewhere a no-op: a handler of the
+    program's own, e.g. the executor's operator stop, keeps its meaning)."""
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or previous not in _DEFAULTS:
         yield
         return
     received: list[int] = []
 
     def note(signum, frame):
+        global _requested
         received.append(signum)
+        _requested = True
         signal.default_int_handler(signum, frame)
 
     signal.signal(signal.SIGINT, note)
@@ -46,6 +106,6 @@ def interruptible() -> Iterator[None]:
             raise KeyboardInterrupt from exc
         raise
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, previous)
     if received:
         raise KeyboardInterrupt

@@ -139,6 +139,7 @@ def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:
     renamed: a crash leaves the old file or none, never half of one. A :class:`DataError`
     naming ``what`` if it cannot be written."""
     from .files import output_path, shareable
+    from .interrupts import before_commit
 
     out = output_path(path, what)     # a regular file (or none yet), never a device
     tmp = None
@@ -150,11 +151,14 @@ def write_atomically(path: str | Path, text: str, what: str = "file") -> Path:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        before_commit()              # after a Ctrl-C, nothing is saved
         os.replace(tmp, out)
+        tmp = None
     except OSError as exc:
+        raise DataError(f"cannot write {what} {out}: {exc}", hint="choose a writable path") from None
+    finally:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-        raise DataError(f"cannot write {what} {out}: {exc}", hint="choose a writable path") from None
     return out
 
 

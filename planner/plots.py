@@ -23,6 +23,7 @@ def pyplot():
 def save_figure(fig, path: str | Path) -> Path:
     """Write ``fig`` to ``path`` (PNG) and close it; a :class:`DataError` if it cannot."""
     from .files import output_path, temporary_beside
+    from .interrupts import before_commit
 
     try:
         out = output_path(path, "the picture")   # never over a device
@@ -35,6 +36,7 @@ def save_figure(fig, path: str | Path) -> Path:
         # the format of the final name (PNG without a suffix): matplotlib would infer it from
         # the temporary name, and append ".png" to one without a suffix
         fig.savefig(tmp, dpi=120, bbox_inches="tight", format=Path(path).suffix[1:] or "png")
+        before_commit()           # after a Ctrl-C, no picture
         os.replace(tmp, out)      # never half a picture under the final name
     except (OSError, ValueError) as exc:
         raise DataError(f"cannot write {out}: {exc}", hint="choose a writable .png path") from None

@@ -11,6 +11,8 @@ from __future__ import annotations
 import signal
 import sys
 
+from planner import interrupts
+
 INTERRUPTED = 130
 """Exit code of a Ctrl-C outside a motion (the README's exit codes; 128 + SIGINT)."""
 
@@ -19,11 +21,17 @@ def main(argv: list[str] | None = None) -> int:
     """Import and run the ``cradle`` command; a Ctrl-C before :func:`planner.commandline.run`
     takes over is one line on stderr and exit :data:`INTERRUPTED`."""
     try:
+        interrupts.install()     # a Ctrl-C is remembered, whatever an import makes of it
         from runtime.cli import main as cradle_main
 
         code = cradle_main(argv)
     except KeyboardInterrupt:     # importing, or building the parser (run() takes the rest)
-        print("cradle: interrupted while starting", file=sys.stderr)
+        print("cradle: interrupted", file=sys.stderr)
+        return INTERRUPTED
+    except Exception:             # a C extension's import failing on the KeyboardInterrupt
+        if not interrupts.requested():
+            raise
+        print("cradle: interrupted", file=sys.stderr)
         return INTERRUPTED
     # the command has ended (a motion's controlled stop too): a Ctrl-C now, while the
     # interpreter exits, no longer changes its exit code (a second Ctrl-C pressed 50 ms

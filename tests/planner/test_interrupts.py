@@ -89,3 +89,52 @@ def test_a_ctrl_c_that_ended_the_call_in_another_exception_is_raised_as_the_inte
     with pytest.raises(subprocess.CalledProcessError):                     # no SIGINT: as is
         with interruptible():
             raise subprocess.CalledProcessError(1, "gcc")
+
+
+def test_after_a_ctrl_c_no_output_is_committed(tmp_path, monkeypatch):
+    """A Ctrl-C remembered (planner.interrupts.on_sigint): the plan, the picture and the
+    table writers raise KeyboardInterrupt instead of renaming their temporary file, and
+    remove it; nothing is left under the final name or beside it."""
+    from planner import interrupts, planfile
+    from planner.commandline import write_csv
+
+    monkeypatch.setattr(interrupts, "_requested", True)
+    with pytest.raises(KeyboardInterrupt):
+        planfile.write_atomically(tmp_path / "p.json", "{}", "plan")
+    with pytest.raises(KeyboardInterrupt):
+        write_csv(tmp_path / "t.csv", ["a"], [[1]])
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from planner.plots import pyplot, save_figure
+
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(pyplot().figure(), tmp_path / "f.png")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("failure", ["runtime", "system", "infeasible", "done"])
+def test_a_ctrl_c_that_casadi_turned_into_an_error_is_exit_130(monkeypatch, capsys, failure):
+    """CasADi turns a KeyboardInterrupt raised inside its calls into a RuntimeError or a
+    SystemError, which the planner could take for a failed solve (then exit 3, or a plan
+    saved with exit 0) or report as an internal error (exit 70). Once a Ctrl-C has been
+    received, the command's end is 'interrupted', exit 130, whatever it became."""
+    import argparse
+
+    from planner import commandline, interrupts
+    from planner.feasibility import PlanInfeasible
+
+    def command(args):
+        interrupts._requested = True          # as on_sigint does
+        if failure == "runtime":
+            raise RuntimeError("KeyboardInterruptException")
+        if failure == "system":
+            raise SystemError("DM.__array__ returned a result with an exception set")
+        if failure == "infeasible":
+            raise PlanInfeasible("turn by 30.0 deg", ["solver"])
+        return 0
+
+    monkeypatch.setattr(interrupts, "_requested", False)
+    args = argparse.Namespace(command="plan", func=command, json=False)
+    assert commandline._run_command(args) == 130
+    assert capsys.readouterr().err == "cradle plan: interrupted\n"

@@ -14,7 +14,8 @@ import pytest
 from runtime import entry
 
 CHILD = ("import sys; from runtime.entry import main; sys.stderr.write('ready\\n'); "
-         "sys.stderr.flush(); sys.exit(main(['plan', 'turn', '-o', 'x.json']))")
+         "sys.stderr.flush(); sys.exit(main(['plan', 'turn', '--angle-deg', '80', '--fos', '3', "
+         "'-o', 'x.json']))")
 """The console script's two lines (the import of :mod:`runtime.entry`, light, is the only
 part outside the guard), with a line to say the guard is reached."""
 
@@ -27,14 +28,17 @@ def test_an_interrupt_before_the_command_runs_is_one_line_and_130(monkeypatch, c
     monkeypatch.setattr(runtime.cli, "main", interrupted)
     assert entry.main(["plan", "turn"]) == 130
     err = capsys.readouterr().err
-    assert err == "cradle: interrupted while starting\n"
+    assert err == "cradle: interrupted\n"
 
 
-@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3])
-def test_ctrl_c_while_cradle_starts_is_not_a_traceback(tmp_path, delay_s):
-    """A real SIGINT at several moments after the entry point is imported (the import of
-    the command takes about 0.1 s, building the parser as long again): before, exit -2 or
-    1 with a KeyboardInterrupt traceback."""
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3, 0.45, 0.6])
+def test_ctrl_c_at_any_moment_of_a_plan_is_exit_130_and_no_output(tmp_path, delay_s):
+    """A real SIGINT at several moments after the entry point is imported, into a request
+    whose largest-turn search takes about a second (the import of the command takes about
+    0.1 s, building the parser as long again, then the NLP, the solves and the checks):
+    before, the first 0.2 s ended in a KeyboardInterrupt traceback (exit -2 or 1), and later,
+    CasADi turning the KeyboardInterrupt into an exception of its own, in a saved plan
+    (exit 0) or an internal error (exit 70): measured on a plain turn, 6 and 4 of 24."""
     p = subprocess.Popen([sys.executable, "-c", CHILD], cwd=tmp_path, stderr=subprocess.PIPE,
                          stdout=subprocess.PIPE, text=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -45,7 +49,7 @@ def test_ctrl_c_while_cradle_starts_is_not_a_traceback(tmp_path, delay_s):
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
-    assert err.strip().splitlines()[-1] in ("cradle: interrupted while starting",
+    assert err.strip().splitlines()[-1] in ("cradle: interrupted",
                                             "cradle plan: interrupted")
     assert not (tmp_path / "x.json").exists()
 
