@@ -20,6 +20,15 @@ CHILD = ("import sys; from runtime.entry import main; sys.stderr.write('ready\\n
 part outside the guard), with a line to say the guard is reached."""
 
 
+@pytest.fixture(autouse=True)
+def _sigint_handler_restored():
+    """entry.main installs the process's handlers (it is the top of a process): put the
+    test process's own back after each test."""
+    previous = signal.getsignal(signal.SIGINT)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def test_an_interrupt_before_the_command_runs_is_one_line_and_130(monkeypatch, capsys):
     import runtime.cli
 
