@@ -163,6 +163,27 @@ class FlightRecorder:
                 except OSError as exc:
                     self._failed(exc)
                     return
+                if not self._still_at_its_path():
+                    return
+
+    def _still_at_its_path(self) -> bool:
+        """Whether the file written is still the one at :attr:`path` (a regular file's inode);
+        if not — the file or its folder removed, or another put in its place — :attr:`error`
+        says so, and the run answers it like a full disk (found by a hostile test: a
+        schedule's log folder deleted mid-run, the programme went on writing its event log
+        into a deleted file and ended "completed", exit 0, its log lost)."""
+        try:
+            mine = os.fstat(self._fd)
+            if not stat.S_ISREG(mine.st_mode):
+                return True
+            there = os.stat(self.path)
+            if (there.st_ino, there.st_dev) == (mine.st_ino, mine.st_dev):
+                return True
+        except OSError:
+            pass
+        self.error = (f"cannot write the log {self.path}: it was removed or replaced during "
+                      "the run (its folder deleted?)")
+        return False
 
     def sync(self) -> None:
         """Force what was written to the disk, now, in the calling thread (the end of a run;
@@ -175,6 +196,8 @@ class FlightRecorder:
                 os.fsync(self._fd)
         except OSError as exc:
             self._failed(exc)
+            return
+        self._still_at_its_path()
 
     def close(self) -> None:
         """Stop the sync thread, force the log to the disk and close it."""

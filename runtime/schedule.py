@@ -376,6 +376,8 @@ class ScheduleRunner:
         self.session: VirtualSession | SerialSession | None = session
         self.patient_id = patient_id
         self._plans: dict = {}
+        self._events: FlightRecorder | None = None
+        """The schedule's event log while it runs."""
         self._last_doc: dict | None = None
         """The plan of the last motion done (a return to supine starts where it ended)."""
         self.position = "supine"
@@ -520,6 +522,9 @@ class ScheduleRunner:
         while self._now() < until and not self.stop_requested:
             t = min(until, self._now() + WATCH_INTERVAL_S)
             self.session.pass_time(t, lambda: self.stop_requested)
+            events = self._events
+            if events is not None and events.error:    # not on unrecorded, in a dwell either
+                self.request_stop(f"flight recorder: {events.error}")
             if self.stop_requested:
                 break
             self._pace(wall0)
@@ -577,7 +582,7 @@ class ScheduleRunner:
             self.session = VirtualSession(self.planner, self.patient, self.limits, self.scenario)
         session = self.session
         report.bed = session.name
-        events = FlightRecorder(self.log_dir / "schedule.jsonl")
+        events = self._events = FlightRecorder(self.log_dir / "schedule.jsonl")
         # who is on the bed and what the programme is (found by a hostile test: the
         # schedule's log named neither)
         events.append({"t_h": 0.0, "patient_id": self.patient_id,
@@ -630,4 +635,6 @@ class ScheduleRunner:
             events.append({"t_h": report.bed_time_h, "end": True, **report.to_dict()})
             events.close()
             report.log_lines += events.lines
+            if events.error and report.stop_reason is None:    # found at the end: said
+                report.stopped, report.stop_reason = True, f"flight recorder: {events.error}"
         return report

@@ -271,3 +271,45 @@ def test_a_run_log_held_by_another_process_is_refused(tmp_path):
         p.kill()
         p.wait()
     assert not being_written(path)       # the holder gone, its lock with it
+
+
+def test_a_log_removed_during_the_run_is_an_error_of_the_recorder(tmp_path):
+    """Found by a hostile test: a schedule's log folder deleted mid-run, the event log went on
+    into the deleted file and the programme ended "completed", exit 0, its log lost. The sync
+    thread (and the final sync) sees that the file at the log's path is no longer the one
+    written, and the recorder's error says so (the executor and the schedule stop on it)."""
+    import shutil
+
+    from runtime.recorder import SYNC_INTERVAL_S, FlightRecorder
+
+    folder = tmp_path / "logs"
+    rec = FlightRecorder(folder / "schedule.jsonl")
+    rec.append({"t": 0.0})
+    assert rec.error is None
+    shutil.rmtree(folder)
+    deadline = time.monotonic() + 5 * SYNC_INTERVAL_S
+    while rec.error is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert rec.error is not None and "removed or replaced during the run" in rec.error
+    rec.close()
+
+
+def test_a_schedule_whose_log_folder_is_deleted_stops_and_says_so(tmp_path, monkeypatch):
+    """The schedule answers it in a dwell too: stopped, the reason given (exit 5)."""
+    from runtime.schedule import Schedule, ScheduleRunner, Step
+
+    logs = tmp_path / "logs"
+    runner = ScheduleRunner(Schedule((Step("supine", 0.5, 3600.0),), 3600.0), time_scale=1e9,
+                            log_dir=logs)
+    real_watch = runner._watch
+
+    def watch(until, report, wall0):
+        import shutil
+
+        shutil.rmtree(logs)                 # the folder gone at the dwell's start
+        runner._events.sync()               # what the sync thread finds within a second
+        return real_watch(until, report, wall0)
+    monkeypatch.setattr(runner, "_watch", watch)
+    report = runner.run()
+    assert report.stopped and "removed or replaced during the run" in report.stop_reason
+    assert report.bed_time_h < 0.1          # not the whole hour
