@@ -90,7 +90,12 @@ class Step:
             raise ParameterError("schedule.step.angle_deg", self.angle, "must be a number")
         check_turn_deg("schedule.step.angle_deg", round(math.degrees(self.angle), 9))
         if not (math.isfinite(self.dwell) and DWELL_MIN_S <= self.dwell <= DWELL_MAX_S):
-            raise ParameterError("schedule.step.dwell_min", self.dwell / 60, "must lie in [1, 360] minutes")
+            minutes = self.dwell / 60
+            hint = (" (seconds given as minutes? "
+                    f"{minutes:g} s is {minutes / 60:g} min)" if DWELL_MIN_S <= minutes <= DWELL_MAX_S
+                    else "")
+            raise ParameterError("schedule.step.dwell_min", minutes,
+                                 f"must lie in [1, 360] minutes{hint}")
 
 
 def step_angle_deg(step: Step) -> float | None:
@@ -132,7 +137,9 @@ class Schedule:
                 raise ParameterError("schedule.step", raw, "each step must be a [[step]] table")
             bad = set(raw) - {"position", "angle_deg", "dwell_min"}
             if bad:
-                raise ParameterError(f"schedule.step.{sorted(bad)[0]}", raw, "unknown key")
+                k = sorted(bad)[0]
+                raise ParameterError(f"schedule.step.{k}", raw[k], "unknown key; a step's keys "
+                                     "are position, angle_deg and dwell_min")
             position = raw.get("position", "supine")
             if not isinstance(position, str):
                 raise ParameterError("schedule.step.position", position,

@@ -364,3 +364,14 @@ def test_a_turn_below_a_degree_is_refused_naming_radians(tmp_path):
     with pytest.raises(ParameterError) as info:
         Schedule.from_toml(f)
     assert info.value.value == -30.0
+
+
+def test_a_dwell_in_seconds_and_a_misspelt_key_are_named(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[[step]]\nposition = "left"\nangle_deg = 30\ndwell_min = 1800\n')
+    with pytest.raises(ParameterError, match=r"seconds given as minutes\? 1800 s is 30 min"):
+        Schedule.from_toml(f)
+    f.write_text('[[step]]\nposition = "left"\nangel_deg = 30\n')
+    with pytest.raises(ParameterError, match="position, angle_deg and dwell_min") as info:
+        Schedule.from_toml(f)
+    assert info.value.name == "schedule.step.angel_deg" and info.value.value == 30
