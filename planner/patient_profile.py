@@ -28,6 +28,7 @@ give each of :data:`~planner.params.PATIENT_FILE_KEYS` (an empty file is no pati
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -144,6 +145,11 @@ class PatientProfile:
         object.__setattr__(self, "com_offset_cm",
                            (_number(f"{self.source}.com_offset_cm[0]", ox),
                             _number(f"{self.source}.com_offset_cm[1]", oy)))
+        ox, oy = self.com_offset_cm
+        if math.hypot(ox / (w / 2), oy / (d / 2)) >= 1.0:    # named in the profile's units
+            raise ParameterError(f"{self.source}.com_offset_cm", [ox, oy],
+                                 f"must lie inside the chest ({w:g} cm wide, {d:g} cm deep), "
+                                 "in cm from its centre")
         self.patient().check_plausible()  # the model's own checks and a plan's ranges
 
     # ------------------------------------------------------------------ constructors

@@ -85,3 +85,19 @@ def test_plan_records_the_patient_id(tmp_path, capsys):
     from planner import Plan
 
     assert Plan.load(out).patient_id == "W3-B2-0417"
+
+
+def test_a_centre_of_mass_outside_the_chest_is_named_in_centimetres(tmp_path):
+    """com_offset_cm = [40, 0] was reported as patient.com_offset = (0.4, 0.0), in metres
+    and without the file's name (found by a hostile test)."""
+    from planner.errors import ParameterError
+    from planner.patient_profile import PatientProfile
+
+    text = (Path(__file__).parents[2] / "examples" / "patient-adult.toml").read_text()
+    f = tmp_path / "p.toml"
+    f.write_text(text + "com_offset_cm = [40, 0]\n" if "com_offset_cm" not in text
+                 else text.replace("com_offset_cm = [0.0, 0.0]", "com_offset_cm = [40, 0]"))
+    with pytest.raises(ParameterError) as info:
+        PatientProfile.from_toml(f)
+    assert info.value.name == "p.toml.com_offset_cm" and info.value.value == [40.0, 0.0]
+    assert "36 cm wide" in info.value.reason
