@@ -175,13 +175,13 @@ def with_bed_config(func):
     return planned
 
 
-def _prepared_log(path, plan_path) -> Path:
+def _prepared_log(path, plan_path, option: str = "--log") -> Path:
     """``path`` checked for a new run log (:func:`runtime.recorder.prepare_log`): not the
     plan, nor a device, nor another file; a previous run's log there moved aside, in one
-    line on stderr."""
+    line on stderr. ``option``: the command-line option that names it, in a refusal."""
     from .recorder import prepare_log
 
-    return prepare_log(path, plan_path, say_line)
+    return prepare_log(path, plan_path, say_line, option)
 
 
 def _default_log(cfg, plan_path) -> Path | None:
@@ -235,7 +235,7 @@ def cmd_demo(args) -> int:
     from .virtual_run import execute_on_virtual_bed
 
     out = _demo_folder(args.output_dir)
-    log = _prepared_log(out / "run.jsonl", None)    # a previous demo's log kept beside it
+    log = _prepared_log(out / "run.jsonl", None, "--output-dir")   # a previous demo's log kept
     say = (lambda m: None) if args.json else say_line
     say("cradle demo: plan a 30-degree left turn for the default patient (75 kg, a = 0.18 m, "
         "b = 0.11 m, mu = 0.2, FoS 1.5), then execute it on the virtual bed")
@@ -374,6 +374,7 @@ def cmd_schedule(args) -> int:
         cfg.warn_virtual_despite_ports()
         log_dir = log_dir or (cfg.log_folder / "schedule" if cfg.log_folder else "schedule-logs")
         time_scale = 600.0 if args.time_scale is None else args.time_scale
+    _check_schedule_log_dir(str(log_dir), args.schedule)     # the default folder too
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
     planner = Planner(cfg.bed if cfg.bed_configured else None, progress=say)
     with OperatorStop(say) as operator:

@@ -325,6 +325,13 @@ def move_earlier_logs(log_dir: Path) -> Path | None:
     old = earlier_outputs(log_dir)
     if not old:
         return None
+    from .recorder import being_written
+
+    busy = [p for p in old if being_written(p)]
+    if busy:     # found by a hostile test: moving them stopped a running schedule or execute
+        raise DataError(f"the log folder {log_dir} is in use: {busy[0].name} is being written by "
+                        "a cradle run now", hint="give another --log-dir, or wait for that run "
+                        "to end")
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(max(p.lstat().st_mtime for p in old)))
     dest = log_dir / f"earlier-{stamp}"
     k = 1

@@ -375,3 +375,21 @@ def test_a_dwell_in_seconds_and_a_misspelt_key_are_named(tmp_path):
     with pytest.raises(ParameterError, match="position, angle_deg and dwell_min") as info:
         Schedule.from_toml(f)
     assert info.value.name == "schedule.step.angel_deg" and info.value.value == 30
+
+
+def test_a_log_folder_in_use_by_a_running_run_is_refused(planner, tmp_path):
+    """Found by a hostile test: a second schedule given the folder of a running schedule (or
+    of a running execute's log) moved that run's files aside, and the running one stopped on
+    its lost log (an execute halted its patient half-turned). Refused before anything moves."""
+    from runtime.recorder import FlightRecorder
+
+    running = FlightRecorder(tmp_path / "run_000.jsonl")     # an execute writing there
+    running.append({"t": 0.0})
+    schedule = Schedule((Step("supine", 30 * DEG, 60.0),), 60.0)
+    try:
+        with pytest.raises(DataError, match="is in use: run_000.jsonl is being written"):
+            ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner).run()
+        assert (tmp_path / "run_000.jsonl").exists() and not list(tmp_path.glob("earlier-*"))
+        assert running.error is None
+    finally:
+        running.close()
