@@ -197,6 +197,10 @@ def _supervisor(d: Mapping, where: str) -> SupervisorConfig:
               "start_tolerance_rad"}
     deg_keys = {(n[:-4] if n.endswith("_rad") else n) + "_deg": n for n in angles}
     _refuse_unknown(d, names | set(deg_keys), where)
+    for deg, rad in deg_keys.items():   # one spelling of a threshold (the last one won, and
+        if deg in d and rad in d:       # the range check read the other: found by a hostile test)
+            raise ParameterError(f"{where}.{deg}", d[deg], f"{rad} = {d[rad]!r} is given too: "
+                                 f"give one of {rad} [rad] and {deg} [deg], not both")
     kw: dict[str, float] = {}
     for key, value in d.items():
         if key in deg_keys:
@@ -284,10 +288,12 @@ class BedConfig:
         ``--motors``): found by a hostile test, a dry run and an execution that followed
         docs/hardware.md's steps with the ports in cradle.toml ran on the virtual bed, exit
         0, "execution completed", while nobody was turned."""
-        if self.serial.tracker or self.serial.motors:
-            logger.warning("on the VIRTUAL bed: cradle.toml configures the serial ports %s, "
-                           "%s, but no device is driven without --device serial",
-                           self.serial.tracker, self.serial.motors)
+        ports = [p for p in (self.serial.tracker, self.serial.motors) if p]
+        if ports:
+            logger.warning("on the VIRTUAL bed: %s configures the serial port%s %s, but no "
+                           "device is driven without --device serial",
+                           self.path or FILE_NAME, "s" if len(ports) > 1 else "",
+                           " and ".join(ports))
 
 
 __all__ = ["BedConfig", "SerialConfig", "TrackerConfig", "search_paths", "FILE_NAME"]

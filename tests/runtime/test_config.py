@@ -108,6 +108,8 @@ def test_strict_keys_and_values(tmp_path, text, name):
     ("[tracker]\nmount = [0, 110]\n", "tracker.mount[1]", "millimetres given as metres"),
     ("[tracker]\nlatency_s = 20\n", "tracker.latency_s", "milliseconds given as seconds"),
     ("[serial]\nmotor_timeout_s = 5\n", "serial.motor_timeout_s", "milliseconds given as seconds"),
+    ("[supervisor]\nstart_tolerance_deg = 3\nstart_tolerance_rad = 3\n",
+     "supervisor.start_tolerance_deg", "not both"),
 ])
 def test_implausible_thresholds_are_refused_naming_the_unit(tmp_path, text, name, words):
     """Found by a hostile test: degrees and millimetres typed into radian and metre keys of
