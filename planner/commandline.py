@@ -152,7 +152,12 @@ def emit(obj, as_json: bool, text: str) -> None:
     and the command's exit code still tells (before, a closed pipe made every command exit
     0, a controlled stop's 5 included). Where stdout is there but cannot take it (a file on
     a full disk: ``--json > /dev/full``), one line on stderr says so: the result is lost,
-    which the exit code alone does not tell."""
+    which the exit code alone does not tell. After a Ctrl-C nothing is printed (the result
+    of an interrupted command, ``compare-table --json > t.json``, was printed in full:
+    found by a hostile test)."""
+    from . import interrupts
+
+    interrupts.before_commit()
     try:
         print(json.dumps(obj, indent=2) if as_json else text, flush=True)
     except OSError as exc:

@@ -18,12 +18,20 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 _requested = False
 """Whether a SIGINT has reached :func:`on_sigint` (or :func:`interruptible`) in this
 process: it stays so."""
+
+
+REPEAT_WINDOW_S = 1.0
+"""Further SIGINTs within this time of the first [s] are noted, not raised again: the
+command is already ending (found by a hostile test: a second Ctrl-C 1-10 ms after the first
+interrupted the handling of the first, two "interrupted" lines and exit -2)."""
+_first_at = 0.0
 
 
 def on_sigint(signum, frame) -> None:
@@ -34,7 +42,12 @@ def on_sigint(signum, frame) -> None:
     ``cradle plan``, 6 saved the plan with exit 0 and 4 ended in an internal error, exit 70);
     remembered, it still ends the command (:func:`requested`) and no output is committed
     after it (:func:`before_commit`)."""
-    global _requested
+    global _requested, _first_at
+    now = time.monotonic()
+    if _requested and now - _first_at < REPEAT_WINDOW_S:
+        return
+    if not _requested:
+        _first_at = now
     _requested = True
     signal.default_int_handler(signum, frame)
 
@@ -93,10 +106,8 @@ def interruptible() -> Iterator[None]:
     received: list[int] = []
 
     def note(signum, frame):
-        global _requested
         received.append(signum)
-        _requested = True
-        signal.default_int_handler(signum, frame)
+        on_sigint(signum, frame)
 
     signal.signal(signal.SIGINT, note)
     try:

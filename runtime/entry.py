@@ -20,6 +20,7 @@ INTERRUPTED = 130
 def main(argv: list[str] | None = None) -> int:
     """Import and run the ``cradle`` command; a Ctrl-C before :func:`planner.commandline.run`
     takes over is one line on stderr and exit :data:`INTERRUPTED`."""
+    code = INTERRUPTED
     try:
         interrupts.install()     # a Ctrl-C is remembered, whatever an import makes of it
         from runtime.cli import main as cradle_main
@@ -27,16 +28,15 @@ def main(argv: list[str] | None = None) -> int:
         code = cradle_main(argv)
     except KeyboardInterrupt:     # importing, or building the parser (run() takes the rest)
         print("cradle: interrupted", file=sys.stderr)
-        return INTERRUPTED
     except Exception:             # a C extension's import failing on the KeyboardInterrupt
         if not interrupts.requested():
             raise
         print("cradle: interrupted", file=sys.stderr)
-        return INTERRUPTED
-    # the command has ended (a motion's controlled stop too): a Ctrl-C now, while the
-    # interpreter exits, no longer changes its exit code (a second Ctrl-C pressed 50 ms
-    # after the one that stopped a fast virtual schedule killed it, exit -2 instead of 5)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    finally:
+        # the command has ended (a motion's controlled stop too): a Ctrl-C now, while the
+        # interpreter exits, no longer changes its exit code (a second Ctrl-C pressed 50 ms
+        # after the one that stopped a fast virtual schedule killed it, exit -2 instead of 5)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     return code
 
 

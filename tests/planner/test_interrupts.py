@@ -138,3 +138,28 @@ def test_a_ctrl_c_that_casadi_turned_into_an_error_is_exit_130(monkeypatch, caps
     args = argparse.Namespace(command="plan", func=command, json=False)
     assert commandline._run_command(args) == 130
     assert capsys.readouterr().err == "cradle plan: interrupted\n"
+
+
+def test_after_a_ctrl_c_no_result_is_printed(monkeypatch, capsys):
+    """compare-table --json printed its whole result after a swallowed Ctrl-C (exit 130)."""
+    from planner import interrupts
+    from planner.commandline import emit
+
+    monkeypatch.setattr(interrupts, "_requested", True)
+    with pytest.raises(KeyboardInterrupt):
+        emit({"a": 1}, True, "a = 1")
+    assert capsys.readouterr().out == ""
+
+
+def test_a_second_ctrl_c_right_after_the_first_is_not_raised_again(monkeypatch):
+    """Two Ctrl-Cs 1-10 ms apart: the second interrupted the handling of the first (two
+    'interrupted' lines, exit -2). Within REPEAT_WINDOW_S of the first it is only noted."""
+    from planner import interrupts
+
+    monkeypatch.setattr(interrupts, "_requested", False)
+    with pytest.raises(KeyboardInterrupt):
+        interrupts.on_sigint(signal.SIGINT, None)
+    interrupts.on_sigint(signal.SIGINT, None)          # no KeyboardInterrupt
+    monkeypatch.setattr(interrupts, "_first_at", interrupts._first_at - 2 * interrupts.REPEAT_WINDOW_S)
+    with pytest.raises(KeyboardInterrupt):             # much later: raised again
+        interrupts.on_sigint(signal.SIGINT, None)
