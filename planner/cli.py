@@ -411,7 +411,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "to the middle of the bed; transfer: sideways by --dx, level")
     p.add_argument("--side", choices=["left", "right"], default="left",
                    help="left: towards roller 1 (world -x, phi > 0); right: the other way")
-    p.add_argument("--angle-deg", type=bounded(0.0, 80.0, " deg", lo_open=True),
+    p.add_argument("--angle-deg", type=bounded(-math.inf, math.inf, " deg"),   # check_turn_deg
                    help="turn angle, or the tilt supine starts from [deg] (default 30)")
     p.add_argument("--dx", type=bounded(-2.0, 2.0, " m"),
                    help="transfer shift [m] (+ is towards the right edge)")

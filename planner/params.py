@@ -442,6 +442,8 @@ class Limits(_Params):
             object.__setattr__(self, f.name, float(getattr(self, f.name)))
         object.__setattr__(self, "factor_of_safety", fos)
         if not (0.0 < self.alpha_min < self.alpha_max < math.pi):
+            self.check_plausible()     # a unit mistake named first (found by a hostile test:
+            # alpha_max = 100 or alpha_max_deg = 1.745 said only that the order was wrong)
             raise ParameterError("limits.alpha_max", self.alpha_max,
                                  f"need 0 < alpha_min ({self.alpha_min:.4g}) < alpha_max < pi")
         if not self.theta_min < self.theta_max:

@@ -290,7 +290,8 @@ def _is_run_log(path: Path) -> bool:
     return isinstance(rec, dict)
 
 
-def prepare_log(path: str | Path, plan: str | Path | None = None, say=None) -> Path:
+def prepare_log(path: str | Path, plan: str | Path | None = None, say=None,
+                option: str = "--log") -> Path:
     """Where a new run log ``path`` goes, checked before anything moves so that nothing is
     lost: refused (:class:`DataError`) if something other than a regular file is there (a
     device, a pipe, a socket, a directory), if it is ``plan`` (the plan file itself) or if
@@ -322,7 +323,7 @@ def prepare_log(path: str | Path, plan: str | Path | None = None, say=None) -> P
         return out
     if not _is_run_log(out):
         raise DataError(f"the log {path} exists and is not a run log: writing the log there "
-                        "would lose it", hint="give --log a new name, or move that file")
+                        "would lose it", hint=f"give {option} a new name, or move that file")
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(st.st_mtime))
     names = (out.with_name(f"{out.stem}-{stamp}{'' if n == 1 else f'-{n}'}{out.suffix}")
              for n in range(1, 1000))

@@ -204,7 +204,7 @@ def test_limits_bad_positive_fields(field, value, words):
 def test_limits_alpha_and_theta_order():
     with raises_param("limits.alpha_max", "alpha_min"):
         Limits(alpha_min=1.5, alpha_max=1.0)
-    with raises_param("limits.alpha_max", "< pi"):
+    with raises_param("limits.alpha_max", "180 in degrees"):     # beyond pi: named as a range
         Limits(alpha_max=3.5)
     with raises_param("limits.theta_max", "theta_min"):
         Limits(theta_min=2.0, theta_max=1.0)
@@ -285,6 +285,9 @@ def test_from_mapping_needs_a_table():
     (Limits, {"theta_max": 160}, "limits.theta_max", ["degrees given as radians"]),
     (Limits, {"alpha_min_deg": 0.436}, "limits.alpha_min",
      ["radians given as degrees", "alpha_min = 0.436", "alpha_min_deg = 25", "2.5 to 180 in degrees"]),
+    (Limits, {"alpha_max_deg": 1.745}, "limits.alpha_max", ["radians given as degrees"]),
+    (Limits, {"alpha_max": 100}, "limits.alpha_max", ["degrees given as radians"]),
+    (Limits, {"alpha_min": 25}, "limits.alpha_min", ["degrees given as radians"]),
     (Limits, {"factor_of_safety": 50}, "limits.factor_of_safety", ["1 to 10"]),
     (Limits, {"edge_margin": 3}, "limits.edge_margin", ["centimetres"]),
     (Limits, {"arm_torque": 1e-6}, "limits.arm_torque", ["4 to 4000"]),
