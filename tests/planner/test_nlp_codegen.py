@@ -80,9 +80,12 @@ def test_a_library_that_fails_its_checksum_or_its_index_is_not_loaded(cache):
 
 
 @pytest.mark.slow
-def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner, turn_plan):
+def test_compiled_and_interpreted_nlps_give_the_same_plan(cache, planner, turn_plan, monkeypatch):
     if cg.compiler() is None:
         pytest.skip("no C compiler")
+    # into this test's own cache, compiled without optimisation: the same arithmetic (IEEE,
+    # no fast-math), half the compile time of make test's longest tests
+    monkeypatch.setattr(cg, "CFLAGS", ("-O0", "-fPIC", "-shared"))
     task = Task("turn", "left", math.radians(30.0))
     patient, limits = Patient(), Limits()
     ref = planner                     # the session's interpreted planner (tests/conftest.py)

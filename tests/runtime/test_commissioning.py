@@ -203,17 +203,18 @@ def test_errors_are_one_json_line_with_json(tmp_path):
 
 # ------------------------------------------------------------------ found by a hostile test
 def test_jog_keeps_the_rollers_within_the_configured_sheet(emulator, tmp_path):
-    """A bed configured with two turns of sheet: jog_target took the nominal four, and three
-    jogs of 300 degrees left a roller 900 degrees from home."""
+    """A bed configured with less sheet than the nominal: jog_target took the nominal four
+    turns (found by a hostile test: with two, three jogs of 300 degrees left a roller 900
+    degrees from home). Here 400 degrees of sheet, one turn of which stays: 40 to jog."""
     cfg = tmp_path / "cradle.toml"
-    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\nsheet_wrap_deg = 720\n')
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\nsheet_wrap_deg = 400\n')
     assert _main(["--config", str(cfg), "home", *ports(emulator)])[0] == 0
     code, out, err = _main(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
-                            "--by-deg", "300"])
+                            "--by-deg", "30"])
     assert code == 0, err
     code, out, err = _main(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
-                            "--by-deg", "300"])
-    assert code == 3 and "beyond the +-360 deg of sheet" in err
+                            "--by-deg", "30"])
+    assert code == 3 and "beyond the +-40 deg of sheet" in err
 
 
 def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
