@@ -100,6 +100,15 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
     return data
 
 
+def one_spelling(source: str, data: Mapping[str, Any], rad_key: str, deg_key: str) -> None:
+    """Refuse (:class:`ParameterError`) a mapping that gives an angle both as ``rad_key``
+    [rad] and as ``deg_key`` [deg]: one would silently win over the other."""
+    if rad_key in data and deg_key in data:
+        raise ParameterError(f"{source}.{deg_key}", data[deg_key],
+                             f"{rad_key} = {data[rad_key]!r:.40} is given too: give one of "
+                             f"{rad_key} [rad] and {deg_key} [deg], not both")
+
+
 class _Params:
     """Shared helpers: construction from a mapping (with ``*_deg``), dict, fingerprint."""
 
@@ -120,10 +129,8 @@ class _Params:
         names = {f.name for f in fields(cls)}  # type: ignore[arg-type]  # subclasses are dataclasses
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
-            if key.endswith("_deg") and key[:-4] in cls._angle_fields and key[:-4] in data:
-                raise ParameterError(f"{source}.{key}", value,
-                                     f"{key[:-4]} = {data[key[:-4]]!r:.40} is given too: give "
-                                     f"one of {key[:-4]} [rad] and {key} [deg], not both")
+            if key.endswith("_deg") and key[:-4] in cls._angle_fields:
+                one_spelling(source, data, key[:-4], key)
             if key.endswith("_deg") and key[:-4] in cls._angle_fields:
                 kwargs[key[:-4]] = math.radians(_check_finite(key, value))
             elif key in names:

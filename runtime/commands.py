@@ -374,7 +374,8 @@ def cmd_schedule(args) -> int:
         cfg.warn_virtual_despite_ports()
         log_dir = log_dir or (cfg.log_folder / "schedule" if cfg.log_folder else "schedule-logs")
         time_scale = 600.0 if args.time_scale is None else args.time_scale
-    _check_schedule_log_dir(str(log_dir), args.schedule)     # the default folder too
+    if args.log_dir is None:      # the default folder too (a given one was checked first)
+        _check_schedule_log_dir(str(log_dir), args.schedule)
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
     planner = Planner(cfg.bed if cfg.bed_configured else None, progress=say)
     with OperatorStop(say) as operator:

@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.errors import DataError, ParameterError
-from planner.params import Bed, read_toml
+from planner.params import Bed, one_spelling, read_toml
 
 from .drivers.bird_calibration import Calibration
 from .supervisor import SUPERVISOR_RANGES, SupervisorConfig, plausible
@@ -198,9 +198,7 @@ def _supervisor(d: Mapping, where: str) -> SupervisorConfig:
     deg_keys = {(n[:-4] if n.endswith("_rad") else n) + "_deg": n for n in angles}
     _refuse_unknown(d, names | set(deg_keys), where)
     for deg, rad in deg_keys.items():   # one spelling of a threshold (the last one won, and
-        if deg in d and rad in d:       # the range check read the other: found by a hostile test)
-            raise ParameterError(f"{where}.{deg}", d[deg], f"{rad} = {d[rad]!r} is given too: "
-                                 f"give one of {rad} [rad] and {deg} [deg], not both")
+        one_spelling(where, d, rad, deg)  # the range check read the other: a hostile test)
     kw: dict[str, float] = {}
     for key, value in d.items():
         if key in deg_keys:

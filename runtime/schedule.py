@@ -435,13 +435,11 @@ class ScheduleRunner:
         :class:`ProgrammeInfeasible` naming the first step that cannot be planned (before,
         it was found when reached: a turn infeasible with the patient's limits halted the
         programme after an hour of bed time, exit 5, with the patient left supine)."""
-        turns = list(dict.fromkeys(st for st in self.schedule.steps if st.position != "supine"))
-        seen: set = set()
-        for step in turns:
-            key = (step.position, round(step.angle, 9))
-            if key in seen or self.stop_requested:
-                continue
-            seen.add(key)
+        turns = {(st.position, round(st.angle, 9)): st for st in self.schedule.steps
+                 if st.position != "supine"}
+        for step in turns.values():
+            if self.stop_requested:
+                break
             try:
                 doc = self._plan(Task("turn", step.position, step.angle, 0.0, 0.0))
                 self._plan(Task("supine", step.position, step.angle,
