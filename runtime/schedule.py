@@ -2,8 +2,9 @@
 positions and dwell times, planned and executed in turn.
 
 A programme is a list of steps ``(position, angle, dwell)``: ``supine``, ``left`` or
-``right``, the tilt [rad] and the dwell [s] (1 to 360 minutes; the thesis's example is 30
-minutes each of supine, left and right). The runner moves the patient from the current
+``right``, the tilt [rad] (none for supine: a supine step that names an angle is refused)
+and the dwell [s] (1 to 360 minutes; the thesis's example is 30 minutes each of supine,
+left and right). The runner moves the patient from the current
 position to the next (supine -> side: a turn; side -> supine: back; side -> other side:
 back, then a turn), holds for the dwell while it keeps watching the patient (every
 :data:`WATCH_INTERVAL_S` of bed time) and re-centres them when they drift towards an edge,
@@ -144,6 +145,12 @@ class Schedule:
             if not isinstance(position, str):
                 raise ParameterError("schedule.step.position", position,
                                      f"must be one of {', '.join(POSITIONS)}")
+            if position == "supine" and "angle_deg" in raw:
+                # the patient lies flat: an angle here was meant for another step (a
+                # programme "supine 30" would otherwise hold the patient flat, silently)
+                raise ParameterError("schedule.step.angle_deg", raw["angle_deg"],
+                                     "a supine step has no angle: remove angle_deg, or give "
+                                     "the step a side (position = \"left\" or \"right\")")
             angle = num("schedule.step.angle_deg", raw.get("angle_deg", 30))
             dwell = num("schedule.step.dwell_min", raw.get("dwell_min", 30))
             steps.append(Step(position, math.radians(angle), 60.0 * dwell))

@@ -366,6 +366,23 @@ def test_a_turn_below_a_degree_is_refused_naming_radians(tmp_path):
     assert info.value.value == -30.0
 
 
+def test_a_supine_step_with_an_angle_is_refused(tmp_path):
+    """Found by a hostile test: ``position = "supine", angle_deg = 40`` (meant as a turn) held
+    the patient flat without a word, and ``angle_deg = 0`` was refused as a turn below a
+    degree. Any angle on a supine step is now refused, naming the key; without one it loads."""
+    f = tmp_path / "s.toml"
+    for angle in ("40", "0"):
+        f.write_text(f'[[step]]\nposition = "supine"\nangle_deg = {angle}\ndwell_min = 30\n')
+        with pytest.raises(ParameterError, match="a supine step has no angle") as info:
+            Schedule.from_toml(f)
+        assert info.value.name == "schedule.step.angle_deg" and info.value.value == int(angle)
+    code, err = _cradle(["schedule", str(f), "--log-dir", str(tmp_path / "logs")])
+    assert code == 2 and "a supine step has no angle" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "logs").exists()
+    f.write_text('[[step]]\nposition = "supine"\ndwell_min = 30\n')
+    assert Schedule.from_toml(f).steps[0].position == "supine"
+
+
 def test_a_dwell_in_seconds_and_a_misspelt_key_are_named(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text('[[step]]\nposition = "left"\nangle_deg = 30\ndwell_min = 1800\n')
