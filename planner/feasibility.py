@@ -302,18 +302,42 @@ def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: 
 
 
 def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], bool],
-                         task: Task) -> float | None:
+                         task: Task, progress: Callable[[str], None] = lambda msg: None
+                         ) -> float | None:
     """The largest turn [rad] that the whole pipeline plans valid (``plans_valid(task)``;
     a :class:`PlanInfeasible` counts as False), starting from ``candidate`` and backing off
-    by :data:`VERIFY_BACKOFF_FACTOR` at most :data:`VERIFY_BACKOFFS` times; None if none."""
+    by :data:`VERIFY_BACKOFF_FACTOR` at most :data:`VERIFY_BACKOFFS` times; when none of
+    those plans, a bisection below the last one tried (at most :data:`ANGLE_SEARCH_STEPS`
+    steps, until its bracket is :data:`ANGLE_SEARCH_TOL` narrow), so that a turn the
+    pipeline does plan is found rather than reported as none (measured with ``--knots
+    10`` at mu 0.1 and FoS 2: the NLP solved 27.1 deg, the check refused it and the three
+    back-offs to 24.7 deg, and "no turn at all can be planned" was printed although 20 deg
+    planned VALID). None only if nothing down to the bisection's floor plans."""
+    if candidate is None:
+        return None
+
+    def valid(angle: float) -> bool:
+        try:
+            good = bool(plans_valid(turn_to(task, angle)))
+        except PlanInfeasible:
+            good = False
+        progress(f"largest turn, whole pipeline: {math.degrees(angle):.1f} deg "
+                 f"{'VALID' if good else 'not valid'}")
+        return good
+
     angle = candidate
     for _ in range(VERIFY_BACKOFFS):
-        if angle is None:
-            return None
-        try:
-            if plans_valid(turn_to(task, angle)):
-                return angle
-        except PlanInfeasible:
-            pass
+        if valid(angle):
+            return angle
+        hi = angle
         angle *= VERIFY_BACKOFF_FACTOR
-    return None
+    lo, best = 0.0, None
+    for _ in range(ANGLE_SEARCH_STEPS):
+        if best is not None and hi - lo <= ANGLE_SEARCH_TOL:
+            break
+        mid = 0.5 * (lo + hi)
+        if valid(mid):
+            best, lo = mid, mid
+        else:
+            hi = mid
+    return best

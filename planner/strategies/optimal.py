@@ -319,7 +319,8 @@ def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Lim
         progress=context.progress, hint=hint, upper_fails=upper_fails)
     return confirm_largest_turn(
         candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
-                                          search=False).summary["valid"], task)
+                                          search=False).summary["valid"], task,
+        progress=context.progress)
 
 
 def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Limits,

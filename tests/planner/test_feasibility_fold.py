@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from planner.feasibility import ANGLE_SEARCH_TOL, largest_nlp_turn
+from planner.feasibility import (
+    ANGLE_SEARCH_TOL,
+    VERIFY_BACKOFF_FACTOR,
+    VERIFY_BACKOFFS,
+    PlanInfeasible,
+    confirm_largest_turn,
+    largest_nlp_turn,
+)
 from planner.guess import branch_alpha_max, fold_sign
 from planner.model.functions import BedModel
 from planner.params import Bed, Limits, Patient
@@ -117,3 +124,28 @@ def test_a_binding_static_limit_is_not_tried_when_a_hint_lies_below_it():
     tried.clear()
     largest_nlp_turn(solves, 41.5 * DEG, Task.turn("left", 60.0))
     assert tried[0] == pytest.approx(41.5 * DEG)
+
+
+def test_the_largest_turn_is_confirmed_below_the_back_offs_not_reported_as_none():
+    """Found by trying ``--knots 10`` at mu 0.1, FoS 2: the NLP solved up to 27.1 deg, the
+    whole pipeline refused it and its back-offs (to 24.7 deg), and the answer was "no turn
+    at all can be planned" although 20 deg plans VALID. Below the back-offs a bisection now
+    finds the largest turn the pipeline plans, within the search's tolerance."""
+    tried = []
+
+    def plans_valid(task):
+        tried.append(task.angle)
+        if task.angle > 25 * DEG:
+            raise PlanInfeasible("turn", ["deviation_from_plan"])
+        return task.angle <= 20.0 * DEG
+
+    task = Task.turn("left", 40.0)
+    best = confirm_largest_turn(27.1 * DEG, plans_valid, task)
+    backoffs = [27.1 * DEG * VERIFY_BACKOFF_FACTOR ** i for i in range(VERIFY_BACKOFFS)]
+    assert tried[:VERIFY_BACKOFFS] == pytest.approx(backoffs)
+    assert 20.0 * DEG - ANGLE_SEARCH_TOL <= best <= 20.0 * DEG
+    # the first that plans is taken as it is; nothing that plans: None
+    tried.clear()
+    assert confirm_largest_turn(19.0 * DEG, plans_valid, task) == 19.0 * DEG and len(tried) == 1
+    assert confirm_largest_turn(27.1 * DEG, lambda t: False, task) is None
+    assert confirm_largest_turn(None, plans_valid, task) is None

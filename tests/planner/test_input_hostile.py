@@ -353,11 +353,12 @@ def test_plan_json_error_is_the_only_line_on_stderr(tmp_path, capsys):
     patient = tmp_path / "low_mu.toml"
     patient.write_text("a = 0.18\nb = 0.11\nmass = 75.0\nmu = 0.1\n")
     code = plan_main(["plan", "turn", "--side", "left", "--angle-deg", "80", "--patient",
-                      str(patient), "--fos", "2", "--knots", "10", "-o",
-                      str(tmp_path / "p.json"), "--json"])
+                      str(patient), "--fos", "2", "-o", str(tmp_path / "p.json"), "--json"])
     assert code == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and json.loads(err[0])["exit_code"] == 3
+    assert "the largest turn that can be planned" in json.loads(err[0])["error"] + \
+        json.loads(err[0]).get("hint", "")
 
 
 def test_plan_is_never_written_over_a_file_that_is_not_a_plan(turn_plan_file, tmp_path, capsys):
