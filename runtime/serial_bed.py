@@ -384,6 +384,24 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
         if lines is not None:
             lines.close()
         raise
+    try:
+        # a fault latched at the controller refuses the run before the drives are enabled,
+        # as home and jog do (before, the controller's refusal of ENABLE ended it as a halt,
+        # exit 5, without naming the fault); a controller that does not answer is the
+        # executor's to find (no encoder data before the start)
+        from .commissioning import _flag_names, refuse_latched_faults
+        from .drivers.motor_protocol import FaultBit
+
+        try:
+            latched = _flag_names(FaultBit, device.motors.read_status().faults)
+        except _IO:
+            latched = []
+        refuse_latched_faults(latched, "then run it again")
+    except BaseException:
+        device.close()
+        if lines is not None:
+            lines.close()
+        raise
     worker = ReplanWorker(niceness=WORKER_NICENESS)    # behind the real-time loop
     try:
         worker.start(bed)

@@ -225,6 +225,23 @@ def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
 
+def test_execute_with_a_fault_latched_is_refused_up_front(emulator, turn_plan_file, config,
+                                                          tmp_path):
+    """An OVERCURRENT fault latched: ``execute --yes`` went on to the controller's ENABLE,
+    which refused it, and the run ended as a halt (exit 5). It is refused before the drives
+    are enabled now, like home and jog: exit 3, the fault named, the audit line says so."""
+    emulator.controller.inject_fault(FaultBit.OVERCURRENT)
+    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
+                            *ports(emulator), "--yes", "--log", str(tmp_path / "run.jsonl")])
+    assert code == 3, err
+    assert "OVERCURRENT" in err and "clear them at the controller" in err
+    assert len(err.strip().splitlines()) <= 2      # the message and its hint
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+    audit = [json.loads(line) for line in (tmp_path / "logs" / "audit.jsonl").read_text()
+             .splitlines()]
+    assert audit[-1]["outcome"] == "error" and "OVERCURRENT" in audit[-1]["halt_reason"]
+
+
 def test_home_with_a_fault_latched_records_no_zero(emulator, config, tmp_path):
     """An ENCODER fault latched: home wrote homing.json from the faulty angles, exit 0."""
     emulator.controller.inject_fault(FaultBit.ENCODER)
