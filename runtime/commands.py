@@ -92,7 +92,9 @@ def _execute(args, operator) -> int:
         from .replan import compile_ahead
 
         compile_ahead(plan_objects(doc)[1], None if args.json else progress)  # before asking
+        _refuse_if_stopped(operator)     # a stop asked for meanwhile: no question, no motion
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
+        _refuse_if_stopped(operator)
         log = log or _prepared_log(serial_log_path(cfg, args.plan), args.plan)  # always one
         logger.debug("serial execution of %s on %s / %s, log %s", args.plan, args.tracker,
                    args.motors, log)
@@ -110,6 +112,17 @@ def _execute(args, operator) -> int:
         raise ParameterError("--device", args.device, "must be sim or serial")
     cfg.warn_virtual_despite_ports()
     return _execute_virtual(doc, args, operator, log, patient, cfg)
+
+
+def _refuse_if_stopped(operator) -> None:
+    """Before the serial bed's drives are enabled: an operator's stop already asked for (a
+    signal before the question, or in the moment before its own refusal was in place) is a
+    "no" (exit 2, nothing moved); before, the question was asked anyway and a "y" enabled
+    the drives for the stop's few ticks (found by a hostile test)."""
+    from .commissioning import NotConfirmed
+
+    if operator is not None and operator.reason is not None:
+        raise NotConfirmed(f"{operator.reason} before the motion: nothing moved")
 
 
 def _run_serial(doc, args, operator, log, patient, cfg):

@@ -29,6 +29,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -474,17 +475,19 @@ def confirm_text(what: str, args, stdin=None, out=None) -> None:
     if not isatty():
         raise NotConfirmed("will not move the bed without a confirmation",
                            hint="pass --yes (no terminal to ask on)")
-    print(what, file=out)
-    print("Proceed? [y/N] ", end="", file=out, flush=True)
-    answer = _answer(stdin)
+    answer = _answer(stdin, lambda: (print(what, file=out),
+                                     print("Proceed? [y/N] ", end="", file=out, flush=True)))
     if answer not in ("y", "yes"):
         raise NotConfirmed("not confirmed: nothing moved")
 
 
-def _answer(stdin) -> str:
-    """The line typed at the question; Ctrl-C or SIGTERM while it waits is a "no" at once
-    (found by a hostile test: the operator's stop handler took the Ctrl-C, printed "stopping
-    the bed" and the question waited on; a "y" typed then started the motion)."""
+def _answer(stdin, ask: Callable[[], object] = lambda: None) -> str:
+    """The line typed at the question that ``ask()`` shows; Ctrl-C or SIGTERM while it is
+    shown or waits is a "no" at once (found by a hostile test: the operator's stop handler
+    took the Ctrl-C, printed "stopping the bed" and the question waited on; a "y" typed then
+    started the motion). The refusal is in place before the question is shown (a second
+    hostile test: a SIGINT sent as soon as ``Proceed?`` appeared reached the operator's stop
+    handler in 3 of 5 tries, and a "y" then enabled the drives)."""
     import signal
     import threading
 
@@ -495,6 +498,7 @@ def _answer(stdin) -> str:
     main = threading.current_thread() is threading.main_thread()
     previous = {sig: signal.signal(sig, refuse) for sig in sigs} if main else {}
     try:
+        ask()
         return stdin.readline().strip().lower()
     finally:
         for sig, handler in previous.items():

@@ -344,3 +344,54 @@ def test_ctrl_c_at_the_question_is_a_no_at_once(plan_doc):
         with pytest.raises(NotConfirmed, match="SIGINT at the question: nothing moved"):
             confirm(plan_doc, "plan.json", args, stdin=_CtrlCThenYes(""), out=io.StringIO())
         assert operator.reason is None       # the question took it, not the stop handler
+
+
+class _CtrlCWhenAsked(io.StringIO):
+    """An output on which the question's ``Proceed?`` is the moment a SIGINT comes."""
+
+    def write(self, text):
+        import signal
+
+        n = super().write(text)
+        if "Proceed?" in text:
+            signal.raise_signal(signal.SIGINT)
+        return n
+
+
+def test_ctrl_c_as_the_question_appears_is_a_no(plan_doc):
+    """Found by a second hostile test: a SIGINT sent as soon as ``Proceed?`` appeared went to
+    the operator's stop handler in 3 of 5 tries (the question's own refusal was put in place
+    only after it was printed); the question then waited and a y enabled the drives."""
+    from runtime.operator_stop import OperatorStop
+
+    args = type("A", (), {"yes": False})()
+    with OperatorStop() as operator:
+        with pytest.raises(NotConfirmed, match="SIGINT at the question: nothing moved"):
+            confirm(plan_doc, "plan.json", args, stdin=_Tty("y\n"), out=_CtrlCWhenAsked())
+        assert operator.reason is None
+
+
+def test_a_stop_asked_for_before_the_question_moves_nothing(emulator, turn_plan_file,
+                                                            monkeypatch, tmp_path):
+    """A Ctrl-C while ``cradle execute`` prepared the re-plan's NLPs, before the question:
+    the operator's stop was recorded, the question was asked anyway (here --yes) and the
+    drives were enabled for the stop's ticks. Now a "no": exit 2, no ENABLE, no log."""
+    import signal
+
+    from runtime import replan
+
+    real = replan.compile_ahead
+
+    def compile_then_ctrl_c(*a, **k):       # the signal at that moment, then as before
+        out = real(*a, **k)
+        signal.raise_signal(signal.SIGINT)
+        return out
+
+    monkeypatch.setattr(replan, "compile_ahead", compile_then_ctrl_c)
+    log = tmp_path / "run.jsonl"
+    code, out, err = _main(["execute", str(turn_plan_file), *ports(emulator), "--yes",
+                            "--log", str(log)])
+    assert code == 2, err
+    assert "operator stop (SIGINT) before the motion: nothing moved" in err
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+    assert not log.exists() or log.stat().st_size == 0
