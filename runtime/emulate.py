@@ -137,6 +137,8 @@ class BedEmulator:
         """Physics steps started more than one period late (the body lagged the motors)."""
         self.physics_errors: list[str] = []
         self.tracker_hung_up_at: float | None = None
+        self._frozen_pose: tuple[float, float, float] | None = None
+        """The pose a frozen tracker sends (the scenario's ``tracker_freeze_at_s``)."""
         self.controller_silenced_at: float | None = None
         self._record_pose(time.monotonic())
 
@@ -266,6 +268,12 @@ class BedEmulator:
                 if t <= when:
                     pose = ps
                     break
+            freeze = sc.tracker_freeze_at_s
+            if freeze is not None and self.t0 is not None and when - self.t0 >= freeze:
+                # a sensor that lies (the scenario's freeze_at_s): the pose of that instant
+                if self._frozen_pose is None:
+                    self._frozen_pose = pose
+                pose = self._frozen_pose
         x, y, phi = pose
         if sc.tracker_noise_pos_m or sc.tracker_noise_phi:
             n = self.plant.rng.normal(size=3)

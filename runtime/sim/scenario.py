@@ -17,6 +17,8 @@ Example::
     noise_pos_m = 0.0005
     noise_phi_deg = 0.1
     mount = [0.0, 0.11]          # body-frame point of the sensor [m] (upper chest)
+    # freeze_at_s = 2.0          # a sensor that lies: from this time on [s] it sends the
+                                 # pose it had then (fallen off the chest), fresh times
 
     [motors]
     lag_s = 0.03
@@ -50,7 +52,7 @@ from planner.params import GRAVITY, Patient, read_toml
 DISTURBANCE_KINDS = ("moment_pulse", "com_shift", "phi_perturbation")
 SECTION_KEYS = {
     "patient": ("a_factor", "b_factor", "mu_factor", "mass_factor", "com_offset"),
-    "tracker": ("rate_hz", "latency_s", "noise_pos_m", "noise_phi_deg", "mount"),
+    "tracker": ("rate_hz", "latency_s", "noise_pos_m", "noise_phi_deg", "mount", "freeze_at_s"),
     "motors": ("lag_s", "encoder_counts", "torque_gain_error", "torque_noise_nm",
                "drive_friction_nm", "drive_viscous_nms"),
     "sheet": ("mu_kinetic_factor", "stiffness_n"),
@@ -156,6 +158,11 @@ class Scenario:
     tracker_noise_pos_m: float = 0.0
     tracker_noise_phi: float = 0.0
     tracker_mount: tuple[float, float] | None = None
+    tracker_freeze_at_s: float | None = None
+    """A tracker that lies: from this scenario time on [s] (the motion's start is 0) each
+    record carries the sensor pose of that instant, with fresh times and the tracker's
+    noise, as a sensor fallen off the chest onto the mattress would (None: it never
+    does). docs/safety.md H3: the pose check against the plan stops such a run."""
     motor_lag_s: float = 0.03
     encoder_counts: int = 16384
     torque_gain_error: float = 0.1
@@ -214,6 +221,9 @@ class Scenario:
         if self.tracker_mount is not None:
             object.__setattr__(self, "tracker_mount",
                                _pair("scenario.tracker_mount", self.tracker_mount, 0.5))
+        if self.tracker_freeze_at_s is not None:
+            object.__setattr__(self, "tracker_freeze_at_s", _number(
+                "scenario.tracker.freeze_at_s", self.tracker_freeze_at_s, 0.0, MAX_TIME_S, " s"))
         if not isinstance(self.disturbances, tuple) or not all(
                 isinstance(d, Disturbance) for d in self.disturbances):
             raise ParameterError("scenario.disturbances", self.disturbances,
@@ -286,8 +296,8 @@ class Scenario:
                 kw["tracker_noise_phi"] = math.radians(num("tracker", k, v))
             elif k == "mount":
                 kw["tracker_mount"] = pair("tracker", k, v)
-            else:                                   # rate_hz, latency_s, noise_pos_m
-                kw[f"tracker_{k}"] = num("tracker", k, v)
+            else:                                   # rate_hz, latency_s, noise_pos_m,
+                kw[f"tracker_{k}"] = num("tracker", k, v)     # freeze_at_s
         for k, v in tables["motors"].items():
             if k == "lag_s":
                 kw["motor_lag_s"] = num("motors", k, v)

@@ -1,6 +1,7 @@
 """The 6-axis pulsed-DC magnetic tracker on the upper chest (thesis 3.1.2 A), simulated:
 its own rate, a latency, Gaussian noise on position and inclination, and optionally a
-lossy serial line.
+lossy serial line or a freeze (a sensor fallen off the chest, sending the pose of that
+instant with fresh times: :attr:`SimTracker.freeze_at`).
 
 A lossy line (:meth:`SimTracker.set_line_loss`) loses every ``drop_every``-th byte of the
 stream of :data:`RECORD_BYTES`-byte POSITION/ANGLES records, as the tracker emulator's
@@ -30,7 +31,8 @@ class SimTracker:
     lost."""
 
     def __init__(self, rate_hz: float, latency_s: float, noise_pos_m: float, noise_phi: float,
-                 mount: tuple[float, float], rng: np.random.Generator):
+                 mount: tuple[float, float], rng: np.random.Generator,
+                 freeze_at_s: float | None = None):
         self.period = 1.0 / rate_hz
         self.latency = latency_s
         self.noise_pos = noise_pos_m
@@ -44,6 +46,10 @@ class SimTracker:
         self.drop_every = 0
         self._bytes_sent = 0
         self.records_lost = 0
+        self.freeze_at = freeze_at_s
+        """From this time on [s] the records carry the sensor pose of that instant (a
+        sensor fallen off the chest: it lies, with fresh times and its noise); None: never."""
+        self.frozen_pose: tuple[float, float, float] | None = None
 
     def set_line_loss(self, drop_every: int, phase: int = 0) -> None:
         """Lose every ``drop_every``-th byte of the line (0: a clean line); ``phase`` bytes
@@ -74,6 +80,10 @@ class SimTracker:
         """Measure if a sample is due at ``t`` and deliver what has arrived by ``t``."""
         while self.alive and t + 1e-12 >= self.next_t:
             x, y, phi = self.sensor_pose(p_true)
+            if self.freeze_at is not None and self.next_t + 1e-12 >= self.freeze_at:
+                if self.frozen_pose is None:
+                    self.frozen_pose = (x, y, phi)
+                x, y, phi = self.frozen_pose
             n = self.rng.normal(size=3)
             rec = TrackerSample(self.next_t, x + self.noise_pos * n[0], y + self.noise_pos * n[1],
                                 phi + self.noise_phi * n[2])

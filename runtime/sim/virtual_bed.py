@@ -89,7 +89,7 @@ class VirtualBed:
         mount = scenario.tracker_mount or (0.0, planned_patient.b)
         self.tracker = SimTracker(scenario.tracker_rate_hz, scenario.tracker_latency_s,
                                   scenario.tracker_noise_pos_m, scenario.tracker_noise_phi,
-                                  mount, self.rng)
+                                  mount, self.rng, scenario.tracker_freeze_at_s)
         self.tracker_mount = mount
         # the same Function through one packed buffer (no DM conversions: 0.3 ms a tick)
         self._roller_torques = PackedFunction(roller_torque_function(model.bed))

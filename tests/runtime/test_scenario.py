@@ -149,6 +149,8 @@ def test_bad_value_is_named(tmp_path, text, name):
     pytest.param("[patient]\ncom_offset = [[0.0], [0.0]]\n", "com_offset", id="offset-nested"),
     pytest.param("[tracker]\nrate_hz = 1e9\n", "tracker_rate_hz", id="rate-huge"),
     pytest.param("[tracker]\nlatency_s = 20\n", "tracker_latency_s", id="latency-huge"),
+    pytest.param("[tracker]\nfreeze_at_s = -1.0\n", "freeze_at_s", id="freeze-negative"),
+    pytest.param('[tracker]\nfreeze_at_s = "soon"\n', "freeze_at_s", id="freeze-string"),
     pytest.param('[[disturbance]]\nkind = "moment_pulse"\nmoment_nm = 1e6\n',
                  "disturbance.moment_nm", id="moment-huge"),
     pytest.param('[[disturbance]]\nkind = "com_shift"\nshift_m = 5.0\n',
@@ -231,3 +233,25 @@ def test_offset_is_world_horizontal_in_the_body_frame():
 def test_constructor_validates(kwargs):
     with pytest.raises(ParameterError):
         Scenario(**kwargs)
+
+
+def test_a_frozen_tracker_sends_the_pose_of_its_freeze_with_fresh_times(tmp_path):
+    """``[tracker] freeze_at_s``: from then on each record carries the sensor pose of that
+    instant (noise on top), stamped with its own time; before it, the true pose."""
+    import numpy as np
+
+    from runtime.sim.tracker import SimTracker
+
+    sc = Scenario.from_toml(_write(tmp_path, "[tracker]\nfreeze_at_s = 0.1\n"))
+    assert sc.tracker_freeze_at_s == 0.1 and Scenario().tracker_freeze_at_s is None
+    tr = SimTracker(50.0, 0.0, 0.0, 0.0, (0.0, 0.1), np.random.default_rng(0),
+                    sc.tracker_freeze_at_s)
+    records = []
+    for k in range(20):                       # the body turns 1 mrad and moves 1 mm a step
+        t = 0.02 * k
+        tr.update(t, np.array([0.001 * k, 0.2, 0.001 * k, 1.6]))
+        records.append(tr.latest)
+    before, after = records[4], records[5:]   # 0.08 s: true; 0.10 s on: frozen
+    assert before.phi == pytest.approx(0.004) and records[5].phi == pytest.approx(0.005)
+    assert all(r.phi == records[5].phi and r.x == records[5].x for r in after)
+    assert [r.t for r in after] == pytest.approx([0.02 * k for k in range(5, 20)])

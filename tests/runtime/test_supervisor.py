@@ -42,21 +42,6 @@ def _operator(ex):
     ex.supervisor.request_stop("operator stop")
 
 
-def _freeze_tracker(ex):
-    """A tracker that lies: fallen off the chest onto the mattress, it goes on sending the
-    last pose, each record with a fresh time (nothing stale to see)."""
-    import dataclasses
-
-    tracker = ex.device.tracker
-    if getattr(tracker, "frozen", None) is None:
-        tracker.frozen = tracker.latest
-
-        def update(t, p_true):
-            tracker.latest = dataclasses.replace(tracker.frozen, t=t)
-
-        tracker.update = update
-
-
 STOPS = {
     # name: (executor kwargs, scenario, expected words in the reason, stop window [s])
     "tracker": (dict(tick_hook=_after(2.0, _kill_tracker)), None, ("tracker",), (2.0, 2.25)),
@@ -68,7 +53,9 @@ STOPS = {
     "operator": (dict(tick_hook=_after(1.5, _operator)), None, ("operator stop",), (1.49, 1.51)),
     # the turn goes on while the lying tracker says the patient stays: the pose check sees
     # the body "left behind" (the slip observer must not take it for slip and re-plan)
-    "frozen tracker": (dict(tick_hook=_after(2.0, _freeze_tracker)), None,
+    # (a tracker that lies: fallen off the chest onto the mattress, it goes on sending the
+    # pose of that instant, each record with a fresh time: nothing stale to see)
+    "frozen tracker": ({}, Scenario(tracker_freeze_at_s=2.0),
                        ("tracking error", "tracker off the chest"), (2.0, 3.5)),
 }
 MOVING = ("tracker", "following", "margin", "operator", "frozen tracker")
@@ -125,6 +112,33 @@ def test_a_lying_tracker_ends_in_the_stop_not_in_a_re_plan(stop_runs):
     assert bed.slip_total == 0.0 and s["max_slip_mm"] == 0.0
     assert s["slip_detected"] is False and s["replans"] == 0
     assert all(r["state"] in ("tracking", "stopping") for r in res.log)
+
+
+def test_cradle_execute_with_a_frozen_tracker_stops_on_the_pose_check(turn_plan_file,
+                                                                      tmp_path):
+    """The same through the command line: a scenario whose tracker freezes 2 s into the
+    turn (``[tracker] freeze_at_s``); the pose check stops it about a second later, exit 5,
+    naming the tracker as a possible cause; nothing slipped, no slip seen, no re-plan."""
+    import contextlib
+    import io
+    import json
+
+    from runtime.cli import main
+
+    sc = tmp_path / "frozen.toml"
+    sc.write_text("[tracker]\nnoise_pos_m = 0.0005\nnoise_phi_deg = 0.1\nfreeze_at_s = 2.0\n")
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["execute", str(turn_plan_file), "--scenario", str(sc), "--json",
+                     "--log", str(tmp_path / "run.jsonl")])
+    assert code == 5, err.getvalue()
+    s = json.loads(out.getvalue())
+    assert "tracking error" in s["halt_reason"] and "tracker off the chest" in s["halt_reason"]
+    assert s["outcome"] == "stopped" and s["max_slip_mm"] == 0.0
+    assert s["slip_detected"] is False and s["replans"] == 0
+    log = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
+    t_stop = next(r["t"] for r in log if r["state"] == "stopping")
+    assert 2.0 < t_stop < 3.5
 
 
 @pytest.mark.slow
