@@ -423,11 +423,14 @@ class Limits(_Params):
     @property
     def _plausible(self) -> dict[str, tuple[float, float]]:  # type: ignore[override]
         """Each positive limit within a hundredth and ten times its default (a degree given as
-        a radian is 57 times too large); the joint range inside (0, pi); the sheet's angle
-        limits from a tenth of their default to pi (a radian given as a degree, 0.436 for
-        25 deg, is 57 times too small); FoS 1 to 10."""
-        out = {"factor_of_safety": (1.0, 10.0), "theta_min": (0.0, math.pi),
-               "theta_max": (0.0, math.pi),
+        a radian is 57 times too large); the arm range's ends on either side of the vertical,
+        ``theta_min`` in [10, 90] deg and ``theta_max`` in [90, 170] deg (a radian given as
+        a degree, 0.349 for 20 deg, opened the range down to 0.35 deg without a word: found
+        by a hostile test); the sheet's angle limits from a tenth of their default to pi (a
+        radian given as a degree, 0.436 for 25 deg, is 57 times too small); FoS 1 to 10."""
+        out = {"factor_of_safety": (1.0, 10.0),
+               "theta_min": (math.radians(10.0), math.radians(90.0)),
+               "theta_max": (math.radians(90.0), math.radians(170.0)),
                "alpha_min": (math.radians(2.5), math.pi), "alpha_max": (math.radians(10.0), math.pi)}
         for f in fields(self):
             if f.name not in out and f.name not in ("alpha_min", "alpha_max"):

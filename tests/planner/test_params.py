@@ -283,6 +283,10 @@ def test_from_mapping_needs_a_table():
     (Bed, {"sheet_wrap": 1e6}, "bed.sheet_wrap", ["rad"]),
     (Limits, {"theta_rate": 20}, "limits.theta_rate", ["degrees given as radians", "theta_rate_deg"]),
     (Limits, {"theta_max": 160}, "limits.theta_max", ["degrees given as radians"]),
+    # found by a hostile test: both were accepted, the arm range opened to 0.35 or 178 deg
+    (Limits, {"theta_min_deg": 0.349}, "limits.theta_min",
+     ["radians given as degrees", "theta_min = 0.349", "theta_min_deg = 20", "10 to 90 in degrees"]),
+    (Limits, {"theta_max": 3.1}, "limits.theta_max", ["90 to 170 in degrees"]),
     (Limits, {"alpha_min_deg": 0.436}, "limits.alpha_min",
      ["radians given as degrees", "alpha_min = 0.436", "alpha_min_deg = 25", "2.5 to 180 in degrees"]),
     (Limits, {"alpha_max_deg": 1.745}, "limits.alpha_max", ["radians given as degrees"]),
