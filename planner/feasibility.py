@@ -9,6 +9,7 @@ the stage constraints :func:`planner.constraints.stage_constraints`, normalised 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -142,13 +143,19 @@ class RestChecks:
                 stop = rows
         return direction * lo, stop
 
+    def _sheet(self, spec: TaskSpec, patient: Patient, limits: Limits) -> np.ndarray:
+        """The sheet state of a task's start: its own (a task from a known start,
+        :attr:`planner.tasks.Task.start`), else the bed's zero at the start pose."""
+        if spec.sheet is not None:
+            return np.asarray(spec.sheet, float)
+        return self.model.reference_sheet(spec.p_start, patient, limits)
+
     def goal_rest_rows(self, task: Task, patient: Patient, limits: Limits, angle: float):
         """Can the body rest at the end of a turn by ``angle`` [rad]? The goal pose hung just
         clear, for the best of 41 alphas in [alpha_min, alpha_max]: returns
         ``(feasible, rows)`` with the rows violated at the best alpha, worst first."""
-        spec = task_spec(Task(task.kind, task.side, angle, task.dx, task.x_start), patient,
-                         self.bed, limits)
-        sheet = self.model.reference_sheet(spec.p_start, patient, limits)
+        spec = task_spec(turn_to(task, angle), patient, self.bed, limits)
+        sheet = self._sheet(spec, patient, limits)
         best = None
         alphas = np.linspace(limits.alpha_min, limits.alpha_max, 41)
         poses = np.array([[spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0],
@@ -189,10 +196,9 @@ class RestChecks:
         alphas = np.linspace(limits.alpha_min, limits.alpha_max, 41)
         poses, sheet = [], None
         for angle in angles:
-            spec = task_spec(Task(task.kind, task.side, float(angle), task.dx, task.x_start),
-                             patient, self.bed, limits)
+            spec = task_spec(turn_to(task, float(angle)), patient, self.bed, limits)
             if sheet is None:
-                sheet = self.model.reference_sheet(spec.p_start, patient, limits)
+                sheet = self._sheet(spec, patient, limits)
             x = spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0]
             poses += [[x, spec.p_goal[1], spec.p_goal[2], a] for a in alphas]
         try:
@@ -244,8 +250,12 @@ def binding_rows(sol, spec: TaskSpec) -> list[str]:
 
 
 def turn_to(task: Task, angle: float) -> Task:
-    """``task`` with its angle replaced by ``angle`` [rad]."""
-    return Task(task.kind, task.side, angle, task.dx, task.x_start)
+    """``task`` with its angle replaced by ``angle`` [rad], from the same start (its
+    ``x_start``, and its :attr:`~planner.tasks.Task.start` when it has one: before, the
+    start was dropped, so that the largest turn from a ``--from-plan`` start was searched,
+    rest-checked and confirmed from supine at the bed's centre, and the angle it named was
+    then refused for the real start; found by a hostile test)."""
+    return dataclasses.replace(task, angle=angle)
 
 
 def largest_nlp_turn(solves: Callable[[Task], bool], static_limit: float, task: Task,

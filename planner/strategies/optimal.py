@@ -159,7 +159,9 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         alpha_min=spec.alpha_min)
     context.rest.check_start(spec, patient, nlp_limits, sheet)
     nlp = context.nlp
-    mirrored_request = (task.kind in MIRRORED and task.side == "right"
+    # (a task from a known start is solved as it is: its mirror image would need the
+    # start mirrored too, and the mirrored solution never met the real start)
+    mirrored_request = (task.kind in MIRRORED and task.side == "right" and task.start is None
                         and mirror_symmetric(context.bed))
     if mirrored_request:
         left, _, _, left_params = solve_nlp(

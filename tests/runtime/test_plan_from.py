@@ -45,6 +45,31 @@ def test_supine_from_plan_starts_exactly_at_the_turns_end(turn_plan, capsys):
     capsys.readouterr()
 
 
+def test_the_largest_turn_from_a_plans_end_is_searched_from_there(tmp_path, capsys):
+    """Found by a hostile test: a turn --from-plan a transfer's end (the patient 0.239 m off
+    centre) was refused naming a largest turn 0.99 times the request, which was refused in
+    turn, and so on (the search's candidates dropped the start: it was rest-checked and
+    confirmed from supine at the bed's centre). Now it names the largest turn from where
+    the patient is, which plans VALID from there (and agrees with --from-x)."""
+    import json
+
+    moved = tmp_path / "moved.json"
+    assert main(["plan", "transfer", "--dx", "0.239", "-o", str(moved), "--json"]) == 0
+    capsys.readouterr()
+    code = main(["plan", "turn", "--from-plan", str(moved), "--side", "right", "--angle-deg",
+                 "80", "-o", str(tmp_path / "far.json"), "--json"])
+    err = json.loads(capsys.readouterr().err.strip().splitlines()[-1])
+    assert code == 3 and err["exit_code"] == 3
+    largest = float(err["error"].split("is ")[-1].split(" deg")[0])
+    assert 50.0 < largest < 70.0, err["error"]       # 58.4 measured; before: 79.4
+    code = main(["plan", "turn", "--from-plan", str(moved), "--side", "right", "--angle-deg",
+                 str(largest), "-o", str(tmp_path / "largest.json"), "--json"])
+    assert code == 0
+    doc = planfile.load(tmp_path / "largest.json")
+    assert doc["summary"]["valid"] and abs(doc["samples"]["p"][0][0] - 0.239) < 1e-3
+    capsys.readouterr()
+
+
 def test_old_task_documents_still_read():
     d = Task.turn("left", 30).to_dict()
     assert "start" not in d and Task.from_dict(d) == Task.turn("left", 30)
