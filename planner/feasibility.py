@@ -18,7 +18,7 @@ import numpy as np
 from .constraints import StageConstraints, limits_vector
 from .errors import CradleError
 from .model.functions import mapped
-from .params import Bed, Limits, Patient
+from .params import MIN_TURN_DEG, Bed, Limits, Patient
 from .tasks import Task, TaskSpec, task_spec
 
 INFEASIBLE_TOL = 1e-4
@@ -57,7 +57,8 @@ class PlanInfeasible(CradleError):
             hint = ("the largest turn that can be planned under the same limits is "
                     f"{math.degrees(largest_angle):.1f} deg")
         elif what.startswith("turn"):
-            hint = "no turn at all can be planned under these limits"
+            hint = (f"no turn of {MIN_TURN_DEG:g} deg or more can be planned under these "
+                    "limits")
         super().__init__(msg, hint=hint or "relax the limits or change the request")
 
 
@@ -322,7 +323,8 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
     pipeline does plan is found rather than reported as none (measured with ``--knots
     10`` at mu 0.1 and FoS 2: the NLP solved 27.1 deg, the check refused it and the three
     back-offs to 24.7 deg, and "no turn at all can be planned" was printed although 20 deg
-    planned VALID). None only if nothing down to the bisection's floor plans."""
+    planned VALID). None only if nothing down to the bisection's floor (or to
+    :data:`planner.params.MIN_TURN_DEG`, the smallest turn one can ask for) plans."""
     if candidate is None:
         return None
 
@@ -346,6 +348,8 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
         if best is not None and hi - lo <= ANGLE_SEARCH_TOL:
             break
         mid = 0.5 * (lo + hi)
+        if best is None and mid < math.radians(MIN_TURN_DEG):
+            break          # below the smallest turn one can ask for: none (None)
         if valid(mid):
             best, lo = mid, mid
         else:

@@ -43,7 +43,7 @@ from ..fold import FOLD_NODES, NO_FOLD, ceiling_and_folds
 from ..guess import fold_sign, initial_guess, remainder_guess
 from ..model.functions import mapped
 from ..nlp import NLPSolution, Weights, triple_integrator_step
-from ..params import Limits, Patient
+from ..params import MIN_TURN_DEG, Limits, Patient
 from ..refine import refined, refinement
 from ..smoothing import CONTROL_RATE_HZ, SmoothingError, SmoothProfile, smooth
 from ..tasks import Task
@@ -319,10 +319,15 @@ def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Lim
     candidate = largest_nlp_turn(
         lambda t: nlp_plans(context, t, patient, limits, weights), static, task,
         progress=context.progress, hint=hint, upper_fails=upper_fails)
-    return confirm_largest_turn(
+    if candidate is not None and candidate < math.radians(MIN_TURN_DEG):
+        candidate = None
+    best = confirm_largest_turn(
         candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
                                           search=False).summary["valid"], task,
         progress=context.progress)
+    # a turn below the smallest one can ask for is no answer (found by a hostile test: "the
+    # largest turn that can be planned is 0.3 deg", which --angle-deg refuses)
+    return best if best is not None and best >= math.radians(MIN_TURN_DEG) else None
 
 
 def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Limits,
@@ -353,10 +358,13 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         if search else (lambda lim, hint=None: None)
     if task.kind == "transfer":
         max_shift, stop = context.rest.max_transfer_shift(task, patient, limits)
-        progress(f"largest level shift the bed allows: {max_shift:+.3f} m ({', '.join(stop)})")
+        # shown to the millimetre towards the centre (rounded, 0.2399... read "+0.240" and
+        # --dx 0.24 was then refused naming it: found by a hostile test)
+        shown = math.trunc(max_shift * 1000.0) / 1000.0
+        progress(f"largest level shift the bed allows: {shown:+.3f} m ({', '.join(stop)})")
         if abs(task.dx) > abs(max_shift):
             raise PlanInfeasible(f"transfer by {task.dx:+.3f} m (largest shift the bed "
-                                 f"geometry allows: {max_shift:+.3f} m)", stop)
+                                 f"geometry allows: {shown:+.3f} m)", stop)
     if task.kind == "turn":       # every inclination on the way must hold at rest too
         first, rows = context.rest.path_rest_rows(task, patient, limits)
         if first is not None and first < task.angle - 1e-9:

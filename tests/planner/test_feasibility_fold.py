@@ -149,3 +149,20 @@ def test_the_largest_turn_is_confirmed_below_the_back_offs_not_reported_as_none(
     assert confirm_largest_turn(19.0 * DEG, plans_valid, task) == 19.0 * DEG and len(tried) == 1
     assert confirm_largest_turn(27.1 * DEG, lambda t: False, task) is None
     assert confirm_largest_turn(None, plans_valid, task) is None
+
+
+def test_no_largest_turn_below_the_smallest_one_can_ask_for():
+    """Found by a hostile test: with a tight jerk limit the search named 0.3 deg, a turn
+    --angle-deg refuses (at least 1 deg). Below MIN_TURN_DEG the search stops: None."""
+    from planner.params import MIN_TURN_DEG
+
+    tried = []
+
+    def plans_valid(task):
+        tried.append(task.angle)
+        return task.angle <= 0.3 * DEG
+
+    assert confirm_largest_turn(26.6 * DEG, plans_valid, Task.turn("left", 30.0)) is None
+    assert min(tried) >= MIN_TURN_DEG * DEG
+    e = PlanInfeasible("turn by 30.0 deg", ["deviation_from_plan"])
+    assert e.largest_angle is None and "no turn of 1 deg or more" in e.hint

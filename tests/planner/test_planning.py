@@ -110,7 +110,10 @@ def test_transfer_beyond_the_edge_is_infeasible(planner):
     with pytest.raises(PlanInfeasible) as info:
         planner.plan(Task("transfer", dx=0.3))
     assert "edge_right" in info.value.binding
-    assert "0.240" in info.value.message
+    # shown towards the centre (found by a hostile test: the largest shift 0.2399... was
+    # shown as "+0.240", and --dx 0.24 was refused naming it); the shift named plans
+    assert "allows: +0.239 m" in info.value.message
+    assert planner.plan(Task("transfer", dx=0.239)).summary["valid"] is True
 
 
 def test_planner_reuses_its_nlp(planner, turn_plan):
