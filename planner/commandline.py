@@ -364,7 +364,7 @@ def _command_code(args) -> int:
             return _interrupted(args)
         if getattr(args, "json", False):   # one JSON line on stderr
             print(json.dumps({"error": exc.one_line(), "exit_code": exc.exit_code,
-                              "command": args.command}), file=sys.stderr)
+                              "command": args.command, **exc.details()}), file=sys.stderr)
         else:
             print(f"cradle {args.command}: error: {exc.one_line()}", file=sys.stderr)
         return exc.exit_code

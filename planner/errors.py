@@ -24,6 +24,11 @@ class CradleError(Exception):
         """The message and the hint on one line, as the CLI prints it."""
         return f"{self.message}; {self.hint}" if self.hint else self.message
 
+    def details(self) -> dict:
+        """What a subclass carries, as plain JSON for ``--json``'s error line (beside
+        ``error`` and ``exit_code``); none here."""
+        return {}
+
 
 class ParameterError(CradleError, ValueError):
     """A parameter value is invalid: ``name`` = ``value`` fails ``reason``."""

@@ -61,6 +61,12 @@ class PlanInfeasible(CradleError):
                     "limits")
         super().__init__(msg, hint=hint or "relax the limits or change the request")
 
+    def details(self) -> dict:
+        """``binding`` (the limits' names) and, for a turn, ``largest_angle_deg`` (None
+        when nothing of at least 1 deg plans, or not searched) for ``--json``."""
+        return {"binding": list(self.binding), "largest_angle_deg": None
+                if self.largest_angle is None else round(math.degrees(self.largest_angle), 4)}
+
 
 class RestChecks:
     """The stage rows at rest (``pdot = pacc = 0``) for one bed: ``model`` a

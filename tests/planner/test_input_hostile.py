@@ -357,8 +357,12 @@ def test_plan_json_error_is_the_only_line_on_stderr(tmp_path, capsys):
     assert code == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and json.loads(err[0])["exit_code"] == 3
-    assert "the largest turn that can be planned" in json.loads(err[0])["error"] + \
-        json.loads(err[0]).get("hint", "")
+    d = json.loads(err[0])
+    assert "the largest turn that can be planned" in d["error"]
+    # the largest angle and the binding limits as fields of their own (a hostile test: only
+    # inside the message's text before)
+    assert d["binding"] == ["no_slip_-"] and 25.0 < d["largest_angle_deg"] < 35.0
+    assert f"is {d['largest_angle_deg']:.1f} deg" in d["error"]
 
 
 def test_plan_is_never_written_over_a_file_that_is_not_a_plan(turn_plan_file, tmp_path, capsys):
