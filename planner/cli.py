@@ -208,6 +208,13 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"the patient already lies level (phi = {math.degrees(phi):.2f} "
                                  "deg); supine returns from a turn")
         side, angle = ("left" if phi > 0 else "right"), min(abs(phi), math.radians(80.0))
+    elif kind == "recenter" and abs(phi) >= math.radians(0.5):
+        # (found by a hostile test: "the start pose is infeasible; binding limits:
+        # alpha_min", of a start that is the end of a VALID plan)
+        source = "--from-plan" if args.from_plan else "--from-log"
+        raise ParameterError(source, args.from_plan or args.from_log,
+                             f"the patient lies turned (phi = {math.degrees(phi):.1f} deg) and "
+                             f"a recenter starts level: plan supine {source} first")
     return patient, bed, limits, Task(kind=kind, side=side, angle=angle, start=start)
 
 

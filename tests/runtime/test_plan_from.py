@@ -95,6 +95,19 @@ def test_from_plan_refuses_a_level_start_for_supine(tmp_path, capsys):
     assert "already lies level" in capsys.readouterr().err
 
 
+def test_from_plan_refuses_a_turned_start_for_a_recenter(turn_plan, tmp_path, capsys):
+    """A recenter from a turn's end was refused as "the start pose is infeasible; binding
+    limits: alpha_min", of a start that is the end of a VALID plan (a hostile test). It names
+    the reason and what to plan first: exit 2, nothing written."""
+    _, turn = turn_plan
+    capsys.readouterr()
+    out = tmp_path / "r.json"
+    assert main(["plan", "recenter", "--from-plan", str(turn), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "lies turned (phi = 30.0 deg)" in err and "plan supine --from-plan first" in err
+    assert not out.exists()
+
+
 def test_from_plan_refuses_an_angle_for_supine(turn_plan, tmp_path, capsys):
     """A supine from a plan returns from where that plan ends: an --angle-deg given as well
     was silently ignored (found by a hostile test); it is refused."""
