@@ -55,7 +55,8 @@ class PlanInfeasible(CradleError):
         hint = ""
         if largest_angle is not None:
             hint = ("the largest turn that can be planned under the same limits is "
-                    f"{math.degrees(largest_angle):.1f} deg")
+                    f"{math.degrees(largest_angle):.1f} deg (searched to within "
+                    f"{math.degrees(ANGLE_SEARCH_TOL):g} deg; it plans VALID)")
         elif what.startswith("turn"):
             hint = (f"no turn of {MIN_TURN_DEG:g} deg or more can be planned under these "
                     "limits")

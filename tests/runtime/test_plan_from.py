@@ -60,7 +60,7 @@ def test_the_largest_turn_from_a_plans_end_is_searched_from_there(tmp_path, caps
                  "80", "-o", str(tmp_path / "far.json"), "--json"])
     err = json.loads(capsys.readouterr().err.strip().splitlines()[-1])
     assert code == 3 and err["exit_code"] == 3
-    largest = float(err["error"].split("is ")[-1].split(" deg")[0])
+    largest = err["largest_angle_deg"]
     assert 50.0 < largest < 70.0, err["error"]       # 58.4 measured; before: 79.4
     code = main(["plan", "turn", "--from-plan", str(moved), "--side", "right", "--angle-deg",
                  str(largest), "-o", str(tmp_path / "largest.json"), "--json"])
