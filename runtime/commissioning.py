@@ -38,6 +38,9 @@ from planner.cli import LIMITS_HELP
 from planner.commandline import emit, number, progress
 from planner.errors import CradleError, DataError, ParameterError
 
+from .bed_faults import BedRequestError, refuse_latched_faults
+from .bed_faults import flag_names as _flag_names
+
 logger = logging.getLogger(__name__)
 
 JOINT_NAMES = ("theta1", "theta2", "gamma1", "gamma2")
@@ -47,12 +50,6 @@ JOG_FRACTION = 0.25
 JOG_MAX_ROLLER_DEG = 360.0
 """The longest roller jog [deg] (one turn)."""
 JOG_TICK_S = 0.01
-
-
-class BedRequestError(CradleError):
-    """A request the bed cannot do now (a latched fault, a jog out of range): exit 3."""
-
-    exit_code = 3
 
 
 class NotConfirmed(CradleError):
@@ -133,10 +130,6 @@ def _config(args):
     from .config import BedConfig
 
     return BedConfig.load(getattr(args, "config", None))
-
-
-def _flag_names(enum_cls, bits: int) -> list[str]:
-    return [str(f.name) for f in enum_cls if bits & int(f)]
 
 
 def read_state(bed, cfg) -> dict:
@@ -253,17 +246,6 @@ def cmd_home(args) -> int:
          f"{math.degrees(q[3]):.2f} deg (the controller has no zeroing message: the offset "
          f"is recorded in {path})")
     return 0
-
-
-def refuse_latched_faults(faults: list[str], then: str = "then try again",
-                          what: str = "nothing moved") -> None:
-    """A :class:`BedRequestError` (exit 3) naming ``faults`` latched at the controller, if
-    any: ``cradle clear-faults`` cannot clear them (the protocol has no clearing message;
-    before, the dry run's hint sent the operator there)."""
-    if faults:
-        raise BedRequestError(f"faults latched at the controller: {', '.join(faults)}; {what}",
-                              hint="remove the cause and clear them at the controller (the "
-                                   f"protocol has no clearing message); {then}")
 
 
 def cmd_clear_faults(args) -> int:

@@ -389,11 +389,11 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
         # as home and jog do (before, the controller's refusal of ENABLE ended it as a halt,
         # exit 5, without naming the fault); a controller that does not answer is the
         # executor's to find (no encoder data before the start)
-        from .commissioning import _flag_names, refuse_latched_faults
+        from .bed_faults import flag_names, refuse_latched_faults
         from .drivers.motor_protocol import FaultBit
 
         try:
-            latched = _flag_names(FaultBit, device.motors.read_status().faults)
+            latched = flag_names(FaultBit, device.motors.read_status().faults)
         except _IO:
             latched = []
         refuse_latched_faults(latched, "then run it again")
