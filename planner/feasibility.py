@@ -332,7 +332,8 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
     back-offs to 24.7 deg, and "no turn at all can be planned" was printed although 20 deg
     planned VALID). None only if nothing down to the bisection's floor (or to
     :data:`planner.params.MIN_TURN_DEG`, the smallest turn one can ask for) plans."""
-    if candidate is None:
+    floor = math.radians(MIN_TURN_DEG)
+    if candidate is None or candidate < floor:
         return None
 
     def valid(angle: float) -> bool:
@@ -344,8 +345,10 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
                  f"{'VALID' if good else 'not valid'}")
         return good
 
-    angle = candidate
+    angle = hi = candidate
     for _ in range(VERIFY_BACKOFFS):
+        if angle < floor:
+            return None
         if valid(angle):
             return angle
         hi = angle
@@ -355,7 +358,7 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
         if best is not None and hi - lo <= ANGLE_SEARCH_TOL:
             break
         mid = 0.5 * (lo + hi)
-        if best is None and mid < math.radians(MIN_TURN_DEG):
+        if best is None and mid < floor:
             break          # below the smallest turn one can ask for: none (None)
         if valid(mid):
             best, lo = mid, mid

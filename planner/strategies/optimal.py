@@ -43,7 +43,7 @@ from ..fold import FOLD_NODES, NO_FOLD, ceiling_and_folds
 from ..guess import fold_sign, initial_guess, remainder_guess
 from ..model.functions import mapped
 from ..nlp import NLPSolution, Weights, triple_integrator_step
-from ..params import MIN_TURN_DEG, Limits, Patient
+from ..params import Limits, Patient
 from ..refine import refined, refinement
 from ..smoothing import CONTROL_RATE_HZ, SmoothingError, SmoothProfile, smooth
 from ..tasks import Task
@@ -319,15 +319,11 @@ def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Lim
     candidate = largest_nlp_turn(
         lambda t: nlp_plans(context, t, patient, limits, weights), static, task,
         progress=context.progress, hint=hint, upper_fails=upper_fails)
-    if candidate is not None and candidate < math.radians(MIN_TURN_DEG):
-        candidate = None
-    best = confirm_largest_turn(
+    # (none below the smallest turn one can ask for: confirm_largest_turn's floor)
+    return confirm_largest_turn(
         candidate, lambda t: plan_optimal(context, t, patient, limits, weights=weights,
                                           search=False).summary["valid"], task,
         progress=context.progress)
-    # a turn below the smallest one can ask for is no answer (found by a hostile test: "the
-    # largest turn that can be planned is 0.3 deg", which --angle-deg refuses)
-    return best if best is not None and best >= math.radians(MIN_TURN_DEG) else None
 
 
 def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Limits,

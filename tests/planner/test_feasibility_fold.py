@@ -164,5 +164,9 @@ def test_no_largest_turn_below_the_smallest_one_can_ask_for():
 
     assert confirm_largest_turn(26.6 * DEG, plans_valid, Task.turn("left", 30.0)) is None
     assert min(tried) >= MIN_TURN_DEG * DEG
+    tried.clear()       # a candidate below it, or back-offs that would pass below it
+    assert confirm_largest_turn(0.5 * DEG, plans_valid, Task.turn("left", 30.0)) is None
+    assert confirm_largest_turn(1.02 * DEG, plans_valid, Task.turn("left", 30.0)) is None
+    assert min(tried) >= MIN_TURN_DEG * DEG
     e = PlanInfeasible("turn by 30.0 deg", ["deviation_from_plan"])
     assert e.largest_angle is None and "no turn of 1 deg or more" in e.hint
