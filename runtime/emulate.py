@@ -299,6 +299,8 @@ class BedEmulator:
             q = self.plant.motors.q.copy()
             if self.t0 is None and self.controller.enabled:
                 self.t0 = now
+            if self.t0 is not None:      # the scenario's stalled motor, when due
+                self.plant.stall_if_due(now - self.t0)
         t = 0.0 if self.t0 is None else now - self.t0
         with self._body_lock:
             try:

@@ -27,6 +27,8 @@ Example::
     torque_noise_nm = 0.5        # its noise (standard deviation) [N m]
     drive_friction_nm = 0.3      # Coulomb friction of each roller drive [N m]
     drive_viscous_nms = 0.05     # viscous friction of each roller drive [N m s/rad]
+    # stall_at_s = 2.0           # a motor that stalls: from this time on [s] joint
+    # stall_joint = 1            # stall_joint (1-4: theta1, theta2, gamma1, gamma2) is stuck
 
     [sheet]
     mu_kinetic_factor = 0.8      # kinetic over static friction on the skin [-]
@@ -53,7 +55,8 @@ DISTURBANCE_KINDS = ("moment_pulse", "com_shift", "phi_perturbation")
 SECTION_KEYS = {
     "patient": ("a_factor", "b_factor", "mu_factor", "mass_factor", "com_offset"),
     "tracker": ("rate_hz", "latency_s", "noise_pos_m", "noise_phi_deg", "mount", "freeze_at_s"),
-    "motors": ("lag_s", "encoder_counts", "torque_gain_error", "torque_noise_nm",
+    "motors": ("lag_s", "encoder_counts", "torque_gain_error", "torque_noise_nm", "stall_at_s",
+               "stall_joint",
                "drive_friction_nm", "drive_viscous_nms"),
     "sheet": ("mu_kinetic_factor", "stiffness_n"),
 }
@@ -164,6 +167,13 @@ class Scenario:
     noise, as a sensor fallen off the chest onto the mattress would (None: it never
     does). docs/safety.md H3: the pose check against the plan stops such a run."""
     motor_lag_s: float = 0.03
+    motor_stall_at_s: float | None = None
+    """A motor that stalls (a jammed gearbox, an overloaded drive): from this scenario time
+    on [s] joint :attr:`motor_stall_joint` cannot move (its speed limit 0; it decelerates
+    within its acceleration limit and stays); None: never. docs/safety.md H4: the
+    supervisor's following-error check stops such a run."""
+    motor_stall_joint: int = 1
+    """Which joint stalls: 1-4 for ``theta1, theta2, gamma1, gamma2``."""
     encoder_counts: int = 16384
     torque_gain_error: float = 0.1
     """The roller motors' torque measurement (from their currents) has a gain error drawn
@@ -221,6 +231,13 @@ class Scenario:
         if self.tracker_mount is not None:
             object.__setattr__(self, "tracker_mount",
                                _pair("scenario.tracker_mount", self.tracker_mount, 0.5))
+        if self.motor_stall_at_s is not None:
+            object.__setattr__(self, "motor_stall_at_s", _number(
+                "scenario.motors.stall_at_s", self.motor_stall_at_s, 0.0, MAX_TIME_S, " s"))
+        j = self.motor_stall_joint
+        if isinstance(j, bool) or not isinstance(j, int) or not 1 <= j <= 4:
+            raise ParameterError("scenario.motors.stall_joint", j,
+                                 "must be 1, 2, 3 or 4 (theta1, theta2, gamma1, gamma2)")
         if self.tracker_freeze_at_s is not None:
             object.__setattr__(self, "tracker_freeze_at_s", _number(
                 "scenario.tracker.freeze_at_s", self.tracker_freeze_at_s, 0.0, MAX_TIME_S, " s"))
@@ -299,8 +316,8 @@ class Scenario:
             else:                                   # rate_hz, latency_s, noise_pos_m,
                 kw[f"tracker_{k}"] = num("tracker", k, v)     # freeze_at_s
         for k, v in tables["motors"].items():
-            if k == "lag_s":
-                kw["motor_lag_s"] = num("motors", k, v)
+            if k in ("lag_s", "stall_at_s", "stall_joint"):
+                kw[f"motor_{k}"] = num("motors", k, v, int if k == "stall_joint" else float)
             else:                                   # encoder_counts and the torque sensing
                 kw[k] = num("motors", k, v, int if k == "encoder_counts" else float)
         for k, v in tables["sheet"].items():

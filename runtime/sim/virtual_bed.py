@@ -120,6 +120,7 @@ class VirtualBed:
 
     def wait_until(self, t: float) -> None:
         t0 = time.perf_counter()
+        self.stall_if_due(t)      # (a stall within this step holds the joint for all of it)
         n = 0
         while self.t + MOTOR_STEP_S <= t + 1e-12:
             self.t += MOTOR_STEP_S
@@ -128,6 +129,14 @@ class VirtualBed:
         self._settle_or_fault(self.t)
         self.tracker.update(self.t, self.p_true)
         self.plant_time_s += time.perf_counter() - t0
+
+    def stall_if_due(self, t: float) -> None:
+        """The scenario's stalled motor (:attr:`Scenario.motor_stall_at_s`) at scenario time
+        ``t`` [s]: from then on its joint's speed limit is 0 (it decelerates within its
+        acceleration limit and stays)."""
+        stall = self.scenario.motor_stall_at_s
+        if stall is not None and t + 1e-12 >= stall:
+            self.motors.vmax[self.scenario.motor_stall_joint - 1] = 0.0
 
     def fast_forward(self, t: float) -> None:
         """Jump the clock to ``t`` with the motors holding still (a dwell between motions):

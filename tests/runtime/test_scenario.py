@@ -99,7 +99,7 @@ def test_every_table_key_the_hint_names_is_read_in_its_table(tmp_path):
     """SECTION_KEYS (the hint's list) and the reader agree: each key, in its table, is read."""
     values = {"com_offset": "[0.0, 0.0]", "mount": "[0.0, 0.11]", "encoder_counts": "16384",
               "stiffness_n": "20000.0", "mu_kinetic_factor": "0.8", "rate_hz": "50.0",
-              "lag_s": "0.03", **{k: "1.0" for k in ("a_factor", "b_factor", "mu_factor",
+              "lag_s": "0.03", "stall_joint": "1", **{k: "1.0" for k in ("a_factor", "b_factor", "mu_factor",
                                                      "mass_factor")}}
     for table, keys in scenario_module.SECTION_KEYS.items():
         for key in keys:
@@ -150,6 +150,9 @@ def test_bad_value_is_named(tmp_path, text, name):
     pytest.param("[tracker]\nrate_hz = 1e9\n", "tracker_rate_hz", id="rate-huge"),
     pytest.param("[tracker]\nlatency_s = 20\n", "tracker_latency_s", id="latency-huge"),
     pytest.param("[tracker]\nfreeze_at_s = -1.0\n", "freeze_at_s", id="freeze-negative"),
+    pytest.param("[motors]\nstall_joint = 5\n", "stall_joint", id="stall-joint-5"),
+    pytest.param("[motors]\nstall_joint = 1.0\n", "stall_joint", id="stall-joint-float"),
+    pytest.param("[motors]\nstall_at_s = -2\n", "stall_at_s", id="stall-negative"),
     pytest.param('[tracker]\nfreeze_at_s = "soon"\n', "freeze_at_s", id="freeze-string"),
     pytest.param('[[disturbance]]\nkind = "moment_pulse"\nmoment_nm = 1e6\n',
                  "disturbance.moment_nm", id="moment-huge"),
@@ -255,3 +258,25 @@ def test_a_frozen_tracker_sends_the_pose_of_its_freeze_with_fresh_times(tmp_path
     assert before.phi == pytest.approx(0.004) and records[5].phi == pytest.approx(0.005)
     assert all(r.phi == records[5].phi and r.x == records[5].x for r in after)
     assert [r.t for r in after] == pytest.approx([0.02 * k for k in range(5, 20)])
+
+
+def test_a_stalled_motor_stops_its_joint_from_its_time_on(tmp_path, plan_doc, sim_model,
+                                                          sim_forward):
+    """``[motors] stall_at_s, stall_joint``: from then on that joint cannot move (its speed
+    limit 0); the others keep theirs."""
+    import numpy as np
+
+    from planner.planfile import plan_objects
+    from runtime.sim.virtual_bed import VirtualBed
+
+    sc = Scenario.from_toml(_write(tmp_path, "[motors]\nstall_at_s = 0.05\nstall_joint = 3\n"))
+    assert (sc.motor_stall_at_s, sc.motor_stall_joint) == (0.05, 3)
+    patient, _, limits = plan_objects(plan_doc)
+    bed = VirtualBed(sim_model, patient, limits, sc, np.asarray(plan_doc["samples"]["p"][0]),
+                     forward=sim_forward)
+    vmax = bed.motors.vmax.copy()
+    bed.wait_until(0.04)
+    assert np.array_equal(bed.motors.vmax, vmax)
+    bed.wait_until(0.06)
+    assert bed.motors.vmax[2] == 0.0 and np.array_equal(np.delete(bed.motors.vmax, 2),
+                                                        np.delete(vmax, 2))

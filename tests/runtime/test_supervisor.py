@@ -34,10 +34,6 @@ def _kill_tracker(ex):
     ex.device.tracker.alive = False
 
 
-def _stall_motor_1(ex):
-    ex.device.motors.vmax[0] = 0.0
-
-
 def _operator(ex):
     ex.supervisor.request_stop("operator stop")
 
@@ -45,7 +41,8 @@ def _operator(ex):
 STOPS = {
     # name: (executor kwargs, scenario, expected words in the reason, stop window [s])
     "tracker": (dict(tick_hook=_after(2.0, _kill_tracker)), None, ("tracker",), (2.0, 2.25)),
-    "following": (dict(tick_hook=_after(2.0, _stall_motor_1)), None,
+    # (a motor that stalls: the scenario's motors.stall_at_s, joint 1)
+    "following": ({}, Scenario(motor_stall_at_s=2.0, motor_stall_joint=1),
                   ("following error", "joint 1"), (2.0, 4.0)),
     "edge": (dict(supervisor=SupervisorConfig(min_edge_distance=0.5)), None, ("edge",),
              (0.0, 0.05)),
@@ -114,31 +111,38 @@ def test_a_lying_tracker_ends_in_the_stop_not_in_a_re_plan(stop_runs):
     assert all(r["state"] in ("tracking", "stopping") for r in res.log)
 
 
-def test_cradle_execute_with_a_frozen_tracker_stops_on_the_pose_check(turn_plan_file,
-                                                                      tmp_path):
+@pytest.mark.parametrize("text, words, window", [
+    ("[tracker]\nnoise_pos_m = 0.0005\nnoise_phi_deg = 0.1\nfreeze_at_s = 2.0\n",
+     ("tracking error", "tracker off the chest"), (2.0, 3.5)),
+    ("[motors]\nstall_at_s = 2.0\nstall_joint = 1\n", ("following error on joint 1",),
+     (2.0, 3.0))], ids=["frozen tracker", "stalled motor"])
+def test_cradle_execute_stops_a_lying_tracker_and_a_stalled_motor(turn_plan_file, tmp_path,
+                                                                  text, words, window):
     """The same through the command line: a scenario whose tracker freezes 2 s into the
-    turn (``[tracker] freeze_at_s``); the pose check stops it about a second later, exit 5,
-    naming the tracker as a possible cause; nothing slipped, no slip seen, no re-plan."""
+    turn (``[tracker] freeze_at_s``: the pose check stops it about a second later, naming
+    the tracker as a possible cause), or whose arm motor 1 stalls then (``[motors]
+    stall_at_s``: the following-error check); exit 5, nothing slipped, no slip seen, no
+    re-plan."""
     import contextlib
     import io
     import json
 
     from runtime.cli import main
 
-    sc = tmp_path / "frozen.toml"
-    sc.write_text("[tracker]\nnoise_pos_m = 0.0005\nnoise_phi_deg = 0.1\nfreeze_at_s = 2.0\n")
+    sc = tmp_path / "scenario.toml"
+    sc.write_text(text)
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(["execute", str(turn_plan_file), "--scenario", str(sc), "--json",
                      "--log", str(tmp_path / "run.jsonl")])
     assert code == 5, err.getvalue()
     s = json.loads(out.getvalue())
-    assert "tracking error" in s["halt_reason"] and "tracker off the chest" in s["halt_reason"]
+    assert all(w in s["halt_reason"] for w in words), s["halt_reason"]
     assert s["outcome"] == "stopped" and s["max_slip_mm"] == 0.0
     assert s["slip_detected"] is False and s["replans"] == 0
     log = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
     t_stop = next(r["t"] for r in log if r["state"] == "stopping")
-    assert 2.0 < t_stop < 3.5
+    assert window[0] < t_stop < window[1]
 
 
 @pytest.mark.slow
