@@ -8,7 +8,11 @@ serialized (``casadi.Function.serialize``) into the cache directory of
 :func:`planner.nlp_codegen.cache_dir` and read back in about a tenth of that time.
 
 One file per kind of functions and key, ``functions-<kind>-<key>.bin``: a JSON header line
-(the names, their sizes and the SHA-256 of the payload), then the serialized functions. The
+(the kind and key it was written for, the names, their sizes and the SHA-256 of the key and
+the payload), then the serialized functions. A file whose header names another kind or key
+is not used (found by a hostile test: another bed's file copied in under this bed's name
+passed its own checksum, and ``cradle plan`` planned and checked with the other bed's
+physics, VALID, exit 0). The
 key hashes the kind, the bed geometry, the model's source files
 (:data:`planner.nlp_codegen.SOURCES`: an edit there cannot re-use a stale file) and those
 of the module that builds them (the executor's tick function, the slip observer's
@@ -36,7 +40,7 @@ import casadi as ca
 
 from .interrupts import interruptible
 
-FORMAT = "functions-1"
+FORMAT = "functions-2"
 """Version of the file layout: bump it when the layout changes."""
 ENV = "CRADLE_FUNCTION_CACHE"
 """Environment variable: ``0`` builds the functions in every process (no cache)."""
@@ -82,14 +86,15 @@ def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
         return build()      # the reference: built here, interpreted
     from .nlp_codegen import cache_dir
 
-    stem = f"functions-{kind}-{cache_key(kind, bed, sources)}"
+    key = cache_key(kind, bed, sources)
+    stem = f"functions-{kind}-{key}"
     path = cache_dir() / f"{stem}.bin"
     memo = _MEMORY.get(str(path))
     if memo is None:
-        memo = _read(path)
+        memo = _read(path, kind, key)
         if memo is None:
             memo = build()
-            _write(path, memo)
+            _write(path, memo, kind, key)
         _MEMORY[str(path)] = memo
     functions = dict(memo)
     if not compiled:
@@ -104,8 +109,14 @@ def cached_functions(kind: str, bed, build: Callable[[], dict[str, ca.Function]]
     return dict(_MEMORY[key])
 
 
-def _read(path: Path) -> dict[str, ca.Function] | None:
-    """The functions in ``path``, or None if it is missing or anything about it is wrong."""
+def _checksum(kind: str, key: str, payload: bytes) -> str:
+    """SHA-256 of what a file is for (``kind``, ``key``) and of its payload."""
+    return hashlib.sha256(f"{kind}\n{key}\n".encode() + payload).hexdigest()
+
+
+def _read(path: Path, kind: str, key: str) -> dict[str, ca.Function] | None:
+    """The functions in ``path``, written for ``kind`` and ``key``; None if it is missing,
+    for another kind or key, or anything else about it is wrong."""
     from .nlp_codegen import private
 
     with interruptible():   # a Ctrl-C here is not taken for a bad cache
@@ -115,7 +126,8 @@ def _read(path: Path) -> dict[str, ca.Function] | None:
             data = path.read_bytes()
             head, _, payload = data.partition(b"\n")
             header = json.loads(head)
-            if header.get("format") != FORMAT or hashlib.sha256(payload).hexdigest() != header["sha256"]:
+            if header.get("format") != FORMAT or header.get("kind") != kind or \
+                    header.get("key") != key or _checksum(kind, key, payload) != header["sha256"]:
                 return None
             out, at = {}, 0
             for name, size in zip(header["names"], header["sizes"]):
@@ -129,13 +141,13 @@ def _read(path: Path) -> dict[str, ca.Function] | None:
             return None
 
 
-def _write(path: Path, functions: dict[str, ca.Function]) -> None:
+def _write(path: Path, functions: dict[str, ca.Function], kind: str, key: str) -> None:
     from .nlp_codegen import _atomic_write
 
     blobs = [f.serialize().encode() for f in functions.values()]
     payload = b"".join(blobs)
-    header = {"format": FORMAT, "names": list(functions), "sizes": [len(b) for b in blobs],
-              "sha256": hashlib.sha256(payload).hexdigest()}
+    header = {"format": FORMAT, "kind": kind, "key": key, "names": list(functions),
+              "sizes": [len(b) for b in blobs], "sha256": _checksum(kind, key, payload)}
     try:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         _atomic_write(path, json.dumps(header).encode() + b"\n" + payload)

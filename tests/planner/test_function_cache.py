@@ -82,6 +82,34 @@ def test_another_bed_has_another_key(cache, bed):
     assert len(list(cache.glob("functions-bed-model-*.bin"))) == 2
 
 
+def kind_and_key(path):
+    """``(kind, key)`` of a cache file named ``functions-<kind>-<key>.bin``."""
+    kind, key = path.stem[len("functions-"):].rsplit("-", 1)
+    return kind, key
+
+
+def test_another_beds_file_under_this_beds_name_is_not_used(cache, monkeypatch, bed):
+    """Found by a hostile test: another bed's file (arms 2 cm longer) copied in under this
+    bed's file name passed its own checksum; cradle plan then planned and checked with the
+    other bed's physics (VALID, exit 0; the plan 30 mm off with a good cache). The header
+    names the kind and key it was written for, the checksum covers them: such a file is
+    rebuilt, and the functions are this bed's."""
+    other = dataclasses.replace(bed, arm1=bed.arm1 + 0.02, arm2=bed.arm2 + 0.02)
+    BedModel(bed)
+    BedModel(other)
+    mine = cache / f"functions-bed-model-{function_cache.cache_key('bed-model', bed)}.bin"
+    theirs = cache / f"functions-bed-model-{function_cache.cache_key('bed-model', other)}.bin"
+    good = mine.read_bytes()
+    mine.write_bytes(theirs.read_bytes())
+    assert function_cache._read(mine, *kind_and_key(mine)) is None
+    assert function_cache._read(theirs, *kind_and_key(theirs)) is not None
+    function_cache._MEMORY.clear()
+    model = BedModel(bed)                       # rebuilt from this bed, the file written again
+    assert mine.read_bytes() == good
+    built = _built(monkeypatch, lambda: BedModel(bed))
+    _same_values(built.jac_q_p, model.jac_q_p, np.random.default_rng(0))
+
+
 @pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "garbage header"])
 def test_a_damaged_cache_file_is_rebuilt_not_used(cache, monkeypatch, bed, damage):
     BedModel(bed)
@@ -97,7 +125,7 @@ def test_a_damaged_cache_file_is_rebuilt_not_used(cache, monkeypatch, bed, damag
     else:
         raw[:1] = b"["
     path.write_bytes(bytes(raw))
-    assert function_cache._read(path) is None
+    assert function_cache._read(path, *kind_and_key(path)) is None
     function_cache._MEMORY.clear()
     model = BedModel(bed)                       # rebuilt, and the file written again
     assert path.read_bytes() == good

@@ -215,10 +215,11 @@ def test_the_nlp_library_is_not_compiled_into_a_folder_others_may_write(cache, b
 def test_a_serialized_function_file_others_may_write_is_not_read(cache, monkeypatch, bed):
     BedModel(bed)
     path = next(cache.glob("functions-bed-model-*.bin"))
+    kind, key = path.stem[len("functions-"):].rsplit("-", 1)
     path.chmod(0o666)
-    assert function_cache._read(path) is None
+    assert function_cache._read(path, kind, key) is None
     path.chmod(0o644)
-    assert function_cache._read(path) is not None
+    assert function_cache._read(path, kind, key) is not None
 
 
 def test_the_command_line_says_when_it_compiles_the_model(cache, monkeypatch, turn_plan_file):
@@ -321,9 +322,9 @@ def test_a_ctrl_c_while_a_cached_library_is_checked_is_not_taken_for_a_bad_libra
             nlp_codegen.agrees("nlp.so", {"x": x, "p": p, "f": ca.sumsqr(x), "g": x * p}, 1)
     else:
         cache.mkdir(mode=0o700, parents=True, exist_ok=True)
-        function_cache._write(cache / "f.bin", {"moment": model.moment})
-        assert function_cache._read(cache / "f.bin") is not None
+        function_cache._write(cache / "f.bin", {"moment": model.moment}, "k", "0")
+        assert function_cache._read(cache / "f.bin", "k", "0") is not None
         monkeypatch.setattr(function_cache.ca.Function, "deserialize",
                             staticmethod(_interrupted_inside_casadi))
         with pytest.raises(KeyboardInterrupt):
-            function_cache._read(cache / "f.bin")
+            function_cache._read(cache / "f.bin", "k", "0")
