@@ -4,19 +4,21 @@ positions and dwell times, planned and executed in turn.
 A programme is a list of steps ``(position, angle, dwell)``: ``supine``, ``left`` or
 ``right``, the tilt [rad] (none for supine: a supine step that names an angle is refused)
 and the dwell [s] (1 to 360 minutes; the thesis's example is 30 minutes each of supine,
-left and right). The runner moves the patient from the current
-position to the next (supine -> side: a turn; side -> supine: back; side -> other side:
-back, then a turn), holds for the dwell while it keeps watching the patient (every
-:data:`WATCH_INTERVAL_S` of bed time) and re-centres them when they drift towards an edge,
-and reports turns done, due and overdue. Every motion of the programme is planned before
-anything moves (:meth:`ScheduleRunner.plan_programme`: a step that cannot be planned is
-refused at once, :class:`ProgrammeInfeasible`) and re-used (the planner's check runs on
-each); a step to the side the patient lies on at another angle goes back to supine and
-turns anew. The programme ends at its duration, within a dwell too. A stop request
-(SIGINT/SIGTERM in the CLI) ends it cleanly after the current motion has come to rest, and
-starts no motion after it. Earlier files in the log folder (a previous schedule's plans,
-runs and event log) are moved into a folder ``earlier-<time>`` inside it, never written
-over.
+left and right). The runner moves the patient from the current position to the next
+(supine -> side: a turn; side -> supine: back; side -> other side: back, then a turn),
+holds for the dwell while it keeps watching the patient (every :data:`WATCH_INTERVAL_S` of
+bed time) and re-centres them when they drift towards an edge, and reports turns done, due
+and overdue. Every motion of the programme is planned before anything moves
+(:meth:`ScheduleRunner.plan_programme`: a step that cannot be planned is refused at once,
+:class:`ProgrammeInfeasible`) and re-used (the planner's check runs on each) — from the
+bed's centre: a patient found 5 mm or more off it when a motion is due, and a re-centring,
+are planned then, for where the patient lies (a step that cannot be planned from there
+halts the programme with the patient at rest); a step to the side the patient lies on at
+another angle goes back to supine and turns anew. The programme ends at its duration,
+within a dwell too. A stop request (SIGINT/SIGTERM in the CLI) ends it cleanly after the
+current motion has come to rest, and starts no motion after it. Earlier files in the log
+folder (a previous schedule's plans, runs and event log) are moved into a folder
+``earlier-<time>`` inside it, never written over.
 
 ``time_scale``: bed time runs this many times faster than the wall clock (the virtual bed
 runs as fast as it can; the runner waits when it would run ahead of the scale).
@@ -160,8 +162,11 @@ class Schedule:
         if data:
             k = sorted(data)[0]
             raise ParameterError(f"schedule.{k}", data[k], "unknown key")
-        if not (math.isfinite(hours) and 0 < hours <= 24 * 14):
-            raise ParameterError("schedule.duration_h", hours, "must lie in (0, 336]")
+        if not (math.isfinite(hours) and DWELL_MIN_S / 3600 <= hours <= 24 * 14):
+            # (a hostile test: 1e-12 h, 3.6 ns, was accepted and turned the patient)
+            raise ParameterError("schedule.duration_h", hours,
+                                 f"must lie in [{DWELL_MIN_S / 3600:.4g}, 336] hours (one "
+                                 "minute, the shortest dwell, to two weeks)")
         return cls(tuple(steps), hours * 3600.0)
 
     @classmethod

@@ -100,6 +100,11 @@ def test_schedule_toml(tmp_path):
     pytest.param('[[step]]\nposition = "left"\ndwell_min = {a = 1}\n', "dwell_min", id="dwell-table"),
     pytest.param('duration_h = "2"\n[[step]]\nposition = "left"\n', "duration_h", id="hours-string"),
     pytest.param('duration_h = 1e9\n[[step]]\nposition = "left"\n', "duration_h", id="hours-huge"),
+    # a hostile test: 3.6 ns was accepted and the programme's first turn made
+    pytest.param('duration_h = 1e-12\n[[step]]\nposition = "left"\n', "duration_h",
+                 id="hours-tiny"),
+    pytest.param('duration_h = 0.01\n[[step]]\nposition = "left"\n', "duration_h",
+                 id="hours-below-a-minute"),
     pytest.param('[[step]]\nposition = "left"\nangle_deg = nan\n', "angle_deg", id="angle-nan"),
     pytest.param("".join('[[step]]\nposition = "left"\n' for _ in range(101)), "schedule.step",
                  id="too-many-steps"),
