@@ -95,6 +95,15 @@ def slsqp_solve(planner: Planner, task: Task, patient: Patient, limits: Limits, 
             "ipopt_duration_s": sol_ref.duration}
 
 
+def _slsqp_ratio(r: dict) -> str:
+    """SLSQP's time over IPOPT's, only for an SLSQP run that solved the NLP (a run that
+    stopped, e.g. "Singular matrix C in LSQ subproblem" after one iteration, is no
+    comparison: its ratio was printed as if it were, sessions 11 to 14)."""
+    if not r["success"]:
+        return "SLSQP did not solve it: no ratio"
+    return f"ratio {r['time_s'] / r['ipopt_time_s']:.0f}x"
+
+
 def phi_lower_bound(angle: float, limits: Limits) -> float:
     """Time-optimal rest-to-rest profile of phi alone under the comfort limits (ruckig)."""
     from ruckig import InputParameter, Result, Ruckig, Trajectory
@@ -540,13 +549,11 @@ def run() -> dict:
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
     print(f"SLSQP + finite differences, 20 knots {r20['time_s']:8.3f} s   ({r20['iterations']} iterations, "
-          f"{r20['message']}); "
-          f"IPOPT same NLP {r20['ipopt_time_s']:.3f} s; ratio {r20['time_s'] / r20['ipopt_time_s']:.0f}x")
+          f"{r20['message']}); IPOPT same NLP {r20['ipopt_time_s']:.3f} s; {_slsqp_ratio(r20)}")
     r_def = slsqp_solve(planner, task, patient, limits, SLSQP_BUDGET_S)
     print(f"SLSQP + finite differences, {planner.n_intervals} knots {r_def['time_s']:8.3f} s   "
-          f"({r_def['iterations']} iterations, "
-          f"{r_def['message']}); "
-          f"IPOPT {r_def['ipopt_time_s']:.3f} s; ratio {r_def['time_s'] / r_def['ipopt_time_s']:.0f}x")
+          f"({r_def['iterations']} iterations, {r_def['message']}); "
+          f"IPOPT {r_def['ipopt_time_s']:.3f} s; {_slsqp_ratio(r_def)}")
     return {"build_s": build, "cold_s": cold, "warm_s": warm.solve_time_s,
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
