@@ -13,6 +13,7 @@ motion stays on one side of the fold of the equilibrium (``sign det dq/dp`` cons
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -286,7 +287,8 @@ def task_violations(task, patient: Patient, bed, limits: Limits, p_replayed: np.
                     t: np.ndarray) -> list[dict]:
     """A plan against the ``task`` (:class:`planner.tasks.Task`) its document says it carries
     out for ``patient`` on ``bed`` under ``limits``: its samples start at
-    ``t = 0`` (``time_origin``, the excess in seconds) and follow one sampling period, the last
+    ``t = 0`` (``time_origin``, the excess in seconds) and follow one sampling period, at
+    most the control period (:data:`planner.smoothing.CONTROL_RATE_HZ`), the last
     step perhaps shorter (``sample_spacing``: a file whose last sample was moved to
     ``t = 1e9 s`` passed the replay and ran for 200 000 ticks), and the replayed pose ``p_replayed``
     (n, 4) starts where the task starts (``task_start``: ``x_c`` and ``phi``) and ends at
@@ -295,17 +297,23 @@ def task_violations(task, patient: Patient, bed, limits: Limits, p_replayed: np.
     fraction of that). Without this a file whose task says a 60-degree turn (or a right
     turn) while its motion turns 30 degrees left, or whose samples stop after the first two,
     was VALID."""
+    from .smoothing import CONTROL_RATE_HZ
     from .tasks import task_spec
 
     out: list[dict] = []
     if abs(float(t[0])) > 1e-9:
         out.append({"limit": "time_origin", "excess": abs(float(t[0])), "t_s": float(t[0])})
-    if len(t) > 2:      # one sampling period throughout (the last step may be shorter)
+    if len(t) > 1:
+        # one sampling period throughout (the last step may be shorter), and no longer than
+        # the control period: the replay judges the samples only, and the executor plays
+        # the motion between them (found by a hostile test: a plan thinned to its first and
+        # last samples, re-signed, was VALID and ran 6.7 s unchecked; about 12 samples too)
         dt = np.diff(t)
-        period = float(np.median(dt))
+        period = float(np.median(dt)) if len(t) > 2 else math.inf
+        bound = min(period, 1.0 / CONTROL_RATE_HZ)
         worst = int(np.argmax(dt))
-        if not dt[worst] <= period * (1.0 + 1e-6):
-            out.append({"limit": "sample_spacing", "excess": float(dt[worst] / period - 1.0),
+        if not dt[worst] <= bound * (1.0 + 1e-6):
+            out.append({"limit": "sample_spacing", "excess": float(dt[worst] / bound - 1.0),
                         "t_s": float(t[worst])})
     spec = task_spec(task, patient, bed, limits)
     tol = np.array([MAX_DEVIATION_M, MAX_DEVIATION_M, MAX_DEVIATION_RAD, MAX_DEVIATION_RAD])

@@ -304,8 +304,11 @@ def violation_text(v: dict) -> str:
                 f"({1 + v['excess']:.3g} times the allowed deviation of "
                 f"{1e3 * MAX_DEVIATION_M:g} mm / {math.degrees(MAX_DEVIATION_RAD):g} deg){when}")
     if v["limit"] == "sample_spacing":
+        from .smoothing import CONTROL_RATE_HZ
+
         return (f"sample_spacing: a step between samples {1 + v['excess']:.3g} times the "
-                f"plan's sampling period{when}")
+                f"plan's sampling period (at most the {1e3 / CONTROL_RATE_HZ:g} ms control "
+                f"period: the replay judges the samples only){when}")
     if v["limit"] == "time_origin":
         return f"time_origin: the samples start at t = {v['t_s']:.6g} s, not at 0"
     if v["limit"] == "replay_unconverged":

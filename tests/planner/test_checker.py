@@ -179,6 +179,17 @@ def _samples_cut(doc, n):
             doc["samples"][k] = [r[:n] for r in v]
 
 
+def _samples_thinned(doc, step):
+    """Keep every ``step``-th sample, and the last."""
+    m = len(doc["samples"]["t"])
+    keep = sorted(set(range(0, m, step)) | {m - 1})
+    for k, v in doc["samples"].items():
+        if isinstance(v, list) and len(v) == m:
+            doc["samples"][k] = [v[i] for i in keep]
+        elif isinstance(v, list) and v and all(isinstance(r, list) and len(r) == m for r in v):
+            doc["samples"][k] = [[r[i] for i in keep] for r in v]
+
+
 @pytest.mark.parametrize("name, edit, limit", [
     ("right", lambda d: d["task"].update(side="right"), "task_goal"),
     ("sixty", lambda d: d["task"].update(angle=math.radians(60.0), angle_deg=60.0), "task_goal"),
@@ -186,6 +197,10 @@ def _samples_cut(doc, n):
     ("late", lambda d: d["samples"].update(t=[t + 1e6 for t in d["samples"]["t"]]), "time_origin"),
     ("supine", lambda d: d["task"].update(kind="supine"), "task_start"),
     ("last_late", lambda d: d["samples"]["t"].__setitem__(-1, 1e9), "sample_spacing"),
+    # a second hostile test: thinned to its first and last samples (6.7 s apart), or to
+    # every 60th, re-signed: VALID, and execute ran it 6.7 s unchecked between the samples
+    ("first_and_last", lambda d: _samples_thinned(d, 10 ** 6), "sample_spacing"),
+    ("every_60th", lambda d: _samples_thinned(d, 60), "sample_spacing"),
 ])
 def test_a_plan_whose_motion_is_not_its_task_is_invalid(turn_plan_file, tmp_path, planner, name,
                                                         edit, limit):
