@@ -27,6 +27,15 @@ from planner.params import PATIENT_RANGES
 
 from .recorder import is_number
 
+MEASUREMENT_TOLERANCE = 0.05
+"""Relative uncertainty of a logged state's ``friction_needed`` [-]: it is measured through
+the tracker and the model, so the interval is widened by this each way (``mu_low`` times
+``1 - tol``, ``mu_high`` times ``1 + tol``; the estimate is the onsets' mean as measured).
+Measured: the onset estimates within 3.2 % of the true friction in ``make bench`` (120
+slipping runs, 90-110 % patient sizes, the demo's noise); found by a hostile test, without
+a tolerance the interval left the truth out on both sides: a held state at twice the demo's
+tracker noise read 0.1207 for a true 0.12 (``mu >= 0.121``, unsafe), onsets of a patient
+30 % heavier than entered 0.0997 for 0.1 and of a 10 % larger one 0.0689 for 0.07."""
 ONSET_GUARD_TICKS = 5
 """Ticks before a detection that do not count as held [-]."""
 FRICTION_NEEDED_MAX = PATIENT_RANGES["mu"][1]
@@ -43,7 +52,8 @@ MU_LOWEST = PATIENT_RANGES["mu"][0]
 @dataclass
 class FrictionInterval:
     """``mu_low`` (every run's held states; 0 without one), ``mu_high`` (None without an
-    onset), ``mu_estimate`` (the mean of the onsets' estimates, None without one), ``runs``,
+    onset), both widened by :data:`MEASUREMENT_TOLERANCE`, ``mu_estimate`` (the mean of the
+    onsets' estimates, None without one), ``runs``,
     ``onsets`` (per run with slip: the file and its estimate), the patient's fingerprint; all
     mu dimensionless. :attr:`bounded_below`: whether ``mu_low`` says anything (at least
     :data:`MU_LOWEST`)."""
@@ -66,7 +76,8 @@ class FrictionInterval:
                 "mu_high": self.mu_high, "mu_estimate": self.mu_estimate,
                 "runs": self.runs, "patient_fingerprint": self.patient_fingerprint,
                 "patient_id": self.patient_id,
-                "onsets": self.onsets, "source": "calibrated from run logs"}
+                "onsets": self.onsets, "tolerance": MEASUREMENT_TOLERANCE,
+                "source": "calibrated from run logs"}
 
 
 def _run_header(path: str | Path, log: list[dict]) -> dict:
@@ -143,10 +154,13 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
                                "mu": max(upto)})
     mu_high = min((o["mu"] for o in onsets), default=None)
     estimate = sum(o["mu"] for o in onsets) / len(onsets) if onsets else None
-    if mu_high is not None and mu_high < mu_low:
+    tol = MEASUREMENT_TOLERANCE
+    if mu_high is not None and mu_high * (1.0 + tol) < mu_low * (1.0 - tol):
         raise DataError(f"the logs disagree: a state needing mu = {mu_low:.3f} held, but a "
                         f"slip began at {mu_high:.3f}",
                         hint="are these runs of one patient on the same sheet?")
+    mu_low *= 1.0 - tol
+    mu_high = None if mu_high is None else mu_high * (1.0 + tol)
     return FrictionInterval(float(mu_low), mu_high, estimate, len(logs),
                             next(iter(fingerprints.values())), onsets,
                             next(iter(named), None))

@@ -297,7 +297,8 @@ def cmd_calibrate_mu(args) -> int:
            else f"patient {result['patient_id']}")
     text = (f"friction of {who} from {result['runs']} run(s): {lo}, mu <= {hi} (slip onsets)"
             + ("" if result["mu_estimate"] is None else f"; estimate mu = {result['mu_estimate']:.3f}")
-            + " (mu: the sheet's friction coefficient, dimensionless)")
+            + f" (mu: the sheet's friction coefficient, dimensionless; each bound widened by "
+              f"{100 * result['tolerance']:g} % for the measurement)")
     emit(result, args.json, text)
     return 0
 

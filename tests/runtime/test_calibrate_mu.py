@@ -57,6 +57,30 @@ def test_the_interval_holds_the_true_friction(logs, capsys):
     assert r["mu_estimate"] == pytest.approx(mu_true, rel=0.10)
 
 
+def test_the_interval_allows_for_the_measurement(plan_doc, tmp_path, capsys):
+    """Found by a hostile test: a held state read at twice the demo's tracker noise needed
+    0.1207 of friction for a true 0.12, and the interval said ``mu >= 0.121`` (the truth
+    outside it, on the unsafe side). The interval is widened by the measurement's
+    tolerance each way; the truth is inside."""
+    import math
+
+    from runtime.calibrate_mu import MEASUREMENT_TOLERANCE
+
+    sc = Scenario(mu_factor=0.6, tracker_noise_pos_m=0.001,
+                  tracker_noise_phi=math.radians(0.2))
+    log = tmp_path / "noisy.jsonl"
+    execute_on_virtual_bed(plan_doc, sc, log_path=log)
+    code, out, err = _json(["calibrate-mu", str(log), "--json"], capsys)
+    assert code == 0, err
+    r = json.loads(out)
+    mu_true = plan_doc["patient"]["mu"] * 0.6
+    needed = max(rec["friction_needed"] for rec in map(json.loads, log.read_text().splitlines())
+                 if rec.get("friction_needed") is not None and not rec.get("slip_detected"))
+    assert needed > mu_true                  # the measurement above the truth, as found
+    assert r["tolerance"] == MEASUREMENT_TOLERANCE
+    assert r["mu_low"] <= mu_true <= (r["mu_high"] if r["mu_high"] is not None else math.inf)
+
+
 @pytest.mark.slow
 def test_held_states_alone_give_a_lower_bound(logs, capsys):
     code, out, _ = _json(["calibrate-mu", str(logs[0]), "--json"], capsys)
