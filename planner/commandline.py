@@ -170,9 +170,9 @@ def emit(obj, as_json: bool, text: str) -> None:
 def write_csv(path: Path, header: list[str], rows: list[list]) -> None:
     """Write ``rows`` under ``header`` to ``path`` (a :class:`DataError` if it cannot)."""
     from . import interrupts
-    from .files import output_path, temporary_beside
+    from .files import not_over_data, output_path, temporary_beside
 
-    path = output_path(path, "the table")     # never over a device
+    path = not_over_data(output_path(path, "the table"), "the table")  # never a device or data
     tmp = temporary_beside(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -196,9 +196,10 @@ def written_together(*paths: str | Path | None) -> Iterator[list[Path | None]]:
     final names, and on an error all removed: a command that fails leaves none of its
     outputs under a final name (not a picture without its companion CSV)."""
     from . import interrupts
-    from .files import output_path, temporary_beside
+    from .files import not_over_data, output_path, temporary_beside
 
-    finals = [None if p is None else output_path(p, "the output") for p in paths]
+    finals = [None if p is None else not_over_data(output_path(p, "the output"), "the output")
+              for p in paths]
     given = [os.path.abspath(x) for x in finals if x is not None]
     twice = next((x for i, x in enumerate(given) if x in given[:i]), None)
     if twice is not None:       # two outputs of one name: the last would win

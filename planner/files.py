@@ -108,6 +108,25 @@ def output_path(path: str | Path, what: str) -> Path:
     return out
 
 
+def not_over_data(path: Path, what: str) -> Path:
+    """``path``, unless a file there holds what cradle reads: a plan or a run log (JSON, its
+    first character ``{``) or a parameter file (``.toml``); then a :class:`DataError`. For
+    the outputs that are not plans (pictures, animations, tables): found by a hostile test,
+    ``cradle show p.json -o z.png --gif p.json`` replaced the plan it had just read by the
+    animation, and ``slip-curve --csv run.jsonl`` a run log by the table (exit 0)."""
+    try:
+        if path.is_file() and path.stat().st_size > 0:
+            with path.open("rb") as fh:
+                head = fh.read(64).lstrip()
+            if head.startswith(b"{") or path.suffix.lower() == ".toml":
+                raise DataError(f"cannot write {what} over {path}: it holds a plan, a run log "
+                                "or parameters, which would be lost",
+                                hint=f"give {what} another name")
+    except OSError:
+        pass        # unreadable: the write itself says why
+    return path
+
+
 def temporary_beside(path: Path) -> Path:
     """The temporary name an output is written under before it is renamed to ``path``: in
     its folder, hidden, of this process, with ``path``'s own suffix (the picture's format

@@ -22,11 +22,11 @@ def pyplot():
 
 def save_figure(fig, path: str | Path) -> Path:
     """Write ``fig`` to ``path`` (PNG) and close it; a :class:`DataError` if it cannot."""
-    from .files import output_path, temporary_beside
+    from .files import not_over_data, output_path, temporary_beside
     from .interrupts import before_commit
 
     try:
-        out = output_path(path, "the picture")   # never over a device
+        out = not_over_data(output_path(path, "the picture"), "the picture")  # nor over data
     except Exception:
         pyplot().close(fig)
         raise

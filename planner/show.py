@@ -254,9 +254,9 @@ def plan_animation(doc: dict, path: str | Path, fps: int = 10, max_frames: int =
         raise ParameterError("fps", fps, "must be an integer >= 1")
     if not (isinstance(max_frames, (int, np.integer)) and max_frames >= 1):
         raise ParameterError("max_frames", max_frames, "must be an integer >= 1")
-    from .files import output_path, shareable
+    from .files import not_over_data, output_path, shareable
 
-    out = output_path(path, "the animation")    # never over a device
+    out = not_over_data(output_path(path, "the animation"), "the animation")  # nor over data
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".gif")

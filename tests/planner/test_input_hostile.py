@@ -384,3 +384,31 @@ def test_plan_is_never_written_over_a_file_that_is_not_a_plan(turn_plan_file, tm
         code, _, _ = run(["plan", "turn", "--angle-deg", "10", "--knots", "10", "-o",
                           str(target)], capsys)
         assert code == 0
+
+
+def test_a_picture_animation_or_table_is_never_written_over_a_plan_or_log(turn_plan_file,
+                                                                          tmp_path, capsys):
+    """Found by a hostile test: ``cradle show p.json -o z.png --gif p.json`` replaced the
+    plan it had just read by the animation, and ``slip-curve --csv run.jsonl`` a run log by
+    the table, exit 0. Now exit 2, the file as it was; an earlier picture or table is
+    replaced as before."""
+    import shutil
+
+    plan = shutil.copy(turn_plan_file, tmp_path / "p.json")
+    log = tmp_path / "run.jsonl"
+    log.write_text('{"t": 0.01, "p_ref": [0, 0.1, 0, 1.7]}\n')
+    profile = tmp_path / "patient.toml"
+    profile.write_text("mu = 0.2\n")
+    before = {p: p.read_bytes() for p in (plan, log, profile)}
+    for argv in (["show", str(plan), "-o", str(tmp_path / "z.png"), "--gif", str(plan),
+                  "--frames", "3"],
+                 ["slip-curve", "--mu", "0.2", "-o", str(tmp_path / "c.png"), "--csv", str(log)],
+                 ["slip-curve", "--mu", "0.2", "-o", str(profile)]):
+        code, _, err = run(argv, capsys)
+        assert code == 2 and "which would be lost" in err, (argv, err)
+    assert all(p.read_bytes() == b for p, b in before.items())
+    assert not (tmp_path / "z.png").exists() and not (tmp_path / "c.png").exists()
+    for _ in range(2):       # a picture and a table of an earlier run: replaced
+        code, _, err = run(["slip-curve", "--mu", "0.2", "-o", str(tmp_path / "c.png"),
+                            "--csv", str(tmp_path / "c.csv")], capsys)
+        assert code == 0, err
