@@ -239,6 +239,17 @@ def is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+LOG_NUMBER_MAX = 1e12
+"""The largest magnitude of a number in a run log [-]: the recorder writes times (the wall
+clock, about 2e9 s), poses, joints, margins and milliseconds, all far below it. Found by a
+hostile test: a margin of 1e308 ended ``cradle replay`` as an internal error (exit 70, in
+matplotlib), times of 1e300 s were printed as the run's length."""
+
+
+def _plausible_number(v) -> bool:
+    return is_number(v) and abs(v) <= LOG_NUMBER_MAX
+
+
 def _type_error(value, kind: str) -> str | None:
     """Why ``value`` is not of ``kind`` (see :data:`TICK_FIELDS`), or None."""
     if kind.endswith("?"):
@@ -246,6 +257,8 @@ def _type_error(value, kind: str) -> str | None:
             return None
         kind = kind[:-1]
     if kind == "number":
+        if is_number(value) and not _plausible_number(value):
+            return f"is beyond any value the recorder writes (|x| <= {LOG_NUMBER_MAX:g})"
         return None if is_number(value) else "must be a number" + (
             ", not a string" if isinstance(value, str) else
             " (finite)" if isinstance(value, float) else "")
@@ -255,6 +268,8 @@ def _type_error(value, kind: str) -> str | None:
         return None if isinstance(value, bool) else "must be true or false"
     if not (isinstance(value, list) and len(value) == 4 and all(is_number(v) for v in value)):
         return "must be a list of 4 numbers (finite, none null)"
+    if not all(_plausible_number(v) for v in value):
+        return f"holds a number beyond any value the recorder writes (|x| <= {LOG_NUMBER_MAX:g})"
     return None
 
 
@@ -392,6 +407,10 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
                 raise DataError(f"{p} line {i + 1} starts another run (a second header)",
                                 hint="give each run's log as a file of its own (were two "
                                      "logs concatenated?)")
+            if not out and rec["t"] < 0:
+                raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s, before the run's "
+                                "start (the recorder's times begin after 0)",
+                                hint="the log is corrupted")
             if out and rec["t"] < out[-1]["t"]:
                 raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s runs backwards (after "
                                 f"{out[-1]['t']:g} s)", hint="the log is corrupted, or two "

@@ -83,6 +83,35 @@ def test_replay_names_a_wrong_type_in_a_tick(run_log, tmp_path, field, value, in
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("field, value, index", [
+    pytest.param("margin_est", 1e308, None, id="margin-1e308"),
+    pytest.param("margin_true", -1e308, None, id="true-margin-minus-1e308"),
+    pytest.param("p_meas", 1e300, 0, id="pose-1e300"),
+    pytest.param("t", 1e300, None, id="t-1e300"),
+])
+def test_replay_refuses_a_number_beyond_what_the_recorder_writes(run_log, tmp_path, field,
+                                                                 value, index):
+    """Found by a hostile test: margins of +-1e308 ended replay as an internal error (exit
+    70, in matplotlib); times of 1e300 s were printed as the run's length, poses of 1e300
+    drawn. Refused, exit 2, naming the field and the line."""
+    log = _damaged(run_log, tmp_path, field, value, index)
+    png = tmp_path / "x.png"
+    _refused(_run(["replay", str(log), "-o", str(png)]), field, f"line {LINE}",
+             "beyond any value the recorder writes")
+    assert not png.exists()
+
+
+@pytest.mark.slow
+def test_replay_refuses_a_run_that_starts_before_its_start(run_log, tmp_path):
+    """Every time shifted by -100 s was printed as a run "over -91.33 s" (a hostile test)."""
+    lines = [json.dumps({**rec, "t": rec["t"] - 100.0})
+             for rec in map(json.loads, _lines(run_log))]
+    log = _write(tmp_path / "early.jsonl", lines)
+    _refused(_run(["replay", str(log), "-o", str(tmp_path / "x.png")]), "before the run's start",
+             "line 1")
+
+
+@pytest.mark.slow
 def test_replay_draws_a_true_margin_the_recorder_wrote_as_null(run_log, tmp_path):
     """The recorder writes a NaN as null: a true margin not computed is a gap, not an error."""
     log = _damaged(run_log, tmp_path, "margin_true", None)
