@@ -400,8 +400,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="sheet friction coefficients [-], e.g. 0.1,0.2,...,0.9 (the default)")
     p.add_argument("--fos", type=FOS, default=1.0, help="factor of safety dividing mu [-] (1 to 10, "
                    "default 1)")
-    p.add_argument("--phi-step-deg", type=bounded(0.01, 89.0, " deg"), default=1.0,
-                   help="phi resolution [deg] (0.01 to 89, default 1)")
+    p.add_argument("--phi-step-deg", type=bounded(0.1, 89.0, " deg"), default=1.0,
+                   help="phi resolution [deg] (0.1 to 89, default 1; 0.1 takes about 10 s)")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--csv", help="also write the curves as CSV")
     p.set_defaults(func=cmd_slip_curve)

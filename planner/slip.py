@@ -100,6 +100,11 @@ class _PhiMaxSearch:
         return out.reshape(self.shape) if self.shape else out[0]
 
 
+PHI_CHUNK = 10
+"""Inclinations whose statics :func:`alpha_max` solves in one call (10 x 359 alphas, about
+0.1 s): a Ctrl-C is seen between calls."""
+
+
 def alpha_max(aspect: float, mus, phi, fos: float = 1.0) -> np.ndarray:
     """Largest permissible alpha before slip (Fig. 2.5) for each mu and inclination [rad].
 
@@ -114,10 +119,15 @@ def alpha_max(aspect: float, mus, phi, fos: float = 1.0) -> np.ndarray:
     model = _model()
     alphas = np.radians(np.arange(ALPHA_GRID_STEP_DEG, 180.0 - 1e-9, ALPHA_GRID_STEP_DEG))
     P, A = np.meshgrid(phis, alphas, indexing="ij")
-    s = model.statics(P, A, pat, mu_eff=1.0)
+    # the grid's statics a slice of inclinations at a time: one CasADi call over the whole
+    # grid held a Ctrl-C for 28-35 s at a 0.01-degree step (a hostile test), the signal
+    # being seen only between calls
+    log_ratio = np.concatenate([model.statics(P[k:k + PHI_CHUNK], A[k:k + PHI_CHUNK], pat,
+                                              mu_eff=1.0).log_ratio
+                                for k in range(0, phis.size, PHI_CHUNK)])
     out = np.full((mus.size, phis.size), np.nan)
     for i, me in enumerate(mu_effs):
-        g = no_slip_margin_of(A, s.log_ratio, me)
+        g = no_slip_margin_of(A, log_ratio, me)
         lo = np.full(phis.size, np.nan)
         hi = np.full(phis.size, np.nan)
         for j in range(phis.size):

@@ -419,7 +419,7 @@ OPTIONS = {
                          1, 10, False, False),
     "slip-curve --aspect": (["slip-curve", "-o", "{out}/c.png"], [], 1, 20, False, False),
     "slip-curve --fos": (["slip-curve", "-o", "{out}/c.png"], [], 1, 10, False, False),
-    "slip-curve --phi-step-deg": (["slip-curve", "-o", "{out}/c.png"], [], 0.01, 89, False, False),
+    "slip-curve --phi-step-deg": (["slip-curve", "-o", "{out}/c.png"], [], 0.1, 89, False, False),
     "slip-curve --mu": (["slip-curve", "-o", "{out}/c.png"], [], 0.01, 2, False, False),
     "plan --angle-deg": (["plan", "turn", "-o", "{out}/p.json"], [], 0, 80, True, False),
     "plan --dx": (["plan", "transfer", "-o", "{out}/p.json"], [], -2, 2, False, False),

@@ -222,6 +222,8 @@ def test_version(capsys):
     (["slip-curve", "--phi-step-deg", "0", "-o", "x.png"], ["--phi-step-deg", "outside"]),
     (["slip-curve", "--phi-step-deg", "-1", "-o", "x.png"], ["outside"]),
     (["slip-curve", "--phi-step-deg", "1e-9", "-o", "x.png"], ["outside"]),
+    # a hostile test: 0.01 ran about 9 minutes, a Ctrl-C seen only after 28-35 s
+    (["slip-curve", "--phi-step-deg", "0.01", "-o", "x.png"], ["outside"]),
     (["slip-curve", "--mu", "0.1,0.2,...,1e9", "-o", "x.png"], ["more than 100"]),
     (["slip-curve", "--mu", "1e300", "-o", "x.png"], ["--mu", "[0.01, 2]"]),
     (["slip-limit", "--aspect", "1e308", "--mu", "0.2", "--alpha-deg", "40"], ["--aspect"]),
