@@ -63,6 +63,7 @@ from planner.params import Bed, Limits, Patient
 from .drivers.bird_calibration import Calibration
 from .emulators.motor_emulator import FaultInjection, MotorControllerEmulator
 from .emulators.tracker_emulator import TrackerEmulator
+from .serial_bed import REST_TOLERANCE, REST_WINDOW_S
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
@@ -72,8 +73,13 @@ MOTOR_HZ = 1000.0
 """Rate at which the motor emulator steps the servo motors [Hz]."""
 HISTORY_S = 2.0
 """How much pose history is kept for the tracker's latency [s]."""
-REST_SPEED = 1e-3
-"""A joint slower than this is at rest [rad/s] (0.06 deg/s)..."""
+REST_SPEED = REST_TOLERANCE / REST_WINDOW_S
+"""A joint slower than this is at rest [rad/s] (2e-3: 0.11 deg/s): the executor's own test
+of rest before it disables the drives (:meth:`runtime.serial_bed.SerialBed.wait_at_rest`,
+1e-4 rad in 0.05 s), so that a bed it parked as at rest is at rest here too (before, 1e-3:
+a joint creeping at 0.001 rad/s after the executor had parked the bed made ``cradle
+emulate`` end with exit 5, "motors were moving", in one of six runs of the serial slip
+test)..."""
 REST_HOLD_S = 0.1
 """... when every joint has stayed so for this long [s] (not a turning point of the
 servo's overshoot)."""
