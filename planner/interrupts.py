@@ -16,6 +16,8 @@ failed compile and the plan went on, exit 0).
 
 from __future__ import annotations
 
+import importlib.machinery
+import os
 import signal
 import threading
 import time
@@ -42,14 +44,56 @@ def on_sigint(signum, frame) -> None:
     ``cradle plan``, 6 saved the plan with exit 0 and 4 ended in an internal error, exit 70);
     remembered, it still ends the command (:func:`requested`) and no output is committed
     after it (:func:`before_commit`)."""
-    global _requested, _first_at
+    global _requested, _first_at, _deferred
     now = time.monotonic()
-    if _requested and now - _first_at < REPEAT_WINDOW_S:
+    if in_extension_import(frame):
+        if not _requested:
+            _first_at = now
+        _requested = True
+        _deferred = True
+        _deliver_again()
+        return
+    if _deferred:
+        _deferred = False
+    elif _requested and now - _first_at < REPEAT_WINDOW_S:
         return
     if not _requested:
         _first_at = now
     _requested = True
     signal.default_int_handler(signum, frame)
+
+
+DEFER_S = 0.02
+"""How long after a SIGINT that came during a C extension's initialisation it is delivered
+again [s] (:func:`in_extension_import`)."""
+_deferred = False
+"""Whether the next SIGINT is the one :func:`on_sigint` put off (it raises, however soon)."""
+
+
+def in_extension_import(frame) -> bool:
+    """Whether ``frame`` (the Python code a signal interrupted) runs inside the import of a
+    C extension module: its initialisation (``create_module`` / ``exec_module`` of an
+    :class:`importlib.machinery.ExtensionFileLoader`) calls back into Python, and a
+    ``KeyboardInterrupt`` raised there is thrown through C++ that cannot take it. Measured: a
+    Ctrl-C 0.15 s into ``cradle plan``, while ``ruckig`` (pybind11) was being imported, ended
+    the process with "terminate called without an active exception" (SIGABRT, exit -6) in 1
+    of 150 runs, and with a segmentation fault (exit -11) in the test suite."""
+    f = frame
+    while f is not None:
+        code = f.f_code
+        if code.co_name in ("create_module", "exec_module") and \
+                isinstance(f.f_locals.get("self"), importlib.machinery.ExtensionFileLoader):
+            return True
+        f = f.f_back
+    return False
+
+
+def _deliver_again() -> None:
+    """SIGINT to this process again in :data:`DEFER_S` (from a daemon thread), when the
+    extension's import has most likely returned; :func:`on_sigint` puts it off again if not."""
+    timer = threading.Timer(DEFER_S, os.kill, (os.getpid(), signal.SIGINT))
+    timer.daemon = True
+    timer.start()
 
 
 def install() -> bool:
@@ -63,17 +107,30 @@ def install() -> bool:
     return False
 
 
+_commands = 0
+"""How many :func:`command` blocks are open (the console script's around the command's own)."""
+
+
 @contextmanager
 def command() -> Iterator[None]:
-    """Around one command: no Ctrl-C remembered at its start, :func:`on_sigint` installed
-    (:func:`install`) and, if it was installed here, Python's default handler back at the
-    end (a command run in a process that goes on, a test, leaves no trace)."""
-    global _requested
-    _requested = False
+    """Around one command: no Ctrl-C remembered at its start (unless it is inside another
+    :func:`command`, the console script's, :mod:`runtime.entry`, whose Ctrl-C during the
+    imports is the command's too), :func:`on_sigint` installed (:func:`install`) and, if it
+    was installed here, Python's default handler back at the end (a command run in a process
+    that goes on, a test, leaves no trace). Before, each command forgot a Ctrl-C received
+    while the console script imported it: one that Python could only report, raised in a
+    weak reference's callback of the import system ("Exception ignored in"), was then lost
+    and the plan ran to its end (1 of 400 Ctrl-Cs at 0.08-0.23 s, exit 3 instead of 130)."""
+    global _requested, _deferred, _commands
+    if _commands == 0:
+        _requested = False
+        _deferred = False
+    _commands += 1
     installed = install()
     try:
         yield
     finally:
+        _commands -= 1
         if installed and signal.getsignal(signal.SIGINT) is on_sigint:
             signal.signal(signal.SIGINT, signal.default_int_handler)
 

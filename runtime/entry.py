@@ -22,10 +22,14 @@ def main(argv: list[str] | None = None) -> int:
     takes over is one line on stderr and exit :data:`INTERRUPTED`."""
     code = INTERRUPTED
     try:
-        interrupts.install()     # a Ctrl-C is remembered, whatever an import makes of it
-        from runtime.cli import main as cradle_main
+        # a Ctrl-C is remembered from here on, whatever an import makes of it (one raised
+        # where Python can only print it, a weak reference's callback, is still the command's)
+        with interrupts.command():
+            from runtime.cli import main as cradle_main
 
-        code = cradle_main(argv)
+            if interrupts.requested():
+                raise KeyboardInterrupt
+            code = cradle_main(argv)
     except KeyboardInterrupt:     # importing, or building the parser (run() takes the rest)
         print("cradle: interrupted", file=sys.stderr)
     except Exception:             # a C extension's import failing on the KeyboardInterrupt

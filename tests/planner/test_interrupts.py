@@ -4,8 +4,10 @@ call, interruptible() raises it once the solver has returned."""
 
 from __future__ import annotations
 
+import importlib.machinery
 import os
 import signal
+import time
 
 import casadi as ca
 import pytest
@@ -163,3 +165,59 @@ def test_a_second_ctrl_c_right_after_the_first_is_not_raised_again(monkeypatch):
     monkeypatch.setattr(interrupts, "_first_at", interrupts._first_at - 2 * interrupts.REPEAT_WINDOW_S)
     with pytest.raises(KeyboardInterrupt):             # much later: raised again
         interrupts.on_sigint(signal.SIGINT, None)
+
+
+class InterruptedExtensionLoader(importlib.machinery.ExtensionFileLoader):
+    """An extension's loader whose initialisation is a Python method (as a C extension's
+    init calls back into Python): a real SIGINT arrives while it runs."""
+
+    def __init__(self):
+        super().__init__("fake_extension", "fake_extension.so")
+        self.finished = False
+
+    def create_module(self, spec):
+        os.kill(os.getpid(), signal.SIGINT)
+        deadline = time.monotonic() + 0.2      # Python code runs: the handler is called
+        while time.monotonic() < deadline:
+            sum(range(100))
+        self.finished = True
+        return None
+
+
+def test_a_ctrl_c_while_a_c_extension_initialises_is_raised_after_it(monkeypatch):
+    """A KeyboardInterrupt thrown into a C extension's initialisation (pybind11's ruckig)
+    aborted the process ("terminate called without an active exception", exit -6, 1 in 150
+    Ctrl-Cs at 0.08-0.23 s into cradle plan; exit -11 in the test suite). It is put off
+    while the extension initialises and raised soon after, and the Ctrl-C is remembered."""
+    from planner import interrupts
+
+    monkeypatch.setattr(interrupts, "_requested", False)
+    previous = signal.signal(signal.SIGINT, interrupts.on_sigint)
+    loader = InterruptedExtensionLoader()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            loader.create_module(None)                       # not interrupted inside ...
+            assert interrupts.requested()
+            time.sleep(1.0)                                  # ... but right after
+            pytest.fail("the Ctrl-C was not raised after the extension's initialisation")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert loader.finished
+    assert interrupts.in_extension_import(None) is False
+
+
+def test_a_ctrl_c_before_a_command_inside_the_console_script_s_is_not_forgotten(monkeypatch):
+    """A Ctrl-C that Python could only report (raised in a weak reference's callback of the
+    import system) while the console script imported the command was forgotten by the
+    command's own :func:`command` block: the plan ran to its end (exit 3 instead of 130)."""
+    from planner import interrupts
+
+    monkeypatch.setattr(interrupts, "_requested", False)
+    monkeypatch.setattr(interrupts, "_commands", 0)
+    with interrupts.command():                 # the console script's
+        interrupts._requested = True           # on_sigint ran; its KeyboardInterrupt was lost
+        with interrupts.command():             # the command's
+            assert interrupts.requested()
+    assert interrupts._commands == 0
+    with interrupts.command():                 # a later command of the same process
+        assert not interrupts.requested()

@@ -77,3 +77,23 @@ def test_once_the_command_has_returned_a_ctrl_c_does_not_change_its_exit_code(mo
         signal.raise_signal(signal.SIGINT)       # ignored: no KeyboardInterrupt
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_a_ctrl_c_lost_during_the_imports_still_ends_the_command(monkeypatch, capsys):
+    """The Ctrl-C arrives once the console script's guard is in place and is swallowed
+    where Python can only print it: the command is not run, one line and exit 130."""
+    import runtime.cli
+    from planner import interrupts
+
+    ran = []
+    monkeypatch.setattr(runtime.cli, "main", lambda argv=None: ran.append(argv) or 3)
+    real_install = interrupts.install
+
+    def install_then_ctrl_c():
+        done = real_install()
+        interrupts._requested = True       # on_sigint's note; the KeyboardInterrupt lost
+        return done
+    monkeypatch.setattr(interrupts, "install", install_then_ctrl_c)
+    assert entry.main(["plan", "turn"]) == 130
+    assert ran == []
+    assert capsys.readouterr().err == "cradle: interrupted\n"
