@@ -179,8 +179,20 @@ class _Params:
 
     @classmethod
     def from_toml(cls, path: str | Path):
-        """Read a TOML file of field names and values (see :meth:`from_mapping`)."""
-        return cls.from_mapping(read_toml(path), source=Path(path).name)
+        """Read a TOML file of field names and values (see :meth:`from_mapping`), at its top
+        level or in one table named as in ``cradle.toml`` (``[limits]``, ``[bed]``): before,
+        a limits file that began with ``[limits]`` was refused as "limits = {...}: unknown
+        key" while listing the very keys it held (found by a hostile test)."""
+        data = read_toml(path)
+        source = Path(path).name
+        if isinstance(data.get(cls._prefix), Mapping):
+            if set(data) != {cls._prefix}:
+                others = sorted(set(data) - {cls._prefix})
+                raise ParameterError(f"{source}.{others[0]}", data[others[0]],
+                                     f"beside the table [{cls._prefix}]: give every key in "
+                                     f"[{cls._prefix}] or all at the top level")
+            return cls.from_mapping(data[cls._prefix], source=f"{source}.{cls._prefix}")
+        return cls.from_mapping(data, source=source)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary of the fields (SI units)."""

@@ -317,3 +317,23 @@ def test_toml_boolean_and_string_numbers_are_refused(tmp_path):
     f.write_text('mu = "0.2"\n')
     with raises_param("patient.mu", "string"):
         Patient.from_toml(f)
+
+
+def test_a_parameter_file_may_hold_its_keys_in_one_table_named_as_in_cradle_toml(tmp_path):
+    """A limits file that began with [limits] (as cradle.toml's [bed]) was refused as
+    "limits = {...}: unknown key" while the message listed the very keys it held."""
+    g = tmp_path / "limits.toml"
+    g.write_text("[limits]\ntheta_acc_deg = 2.0\nfactor_of_safety = 2\n")
+    lim = Limits.from_toml(g)
+    assert lim.theta_acc == pytest.approx(math.radians(2.0)) and lim.factor_of_safety == 2
+    b = tmp_path / "bed.toml"
+    b.write_text("[bed]\narm1 = 0.61\n")
+    assert Bed.from_toml(b).arm1 == 0.61
+    g.write_text("[limits]\ntheta_acc_deg = 2.0\n[bed]\narm1 = 0.6\n")   # two tables: refused
+    with pytest.raises(ParameterError) as exc:
+        Limits.from_toml(g)
+    assert exc.value.name == "limits.toml.bed"
+    g.write_text("[limits]\ntheta_acc = 1.0e-9\n")     # inside the table: checked as ever
+    with pytest.raises(ParameterError) as exc:
+        Limits.from_toml(g)
+    assert exc.value.name == "limits.theta_acc"
