@@ -69,3 +69,22 @@ def refined(sol: NLPSolution, solve_beta1, m: int) -> NLPSolution:
     beta1[::m] = sol.beta1
     return dataclasses.replace(sol, t=np.linspace(0.0, sol.duration, N * m + 1), x=x,
                                jerk=np.repeat(sol.jerk, m, axis=0), beta1=beta1)
+
+
+def time_scaled(sol: NLPSolution, scale: float) -> NLPSolution:
+    """``sol`` played ``scale`` ``s >= 1`` times slower: knots at ``s t`` [s], the same poses,
+    rates ``/ s``, accelerations ``/ s^2``, jerks ``/ s^3`` (the triple integrator's motion of
+    duration ``s T``: ``p_s(t) = p(t / s)``). The model is quasi-static, so every pose-only
+    row (no-slip, clearance, edges, tensions) is unchanged and every rate-type one divided by
+    a power of ``s`` (:func:`planner.strategies.optimal.time_scale`). ``sol`` itself when
+    ``scale`` is 1."""
+    s = float(scale)
+    if s == 1.0:
+        return sol
+    if not (np.isfinite(s) and s > 1.0):
+        raise ValueError(f"scale must be a finite number >= 1, not {scale!r}")
+    x = sol.x.copy()
+    x[:, 4:8] /= s
+    x[:, 8:12] /= s ** 2
+    return dataclasses.replace(sol, t=sol.t * s, x=x, jerk=sol.jerk / s ** 3,
+                               duration=sol.duration * s)

@@ -11,6 +11,7 @@ so they are dynamically consistent and the chain hardly stretches the plan.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,6 +121,35 @@ def reachable_acceleration(qd: np.ndarray, qa: np.ndarray, vmax: np.ndarray,
     qd, qa = np.asarray(qd, float), np.asarray(qa, float)
     cap = np.sqrt(2.0 * jmax * np.maximum(vmax - np.abs(qd), 0.0))
     return np.clip(qa, -cap, cap)
+
+
+def knot_stretch(knot_t: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
+                 limits: Limits) -> float:
+    """How many times slower ``s >= 1`` the knots must be played for ruckig to follow them:
+    ``s = max(1, r_v, sqrt(r_a), cbrt(r_j)) (1 + eps)`` (``eps`` :data:`STRETCH_MARGIN`, only
+    when above 1) with ``r_v = max |qdot| / vmax``, ``r_a = max |qddot| / amax`` at the knots and
+    ``r_j = JERK_HEADROOM max |qddot_{k+1} - qddot_k| / (t_{k+1} - t_k) / jmax`` between them
+    (the jerk ruckig is allowed, :func:`smooth`). The NLP bounds the joint rates at its knots
+    and the joints' mean acceleration over each interval, not the joints' jerk nor their
+    acceleration at a knot: with a joint jerk limit of 50 deg/s^3 or a gamma acceleration of
+    20 deg/s^2 (1/40 and 1/18 of the defaults) ruckig could not keep to the knots' times,
+    its profile left the plan (``deviation_from_plan``) in every attempt and the refusal took
+    70-240 s of CPU (a hostile test). With the knots played ``s`` times slower (the
+    quasi-static model keeps every pose-only row, :func:`planner.refine.time_scaled`) ruckig
+    follows them. 1 for the default limits' plans, which are then unchanged."""
+    box = JointBox(limits)
+    dt = np.diff(np.asarray(knot_t, float))[:, None]
+    qa = np.asarray(qddot, float)
+    r_v = float(np.max(np.abs(qdot) / box.vmax))
+    r_a = float(np.max(np.abs(qa) / box.amax))
+    r_j = JERK_HEADROOM * float(np.max(np.abs(np.diff(qa, axis=0)) / dt / box.jmax))
+    s = max(1.0, r_v, math.sqrt(r_a), math.pow(r_j, 1.0 / 3.0))
+    return 1.0 if s <= 1.0 else s * (1.0 + STRETCH_MARGIN)
+
+
+STRETCH_MARGIN = 0.05
+"""``eps`` of :func:`knot_stretch`: the stretched knots stay this fraction inside the
+joints' limits [-]."""
 
 
 def mirror_joints(q: np.ndarray, rates: bool = False) -> np.ndarray:

@@ -44,8 +44,8 @@ from ..guess import fold_sign, initial_guess, remainder_guess
 from ..model.functions import mapped
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
-from ..refine import refined, refinement
-from ..smoothing import CONTROL_RATE_HZ, SmoothingError, SmoothProfile, smooth
+from ..refine import refined, refinement, time_scaled
+from ..smoothing import CONTROL_RATE_HZ, SmoothingError, SmoothProfile, knot_stretch, smooth
 from ..tasks import Task
 from . import PlanContext, PlanResult
 
@@ -410,6 +410,10 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
             motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
                                                                                patient), m)
             knots = joint_knots(context, motion, patient, sheet)
+            stretch = knot_stretch(knots["t"], knots["qdot"], knots["qddot"], nlp_limits)
+            if stretch > 1.0:   # knots beyond the joints' jerk or acceleration: slower
+                motion = time_scaled(motion, stretch)
+                knots = joint_knots(context, motion, patient, sheet)
             try:
                 profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"],
                                  nlp_limits, mirrored=task.kind in MIRRORED

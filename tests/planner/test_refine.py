@@ -79,3 +79,30 @@ def test_a_plan_of_30_knots_keeps_the_duration_of_100(coarse):
     # the plan's knots are the refined ones: 4 sub-intervals of each of the 30
     assert len(plan.doc["knots"]["t"]) == 30 * 4 + 1
     assert len(plan.nlp.t) == 31
+
+
+def test_time_scaled_is_the_same_motion_slower(coarse):
+    """time_scaled(sol, s): knots at s t, the same poses, rates / s, accelerations / s^2,
+    jerks / s^3, and still the triple integrator's motion (each knot one interval of its
+    constant jerk after the one before)."""
+    from planner.refine import time_scaled
+
+    _, plan = coarse
+    sol = plan.nlp
+    assert time_scaled(sol, 1.0) is sol
+    s = 1.7
+    slow = time_scaled(sol, s)
+    np.testing.assert_allclose(slow.t, s * sol.t, rtol=1e-15)
+    assert slow.duration == pytest.approx(s * sol.duration, rel=1e-15)
+    np.testing.assert_array_equal(slow.x[:, 0:4], sol.x[:, 0:4])
+    np.testing.assert_allclose(slow.x[:, 4:8], sol.x[:, 4:8] / s, rtol=1e-15)
+    np.testing.assert_allclose(slow.x[:, 8:12], sol.x[:, 8:12] / s ** 2, rtol=1e-15)
+    np.testing.assert_allclose(slow.jerk, sol.jerk / s ** 3, rtol=1e-15)
+    np.testing.assert_array_equal(slow.beta1, sol.beta1)
+    h = slow.duration / len(slow.jerk)
+    X = slow.x
+    p, v, a = triple_integrator_step(X[:-1, 0:4], X[:-1, 4:8], X[:-1, 8:12], slow.jerk, h)
+    np.testing.assert_allclose(np.hstack([p, v, a]), X[1:], rtol=0, atol=1e-7)
+    for bad in (0.5, 0.0, -2.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            time_scaled(sol, bad)

@@ -4,6 +4,7 @@ stretch the motion (ruckig's blocked durations under the knot-jerk cap)."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,8 @@ import pytest
 
 import planner.smoothing as smoothing
 from planner.constraints import JointBox
-from planner.params import Limits
+from planner.params import Limits, Patient
+from planner.tasks import Task
 
 DATA = Path(__file__).parent / "data" / "speed_limit_knots.json"
 
@@ -112,3 +114,51 @@ def test_a_profile_ruckig_cannot_smooth_leaves_the_other_or_an_infeasible_reques
     with pytest.raises(PlanInfeasible) as exc:
         planner.plan(Task.supine("left", 30))
     assert "smoothing" in exc.value.binding and exc.value.exit_code == 3
+
+
+def test_knot_stretch_equation():
+    """knot_stretch: max(1, r_v, sqrt(r_a), cbrt(r_j)) (1 + eps) with the knots' ratios to
+    the joints' limits (the jerk between knots with ruckig's headroom); 1 within them; and
+    the knots played that much slower are within them."""
+    from planner.constraints import JointBox
+    from planner.smoothing import JERK_HEADROOM, STRETCH_MARGIN, knot_stretch
+
+    lim = Limits()
+    box = JointBox(lim)
+    t = np.array([0.0, 0.5, 1.0])
+    qd = np.zeros((3, 4))
+    qa = np.zeros((3, 4))
+    assert knot_stretch(t, qd, qa, lim) == 1.0
+    qd[1, 0] = 0.9 * box.vmax[0]
+    qa[1, 2] = 0.9 * box.amax[2]
+    assert knot_stretch(t, qd, qa, lim) == 1.0               # within: unchanged
+    qa[1, 2] = 4.0 * box.amax[2]                             # acceleration 4 times the limit
+    assert knot_stretch(t, qd, qa, lim) == pytest.approx(2.0 * (1 + STRETCH_MARGIN))
+    qa[1, 2] = 0.0
+    t = np.array([0.0, 0.001, 0.002])                        # 1 ms apart: the jerk binds
+    qa[1, 1] = 27.0 * 0.001 * box.jmax[1] / JERK_HEADROOM    # jerk 27 times what ruckig gets
+    assert qa[1, 1] < box.amax[1]
+    assert knot_stretch(t, qd, qa, lim) == pytest.approx(3.0 * (1 + STRETCH_MARGIN))
+    qa[1, 1] = 0.0
+    qd[1, 3] = 1.5 * box.vmax[3]
+    assert knot_stretch(t, qd, qa, lim) == pytest.approx(1.5 * (1 + STRETCH_MARGIN))
+    qa[1, 1] = 27.0 * 0.001 * box.jmax[1] / JERK_HEADROOM
+    s = knot_stretch(t, qd, qa, lim)
+    assert knot_stretch(s * t, qd / s, qa / s ** 2, lim) == 1.0   # slower: within
+
+
+@pytest.mark.parametrize("tight", [{"theta_acc": math.radians(2.0)},
+                                   {"gamma_acc": math.radians(20.0)},
+                                   {"joint_jerk": math.radians(50.0)}])
+def test_a_turn_under_tight_joint_limits_plans_valid_at_once(planner, tight):
+    """Joint limits far below the defaults (1/20 of the arms' acceleration, 1/18 of the
+    rollers', 1/40 of the jerk): the NLP bounds none of the joints' jerk nor their
+    acceleration at a knot, ruckig could not keep to the knots' times and every attempt
+    failed on deviation_from_plan; the refusal took 70-240 s of CPU. The knots played
+    slower (knot_stretch): VALID in one NLP solve, slower than the default turn."""
+    limits = Limits(**tight)
+    plan = planner.plan(Task.turn("left", 30), Patient(), limits)
+    assert plan.valid and plan.attempts == 1
+    default = planner.plan(Task.turn("left", 30), Patient(), Limits())
+    assert plan.duration_s > 1.5 * default.duration_s
+    assert plan.summary["final_phi_deg"] == pytest.approx(30.0, abs=0.1)
