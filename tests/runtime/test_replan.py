@@ -483,3 +483,50 @@ def test_a_sub_knot_above_a_rate_limit_does_not_cost_the_re_plan_its_knots(share
     assert res.goal == "largest turn" and res.timings["knots"] == [30]
     assert res.doc["summary"]["attempts"] == 1 and res.doc["summary"]["valid"]
     assert res.doc["summary"]["time_scale"] < 1.2
+
+
+def test_a_relief_asked_for_during_the_warm_up_is_answered_before_it_ends(shared_planner,
+                                                                           plan_doc,
+                                                                           monkeypatch):
+    """The worker's loop (serve, over in-memory pipes): a relief that arrives while the
+    worker warms up its planners is answered at once, the warm-up going on beside it, and
+    "warm" comes once the warm-up is done. Before, the messages were taken in order: on
+    the serial bed with the interpreted NLP the bed held 22-58 s after a slip for the
+    relief, behind the building of both planners."""
+    import io
+    import pickle
+
+    from runtime.replan import ReliefMove, ReliefRequest
+
+    bed = plan_objects(plan_doc)[1]
+    p, q = _held(plan_doc)
+    events = []
+
+    def slow_planner(b, n):                       # the warm-up's planners: taking a while
+        events.append(f"planner {n}")
+        time.sleep(0.5)
+    monkeypatch.setattr(replan, "_planner", slow_planner)
+    msgs = [("warm", bed), ("relief", ReliefRequest(plan_doc, as_tuple4(p), as_tuple4(q),
+                                                    0.5 * plan_objects(plan_doc)[0].mu))]
+    data = b"".join(len(d).to_bytes(8, "little") + d for d in map(pickle.dumps, msgs))
+
+    class Answers(io.BytesIO):
+        def flush(self):
+            events.append("answer")
+
+    out = Answers()
+    replan.serve(io.BytesIO(data), out)
+    import threading
+
+    for th in threading.enumerate():          # the warm-up goes on beside: its end
+        if th.name == "warm-up":
+            th.join(10.0)
+    raw, answers = out.getvalue(), []
+    while raw:
+        n = int.from_bytes(raw[:8], "little")
+        answers.append(pickle.loads(raw[8:8 + n]))
+        raw = raw[8 + n:]
+    assert isinstance(answers[0], ReliefMove) and answers[1:] == ["warm"]
+    assert events.index("answer") < events.index(f"planner {replan.FALLBACK_INTERVALS}")
+    assert events[-1] == "answer" and events.count("answer") == 2
+    assert events.count(f"planner {replan.REST_INTERVALS}") == 1
