@@ -55,7 +55,7 @@ class PlanInfeasible(CradleError):
         hint = ""
         if largest_angle is not None:
             hint = ("the largest turn that can be planned under the same limits is "
-                    f"{math.degrees(largest_angle):.1f} deg (searched to within "
+                    f"{math.degrees(largest_angle) + 1e-9:.1f} deg (searched to within "
                     f"{math.degrees(ANGLE_SEARCH_TOL):g} deg; it plans VALID)")
         elif what.startswith("turn"):
             hint = (f"no turn of {MIN_TURN_DEG:g} deg or more can be planned under these "
@@ -338,7 +338,7 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
 
     def valid(angle: float) -> bool:
         try:
-            good = bool(plans_valid(turn_to(task, angle)))
+            good = bool(plans_valid(turn_to(task, shown(angle))))
         except PlanInfeasible:
             good = False
         progress(f"largest turn, whole pipeline: {math.degrees(angle):.1f} deg "
@@ -350,7 +350,7 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
         if angle < floor:
             return None
         if valid(angle):
-            return angle
+            return shown(angle)
         hi = angle
         angle *= VERIFY_BACKOFF_FACTOR
     lo, best = 0.0, None
@@ -361,7 +361,20 @@ def confirm_largest_turn(candidate: float | None, plans_valid: Callable[[Task], 
         if best is None and mid < floor:
             break          # below the smallest turn one can ask for: none (None)
         if valid(mid):
-            best, lo = mid, mid
+            best, lo = shown(mid), mid
         else:
             hi = mid
     return best
+
+
+SHOWN_DEG = 0.1
+"""The precision [deg] a largest turn is shown with (:class:`PlanInfeasible`'s message)."""
+
+
+def shown(angle: float) -> float:
+    """``angle`` [rad] rounded down to :data:`SHOWN_DEG` degrees, as the message shows it:
+    the largest turn confirmed is the very number the user reads and may ask for. Before,
+    31.53 deg was confirmed and "31.5 deg ... it plans VALID" printed, and a request of 31.5
+    deg was refused (a theta_rate of 1 deg/s; near such limits the pipeline's answer is not
+    monotonic in the angle; found by a hostile test)."""
+    return math.radians(round(math.floor(math.degrees(angle) / SHOWN_DEG + 1e-9) * SHOWN_DEG, 1))

@@ -15,6 +15,7 @@ from planner.feasibility import (
     PlanInfeasible,
     confirm_largest_turn,
     largest_nlp_turn,
+    shown,
 )
 from planner.guess import branch_alpha_max, fold_sign
 from planner.model.functions import BedModel
@@ -142,7 +143,7 @@ def test_the_largest_turn_is_confirmed_below_the_back_offs_not_reported_as_none(
     task = Task.turn("left", 40.0)
     best = confirm_largest_turn(27.1 * DEG, plans_valid, task)
     backoffs = [27.1 * DEG * VERIFY_BACKOFF_FACTOR ** i for i in range(VERIFY_BACKOFFS)]
-    assert tried[:VERIFY_BACKOFFS] == pytest.approx(backoffs)
+    assert tried[:VERIFY_BACKOFFS] == pytest.approx([shown(b) for b in backoffs])
     assert 20.0 * DEG - ANGLE_SEARCH_TOL <= best <= 20.0 * DEG
     # the first that plans is taken as it is; nothing that plans: None
     tried.clear()
@@ -170,3 +171,22 @@ def test_no_largest_turn_below_the_smallest_one_can_ask_for():
     assert min(tried) >= MIN_TURN_DEG * DEG
     e = PlanInfeasible("turn by 30.0 deg", ["deviation_from_plan"])
     assert e.largest_angle is None and "no turn of 1 deg or more" in e.hint
+
+
+def test_the_largest_turn_confirmed_is_the_number_shown():
+    """Found by a hostile test (theta_rate 1 deg/s): 31.53 deg was confirmed VALID and
+    "31.5 deg ... it plans VALID" printed, and a request of 31.5 deg was refused: near
+    such limits the pipeline's answer is not monotonic in the angle. Every angle tried is
+    the one shown, rounded down to 0.1 deg, the very request `--angle-deg 31.5` makes."""
+    tried = []
+
+    def plans_valid(task):
+        tried.append(task.angle)
+        return task.angle == Task.turn("left", 31.5).angle      # 31.53 would not
+
+    best = confirm_largest_turn(31.53 * DEG, plans_valid, Task.turn("left", 80.0))
+    assert best == Task.turn("left", 31.5).angle and tried == [best]
+    err = PlanInfeasible("turn by 80.0 deg", ["clearance"], best)
+    assert "is 31.5 deg" in err.hint and err.details()["largest_angle_deg"] == 31.5
+    assert shown(math.radians(29.99999)) == Task.turn("left", 29.9).angle
+    assert shown(math.radians(30.0)) == Task.turn("left", 30.0).angle
