@@ -610,11 +610,30 @@ def limit_field(row: str) -> str | None:
 def tighten(limits: Limits, violations: list[dict]) -> Limits:
     """Lower the rate-type limits for a re-plan: each violated one by its measured excess,
     ``1 / (1 + excess + 0.01)`` but never below :data:`MIN_TIGHTENING_FACTOR`, and all of
-    them by :data:`RATE_TIGHTENING` when another row failed (the smaller factor wins)."""
+    them by :data:`RATE_TIGHTENING` when another row failed (the smaller factor wins); and
+    widen each gap that was not kept (:data:`GAP_ROWS`: the rows ``1 - gap / limit``) by its
+    excess, ``limit (1 + excess + 0.01)``, at most :data:`MAX_GAP_WIDENING` times the limit."""
     factors = {n: RATE_TIGHTENING for n in TIGHTENABLE}
+    gaps: dict[str, float] = {}
     for v in violations:
         f = limit_field(v["limit"])
         if f is not None:
             factors[f] = max(min(factors[f], 1.0 / (1.0 + v["excess"] + 0.01)),
                              MIN_TIGHTENING_FACTOR)
-    return limits.replace(**{n: getattr(limits, n) * factors[n] for n in TIGHTENABLE})
+        g = GAP_ROWS.get(v["limit"])
+        if g is not None:
+            gaps[g] = max(gaps.get(g, 1.0), min(1.0 + v["excess"] + 0.01, MAX_GAP_WIDENING))
+    changes = {n: getattr(limits, n) * factors[n] for n in TIGHTENABLE}
+    changes.update({g: getattr(limits, g) * f for g, f in gaps.items()})
+    return limits.replace(**changes)
+
+
+GAP_ROWS = {"clearance": "clearance", "edge_left": "edge_margin", "edge_right": "edge_margin"}
+"""Checker rows of a least gap (``1 - gap / limit <= 0``) and the :class:`Limits` field a
+re-plan widens for them (:func:`tighten`). The NLP keeps them at its knots only; between
+knots the gap can dip below (measured: the 80-degree turn at a phi_rate of 12 deg/s, twice
+the default, 0.05 mm short of the 10 mm clearance between two knots in both attempts, then
+refused, as was 60 deg at 30 deg/s, although the default's VALID plan meets both limits;
+found by a hostile sweep). The plan is still checked against the limits as given."""
+MAX_GAP_WIDENING = 1.5
+"""A gap is widened at most this many times its limit at one re-plan [-]."""

@@ -101,3 +101,30 @@ def test_time_scaled_turn_meets_every_rate_limit_in_one_attempt(planner, deg):
     assert np.max(np.abs(pacc[:, 2])) <= tol * limits.phi_acc
     assert np.max(np.hypot(pdot[:, 0], pdot[:, 1]) ** 2) <= tol * limits.com_speed ** 2
     assert np.max(np.hypot(pacc[:, 0], pacc[:, 1]) ** 2) <= tol * limits.com_acc ** 2
+
+
+def test_a_re_plan_widens_a_gap_that_was_not_kept_between_knots():
+    """tighten(): a clearance or bed-edge row that failed the check by ``excess`` widens its
+    limit to ``limit (1 + excess + 0.01)`` (at most MAX_GAP_WIDENING times) for the re-plan's
+    NLP, beside the rate-type limits' tightening; other gaps are left as they are."""
+    from planner.strategies.optimal import MAX_GAP_WIDENING, RATE_TIGHTENING, tighten
+
+    lim = Limits()
+    t = tighten(lim, [{"limit": "clearance", "excess": 0.0047},
+                      {"limit": "edge_right", "excess": 0.02}, {"limit": "edge_left", "excess": 0.01}])
+    assert t.clearance == pytest.approx(lim.clearance * 1.0147)
+    assert t.edge_margin == pytest.approx(lim.edge_margin * 1.03)     # the larger of the two
+    assert t.workspace_margin == lim.workspace_margin
+    assert t.phi_rate == pytest.approx(lim.phi_rate * RATE_TIGHTENING)
+    assert tighten(lim, [{"limit": "clearance", "excess": 5.0}]).clearance == \
+        pytest.approx(lim.clearance * MAX_GAP_WIDENING)
+    assert tighten(lim, [{"limit": "phi_acc+", "excess": 0.1}]).clearance == lim.clearance
+
+
+def test_a_looser_comfort_rate_does_not_make_a_turn_infeasible(planner):
+    """Found by a hostile sweep: at twice the default phi_rate (12 deg/s) the 80-degree turn
+    was refused (0.05 mm short of the 10 mm clearance between two knots in both attempts),
+    although the default limits plan it VALID and that plan meets the looser limit."""
+    plan = planner.plan(Task.turn("left", 80), Patient(), Limits(phi_rate=math.radians(12.0)))
+    assert plan.valid and plan.attempts >= 2
+    assert plan.summary["final_phi_deg"] == pytest.approx(80.0, abs=0.1)
