@@ -129,7 +129,8 @@ def knot_stretch(knot_t: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
     ``s = max(1, r_v, sqrt(r_a), cbrt(r_j)) (1 + eps)`` (``eps`` :data:`STRETCH_MARGIN`, only
     when above 1) with ``r_v = max |qdot| / vmax``, ``r_a = max |qddot| / amax`` at the knots and
     ``r_j = JERK_HEADROOM max |qddot_{k+1} - qddot_k| / (t_{k+1} - t_k) / jmax`` between them
-    (the jerk ruckig is allowed, :func:`smooth`). The NLP bounds the joint rates at its knots
+    (the jerk ruckig is allowed, :func:`smooth`; the factors per limit:
+    :func:`knot_stretch_factors`). The NLP bounds the joint rates at its knots
     and the joints' mean acceleration over each interval, not the joints' jerk nor their
     acceleration at a knot: with a joint jerk limit of 50 deg/s^3 or a gamma acceleration of
     20 deg/s^2 (1/40 and 1/18 of the defaults) ruckig could not keep to the knots' times,
@@ -137,14 +138,24 @@ def knot_stretch(knot_t: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
     70-240 s of CPU (a hostile test). With the knots played ``s`` times slower (the
     quasi-static model keeps every pose-only row, :func:`planner.refine.time_scaled`) ruckig
     follows them. 1 for the default limits' plans, which are then unchanged."""
+    s = max(1.0, *knot_stretch_factors(knot_t, qdot, qddot, limits).values())
+    return 1.0 if s <= 1.0 else s * (1.0 + STRETCH_MARGIN)
+
+
+def knot_stretch_factors(knot_t: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
+                         limits: Limits) -> dict[str, float]:
+    """The slow-down each joint limit asks of the knots (:func:`knot_stretch`), by the
+    :class:`~planner.params.Limits` field: ``theta_rate``, ``gamma_rate`` (``r_v``),
+    ``theta_acc``, ``gamma_acc`` (``sqrt(r_a)``) and ``joint_jerk`` (``cbrt(r_j)``) [-]."""
     box = JointBox(limits)
     dt = np.diff(np.asarray(knot_t, float))[:, None]
     qa = np.asarray(qddot, float)
-    r_v = float(np.max(np.abs(qdot) / box.vmax))
-    r_a = float(np.max(np.abs(qa) / box.amax))
+    r_v = np.max(np.abs(qdot) / box.vmax, axis=0)
+    r_a = np.max(np.abs(qa) / box.amax, axis=0)
     r_j = JERK_HEADROOM * float(np.max(np.abs(np.diff(qa, axis=0)) / dt / box.jmax))
-    s = max(1.0, r_v, math.sqrt(r_a), math.pow(r_j, 1.0 / 3.0))
-    return 1.0 if s <= 1.0 else s * (1.0 + STRETCH_MARGIN)
+    return {"theta_rate": float(max(r_v[0], r_v[1])), "gamma_rate": float(max(r_v[2], r_v[3])),
+            "theta_acc": math.sqrt(max(r_a[0], r_a[1])),
+            "gamma_acc": math.sqrt(max(r_a[2], r_a[3])), "joint_jerk": math.pow(r_j, 1.0 / 3.0)}
 
 
 STRETCH_MARGIN = 0.05

@@ -45,7 +45,14 @@ from ..model.functions import mapped
 from ..nlp import NLPSolution, Weights, triple_integrator_step
 from ..params import Limits, Patient
 from ..refine import refined, refinement, time_scaled
-from ..smoothing import CONTROL_RATE_HZ, SmoothingError, SmoothProfile, knot_stretch, smooth
+from ..smoothing import (
+    CONTROL_RATE_HZ,
+    SmoothingError,
+    SmoothProfile,
+    knot_stretch,
+    knot_stretch_factors,
+    smooth,
+)
 from ..tasks import Task
 from . import PlanContext, PlanResult
 
@@ -87,6 +94,18 @@ MAX_TIME_SCALE = 1.5
 a larger scale means ruckig left the NLP's profile (seen near singular poses, scales of 7 to
 21 and plans of 6000 s); the check then judges the profile at this scale and a re-plan
 answers what is still exceeded."""
+MAX_KNOT_STRETCH = 3.0
+"""The most :func:`planner.smoothing.knot_stretch` may slow the NLP's motion down [-]
+(measured: 1.5-1.9 at a twentieth to a fortieth of the joints' acceleration or jerk
+limits); beyond it that profile is not used (a knot near a singular pose with a joint rate
+tens of times its limit would slow the whole turn as much)."""
+MAX_PROFILE_STRETCH = 2.0
+"""A smoothed profile longer than this many times the NLP's motion (after
+:func:`planner.smoothing.knot_stretch`) is not used [-]: ruckig could not keep to the knots'
+times (joint speed limits far below the defaults). Measured in a hostile sweep: at a
+twentieth of ``gamma_rate`` the 80-degree turn's profiles were 1300-5200 s long, each
+replay of 130 000-520 000 samples took minutes, and the request was still being refused
+after 10 minutes (a fiftieth of ``theta_rate`` alike)."""
 MIRRORED = ("turn", "supine", "recenter+turn")
 """Tasks with a side: on a mirror-symmetric bed a right one is solved as its mirror image
 (:func:`mirror_solution`), so that left and right plans are mirror images."""
@@ -405,12 +424,20 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         # through the NLP's motion between its knots too, so that ruckig's segments are as
         # short as at 100 knots (planner.refine), or through its knots alone, whichever
         # needs the smaller time scale (SMOOTHING_CHOICE)
-        best, unsmoothed = None, None
+        best, unsmoothed, too_slow = None, None, None
         for m in dict.fromkeys((refinement(len(sol.jerk)), 1)):
             motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
                                                                                patient), m)
             knots = joint_knots(context, motion, patient, sheet)
             stretch = knot_stretch(knots["t"], knots["qdot"], knots["qddot"], nlp_limits)
+            if stretch > MAX_KNOT_STRETCH:    # not a motion ruckig can follow, only slower
+                factors = knot_stretch_factors(knots["t"], knots["qdot"], knots["qddot"],
+                                               nlp_limits)
+                too_slow = max(factors, key=lambda n: factors[n])
+                unsmoothed = SmoothingError(len(knots["t"]) - 1, (
+                    f"the knots' joint motion is {stretch:.1f} times too fast for the "
+                    f"joints' limits ({too_slow})"))
+                continue
             if stretch > 1.0:   # knots beyond the joints' jerk or acceleration: slower
                 motion = time_scaled(motion, stretch)
                 knots = joint_knots(context, motion, patient, sheet)
@@ -421,6 +448,13 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
             except SmoothingError as exc:     # the other profile may still be smoothed
                 unsmoothed = exc
                 continue
+            if profile.duration > MAX_PROFILE_STRETCH * motion.duration:
+                # ruckig could not keep to the knots' times: its profile is not the NLP's
+                # (and its replay, of as many samples, would take minutes)
+                unsmoothed = SmoothingError(len(knots["t"]) - 1, (
+                    f"the profile is {profile.duration / motion.duration:.1f} times as long "
+                    "as the NLP's motion"))
+                continue
             t, q, qd, qa = profile.sample(rate_hz)
             p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
             scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q,
@@ -429,7 +463,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                 best = (scale, motion, knots, profile)
         if best is None:      # neither profile could be smoothed: no plan from this solve
             progress(f"smoothing failed ({unsmoothed}); infeasible")
-            raise PlanInfeasible(what, ["smoothing"], largest(limits) if task.kind in TURNS
+            binding = ["smoothing"] + ([too_slow] if too_slow else [])
+            raise PlanInfeasible(what, binding, largest(limits) if task.kind in TURNS
                                  else None)
         scale, motion, knots, profile = best
         timings["smooth_s"] += time.perf_counter() - t0

@@ -162,3 +162,35 @@ def test_a_turn_under_tight_joint_limits_plans_valid_at_once(planner, tight):
     default = planner.plan(Task.turn("left", 30), Patient(), Limits())
     assert plan.duration_s > 1.5 * default.duration_s
     assert plan.summary["final_phi_deg"] == pytest.approx(30.0, abs=0.1)
+
+
+def test_knot_stretch_factors_name_the_limit():
+    from planner.constraints import JointBox
+    from planner.smoothing import knot_stretch_factors
+
+    lim = Limits()
+    box = JointBox(lim)
+    t = np.array([0.0, 0.5, 1.0])
+    qd, qa = np.zeros((3, 4)), np.zeros((3, 4))
+    qd[1, 3] = 6.0 * box.vmax[3]
+    qa[1, 0] = 4.0 * box.amax[0]
+    f = knot_stretch_factors(t, qd, qa, lim)
+    assert f["gamma_rate"] == pytest.approx(6.0) and f["theta_rate"] == 0.0
+    assert f["theta_acc"] == pytest.approx(2.0) and f["gamma_acc"] == 0.0
+    assert max(f, key=lambda n: f[n]) == "gamma_rate"
+
+
+def test_a_joint_far_too_slow_for_the_knots_is_refused_at_once_naming_it(planner):
+    """Found by a hostile sweep: at a twentieth of gamma_rate (9 deg/s) the knots' rates
+    near a singular pose asked for the turn tens of times slower, the profiles were
+    1300-5200 s long, each replay of 130 000-520 000 samples took minutes and the 30-degree
+    turn was refused after 136 s of CPU (the 80-degree one still after 10 minutes). Beyond
+    MAX_KNOT_STRETCH (or a profile MAX_PROFILE_STRETCH times the NLP's) the smoothing fails
+    at once, naming the joint limit."""
+    from planner.feasibility import PlanInfeasible
+    from planner.strategies.optimal import plan_optimal
+
+    limits = Limits(gamma_rate=math.radians(9.0))
+    with pytest.raises(PlanInfeasible) as exc:
+        plan_optimal(planner.context, Task.turn("left", 30), Patient(), limits, search=False)
+    assert exc.value.binding == ["smoothing", "gamma_rate"]
