@@ -557,9 +557,7 @@ class ReplanWorker:
         leave_signals_to_the_main_thread()
         try:
             while (message := outbox.get()) is not None:
-                data = pickle.dumps(message)
-                stream.write(len(data).to_bytes(8, "little") + data)
-                stream.flush()
+                write_message(stream, message)
         except (OSError, ValueError) as exc:   # ValueError: the pipe closed meanwhile
             answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
         finally:
@@ -573,11 +571,8 @@ class ReplanWorker:
 
         leave_signals_to_the_main_thread()
         try:
-            while True:
-                head = stream.read(8)
-                if len(head) < 8:
-                    break
-                answers.put(pickle.loads(stream.read(int.from_bytes(head, "little"))))
+            for answer in read_messages(stream):
+                answers.put(answer)
         except Exception as exc:   # a broken pipe: the worker died
             answers.put(ReplanRefused(f"the re-planning process failed: {exc}"))
         answers.put(ReplanRefused("the re-planning process ended"))
@@ -684,15 +679,29 @@ _END = object()
 """What :func:`_read_messages` queues when the worker's input has ended."""
 
 
+def read_messages(stream):
+    """The messages of ``stream`` (:func:`write_message`'s), one by one, until it ends."""
+    while True:
+        head = stream.read(8)
+        if len(head) < 8:
+            return
+        yield pickle.loads(stream.read(int.from_bytes(head, "little")))
+
+
+def write_message(stream, message) -> None:
+    """``message`` into ``stream`` as the worker's pipes carry it: its pickle's length (8
+    bytes, little-endian), the pickle; flushed."""
+    data = pickle.dumps(message)
+    stream.write(len(data).to_bytes(8, "little") + data)
+    stream.flush()
+
+
 def _read_messages(stdin, inbox: queue.Queue) -> None:
-    """The worker's reader thread: each length-prefixed pickle of ``stdin`` into ``inbox``,
-    then :data:`_END` when the input ends (or cannot be read)."""
+    """The worker's reader thread: each message of ``stdin`` into ``inbox``, then
+    :data:`_END` when the input ends (or cannot be read)."""
     try:
-        while True:
-            head = stdin.read(8)
-            if len(head) < 8:
-                break
-            inbox.put(pickle.loads(stdin.read(int.from_bytes(head, "little"))))
+        for message in read_messages(stdin):
+            inbox.put(message)
     except Exception:      # a broken pipe or a torn message: as the end of the input
         pass
     inbox.put(_END)
@@ -738,10 +747,8 @@ def serve(stdin=None, stdout=None, niceness: int = 0) -> None:
     writing = threading.Lock()     # one answer at a time into the pipe
 
     def send(answer) -> None:
-        data = pickle.dumps(answer)
         with writing:
-            stdout.write(len(data).to_bytes(8, "little") + data)
-            stdout.flush()
+            write_message(stdout, answer)
 
     def warm_up(steps) -> None:
         for step in steps:

@@ -494,7 +494,6 @@ def test_a_relief_asked_for_during_the_warm_up_is_answered_before_it_ends(shared
     the serial bed with the interpreted NLP the bed held 22-58 s after a slip for the
     relief, behind the building of both planners."""
     import io
-    import pickle
 
     from runtime.replan import ReliefMove, ReliefRequest
 
@@ -508,24 +507,22 @@ def test_a_relief_asked_for_during_the_warm_up_is_answered_before_it_ends(shared
     monkeypatch.setattr(replan, "_planner", slow_planner)
     msgs = [("warm", bed), ("relief", ReliefRequest(plan_doc, as_tuple4(p), as_tuple4(q),
                                                     0.5 * plan_objects(plan_doc)[0].mu))]
-    data = b"".join(len(d).to_bytes(8, "little") + d for d in map(pickle.dumps, msgs))
+    requests = io.BytesIO()
+    for m in msgs:
+        replan.write_message(requests, m)
 
     class Answers(io.BytesIO):
         def flush(self):
             events.append("answer")
 
     out = Answers()
-    replan.serve(io.BytesIO(data), out)
+    replan.serve(io.BytesIO(requests.getvalue()), out)
     import threading
 
     for th in threading.enumerate():          # the warm-up goes on beside: its end
         if th.name == "warm-up":
             th.join(10.0)
-    raw, answers = out.getvalue(), []
-    while raw:
-        n = int.from_bytes(raw[:8], "little")
-        answers.append(pickle.loads(raw[8:8 + n]))
-        raw = raw[8 + n:]
+    answers = list(replan.read_messages(io.BytesIO(out.getvalue())))
     assert isinstance(answers[0], ReliefMove) and answers[1:] == ["warm"]
     assert events.index("answer") < events.index(f"planner {replan.FALLBACK_INTERVALS}")
     assert events[-1] == "answer" and events.count("answer") == 2
