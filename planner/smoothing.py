@@ -138,7 +138,13 @@ def knot_stretch(knot_t: np.ndarray, qdot: np.ndarray, qddot: np.ndarray,
     70-240 s of CPU (a hostile test). With the knots played ``s`` times slower (the
     quasi-static model keeps every pose-only row, :func:`planner.refine.time_scaled`) ruckig
     follows them. 1 for the default limits' plans, which are then unchanged."""
-    s = max(1.0, *knot_stretch_factors(knot_t, qdot, qddot, limits).values())
+    return stretch_of(knot_stretch_factors(knot_t, qdot, qddot, limits))
+
+
+def stretch_of(factors: dict[str, float]) -> float:
+    """:func:`knot_stretch` from the factors of :func:`knot_stretch_factors`: the largest,
+    with :data:`STRETCH_MARGIN`, or 1 if none is above 1."""
+    s = max(1.0, *factors.values())
     return 1.0 if s <= 1.0 else s * (1.0 + STRETCH_MARGIN)
 
 

@@ -49,9 +49,9 @@ from ..smoothing import (
     CONTROL_RATE_HZ,
     SmoothingError,
     SmoothProfile,
-    knot_stretch,
     knot_stretch_factors,
     smooth,
+    stretch_of,
 )
 from ..tasks import Task
 from . import PlanContext, PlanResult
@@ -429,10 +429,9 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
             motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
                                                                                patient), m)
             knots = joint_knots(context, motion, patient, sheet)
-            stretch = knot_stretch(knots["t"], knots["qdot"], knots["qddot"], nlp_limits)
+            factors = knot_stretch_factors(knots["t"], knots["qdot"], knots["qddot"], nlp_limits)
+            stretch = stretch_of(factors)
             if stretch > MAX_KNOT_STRETCH:    # not a motion ruckig can follow, only slower
-                factors = knot_stretch_factors(knots["t"], knots["qdot"], knots["qddot"],
-                                               nlp_limits)
                 too_slow = max(factors, key=lambda n: factors[n])
                 unsmoothed = SmoothingError(len(knots["t"]) - 1, (
                     f"the knots' joint motion is {stretch:.1f} times too fast for the "
