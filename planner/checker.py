@@ -216,7 +216,7 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
                                "t_s": float(t[worst])})
     # the sampled profile against the joint box (the NLP's joint rows, evaluated on the
     # smoothed samples themselves rather than at the knots)
-    joint_names, GJ = JointBox(limits).rows(q, qdot, qddot)
+    joint_names, GJ = JointBox.for_plans(limits).rows(q, qdot, qddot)
     for j, name in enumerate(joint_names):
         worst = int(np.argmax(GJ[:, j]))
         if GJ[worst, j] > ROW_TOLERANCE:

@@ -37,6 +37,25 @@ MIN_SHEET_ON_ROLLER = 2 * np.pi
 """Least sheet wound on a roller: one full turn stays on it [rad]."""
 
 
+CORRECTION_ACC_SHARE = 0.1
+"""Share of each joint's acceleration limit (``theta_acc``, ``gamma_acc``) that a plan leaves
+to the executor's correction [-]: a plan is made, smoothed and checked with the rest,
+``(1 - share)`` of the limit (:func:`planning_limits`), and the tick brakes its correction
+with the share (:mod:`runtime.qp`), so that the correction can always be stopped, whatever
+the plan's own acceleration is at that moment. Without it a plan of slow joints (theta_acc
+2 deg/s^2, 1/20 of the default) used 95 % of the limit, the correction's rate built up at
+the box's limit and could not be braked: on the virtual bed the arms' command swung at
++-2 deg/s^2, the motors fell 3 deg behind and the 80-degree turn stopped mid-way, exit 5."""
+
+
+def planning_limits(limits: Limits) -> Limits:
+    """The limits a plan is made, smoothed and checked with: ``limits`` with the joints'
+    accelerations ``(1 - CORRECTION_ACC_SHARE)`` of theirs (the rest is the executor's:
+    :data:`CORRECTION_ACC_SHARE`); every other limit as it is."""
+    keep = 1.0 - CORRECTION_ACC_SHARE
+    return limits.replace(theta_acc=keep * limits.theta_acc, gamma_acc=keep * limits.gamma_acc)
+
+
 def limits_vector(limits: Limits, slip_tightening: float = 0.0) -> np.ndarray:
     """The limits as a vector in :data:`LIMIT_FIELDS` order, plus the no-slip tightening
     (an extra margin [-] demanded of the capstan condition when re-planning)."""
@@ -205,6 +224,13 @@ class JointBox:
         object.__setattr__(self, "jmax", np.full(4, lim.joint_jerk))
         object.__setattr__(self, "theta_min", lim.theta_min)
         object.__setattr__(self, "theta_max", lim.theta_max)
+
+    @classmethod
+    def for_plans(cls, limits: Limits) -> JointBox:
+        """The box a plan is made, smoothed and checked in: that of
+        :func:`planning_limits` (the executor's tick, supervisor and motors use the
+        whole of ``limits``)."""
+        return cls(planning_limits(limits))
 
     def _affine(self, which: tuple[bool, bool, bool]):
         """``(names, C, d)`` of the rows of the selected inputs (``q``, ``qdot``, ``qddot``):

@@ -153,7 +153,7 @@ def knot_stretch_factors(knot_t: np.ndarray, qdot: np.ndarray, qddot: np.ndarray
     """The slow-down each joint limit asks of the knots (:func:`knot_stretch`), by the
     :class:`~planner.params.Limits` field: ``theta_rate``, ``gamma_rate`` (``r_v``),
     ``theta_acc``, ``gamma_acc`` (``sqrt(r_a)``) and ``joint_jerk`` (``cbrt(r_j)``) [-]."""
-    box = JointBox(limits)
+    box = JointBox.for_plans(limits)
     dt = np.diff(np.asarray(knot_t, float))[:, None]
     qa = np.asarray(qddot, float)
     r_v = np.max(np.abs(qdot) / box.vmax, axis=0)
@@ -193,7 +193,7 @@ def smooth(knot_t: np.ndarray, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarra
         prof = smooth(knot_t, mirror_joints(q), mirror_joints(qdot, rates=True),
                       mirror_joints(qddot, rates=True), limits)
         return SmoothProfile(prof.t_knots, prof.segments, prof.duration, mirrored=True)
-    box = JointBox(limits)
+    box = JointBox.for_plans(limits)
     vmax, amax, jmax = box.vmax, box.amax, box.jmax
     jmax_full = jmax.copy()
     # The chain follows the NLP's profile only if ruckig cannot take a very different,

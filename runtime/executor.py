@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.constraints import JointBox, limits_vector
+from planner.constraints import CORRECTION_ACC_SHARE, JointBox, limits_vector
 from planner.model.functions import BedModel
 from planner.model.packed import PackedFunction
 from planner.model.statics import no_slip_margin_of
@@ -125,6 +125,7 @@ class Executor:
         self._load_reference(doc)
         self.lim = limits_vector(self.limits)
         self.box = JointBox(self.limits)
+        self.brake_acc = self._brake_acceleration()
         self.log_path = Path(log_path) if log_path else None
         self.progress = progress or (lambda m: None)
         self.failed_qp: list[dict] = []
@@ -167,6 +168,17 @@ class Executor:
         self.t_ref, self.p_ref, self.q_ref, self.qd_ref = (np.asarray(s[k], float) for k in
                                                              ("t", "p", "q", "qdot"))
 
+    def _brake_acceleration(self) -> np.ndarray:
+        """Each joint's acceleration [rad/s^2] that the reference being tracked never uses:
+        the box's less the reference's largest ``|qddot|`` (of its sampled rates), and at
+        least the share every plan leaves (:data:`planner.constraints.CORRECTION_ACC_SHARE`):
+        the tick QP's correction brakes with it (:meth:`runtime.qp.TickQP.brake_factor`)."""
+        amax = self.box.amax
+        if len(self.t_ref) < 2:
+            return CORRECTION_ACC_SHARE * amax
+        peak = np.max(np.abs(np.gradient(self.qd_ref, self.t_ref, axis=0)), axis=0)
+        return np.maximum(CORRECTION_ACC_SHARE * amax, amax - peak)
+
     def _switch_to(self, res: ReplanResult, p_held: np.ndarray) -> None:
         """Track the re-planned rest of the task from now on: its document, patient (the
         estimated friction), limits (its factor of safety), a new supervisor (the stop
@@ -182,6 +194,7 @@ class Executor:
         self.pose_offset = np.asarray(p_held, float) - self.p_ref[0]
         self.lim = limits_vector(self.limits)
         self.box = JointBox(self.limits)
+        self.brake_acc = self._brake_acceleration()
         self.supervisor = Supervisor(self.limits, self.supervisor.cfg)
         if self.observer is not None:
             self.observer = SlipObserver(self.bed, self.patient.vector(),
@@ -201,6 +214,7 @@ class Executor:
         self.q_ref = np.asarray(q_hold, float) + np.asarray(move.dq, float)
         self.qd_ref = np.gradient(self.q_ref, self.t_ref, axis=0)
         self.qd_ref[-1] = 0.0
+        self.brake_acc = self._brake_acceleration()
         self.pose_offset = np.zeros(4)
         self.supervisor = Supervisor(self.limits, self.supervisor.cfg)
 
@@ -376,7 +390,8 @@ class Executor:
                         J_pq = np.linalg.inv(J)
                         if self.mode == "qp":
                             sol = self.qp.solve(J_pq, e_sat, CORRECTION_GAIN, q_ref + corr, enc.q,
-                                                cmd_prev, v_prev, dt, self.box, g0, G)
+                                                cmd_prev, v_prev, dt, self.box, g0, G,
+                                                self.brake_acc)
                             qp_status, qp_time = sol.status, sol.solve_time_s
                             correction_step = sol.dq   # on failure: the hold, inside the box
                             if not sol.found:

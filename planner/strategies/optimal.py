@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from ..checker import check_samples
-from ..constraints import JointBox, limits_vector
+from ..constraints import JointBox, limits_vector, planning_limits
 from ..document import build_document
 from ..errors import WorkspaceError
 from ..feasibility import (
@@ -195,7 +195,7 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         fold = fold_ceiling(context.model, patient, nlp_limits, spec)
     params = nlp.pack_params(
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
-        limits_vector(nlp_limits, slip_tightening), spec.p_start, spec.p_goal,
+        limits_vector(planning_limits(nlp_limits), slip_tightening), spec.p_start, spec.p_goal,
         spec.goal_mask, spec.phi_abs_max, weights.vector(), fold)
     if mirrored_request:
         mirrored = mirror_solution(nlp, left, params)
@@ -590,7 +590,7 @@ def rate_ratios(context: PlanContext, patient: Patient, limits: Limits, sheet, t
     pacc = grad(pdot)
     qjerk = grad(qddot)
     phi_jerk = 0.0 if jerk is None else float(np.max(np.abs(jerk[:, 2]))) / limits.phi_jerk
-    box = JointBox(limits)
+    box = JointBox.for_plans(limits)
     return {
         "rate": max(float(np.max(np.abs(qdot) / box.vmax)),
                     float(np.max(np.abs(pdot[:, 2]))) / limits.phi_rate,

@@ -335,7 +335,7 @@ def phase_time_law(dp_dsigma: np.ndarray, dq_dsigma: np.ndarray, limits: Limits)
     ``com_acc`` [m/s^2]). So ``|c_dot| = |dc/dsigma| sigma_dot <= f v_max,c`` and likewise
     for the accelerations up to the curvature term ``c'' sigma_dot^2``, which the headroom
     ``1 - f`` covers (it is a few % of the limits at these rates)."""
-    box = JointBox(limits)
+    box = JointBox.for_plans(limits)
     vq, aq, jq = box.vmax, box.amax, box.jmax
     f = LIMIT_FRACTION
     m = PATH_DERIVATIVE_MARGIN

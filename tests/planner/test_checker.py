@@ -23,6 +23,34 @@ def test_check_of_a_valid_plan(turn_plan_file, planner):
     assert main(["check", str(turn_plan_file)]) == 0
 
 
+@pytest.mark.parametrize("share_used", [0.85, 0.95])
+def test_a_plan_leaves_the_executor_its_share_of_each_joints_acceleration(
+        turn_plan_file, planner, share_used):
+    """The same samples judged with an arm acceleration limit they use 85 % or 95 % of: a
+    plan may use ``1 - CORRECTION_ACC_SHARE`` of it (the rest is the tick's, to brake its
+    correction with: runtime.qp.TickQP.brake_factor), so 95 % is refused, naming the row."""
+    from planner.checker import check_samples
+    from planner.constraints import CORRECTION_ACC_SHARE
+    from planner.planfile import plan_objects
+
+    doc = planfile.load(turn_plan_file)
+    patient, _, limits = plan_objects(doc)
+    smp = {k: np.asarray(v, float) for k, v in doc["samples"].items() if k in
+           ("t", "p", "q", "qdot", "qddot")}
+    peak = float(np.max(np.abs(smp["qddot"][:, :2])))
+    tight = limits.replace(theta_acc=peak / share_used)
+    rep = check_samples(planner.model, patient, tight, np.asarray(doc["sheet"], float),
+                        smp["t"], smp["q"], smp["qdot"], smp["qddot"], smp["p"],
+                        planner.forward, planner.stage)
+    arms = [v for v in rep.violations if v["limit"].startswith("theta_acc")]
+    if share_used < 1 - CORRECTION_ACC_SHARE:
+        assert arms == [] and rep.valid
+    else:
+        assert arms and not rep.valid
+        assert max(v["excess"] for v in arms) == pytest.approx(
+            share_used / (1 - CORRECTION_ACC_SHARE) - 1, rel=1e-6)
+
+
 def _altered(turn_plan_file, tmp_path, factor):
     """A plan whose roller samples were changed (and the hash recomputed, so it loads):
     roller 1 pays out sheet while roller 2 hauls it in, a growing excess over the turn."""

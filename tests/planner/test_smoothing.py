@@ -119,12 +119,20 @@ def test_a_profile_ruckig_cannot_smooth_leaves_the_other_or_an_infeasible_reques
 def test_knot_stretch_equation():
     """knot_stretch: max(1, r_v, sqrt(r_a), cbrt(r_j)) (1 + eps) with the knots' ratios to
     the joints' limits (the jerk between knots with ruckig's headroom); 1 within them; and
-    the knots played that much slower are within them."""
-    from planner.constraints import JointBox
+    the knots played that much slower are within them. The limits are those a plan is made
+    with: the joints' accelerations less the executor's share (CORRECTION_ACC_SHARE)."""
+    from planner.constraints import CORRECTION_ACC_SHARE, JointBox
     from planner.smoothing import JERK_HEADROOM, STRETCH_MARGIN, knot_stretch
 
     lim = Limits()
-    box = JointBox(lim)
+    box = JointBox.for_plans(lim)
+    assert np.allclose(box.amax, (1 - CORRECTION_ACC_SHARE) * JointBox(lim).amax)
+    assert np.array_equal(box.vmax, JointBox(lim).vmax)
+    t0 = np.array([0.0, 0.5, 1.0])
+    qa0 = np.zeros((3, 4))
+    qa0[1, 0] = 0.95 * JointBox(lim).amax[0]    # within the limit, not within the plan's share
+    assert knot_stretch(t0, np.zeros((3, 4)), qa0, lim) == pytest.approx(
+        math.sqrt(0.95 / (1 - CORRECTION_ACC_SHARE)) * (1 + STRETCH_MARGIN))
     t = np.array([0.0, 0.5, 1.0])
     qd = np.zeros((3, 4))
     qa = np.zeros((3, 4))
@@ -169,7 +177,7 @@ def test_knot_stretch_factors_name_the_limit():
     from planner.smoothing import knot_stretch_factors
 
     lim = Limits()
-    box = JointBox(lim)
+    box = JointBox.for_plans(lim)          # the limits a plan is made with
     t = np.array([0.0, 0.5, 1.0])
     qd, qa = np.zeros((3, 4)), np.zeros((3, 4))
     qd[1, 3] = 6.0 * box.vmax[3]

@@ -174,3 +174,34 @@ def test_summary_without_a_simulated_plant_has_no_plant_time(make_run):
     s = ex._summary(log, [1e-4], 0, None, 1.0)
     assert "plant_time_per_tick_ms" not in s
     assert s["controller_tick_p99_ms"] == pytest.approx(0.1)
+
+
+@pytest.fixture(scope="module")
+def slow_arms_turn(planner):
+    """An 80-degree left turn whose arms accelerate at 2 deg/s^2 (a twentieth of the
+    default): it plans VALID, using most of that acceleration."""
+    from planner.params import Limits
+    from planner.tasks import Task
+
+    res = planner.plan(Task("turn", "left", math.radians(80.0)),
+                       limits=Limits(theta_acc=math.radians(2.0)))
+    assert res.summary["valid"]
+    return res.doc
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["nominal", "demo"])
+def test_a_plan_of_slow_arms_is_tracked_to_its_end(slow_arms_turn, scenario):
+    """Before the correction was braked with the acceleration the plan leaves free
+    (:meth:`runtime.qp.TickQP.brake_factor`), its rate built up at the joint box's limit and
+    could not be stopped in time: the arms' command swung at +-2 deg/s^2, the motors fell
+    behind and the run stopped mid-turn ("following error on joint 1: 3.0 deg" on the
+    nominal bed; "tracking error 2 mm, 6.1 deg" under the demo's push)."""
+    box = JointBox(plan_objects(slow_arms_turn)[2])
+    q = np.asarray(slow_arms_turn["samples"]["qddot"])
+    assert np.max(np.abs(q[:, :2])) > 0.8 * box.amax[0]       # the plan leans on the limit
+    sc = Scenario() if scenario == "nominal" else Scenario.demo()
+    s = execute_on_virtual_bed(slow_arms_turn, sc, "qp").summary
+    assert s["halted"] is False, s["halt_reason"]
+    assert s["final_error_mm"] < 1.0 and s["final_error_deg"] < 0.1
+    assert s["limit_violations"] == 0 and s["qp_failures"] == 0
