@@ -76,7 +76,10 @@ def floats(text: str) -> list[float]:
     at most :data:`MAX_LIST` values (counted before a progression is expanded)."""
     if len(text) > 20 * MAX_LIST:
         raise argparse.ArgumentTypeError(f"a list of more than {MAX_LIST} values is too long")
-    parts = [p.strip() for p in text.split(",") if p.strip()]
+    parts = [p.strip() for p in text.split(",")]
+    if "" in parts:   # "0.1,,0.2" or a trailing comma: a value left out, not to be guessed
+        raise argparse.ArgumentTypeError(f"{text!r} has an empty item: separate the values "
+                                         f"by single commas, e.g. 0.1,0.2,0.3")
     try:
         if "..." in parts:
             i = parts.index("...")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import csv
 import io
@@ -105,6 +106,13 @@ def test_help_exits_0(command, capsys):
     assert err == ""
     if command:
         assert command[0] in out
+
+
+@pytest.mark.parametrize("text", ["0.1,,0.2", "0.1,0.2,", ",0.1", " , "])
+def test_a_list_with_an_empty_item_is_refused(text):
+    """Found by a hostile sweep: "--mu 0.1,,0.2" dropped the empty item without a word."""
+    with pytest.raises(argparse.ArgumentTypeError, match="empty item"):
+        floats(text)
 
 
 def test_floats_progression():
