@@ -42,7 +42,7 @@ from planner.smoothing import CONTROL_RATE_HZ
 
 from .interface import BedDevice, chest_to_centre
 from .joint_history import JointHistory, history_length
-from .qp import TickQP
+from .qp import TickQP, brake_factor
 from .recorder import FlightRecorder
 from .replan import (
     ReliefMove,
@@ -172,7 +172,7 @@ class Executor:
         """Each joint's acceleration [rad/s^2] that the reference being tracked never uses:
         the box's less the reference's largest ``|qddot|`` (of its sampled rates), and at
         least the share every plan leaves (:data:`planner.constraints.CORRECTION_ACC_SHARE`):
-        the tick QP's correction brakes with it (:meth:`runtime.qp.TickQP.brake_factor`)."""
+        the tick QP's correction brakes with it (:func:`runtime.qp.brake_factor`)."""
         amax = self.box.amax
         if len(self.t_ref) < 2:
             return CORRECTION_ACC_SHARE * amax
@@ -389,9 +389,12 @@ class Executor:
                         e_sat = saturate(p_ref - p_meas)
                         J_pq = np.linalg.inv(J)
                         if self.mode == "qp":
-                            sol = self.qp.solve(J_pq, e_sat, CORRECTION_GAIN, q_ref + corr, enc.q,
-                                                cmd_prev, v_prev, dt, self.box, g0, G,
-                                                self.brake_acc)
+                            # no joint corrected faster than it can brake with what the plan
+                            # leaves free of its acceleration
+                            gain = CORRECTION_GAIN * brake_factor(J @ e_sat, CORRECTION_GAIN, dt,
+                                                                  self.brake_acc)
+                            sol = self.qp.solve(J_pq, e_sat, gain, q_ref + corr, enc.q,
+                                                cmd_prev, v_prev, dt, self.box, g0, G)
                             qp_status, qp_time = sol.status, sol.solve_time_s
                             correction_step = sol.dq   # on failure: the hold, inside the box
                             if not sol.found:

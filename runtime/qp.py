@@ -15,7 +15,7 @@ the desired actuator angles "till the difference goes to zero", 3.1.2 C).
                                                                          than at the hold)
 
 ``J_pq = (dq/dp)^-1`` at the measured state, ``e_sat`` the pose error saturated as (3.17),
-``f`` in (0, 1] the brake factor (:meth:`TickQP.brake_factor`: no joint's correction faster
+``f`` in (0, 1] the brake factor (:func:`brake_factor`: no joint's correction faster
 than it can stop within its remaining error with the acceleration the plan leaves free),
 ``g0, G`` the planner's stage rows and their derivative (:mod:`runtime.tick_model`): the
 same limits as the NLP's. A row already violated may not get worse.
@@ -73,7 +73,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from planner.constraints import CORRECTION_ACC_SHARE, JointBox
+from planner.constraints import JointBox
 
 ERROR_WEIGHTS = np.array([1e3, 1e3, 20.0, 20.0]) ** 2
 """W: 1 mm of centre error weighs as 0.05 rad of phi or of alpha (alpha keeps the no-slip
@@ -103,6 +103,33 @@ _SIGINT = {signal.SIGINT}
 INTERRUPT_RESOLVES = 3
 """How many times a solve that a SIGINT interrupted is solved again (each SIGINT passed on
 first); a tick still interrupted then is answered by the hold, as any failed solve."""
+
+
+def brake_factor(joint_error: np.ndarray, gain: float, dt: float,
+                 brake_acc: np.ndarray) -> float:
+    """The factor ``f`` in (0, 1] of a tick's integral step ``gain e`` [-]: 1 unless a
+    joint's share of it, ``s_j = gain |x_j|`` with ``x = J e`` (``joint_error`` [rad], ``J =
+    dq/dp``) the joint's remaining error, is faster than the joint can brake within ``x_j``
+    at ``a_j = brake_acc_j`` [rad/s^2] (the acceleration the plan leaves free); then the
+    largest ``f`` with ``f s_j <= dt sqrt(2 a_j |x_j|)`` for every joint (the step from
+    which a stop at ``a_j`` ends at ``x_j``): the step keeps its direction and slows down.
+    With the box's whole acceleration free the cap binds only beyond ``|x_j| = 2 a_j /
+    (gain / dt)^2``: 3 deg for the arms and 29 deg for the rollers at the default limits
+    and gain; with a tenth of it (:data:`planner.constraints.CORRECTION_ACC_SHARE`), 0.3
+    and 2.9 deg.
+
+    Why: the correction is an integrator whose rate the box lets grow by the free
+    acceleration each tick; an integral step that the joint cannot brake in time
+    overshoots, and with slow joints the overshoot grew into a limit cycle (theta_acc 2
+    deg/s^2: the arms' command swung at +-2 deg/s^2, the motors fell 3 deg behind and the
+    80-degree turn stopped, following error, exit 5)."""
+    x = np.abs(joint_error)
+    cap = dt * np.sqrt(2.0 * brake_acc * x)
+    s = gain * x
+    over = s > cap
+    if not over.any():
+        return 1.0
+    return float(np.min(cap[over] / s[over]))
 
 
 @dataclass
@@ -177,23 +204,18 @@ class TickQP:
 
     def solve(self, J_pq: np.ndarray, error: np.ndarray, gain: float, base: np.ndarray,
               q_meas: np.ndarray, cmd_prev: np.ndarray, v_prev: np.ndarray, dt: float,
-              box: JointBox, g0: np.ndarray, G: np.ndarray,
-              brake_acc: np.ndarray | None = None) -> TickSolution:
+              box: JointBox, g0: np.ndarray, G: np.ndarray) -> TickSolution:
         """Pose one tick's QP (see the module docstring) and solve it. ``base`` is
         ``q_ref + c`` [rad]; ``box`` the joint limits (:meth:`planner.constraints.JointBox.tick_bounds`
         gives the range, speed and acceleration rows as bounds on this tick's command);
-        ``brake_acc`` [rad/s^2] each joint's acceleration the plan never uses, with which
-        the correction must always be able to stop (:meth:`brake_factor`; default
-        :data:`planner.constraints.CORRECTION_ACC_SHARE` of the box's, what every plan
-        leaves)."""
+        ``gain`` the share of the error corrected this tick (the executor's, times its
+        :func:`brake_factor`)."""
         # P = [J^T W J + rho I, 0; 0, SLACK_WEIGHT I], q = [-k J^T W e; 0] (W diagonal:
         # J^T W is J^T scaled by columns, the same numbers as the product with diag(W))
         JW = np.multiply(J_pq.T, ERROR_WEIGHTS, order="C")   # C order: the same BLAS path
         P, qv, A, lower, upper = self._P, self._q, self._A, self._l, self._u
         P[:4, :4] = JW @ J_pq + self._reg
-        if brake_acc is None:
-            brake_acc = CORRECTION_ACC_SHARE * box.amax
-        qv[:4] = -(gain * self.brake_factor(J_pq, error, gain, dt, brake_acc)) * (JW @ error)
+        qv[:4] = -gain * (JW @ error)
         lo, hi = box.tick_bounds(cmd_prev, v_prev, dt)
         lo, hi = lo - base, hi - base
         GJ = G @ J_pq
@@ -224,32 +246,6 @@ class TickQP:
         # acceleration excess); a failed solve holds the correction as far as the box allows
         x = np.clip(x, lo, hi)
         return TickSolution(ok, x, str(info.status), dt_s, int(info.iter))
-
-    @staticmethod
-    def brake_factor(J_pq: np.ndarray, error: np.ndarray, gain: float, dt: float,
-                     brake_acc: np.ndarray) -> float:
-        """The factor ``f`` in (0, 1] of this tick's integral step ``gain e`` [-]: 1 unless a
-        joint's share of it, ``s_j = gain |x_j|`` with ``x = J e`` (``J = J_pq^-1``) the
-        joint's remaining error [rad], is faster than the joint can brake within ``x_j`` at
-        ``a_j = brake_acc_j`` [rad/s^2] (the acceleration the plan leaves free); then the
-        largest ``f`` with ``f s_j <= dt sqrt(2 a_j |x_j|)`` for every joint (the rate from
-        which a stop at ``a_j`` ends at ``x_j``): the step keeps its direction and slows
-        down. With the box's full acceleration free the cap binds only beyond ``|x_j| = 2 a_j
-        / (gain / dt)^2``: 3 deg for the arms and 29 deg for the rollers at the default
-        limits and gain; with a tenth of it, 0.3 and 2.9 deg.
-
-        Why: the correction is an integrator whose rate the box lets grow by the free
-        acceleration each tick; an integral step that the joint cannot brake in time
-        overshoots, and with slow joints the overshoot grew into a limit cycle (theta_acc 2
-        deg/s^2: the arms' command swung at +-2 deg/s^2, the motors fell 3 deg behind and
-        the 80-degree turn stopped, following error, exit 5)."""
-        x = np.abs(np.linalg.solve(J_pq, error))
-        cap = dt * np.sqrt(2.0 * np.asarray(brake_acc, float) * x)
-        s = gain * x
-        over = s > cap
-        if not over.any():
-            return 1.0
-        return float(np.min(cap[over] / s[over]))
 
     def _solve_passing_sigint(self, Px, Ax, qv, lower, upper):
         """The data given to OSQP and solved, ``(info, x)``; a solve a SIGINT interrupted

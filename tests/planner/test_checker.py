@@ -28,7 +28,7 @@ def test_a_plan_leaves_the_executor_its_share_of_each_joints_acceleration(
         turn_plan_file, planner, share_used):
     """The same samples judged with an arm acceleration limit they use 85 % or 95 % of: a
     plan may use ``1 - CORRECTION_ACC_SHARE`` of it (the rest is the tick's, to brake its
-    correction with: runtime.qp.TickQP.brake_factor), so 95 % is refused, naming the row."""
+    correction with: runtime.qp.brake_factor), so 95 % is refused, naming the row."""
     from planner.checker import check_samples
     from planner.constraints import CORRECTION_ACC_SHARE
     from planner.planfile import plan_objects

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from planner.constraints import JointBox
 from planner.params import Limits
-from runtime.qp import ERROR_WEIGHTS, REGULARISATION, SOFT_ROWS, TickQP
+from runtime.qp import ERROR_WEIGHTS, REGULARISATION, SOFT_ROWS, TickQP, brake_factor
 from runtime.tick_model import QP_ROWS
 
 LIM = Limits()
@@ -146,45 +146,39 @@ def test_unconstrained_tick_is_the_weighted_least_squares_step(qp):
 
 
 def test_the_brake_factor_of_a_hand_worked_tick():
-    # J_pq = I: the joint error is the pose error; 0.01 rad on gamma1, gain 0.05, 10 ms:
-    # the integral step is 5e-4 rad; braking at a = 1 rad/s^2 the rate may be sqrt(2 a x) =
-    # 0.1414 rad/s, 1.414e-3 rad a tick: no cap. At a = 0.01 rad/s^2: 1.414e-4 rad a tick,
-    # the step is slowed to 0.2828 of itself
-    error = np.array([0.0, 0.0, 0.01, 0.0])
-    assert TickQP.brake_factor(np.eye(4), error, 0.05, DT, np.ones(4)) == 1.0
-    f = TickQP.brake_factor(np.eye(4), error, 0.05, DT, np.full(4, 0.01))
+    # 0.01 rad left on gamma1, gain 0.05, 10 ms: the integral step is 5e-4 rad; braking at
+    # a = 1 rad/s^2 the rate may be sqrt(2 a x) = 0.1414 rad/s, 1.414e-3 rad a tick: no
+    # cap. At a = 0.01 rad/s^2: 1.414e-4 rad a tick, the step slowed to 0.2828 of itself
+    x = np.array([0.0, 0.0, 0.01, 0.0])
+    assert brake_factor(x, 0.05, DT, np.ones(4)) == 1.0
+    f = brake_factor(x, 0.05, DT, np.full(4, 0.01))
     assert f == pytest.approx(DT * math.sqrt(2 * 0.01 * 0.01) / 5e-4, rel=1e-12)
     assert f == pytest.approx(0.28284, abs=1e-5)
-    # the slowest joint sets the factor: the error on gamma2 now, with its own brake
-    error = np.array([0.0, 0.0, 0.01, 0.04])
+    # the slowest joint sets the factor: 0.04 rad on gamma2 with the same brake, the sign
+    # of an error does not matter
+    x = np.array([0.0, 0.0, 0.01, -0.04])
     a = np.array([1.0, 1.0, 0.01, 0.01])
-    assert TickQP.brake_factor(np.eye(4), error, 0.05, DT, a) == pytest.approx(
+    assert brake_factor(x, 0.05, DT, a) == pytest.approx(
         DT * math.sqrt(2 * 0.01 * 0.04) / (0.05 * 0.04), rel=1e-12)
 
 
-def test_a_correction_its_joints_cannot_brake_in_time_is_slowed_down_not_turned(qp):
-    """The integral step ``gain e`` of a large error, where the acceleration left to brake
-    with is small (slow joints, a plan using most of it): the QP's step keeps the error's
-    direction, and no joint moves faster than it can stop within its remaining error."""
-    s = _quiet_state()
-    J, W = s["J_pq"], np.diag(ERROR_WEIGHTS)
-    error = np.array([2e-4, -2e-4, 0.005, -0.004])
-    gain = 0.05
-    x = np.linalg.solve(J, error)                  # the joints' remaining errors [rad]
-    brake = 0.01 * AMAX                            # a hundredth of the box's acceleration
-    plain = qp.solve(error=error, gain=gain, **s)
-    braked = qp.solve(error=error, gain=gain, brake_acc=brake, **s)
-    assert plain.found and braked.found
-    f = TickQP.brake_factor(J, error, gain, DT, brake)
-    assert 0.05 < f < 0.9
-    expect = np.linalg.solve(J.T @ W @ J + REGULARISATION * np.eye(4), f * gain * J.T @ W @ error)
-    assert np.all(np.abs(expect / f) < AMAX * DT * DT)   # inside the box: the QP is just this
-    assert np.allclose(braked.dq, expect, rtol=1e-3, atol=1e-9)
-    assert np.all(np.abs(braked.dq) <= DT * np.sqrt(2 * brake * np.abs(x)) * (1 + 1e-3))
-    assert np.any(np.abs(plain.dq) > DT * np.sqrt(2 * brake * np.abs(x)) * 1.1)
-    # with the box's whole acceleration free the step is the plain one
-    free = qp.solve(error=error, gain=gain, brake_acc=AMAX, **s)
-    assert np.array_equal(free.dq, plain.dq) or np.allclose(free.dq, plain.dq, rtol=1e-9)
+@settings(max_examples=300)
+@given(seed=st.integers(0, 2**32 - 1), gain=st.sampled_from([0.05, 0.3, 1.0]),
+       share=st.sampled_from([1e-3, 0.1, 1.0]))
+def test_a_braked_step_can_always_be_stopped_within_the_remaining_error(seed, gain, share):
+    """Whatever the joints' errors (up to a radian) and the free acceleration: the braked
+    step ``f gain x`` of every joint is at most the step from which a stop at that
+    acceleration ends on its error, ``dt sqrt(2 a |x|)``; and ``f`` is the largest such
+    (one joint at the bound when ``f < 1``), so nothing is slowed more than it must be."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, 4) * 10.0 ** rng.uniform(-6, 0, 4)
+    a = share * AMAX * rng.uniform(0.5, 1.0, 4)
+    f = brake_factor(x, gain, DT, a)
+    assert 0.0 < f <= 1.0
+    bound = DT * np.sqrt(2 * a * np.abs(x))
+    assert np.all(f * gain * np.abs(x) <= bound * (1 + 1e-12))
+    if f < 1.0:
+        assert np.max(f * gain * np.abs(x) / bound) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_a_hard_row_the_box_cannot_restore_is_kept_no_worse_than_the_hold(qp):
