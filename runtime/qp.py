@@ -99,6 +99,7 @@ feasible ticks of the property test's kind were answered "primal infeasible", 0 
 SOFT_ROWS = ("alpha_min", "alpha_max", "clearance", "edge_left", "edge_right")
 OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
+MAX_ITER_REACHED = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
 _SIGINT = {signal.SIGINT}
 INTERRUPT_RESOLVES = 3
 """How many times a solve that a SIGINT interrupted is solved again (each SIGINT passed on
@@ -239,13 +240,37 @@ class TickQP:
         info, x_all = self._solve_passing_sigint(Px, Ax, qv, lower, upper)
         dt_s = time.perf_counter() - t0
         ok = info.status_val in OK_STATUSES
+        status = str(info.status)
         x = np.array(x_all[:4], float) if ok else np.zeros(4)
         if ok and not np.all(np.isfinite(x)):
             ok, x = False, np.zeros(4)
+        if info.status_val == MAX_ITER_REACHED:
+            # the iterate at the cap, when it is no worse than the hold on every row and on
+            # the objective, rather than the hold itself
+            it = np.clip(np.array(x_all[:4], float), lo, hi)
+            if self._no_worse_than_hold(it, hold, GJ, upper[r0:]):
+                ok, x, status = True, it, f"{status} (its iterate kept: no worse than the hold)"
         # the joint box is exact (OSQP's tolerance, divided by dt^2, would show as an
         # acceleration excess); a failed solve holds the correction as far as the box allows
         x = np.clip(x, lo, hi)
-        return TickSolution(ok, x, str(info.status), dt_s, int(info.iter))
+        return TickSolution(ok, x, status, dt_s, int(info.iter))
+
+    def _no_worse_than_hold(self, x: np.ndarray, hold: np.ndarray, GJ: np.ndarray,
+                            row_upper: np.ndarray) -> bool:
+        """Whether the increment ``x`` (inside the box) is as admissible as the hold: finite,
+        every linearised row (hard and soft, without slack) within its bound or no worse than
+        at the hold, and the objective ``1/2 x' P x + q' x`` over ``dq`` no larger than the
+        hold's. Measured (session 17, the demo scenario, plans of slow joints): OSQP reached
+        its cap on 16 and 57 ticks of two runs, in bursts (a held correction made the next
+        ticks' problems harder); every such iterate met this test, and kept, 1 and 26 ticks
+        reached the cap, none was held, with the same largest tracking error."""
+        if not np.all(np.isfinite(x)):
+            return False
+        rows, rows_hold = GJ @ x, GJ @ hold
+        if np.any(rows > np.maximum(row_upper, rows_hold) + 1e-12):
+            return False
+        P, q = self._P[:4, :4], self._q[:4]
+        return bool(0.5 * x @ P @ x + q @ x <= 0.5 * hold @ P @ hold + q @ hold)
 
     def _solve_passing_sigint(self, Px, Ax, qv, lower, upper):
         """The data given to OSQP and solved, ``(info, x)``; a solve a SIGINT interrupted

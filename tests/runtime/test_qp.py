@@ -94,6 +94,39 @@ def test_qp_never_commands_outside_the_limits(qp, seed, g_scale, gain, near_edge
         assert np.allclose(dq, hold, rtol=0, atol=1e-12)
 
 
+def test_an_iterate_at_the_cap_is_kept_only_if_no_worse_than_the_hold():
+    """OSQP stopped after 5 iterations on random ticks: its iterate is the answer (found,
+    "iterate kept") only when it is inside the box, no row is worse than both its bound and
+    the hold, and its objective is no larger than the hold's; otherwise the hold."""
+    qp = TickQP(QP_ROWS)
+    qp.solver.update_settings(max_iter=5)
+    kept = held = 0
+    for seed in range(200):
+        J_pq, error, base, q_meas, cmd_prev, v_prev, g0, G = _random_state(seed, 1.0, False)
+        lo, hi = _box(base, cmd_prev, v_prev)
+        if np.any(lo > hi):
+            continue
+        sol = qp.solve(J_pq, error, 0.3, base, q_meas, cmd_prev, v_prev, DT, BOX, g0, G)
+        hold = np.clip(np.zeros(4), lo - base, hi - base)
+        if "maximum iterations" not in sol.status:
+            continue
+        pr = qp.problem()
+        P, q = pr["P"][:4, :4], pr["q"][:4]
+        GJ = G @ J_pq
+        row_u = np.maximum(g0, 0.0) - g0 - GJ @ (base - q_meas)
+        if sol.found:
+            kept += 1
+            assert "iterate kept" in sol.status
+            dq = sol.dq
+            assert np.all(dq >= lo - base - 1e-15) and np.all(dq <= hi - base + 1e-15)
+            assert np.all(GJ @ dq <= np.maximum(row_u, GJ @ hold) + 1e-9)
+            assert 0.5 * dq @ P @ dq + q @ dq <= 0.5 * hold @ P @ hold + q @ hold + 1e-15
+        else:
+            held += 1
+            assert np.allclose(sol.dq, hold, rtol=0, atol=1e-12)
+    assert kept > 20 and held > 0, (kept, held)
+
+
 def test_feasible_ticks_are_never_declared_infeasible():
     """With a box that is not empty the problem is feasible by construction (the hold
     is a solution): over 480 random ticks no "infeasible" status (OSQP's default
