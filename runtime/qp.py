@@ -262,8 +262,9 @@ class TickQP:
         at the hold, and the objective ``1/2 x' P x + q' x`` over ``dq`` no larger than the
         hold's. Measured (session 17, the demo scenario, plans of slow joints): OSQP reached
         its cap on 16 and 57 ticks of two runs, in bursts (a held correction made the next
-        ticks' problems harder); every such iterate met this test, and kept, 1 and 26 ticks
-        reached the cap, none was held, with the same largest tracking error."""
+        ticks' problems harder); with this test the first run's first such iterate was kept
+        and no other tick reached the cap; the second's iterates were all worse than the
+        hold on the objective and held as before (57); the same largest tracking error."""
         if not np.all(np.isfinite(x)):
             return False
         rows, rows_hold = GJ @ x, GJ @ hold
