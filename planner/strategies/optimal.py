@@ -94,6 +94,15 @@ MAX_TIME_SCALE = 1.5
 a larger scale means ruckig left the NLP's profile (seen near singular poses, scales of 7 to
 21 and plans of 6000 s); the check then judges the profile at this scale and a re-plan
 answers what is still exceeded."""
+MAX_RESCALED_TIME_SCALE = 2.0
+"""... and the check's own measure of a rate-type excess (:data:`MAX_RESCALES`) may slow it
+down to this [-]: the comfort rows between knots (the centre's acceleration, the tilt's) can
+exceed what the knots' estimate predicts. Measured (session 17): at a twentieth of
+``com_acc`` the 80-degree turn's profile at the scale 1.5 still had +160 % of it, both
+attempts failed, the largest-turn search ran 80 s of CPU and named 34.8 deg; at a tenth of
+``phi_acc`` the 80-degree turn, and at a twentieth the 30-degree one, were refused likewise
+(9-21 s). Slowed further by the measured excess they are VALID at once (29.7, 43.8 and
+34.7 s long, 1.2-5 s of CPU); a profile within the scale 1.5 is played as before."""
 MAX_KNOT_STRETCH = 3.0
 """The most :func:`planner.smoothing.knot_stretch` may slow the NLP's motion down [-]
 (measured: 1.5-1.9 at a twentieth to a fortieth of the joints' acceleration or jerk
@@ -480,10 +489,11 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                    context.forward, context.stage, task_rows_skip=skip)
             timings["check_s"] += time.perf_counter() - t0
             excess = [v["excess"] for v in report.violations if limit_field(v["limit"])]
-            if not excess or len(excess) < len(report.violations) or scale >= MAX_TIME_SCALE:
+            if not excess or len(excess) < len(report.violations) or \
+                    scale >= MAX_RESCALED_TIME_SCALE:
                 break    # nothing rate-type left, a genuine failure, or slowing is capped
-            # not expected (the scale has a margin): slow down by the measured excess
-            scale = min(scale * (1.0 + max(excess) + RESCALE_MARGIN), MAX_TIME_SCALE)
+            # the estimate fell short (or was capped): slow down by the measured excess
+            scale = min(scale * (1.0 + max(excess) + RESCALE_MARGIN), MAX_RESCALED_TIME_SCALE)
         if report.valid:
             break
         failed = ", ".join(f"{v['limit']} +{v['excess']:.2g}" for v in report.violations)

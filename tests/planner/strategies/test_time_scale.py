@@ -128,3 +128,20 @@ def test_a_looser_comfort_rate_does_not_make_a_turn_infeasible(planner):
     plan = planner.plan(Task.turn("left", 80), Patient(), Limits(phi_rate=math.radians(12.0)))
     assert plan.valid and plan.attempts >= 2
     assert plan.summary["final_phi_deg"] == pytest.approx(80.0, abs=0.1)
+
+
+def test_a_profile_too_fast_between_knots_for_a_comfort_limit_is_slowed_down_not_refused(planner):
+    """Found by a hostile sweep: at a twentieth of the default phi_acc (0.3 deg/s^2) the
+    30-degree turn's smoothed profile at the time scale 1.5 (the most the knots' estimate
+    may slow it) still had phi_acc and com_acc beyond their limits, both attempts failed and
+    the request was refused after 17 s of CPU. Slowed further by the check's own measure of
+    the excess (up to MAX_RESCALED_TIME_SCALE), it plans VALID in one attempt, its profile
+    played more than 1.5 times slower than the NLP's motion."""
+    from planner.strategies import optimal
+
+    plan = planner.plan(Task.turn("left", 30), Patient(),
+                        Limits(phi_acc=math.radians(0.3)))
+    assert plan.valid and plan.attempts == 1
+    MAX_TIME_SCALE, MAX_RESCALED_TIME_SCALE = optimal.MAX_TIME_SCALE, optimal.MAX_RESCALED_TIME_SCALE
+    assert MAX_TIME_SCALE < plan.summary["time_scale"] <= MAX_RESCALED_TIME_SCALE
+    assert plan.summary["final_phi_deg"] == pytest.approx(30.0, abs=0.1)
