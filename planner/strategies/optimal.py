@@ -163,8 +163,14 @@ class OptimalStrategy:
 def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits,
               weights: Weights = Weights(), slip_tightening: float = 0.0,
               solves: list | None = None, retry_fold: bool = True,
-              guess_from: dict | None = None, max_iter: int | None = None):
+              guess_from: dict | None = None, max_iter: int | None = None,
+              task_limits: Limits | None = None):
     """One NLP solve for ``task``; returns ``(solution, spec, sheet, params)``.
+
+    ``limits`` are the NLP's (perhaps tightened for a re-plan, :func:`tighten`);
+    ``task_limits`` the request's own (default ``limits``), from which the task's start and
+    goal are worked out (:func:`planner.tasks.task_spec`: the hang height is 1.5 times the
+    clearance), so that a re-plan ends where the task does.
 
     The start pose is checked at rest first (:meth:`planner.feasibility.RestChecks.check_start`);
     the solve starts from :func:`planner.guess.initial_guess` and, if it fails or its
@@ -177,7 +183,7 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     ``slip_tightening`` [-] is an extra no-slip margin. Each IPOPT solve appends its
     ``(iterations, solve_time_s)`` to ``solves`` when given. Raises
     :class:`planner.feasibility.PlanInfeasible` when an arm cannot reach the start."""
-    spec = context.spec(task, patient, limits)
+    spec = context.spec(task, patient, limits if task_limits is None else task_limits)
     try:
         sheet = context.model.reference_sheet(spec.p_start, patient, limits)
     except WorkspaceError as exc:
@@ -194,7 +200,8 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     if mirrored_request:
         left, _, _, left_params = solve_nlp(
             context, mirror_task(task), mirror_patient(patient), limits, weights,
-            slip_tightening, solves, retry_fold, mirror_knots(guess_from), max_iter)
+            slip_tightening, solves, retry_fold, mirror_knots(guess_from), max_iter,
+            task_limits)
         # the ceiling (the last NLP parameter, planner.nlp.PARAMETER_LAYOUT) has nodes
         # symmetric about phi = 0: the right request's ceiling is
         # the left one's reversed (equal to computing it anew, which costs a statics solve
@@ -412,7 +419,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         progress(f"solving the NLP (attempt {attempt})")
         solves: list = []
         sol, spec, sheet, _ = solve_nlp(context, task, patient, nlp_limits, weights, tightening,
-                                        solves, guess_from=guess_from)
+                                        solves, guess_from=guess_from, task_limits=limits)
         iterations.append(int(sum(n for n, _ in solves)))
         solve_times.append(float(sum(dt for _, dt in solves)))
         timings["nlp_s"] += solve_times[-1]
@@ -521,7 +528,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         if slipped:
             tightening += SLIP_TIGHTENING_STEP
         if failed_rows - SLIP_ROWS:
-            nlp_limits = tighten(nlp_limits, report.violations)
+            nlp_limits = tighten(nlp_limits, report.violations, limits)
     doc = build_document(task, patient, context.bed, limits, "optimal", sheet, knots,
                          (t, p_plan, q, qd, qa), report,
                          solve_time_s=sum(solve_times), iterations=sum(iterations),
@@ -651,12 +658,15 @@ def limit_field(row: str) -> str | None:
     return base if base in TIGHTENABLE else None
 
 
-def tighten(limits: Limits, violations: list[dict]) -> Limits:
+def tighten(limits: Limits, violations: list[dict], request: Limits | None = None) -> Limits:
     """Lower the rate-type limits for a re-plan: each violated one by its measured excess,
     ``1 / (1 + excess + 0.01)`` but never below :data:`MIN_TIGHTENING_FACTOR`, and all of
     them by :data:`RATE_TIGHTENING` when another row failed (the smaller factor wins); and
     widen each gap that was not kept (:data:`GAP_ROWS`: the rows ``1 - gap / limit``) by its
-    excess, ``limit (1 + excess + 0.01)``, at most :data:`MAX_GAP_WIDENING` times the limit."""
+    excess, ``limit (1 + excess + 0.01)``, at most :data:`MAX_GAP_WIDENING` times the limit
+    (of ``request``'s, the request's own limits, when given: over several re-plans too, so
+    that the task's start and goal, which hang :data:`planner.tasks.LIFT_CLEARANCE_FACTOR`
+    times the request's clearance above the mattress, keep the NLP's widened clearance)."""
     factors = {n: RATE_TIGHTENING for n in TIGHTENABLE}
     gaps: dict[str, float] = {}
     for v in violations:
@@ -668,7 +678,9 @@ def tighten(limits: Limits, violations: list[dict]) -> Limits:
         if g is not None:
             gaps[g] = max(gaps.get(g, 1.0), min(1.0 + v["excess"] + 0.01, MAX_GAP_WIDENING))
     changes = {n: getattr(limits, n) * factors[n] for n in TIGHTENABLE}
-    changes.update({g: getattr(limits, g) * f for g, f in gaps.items()})
+    cap = limits if request is None else request
+    changes.update({g: min(getattr(limits, g) * f, MAX_GAP_WIDENING * getattr(cap, g))
+                    for g, f in gaps.items()})
     return limits.replace(**changes)
 
 

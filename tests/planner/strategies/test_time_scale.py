@@ -119,6 +119,14 @@ def test_a_re_plan_widens_a_gap_that_was_not_kept_between_knots():
     assert tighten(lim, [{"limit": "clearance", "excess": 5.0}]).clearance == \
         pytest.approx(lim.clearance * MAX_GAP_WIDENING)
     assert tighten(lim, [{"limit": "phi_acc+", "excess": 0.1}]).clearance == lim.clearance
+    # over several re-plans the gap stays within MAX_GAP_WIDENING times the request's
+    # (the task's start and goal hang 1.5 times the request's clearance above the mattress)
+    once = tighten(lim, [{"limit": "clearance", "excess": 0.3}], lim)
+    assert once.clearance == pytest.approx(lim.clearance * 1.31)
+    twice = tighten(once, [{"limit": "clearance", "excess": 0.3}], lim)
+    assert twice.clearance == pytest.approx(lim.clearance * MAX_GAP_WIDENING)
+    assert tighten(once, [{"limit": "clearance", "excess": 0.3}]).clearance == \
+        pytest.approx(lim.clearance * 1.31 ** 2)                  # without it: 1.72 times
 
 
 def test_a_looser_comfort_rate_does_not_make_a_turn_infeasible(planner):
@@ -145,3 +153,26 @@ def test_a_profile_too_fast_between_knots_for_a_comfort_limit_is_slowed_down_not
     MAX_TIME_SCALE, MAX_RESCALED_TIME_SCALE = optimal.MAX_TIME_SCALE, optimal.MAX_RESCALED_TIME_SCALE
     assert MAX_TIME_SCALE < plan.summary["time_scale"] <= MAX_RESCALED_TIME_SCALE
     assert plan.summary["final_phi_deg"] == pytest.approx(30.0, abs=0.1)
+
+
+def test_a_re_plan_that_widens_the_clearance_still_ends_at_the_tasks_goal(planner, monkeypatch):
+    """The re-plan of the 80-degree turn at twice the default phi_rate widens the NLP's
+    clearance (its first profile dipped 0.05 mm below it between knots). Widened 1.4 times,
+    the task's start and goal heights (hang_height: 1.5 times the clearance) rose with it
+    when they were worked out from the tightened limits: the plan ended 6 mm above the
+    task's goal, VALID for the planner and refused by the executor's replay of the document
+    ("task_goal"). They come from the request's own limits."""
+    from planner.checker import check_document
+    from planner.strategies import optimal
+
+    original = optimal.tighten
+
+    def widening(limits, violations, *request):
+        out = original(limits, violations, *request)
+        return out.replace(clearance=1.4 * Limits().clearance)
+
+    monkeypatch.setattr(optimal, "tighten", widening)
+    plan = planner.plan(Task.turn("left", 80), Patient(), Limits(phi_rate=math.radians(12.0)))
+    assert plan.valid and plan.attempts >= 2
+    report = check_document(plan.doc, planner.model, planner.forward, planner.stage)
+    assert report.valid, report.violations
