@@ -216,14 +216,15 @@ def check_samples(model: BedModel, patient: Patient, limits: Limits, sheet: np.n
                                "t_s": float(t[worst])})
     # the sampled profile against the joint box (the NLP's joint rows, evaluated on the
     # smoothed samples themselves rather than at the knots)
-    joint_names, GJ = JointBox.for_plans(limits).rows(q, qdot, qddot)
+    box = JointBox.for_plans(limits)
+    joint_names, GJ = box.rows(q, qdot, qddot)
     for j, name in enumerate(joint_names):
         worst = int(np.argmax(GJ[:, j]))
         if GJ[worst, j] > ROW_TOLERANCE:
             violations.append({"limit": name, "excess": float(GJ[worst, j]),
                                "t_s": float(t[worst])})
     # the rates and accelerations judged are those of the positions (one motion)
-    ratio, t_worst = sample_inconsistency(t, q, qdot, qddot, JointBox(limits).jmax)
+    ratio, t_worst = sample_inconsistency(t, q, qdot, qddot, box.jmax)
     if not ratio <= SAMPLE_CONSISTENCY_SLACK:       # NaN too
         violations.append({"limit": "sample_consistency",
                            "excess": float(ratio / SAMPLE_CONSISTENCY_SLACK - 1.0),
