@@ -108,6 +108,97 @@ def pack_nlp_params(sizes, pat, mu_eff, sheet, lim, p_start, p_goal, goal_mask, 
     return np.concatenate(parts)
 
 
+def split_parameters(P, sizes) -> list:
+    """The parts of the parameter vector ``P`` (:data:`PARAMETER_LAYOUT`), ``sizes`` theirs."""
+    return ca.vertsplit(P, np.concatenate([[0], np.cumsum(sizes)]).astype(int).tolist())
+
+
+def block_groups(stage: StageConstraints, N: int, sizes) -> list:
+    """The NLP's rows and jerk cost as :class:`planner.nlp_blocks.BlockGroup` s over the
+    decision vector ``w = (vec X, vec U, vec B, T)`` (:class:`RepositioningNLP`), in the
+    order of ``g``: the equalities (the dynamics defect of each interval, the moment balance
+    of each knot, the start and the goal at rest), then the inequalities (the stage rows of
+    each knot, the joint accelerations and the ``phi`` jerk rows of each interval, the
+    ``|phi|`` and fold rows of each knot); last the jerk cost of each interval, ``h j^T
+    W_jerk j``. ``sizes``: the parameter parts' sizes."""
+    from .nlp_blocks import BlockGroup, block_function
+
+    n_p = int(sum(sizes))
+    oU = STATE * (N + 1)
+    oB, oT = oU + 4 * N, oU + 5 * N + 1
+    knots, intervals = np.arange(N + 1), np.arange(N)
+    iX = knots[:, None] * STATE + np.arange(STATE)[None, :]          # (N + 1, 12)
+    iU = oU + intervals[:, None] * 4 + np.arange(4)[None, :]           # (N, 4)
+    iB = (oB + knots)[:, None]                                         # (N + 1, 1)
+    iT = np.full((N, 1), oT)
+    z = np.hstack([iX, iB])                                            # a knot: x, beta1
+
+    def parts(P):
+        pat, mu_eff, sheet, lim, p_start, p_goal, mask, phi_abs, weights, fold = \
+            split_parameters(P, sizes)
+        return dict(pat=pat, mu_eff=mu_eff, sheet=sheet, lim=lim, p_start=p_start,
+                    p_goal=p_goal, mask=mask, phi_abs=phi_abs, weights=weights, fold=fold)
+
+    def qdot(v, P):    # the joint rates at a knot block's (x, beta1)
+        q = parts(P)
+        return stage.fn(v[0:4], v[4:8], v[8:12], v[12], q["pat"], q["mu_eff"], q["sheet"],
+                        q["lim"])[2]
+
+    def defect(v, P):       # v = (x_k, j_k, x_k+1, T)
+        x, j, x1, h = v[0:12], v[12:16], v[16:28], v[28] / N
+        return ca.vertcat(*triple_integrator_step(x[0:4], x[4:8], x[8:12], j, h)) - x1
+
+    def moment(v, P):       # v = (phi, alpha, beta1)
+        return st.moment_residual(v[0], v[1], v[2], parts(P)["pat"])
+
+    def start(v, P):        # v = x_0
+        return ca.vertcat(v[0:4] - parts(P)["p_start"], v[4:12])
+
+    def goal(v, P):         # v = x_N
+        q = parts(P)
+        return ca.vertcat(q["mask"] * (v[0:4] - q["p_goal"]), v[4:12])
+
+    def stage_rows(v, P):   # v = (x_k, beta1_k)
+        q = parts(P)
+        return stage.fn(v[0:4], v[4:8], v[8:12], v[12], q["pat"], q["mu_eff"], q["sheet"],
+                        q["lim"])[0]
+
+    def joint_acc(v, P):    # v = (x_k, beta1_k, x_k+1, beta1_k+1, T)
+        return joint_acceleration_rows(qdot(v[0:13], P), qdot(v[13:26], P), v[26] / N,
+                                       parts(P)["lim"])
+
+    def jerk_rows(v, P):    # v = j_phi of an interval
+        pj = parts(P)["lim"][LIMIT_FIELDS.index("phi_jerk")]
+        return ca.vertcat(v[0] / pj - 1, -v[0] / pj - 1)
+
+    def phi_rows(v, P):     # v = phi
+        pa = parts(P)["phi_abs"]
+        return ca.vertcat(v[0] / pa - 1, -v[0] / pa - 1)
+
+    def fold_rows(v, P):    # v = (phi, alpha)
+        return ceiling_function()(v[0], v[1], parts(P)["fold"])
+
+    def jerk_cost(v, P):    # v = (j_k, T)
+        wj = parts(P)["weights"][1:5]
+        return v[4] / N * ca.dot(wj, v[0:4] ** 2)
+
+    def group(name, rows, index, objective=False):
+        index = np.asarray(index)
+        return BlockGroup(name, block_function(name, index.shape[1], n_p, rows), index,
+                          objective)
+
+    return [group("defects", defect, np.hstack([iX[:N], iU, iX[1:], iT])),
+            group("moment", moment, np.hstack([iX[:, 2:4], iB])),
+            group("start", start, iX[:1]),
+            group("goal", goal, iX[N:]),
+            group("stage", stage_rows, z),
+            group("joint_acc", joint_acc, np.hstack([z[:N], z[1:], iT])),
+            group("jerk", jerk_rows, iU[:, 2:3]),
+            group("phi", phi_rows, iX[:, 2:3]),
+            group("fold", fold_rows, iX[:, 2:4]),
+            group("jerk_cost", jerk_cost, np.hstack([iU, iT]), objective=True)]
+
+
 @dataclass(frozen=True)
 class Weights:
     """Objective weights: ``w_time`` [1/s] on the duration, ``w_jerk`` on the integral of the
@@ -222,7 +313,8 @@ class RepositioningNLP:
         if compiled:
             self.library, self.codegen_status = nlp_codegen.compiled_library(
                 bed, N, self._nlp_def, int(P.numel()), progress or (lambda msg: None),
-                compile_missing=compiled != "cached")
+                compile_missing=compiled != "cached",
+                own_functions=self.structured_derivatives)
             if self.library is None and compiled != "cached" and progress is not None:
                 progress(f"the NLP is not compiled ({self.codegen_status}): interpreted, "
                          "about 4 s to build in every process")
@@ -247,6 +339,16 @@ class RepositioningNLP:
         self.n_w = int(w.numel())
         self.build_time_s = time.perf_counter() - t_build
         self._warm: dict | None = None
+
+    def structured_derivatives(self) -> dict:
+        """``nlpsol`` options ``jac_g`` and ``hess_lag``: the constraint Jacobian and the
+        Lagrangian's Hessian assembled block by block (:mod:`planner.nlp_blocks`), what the
+        compiled library holds."""
+        from .nlp_blocks import hessian_function, jacobian_function
+
+        groups = block_groups(self.stage, self.N, self._param_sizes)
+        w, P = self._nlp_def["x"], self._nlp_def["p"]
+        return {"jac_g": jacobian_function(groups, w, P), "hess_lag": hessian_function(groups, w, P)}
 
     # ------------------------------------------------------------------ packing
     def pack_params(self, *args) -> np.ndarray:

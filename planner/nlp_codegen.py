@@ -15,7 +15,10 @@ stale or corrupted cache:
   bump :data:`FORMULATION` too when the NLP changes);
 * the library's SHA-256 is stored in an index next to it and checked before loading;
 * a loaded library's objective and constraints are compared with the MX NLP's at a test
-  point (:func:`agrees`) — a key collision or a forgotten version bump is caught here;
+  point (:func:`agrees`) — a key collision or a forgotten version bump is caught here —
+  and its Jacobian and Hessian, assembled block by block (:mod:`planner.nlp_blocks`,
+  compiled beside the solver's own functions), against central differences of its own
+  constraints and Lagrangian (:func:`derivatives_agree`);
 * both files are written atomically (a temporary file, then :func:`os.replace`);
 * a library, an index or a cache folder that another user owns or may write is not loaded
   (:func:`private`): the library is code this process runs.
@@ -42,7 +45,7 @@ import numpy as np
 
 from .interrupts import interruptible
 
-FORMULATION = "nlp-2"
+FORMULATION = "nlp-3"
 """Version of the NLP's formulation: bump it when the NLP changes (its variables,
 constraints, objective or parameter layout), so that a cached library is not re-used."""
 
@@ -83,7 +86,7 @@ def codegen_default() -> bool:
     return compiler() is not None if on is None else on
 
 
-SOURCES = ("nlp.py", "fold.py", "constraints.py", "params.py", "model/*.py")
+SOURCES = ("nlp.py", "nlp_blocks.py", "fold.py", "constraints.py", "params.py", "model/*.py")
 """The planner's source files the NLP is built from (their text is part of the cache key, so
 an edit there cannot re-use a stale library even if :data:`FORMULATION` was not bumped)."""
 
@@ -152,8 +155,10 @@ def _atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
-def agrees(lib: str, nlp_def: dict, n_p: int, tol: float = 1e-9) -> bool:
-    """Whether the library's ``nlp_f`` and ``nlp_g`` equal the MX NLP's at a fixed test point."""
+def agrees(lib: str, nlp_def: dict, n_p: int, tol: float = 1e-9, own: bool = False) -> bool:
+    """Whether the library's ``nlp_f`` and ``nlp_g`` equal the MX NLP's at a fixed test point;
+    ``own``: and whether its ``nlp_jac_g`` and ``nlp_hess_l`` (the functions of one's own,
+    :func:`custom_functions`) are their derivatives there (:func:`derivatives_agree`)."""
     with interruptible():   # a Ctrl-C here is not taken for a bad cache
         try:
             w, p = nlp_def["x"], nlp_def["p"]
@@ -173,9 +178,48 @@ def agrees(lib: str, nlp_def: dict, n_p: int, tol: float = 1e-9) -> bool:
             if not np.array_equal(nan, np.isnan(lib_v)) or nan.mean() > 0.5:
                 return False
             err = np.abs(lib_v[~nan] - ref_v[~nan]) / (1.0 + np.abs(ref_v[~nan]))
-            return bool(np.all(np.isfinite(err)) and err.max() <= tol)
+            if not (np.all(np.isfinite(err)) and err.max() <= tol):
+                return False
+            return not own or derivatives_agree(lib, w0, p0, rng)
         except Exception:  # noqa: BLE001 - any failure to load or evaluate: not this library
             return False
+
+
+DERIVATIVE_TOL = 1e-5
+"""Relative tolerance of :func:`derivatives_agree`'s central differences."""
+
+
+def derivatives_agree(lib: str, w0: np.ndarray, p0: np.ndarray, rng) -> bool:
+    """Whether the library's ``nlp_jac_g`` and ``nlp_hess_l`` are the derivatives of its
+    ``nlp_g`` and of its Lagrangian at ``(w0, p0)``, along one random direction ``d``: the
+    Jacobian's ``J d`` against the central difference of ``g``, the Hessian's ``H d``
+    against that of ``grad f + J^T lam`` (step 1e-6; rows that are NaN there are skipped).
+    Four calls of each function: it catches a library whose derivatives belong to another
+    formulation, which its ``f`` and ``g`` alone would not show."""
+    jac, grad = ca.external("nlp_jac_g", lib), ca.external("nlp_grad_f", lib)
+    hess = ca.external("nlp_hess_l", lib)
+    d = rng.uniform(-1.0, 1.0, len(w0))
+    eps = 1e-6
+    lam = rng.uniform(-1.0, 1.0, int(jac.size1_out(0)))
+
+    def g_and_grad_lag(w):
+        g, J = jac(w, p0)
+        return np.asarray(g).ravel(), (np.asarray(grad(w, p0)[1]).ravel()
+                                       + np.asarray(ca.mtimes(J.T, lam)).ravel())
+
+    (g_hi, l_hi), (g_lo, l_lo) = g_and_grad_lag(w0 + eps * d), g_and_grad_lag(w0 - eps * d)
+    J = jac(w0, p0)[1]
+    H = hess(w0, p0, 1.0, lam)
+    H = H + H.T - ca.diag(ca.diag(H))
+    for fd, exact in (((g_hi - g_lo) / (2 * eps), np.asarray(ca.mtimes(J, d)).ravel()),
+                      ((l_hi - l_lo) / (2 * eps), np.asarray(ca.mtimes(H, d)).ravel())):
+        ok = np.isfinite(fd) & np.isfinite(exact)
+        if ok.mean() < 0.5:
+            return False
+        scale = 1.0 + np.abs(exact[ok]).max()
+        if np.abs(fd[ok] - exact[ok]).max() > DERIVATIVE_TOL * scale:
+            return False
+    return True
 
 
 def _index(root: Path, key: str) -> Path:
@@ -218,20 +262,42 @@ def store_library(root: Path, prefix: str, index_path: Path, built: Path) -> Pat
     return lib
 
 
-def _load(root: Path, key: str, nlp_def: dict, n_p: int) -> str | None:
+def _load(root: Path, key: str, nlp_def: dict, n_p: int, own: bool = False) -> str | None:
     """The cached library of ``key`` if its index, checksum and test point all agree."""
     lib = indexed_library(root, _index(root, key))
-    return str(lib) if lib is not None and agrees(str(lib), nlp_def, n_p) else None
+    return str(lib) if lib is not None and agrees(str(lib), nlp_def, n_p, own=own) else None
 
 
-def _compile(solver, name: str, cc: str, workdir: Path, out: Path, timeout_s: float) -> None:
+CUSTOM_FUNCTIONS = {"jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l", "grad_f": "nlp_grad_f"}
+"""``nlpsol`` options that hand IPOPT a function of one's own, and the name IPOPT's
+interface looks the function up by in a library. ``generate_dependencies`` leaves such a
+function out (it generates only the functions the solver made itself), so
+:func:`_compile` generates it beside them, into the same library."""
+
+
+def custom_functions(solver_options: dict | None) -> list:
+    """The functions of one's own among ``solver_options`` (:data:`CUSTOM_FUNCTIONS`)."""
+    return [v for k, v in (solver_options or {}).items() if k in CUSTOM_FUNCTIONS]
+
+
+def _compile(solver, name: str, cc: str, workdir: Path, out: Path, timeout_s: float,
+             extra=()) -> None:
+    """The solver's generated functions, and the functions ``extra`` (each under its own
+    name), compiled into the one shared library ``out``."""
     cwd = os.getcwd()
+    sources = [workdir / f"{name}.c"]
     try:
         os.chdir(workdir)
         solver.generate_dependencies(f"{name}.c")
+        if extra:
+            gen = ca.CodeGenerator(f"{name}_own.c")
+            for fn in extra:
+                gen.add(fn)
+            gen.generate()
+            sources.append(workdir / f"{name}_own.c")
     finally:
         os.chdir(cwd)
-    subprocess.run([cc, *CFLAGS, str(workdir / f"{name}.c"), "-o", str(out), "-lm"],
+    subprocess.run([cc, *CFLAGS, *map(str, sources), "-o", str(out), "-lm"],
                    check=True, capture_output=True, timeout=timeout_s)
 
 
@@ -255,12 +321,17 @@ def remove_stale_builds(root: Path, max_age_s: float) -> list[Path]:
 def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
                      progress=lambda msg: None, timeout_s: float = 600.0,
                      compile_missing: bool = True, solver: str = "ipopt",
-                     solver_options: dict | None = None) -> tuple[str | None, str]:
+                     solver_options: dict | None = None,
+                     own_functions=None) -> tuple[str | None, str]:
     """The path of the cached, checked shared library of the NLP ``nlp_def`` (MX, parameters of
     size ``n_p``) for ``bed`` and ``n_intervals``, compiled if need be; and how it was got:
     ``"cache"``, ``"compiled"`` or why there is none (then the path is ``None``). The
     functions are those the ``solver`` plugin of ``nlpsol`` asks for (built with
-    ``solver_options``: fatrop's structure detection needs the symbolic NLP once, here).
+    ``solver_options``: fatrop's structure detection needs the symbolic NLP once, here);
+    ``own_functions``: a callable giving ``nlpsol`` options of functions of one's own
+    (:data:`CUSTOM_FUNCTIONS`: IPOPT's Jacobian and Hessian, :mod:`planner.nlp_blocks`),
+    called only for a compile, compiled into the library beside the solver's and checked
+    on every load (:func:`derivatives_agree`).
 
     The library's file name carries its checksum (``nlp-<key>-<sha>.so``) and the index
     ``nlp-<key>.json`` names it: a process never loads two different libraries from one path
@@ -268,7 +339,8 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
     library already in the cache is used (none: ``None`` and why), nothing is compiled."""
     key = cache_key(bed, n_intervals, solver)
     root = cache_dir()
-    found = _load(root, key, nlp_def, n_p)
+    own = own_functions is not None
+    found = _load(root, key, nlp_def, n_p, own)
     if found is not None:
         return found, "cache"
     if not compile_missing:
@@ -283,15 +355,17 @@ def compiled_library(bed, n_intervals: int, nlp_def: dict, n_p: int,
         remove_stale_builds(root, timeout_s + 60.0)
         progress(f"compiling the NLP for this bed ({n_intervals} intervals, once; "
                  f"{COMPILE_NOTE.get(solver, '~20 s')})")
-        generator = ca.nlpsol("nlp", solver, nlp_def, {"expand": False, **(solver_options or {})})
+        options = {**(solver_options or {}), **(own_functions() if own else {})}
+        generator = ca.nlpsol("nlp", solver, nlp_def, {"expand": False, **options})
         with tempfile.TemporaryDirectory(dir=root, prefix="build-") as tmp, interruptible():
             work = Path(tmp)
             built = work / "nlp.so"
-            _compile(generator, "nlp", cc, work, built, timeout_s)
+            _compile(generator, "nlp", cc, work, built, timeout_s,
+                     custom_functions(options))
             store_library(root, f"nlp-{key}", _index(root, key), built)
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         return None, f"compile failed: {exc}"
-    found = _load(root, key, nlp_def, n_p)
+    found = _load(root, key, nlp_def, n_p, own)
     if found is None:
         return None, "the compiled library failed its check"
     return found, "compiled"
