@@ -383,14 +383,26 @@ class RepositioningNLP:
         return lbw, ubw
 
     # ------------------------------------------------------------------ solve
+    def stage_row_index(self, name: str, knot: int) -> int:
+        """The index in ``g`` of the stage row ``name`` at ``knot`` (0 to N)."""
+        if not 0 <= knot <= self.N:
+            raise ValueError(f"knot {knot} outside 0..{self.N}")
+        return self._n_eq + knot * self._n_stage + list(self.stage.names).index(name)
+
     def solve(self, params: np.ndarray, w0: np.ndarray, warm: dict | None = None,
-              max_iter: int | None = None) -> NLPSolution:
+              max_iter: int | None = None, free_rows=()) -> NLPSolution:
         """Solve from the initial guess ``w0``; ``warm`` (multipliers of an earlier solve)
         turns on IPOPT's warm start; ``max_iter`` (IPOPT only, not with ``warm``) caps the
         iterations below :data:`MAX_ITER` (a solver built once per cap, from the same NLP
-        or compiled library)."""
+        or compiled library). ``free_rows``: ``(name, knot)`` stage rows not imposed in this
+        solve (for a knot whose pose the task pins, where the row is a constant: a re-plan
+        that lowers a ceiling below the start's own, :func:`planner.strategies.optimal.tighten`)."""
         lbw, ubw = self.bounds()
-        args = dict(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
+        ubg = self.ubg
+        if free_rows:
+            ubg = ubg.copy()
+            ubg[[self.stage_row_index(n, k) for n, k in free_rows]] = np.inf
+        args = dict(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=ubg)
         if warm is not None:
             args.update(lam_x0=warm["lam_x"], lam_g0=warm["lam_g"])
         t0 = time.perf_counter()

@@ -191,7 +191,13 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
                              [f"workspace_{exc.arm}"]) from None
     nlp_limits = limits if spec.alpha_min == limits.alpha_min else limits.replace(
         alpha_min=spec.alpha_min)
-    context.rest.check_start(spec, patient, nlp_limits, sheet)
+    own = limits if task_limits is None else task_limits
+    # a ceiling a re-plan lowered (CEILING_ROWS) holds along the motion, not where the task
+    # pins the pose: the start (and a goal that fixes alpha) are judged with the request's
+    free_rows = ceiling_free_rows(nlp_limits, own, spec, context.nlp.N)
+    start_limits = nlp_limits.replace(**{CEILING_ROWS[r]: getattr(own, CEILING_ROWS[r])
+                                         for r, _ in free_rows})
+    context.rest.check_start(spec, patient, start_limits, sheet)
     nlp = context.nlp
     # (a task from a known start is solved as it is: its mirror image would need the
     # start mirrored too, and the mirrored solution never met the real start)
@@ -208,7 +214,7 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         # on the fold grid: 0.1-0.2 s)
         fold = np.asarray(left_params[-len(FOLD_NODES):])[::-1]
     else:
-        fold = fold_ceiling(context.model, patient, nlp_limits, spec)
+        fold = fold_ceiling(context.model, patient, start_limits, spec)
     params = nlp.pack_params(
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
         limits_vector(planning_limits(nlp_limits), slip_tightening), spec.p_start, spec.p_goal,
@@ -221,13 +227,14 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
                                                           limits, guess_from)
     if w0 is None:
         w0 = initial_guess(context.model, nlp, spec, patient, limits)
-    sol = nlp.solve(params, w0, max_iter=max_iter)
+    sol = nlp.solve(params, w0, max_iter=max_iter, free_rows=free_rows)
     if solves is not None:
         solves.append((sol.iterations, sol.solve_time_s))
     if not sol.success or (retry_fold and crosses_fold(context, sol, spec, patient, sheet)):
         # a second guess: alpha following the no-slip-safe alpha
         second = nlp.solve(params, initial_guess(context.model, nlp, spec, patient, limits,
-                                                 1.3, safe_path=True), max_iter=max_iter)
+                                                 1.3, safe_path=True), max_iter=max_iter,
+                           free_rows=free_rows)
         if solves is not None:
             solves.append((second.iterations, second.solve_time_s))
         if not sol.success or (second.success
@@ -510,6 +517,10 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                  for r in failed_rows}
         stalled = previous is not None and failed_rows <= set(previous) and all(
             worst[r] > REPLAN_PROGRESS * previous[r] for r in failed_rows)
+        # a ceiling the last re-plan's lower rates did not bring the motion under is lowered
+        # itself (CEILING_ROWS): the re-plan is then not taken for stalled
+        ceilings = {r for r in failed_rows & set(CEILING_ROWS) if previous and r in previous}
+        stalled = stalled and not ceilings
         previous = worst
         if attempt > MAX_REPLANS or stalled or (failed_rows & GENUINE_ROWS and not slipped):
             # no re-plan answers it: the request is infeasible as planned (never a plan
@@ -528,7 +539,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         if slipped:
             tightening += SLIP_TIGHTENING_STEP
         if failed_rows - SLIP_ROWS:
-            nlp_limits = tighten(nlp_limits, report.violations, limits)
+            nlp_limits = tighten(nlp_limits, report.violations, limits, ceilings)
     doc = build_document(task, patient, context.bed, limits, "optimal", sheet, knots,
                          (t, p_plan, q, qd, qa), report,
                          solve_time_s=sum(solve_times), iterations=sum(iterations),
@@ -658,7 +669,8 @@ def limit_field(row: str) -> str | None:
     return base if base in TIGHTENABLE else None
 
 
-def tighten(limits: Limits, violations: list[dict], request: Limits | None = None) -> Limits:
+def tighten(limits: Limits, violations: list[dict], request: Limits | None = None,
+            ceilings=()) -> Limits:
     """Lower the rate-type limits for a re-plan: each violated one by its measured excess,
     ``1 / (1 + excess + 0.01)`` but never below :data:`MIN_TIGHTENING_FACTOR`, and all of
     them by :data:`RATE_TIGHTENING` when another row failed (the smaller factor wins); and
@@ -666,9 +678,14 @@ def tighten(limits: Limits, violations: list[dict], request: Limits | None = Non
     excess, ``limit (1 + excess + 0.01)``, at most :data:`MAX_GAP_WIDENING` times the limit
     (of ``request``'s, the request's own limits, when given: over several re-plans too, so
     that the task's start and goal, which hang :data:`planner.tasks.LIFT_CLEARANCE_FACTOR`
-    times the request's clearance above the mattress, keep the NLP's widened clearance)."""
+    times the request's clearance above the mattress, keep the NLP's widened clearance);
+    and lower each ceiling row of ``ceilings`` (:data:`CEILING_ROWS`: the plan calls it
+    for a ceiling the last re-plan's lower rates did not keep) by its excess, ``limit /
+    (1 + excess + CEILING_MARGIN)``, to no less than :data:`MIN_CEILING_FACTOR` times the
+    request's."""
     factors = {n: RATE_TIGHTENING for n in TIGHTENABLE}
     gaps: dict[str, float] = {}
+    lowered: dict[str, float] = {}
     for v in violations:
         f = limit_field(v["limit"])
         if f is not None:
@@ -677,11 +694,50 @@ def tighten(limits: Limits, violations: list[dict], request: Limits | None = Non
         g = GAP_ROWS.get(v["limit"])
         if g is not None:
             gaps[g] = max(gaps.get(g, 1.0), min(1.0 + v["excess"] + 0.01, MAX_GAP_WIDENING))
+        c = CEILING_ROWS.get(v["limit"]) if v["limit"] in ceilings else None
+        if c is not None:
+            lowered[c] = min(lowered.get(c, 1.0), 1.0 / (1.0 + v["excess"] + CEILING_MARGIN))
     changes = {n: getattr(limits, n) * factors[n] for n in TIGHTENABLE}
     cap = limits if request is None else request
     changes.update({g: min(getattr(limits, g) * f, MAX_GAP_WIDENING * getattr(cap, g))
                     for g, f in gaps.items()})
+    changes.update({c: max(getattr(limits, c) * f, MIN_CEILING_FACTOR * getattr(cap, c))
+                    for c, f in lowered.items()})
     return limits.replace(**changes)
+
+
+CEILING_ROWS = {"alpha_max": "alpha_max"}
+"""Checker rows of a ceiling (``value / limit - 1 <= 0``) and the :class:`Limits` field a
+re-plan lowers for them (:func:`tighten`). The NLP keeps them at its knots only; riding
+along the ceiling, the motion between two knots bulges above it (measured: the 30-degree
+turn with the rollers at a tenth of their rate, 18 deg/s, alpha 100.146 deg between two
+knots against alpha_max 100, 0.13 deg after a re-plan that lowered the rates; refused
+after 18 s as infeasible although a turn along a ceiling a little lower plans VALID). Only
+a ceiling that lower rates did not keep is lowered (a re-plan after a first failure lowers
+the rates; lowering alpha_max at once too hung the body lower and broke the clearance: the
+30-degree turn with the arms at a twentieth of their rate then gave a largest turn of 18.2
+instead of 23.8 degrees). The start (and a goal that fixes alpha) may sit on the request's
+ceiling: there the lowered row is not imposed (:func:`ceiling_free_rows`); the plan is
+still checked against the limits as given."""
+CEILING_MARGIN = 0.002
+"""Lowered by the measured excess plus this [-]: ``limit / (1 + excess + margin)``."""
+MIN_CEILING_FACTOR = 0.97
+"""A ceiling is lowered to no less than this fraction of the request's [-]."""
+
+
+def ceiling_free_rows(limits: Limits, request: Limits, spec, n_intervals: int) -> list:
+    """The ``(row, knot)`` stage rows a solve with the ceilings of ``limits`` does not impose
+    (:meth:`planner.nlp.RepositioningNLP.solve`): for each ceiling of :data:`CEILING_ROWS`
+    that ``limits`` has lowered below ``request``'s, the row at the start (pinned by the task)
+    and at the goal when the task pins alpha there (``spec.goal_mask``). Empty when nothing
+    was lowered."""
+    rows = []
+    for row, field_name in CEILING_ROWS.items():
+        if getattr(limits, field_name) < getattr(request, field_name):
+            rows.append((row, 0))
+            if row == "alpha_max" and spec.goal_mask[3]:
+                rows.append((row, n_intervals))
+    return rows
 
 
 GAP_ROWS = {"clearance": "clearance", "edge_left": "edge_margin", "edge_right": "edge_margin"}

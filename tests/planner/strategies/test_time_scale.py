@@ -176,3 +176,47 @@ def test_a_re_plan_that_widens_the_clearance_still_ends_at_the_tasks_goal(planne
     assert plan.valid and plan.attempts >= 2
     report = check_document(plan.doc, planner.model, planner.forward, planner.stage)
     assert report.valid, report.violations
+
+
+def test_a_re_plan_lowers_a_ceiling_that_was_not_kept_between_knots():
+    """tighten(): an alpha_max row that failed the check by ``excess`` lowers the re-plan's
+    alpha_max to ``limit / (1 + excess + CEILING_MARGIN)``, never below MIN_CEILING_FACTOR
+    times the request's; the start (and a goal that fixes alpha) are then not held to the
+    lowered row (ceiling_free_rows), being the request's."""
+    from planner.params import Bed
+    from planner.strategies.optimal import CEILING_MARGIN, MIN_CEILING_FACTOR, ceiling_free_rows, tighten
+    from planner.tasks import task_spec
+
+    lim = Limits()
+    over = [{"limit": "alpha_max", "excess": 0.0015}]
+    assert tighten(lim, over, lim).alpha_max == lim.alpha_max   # not named: the rates only
+    t = tighten(lim, over, lim, {"alpha_max"})
+    assert t.alpha_max == pytest.approx(lim.alpha_max / (1.0015 + CEILING_MARGIN))
+    assert t.alpha_min == lim.alpha_min and t.clearance == lim.clearance
+    deep = tighten(lim, [{"limit": "alpha_max", "excess": 0.5}], lim, {"alpha_max"})
+    assert deep.alpha_max == pytest.approx(MIN_CEILING_FACTOR * lim.alpha_max)
+    assert tighten(deep, [{"limit": "alpha_max", "excess": 0.5}], lim, {"alpha_max"}
+                   ).alpha_max == pytest.approx(MIN_CEILING_FACTOR * lim.alpha_max)   # again
+    assert tighten(lim, [{"limit": "phi_acc+", "excess": 0.1}], lim, {"alpha_max"}
+                   ).alpha_max == lim.alpha_max
+    turn = task_spec(Task.turn("left", 30), Patient(), Bed(), lim)
+    supine = task_spec(Task("supine", "left", math.radians(30)), Patient(), Bed(), lim)
+    assert ceiling_free_rows(lim, lim, turn, 30) == []
+    assert ceiling_free_rows(t, lim, turn, 30) == [("alpha_max", 0)]       # alpha free at the goal
+    assert ceiling_free_rows(t, lim, supine, 30) == [("alpha_max", 0), ("alpha_max", 30)]
+
+
+@pytest.mark.slow
+def test_a_turn_riding_along_alpha_max_with_slow_rollers_plans_valid(planner):
+    """Found by a hostile sweep: with the rollers at a tenth of their rate (18 deg/s) the
+    30-degree turn rides along alpha_max, and between two knots its motion bulged 0.146
+    degrees above it; the re-plan lowered only the rates (0.13 degrees), and the request was
+    refused as infeasible after 18 s of CPU, naming alpha_max. A second re-plan along a
+    slightly lower ceiling plans it VALID, the start still on the request's alpha_max."""
+    limits = Limits(gamma_rate=math.radians(18.0))
+    plan = planner.plan(Task.turn("left", 30), Patient(), limits)
+    assert plan.valid and plan.attempts == 3
+    p = np.asarray(plan.samples["p"])
+    assert p[0, 3] == pytest.approx(limits.alpha_max, abs=1e-9)
+    assert np.max(p[:, 3]) <= limits.alpha_max + 1e-9
+    assert plan.summary["final_phi_deg"] == pytest.approx(30.0, abs=0.1)
