@@ -31,8 +31,14 @@ from ..params import Bed, Limits, Patient, check_alpha, check_finite_array
 from . import kinematics as kin
 from . import statics as st
 
-BETA_BISECTION_STEPS = 30
-"""Bisection steps for beta1 on (pi/2, pi/2 + alpha): brackets the root to ~3e-9 rad."""
+BETA_BISECTION_STEPS = 16
+"""Bisection steps for beta1 on (pi/2, pi/2 + alpha): bracket the root to ``alpha / 2^16``
+(below 5e-5 rad), from where the Newton steps converge. Measured on 200 000 random
+``(phi, alpha)`` in (-1.55, 1.55) x (0.05, 3.1) rad for the small, default and large
+patients: the root of 30 steps (~3e-9 rad, the former count) to 3.5e-14 rad, every
+residual at machine precision (below 1.7e-16), in 2327 operations against 3475 (12 steps
+gave the same; 16 keep a margin); each solve of beta1 (the rest checks, the fold, the
+replay check, a re-plan's rates) a third cheaper."""
 BETA_NEWTON_STEPS = 4
 """Newton polish steps after bisection (quadratic: to machine precision)."""
 

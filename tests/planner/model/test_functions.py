@@ -212,3 +212,38 @@ def test_workspace_margin_comes_from_limits(model, patient, sheet, bed):
     assert exc.value.required == pytest.approx(bed.arm1 ** 2 - (bed.arm1 - 0.59) ** 2)
     with pytest.raises(WorkspaceError):
         model.reference_sheet(p, patient, limits=lim)
+
+
+def test_the_beta1_root_needs_no_more_bisection_than_it_takes(patient):
+    """beta1_root: BETA_BISECTION_STEPS bisection steps, then Newton, give the root of 30
+    bisection steps (the former count) to 1e-12 rad over the model's whole domain and for a
+    small, the default and a large patient, each residual at machine precision."""
+    import casadi as ca
+
+    from planner.model import functions as fm
+    from planner.model import statics as stat
+    from planner.params import Patient
+
+    assert fm.BETA_BISECTION_STEPS < 30
+    phi, alpha, beta1 = ca.SX.sym("phi"), ca.SX.sym("alpha"), ca.SX.sym("beta1")
+    pat = ca.SX.sym("pat", 6)
+    F = stat.moment_residual(phi, alpha, beta1, pat)
+    moment = ca.Function("moment", [phi, alpha, beta1, pat], [F])
+    dmoment = ca.Function("dmoment", [phi, alpha, beta1, pat], [ca.jacobian(F, beta1)])
+    ours = ca.Function("ours", [phi, alpha, pat], [fm.beta1_root(moment, dmoment, phi, alpha, pat)])
+    steps = fm.BETA_BISECTION_STEPS
+    try:
+        fm.BETA_BISECTION_STEPS = 30
+        ref = ca.Function("ref", [phi, alpha, pat], [fm.beta1_root(moment, dmoment, phi, alpha, pat)])
+    finally:
+        fm.BETA_BISECTION_STEPS = steps
+    rng = np.random.default_rng(7)
+    n = 20000
+    P, A = rng.uniform(-1.55, 1.55, n), rng.uniform(0.05, 3.1, n)
+    for who in (Patient(a=0.15, b=0.10, mass=55.0), patient, Patient(a=0.22, b=0.13, mass=110.0)):
+        pv = np.tile(who.vector()[:, None], (1, n))
+        b_ours = np.asarray(ours.map(n)(P, A, pv)).ravel()
+        b_ref = np.asarray(ref.map(n)(P, A, pv)).ravel()
+        assert np.all(np.isfinite(b_ours))
+        assert np.max(np.abs(b_ours - b_ref)) < 1e-12
+        assert np.max(np.abs(np.asarray(moment.map(n)(P, A, b_ours, pv)))) < 1e-14
