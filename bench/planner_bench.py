@@ -389,15 +389,15 @@ def fatrop_side_by_side(n_intervals: int = DEFAULT_INTERVALS) -> dict:
 @contextlib.contextmanager
 def recording_solves(nlp):
     """Within the block, every cold solve of ``nlp`` (:meth:`planner.nlp.RepositioningNLP.solve`
-    without multipliers) appends ``(params, w0, max_iter)`` to the yielded list: the NLP
-    problems a pipeline posed, to be solved again by another solver."""
+    without multipliers, every row imposed) appends ``(params, w0, max_iter)`` to the yielded
+    list: the NLP problems a pipeline posed, to be solved again by another solver."""
     problems: list = []
     solve = nlp.solve
 
-    def recorded(params, w0, warm=None, max_iter=None):
-        if warm is None:
+    def recorded(params, w0, warm=None, max_iter=None, free_rows=()):
+        if warm is None and not free_rows:   # (fatrop's NLP has no rows to leave free)
             problems.append((np.array(params, float), np.array(w0, float), max_iter))
-        return solve(params, w0, warm=warm, max_iter=max_iter)
+        return solve(params, w0, warm=warm, max_iter=max_iter, free_rows=free_rows)
 
     nlp.solve = recorded
     try:
