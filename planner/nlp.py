@@ -347,8 +347,8 @@ class RepositioningNLP:
         from .nlp_blocks import hessian_function, jacobian_function
 
         groups = block_groups(self.stage, self.N, self._param_sizes)
-        w, P = self._nlp_def["x"], self._nlp_def["p"]
-        return {"jac_g": jacobian_function(groups, w, P), "hess_lag": hessian_function(groups, w, P)}
+        w, P, g = self._nlp_def["x"], self._nlp_def["p"], self._nlp_def["g"]
+        return {"jac_g": jacobian_function(groups, w, P, g), "hess_lag": hessian_function(groups, w, P)}
 
     # ------------------------------------------------------------------ packing
     def pack_params(self, *args) -> np.ndarray:

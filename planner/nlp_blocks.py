@@ -7,9 +7,11 @@ joint accelerations, its jerk rows and jerk cost) or of the ends (start and goal
 A :class:`BlockGroup` is one such kind of block: a small SX function
 ``rows = fn(v, P)`` of its local variables ``v`` (gathered from the decision vector ``w``
 by an index table, one row of it per block) and the whole parameter vector ``P``, applied
-to every block. The NLP's constraint vector is the groups' rows, each group block by block
-(:func:`constraint_vector`: ``vec`` of a ``rows x blocks`` matrix, the order the NLP has
-always had), and its objective the sum of its objective groups plus a linear term.
+to every block. The groups lay out the NLP's constraint vector, each group block by block
+(:func:`constraint_vector`: ``vec`` of a ``rows x blocks`` matrix, the order the NLP builds
+``g`` in; a test compares the two to the bit, and each load of the compiled library checks
+the Jacobian against central differences of the NLP's own ``g``), and its objective's
+non-linear terms (the objective groups, summed).
 
 The derivatives IPOPT asks for each iteration are assembled from the blocks' own:
 
@@ -113,34 +115,37 @@ def _nonzeros(expr: ca.SX) -> ca.SX:
     return ca.vertcat(*expr.nonzeros()) if expr.nnz() else ca.SX(0, 1)
 
 
-def jacobian_function(groups, w: ca.MX, P: ca.MX) -> ca.Function:
-    """``nlp_jac_g(x, p) -> (g, dg/dx)``, the Jacobian assembled from the blocks' (the module
-    docstring), in IPOPT's calling convention (the ``jac_g`` option of ``nlpsol``)."""
+def jacobian_function(groups, w: ca.MX, P: ca.MX, g: ca.MX) -> ca.Function:
+    """``nlp_jac_g(x, p) -> (g, dg/dx)`` in IPOPT's calling convention (the ``jac_g`` option
+    of ``nlpsol``): ``g`` the NLP's own constraint vector, its Jacobian assembled from the
+    blocks' (the module docstring). The blocks must lay out ``g``'s rows
+    (:func:`constraint_vector`); the compiled library's check compares this Jacobian with
+    central differences of that ``g`` (:func:`planner.nlp_codegen.derivatives_agree`)."""
     n_w = int(w.numel())
     offsets = row_offsets(groups)
-    rows, cols, parts, base = [], [], [], 0
-    for g, off in zip(constraint_groups(groups), offsets):
-        v, Ps = ca.SX.sym("v", g.fn.size1_in(0)), ca.SX.sym("P", g.fn.size1_in(1))
-        jac = ca.jacobian(g.fn(v, Ps), v)
+    rows, cols, parts = [], [], []
+    for grp, off in zip(constraint_groups(groups), offsets):
+        v, Ps = ca.SX.sym("v", grp.fn.size1_in(0)), ca.SX.sym("P", grp.fn.size1_in(1))
+        jac = ca.jacobian(grp.fn(v, Ps), v)
         ri, ci = (np.asarray(a, dtype=np.int64) for a in jac.sparsity().get_triplet())
         if not len(ri):
             continue
-        jf = ca.Function(f"jac_{g.name}", [v, Ps], [_nonzeros(jac)])
-        b = np.arange(g.blocks)[:, None]
-        rows.append((off + g.rows * b + ri[None, :]).ravel())
-        cols.append(g.index[:, ci].ravel())     # block-major, as vec(nnz x blocks) is
-        parts.append(ca.vec(g.mapped(jf)(g.local(w), P)))
-        base += len(ri) * g.blocks
+        jf = ca.Function(f"jac_{grp.name}", [v, Ps], [_nonzeros(jac)])
+        b = np.arange(grp.blocks)[:, None]
+        rows.append((off + grp.rows * b + ri[None, :]).ravel())
+        cols.append(grp.index[:, ci].ravel())     # block-major, as vec(nnz x blocks) is
+        parts.append(ca.vec(grp.mapped(jf)(grp.local(w), P)))
     r, c = np.concatenate(rows), np.concatenate(cols)
     order = np.lexsort((r, c))                  # CasADi's column-major nonzero order
-    n_g = sum(g.rows * g.blocks for g in constraint_groups(groups))
+    n_g = sum(b.rows * b.blocks for b in constraint_groups(groups))
+    if n_g != g.numel():
+        raise ValueError(f"the blocks lay out {n_g} rows, the NLP has {g.numel()}")
     sp = ca.Sparsity.triplet(n_g, n_w, r[order].tolist(), c[order].tolist())
     if sp.nnz() != len(r):
         raise ValueError("two blocks claim one entry of the constraint Jacobian")
     vals = ca.vertcat(*parts)
     jac = ca.MX(sp, vals[order.tolist()])
-    return ca.Function("nlp_jac_g", [w, P], [constraint_vector(groups, w, P), jac],
-                       ["x", "p"], ["g", "jac_g_x"])
+    return ca.Function("nlp_jac_g", [w, P], [g, jac], ["x", "p"], ["g", "jac_g_x"])
 
 
 def hessian_function(groups, w: ca.MX, P: ca.MX) -> ca.Function:

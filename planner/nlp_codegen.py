@@ -268,10 +268,10 @@ def _load(root: Path, key: str, nlp_def: dict, n_p: int, own: bool = False) -> s
     return str(lib) if lib is not None and agrees(str(lib), nlp_def, n_p, own=own) else None
 
 
-CUSTOM_FUNCTIONS = {"jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l", "grad_f": "nlp_grad_f"}
-"""``nlpsol`` options that hand IPOPT a function of one's own, and the name IPOPT's
-interface looks the function up by in a library. ``generate_dependencies`` leaves such a
-function out (it generates only the functions the solver made itself), so
+CUSTOM_FUNCTIONS = ("jac_g", "hess_lag", "grad_f")
+"""``nlpsol`` options that hand IPOPT a function of one's own (looked up in a library by the
+function's own name, ``nlp_jac_g``, ``nlp_hess_l``, ``nlp_grad_f``). ``generate_dependencies``
+leaves such a function out (it generates only the functions the solver made itself), so
 :func:`_compile` generates it beside them, into the same library."""
 
 
