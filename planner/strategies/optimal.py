@@ -483,6 +483,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                                qd, qa, jerk_plan)), MAX_TIME_SCALE)
             if best is None or scale < best[0] * (1.0 - SMOOTHING_CHOICE):
                 best = (scale, motion, knots, profile)
+            if best[0] <= 1.0:     # no profile can need a smaller time scale than 1: the
+                break              # same choice without smoothing the other
         if best is None:      # neither profile could be smoothed: no plan from this solve
             progress(f"smoothing failed ({unsmoothed}); infeasible")
             binding = ["smoothing"] + ([too_slow] if too_slow else [])
