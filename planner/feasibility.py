@@ -44,13 +44,17 @@ SHIFT_BISECTIONS = 12
 class PlanInfeasible(CradleError):
     """No plan satisfies every limit. ``binding`` names the limits that could not be met;
     ``largest_angle`` [rad] is, for a turn, the largest angle that can be planned under the
-    same limits (None when not searched or nothing is feasible)."""
+    same limits (None when not searched or nothing is feasible); ``more_knots``, when the
+    NLP's own motion between its knots was too fast for a joint, the knot intervals to try
+    (``cradle plan --knots``; :func:`planner.strategies.optimal.more_knots`)."""
 
     exit_code = 3
 
-    def __init__(self, what: str, binding: list[str], largest_angle: float | None = None):
+    def __init__(self, what: str, binding: list[str], largest_angle: float | None = None,
+                 more_knots: int | None = None):
         self.binding = binding
         self.largest_angle = largest_angle
+        self.more_knots = more_knots
         msg = f"{what} is infeasible; binding limits: {', '.join(binding) or 'unknown'}"
         hint = ""
         if largest_angle is not None:
@@ -60,13 +64,20 @@ class PlanInfeasible(CradleError):
         elif what.startswith("turn"):
             hint = (f"no turn of {MIN_TURN_DEG:g} deg or more can be planned under these "
                     "limits")
+        if more_knots is not None:
+            hint = "; ".join(h for h in (hint, (
+                f"the NLP's motion between its knots is too fast for a joint: with more "
+                f"knots (--knots {more_knots}) it may plan")) if h)
         super().__init__(msg, hint=hint or "relax the limits or change the request")
 
     def details(self) -> dict:
         """``binding`` (the limits' names) and, for a turn, ``largest_angle_deg`` (None
         when nothing of at least 1 deg plans, or not searched) for ``--json``."""
-        return {"binding": list(self.binding), "largest_angle_deg": None
-                if self.largest_angle is None else round(math.degrees(self.largest_angle), 4)}
+        out = {"binding": list(self.binding), "largest_angle_deg": None
+               if self.largest_angle is None else round(math.degrees(self.largest_angle), 4)}
+        if self.more_knots is not None:
+            out["more_knots"] = int(self.more_knots)
+        return out
 
 
 class RestChecks:

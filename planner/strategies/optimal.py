@@ -108,13 +108,42 @@ MAX_KNOT_STRETCH = 3.0
 (measured: 1.5-1.9 at a twentieth to a fortieth of the joints' acceleration or jerk
 limits); beyond it that profile is not used (a knot near a singular pose with a joint rate
 tens of times its limit would slow the whole turn as much)."""
-MAX_PROFILE_STRETCH = 2.0
+MAX_PROFILE_STRETCH = 1.5
 """A smoothed profile longer than this many times the NLP's motion (after
 :func:`planner.smoothing.knot_stretch`) is not used [-]: ruckig could not keep to the knots'
 times (joint speed limits far below the defaults). Measured in a hostile sweep: at a
 twentieth of ``gamma_rate`` the 80-degree turn's profiles were 1300-5200 s long, each
 replay of 130 000-520 000 samples took minutes, and the request was still being refused
-after 10 minutes (a fiftieth of ``theta_rate`` alike)."""
+after 10 minutes (a fiftieth of ``theta_rate`` alike). 1.5 rather than 2 (session 19): at a
+twentieth of ``theta_rate`` the 80-degree turn's profile through its 30 knots was 1.98
+times its motion, left the plan by 2 cm, and three attempts of it (each replaying 22 000
+samples) were checked before the request was refused, binding ``deviation_from_plan`` and
+``com_acc``, in 40 s of CPU, naming 21.6 deg; refused at once, binding ``smoothing`` and
+``theta_rate``, the request took 24.7 s and named 32.9 deg (a tenth of ``gamma_rate``, 80
+deg: 28 s and 19.7 s, naming 39.9 deg). The envelope's 294 profiles (147 requests, through
+the refined motion and through the knots) are as long as their motions (ratio 1.0); a tenth
+of ``gamma_rate`` at 30 deg and a fifth at 80 deg still plan VALID (3.9 s and 3.1 s)."""
+MORE_KNOTS_STEP = 50
+"""A turn refused because the NLP's own motion between its knots is too fast for a joint
+(``smoothing`` and the joint's limit binding, :data:`MAX_KNOT_STRETCH`) is told to try
+:func:`more_knots` knot intervals, a multiple of this [-]."""
+MAX_SUGGESTED_KNOTS = 400
+"""... at most this many [-]."""
+
+
+def more_knots(n_intervals: int, stretch: float) -> int:
+    """The knot intervals [-] to suggest for a request whose ``n_intervals``-interval NLP
+    moves ``stretch`` times too fast for a joint between its knots (the refined motion's
+    :func:`planner.smoothing.knot_stretch`): ``N stretch`` rounded to a multiple of
+    :data:`MORE_KNOTS_STEP`, at most :data:`MAX_SUGGESTED_KNOTS`. Between knots the NLP's
+    jerk-limited motion departs from the rates it bounds at its knots by up to ``j h^2 / 8``
+    over an interval ``h``, negligible for a turn of a few seconds at 30 knots, not for one
+    of a minute. Measured (session 19): at a twentieth of ``theta_rate`` the 80-degree
+    turn's 30-knot motion (77 s) was 8.0 times too fast between knots; with 250 knots (the
+    suggestion) the whole turn planned VALID, 71.7 s long, in 41 s of which the compile of
+    that NLP was about 20 s (once per bed)."""
+    want = n_intervals * max(float(stretch), 1.0)
+    return int(min(MAX_SUGGESTED_KNOTS, MORE_KNOTS_STEP * max(1, round(want / MORE_KNOTS_STEP))))
 MIRRORED = ("turn", "supine", "recenter+turn")
 """Tasks with a side: on a mirror-symmetric bed a right one is solved as its mirror image
 (:func:`mirror_solution`), so that left and right plans are mirror images."""
@@ -447,7 +476,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         # through the NLP's motion between its knots too, so that ruckig's segments are as
         # short as at 100 knots (planner.refine), or through its knots alone, whichever
         # needs the smaller time scale (SMOOTHING_CHOICE)
-        best, unsmoothed, too_slow = None, None, None
+        best, unsmoothed, too_slow, knots_asked = None, None, None, None
         for m in dict.fromkeys((refinement(len(sol.jerk)), 1)):
             motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
                                                                                patient), m)
@@ -456,6 +485,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
             stretch = stretch_of(factors)
             if stretch > MAX_KNOT_STRETCH:    # not a motion ruckig can follow, only slower
                 too_slow = max(factors, key=lambda n: factors[n])
+                if m > 1:     # the NLP's own motion between its knots: more knots
+                    knots_asked = more_knots(len(sol.jerk), stretch)
                 unsmoothed = SmoothingError(len(knots["t"]) - 1, (
                     f"the knots' joint motion is {stretch:.1f} times too fast for the "
                     f"joints' limits ({too_slow})"))
@@ -488,8 +519,9 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         if best is None:      # neither profile could be smoothed: no plan from this solve
             progress(f"smoothing failed ({unsmoothed}); infeasible")
             binding = ["smoothing"] + ([too_slow] if too_slow else [])
+            asked = knots_asked if knots_asked and knots_asked > len(sol.jerk) else None
             raise PlanInfeasible(what, binding, largest(limits) if task.kind in TURNS
-                                 else None)
+                                 else None, more_knots=asked)
         scale, motion, knots, profile = best
         timings["smooth_s"] += time.perf_counter() - t0
         skip = () if spec.alpha_min == limits.alpha_min else ("alpha_min",)

@@ -220,3 +220,35 @@ def test_a_turn_riding_along_alpha_max_with_slow_rollers_plans_valid(planner):
     assert p[0, 3] == pytest.approx(limits.alpha_max, abs=1e-9)
     assert np.max(p[:, 3]) <= limits.alpha_max + 1e-9
     assert plan.summary["final_phi_deg"] == pytest.approx(30.0, abs=0.1)
+
+
+def test_more_knots_is_the_stretch_times_the_knots_rounded_and_capped():
+    """The knot count a refusal suggests (planner.strategies.optimal.more_knots)."""
+    from planner.strategies.optimal import MAX_SUGGESTED_KNOTS, more_knots
+
+    assert more_knots(30, 8.4) == 250                # 252 to the nearest 50
+    assert more_knots(30, 9.0) == 250                # 270: 250, not 300
+    assert more_knots(30, 0.5) == 50                 # never fewer than one step
+    assert more_knots(30, 100.0) == MAX_SUGGESTED_KNOTS
+
+
+def test_a_motion_too_fast_between_knots_for_slow_arms_is_refused_at_once_naming_more_knots(planner):
+    """Found by a hostile sweep: with the arms at a twentieth of their rate (1 deg/s) the
+    80-degree turn's 30-knot NLP solved a 77 s motion whose theta rate between knots was 8
+    times the limit; the profile through its knots alone was 1.98 times as long as the
+    motion and left the plan by 2 cm, and three attempts of it were replayed (22 000
+    samples each) before the request was refused naming deviation_from_plan and com_acc (40
+    s of CPU). Now the first attempt's smoothing refuses it, naming the arm's rate, and the
+    refusal says how many knots to try (with 250 the whole turn plans VALID: not run here,
+    that NLP takes a compile)."""
+    from planner.feasibility import PlanInfeasible
+    from planner.strategies.optimal import plan_optimal
+
+    task = Task.turn("left", 80)
+    limits = Limits(theta_rate=math.radians(1.0))
+    with pytest.raises(PlanInfeasible) as exc:
+        plan_optimal(planner.context.for_task(task), task, Patient(), limits, search=False)
+    assert exc.value.binding == ["smoothing", "theta_rate"]
+    assert exc.value.more_knots == 250
+    assert exc.value.details()["more_knots"] == 250
+    assert "--knots 250" in exc.value.hint
