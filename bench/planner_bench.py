@@ -61,7 +61,7 @@ def slsqp_solve(planner: Planner, task: Task, patient: Patient, limits: Limits, 
     nlp = planner.nlp
     sol_ref, spec, sheet, params = planner.solve_nlp(task, patient, limits)
     w0 = initial_guess(planner.model, nlp, spec, patient, limits)
-    x, p, g = nlp._nlp_def["x"], nlp._nlp_def["p"], nlp._nlp_def["g"]
+    x, p, g = nlp._nlp_def["x"], nlp._nlp_def["p"], nlp.g_full     # every row one-sided
     f_fn = ca.Function("f", [x, p], [nlp._nlp_def["f"]])
     # rows that depend on no variable (the goal rows of components the task leaves free,
     # 0 = 0) make SLSQP's least-squares subproblem singular: drop them

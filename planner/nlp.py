@@ -113,6 +113,67 @@ def split_parameters(P, sizes) -> list:
     return ca.vertsplit(P, np.concatenate([[0], np.cumsum(sizes)]).astype(int).tolist())
 
 
+def signed_pairs(names) -> list[tuple[int, int]]:
+    """``(i, j)`` of the rows ``x+`` and ``x-`` among ``names`` that are one quantity's two
+    sides, ``v / L - 1 <= 0`` and ``-v / L - 1 <= 0`` (every ``+``/``-`` pair but the no-slip
+    rows, whose two sides are not each other's negative): the NLP poses each pair as one
+    two-sided row (:class:`TwoSidedRows`)."""
+    names = list(names)
+    return [(i, names.index(n[:-1] + "-")) for i, n in enumerate(names)
+            if n.endswith("+") and n[:-1] + "-" in names and not n.startswith("no_slip")]
+
+
+class TwoSidedRows:
+    """The NLP's constraint vector with each pair of one-sided rows ``a = v / L - 1 <= u_a``,
+    ``b = -v / L - 1 <= u_b`` posed as one two-sided row ``m = a + 1 = v / L`` in ``[-(1 +
+    u_b), 1 + u_a]``: the same feasible set, and the same barrier terms for IPOPT (one slack
+    with two bounds instead of two with one), with a KKT system smaller by a row and a slack
+    per pair. ``n_full`` rows ``g_full`` (the one-sided layout every other part of the
+    planner reads: the stage rows' names, :meth:`RepositioningNLP.solve`'s ``g_stage``,
+    :meth:`RepositioningNLP.violation`), ``pairs`` ``(a, b)`` indices into it. Measured
+    (session 19), the 30-knot NLP's 2017 rows to 1588 (429 pairs: the joints' rates, torques
+    and accelerations, the tilt's rate, acceleration, jerk and range), on four captured
+    re-plan problems, interpreted, minimum of seven: IPOPT's own time (without the function
+    evaluations) 94-112 ms to 73-90 ms, the same iterations and objectives (to 1e-9)."""
+
+    def __init__(self, n_full: int, pairs):
+        pairs = sorted((int(a), int(b)) for a, b in pairs)
+        self.n_full = int(n_full)
+        self.plus = np.array([a for a, _ in pairs], dtype=np.int64)
+        self.minus = np.array([b for _, b in pairs], dtype=np.int64)
+        dropped = np.zeros(self.n_full, bool)
+        dropped[self.minus] = True
+        self.keep = np.flatnonzero(~dropped)          # rows of the NLP, in g_full's order
+        self.offset = np.zeros(len(self.keep))
+        pos = np.full(self.n_full, -1, dtype=np.int64)
+        pos[self.keep] = np.arange(len(self.keep))
+        self.plus_pos = pos[self.plus]                 # where each pair's row is in the NLP
+        self.offset[self.plus_pos] = 1.0
+        self.n = len(self.keep)
+        sel = ca.Sparsity.triplet(self.n, self.n_full, list(range(self.n)), self.keep.tolist())
+        self.select = ca.DM(sel, 1.0)                  # g = select g_full + offset
+
+    def rows(self, g_full):
+        """The NLP's rows from the one-sided ``g_full`` (an expression or an array)."""
+        if isinstance(g_full, np.ndarray):
+            return g_full[self.keep] + self.offset
+        return ca.mtimes(self.select, g_full) + ca.DM(self.offset)
+
+    def full(self, g: np.ndarray) -> np.ndarray:
+        """The one-sided rows from the NLP's ``g`` (values)."""
+        out = np.empty(self.n_full)
+        out[self.keep] = g - self.offset
+        out[self.minus] = -g[self.plus_pos] - 1.0
+        return out
+
+    def bounds(self, lbg_full: np.ndarray, ubg_full: np.ndarray):
+        """The NLP's ``(lbg, ubg)`` from the one-sided rows' bounds (each ``-inf`` below)."""
+        lbg = lbg_full[self.keep].astype(float)
+        ubg = ubg_full[self.keep] + self.offset
+        lbg[self.plus_pos] = -(1.0 + ubg_full[self.minus])
+        return lbg, ubg
+
+
 def block_groups(stage: StageConstraints, N: int, sizes) -> list:
     """The NLP's rows and jerk cost as :class:`planner.nlp_blocks.BlockGroup` s over the
     decision vector ``w = (vec X, vec U, vec B, T)`` (:class:`RepositioningNLP`), in the
@@ -293,11 +354,17 @@ class RepositioningNLP:
         eq = [ca.vec(defects), ca.vec(F), X[0:4, 0] - p_start, X[4:12, 0],
               mask * (X[0:4, N] - p_goal), X[4:12, N]]
         ineq = [ca.vec(G), ca.vec(A), ca.vec(jerk_rows), ca.vec(phi_rows), ca.vec(fold_rows)]
-        g = ca.vertcat(*eq, *ineq)
+        g_full = ca.vertcat(*eq, *ineq)
         n_eq = int(sum(e.numel() for e in eq))
         n_ineq = int(sum(e.numel() for e in ineq))
         self._n_eq, self._n_ineq = n_eq, n_ineq
         self._n_stage = self.stage.size
+        self.two_sided = TwoSidedRows(n_eq + n_ineq, self._row_pairs())
+        self.g_full = g_full
+        """The constraint vector with every row one-sided (``g_full <= 0`` for the
+        inequalities): the layout of :attr:`lbg`, :attr:`ubg`, :meth:`violation` and the
+        solution's ``g``; the solver's own rows are :attr:`two_sided`'s."""
+        g = self.two_sided.rows(g_full)
 
         wj = ca.diag(weights[1:5])
         jerk_cost = ca.sum2(ca.sum1(U * ca.mtimes(wj, U))) * h
@@ -340,15 +407,44 @@ class RepositioningNLP:
         self.build_time_s = time.perf_counter() - t_build
         self._warm: dict | None = None
 
+    def _row_pairs(self) -> list[tuple[int, int]]:
+        """The pairs of :func:`signed_pairs` in the one-sided layout of ``g``: of the stage
+        rows of each knot, the joint-acceleration rows of each interval, the phi-jerk rows of
+        each interval and the ``|phi|`` rows of each knot (:meth:`__init__`'s order)."""
+        from .constraints import JOINT_ACC_NAMES
+
+        N, ns, off = self.N, self._n_stage, self._n_eq
+        out = [(off + k * ns + a, off + k * ns + b) for k in range(N + 1)
+               for a, b in signed_pairs(self.stage.names)]
+        off += ns * (N + 1)
+        na = len(JOINT_ACC_NAMES)
+        out += [(off + k * na + a, off + k * na + b) for k in range(N)
+                for a, b in signed_pairs(JOINT_ACC_NAMES)]
+        off += na * N
+        out += [(off + 2 * k, off + 2 * k + 1) for k in range(N)]          # phi jerk
+        off += 2 * N
+        out += [(off + 2 * k, off + 2 * k + 1) for k in range(N + 1)]      # |phi|
+        return out
+
     def structured_derivatives(self) -> dict:
         """``nlpsol`` options ``jac_g`` and ``hess_lag``: the constraint Jacobian and the
-        Lagrangian's Hessian assembled block by block (:mod:`planner.nlp_blocks`), what the
-        compiled library holds."""
+        Lagrangian's Hessian assembled block by block (:mod:`planner.nlp_blocks`, over the
+        one-sided rows, then :attr:`two_sided`'s selection: its rows are a selection of
+        those plus constants), what the compiled library holds."""
         from .nlp_blocks import hessian_function, jacobian_function
 
         groups = block_groups(self.stage, self.N, self._param_sizes)
         w, P, g = self._nlp_def["x"], self._nlp_def["p"], self._nlp_def["g"]
-        return {"jac_g": jacobian_function(groups, w, P, g), "hess_lag": hessian_function(groups, w, P)}
+        jac_full = jacobian_function(groups, w, P, self.g_full)
+        hess_full = hessian_function(groups, w, P)
+        sel = self.two_sided.select
+        jac = ca.Function("nlp_jac_g", [w, P], [g, ca.mtimes(sel, jac_full(w, P)[1])],
+                          ["x", "p"], ["g", "jac_g_x"])
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.two_sided.n)
+        hess = ca.Function("nlp_hess_l", [w, P, lam_f, lam_g],
+                           [hess_full(w, P, lam_f, ca.mtimes(sel.T, lam_g))],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        return {"jac_g": jac, "hess_lag": hess}
 
     # ------------------------------------------------------------------ packing
     def pack_params(self, *args) -> np.ndarray:
@@ -402,7 +498,8 @@ class RepositioningNLP:
         if free_rows:
             ubg = ubg.copy()
             ubg[[self.stage_row_index(n, k) for n, k in free_rows]] = np.inf
-        args = dict(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=ubg)
+        lbg_n, ubg_n = self.two_sided.bounds(self.lbg, ubg)
+        args = dict(x0=w0, p=params, lbx=lbw, ubx=ubw, lbg=lbg_n, ubg=ubg_n)
         if warm is not None:
             args.update(lam_x0=warm["lam_x"], lam_g0=warm["lam_g"])
         t0 = time.perf_counter()
@@ -418,7 +515,7 @@ class RepositioningNLP:
         stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()
         X, U, B, T = self.unpack(w)
-        g = np.asarray(sol["g"]).ravel()
+        g = self.two_sided.full(np.asarray(sol["g"]).ravel())
         n_rows = self._n_stage
         G = g[self._n_eq:self._n_eq + n_rows * (self.N + 1)].reshape((self.N + 1, n_rows))
         return NLPSolution(
@@ -435,7 +532,7 @@ class RepositioningNLP:
         Its ``raw`` has ``w`` and ``g`` but no multipliers (no warm start from it)."""
         if not hasattr(self, "_fg"):
             d = self._nlp_def
-            self._fg = ca.Function("fg", [d["x"], d["p"]], [d["f"], d["g"]])
+            self._fg = ca.Function("fg", [d["x"], d["p"]], [d["f"], self.g_full])
         f, g = (np.asarray(v).ravel() for v in self._fg(w, params))
         X, U, B, T = self.unpack(w)
         n_rows = self._n_stage

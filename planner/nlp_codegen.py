@@ -45,7 +45,7 @@ import numpy as np
 
 from .interrupts import interruptible
 
-FORMULATION = "nlp-3"
+FORMULATION = "nlp-4"
 """Version of the NLP's formulation: bump it when the NLP changes (its variables,
 constraints, objective or parameter layout), so that a cached library is not re-used."""
 

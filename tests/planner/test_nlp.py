@@ -204,3 +204,40 @@ def test_unknown_solver_is_refused_with_the_project_error(bed):
     assert isinstance(exc, CradleError) and exc.exit_code == 2
     assert exc.name == "solver" and exc.value == "snopt"
     assert "fatrop" in exc.reason
+
+
+def test_each_pair_of_one_sided_rows_is_posed_as_one_two_sided_row():
+    """planner.nlp.TwoSidedRows: the rows it pairs are one quantity's two sides (``a + b =
+    -2`` at any point), the solver's rows are the others plus ``a + 1``, their values map
+    back to the one-sided rows exactly, and the bounds ``a <= u_a``, ``b <= u_b`` become ``-(1
+    + u_b) <= a + 1 <= 1 + u_a``."""
+    import casadi as ca
+
+    from planner.nlp import RepositioningNLP
+    from planner.params import Bed
+
+    nlp = RepositioningNLP(Bed(), 4, compiled=False)
+    ts = nlp.two_sided
+    d = nlp._nlp_def
+    fg = ca.Function("fg", [d["x"], d["p"]], [nlp.g_full, d["g"]])
+    rng = np.random.default_rng(3)
+    assert len(ts.plus) == 9 * (nlp.N + 1) + 5 * nlp.N     # 8 stage + |phi|; 4 joints + jerk
+    names = nlp.stage.names
+    paired = {names[(i - nlp._n_eq) % nlp._n_stage] for i in ts.plus if i < nlp._n_eq
+              + nlp._n_stage * (nlp.N + 1)}
+    assert "no_slip_+" not in paired and "phi_acc+" in paired and "theta_rate_2+" in paired
+    for _ in range(3):
+        w0 = rng.uniform(0.1, 1.0, nlp.n_w)
+        w0[-1] = rng.uniform(2.0, 8.0)
+        p0 = rng.uniform(0.5, 1.5, int(d["p"].numel()))
+        g_full, g = (np.asarray(v).ravel() for v in fg(w0, p0))
+        np.testing.assert_allclose(g_full[ts.plus] + g_full[ts.minus], -2.0, atol=1e-12)
+        np.testing.assert_array_equal(g, ts.rows(g_full))
+        np.testing.assert_allclose(ts.full(g), g_full, rtol=0, atol=1e-12)
+    ubg = np.zeros(ts.n_full)
+    ubg[ts.plus[0]], ubg[ts.minus[0]] = 0.5, 0.25
+    lbg = np.concatenate([np.zeros(nlp._n_eq), np.full(nlp._n_ineq, -np.inf)])
+    lo, hi = ts.bounds(lbg, ubg)
+    k = ts.plus_pos[0]
+    assert (lo[k], hi[k]) == (-1.25, 1.5)
+    assert len(lo) == ts.n < ts.n_full

@@ -41,15 +41,17 @@ def test_the_blocks_give_the_nlps_rows_jacobian_and_hessian(small_nlp, seed):
     w0 = rng.uniform(0.1, 1.0, nlp.n_w)
     w0[-1] = rng.uniform(2.0, 8.0)                       # the duration
     p0 = rng.uniform(0.5, 1.5, int(nlp._nlp_def["p"].numel()))
-    lam = rng.normal(size=len(nlp.lbg))
+    lam = rng.normal(size=nlp.two_sided.n)           # the solver's (two-sided) rows
     g_own, J_own = own["jac_g"](w0, p0)
     g_ref, J_ref = jac_ref(w0, p0)
-    # the same rows in the same order, to the last bit (the blocks' layout of g too)
+    # the same rows in the same order, to the last bit (the blocks' layout of the one-sided
+    # rows too, of which the solver's are a selection plus constants)
     np.testing.assert_array_equal(np.asarray(g_own), np.asarray(g_ref))
     w, P = nlp._nlp_def["x"], nlp._nlp_def["p"]
     blocks_g = ca.Function("blocks_g", [w, P], [constraint_vector(
         block_groups(nlp.stage, nlp.N, nlp._param_sizes), w, P)])
-    np.testing.assert_array_equal(np.asarray(blocks_g(w0, p0)), np.asarray(g_ref))
+    full = ca.Function("g_full", [w, P], [nlp.g_full])
+    np.testing.assert_array_equal(np.asarray(blocks_g(w0, p0)), np.asarray(full(w0, p0)))
     assert J_own.sparsity() == J_ref.sparsity()
     a, b = (np.asarray(ca.DM(m).nonzeros()) for m in (J_own, J_ref))
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())

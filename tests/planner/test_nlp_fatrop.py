@@ -49,7 +49,7 @@ def test_fatrop_matches_ipopt_on_the_turn(fatrop_nlp, turn_ipopt, planner):
     assert np.abs(sol.x[:, :4] - ref.x[:, :4]).max() < 1e-3
     # the fatrop solution is feasible for RepositioningNLP's own constraints
     nlp = planner.nlp
-    g = ca.Function("g", [nlp._nlp_def["x"], nlp._nlp_def["p"]], [nlp._nlp_def["g"]])
+    g = ca.Function("g", [nlp._nlp_def["x"], nlp._nlp_def["p"]], [nlp.g_full])
     gv = np.asarray(g(sol.raw["w"], params)).ravel()
     assert np.abs(gv[:nlp._n_eq]).max() < 1e-6
     assert gv[nlp._n_eq:].max() < 1e-6
