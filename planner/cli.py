@@ -242,6 +242,8 @@ def cmd_plan(args) -> int:
         patient, bed, limits = _load_params(args)
         task = Task(kind=kind, side=args.side, angle=math.radians(args.angle_deg or 30.0),
                     dx=args.dx or 0.0, x_start=args.from_x)
+    for line in limits.less_conservative():
+        logging.getLogger(__name__).warning(line)
     if limits.factor_of_safety < MIN_EXECUTION_FOS:
         logging.getLogger(__name__).warning(
             "a factor of safety of %g plans at the limit of the entered friction: cradle "

@@ -452,6 +452,39 @@ class Limits(_Params):
     def _length(self, name: str) -> bool:
         return name in ("clearance", "edge_margin", "workspace_margin")
 
+    _SAFER_LOW = ("factor_of_safety", "alpha_min", "theta_min", "clearance", "edge_margin",
+                  "workspace_margin")
+    """The limits whose smaller value is the less conservative one (every other field:
+    the larger)."""
+
+    def less_conservative(self) -> list[str]:
+        """One line for each limit less conservative than its default (a rate, acceleration,
+        jerk, torque or range above it; the factor of safety, a margin or a range's lower
+        end below it), with its value and the default in SI and, for an angle, in degrees,
+        and how many times the default it is: what ``cradle plan`` warns of. A value within
+        the plausible range can still be a unit mistake the range does not catch (found by a
+        hostile test: ``gamma_rate = 18``, meant as 18 deg/s, is 18 rad/s, 1031 deg/s, 5.7
+        times the default, and planned VALID without a word)."""
+        out = []
+        for f in fields(self):
+            v, d = float(getattr(self, f.name)), float(f.default)  # type: ignore[arg-type]
+            low = f.name in self._SAFER_LOW
+            if not ((v < d) if low else (v > d)) or math.isclose(v, d, rel_tol=1e-9):
+                continue
+            unit = _limit_unit(f.name)
+            shown = f"{v:.4g}{unit}"
+            default = f"{d:.4g}{unit}"
+            if f.name in self._angle_fields:
+                deg = unit.replace(" rad", " deg")
+                shown += f" ({math.degrees(v):.4g}{deg})"
+                default += f" ({math.degrees(d):.4g}{deg})"
+            line = (f"limits.{f.name} = {shown} is {'below' if low else 'above'} its default "
+                    f"{default}, {v / d:.3g} times it: the plan is less conservative")
+            if f.name in self._angle_fields and not low:
+                line += f" (if {v:g} was meant in degrees, write {f.name}_deg = {v:g})"
+            out.append(line)
+        return out
+
     def __post_init__(self):
         fos = _check_finite("limits.factor_of_safety", self.factor_of_safety)
         if fos < 1.0:
@@ -471,6 +504,17 @@ class Limits(_Params):
         if not self.theta_min < self.theta_max:
             raise ParameterError("limits.theta_max", self.theta_max,
                                  f"must exceed theta_min = {self.theta_min:.4g}")
+
+
+def _limit_unit(name: str) -> str:
+    """The SI unit of a :class:`Limits` field, with a leading space ("" if dimensionless)."""
+    if name == "factor_of_safety":
+        return ""
+    if name in Limits._angle_fields:
+        return " rad" + {"rate": "/s", "acc": "/s^2", "jerk": "/s^3"}.get(name.split("_")[-1], "")
+    if name.endswith("torque"):
+        return " N m"
+    return {"com_speed": " m/s", "com_acc": " m/s^2"}.get(name, " m")
 
 
 def check_alpha(alpha, name: str = "alpha") -> np.ndarray:

@@ -355,6 +355,8 @@ def cmd_schedule(args) -> int:
         _check_schedule_log_dir(args.log_dir, args.schedule)
     patient, identity = configured if configured else (None, None)
     limits = Limits.from_toml(args.limits) if args.limits else Limits()
+    for line in limits.less_conservative():
+        logging.getLogger(__name__).warning(line)
     say = None if args.json else progress
     session = None
     log_dir = args.log_dir

@@ -332,3 +332,18 @@ def test_a_negative_number_with_an_exponent_is_a_value(value):
     p = Parser(prog="t")
     p.add_argument("--by-deg", type=float)
     assert p.parse_args(["--by-deg", value]).by_deg == float(value)
+
+
+def test_plan_warns_of_each_limit_less_conservative_than_its_default(tmp_path, capsys):
+    """``gamma_rate = 18`` in a limits file (meant as degrees, read as radians: 5.7 times the
+    default roller speed) planned VALID without a word; now the plan still runs (the value
+    is plausible) but stderr names the limit, the default and the _deg key."""
+    lim = tmp_path / "limits.toml"
+    lim.write_text("gamma_rate = 18.0\n")
+    code, out, err = run(["plan", "turn", "--angle-deg", "10", "--limits", str(lim), "-o",
+                          str(tmp_path / "p.json")], capsys)
+    assert code == 0
+    warning = [line for line in err.splitlines() if "limits.gamma_rate" in line]
+    assert len(warning) == 1
+    assert "WARNING" in warning[0] and "5.73 times" in warning[0]
+    assert "gamma_rate_deg = 18" in warning[0]

@@ -337,3 +337,25 @@ def test_a_parameter_file_may_hold_its_keys_in_one_table_named_as_in_cradle_toml
     with pytest.raises(ParameterError) as exc:
         Limits.from_toml(g)
     assert exc.value.name == "limits.theta_acc"
+
+
+def test_limits_less_conservative_than_the_defaults_are_each_named():
+    """Limits.less_conservative: found by a hostile test, ``gamma_rate = 18`` (meant as 18
+    deg/s) is 18 rad/s, inside the plausible band (5.7 times the default), and planned
+    without a word. Each limit beyond its default in the unsafe direction is one line with
+    its value, the default and the ratio; the defaults, and limits only more conservative,
+    give none."""
+    assert Limits().less_conservative() == []
+    safer = Limits.from_mapping({"gamma_rate_deg": 18, "factor_of_safety": 2.0,
+                                 "clearance": 0.02, "theta_min_deg": 30})
+    assert safer.less_conservative() == []
+    lines = Limits.from_mapping({"gamma_rate": 18.0, "factor_of_safety": 1.2,
+                                 "com_acc": 0.1, "edge_margin": 0.015}).less_conservative()
+    assert len(lines) == 4
+    fos, gamma, com, edge = (next(x for x in lines if x.startswith(f"limits.{n} "))
+                             for n in ("factor_of_safety", "gamma_rate", "com_acc", "edge_margin"))
+    assert "below its default 1.5, 0.8 times it" in fos
+    assert "18 rad/s (1031 deg/s) is above its default 3.142 rad/s (180 deg/s), 5.73 times" in gamma
+    assert "write gamma_rate_deg = 18" in gamma
+    assert "0.1 m/s^2 is above its default 0.05 m/s^2, 2 times" in com
+    assert "0.015 m is below its default 0.03 m, 0.5 times" in edge
