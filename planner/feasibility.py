@@ -67,7 +67,7 @@ class PlanInfeasible(CradleError):
         if more_knots is not None:
             hint = "; ".join(h for h in (hint, (
                 f"the NLP's motion between its knots is too fast for a joint: with more "
-                f"knots (--knots {more_knots}) it may plan")) if h)
+                f"knots (cradle plan --knots {more_knots}) it may plan")) if h)
         super().__init__(msg, hint=hint or "relax the limits or change the request")
 
     def details(self) -> dict:
