@@ -480,7 +480,8 @@ class Limits(_Params):
                 default += f" ({math.degrees(d):.4g}{deg})"
             line = (f"limits.{f.name} = {shown} is {'below' if low else 'above'} its default "
                     f"{default}, {v / d:.3g} times it: the plan is less conservative")
-            if f.name in self._angle_fields and not low:
+            if f.name in self._angle_fields and not low and round(v, 3) == v:
+                # a value as typed (a converted <name>_deg is seldom a short decimal)
                 line += f" (if {v:g} was meant in degrees, write {f.name}_deg = {v:g})"
             out.append(line)
         return out

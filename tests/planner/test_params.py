@@ -359,3 +359,6 @@ def test_limits_less_conservative_than_the_defaults_are_each_named():
     assert "write gamma_rate_deg = 18" in gamma
     assert "0.1 m/s^2 is above its default 0.05 m/s^2, 2 times" in com
     assert "0.015 m is below its default 0.03 m, 0.5 times" in edge
+    # given in degrees already: no hint to write the _deg key
+    (line,) = Limits.from_mapping({"theta_rate_deg": 200}).less_conservative()
+    assert "200 deg/s" in line and "_deg =" not in line
