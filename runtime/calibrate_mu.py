@@ -104,6 +104,31 @@ def _check_needed(path, log: list[dict], upto: int) -> None:
                             hint="the log is corrupted")
 
 
+def _check_detection_flags(path, log: list[dict]) -> None:
+    """Refuse (:class:`DataError`) a log whose ``slip_detected`` flags cannot be the
+    executor's: the executor writes the flag on every tick record that carries
+    ``friction_needed``, it never goes back from true to false, and a bed holding for a
+    re-plan or a relief move (``state`` ``holding (...)``) has detected a slip. Found by a
+    hostile test: with the flags removed from a slipping run's log by hand, the run counted
+    as one held without slip: its onset was lost (no upper bound, no estimate) and the
+    states just before the detection (:data:`ONSET_GUARD_TICKS`) counted as held."""
+    seen = False
+    for i, r in enumerate(log):
+        flag = r.get("slip_detected")
+        where = f"{path} line {i + 1}"
+        if "friction_needed" in r and not isinstance(flag, bool):
+            raise DataError(f"{where}: friction_needed without its slip_detected flag (the "
+                            "executor writes both on every tick)",
+                            hint="give the logs as cradle execute --log wrote them")
+        if seen and flag is False:
+            raise DataError(f"{where}: slip_detected is false after a detection (a "
+                            "detection is never taken back)", hint="the log is corrupted")
+        if flag is False and str(r.get("state", "")).startswith("holding ("):
+            raise DataError(f"{where}: the bed holds for a re-plan after a slip but "
+                            "slip_detected is false", hint="the log is corrupted")
+        seen = seen or flag is True
+
+
 def _same_runs(logs) -> None:
     """Refuse a run given twice (the same file under two names, or a copy): each counts as
     one run."""
@@ -140,6 +165,7 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
     mu_low = 0.0
     onsets = []
     for path, log in logs:
+        _check_detection_flags(path, log)
         needed = [r.get("friction_needed") for r in log]
         detected = next((i for i, r in enumerate(log) if r.get("slip_detected")), None)
         held_until = len(log) if detected is None else max(detected - ONSET_GUARD_TICKS, 0)

@@ -132,3 +132,42 @@ def test_a_file_that_is_not_a_run_log_is_refused(tmp_path, capsys):
     f.write_text('{"a": 1}\n')
     code, out, err = _json(["calibrate-mu", str(f)], capsys)
     assert code == 2 and "not a run log" in err
+
+
+def _edited(log, tmp_path, name, edit):
+    """``log`` with ``edit(record)`` applied to every record, written to ``name``."""
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    for r in records:
+        edit(r)
+    out = tmp_path / name
+    out.write_text("\n".join(json.dumps(r) for r in records) + "\n")
+    return out
+
+
+@pytest.mark.slow
+def test_a_log_whose_detection_flags_were_edited_is_refused(logs, tmp_path, capsys):
+    """Found by a hostile test: with ``slip_detected`` removed from a slipping run's records,
+    the run counted as one held without slip: its onset was lost (no ``mu_high``, no
+    estimate) and the states just before the detection counted as held. Such a log is
+    refused (exit 2), naming the line; so is one whose flags were all set false, or set
+    back to false after the detection."""
+    records = [json.loads(line) for line in logs[1].read_text().splitlines()]
+    onset = next(i for i, r in enumerate(records) if r["slip_detected"])
+    code, out, err = _json(["calibrate-mu", str(logs[1]), "--json"], capsys)
+    assert code == 0 and len(json.loads(out)["onsets"]) == 1
+    removed = _edited(logs[1], tmp_path, "removed.jsonl", lambda r: r.pop("slip_detected"))
+    code, out, err = _json(["calibrate-mu", str(removed)], capsys)
+    assert code == 2 and out == "" and len(err.splitlines()) == 1
+    assert "line 1: friction_needed without its slip_detected flag" in err
+    cleared = _edited(logs[1], tmp_path, "cleared.jsonl",
+                      lambda r: r.update(slip_detected=False))
+    code, out, err = _json(["calibrate-mu", str(cleared)], capsys)
+    assert code == 2 and "slip_detected is false" in err and "holds for a re-plan" in err
+    lines = logs[1].read_text().splitlines()
+    back = json.loads(lines[onset + 1])
+    back["slip_detected"] = False
+    lines[onset + 1] = json.dumps(back)
+    taken_back = tmp_path / "taken_back.jsonl"
+    taken_back.write_text("\n".join(lines) + "\n")
+    code, out, err = _json(["calibrate-mu", str(taken_back)], capsys)
+    assert code == 2 and f"line {onset + 2}: slip_detected is false after a detection" in err
