@@ -289,7 +289,8 @@ def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None
                bed=None) -> float:
     """The target of a jog of ``joint`` by ``by`` [rad] from ``q``; refused beyond the
     joint's range: the arms' ``theta_min``..``theta_max`` (:class:`~planner.constraints.
-    JointBox`), the rollers one turn at a time and, once homed, within the sheet wound
+    JointBox`), the rollers only once homed (:func:`read_homing`), one turn at a time and
+    within the sheet wound
     (``bed.sheet_wrap`` less the turn that must stay; ``bed`` the configured
     :class:`~planner.params.Bed`, default the nominal one) from the zero. Before, the
     nominal bed's four turns were allowed on a bed configured with two (found by a hostile
@@ -309,14 +310,21 @@ def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None
     if abs(by) > math.radians(JOG_MAX_ROLLER_DEG):
         raise BedRequestError(f"a roller jog of {math.degrees(by):.0f} deg is more than "
                               f"one turn ({JOG_MAX_ROLLER_DEG:.0f} deg)", hint="jog in steps")
-    if homing is not None:
-        from planner.constraints import MIN_SHEET_ON_ROLLER
+    if homing is None:
+        # how much sheet is on an unhomed roller is not known: before, it jogged one turn
+        # at a time with no overall limit (found by an audit), so repeated jogs could
+        # unwind the sheet off the roller or wind it tight under the patient
+        raise BedRequestError(f"{name} is not homed: how much sheet is on the roller is not "
+                              "known, so it is not jogged",
+                              hint="wind the sheet by hand (four turns on each roller) and "
+                                   "run cradle home first (docs/hardware.md, section 4)")
+    from planner.constraints import MIN_SHEET_ON_ROLLER
 
-        reach = (bed or Bed()).sheet_wrap - MIN_SHEET_ON_ROLLER
-        g = target - homing["roller_offset_rad"][joint - 2]
-        if abs(g) > reach:
-            raise BedRequestError(f"{name} would be {math.degrees(g):.0f} deg from home, "
-                                  f"beyond the +-{math.degrees(reach):.0f} deg of sheet")
+    reach = (bed or Bed()).sheet_wrap - MIN_SHEET_ON_ROLLER
+    g = target - homing["roller_offset_rad"][joint - 2]
+    if abs(g) > reach:
+        raise BedRequestError(f"{name} would be {math.degrees(g):.0f} deg from home, "
+                              f"beyond the +-{math.degrees(reach):.0f} deg of sheet")
     return target
 
 

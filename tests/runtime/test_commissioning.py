@@ -217,6 +217,25 @@ def test_jog_keeps_the_rollers_within_the_configured_sheet(emulator, tmp_path):
     assert code == 3 and "beyond the +-40 deg of sheet" in err
 
 
+def test_a_roller_that_was_never_homed_is_not_jogged(emulator, config):
+    """Found by an audit: a roller that was never homed jogged one turn at a time with no
+    overall limit (how much sheet is on it is not known). Refused before anything moves,
+    exit 3; the arms, absolute, still jog; once homed, the roller jogs."""
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "gamma2", "--by-deg", "10"])
+    assert code == 3 and "gamma2 is not homed" in err and "cradle home" in err
+    assert err.count("\n") == 1
+    assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+    assert _main(["--config", str(config), "jog", *ports(emulator), "--joint", "theta1",
+                  "--by-deg", "1"])[0] == 0
+    assert _main(["--config", str(config), "home", *ports(emulator)])[0] == 0
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "gamma2", "--by-deg", "10", "--json"])
+    assert code == 0, err
+    assert json.loads(out)["completed"]
+
+
 def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
     emulator.controller.inject_fault(FaultBit.OVERCURRENT)
     code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
