@@ -23,6 +23,7 @@ import numpy as np
 
 from .errors import DataError, ParameterError
 from .files import TOML_MAX_BYTES, TOML_MAX_DEPTH, read_input_text
+from .unit_mistakes import unit_mistake
 
 GRAVITY = 9.81
 """Gravitational acceleration [m/s^2]."""
@@ -148,15 +149,19 @@ class _Params:
     """Plausible range ``(low, high)`` of each scalar field, in SI units."""
 
     def _mistake(self, name: str, value: float, lo: float, hi: float) -> str:
-        """The likely mistake behind an implausible ``value`` of field ``name``."""
-        if name in self._angle_fields and lo <= math.radians(value) <= hi:
-            return f"degrees given as radians? write {name}_deg = {value:g}"
-        if name in self._angle_fields and lo <= math.degrees(value) <= hi:
-            return (f"radians given as degrees? write {name} = {math.degrees(value):g} or "
-                    f"{name}_deg = {math.degrees(math.degrees(value)):.3g}")
-        for factor, unit in ((1e-2, "centimetres"), (1e-3, "millimetres")):
-            if name not in self._angle_fields and lo <= value * factor <= hi and self._length(name):
-                return f"{unit} given as metres?"
+        """The likely mistake behind an implausible ``value`` of field ``name``
+        (:func:`planner.unit_mistakes.unit_mistake`): an angle typed in degrees, or typed
+        in radians under its ``_deg`` key (judged in degrees, as it was typed), a length in
+        millimetres or centimetres."""
+        if name in self._angle_fields:
+            if found := unit_mistake(value, lo, hi, "rad"):
+                return f"{found[0]}? write {name}_deg = {value:g}"
+            typed = math.degrees(value)      # as typed under the _deg key
+            if found := unit_mistake(typed, math.degrees(lo), math.degrees(hi), "deg"):
+                return (f"{found[0]}? write {name} = {typed:g} or "
+                        f"{name}_deg = {found[1]:.3g}")
+        elif self._length(name) and (found := unit_mistake(value, lo, hi, "m")):
+            return f"{found[0]}?"
         return "a mistyped value?"
 
     def _length(self, name: str) -> bool:
@@ -248,10 +253,9 @@ class Patient(_Params):
         return name in ("a", "b")
 
     def _mistake(self, name: str, value: float, lo: float, hi: float) -> str:
-        if name == "mass" and lo <= value / 1000 <= hi:
-            return "grams given as kilograms?"
-        if name == "mu" and lo <= value / 100 <= hi:
-            return "a percentage given as a fraction?"
+        unit = {"mass": "kg", "mu": "fraction"}.get(name)
+        if unit is not None and (found := unit_mistake(value, lo, hi, unit)):
+            return f"{found[0]}?"
         if name in ("a", "b") and lo <= value / 2 <= hi:
             return "the full width given for the semi-axis (half of it)?"
         return super()._mistake(name, value, lo, hi)
@@ -371,8 +375,9 @@ def check_turn_deg(name: str, value: float) -> float:
     radians given as degrees)."""
     if not (isinstance(value, (int, float)) and math.isfinite(value)
             and MIN_TURN_DEG <= value <= MAX_TURN_DEG):
-        hint = (f" (radians given as degrees? {value:g} rad is {math.degrees(value):.4g} deg)"
-                if isinstance(value, (int, float)) and 0 < value < MIN_TURN_DEG else "")
+        found = (unit_mistake(value, MIN_TURN_DEG, MAX_TURN_DEG, "deg")
+                 if isinstance(value, (int, float)) and math.isfinite(value) else None)
+        hint = f" ({found[0]}? {value:g} rad is {found[1]:.4g} deg)" if found else ""
         raise ParameterError(name, value, f"must lie in [{MIN_TURN_DEG:g}, {MAX_TURN_DEG:g}] "
                              f"degrees{hint}")
     return float(value)

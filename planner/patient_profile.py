@@ -36,6 +36,7 @@ from typing import Any
 
 from .errors import ParameterError
 from .params import PATIENT_FILE_KEYS, PATIENT_RANGES, Patient, _check_finite, read_toml
+from .unit_mistakes import unit_mistake
 
 CHEST_WIDTH_CM = (200.0 * PATIENT_RANGES["a"][0], 200.0 * PATIENT_RANGES["a"][1])
 """Plausible full chest width, a child to a large adult [cm]: twice the model's semi-axis
@@ -69,8 +70,8 @@ def _length_cm(name: str, value, rng: tuple[float, float], what: str) -> float:
     why = f"outside the plausible range {lo:g} to {hi:g} cm of {what}"
     if v > hi:
         why += f"; did you give millimetres? ({v:g} mm = {v / 10:g} cm)"
-    elif lo <= v * 100.0 <= hi:
-        why += f"; metres given as centimetres? ({v:g} m = {v * 100:g} cm)"
+    elif found := unit_mistake(v, lo, hi, "cm"):
+        why += f"; {found[0]}? ({v:g} m = {found[1]:g} cm)"
     elif lo <= v * 2.0 <= hi:
         why += f"; half the {what.split()[-1]} given? (write the full {what}, {v * 2:g} cm)"
     elif v <= 0:

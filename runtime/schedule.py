@@ -51,6 +51,7 @@ from planner.model.trajectory import edge_distances
 from planner.params import Limits, Patient, check_turn_deg, read_toml
 from planner.planning import Planner
 from planner.tasks import Task, start_of_plan_end
+from planner.unit_mistakes import unit_mistake
 
 from .executor import Executor
 from .interface import chest_to_centre
@@ -94,9 +95,8 @@ class Step:
         check_turn_deg("schedule.step.angle_deg", round(math.degrees(self.angle), 9))
         if not (math.isfinite(self.dwell) and DWELL_MIN_S <= self.dwell <= DWELL_MAX_S):
             minutes = self.dwell / 60
-            hint = (" (seconds given as minutes? "
-                    f"{minutes:g} s is {minutes / 60:g} min)" if DWELL_MIN_S <= minutes <= DWELL_MAX_S
-                    else "")
+            found = unit_mistake(minutes, DWELL_MIN_S / 60, DWELL_MAX_S / 60, "min")
+            hint = f" ({found[0]}? {minutes:g} s is {found[1]:g} min)" if found else ""
             raise ParameterError("schedule.step.dwell_min", minutes,
                                  f"must lie in [1, 360] minutes{hint}")
 

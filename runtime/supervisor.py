@@ -24,6 +24,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 from planner.constraints import JointBox
 from planner.errors import CradleError
 from planner.params import MIN_EXECUTION_FOS, Limits
+from planner.unit_mistakes import unit_mistake
 
 _VERIFIED: dict[str, str | None] = {}
 """Replay verdicts of this process, by the SHA-256 of the document's content computed here
@@ -83,21 +84,17 @@ let a supine patient be tilted by a plan that started 30 degrees away)."""
 
 
 def plausible(name: str, value: float, lo: float, hi: float, unit: str) -> float:
-    """``value`` (SI) within ``[lo, hi]``, else a :class:`planner.errors.ParameterError`
-    naming ``name``, the range and the likely unit mistake."""
+    """``value`` (SI, or degrees for ``unit`` ``deg``) within ``[lo, hi]``, else a
+    :class:`planner.errors.ParameterError` naming ``name``, the range and the likely unit
+    mistake (:func:`planner.unit_mistakes.unit_mistake`)."""
     from planner.errors import ParameterError
 
     if lo <= value <= hi:
         return value
-    hint = "a mistyped value?"
-    if unit == "rad" and lo <= math.radians(value) <= hi:
-        hint = "degrees given as radians? use the _deg key"
-    elif unit == "m" and lo <= value / 1000 <= hi:
-        hint = "millimetres given as metres?"
-    elif unit == "m" and lo <= value / 100 <= hi:
-        hint = "centimetres given as metres?"
-    elif unit == "s" and lo <= value / 1000 <= hi:
-        hint = "milliseconds given as seconds?"
+    found = unit_mistake(value, lo, hi, unit)
+    hint = "a mistyped value?" if found is None else f"{found[0]}?" + (
+        " use the _deg key" if unit == "rad" else " use the radian key"
+        if unit == "deg" else "")
     shown = (f"{lo:g} to {hi:g} rad ({math.degrees(lo):.3g} to {math.degrees(hi):.3g} deg)"
              if unit == "rad" else f"{lo:g} to {hi:g}" + ("" if unit == "-" else f" {unit}"))
     raise ParameterError(name, value, f"implausible: expected {shown} ({hint})")
