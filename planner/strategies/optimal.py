@@ -397,6 +397,60 @@ def largest_turn(context: PlanContext, task: Task, patient: Patient, limits: Lim
         progress=context.progress)
 
 
+def smoothed_profile(context: PlanContext, sol: NLPSolution, task: Task, patient: Patient,
+                     limits: Limits, nlp_limits: Limits, sheet, rate_hz: float):
+    """The smoothed joint profile of the NLP's solution ``sol``: through its motion between
+    the knots too, so that ruckig's segments are as short as at 100 knots
+    (:mod:`planner.refine`), or through its knots alone, whichever needs the smaller time
+    scale (:data:`SMOOTHING_CHOICE`). Returns ``(best, unsmoothed, too_slow, knots_asked)``:
+    ``best`` is ``(scale, motion, knots, profile)`` (``scale`` the :func:`time_scale` its
+    samples need under ``limits``), or None when neither profile could be smoothed under
+    ``nlp_limits``; then ``unsmoothed`` is the last :class:`SmoothingError`, ``too_slow``
+    the joint limit whose knot motion was too fast (or None) and ``knots_asked`` the knots
+    :func:`more_knots` suggests (or None)."""
+    best, unsmoothed, too_slow, knots_asked = None, None, None, None
+    for m in dict.fromkeys((refinement(len(sol.jerk)), 1)):
+        motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
+                                                                           patient), m)
+        knots = joint_knots(context, motion, patient, sheet)
+        factors = knot_stretch_factors(knots["t"], knots["qdot"], knots["qddot"], nlp_limits)
+        stretch = stretch_of(factors)
+        if stretch > MAX_KNOT_STRETCH:    # not a motion ruckig can follow, only slower
+            too_slow = max(factors, key=lambda n: factors[n])
+            if m > 1:     # the NLP's own motion between its knots: more knots
+                knots_asked = more_knots(len(sol.jerk), stretch)
+            unsmoothed = SmoothingError(len(knots["t"]) - 1, (
+                f"the knots' joint motion is {stretch:.1f} times too fast for the "
+                f"joints' limits ({too_slow})"))
+            continue
+        if stretch > 1.0:   # knots beyond the joints' jerk or acceleration: slower
+            motion = time_scaled(motion, stretch)
+            knots = joint_knots(context, motion, patient, sheet)
+        try:
+            profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"],
+                             nlp_limits, mirrored=task.kind in MIRRORED
+                             and task.side == "right" and mirror_symmetric(context.bed))
+        except SmoothingError as exc:     # the other profile may still be smoothed
+            unsmoothed = exc
+            continue
+        if profile.duration > MAX_PROFILE_STRETCH * motion.duration:
+            # ruckig could not keep to the knots' times: its profile is not the NLP's
+            # (and its replay, of as many samples, would take minutes)
+            unsmoothed = SmoothingError(len(knots["t"]) - 1, (
+                f"the profile is {profile.duration / motion.duration:.1f} times as long "
+                "as the NLP's motion"))
+            continue
+        t, q, qd, qa = profile.sample(rate_hz)
+        p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
+        scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q,
+                                           qd, qa, jerk_plan)), MAX_TIME_SCALE)
+        if best is None or scale < best[0] * (1.0 - SMOOTHING_CHOICE):
+            best = (scale, motion, knots, profile)
+        if best[0] <= 1.0:     # no profile can need a smaller time scale than 1: the
+            break              # same choice without smoothing the other
+    return best, unsmoothed, too_slow, knots_asked
+
+
 def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Limits,
                  rate_hz: float | None = None, weights: Weights = Weights(),
                  search: bool = True, guess_from: dict | None = None) -> PlanResult:
@@ -473,49 +527,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
                                  largest(limits, hint) if task.kind in TURNS else None)
         t0 = time.perf_counter()
         progress("smoothing the joint profiles (ruckig)")
-        # through the NLP's motion between its knots too, so that ruckig's segments are as
-        # short as at 100 knots (planner.refine), or through its knots alone, whichever
-        # needs the smaller time scale (SMOOTHING_CHOICE)
-        best, unsmoothed, too_slow, knots_asked = None, None, None, None
-        for m in dict.fromkeys((refinement(len(sol.jerk)), 1)):
-            motion = refined(sol, lambda phi, alpha: context.model.solve_beta1(phi, alpha,
-                                                                               patient), m)
-            knots = joint_knots(context, motion, patient, sheet)
-            factors = knot_stretch_factors(knots["t"], knots["qdot"], knots["qddot"], nlp_limits)
-            stretch = stretch_of(factors)
-            if stretch > MAX_KNOT_STRETCH:    # not a motion ruckig can follow, only slower
-                too_slow = max(factors, key=lambda n: factors[n])
-                if m > 1:     # the NLP's own motion between its knots: more knots
-                    knots_asked = more_knots(len(sol.jerk), stretch)
-                unsmoothed = SmoothingError(len(knots["t"]) - 1, (
-                    f"the knots' joint motion is {stretch:.1f} times too fast for the "
-                    f"joints' limits ({too_slow})"))
-                continue
-            if stretch > 1.0:   # knots beyond the joints' jerk or acceleration: slower
-                motion = time_scaled(motion, stretch)
-                knots = joint_knots(context, motion, patient, sheet)
-            try:
-                profile = smooth(knots["t"], knots["q"], knots["qdot"], knots["qddot"],
-                                 nlp_limits, mirrored=task.kind in MIRRORED
-                                 and task.side == "right" and mirror_symmetric(context.bed))
-            except SmoothingError as exc:     # the other profile may still be smoothed
-                unsmoothed = exc
-                continue
-            if profile.duration > MAX_PROFILE_STRETCH * motion.duration:
-                # ruckig could not keep to the knots' times: its profile is not the NLP's
-                # (and its replay, of as many samples, would take minutes)
-                unsmoothed = SmoothingError(len(knots["t"]) - 1, (
-                    f"the profile is {profile.duration / motion.duration:.1f} times as long "
-                    "as the NLP's motion"))
-                continue
-            t, q, qd, qa = profile.sample(rate_hz)
-            p_plan, _, _, jerk_plan = planned_pose(motion, profile, t)
-            scale = min(time_scale(rate_ratios(context, patient, limits, sheet, t, p_plan, q,
-                                               qd, qa, jerk_plan)), MAX_TIME_SCALE)
-            if best is None or scale < best[0] * (1.0 - SMOOTHING_CHOICE):
-                best = (scale, motion, knots, profile)
-            if best[0] <= 1.0:     # no profile can need a smaller time scale than 1: the
-                break              # same choice without smoothing the other
+        best, unsmoothed, too_slow, knots_asked = smoothed_profile(
+            context, sol, task, patient, limits, nlp_limits, sheet, rate_hz)
         if best is None:      # neither profile could be smoothed: no plan from this solve
             progress(f"smoothing failed ({unsmoothed}); infeasible")
             binding = ["smoothing"] + ([too_slow] if too_slow else [])
