@@ -56,7 +56,15 @@ class Parser(argparse.ArgumentParser):
         # pattern knows only -20 and -.5: "--by-deg -1e1" was "expected one argument")
         self._negative_number_matcher = NEGATIVE_NUMBER
 
+    json_errors = False
+    """Whether a usage error is one JSON line (``--json`` was on the command line; set by
+    :func:`run` for the parse): a script reading ``--json`` errors got a line of text
+    (found by a hostile test)."""
+
     def error(self, message):  # noqa: D401 - argparse API
+        if Parser.json_errors:
+            self.exit(2, json.dumps({"error": message, "exit_code": 2,
+                                     "command": self.prog.removeprefix("cradle ")}) + "\n")
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
     def _get_values(self, action, arg_strings):
@@ -64,7 +72,20 @@ class Parser(argparse.ArgumentParser):
         # the command an empty list instead of a number: refuse it as a usage error
         if action.option_strings and action.nargs is None and arg_strings == ["--"]:
             self.error(f"argument {'/'.join(action.option_strings)}: expected a value, not '--'")
+        # an empty value is never an option's value: "--patient ''" (a shell variable left
+        # unset) planned for the default patient, "--from-log ''" from a made-up 30-degree
+        # pose, "--log ''" ran unrecorded, all exit 0 (found by a hostile test); the outputs
+        # that refuse it themselves, naming what they write, keep their own message
+        if action.option_strings and action.nargs is None and arg_strings == [""] \
+                and action.dest not in SAYS_EMPTY_ITSELF:
+            self.error(f"argument {'/'.join(action.option_strings)}: an empty value (a shell "
+                       "variable left unset?): give one, or leave the option out")
         return super()._get_values(action, arg_strings)
+
+
+SAYS_EMPTY_ITSELF = ("output", "output_dir", "log_dir")
+"""Options whose empty value the command refuses itself, naming what it would have written
+(:func:`planner.files.output_path`, ``--output-dir``, ``--log-dir``)."""
 
 
 MAX_LIST = 100
@@ -308,6 +329,7 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     """Parse ``argv`` with ``parser`` and run the chosen command's ``func``: its exit code,
     or the project error's one line and code, or 130 on Ctrl-C, or :data:`EXIT_INTERNAL`.
     Diagnostics: :func:`logging_to_stderr` at :func:`log_level`."""
+    Parser.json_errors = "--json" in (sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     from . import function_codegen, interrupts
 
@@ -385,9 +407,13 @@ def _command_code(args) -> int:
             traceback.print_exc()
         else:
             logger.debug("internal error", exc_info=True)
-        print(f"cradle {args.command}: internal error: {type(exc).__name__}: {exc} "
-              "(set CRADLE_DEBUG=1 or --log-level debug for a traceback and report it)",
-              file=sys.stderr)
+        message = (f"internal error: {type(exc).__name__}: {exc} (set CRADLE_DEBUG=1 or "
+                   "--log-level debug for a traceback and report it)")
+        if getattr(args, "json", False):   # one JSON line on stderr, as for any error
+            print(json.dumps({"error": message, "exit_code": EXIT_INTERNAL,
+                              "command": args.command}), file=sys.stderr)
+        else:
+            print(f"cradle {args.command}: {message}", file=sys.stderr)
         return EXIT_INTERNAL
 
 

@@ -412,3 +412,43 @@ def test_a_picture_animation_or_table_is_never_written_over_a_plan_or_log(turn_p
         code, _, err = run(["slip-curve", "--mu", "0.2", "-o", str(tmp_path / "c.png"),
                             "--csv", str(tmp_path / "c.csv")], capsys)
         assert code == 0, err
+
+
+@pytest.mark.parametrize("argv", [
+    ["plan", "turn", "--patient", "", "-o", "p.json"],
+    ["plan", "turn", "--limits", "", "-o", "p.json"],
+    ["plan", "turn", "--bed", "", "-o", "p.json"],
+    ["plan", "supine", "--from-log", "", "-o", "p.json"],
+    ["plan", "supine", "--from-plan", "", "-o", "p.json"],
+])
+def test_an_empty_value_is_refused_not_taken_for_the_default(argv, tmp_path, capsys,
+                                                             monkeypatch):
+    """Found by a hostile test: ``--patient ''`` (a shell variable left unset) planned for the
+    default patient, ``--from-log ''`` from a made-up 30-degree pose, exit 0. Now a usage
+    error naming the option, exit 2, nothing written."""
+    from planner.cli import main as plan_main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exited:     # argparse's usage error
+        plan_main(argv)
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {argv[2]}: an empty value" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_with_json_a_usage_error_is_one_json_line(tmp_path, capsys):
+    """Found by a hostile test: ``--json`` with a value argparse refuses printed a line of
+    text; a script reading the JSON error got none."""
+    from planner.cli import main as plan_main
+
+    with pytest.raises(SystemExit) as exited:     # argparse's usage error
+        plan_main(["plan", "turn", "--json", "--angle-deg", "abc", "-o", str(tmp_path / "x.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exited.value.code == 2 and len(err) == 1
+    d = json.loads(err[0])
+    assert d["exit_code"] == 2 and d["command"] == "plan" and "--angle-deg" in d["error"]
+    # and without --json, the line of text as before
+    with pytest.raises(SystemExit):
+        plan_main(["plan", "turn", "--angle-deg", "abc", "-o", str(tmp_path / "x.json")])
+    assert capsys.readouterr().err.startswith("cradle plan: error: argument --angle-deg")
