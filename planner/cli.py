@@ -26,7 +26,7 @@ from .commandline import (
     write_csv,
     written_together,
 )
-from .errors import ParameterError
+from .errors import ParameterError, SolverError
 from .knots import DEFAULT_INTERVALS
 
 
@@ -167,6 +167,13 @@ def _task_from_where_the_patient_is(args, kind: str):
             raise ParameterError("--from-plan", args.from_plan, "was made for another patient "
                                  "or bed than the one planned for now (leave out --patient/--bed "
                                  "to take the plan's)")
+        identity = getattr(args, "patient_identity", None)
+        if doc.get("patient_id") is not None and identity is not None \
+                and identity.id != doc["patient_id"]:
+            # as for --from-log (found by a hostile test: another patient's profile with the
+            # same measurements chained that patient's return onto this one's turn, VALID)
+            raise ParameterError("--from-plan", args.from_plan, f"was made for patient "
+                                 f"{doc['patient_id']!r}, not {identity.id!r}")
         start = start_of_plan_end(doc, BedModel(bed))
         start = type(start)(start.p, start.sheet, f"end of {args.from_plan}")
     else:
@@ -184,8 +191,10 @@ def _task_from_where_the_patient_is(args, kind: str):
         # the last good readings (marked not fresh), while the bed may have moved on
         # (found by a hostile test: joints 10 deg off what the controller then reported)
         last = records[-1]
+        # fresh only when the log says so (found by a hostile test: with the flags deleted,
+        # or written 0 or "false", the guard let a stale end through)
         stale = [name for name, key in (("joints", "q_meas_fresh"), ("pose", "p_meas_fresh"))
-                 if last.get(key) is False]
+                 if last.get(key) is not True]
         if stale or not measured(last):
             what = " and ".join(stale) or "pose or joints"
             raise ParameterError("--from-log", args.from_log, f"the run ended without measured "
@@ -193,8 +202,15 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"fault?); where the patient is now is not in the log: read "
                                  f"the bed (cradle status) and plan from a new run or a plan")
         _check_log_patient(args, records, patient, bed)
-        start = start_of_measured(last["p_meas"], last["q_meas"], patient, BedModel(bed),
-                                  f"{args.from_log} at t = {last.get('t', float('nan')):.3f} s")
+        try:
+            start = start_of_measured(last["p_meas"], last["q_meas"], patient, BedModel(bed),
+                                      f"{args.from_log} at t = {last['t']:.3f} s")
+        except SolverError as exc:    # was exit 1, naming neither the file nor the joints
+            joints = ", ".join(f"{math.degrees(v):.1f}" for v in last["q_meas"])
+            raise ParameterError("--from-log", args.from_log, f"its last measured joints "
+                                 f"(q_meas = [{joints}] deg at t = {last['t']:.3f} s) are no "
+                                 f"configuration of this bed with the patient ({exc.message})"
+                                 ) from None
     phi = start.p[2]
     side, angle = args.side, math.radians(args.angle_deg or 30.0)
     if kind == "supine":

@@ -182,7 +182,10 @@ def with_bed_config(func):
         if getattr(args, "from_log", None):
             from .recorder import read_log
 
-            args.from_log_records = read_log(args.from_log)
+            # as an execution's log, tick by tick (found by a hostile test: two runs'
+            # logs concatenated planned from the second run's joints with the first run's
+            # patient, VALID; a string as the last time was an internal error)
+            args.from_log_records = read_log(args.from_log, ticks=True)
         return func(args)
 
     return planned

@@ -227,10 +227,13 @@ TICK_FIELDS = {"t": "number", "p_ref": "pose", "p_meas": "pose?", "correction": 
 null; a pose is a list of 4 finite numbers, a number is finite, true or false or a string
 is never a number): what ``cradle replay`` reads. ``p_true``, ``slip_total``,
 ``margin_true``, ``halt_reason``, ``friction_needed`` and ``slip_detected`` are optional
-(``cradle calibrate-mu`` reads the last two)."""
+(``cradle calibrate-mu`` reads the last two), and so are the measured joints ``q_meas`` (4
+numbers, like a pose) and the freshness flags ``q_meas_fresh``, ``p_meas_fresh``
+(``cradle plan --from-log`` reads them)."""
 OPTIONAL_TICK_FIELDS = {"p_true": "pose", "slip_total": "number?", "margin_true": "number?",
                         "halt_reason": "string?", "friction_needed": "number?",
-                        "slip_detected": "boolean"}
+                        "slip_detected": "boolean", "q_meas": "pose?",
+                        "q_meas_fresh": "boolean", "p_meas_fresh": "boolean"}
 
 
 def is_number(v) -> bool:

@@ -231,3 +231,72 @@ def test_from_log_plans_for_the_runs_patient_only(stopped_low_friction_run, caps
     doc = planfile.load(out)
     assert doc["patient_id"] == "W3-B2-0417" and doc["patient"]["mu"] == 0.15
     capsys.readouterr()
+
+
+def test_from_plan_plans_for_the_plans_patient_id_only(stopped_low_friction_run, capsys):
+    """Found by a hostile test: --from-plan took another patient's profile with the same
+    measurements (another id), VALID, and chained that patient's return onto this one's
+    turn; --from-log refused it. Now --from-plan refuses it the same way."""
+    tmp, profile, _ = stopped_low_friction_run
+    plan = tmp / "turn.json"
+    renamed = tmp / "same-measurements-id-for-the-plan.toml"
+    renamed.write_text(profile.read_text().replace("W3-B2-0417", "W1-B1-9999"))
+    out = tmp / "back_other.json"
+    capsys.readouterr()
+    assert main(["plan", "supine", "--from-plan", str(plan), "--knots", KNOTS, "--patient",
+                 str(renamed), "-o", str(out)]) == 2
+    assert "made for patient 'W3-B2-0417', not 'W1-B1-9999'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def _last_edited(log, tmp, name, edit):
+    """``log`` with ``edit(record)`` applied to its last record, as ``name``."""
+    import json
+
+    lines = log.read_text().splitlines()
+    rec = json.loads(lines[-1])
+    edit(rec)
+    lines[-1] = json.dumps(rec)
+    out = tmp / name
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+@pytest.mark.parametrize("name, edit, words", [
+    ("flags_deleted", lambda r: (r.pop("q_meas_fresh"), r.pop("p_meas_fresh")),
+     "without measured joints and pose"),
+    ("flag_zero", lambda r: r.update(q_meas_fresh=0), "q_meas_fresh = 0 must be true or false"),
+    ("time_string", lambda r: r.update(t="late"), "t = late must be a number"),
+    ("joints_booleans", lambda r: r.update(q_meas=[True, False, True, True]),
+     "q_meas = [true, false, true, true] must be a list of 4 numbers"),
+    ("joints_impossible", lambda r: r.update(q_meas=[1e6, 0.0, 0.0, 0.0]),
+     "are no configuration of this bed"),
+])
+def test_from_log_refuses_an_edited_end_naming_it(stopped_low_friction_run, capsys, name, edit,
+                                                  words):
+    """Found by a hostile test: with the freshness flags deleted (or 0) a stale end planned
+    VALID; a string as the last time was an internal error (exit 70), joints that are no
+    configuration of the bed were exit 1 naming neither the file nor the joints. Each is
+    now a one-line refusal, exit 2, nothing written."""
+    tmp, profile, log = stopped_low_friction_run
+    edited = _last_edited(log, tmp, f"{name}.jsonl", edit)
+    out = tmp / f"from_{name}.json"
+    capsys.readouterr()
+    code = main(["plan", "supine", "--from-log", str(edited), "--knots", KNOTS, "--patient",
+                 str(profile), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_from_log_refuses_two_runs_concatenated(stopped_low_friction_run, tmp_path, capsys):
+    """Found by a hostile test: a log of this patient's run followed by another run planned
+    from the second run's last joints, VALID. The log is read as an execution's, tick by
+    tick: the second run's header is refused."""
+    tmp, profile, log = stopped_low_friction_run
+    both = tmp_path / "both.jsonl"
+    both.write_text(log.read_text() + log.read_text())
+    capsys.readouterr()
+    code = main(["plan", "supine", "--from-log", str(both), "--knots", KNOTS, "--patient",
+                 str(profile), "-o", str(tmp_path / "x.json")])
+    assert code == 2 and "starts another run" in capsys.readouterr().err
