@@ -110,12 +110,21 @@ def floats(text: str) -> list[float]:
             if not all(math.isfinite(v) for v in (a, b, z)):
                 raise argparse.ArgumentTypeError(f"{text!r} must list finite numbers")
             step = b - a
-            if step <= 0 or z < b:
+            if step <= 0:
                 raise argparse.ArgumentTypeError(f"{text!r}: the progression must increase")
+            if z < b:
+                raise argparse.ArgumentTypeError(f"{text!r}: the end {z:g} comes before the "
+                                                 f"second value {b:g}")
             n = (z - a) / step
             if not n <= MAX_LIST:
                 raise argparse.ArgumentTypeError(f"{text!r}: the progression has about {n:.3g} "
                                                  f"values, more than {MAX_LIST}")
+            # the end must be on the progression (found by a hostile test: 0.5,0.6,...,0.65
+            # rounded 1.5 steps up and listed 0.7, past the end asked for)
+            if abs(n - round(n)) > 1e-6 * max(1.0, n):
+                raise argparse.ArgumentTypeError(
+                    f"{text!r}: the end {z:g} is not on the progression {a:g}, {b:g}, "
+                    f"{a + 2 * step:g}, ... (steps of {step:g})")
             values = [float(p) for p in parts[: i - 2]] + [round(a + k * step, 12)
                                                            for k in range(int(round(n)) + 1)]
         else:

@@ -9,6 +9,7 @@ import io
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -119,6 +120,20 @@ def test_floats_progression():
     assert floats("0.1,0.2,...,0.9") == pytest.approx([0.1 * k for k in range(1, 10)], abs=1e-12)
     assert floats("0.5, 1.5") == [0.5, 1.5]
     assert floats("0.05,0.1,0.2,...,0.4") == pytest.approx([0.05, 0.1, 0.2, 0.3, 0.4])
+
+
+@pytest.mark.parametrize("text, words", [
+    ("0.5,0.6,...,0.65", "the end 0.65 is not on the progression 0.5, 0.6, 0.7, ..."),
+    ("0.2,0.4,...,0.5", "the end 0.5 is not on the progression"),
+    ("0.1,0.2,...,0.15", "the end 0.15 comes before the second value 0.2"),
+    ("0.3,0.2,...,0.9", "the progression must increase"),
+])
+def test_a_progression_whose_end_it_does_not_reach_exactly_is_refused(text, words):
+    """Found by a hostile test: 0.5,0.6,...,0.65 listed 0.7, beyond the end (1.5 steps
+    rounded up), 0.2,0.4,...,0.5 stopped at 0.4, and 0.1,0.2,...,0.15 was told "must
+    increase"."""
+    with pytest.raises(argparse.ArgumentTypeError, match=re.escape(words)):
+        floats(text)
 
 
 def test_slip_curve_writes_png_and_csv(tmp_path, capsys):
