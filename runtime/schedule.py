@@ -111,6 +111,38 @@ def step_label(step: Step) -> str:
     return "supine" if step.position == "supine" else f"{step.position} {step_angle_deg(step):g} deg"
 
 
+def _step_of(raw, num) -> Step:
+    """One ``[[step]]`` table of a schedule file as a :class:`Step` (``num`` the file's number
+    check); its position must be given (found by a hostile test: a step without one was
+    supine, so ``angle_deg = 30`` alone was refused as "a supine step has no angle", and a
+    step with only ``dwell_min`` held the patient flat)."""
+    if not isinstance(raw, dict):
+        raise ParameterError("schedule.step", raw, "each step must be a [[step]] table")
+    bad = set(raw) - {"position", "angle_deg", "dwell_min"}
+    if bad:
+        k = sorted(bad)[0]
+        raise ParameterError(f"schedule.step.{k}", raw[k], "unknown key; a step's keys "
+                             "are position, angle_deg and dwell_min")
+    if "position" not in raw:
+        raise ParameterError("schedule.step.position", None,
+                             f"missing: each step names its position ({', '.join(POSITIONS)})")
+    position = raw["position"]
+    if not isinstance(position, str):
+        raise ParameterError("schedule.step.position", position,
+                             f"must be one of {', '.join(POSITIONS)}")
+    if position == "supine" and "angle_deg" in raw:
+        # the patient lies flat: an angle here was meant for another step (a
+        # programme "supine 30" would otherwise hold the patient flat, silently)
+        raise ParameterError("schedule.step.angle_deg", raw["angle_deg"],
+                             "a supine step has no angle: remove angle_deg, or give "
+                             "the step a side (position = \"left\" or \"right\")")
+    angle = num("schedule.step.angle_deg", raw.get("angle_deg", 30))
+    dwell = num("schedule.step.dwell_min", raw.get("dwell_min", 30))
+    if not math.isfinite(60.0 * dwell):     # named as typed (1e308 was shown as inf)
+        raise ParameterError("schedule.step.dwell_min", dwell, "must lie in [1, 360] minutes")
+    return Step(position, math.radians(angle), 60.0 * dwell)
+
+
 @dataclass(frozen=True)
 class Schedule:
     """The programme, repeated until ``duration`` [s] of bed time has passed."""
@@ -135,27 +167,13 @@ class Schedule:
         if len(raw_steps) > MAX_STEPS:
             raise ParameterError("schedule.step", len(raw_steps), f"at most {MAX_STEPS} steps")
         steps = []
-        for raw in raw_steps:
-            if not isinstance(raw, dict):
-                raise ParameterError("schedule.step", raw, "each step must be a [[step]] table")
-            bad = set(raw) - {"position", "angle_deg", "dwell_min"}
-            if bad:
-                k = sorted(bad)[0]
-                raise ParameterError(f"schedule.step.{k}", raw[k], "unknown key; a step's keys "
-                                     "are position, angle_deg and dwell_min")
-            position = raw.get("position", "supine")
-            if not isinstance(position, str):
-                raise ParameterError("schedule.step.position", position,
-                                     f"must be one of {', '.join(POSITIONS)}")
-            if position == "supine" and "angle_deg" in raw:
-                # the patient lies flat: an angle here was meant for another step (a
-                # programme "supine 30" would otherwise hold the patient flat, silently)
-                raise ParameterError("schedule.step.angle_deg", raw["angle_deg"],
-                                     "a supine step has no angle: remove angle_deg, or give "
-                                     "the step a side (position = \"left\" or \"right\")")
-            angle = num("schedule.step.angle_deg", raw.get("angle_deg", 30))
-            dwell = num("schedule.step.dwell_min", raw.get("dwell_min", 30))
-            steps.append(Step(position, math.radians(angle), 60.0 * dwell))
+        for n, raw in enumerate(raw_steps, 1):
+            try:
+                steps.append(_step_of(raw, num))
+            except ParameterError as exc:  # which step (found by a hostile test: in a long
+                # programme the error never said which)
+                raise ParameterError(exc.name, exc.value,
+                                     f"{exc.reason} (step {n} of {len(raw_steps)})") from None
         if not steps:
             raise ParameterError("schedule.step", [], "the programme needs at least one [[step]]")
         hours = num("schedule.duration_h", data.pop("duration_h", 24))

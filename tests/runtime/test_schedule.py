@@ -415,3 +415,23 @@ def test_a_log_folder_in_use_by_a_running_run_is_refused(planner, tmp_path):
         assert running.error is None
     finally:
         running.close()
+
+
+def test_a_step_without_a_position_is_refused_and_errors_name_the_step(tmp_path):
+    """Found by a hostile test: a step without ``position`` was supine (``angle_deg = 30``
+    alone was refused as "a supine step has no angle", ``dwell_min`` alone held the patient
+    flat); an error never said which step; ``dwell_min = 1e308`` was shown as inf."""
+    f = tmp_path / "s.toml"
+    f.write_text('[[step]]\nposition = "left"\n[[step]]\ndwell_min = 30\n')
+    with pytest.raises(ParameterError, match=r"missing: each step names its position "
+                       r"\(supine, left, right\) \(step 2 of 2\)") as info:
+        Schedule.from_toml(f)
+    assert info.value.name == "schedule.step.position"
+    f.write_text('[[step]]\nposition = "left"\n' * 2 + '[[step]]\nposition = "right"\n'
+                 'angle_deg = 0.5236\n')
+    with pytest.raises(ParameterError, match=r"radians given as degrees.*\(step 3 of 3\)"):
+        Schedule.from_toml(f)
+    f.write_text('[[step]]\nposition = "left"\ndwell_min = 1e308\n')
+    with pytest.raises(ParameterError, match="minutes") as info:
+        Schedule.from_toml(f)
+    assert info.value.value == 1e308
