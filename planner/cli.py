@@ -362,13 +362,15 @@ def cmd_show(args) -> int:
     the replay finds it invalid (drawn all the same, in red, for the diagnosis)."""
     from . import planfile
     from .checker import check_document
-    from .show import as_replayed, plan_animation, plan_figure
+    from .show import as_replayed, gif_name, plan_animation, plan_figure
 
     doc = planfile.load(args.plan)
     report = check_document(doc)
     shown = as_replayed(doc, report)
     with written_together(args.output, args.gif) as (png, gif):
         assert png is not None    # -o is required
+        if gif:
+            gif_name(args.gif)    # before anything is drawn
         plan_figure(shown, png)
         if gif:
             plan_animation(shown, gif, fps=args.fps, max_frames=args.frames)

@@ -256,6 +256,7 @@ def plan_animation(doc: dict, path: str | Path, fps: int = 10, max_frames: int =
         raise ParameterError("max_frames", max_frames, "must be an integer >= 1")
     from .files import not_over_data, output_path, shareable
 
+    gif_name(path)
     out = not_over_data(output_path(path, "the animation"), "the animation")  # nor over data
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -276,6 +277,15 @@ def plan_animation(doc: dict, path: str | Path, fps: int = 10, max_frames: int =
         if os.path.exists(tmp):
             os.unlink(tmp)
     return out
+
+
+def gif_name(path) -> None:
+    """Refuse (:class:`ParameterError`) an animation's file name that does not end in
+    ``.gif``: the animation is always a GIF (found by a hostile test: ``--gif y.png`` and
+    ``--gif y.mp4`` were written with GIF data under those names)."""
+    if Path(str(path)).suffix.lower() != ".gif":
+        raise ParameterError("--gif", str(path), "the animation is a GIF: give a file name "
+                             "ending in .gif")
 
 
 def _gif_writer(fps: int):

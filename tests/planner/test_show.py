@@ -193,3 +193,14 @@ def test_show_of_a_plan_with_a_missing_margin_draws_the_replays(turn_plan_file, 
                          lambda d: d["samples"]["margin"].__setitem__(3, None))
     assert main(["show", str(out), "-o", str(tmp_path / "m.png")]) == 0
     assert (tmp_path / "m.png").read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.mark.parametrize("name", ["y.png", "y.mp4", "anim"])
+def test_an_animation_named_other_than_gif_is_refused(turn_plan_file, tmp_path, capsys, name):
+    """Found by a hostile test: ``--gif y.png`` and ``--gif y.mp4`` were written with GIF
+    data under those names. Refused before anything is written, exit 2."""
+    png = tmp_path / "fig.png"
+    code = main(["show", str(turn_plan_file), "-o", str(png), "--gif", str(tmp_path / name)])
+    err = capsys.readouterr().err
+    assert code == 2 and "the animation is a GIF" in err and len(err.splitlines()) == 1
+    assert not png.exists() and not (tmp_path / name).exists()
