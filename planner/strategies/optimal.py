@@ -227,6 +227,14 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
     start_limits = nlp_limits.replace(**{CEILING_ROWS[r]: getattr(own, CEILING_ROWS[r])
                                          for r, _ in free_rows})
     context.rest.check_start(spec, patient, start_limits, sheet)
+    if task.start is not None:
+        # a start the task gives (a plan's end, a measured state) is judged at rest with
+        # the factor of safety above, not with the margin the knots keep for the motion
+        # between them (no_slip_margin, larger at fewer knots): its no-slip rows are
+        # constants (found by a hostile test: a turn made at 30 knots ends 1e-3 from its
+        # no-slip bound, and the supine back from it at 10 to 29 knots was "infeasible,
+        # none violated at the solver's last point")
+        free_rows = [*free_rows, ("no_slip_+", 0), ("no_slip_-", 0)]
     nlp = context.nlp
     # (a task from a known start is solved as it is: its mirror image would need the
     # start mirrored too, and the mirrored solution never met the real start)

@@ -300,3 +300,21 @@ def test_from_log_refuses_two_runs_concatenated(stopped_low_friction_run, tmp_pa
     code = main(["plan", "supine", "--from-log", str(both), "--knots", KNOTS, "--patient",
                  str(profile), "-o", str(tmp_path / "x.json")])
     assert code == 2 and "starts another run" in capsys.readouterr().err
+
+
+def test_a_start_at_the_knots_no_slip_margin_plans_at_fewer_knots(turn_plan, capsys):
+    """Found by a hostile test: a turn ends as close to its no-slip bound as its knots'
+    margin (no_slip_margin, larger at fewer knots) lets it, and the supine back from its
+    end at fewer knots was "infeasible; none violated at the solver's last point" (every
+    count from 10 to 29 for a turn of 30 knots). The start a task gives is judged at rest
+    with the factor of safety, its no-slip rows are not the knots' margin: VALID."""
+    tmp, turn = turn_plan                  # made at 40 knots
+    back = tmp / "back_at_20.json"
+    code = main(["plan", "supine", "--from-plan", str(turn), "--knots", "20", "-o", str(back),
+                 "--json"])
+    assert code == 0, capsys.readouterr().err
+    b = planfile.load(back)
+    assert b["summary"]["valid"] and abs(b["samples"]["p"][-1][2]) < 1e-6
+    assert np.max(np.abs(b["samples"]["q"][0] - planfile.load(turn)["samples"]["q"][-1])) < 1e-9
+    assert main(["check", str(back)]) == 0
+    capsys.readouterr()
