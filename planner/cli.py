@@ -140,6 +140,7 @@ def _task_from_where_the_patient_is(args, kind: str):
     Without ``--patient``/``--bed``/``--limits`` a ``--from-plan`` takes the plan's own."""
     from . import planfile
     from .model.functions import BedModel
+    from .params import MIN_TURN_DEG
     from .tasks import Task, start_of_measured, start_of_plan_end
 
     if args.from_plan and args.from_log:
@@ -224,6 +225,14 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"the patient already lies level (phi = {math.degrees(phi):.2f} "
                                  "deg); supine returns from a turn")
         side, angle = ("left" if phi > 0 else "right"), min(abs(phi), math.radians(80.0))
+    elif kind == "turn" and abs((1.0 if side == "left" else -1.0) * angle - phi) \
+            < math.radians(MIN_TURN_DEG):
+        # (found by a hostile test: a turn --from-plan a 30-degree turn's end, to 30 degrees,
+        # was a VALID plan of half a second in which nothing moved)
+        source = "--from-plan" if args.from_plan else "--from-log"
+        raise ParameterError("--angle-deg", round(math.degrees(angle), 6),
+                             f"the patient already lies at {math.degrees(phi):.1f} deg (the "
+                             f"start of {source}); a turn moves by {MIN_TURN_DEG:g} deg or more")
     elif kind == "recenter" and abs(phi) >= math.radians(0.5):
         # (found by a hostile test: "the start pose is infeasible; binding limits:
         # alpha_min", of a start that is the end of a VALID plan)

@@ -68,6 +68,10 @@ class StartState:
                    d.get("source", ""))
 
 
+MIN_TRANSFER_M = 1e-3
+"""The smallest sideways shift of a transfer [m]: less is within the tracker's noise."""
+
+
 @dataclass(frozen=True)
 class Task:
     """A repositioning request. Angles in rad, lengths in m (degrees only at the CLI).
@@ -99,8 +103,12 @@ class Task:
         if self.kind in ("turn", "supine", "recenter+turn") and not (0 < self.angle <= math.radians(80)):
             raise ParameterError("task.angle", self.angle,
                                  "must lie in (0, 80] degrees (the model is airborne and quasi-static)")
-        if self.kind == "transfer" and self.dx == 0:
-            raise ParameterError("task.dx", self.dx, "a transfer needs a non-zero shift")
+        if self.kind == "transfer" and abs(self.dx) < MIN_TRANSFER_M:
+            # (found by a hostile test: --dx 1e-9 planned a VALID transfer "+0 mm", half a
+            # second in which nothing moved, while --dx 0 was refused)
+            raise ParameterError("task.dx", self.dx, "a transfer needs a shift of at least "
+                                 f"{1e3 * MIN_TRANSFER_M:g} mm (less is within the tracker's "
+                                 "noise)")
 
     @property
     def sign(self) -> float:

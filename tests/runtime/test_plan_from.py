@@ -318,3 +318,26 @@ def test_a_start_at_the_knots_no_slip_margin_plans_at_fewer_knots(turn_plan, cap
     assert np.max(np.abs(b["samples"]["q"][0] - planfile.load(turn)["samples"]["q"][-1])) < 1e-9
     assert main(["check", str(back)]) == 0
     capsys.readouterr()
+
+
+def test_a_turn_to_where_the_patient_already_lies_is_refused(turn_plan, capsys):
+    """Found by a hostile test: a turn --from-plan a 30-degree turn's end to 30 degrees was
+    a VALID plan of half a second in which nothing moved. Refused, exit 2; to the other
+    side it plans."""
+    tmp, turn = turn_plan
+    out = tmp / "nowhere.json"
+    capsys.readouterr()
+    assert main(["plan", "turn", "--from-plan", str(turn), "--knots", KNOTS, "-o",
+                 str(out)]) == 2
+    assert "already lies at 30.0 deg" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_transfer_below_a_millimetre_is_refused():
+    """Found by a hostile test: --dx 1e-9 planned a VALID transfer "+0 mm" (nothing moved)
+    while --dx 0 was refused."""
+    from planner.errors import ParameterError
+
+    for dx in (0.0, 1e-9, -5e-4):
+        with pytest.raises(ParameterError, match="at least 1 mm"):
+            Task("transfer", dx=dx)
+    assert Task("transfer", dx=-1e-3).dx == -1e-3
