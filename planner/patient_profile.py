@@ -203,6 +203,14 @@ def load_patient(path: str | Path) -> tuple[Patient, PatientIdentity | None]:
     """The patient of a patient file, either kind, and its identity (None for an SI file)."""
     data = read_toml(path, "patient file")
     source = Path(path).name
+    tables = [k for k, v in data.items() if isinstance(v, dict)]
+    if len(data) == 1 and tables and (is_profile(data[tables[0]])
+                                      or set(PATIENT_FILE_KEYS) & set(data[tables[0]])):
+        # (found by a hostile test: a profile under [patient] was told it missed the SI
+        # file's a, b, mass and mu)
+        raise ParameterError(f"{source}.{tables[0]}", f"[{tables[0]}]",
+                             "a patient file's keys stand at its top level, not in a table: "
+                             f"remove the line [{tables[0]}]")
     if is_profile(data):
         profile = PatientProfile.from_mapping(data, source=source)
         return profile.patient(), profile.identity

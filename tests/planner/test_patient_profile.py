@@ -101,3 +101,20 @@ def test_a_centre_of_mass_outside_the_chest_is_named_in_centimetres(tmp_path):
         PatientProfile.from_toml(f)
     assert info.value.name == "p.toml.com_offset_cm" and info.value.value == [40.0, 0.0]
     assert "36 cm wide" in info.value.reason
+
+
+@pytest.mark.parametrize("body", [
+    'id = "P1"\nmu_source = "table"\nchest_width_cm = 36\nchest_depth_cm = 22\nmass_kg = 75\nmu = 0.2\n',
+    "a = 0.18\nb = 0.11\nmass = 75\nmu = 0.2\n",
+])
+def test_a_patient_file_under_a_table_is_told_so(tmp_path, body):
+    """Found by a hostile test: a profile written under ``[patient]`` was told it missed the
+    SI file's a, b, mass and mu."""
+    from planner.patient_profile import load_patient
+
+    f = tmp_path / "nested.toml"
+    f.write_text("[patient]\n" + body)
+    with pytest.raises(ParameterError, match=r"not in a table: remove the line \[patient\]"):
+        load_patient(f)
+    f.write_text(body)
+    assert load_patient(f)[0].mass == 75.0
