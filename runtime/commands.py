@@ -15,6 +15,8 @@ from planner.cli import LIMITS_HELP
 from planner.commandline import bounded, emit, progress
 from planner.commandline import say as say_line
 
+from .run_result import max_slip_mm, slip_text
+
 logger = logging.getLogger(__name__)
 
 SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations",
@@ -30,7 +32,7 @@ def _summary_text(s: dict) -> str:
         state = (f"completed after a slip at t = {s['slip_detected_at_s']:.2f} s (friction "
                  f"estimated mu = {s['mu_estimate']:.3f}): {'; '.join(s['replan_notes'])}")
     return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "
-            f"{s['final_error_deg']:.2f} deg from the plan's goal, slip {s['max_slip_mm']:.3f} mm, "
+            f"{s['final_error_deg']:.2f} deg from the plan's goal, {slip_text(s['max_slip_mm'])}, "
             f"{s['limit_violations']} limit violations, {s['ticks']} control ticks, tick "
             f"computation p50 {s['tick_p50_ms']:.3f} ms / p99 {s['tick_p99_ms']:.3f} ms, "
             f"{s['realtime_factor']:.1f} times real time")
@@ -323,7 +325,7 @@ def cmd_replay(args) -> int:
     summary = {"halted": reason is not None, "halt_reason": reason,
                "final_error_mm": float(1e3 * np.hypot(*(end[:2] - ref[:2]))),
                "final_error_deg": float(np.degrees(abs(end[2] - ref[2]))),
-               "max_slip_mm": float(1e3 * max(r.get("slip_total", 0.0) or 0.0 for r in log))}
+               "max_slip_mm": max_slip_mm(log)}
     out = execution_figure(log, summary, args.output, title=f"replay of {args.log}:")
     print(f"wrote {out} ({len(log)} control ticks over {log[-1]['t']:.2f} s"
           + (f", halted: {reason}" if reason else "") + ")")

@@ -53,7 +53,7 @@ from .replan import (
     ReplanWorker,
     as_tuple4,
 )
-from .run_result import ExecutionResult
+from .run_result import ExecutionResult, max_slip_mm
 from .slip_observer import SlipObserver, cached_observation
 from .slip_stop import SlipStop
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
@@ -647,7 +647,7 @@ class Executor:
             "mode": self.mode,
             "final_error_mm": float(1e3 * math.hypot(err[0], err[1])),
             "final_error_deg": float(math.degrees(abs(err[2]))),
-            "max_slip_mm": float(1e3 * max((r.get("slip_total", 0.0) for r in log), default=0.0)),
+            "max_slip_mm": max_slip_mm(log),
             "min_true_margin": float(min((r.get("margin_true", np.nan) for r in log), default=np.nan)),
             "limit_violations": int(violations),
             "halted": halt_reason is not None,

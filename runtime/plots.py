@@ -9,6 +9,8 @@ import numpy as np
 
 from planner.plots import pyplot, save_figure
 
+from .run_result import slip_text
+
 
 def execution_figure(log: list[dict], summary: dict, path: str | Path, title: str = "") -> Path:
     """Four panels against time: x_c, y_c [mm]; phi, alpha [deg] (planned, measured, true);
@@ -57,7 +59,7 @@ def execution_figure(log: list[dict], summary: dict, path: str | Path, title: st
     a.legend(fontsize=7)
     halted = f"HALTED: {summary['halt_reason']}" if summary.get("halted") else "completed"
     fig.suptitle(f"{title} {halted}; final error {summary['final_error_mm']:.2f} mm, "
-                 f"{summary['final_error_deg']:.2f} deg; slip {summary['max_slip_mm']:.3f} mm")
+                 f"{summary['final_error_deg']:.2f} deg; {slip_text(summary['max_slip_mm'])}")
     for row in ax:
         for a in row:
             a.grid(True, alpha=0.3)

@@ -13,6 +13,21 @@ from planner.planfile import write_atomically
 
 from .recorder import clean_record
 
+
+def max_slip_mm(log: list[dict]) -> float | None:
+    """The largest slip [mm] of a run's log, from its ``slip_total`` records [m] (the
+    virtual bed's truth); None when no record has one: on the real bed the slip of a
+    patient is not measured (found by a hostile test: a serial run whose patient slid 30
+    mm, by the emulator's account, reported "slip 0.000 mm")."""
+    slips = [r["slip_total"] for r in log if r.get("slip_total") is not None]
+    return 1e3 * float(max(slips)) if slips else None
+
+
+def slip_text(slip_mm: float | None) -> str:
+    """``slip X mm``, or that it was not measured (the real bed)."""
+    return "slip not measured (the real bed)" if slip_mm is None else f"slip {slip_mm:.3f} mm"
+
+
 RUN_KIND = "cradle-run"
 RUN_SCHEMA_VERSION = 1
 

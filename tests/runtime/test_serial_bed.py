@@ -244,6 +244,9 @@ def test_execute_turn_through_ptys(turn_plan_file, plan_doc):
           f"p50 {s['tick_p50_ms']:.2f} ms p99 {s['tick_p99_ms']:.2f} ms; real-time factor "
           f"{s['realtime_factor']:.3f}; emulator physics overruns {state['physics_overruns']}")
     assert not s["halted"] and s["limit_violations"] == 0
+    # the real bed does not measure the patient's slip: not reported as 0 (found by a
+    # hostile test: a serial run whose patient slid 30 mm reported "slip 0.000 mm")
+    assert s["max_slip_mm"] is None
     assert s["ticks"] == int(round(plan_doc["samples"]["t"][-1] / TICK)) + int(round(SETTLE_S / TICK))
     assert s["final_error_mm"] < 3.0 and s["final_error_deg"] < 1.0
     assert true_mm < 3.0 and true_deg < 1.0
