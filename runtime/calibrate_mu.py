@@ -85,9 +85,11 @@ def _run_header(path: str | Path, log: list[dict]) -> dict:
     if not isinstance(head, dict) or not isinstance(head.get("patient_fingerprint"), str):
         raise DataError(f"{path} is not a run log of this cradle (its first record names no "
                         "patient)", hint="give logs written by cradle execute --log")
-    if not any("friction_needed" in r for r in log):
-        raise DataError(f"{path} has no friction_needed records (a log without the slip "
-                        "observer)", hint="give logs written by cradle execute --log")
+    if not any(is_number(r.get("friction_needed")) for r in log):
+        # (all null: before, "no lower bound ... runs too short or too gentle", exit 0)
+        raise DataError(f"{path} has no measured friction_needed (a log without the slip "
+                        "observer, or one whose observer never had a measurement)",
+                        hint="give logs written by cradle execute --log")
     return head
 
 
@@ -175,9 +177,18 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
             mu_low = max(mu_low, max(held))
         if detected is not None:
             upto = [v for v in needed[:detected + 1] if is_number(v)]
-            if upto:
-                onsets.append({"log": str(path), "t_s": log[detected].get("t"),
-                               "mu": max(upto)})
+            where = f"{path} line {detected + 1} (t = {log[detected].get('t')} s)"
+            if not upto:       # the onset was lost: "no slip in these runs", exit 0
+                raise DataError(f"{where}: a slip detected, but no state up to it has a "
+                                "measured friction_needed", hint="the log is corrupted")
+            if max(upto) < MU_LOWEST:
+                # no friction slip: a slip at a state that needed less friction than any
+                # patient has (a 0.000 estimate was reported, exit 0)
+                raise DataError(f"{where}: a slip detected at states that needed at most mu "
+                                f"= {max(upto):.3f}, below any patient's ({MU_LOWEST:g}): "
+                                "not the onset of a slip by friction",
+                                hint="leave this run out (a push or a corrupted log)")
+            onsets.append({"log": str(path), "t_s": log[detected].get("t"), "mu": max(upto)})
     mu_high = min((o["mu"] for o in onsets), default=None)
     estimate = sum(o["mu"] for o in onsets) / len(onsets) if onsets else None
     tol = MEASUREMENT_TOLERANCE

@@ -294,13 +294,14 @@ def cmd_calibrate_mu(args) -> int:
     from .recorder import read_log
 
     result = friction_interval([(path, read_log(path, ticks=True)) for path in args.logs]).to_dict()
-    hi = "none seen (no slip in these runs)" if result["mu_high"] is None else f"{result['mu_high']:.3f}"
+    hi = ("no upper bound (no slip in these runs)" if result["mu_high"] is None
+          else f"mu <= {result['mu_high']:.3f} (slip onsets)")
     lo = (f"mu >= {result['mu_low']:.3f} (states held)" if result["bounded_below"] else
           f"no lower bound (no state held needed more than the lowest plausible friction, "
           f"{MU_LOWEST:g}: runs too short or too gentle)")
     who = ("this patient" if result["patient_id"] is None
            else f"patient {result['patient_id']}")
-    text = (f"friction of {who} from {result['runs']} run(s): {lo}, mu <= {hi} (slip onsets)"
+    text = (f"friction of {who} from {result['runs']} run(s): {lo}, {hi}"
             + ("" if result["mu_estimate"] is None else f"; estimate mu = {result['mu_estimate']:.3f}")
             + f" (mu: the sheet's friction coefficient, dimensionless; each bound widened by "
               f"{100 * result['tolerance']:g} % for the measurement)")
