@@ -66,6 +66,11 @@ def _execute(args, operator) -> int:
             check_patient(doc, patient[0], bed, patient[1].id if patient[1] is not None else None)
         else:
             check_patient(doc, planfile.plan_objects(doc)[0], bed)
+    if _serial_requested(args) and args.scenario:
+        # before the dry run too (found by a hostile test: --dry-run said it would execute
+        # a command that the run itself then refused)
+        raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
+                             "give it to cradle emulate")
     if getattr(args, "dry_run", False):    # devices read, the plan checked; nothing moves
         from .commissioning import dry_run
 
@@ -85,9 +90,6 @@ def _execute(args, operator) -> int:
         if not (args.tracker and args.motors):
             raise ParameterError("--motors" if args.tracker else "--tracker", None,
                                  "the serial bed needs both --tracker and --motors")
-        if args.scenario:
-            raise ParameterError("--scenario", args.scenario, "is for the virtual bed; "
-                                 "give it to cradle emulate")
         from planner.planfile import plan_objects
 
         from .commissioning import audit, confirm, serial_log_path

@@ -131,6 +131,19 @@ def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, config, turn_plan_f
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
 
+@pytest.mark.parametrize("flag", ["--dry-run", "--yes"])
+def test_a_scenario_for_the_serial_bed_is_refused_by_the_dry_run_as_by_the_run(
+        emulator, config, turn_plan_file, tmp_path, flag):
+    """Found by a hostile test: ``--dry-run`` with ``--scenario`` on the serial ports said it
+    would execute (exit 0); the run itself refused it. Both refuse it now, exit 2."""
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text("[patient]\nmu_factor = 0.5\n")
+    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
+                            *ports(emulator), flag, "--scenario", str(scenario)])
+    assert code == 2 and "is for the virtual bed" in err and err.count("\n") == 1
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
 @pytest.mark.parametrize("command", [["execute", "PLAN", "--dry-run"],
                                      ["execute", "PLAN", "--yes"]])
 def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_plan_file,
