@@ -98,6 +98,16 @@ class Planner:
         if strategy not in STRATEGIES:
             raise ParameterError("strategy", strategy,
                                  f"must be {' or '.join(STRATEGIES)}")
+        # the types, named (found by a hostile test: a dict for the patient, or the
+        # arguments swapped, was an AttributeError from deep inside)
+        for name, value, kind in (("task", task, Task), ("patient", patient, Patient),
+                                  ("limits", limits, Limits)):
+            if not isinstance(value, kind) and (value is not None or name == "task"):
+                raise ParameterError(name, value, f"must be a {kind.__name__}"
+                                     + ("" if name == "task" else " (or None)"))
+        for given in (patient, limits):   # plausible, as a file's are (a hostile test:
+            if given is not None:         # Patient(mu=20.0) planned, execute refused it)
+                given.check_plausible()
         return STRATEGIES[strategy].plan(self.context.for_task(task), task, patient or Patient(),
                                          limits or Limits(), rate_hz, weights=weights)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .model.ellipse import lowest_point_height
-from .params import Bed, Limits, Patient, check_finite_array
+from .params import Bed, Limits, Patient, check_finite_array, check_turn_deg
 
 KINDS = ("turn", "supine", "recenter", "transfer", "recenter+turn")
 SIDES = ("left", "right")
@@ -159,9 +159,13 @@ class Task:
 
 
 def _radians(name: str, deg) -> float:
+    """A turn angle given in degrees, in radians: within :data:`planner.params.MIN_TURN_DEG`
+    and :data:`~planner.params.MAX_TURN_DEG` as on the command line (found by a hostile
+    test: ``Task.turn("left", angle_deg=math.radians(30))`` planned a 0.52-degree turn that
+    ``--angle-deg 0.5236`` refuses, naming radians given as degrees)."""
     if isinstance(deg, bool) or not isinstance(deg, (int, float)) or not math.isfinite(deg):
         raise ParameterError(name, deg, "must be a finite number of degrees")
-    return math.radians(deg)
+    return math.radians(check_turn_deg(name, float(deg)))
 
 
 @dataclass(frozen=True)

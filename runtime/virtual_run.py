@@ -4,19 +4,23 @@ come from a :class:`~runtime.sim.scenario.Scenario`."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from pathlib import Path
 
+from planner.errors import ParameterError
 from planner.model.functions import BedModel
 from planner.params import Patient
 from planner.plan import Plan, as_document
 from planner.planfile import plan_objects
 
-from .executor import ExecutionResult, Executor
+from .executor import SETTLE_S, ExecutionResult, Executor
 from .replan import ReplanWorker
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 from .supervisor import SupervisorConfig
+
+logger = logging.getLogger(__name__)
 
 
 def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, mode: str = "qp",
@@ -38,16 +42,40 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     ``replan_worker``: the executor's (after a slip: re-plan the rest of the task, in this
     worker process if given); ``relieve_on_slip``: the executor's (the stop of a detected
     slip turns the joints towards more margin first, :mod:`runtime.slip_stop`)."""
-    doc = as_document(plan)
+    doc = _plan_document(plan)
     scenario = scenario if scenario is not None else Scenario()
+    for value, kind, name in ((scenario, Scenario, "scenario"), (patient, Patient, "patient")):
+        if value is not None and not isinstance(value, kind):   # (a dict or the class: an
+            # AttributeError from deep inside, found by a hostile test)
+            raise ParameterError(name, value, f"must be a {kind.__name__} (or None)")
     plan_patient, bed, limits = plan_objects(doc)
     patient = patient or plan_patient
+    late = scenario.events_after(float(doc["samples"]["t"][-1]) + SETTLE_S)
+    if late:    # (found by a hostile test: a push timed in milliseconds never came, and the
+        # run "completed, slip 0")
+        logger.warning("the scenario's %s %s after the run's end (%.2f s): never in this run "
+                       "(times in milliseconds?)", ", ".join(late),
+                       "begins" if len(late) == 1 else "begin",
+                       float(doc["samples"]["t"][-1]) + SETTLE_S)
     model = BedModel(bed)
     device = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])
     return Executor(doc, device, patient=patient, model=model, mode=mode, log_path=log_path,
                     progress=progress, tick_hook=tick_hook, supervisor=supervisor,
                     replan_on_slip=replan_on_slip, replan_worker=replan_worker,
                     relieve_on_slip=relieve_on_slip).run()
+
+
+def _plan_document(plan) -> dict:
+    """The plan document of ``plan`` (a :class:`~planner.plan.Plan` or a document), else a
+    :class:`ParameterError` (a file name, None: a TypeError from deep inside before)."""
+    missing = [k for k in ("task", "patient", "bed", "limits", "samples") if k not in plan] \
+        if isinstance(plan, dict) else []
+    if not isinstance(plan, (Plan, dict)) or missing:
+        raise ParameterError("plan", plan if not isinstance(plan, dict) else "{...}",
+                             "must be a Plan or a plan document (planner.planfile.load of "
+                             "a plan file)" + (f"; missing {', '.join(missing)}" if missing
+                                               else ""))
+    return as_document(plan)
 
 
 def execute_then_hold(plan: Plan | dict, scenario: Scenario, hold_s: float = 3.0,
@@ -57,7 +85,7 @@ def execute_then_hold(plan: Plan | dict, scenario: Scenario, hold_s: float = 3.0
     where the run left it, in 10 ms steps (the scenario's disturbances go on): ``(result,
     bed)``, the bed's :attr:`~runtime.sim.virtual_bed.VirtualBed.slip_total` and
     ``margin_true`` those after the hold."""
-    doc = as_document(plan)
+    doc = _plan_document(plan)
     patient, bed_geometry, limits = plan_objects(doc)
     model = BedModel(bed_geometry)
     bed = VirtualBed(model, patient, limits, scenario, doc["samples"]["p"][0])

@@ -65,3 +65,52 @@ def test_a_run_file_that_is_not_a_run_is_refused(tmp_path):
     bad.write_text('{"kind": "something else"}')
     with pytest.raises(DataError, match="not a saved cradle run"):
         runtime.ExecutionResult.load(bad)
+
+
+def test_wrong_types_and_implausible_values_are_the_projects_errors(planner, turn_plan):
+    """Found by a hostile test of the API: a dict for the patient, the arguments swapped, a
+    file name for the plan or a dict for the scenario were AttributeErrors or TypeErrors from
+    deep inside; a friction of 20 (a percentage) planned a VALID turn that cradle execute
+    refused; a turn of ``math.radians(30)`` degrees planned 0.52 degrees."""
+    from planner import Patient, Planner, Task
+    from runtime import Scenario, execute_on_virtual_bed
+
+    task = Task.turn("left", angle_deg=30)
+    for args, words in [((task, {"a": 0.18}), "patient"), (("turn", Patient()), "task"),
+                        ((task, Patient(), {"theta_rate": 0.1}), "limits")]:
+        with pytest.raises(ParameterError, match=words):
+            planner.plan(*args)
+    with pytest.raises(ParameterError, match="a percentage given as a fraction"):
+        planner.plan(task, Patient(mu=20.0))
+    with pytest.raises(ParameterError, match="radians given as degrees"):
+        Task.turn("left", angle_deg=math.radians(30))
+    for kwargs in ({"bed": "sim"}, {"n_intervals": 30.0}, {"n_intervals": 1}):
+        with pytest.raises(ParameterError):
+            Planner(**kwargs)
+    for plan, scenario, patient in [("turn.json", None, None), (None, None, None),
+                                    ({"samples": {}}, None, None),
+                                    (turn_plan, {"mu_factor": 0.9}, None),
+                                    (turn_plan, Scenario, None),
+                                    (turn_plan, None, {"a": 0.18})]:
+        with pytest.raises(ParameterError):
+            execute_on_virtual_bed(plan, scenario, patient=patient)
+
+
+def test_a_scenario_event_after_the_run_is_said(turn_plan, caplog):
+    """Found by a hostile test: a push timed in milliseconds (t_start = 2000) never came and
+    the run "completed, slip 0" without a word; a pulse of no duration is refused."""
+    from runtime import Scenario, execute_on_virtual_bed
+    from runtime.sim.scenario import Disturbance
+
+    with pytest.raises(ParameterError, match="lasts more than 0 s"):
+        Disturbance("moment_pulse", t_start=1.0, duration=0.0, moment_nm=8.0)
+    late = Scenario(disturbances=(Disturbance("moment_pulse", t_start=2000.0, duration=500.0,
+                                              moment_nm=8.0),), tracker_freeze_at_s=900.0)
+    assert late.events_after(10.0) == ["a moment_pulse at t = 2000 s",
+                                       "the tracker's freeze at t = 900 s"]
+    assert Scenario.demo().events_after(10.0) == []
+    with caplog.at_level("WARNING", logger="runtime.virtual_run"):
+        run = execute_on_virtual_bed(turn_plan, late)
+    assert not run.summary["halted"]
+    assert "a moment_pulse at t = 2000 s, the tracker's freeze at t = 900 s begin after the " \
+           "run's end" in caplog.text and "milliseconds" in caplog.text

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ..constraints import StageConstraints
+from ..errors import ParameterError
 from ..feasibility import RestChecks
 from ..function_cache import cached_functions
 from ..guess import branch_alpha_max, safe_alpha
@@ -65,6 +66,11 @@ class PlanContext:
 
     def __init__(self, bed: Bed | None = None, n_intervals: int = DEFAULT_INTERVALS,
                  progress: Callable[[str], None] | None = None, compiled: bool | str | None = None):
+        if bed is not None and not isinstance(bed, Bed):   # (a hostile test: bed='sim' was
+            raise ParameterError("bed", bed, "must be a Bed (or None: the nominal bed)")
+        if isinstance(n_intervals, bool) or not isinstance(n_intervals, int) or n_intervals < 2:
+            raise ParameterError("n_intervals", n_intervals, "must be a whole number of knot "
+                                 "intervals, at least 2")  # a TypeError from dataclasses)
         self.bed = bed or Bed()
         self.compiled = compiled
         self.model = BedModel(self.bed)

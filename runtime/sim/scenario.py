@@ -44,6 +44,7 @@ Example::
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -131,6 +132,10 @@ class Disturbance:
                                                       -200.0, 200.0, " N m"))
         object.__setattr__(self, "shift_m", _number("disturbance.shift_m", self.shift_m,
                                                     -0.3, 0.3, " m"))
+        if self.kind != "com_shift" and self.duration == 0.0:
+            # (found by a hostile test: a pulse of no duration never acted, without a word)
+            raise ParameterError("disturbance.duration", self.duration,
+                                 f"a {self.kind} lasts more than 0 s")
 
     def horizontal_offset(self, t: float, mass: float) -> float:
         """Equivalent horizontal shift of the centre of mass at time ``t`` [m]: an external
@@ -248,15 +253,33 @@ class Scenario:
         if len(self.disturbances) > 100:
             raise ParameterError("scenario.disturbance", len(self.disturbances), "at most 100")
 
+    def events_after(self, t_end: float) -> list[str]:
+        """The disturbances and faults of this scenario that begin at or after ``t_end``
+        [s], the end of a run (each described): they never act in it."""
+        out = [f"a {d.kind} at t = {d.t_start:g} s" for d in self.disturbances
+               if d.t_start >= t_end]
+        for name, t in (("the tracker's freeze", self.tracker_freeze_at_s),
+                        ("the motor's stall", self.motor_stall_at_s)):
+            if t is not None and t >= t_end:
+                out.append(f"{name} at t = {t:g} s")
+        return out
+
     @property
     def sheet_compliance(self) -> float:
         """``1 / EA`` [1/N]: 0 for an inextensible sheet."""
         return 1.0 / self.sheet_stiffness_n
 
     def true_patient(self, planned: Patient) -> Patient:
-        """The patient the virtual bed really carries."""
-        return Patient(a=planned.a * self.a_factor, b=min(planned.b * self.b_factor,
-                                                          planned.a * self.a_factor),
+        """The patient the virtual bed really carries; ``b`` at most ``a`` (the minor
+        semi-axis), which is said in a warning when the factors ask for more (found by a
+        hostile test: ``b_factor = 3`` gave 1.64 without a word)."""
+        a, b = planned.a * self.a_factor, planned.b * self.b_factor
+        if b > a:
+            logging.getLogger(__name__).warning(
+                "the scenario's factors make the true patient's b (%.3f m) larger than its a "
+                "(%.3f m); b is taken as a, a round body (an effective b_factor of %.3g)",
+                b, a, a / planned.b)
+        return Patient(a=a, b=min(b, a),
                        mass=planned.mass * self.mass_factor, mu=planned.mu * self.mu_factor,
                        com_offset=self.com_offset)
 

@@ -189,6 +189,18 @@ def test_demo_scenario_is_as_described():
     assert d.moment_nm == 6.0
 
 
+def test_a_b_beyond_a_is_taken_as_a_and_said(caplog):
+    """Found by a hostile test: ``b_factor = 3`` gave an effective 1.64 without a word."""
+    planned = Patient()
+    with caplog.at_level("WARNING", logger="runtime.sim.scenario"):
+        assert Scenario(b_factor=3.0).true_patient(planned).b == pytest.approx(planned.a)
+    assert "b is taken as a" in caplog.text and "1.64" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="runtime.sim.scenario"):
+        Scenario(b_factor=1.1).true_patient(planned)
+    assert caplog.text == ""
+
+
 def test_true_patient_applies_the_factors():
     planned = Patient()
     sc = Scenario(a_factor=1.1, b_factor=1.1, mu_factor=0.9, mass_factor=1.2,
