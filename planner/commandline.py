@@ -169,7 +169,11 @@ def integer(lo: int, hi: int):
 
 
 def number(text: str) -> float:
-    """An option's finite number."""
+    """An option's finite number, as it is written in a document: Python's ``float`` also
+    reads ``1_5`` as 15 (found by a hostile test: ``--by-deg 1_5``, a typo, jogged 15
+    degrees), which is refused."""
+    if "_" in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (no '_' in a number)")
     try:
         v = float(text)
     except (ValueError, OverflowError):

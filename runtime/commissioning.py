@@ -304,11 +304,11 @@ def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None
     if joint < 2:
         if not box.theta_min <= target <= box.theta_max:
             raise BedRequestError(
-                f"{name} would go to {math.degrees(target):.1f} deg, outside its range "
+                f"{name} would go to {math.degrees(target):.6g} deg, outside its range "
                 f"{math.degrees(box.theta_min):.0f}..{math.degrees(box.theta_max):.0f} deg")
         return target
     if abs(by) > math.radians(JOG_MAX_ROLLER_DEG):
-        raise BedRequestError(f"a roller jog of {math.degrees(by):.0f} deg is more than "
+        raise BedRequestError(f"a roller jog of {math.degrees(by):.6g} deg is more than "
                               f"one turn ({JOG_MAX_ROLLER_DEG:.0f} deg)", hint="jog in steps")
     if homing is None:
         # how much sheet is on an unhomed roller is not known: before, it jogged one turn

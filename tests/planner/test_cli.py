@@ -362,3 +362,14 @@ def test_plan_warns_of_each_limit_less_conservative_than_its_default(tmp_path, c
     assert len(warning) == 1
     assert "WARNING" in warning[0] and "5.73 times" in warning[0]
     assert "gamma_rate_deg = 18" in warning[0]
+
+
+@pytest.mark.parametrize("text", ["1_5", "1_000", "_1"])
+def test_a_number_with_an_underscore_is_refused(text):
+    """Found by a hostile test: Python reads ``1_5`` as 15, and ``--by-deg 1_5`` (a typo)
+    jogged 15 degrees."""
+    from planner.commandline import number
+
+    with pytest.raises(argparse.ArgumentTypeError, match="no '_' in a number"):
+        number(text)
+    assert number("1.5") == 1.5 and number("-2e-3") == -2e-3

@@ -94,6 +94,10 @@ def test_jog_beyond_the_range_is_refused_before_anything_moves(emulator, config)
     code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
                             "gamma1", "--by-deg", "400"])
     assert code == 3 and "one turn" in err
+    # a huge angle is named in a short line (it was 309 digits, 385 characters)
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "1e308"])
+    assert code == 3 and "1e+308 deg" in err and len(err) < 200
 
 
 def test_jog_stops_on_a_fault(emulator, config):
