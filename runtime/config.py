@@ -21,7 +21,7 @@ Layout (every key optional; unknown keys are refused, naming the table)::
     tracker = "/dev/ttyUSB0"           # the tracker's port
     tracker_baud = 115200
     motors = "/dev/ttyUSB1"            # the motor controller's port
-    motors_baud = 115200
+    motors_baud = 1000000
     motor_timeout_s = 0.05             # reply timeout [s]
     motor_retries = 2
 
@@ -54,6 +54,7 @@ from planner.errors import DataError, ParameterError
 from planner.params import Bed, one_spelling, read_toml
 
 from .drivers.bird_calibration import Calibration
+from .drivers.motor_protocol import LINE_RATE_BAUD as MOTORS_DEFAULT_BAUD
 from .supervisor import SUPERVISOR_RANGES, SupervisorConfig, plausible
 
 logger = logging.getLogger(__name__)
@@ -115,7 +116,10 @@ class SerialConfig:
     tracker: str | None = None
     tracker_baud: int = 115200
     motors: str | None = None
-    motors_baud: int = 115200
+    motors_baud: int = MOTORS_DEFAULT_BAUD
+    """The motor controller's line rate [baud]: the driver's (docs/protocol.md, 1 000 000;
+    found by a hostile test: this default, and the example file, said 115200, at which the
+    controller does not answer)."""
     motor_timeout_s: float | None = None
     motor_retries: int | None = None
 

@@ -41,6 +41,7 @@ from planner.errors import CradleError, ParameterError
 
 from .motor_protocol import (
     INT32_MAX,
+    LINE_RATE_BAUD,
     PER_RAD,
     RETRYABLE_NACKS,
     Ack,
@@ -69,8 +70,8 @@ from .motor_protocol import (
 )
 from .port_lock import IN_USE_HINT, port_in_use
 
-DEFAULT_BAUDRATE = 1_000_000
-"""Line rate of the controller [baud] (a SET_TARGETS frame takes 0.4 ms)."""
+DEFAULT_BAUDRATE = LINE_RATE_BAUD
+"""Line rate of the controller [baud] (:data:`runtime.drivers.motor_protocol.LINE_RATE_BAUD`)."""
 DEFAULT_TIMEOUT_S = 0.02
 DEFAULT_RETRIES = 3
 DEFAULT_POLL_S = 0.002

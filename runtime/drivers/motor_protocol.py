@@ -37,6 +37,9 @@ from typing import ClassVar
 
 from planner.errors import CradleError
 
+LINE_RATE_BAUD = 1_000_000
+"""The controller's line rate [baud], docs/protocol.md (a SET_TARGETS frame takes 0.4 ms)."""
+
 SOF = 0xA5
 """Start of frame: the only place this byte value appears on the wire."""
 ESC = 0x5A

@@ -70,7 +70,9 @@ start_tolerance_deg = 2.0
     assert cfg.bed == Bed(arm1=0.62) and cfg.bed_configured
     assert cfg.patient == tmp_path.resolve() / "p.toml"
     assert cfg.log_folder == Path("/var/log/cradle")
-    assert cfg.serial.bed_kwargs() == {"tracker_baudrate": 57600, "motor_baudrate": 115200,
+    # the motor controller's rate when none is given: the driver's 1 000 000 baud
+    # (docs/protocol.md; this test had asserted 115200, at which the controller is silent)
+    assert cfg.serial.bed_kwargs() == {"tracker_baudrate": 57600, "motor_baudrate": 1_000_000,
                                        "motor_retries": 3}
     assert cfg.tracker.full_scale_in == 72 and cfg.tracker.mount == (0.0, 0.1)
     assert cfg.tracker.calibration.phi_sign == -1
