@@ -192,6 +192,9 @@ def load(path: str | Path) -> dict:
                         "object (an edit: the checksum covers the last one only)",
                         hint="re-create it with cradle plan; never edit a plan by hand") from None
     except json.JSONDecodeError as exc:
+        if _is_run_log_text(text):   # (found by a hostile test: "truncated or corrupted")
+            raise DataError(f"{p} is a run log (cradle execute --log), not a plan",
+                            hint="give the plan file the run was made from") from None
         raise DataError(f"{p} is not a complete JSON plan (truncated or corrupted at line "
                         f"{exc.lineno}, column {exc.colno})", hint="re-create it with cradle plan") from None
     except RecursionError:      # arrays or objects nested thousands deep
@@ -232,6 +235,17 @@ SAMPLE_SHAPES = {"t": (), "p": (4,), "q": (4,), "qdot": (4,), "qddot": (4,), "ma
 FINITE_SAMPLES = ("t", "p", "q", "qdot", "qddot")
 """Sample arrays that must be finite everywhere (the others hold null where the replay
 had no answer)."""
+
+
+def _is_run_log_text(text: str) -> bool:
+    """Whether ``text`` reads as a run log: JSON lines whose first is a tick record (a time
+    ``t`` and a reference pose ``p_ref``)."""
+    first = text.split("\n", 1)[0]
+    try:
+        rec = json.loads(first)
+    except (json.JSONDecodeError, RecursionError, ValueError):
+        return False
+    return isinstance(rec, dict) and "t" in rec and "p_ref" in rec
 
 
 def _is_number(v) -> bool:

@@ -229,3 +229,18 @@ def test_the_readable_writer_gives_the_same_values_as_json(turn_plan_file):
     assert json.loads(planfile.readable_json(doc)) == doc
     with pytest.raises(ValueError):
         planfile.readable_json([[float("nan"), 1.0]])
+
+
+def test_a_run_log_given_as_a_plan_is_named_a_run_log(tmp_path):
+    """Found by a hostile test: ``cradle execute run.jsonl`` said the plan was "truncated or
+    corrupted at line 2"."""
+    from planner.errors import DataError
+
+    log = tmp_path / "run.jsonl"
+    log.write_text('{"t": 0.01, "p_ref": [0, 0.1, 0, 1.7]}\n{"t": 0.02, "p_ref": [0, 0.1, 0, 1.7]}\n')
+    with pytest.raises(DataError, match="is a run log .* not a plan"):
+        planfile.load(log)
+    torn = tmp_path / "torn.json"
+    torn.write_text('{"schema_version": 1,\n "samples": [')
+    with pytest.raises(DataError, match="truncated or corrupted at line"):
+        planfile.load(torn)
