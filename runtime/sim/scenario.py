@@ -332,8 +332,14 @@ class Scenario:
         for k, v in tables["patient"].items():
             kw[k] = pair("patient", k, v) if k == "com_offset" else num("patient", k, v)
         for k, v in tables["tracker"].items():
-            if k == "noise_phi_deg":
-                kw["tracker_noise_phi"] = math.radians(num("tracker", k, v))
+            if k == "noise_phi_deg":       # judged and named as typed, in degrees (found
+                # by a hostile test: "scenario.tracker_noise_phi = 0.349...: [0, 0.17] rad")
+                lo, hi, _ = cls.RANGES["tracker_noise_phi"]
+                deg = num("tracker", k, v)
+                if not math.degrees(lo) <= deg <= math.degrees(hi):
+                    raise ParameterError("scenario.tracker.noise_phi_deg", v, f"must lie in "
+                                         f"[{math.degrees(lo):g}, {math.degrees(hi):g}] deg")
+                kw["tracker_noise_phi"] = math.radians(deg)
             elif k == "mount":
                 kw["tracker_mount"] = pair("tracker", k, v)
             else:                                   # rate_hz, latency_s, noise_pos_m,

@@ -114,7 +114,7 @@ def test_every_table_key_the_hint_names_is_read_in_its_table(tmp_path):
     ("[tracker]\nrate_hz = 0.0\n", "tracker_rate_hz"),
     ("[tracker]\nlatency_s = -0.01\n", "tracker_latency_s"),
     ("[tracker]\nnoise_pos_m = inf\n", "tracker_noise_pos_m"),
-    ("[tracker]\nnoise_phi_deg = -1.0\n", "tracker_noise_phi"),
+    ("[tracker]\nnoise_phi_deg = -1.0\n", "tracker.noise_phi_deg"),  # the key as typed
     ("[motors]\nlag_s = 0.0\n", "motor_lag_s"),
     ("[motors]\nencoder_counts = 8\n", "encoder_counts"),
     ('[[disturbance]]\nkind = "push"\n', "disturbance.kind"),
@@ -292,3 +292,15 @@ def test_a_stalled_motor_stops_its_joint_from_its_time_on(tmp_path, plan_doc, si
     bed.wait_until(0.06)
     assert bed.motors.vmax[2] == 0.0 and np.array_equal(np.delete(bed.motors.vmax, 2),
                                                         np.delete(vmax, 2))
+
+
+def test_a_tracker_noise_in_degrees_is_judged_and_named_in_degrees(tmp_path):
+    """Found by a hostile test: ``noise_phi_deg = 20`` was refused as
+    "scenario.tracker_noise_phi = 0.3490658503988659: must lie in [0, 0.174533] rad"."""
+    f = tmp_path / "s.toml"
+    f.write_text("[tracker]\nnoise_phi_deg = 20\n")
+    with pytest.raises(ParameterError, match=r"must lie in \[0, 10\] deg") as info:
+        Scenario.from_toml(f)
+    assert info.value.name == "scenario.tracker.noise_phi_deg" and info.value.value == 20
+    f.write_text("[tracker]\nnoise_phi_deg = 0.5\n")
+    assert Scenario.from_toml(f).tracker_noise_phi == pytest.approx(math.radians(0.5))
