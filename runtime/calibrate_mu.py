@@ -19,6 +19,7 @@ nothing about the sheet: leave it out of the calibration.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +27,8 @@ from planner.errors import DataError
 from planner.params import PATIENT_RANGES
 
 from .recorder import is_number
+
+logger = logging.getLogger(__name__)
 
 MEASUREMENT_TOLERANCE = 0.05
 """Relative uncertainty of a logged state's ``friction_needed`` [-]: it is measured through
@@ -182,12 +185,13 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
                 raise DataError(f"{where}: a slip detected, but no state up to it has a "
                                 "measured friction_needed", hint="the log is corrupted")
             if max(upto) < MU_LOWEST:
-                # no friction slip: a slip at a state that needed less friction than any
-                # patient has (a 0.000 estimate was reported, exit 0)
-                raise DataError(f"{where}: a slip detected at states that needed at most mu "
-                                f"= {max(upto):.3f}, below any patient's ({MU_LOWEST:g}): "
-                                "not the onset of a slip by friction",
-                                hint="leave this run out (a push or a corrupted log)")
+                # reported all the same (a sheet that held almost nothing is the safe side
+                # to know of: a patient given it cannot be planned for), but said (found by a
+                # hostile test: an estimate of 0.000, without a word)
+                logger.warning("%s: a slip detected at states that needed at most mu = %.3f, "
+                               "below any plausible patient's (%g): a push, or a corrupted "
+                               "log? check the run before using its estimate", where,
+                               max(upto), MU_LOWEST)
             onsets.append({"log": str(path), "t_s": log[detected].get("t"), "mu": max(upto)})
     mu_high = min((o["mu"] for o in onsets), default=None)
     estimate = sum(o["mu"] for o in onsets) / len(onsets) if onsets else None

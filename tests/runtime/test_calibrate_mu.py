@@ -176,9 +176,10 @@ def test_a_log_whose_detection_flags_were_edited_is_refused(logs, tmp_path, caps
 @pytest.mark.slow
 def test_a_log_whose_measurements_cannot_give_the_friction_is_refused(logs, tmp_path, capsys):
     """Found by a hostile test: a slipping run with friction_needed null up to the detection
-    was reported as "no slip in these runs", a detection at states that needed no friction
-    gave the estimate mu = 0.000, a log of null friction_needed alone "no lower bound ...
-    runs too short or too gentle"; each exit 0. Each is now refused, exit 2, naming why."""
+    was reported as "no slip in these runs", a log of null friction_needed alone "no lower
+    bound ... runs too short or too gentle"; each exit 0. Each is now refused, exit 2,
+    naming why. A detection at states that needed almost no friction gave the estimate
+    without a word: it is given (the safe side to know of), with a warning."""
     records = [json.loads(line) for line in logs[1].read_text().splitlines()]
     onset = next(i for i, r in enumerate(records) if r["slip_detected"])
 
@@ -187,8 +188,6 @@ def test_a_log_whose_measurements_cannot_give_the_friction_is_refused(logs, tmp_
             r["friction_needed"] = None
 
     cases = {"lost.jsonl": (upto_onset, "a slip detected, but no state up to it"),
-             "zero.jsonl": (lambda r: r.update(friction_needed=0.01),
-                            "needed at most mu = 0.010, below any patient's"),
              "none.jsonl": (lambda r: r.update(friction_needed=None),
                             "has no measured friction_needed")}
     for name, (edit, words) in cases.items():
@@ -197,6 +196,10 @@ def test_a_log_whose_measurements_cannot_give_the_friction_is_refused(logs, tmp_
         assert code == 2 and out == "" and words in err, (name, err)
     assert f"line {onset + 1}" in _json(["calibrate-mu", str(tmp_path / "lost.jsonl")],
                                         capsys)[2]
+    slight = _edited(logs[1], tmp_path, "slight.jsonl", lambda r: r.update(friction_needed=0.01))
+    code, out, err = _json(["calibrate-mu", str(slight), "--json"], capsys)
+    assert code == 0 and json.loads(out)["mu_estimate"] == pytest.approx(0.01)
+    assert "needed at most mu = 0.010, below any plausible patient's" in err
     # the text of a run held throughout: no upper bound, said once
     code, out, _ = _json(["calibrate-mu", str(logs[0])], capsys)
     assert code == 0 and "no upper bound (no slip in these runs)" in out and "mu <=" not in out
