@@ -83,13 +83,10 @@ def _execute(args, operator) -> int:
     log = args.log or _default_log(cfg, args.plan)
     if log is not None:     # refused, or the previous log kept, before anything moves
         log = _prepared_log(log, args.plan)
-    if _serial_requested(args):   # ports not given: configured
-        args.tracker = args.tracker or cfg.serial.tracker
-        args.motors = args.motors or cfg.serial.motors
-    if _serial_requested(args):   # the bed on its serial ports
-        if not (args.tracker and args.motors):
-            raise ParameterError("--motors" if args.tracker else "--tracker", None,
-                                 "the serial bed needs both --tracker and --motors")
+    if _serial_requested(args):   # the bed on its serial ports (given, else configured)
+        from .commissioning import ports
+
+        args.tracker, args.motors = ports(args, cfg)
         from planner.planfile import plan_objects
 
         from .commissioning import audit, confirm, serial_log_path

@@ -109,6 +109,17 @@ def ports(args, cfg) -> tuple[str, str]:
         raise ParameterError("--motors" if tracker else "--tracker", None,
                              "the serial bed needs both --tracker and --motors (or "
                              "[serial] tracker and motors in cradle.toml)")
+    given = [bool(getattr(args, d, None)) for d in ("tracker", "motors")]
+    if not all(given) and os.path.realpath(tracker) == os.path.realpath(motors):
+        # one of them configured: named where each came from (found by a hostile test:
+        # "--tracker X" with X the configured motors port was told "invalid --motors", an
+        # option not given); two given ones are refused as they are opened
+        def source(device):
+            return (f"--{device}" if getattr(args, device, None)
+                    else f"[serial] {device} in {cfg.path or 'cradle.toml'}")
+        raise ParameterError(source("motors"), motors, f"is the tracker's port too "
+                             f"({source('tracker')} = {tracker}): the tracker and the motor "
+                             "controller are on two ports (cradle emulate prints both)")
     return tracker, motors
 
 

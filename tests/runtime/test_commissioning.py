@@ -253,6 +253,21 @@ def test_a_roller_that_was_never_homed_is_not_jogged(emulator, config):
     assert json.loads(out)["completed"]
 
 
+def test_a_port_given_twice_is_named_where_it_came_from(emulator, tmp_path, turn_plan_file):
+    """Found by a hostile test: ``--tracker X`` with X the configured motors port was told
+    "invalid --motors = X", an option not given. Each port is named by its source."""
+    cfg = tmp_path / "cradle.toml"
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[serial]\ntracker = '
+                   f'"{emulator.tracker_path}"\nmotors = "{emulator.motors_path}"\n')
+    for command in (["status"], ["execute", str(turn_plan_file), "--dry-run"]):
+        code, out, err = _main(["--config", str(cfg), *command, "--tracker",
+                                emulator.motors_path])
+        assert code == 2 and err.count("\n") == 1, err
+        assert f"invalid [serial] motors in {cfg}" in err and "(--tracker = " in err
+        assert "invalid --motors" not in err
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
 def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
     emulator.controller.inject_fault(FaultBit.OVERCURRENT)
     code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
