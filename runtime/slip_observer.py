@@ -79,7 +79,19 @@ most 2.5 mm before those onsets and 3.1 mm over 200 seeded runs without slip. Ta
 the present fit (not the residual's own change, which a fit that moves after a frozen
 stretch changes by up to 6.5 mm in 30 ms), the test holds where the fit absorbs the slip:
 below :data:`MU_FLOOR` the fit runs while the sheet slides (a 10 % smaller patient at 35 %
-of the planned friction, seed 3 of the benchmark, was seen only by the pose check)."""
+of the planned friction, seed 3 of the benchmark, was seen only by the pose check).
+
+The step test is also run on the raw slip alone, without the fit (``raw_step``), at the
+same :data:`STEP_THRESHOLD_M`. Found in session 20: below 35 % of the planned friction the
+onset came early in the turn, the pose jumped with it, and the fit's regressors (phi among
+them) jumped too, so that the fit explained 10.0 of the 16.6 mm raw jump away (30 %, the
+default turn): the step test read 4.7 mm, the 15 mm pose check stopped the turn first, a
+plain stop, 26.5-28.1 mm of slip and no onset in the log. Measured on the virtual bed (the
+demo's noise, latency and push, 90/100/110 % size, 3 seeds): the raw step at the onset 8.2
+to 10.7 mm at 15 %, 11.7-13.3 at 20 %, 12.9-15.9 at 25 %, 15.8-18.1 at 30 %, 17.7-20.0 at
+35 %, 23.6-26.1 at 50 %; over the benchmark's 200 seeded runs without slip at most 3.09 mm,
+and under a sharp push of 10 or 20 N m (a pulse or a shift of the centre of mass) that did
+not make the sheet slide at most 4.8 mm."""
 STEP_WINDOW_S = 0.03
 """Window of the step test [s] (two records of the 50 Hz tracker)."""
 SLIDE_WINDOW_S = 0.1
@@ -180,6 +192,7 @@ class SlipObserver:
         self._last: tuple[float, float] | None = None
         self._history: list[tuple[float, float, np.ndarray]] = []   # (t, s, x) in the window
         self.step = 0.0
+        self.raw_step = 0.0
         self.slide = 0.0
         self._sample_t: float | None = None
         self._last_estimate: SlipEstimate | None = None
@@ -301,9 +314,13 @@ class SlipObserver:
                 t - self._history[0][0] > SLIDE_WINDOW_S + 1e-9:
             self._history.pop(0)
         direction = 1.0 if log_ratio >= 0.0 else -1.0
+        window = [(s_old, x_old) for t_old, s_old, x_old in self._history
+                  if t - t_old <= STEP_WINDOW_S + 1e-9]
         self.step = max(direction * ((s - s_old) - float(self.c @ (x - x_old)))
-                        for t_old, s_old, x_old in self._history
-                        if t - t_old <= STEP_WINDOW_S + 1e-9)
+                        for s_old, x_old in window)
+        # and without the fit (RAW_STEP): a slip's jump of the pose moves the regressors
+        # too, and the fit then explained up to 60 % of the jump away
+        self.raw_step = max(direction * (s - s_old) for s_old, _ in window)
         self.slide = self._slide(direction)
         extrap = 0.0
         if self._n >= MIN_FIT_SAMPLES:    # the fit's uncertainty at x: sigma sqrt(x^T A^-1 x)
@@ -317,6 +334,7 @@ class SlipObserver:
             self.g_neg = max(0.0, self.g_neg - r - k) if fitted else 0.0
             jump = fitted and (abs(r) > JUMP_THRESHOLD_M + 3 * sigma
                                or self.step > STEP_THRESHOLD_M
+                               or self.raw_step > STEP_THRESHOLD_M
                                or self.slide > self.slide_threshold)
             if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
                 self.detected_at = t

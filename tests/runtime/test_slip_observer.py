@@ -153,6 +153,27 @@ def test_a_slip_the_mismatch_fit_absorbs_is_seen_by_the_step_test(runs):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mu_factor", [0.15, 0.3])
+def test_an_onset_whose_jump_the_fit_explains_away_is_seen_by_the_raw_step(plan_doc, mu_factor):
+    """Found in session 20: at 15 to 30 % of the planned friction the onset came early in
+    the turn, the fit's regressors jumped with the pose and explained most of the raw
+    jump away (30 %: 10.0 of 16.6 mm; the fit-corrected step read 4.7 mm), and the 15 mm
+    pose check stopped the turn first: a plain stop and no onset in the log (24 of 36 runs
+    at 15-30 %, 90-110 % size, 3 seeds). The raw step is slip at once: detected within 30
+    ms of the onset, the stop towards margin, the friction right. Measured on this plan:
+    at 15 % 26.9 mm and not detected before, 16.0 mm now; at 30 % detected before and now
+    (21.5 mm), kept as a guard."""
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=mu_factor)
+    run = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["slip_detected"] is True and "slip detected" in s["halt_reason"]
+    assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.03 + 1e-9
+    assert s["mu_estimate"] == pytest.approx(mu_factor * 0.2, rel=0.10)
+    assert s["max_slip_mm"] < 24.0 if mu_factor == 0.3 else s["max_slip_mm"] < 19.0
+
+
+@pytest.mark.slow
 def test_a_slide_without_a_jump_is_seen_by_the_slide_test(runs):
     """Kinetic friction equal to static: at the onset the sheet does not jump, it slides on
     as the rollers wind (about 0.4 mm a tick at 35 % of the planned friction). The CUSUM
