@@ -53,7 +53,7 @@ import numpy as np
 from planner.errors import CradleError
 from planner.knots import DEFAULT_INTERVALS
 from planner.model.statics import wrap_angle_of_contact
-from planner.params import MIN_EXECUTION_FOS
+from planner.params import MIN_EXECUTION_FOS, PATIENT_RANGES
 from planner.planfile import plan_objects
 from planner.tasks import Task, start_of_measured
 
@@ -403,6 +403,14 @@ def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
     task = Task.from_dict(request.doc["task"])
     if not (math.isfinite(request.mu_estimate) and request.mu_estimate > 0):
         raise ReplanRefused(f"no usable friction estimate ({request.mu_estimate!r})")
+    lowest = PATIENT_RANGES["mu"][0]
+    if request.mu_estimate < lowest:
+        # refused by name: the plan's patient would be refused as implausible, which read
+        # "re-planning failed: ParameterError ... (a mistyped value?)" (a slip at 15 % of
+        # the planned friction, now detected: the raw step test)
+        raise ReplanRefused(f"the friction estimated at the onset, mu = "
+                            f"{request.mu_estimate:.3f}, is below any plausible patient's "
+                            f"({lowest:g}): nothing is planned with it")
     planner = _planner(bed, rest_intervals)      # its model, forward model and rest checks
     patient = dataclasses.replace(patient, mu=float(request.mu_estimate))
     start = start_of_measured(request.p, request.q, patient, planner.model, "held after a slip",

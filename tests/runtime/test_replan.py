@@ -120,6 +120,10 @@ def test_a_held_pose_too_close_to_slip_is_not_replanned(shared_planner, plan_doc
     assert "factor of safety" in info.value.reason and f"{MIN_REPLAN_FOS:g}" in info.value.reason
     with pytest.raises(ReplanRefused, match="friction estimate"):
         plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), float("nan")))
+    # below any plausible patient's friction (a slip at 15 % of the planned 0.2): refused
+    # by name, not "re-planning failed: ParameterError ... (a mistyped value?)"
+    with pytest.raises(ReplanRefused, match=r"mu = 0.031, is below any plausible patient's"):
+        plan_rest(ReplanRequest(plan_doc, as_tuple4(p), as_tuple4(q), 0.031))
 
 
 def _answer_within(worker, seconds):
