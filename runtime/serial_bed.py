@@ -48,14 +48,13 @@ from planner.errors import CradleError, ParameterError
 from .drivers.bird_calibration import Calibration
 from .drivers.flock_of_birds import FlockOfBirdsDriver, TrackerError
 from .drivers.motor_controller import (
-    DEFAULT_BAUDRATE,
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
     CommandRejected,
     ControllerUnavailable,
     MotorControllerDriver,
 )
-from .drivers.motor_protocol import NackReason
+from .drivers.motor_protocol import LINE_RATE_BAUD, NackReason
 from .interface import EncoderSample, TrackerSample, first_fault_reason
 
 _IO = (CradleError, serial.SerialException, OSError, ValueError)
@@ -97,7 +96,7 @@ class SerialBed:
                  calibration: Calibration | Mapping | None = None, *,
                  full_scale_in: float = 36, tracker_baudrate: int = 115200,
                  tracker_latency_s: float = 0.0, motor_timeout_s: float = DEFAULT_TIMEOUT_S,
-                 motor_retries: int = DEFAULT_RETRIES, motor_baudrate: int = DEFAULT_BAUDRATE,
+                 motor_retries: int = DEFAULT_RETRIES, motor_baudrate: int = LINE_RATE_BAUD,
                  progress: Callable[[str], None] | None = None):
         self.progress = progress or (lambda m: None)
         self.faults: list[dict] = []

@@ -70,8 +70,6 @@ from .motor_protocol import (
 )
 from .port_lock import IN_USE_HINT, port_in_use
 
-DEFAULT_BAUDRATE = LINE_RATE_BAUD
-"""Line rate of the controller [baud] (:data:`runtime.drivers.motor_protocol.LINE_RATE_BAUD`)."""
 DEFAULT_TIMEOUT_S = 0.02
 DEFAULT_RETRIES = 3
 DEFAULT_POLL_S = 0.002
@@ -190,7 +188,7 @@ class MotorControllerDriver:
     """
 
     def __init__(self, port: str | serial.Serial, timeout_s: float = DEFAULT_TIMEOUT_S,
-                 retries: int = DEFAULT_RETRIES, *, baudrate: int = DEFAULT_BAUDRATE,
+                 retries: int = DEFAULT_RETRIES, *, baudrate: int = LINE_RATE_BAUD,
                  poll_s: float = DEFAULT_POLL_S):
         if not (isinstance(timeout_s, (int, float)) and timeout_s > 0):
             raise ParameterError("timeout_s", timeout_s, "must be > 0")
