@@ -22,7 +22,8 @@ logger = logging.getLogger(__name__)
 SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations",
                 "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
                 "realtime_factor", "qp_failures", "qp_failures_by_status",
-                "tracker_records_lost", "slip_detected", "slip_detected_at_s", "mu_estimate",
+                "tracker_records_lost", "slip_detected", "slip_detected_at_s", "slip_explained",
+                "mu_estimate",
                 "replans", "replan_notes", "replan_wait_s", "replan_refused", "outcome")
 
 
@@ -293,7 +294,11 @@ def cmd_calibrate_mu(args) -> int:
     from .recorder import read_log
 
     result = friction_interval([(path, read_log(path, ticks=True)) for path in args.logs]).to_dict()
-    hi = ("no upper bound (no slip in these runs)" if result["mu_high"] is None
+    n_out = len(result["unexplained_onsets"])
+    hi = ("no upper bound (no slip in these runs)" if result["mu_high"] is None and not n_out
+          else f"no upper bound (the {'slip' if n_out == 1 else f'{n_out} slips'} in these runs "
+               f"not explained by the model's tensions, not counted)"
+          if result["mu_high"] is None
           else f"mu <= {result['mu_high']:.3f} (slip onsets)")
     lo = (f"mu >= {result['mu_low']:.3f} (states held)" if result["bounded_below"] else
           f"no lower bound (no state held needed more than the lowest plausible friction, "

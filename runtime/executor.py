@@ -136,6 +136,13 @@ class Executor:
         stop, with the friction estimated at the onset in the summary."""
         self.slip_detected_at: float | None = None
         self.mu_estimate: float | None = None
+        self.slip_explained: bool | None = None
+        """Whether the detected slip is the friction's limit reached as the model sees it
+        (:attr:`runtime.slip_observer.SlipObserver.onset_explained`): then the stop turns
+        towards more margin, the onset estimates mu and the rest is re-planned with it;
+        when not (a push, a shifted weight: measured, the model's direction of more margin
+        then slid the patient further, 67.8 against 48.3 mm), the plain stop, no estimate,
+        no re-plan. None: no slip detected."""
         self.replan_on_slip = replan_on_slip and watch_slip
         """After a detected slip and its controlled stop, re-plan the rest of the task from
         the held state with the estimated friction (:mod:`runtime.replan`, in its own
@@ -364,14 +371,37 @@ class Executor:
                         slip_est = self.observer.update(t - t_plan0, p_meas,
                                                         joint_history.at(tr.t), sample_t=tr.t)
                         if slip_est.detected and not slip_stop and stop is None:
+                            explained = self.observer.onset_explained is not False
                             if self.slip_detected_at is None:
-                                self.slip_detected_at, self.mu_estimate = t, slip_est.mu_low
+                                self.slip_detected_at = t
+                                self.slip_explained = explained
+                                if explained:
+                                    self.mu_estimate = slip_est.mu_low
                             slip_stop = True
                             mu_cfg = min(mu_cfg, slip_est.mu_low)   # the margin judged with it
-                            slip_reason = (
-                                f"slip detected: {1e3 * abs(slip_est.slip_m):.1f} mm "
-                                f"(friction estimated at the onset: mu = {slip_est.mu_low:.3f}, "
-                                f"configured {self.patient.mu:g})")
+                            # what alarmed: the residual, or the raw slip's step within 30 ms
+                            # (the fit may have absorbed the slip: the residual read 0.1 mm
+                            # at a 10.6 mm step)
+                            seen_mm = 1e3 * max(abs(slip_est.slip_m), self.observer.raw_step,
+                                                self.observer.step)
+                            if explained:
+                                slip_reason = (
+                                    f"slip detected: {seen_mm:.1f} mm "
+                                    f"(friction estimated at the onset: mu = "
+                                    f"{slip_est.mu_low:.3f}, configured {self.patient.mu:g})")
+                            else:
+                                # the model's direction of more margin is not to be trusted
+                                # under what it does not know: the plain stop, no re-plan
+                                slip_reason = (
+                                    f"slip detected: {seen_mm:.1f} mm, not "
+                                    f"explained by the model's tensions "
+                                    f"({self.observer.unexplained_text()}): a push or a "
+                                    f"shifted weight?")
+                                if self.replan_refusal is None:
+                                    self.replan_refusal = (
+                                        "a slip the model's tensions do not explain is not "
+                                        "re-planned with the model: check the patient, then "
+                                        "plan from where they lie")
                             self.supervisor.request_stop(slip_reason)
                             if self._may_replan():
                                 # the worker gets ready for the relief during the stop
@@ -518,6 +548,7 @@ class Executor:
                        "slip_est_mm": None if slip_est is None else 1e3 * slip_est.slip_m,
                        "slip_sigma_mm": None if slip_est is None else 1e3 * slip_est.sigma_m,
                        "slip_detected": self.slip_detected_at is not None,
+                       "slip_explained": self.slip_explained,
                        "friction_needed": None if slip_est is None else slip_est.ratio,
                        "log_ratio_model": None if m is None else float(m[5]),
                        "log_ratio_torque": None if torque is None else torque.log_ratio,
@@ -602,7 +633,8 @@ class Executor:
         towards more no-slip margin (:class:`runtime.slip_stop.SlipStop`, along the violated
         no-slip row's gradient ``dg/dq = dg/dp (dq/dp)^-1`` at the measured state); for
         anything else the plain controlled stop."""
-        if self.relieve_on_slip and m is not None and reason == slip_reason:
+        if self.relieve_on_slip and m is not None and reason == slip_reason \
+                and self.slip_explained is not False:
             _, _, J, _, G, log_ratio, _ = m
             row = self.row_names.index("no_slip_+" if log_ratio >= 0.0 else "no_slip_-")
             try:
@@ -664,6 +696,7 @@ class Executor:
             "slip_detected": self.slip_detected_at is not None,
             "slip_detected_at_s": self.slip_detected_at,
             "mu_estimate": self.mu_estimate,
+            "slip_explained": self.slip_explained,
             "replans": len(self.replans),
             "replan_notes": [r["note"] for r in self.replans],
             "replan_wait_s": [r["wait_s"] for r in self.replans],

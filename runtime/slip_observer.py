@@ -126,6 +126,16 @@ MIN_FIT_SAMPLES = 20
 PROVEN_LAG_RECORDS = 20
 """A state held this many records ago without an alarm proves that mu is at least what it
 needed; states that need no more are slip-free too and keep the identification going [-]."""
+UNEXPLAINED_NEED_FACTOR = 1.5
+"""An alarm whose state needs more than this many times the friction of every state held
+before it (:attr:`SlipObserver.mu_low`), or whose tension ratio has the other sign than the
+held state that needed the most, is not the friction's limit reached: the model's tensions
+do not explain it (a push, a shifted weight, a tracker that lies) [-]
+(:attr:`SlipObserver.onset_explained`). At a friction slip's onset the pose jumps as the
+sheet slides and the state then needs *less* than before (measured on the virtual bed, the
+demo's scenario, seed 0: 0.80 times at 35 % of the planned friction, 0.81 at 50 %); under
+a sudden 20 N m shift of the centre of mass, 2.26 times, with the ratio's sign flipped (the
+model put the load on side 1, the sheet's true tensions on side 2)."""
 
 
 @dataclass
@@ -170,6 +180,17 @@ def cached_observation(bed: Bed) -> ca.Function:
                             sources=(__file__,), compiled=True)["observe"]
 
 
+def onset_is_explained(need: float, sign: float, mu_low: float, mu_low_sign: float) -> bool:
+    """Whether an alarm at a state needing ``need`` [-] with ``ln(T1/T2)`` of sign ``sign``
+    is the friction's limit reached, after states held up to ``mu_low`` [-] (the one that
+    needed the most with ratio sign ``mu_low_sign``; 0: none held): the state needs at most
+    :data:`UNEXPLAINED_NEED_FACTOR` times ``mu_low`` and its ratio has the same sign. With
+    nothing held yet there is nothing to compare: explained."""
+    if not mu_low > 0.0 or mu_low_sign == 0.0:
+        return True
+    return need <= UNEXPLAINED_NEED_FACTOR * mu_low and sign == mu_low_sign
+
+
 class SlipObserver:
     """Slip estimate at each tracker record for one patient (``patient_vector``) on one bed."""
 
@@ -189,6 +210,14 @@ class SlipObserver:
         self.detected_at: float | None = None
         self.mu_low = 0.0
         self.mu_at_onset: float | None = None
+        self._mu_low_sign = 0.0           # the sign of ln(T1/T2) of the state that set mu_low
+        self._onset_sign = 0.0
+        self.onset_need: float | None = None
+        """``|ln(T1/T2)| / (pi - alpha)`` of the state of the alarm [-] (None before one)."""
+        self.onset_explained: bool | None = None
+        """Whether the alarm's state is the friction's limit reached as the model sees it
+        (:data:`UNEXPLAINED_NEED_FACTOR`); None before an alarm. A slip the model does not
+        explain is answered by the plain controlled stop, not by the model's direction."""
         self._last: tuple[float, float] | None = None
         self._history: list[tuple[float, float, np.ndarray]] = []   # (t, s, x) in the window
         self.step = 0.0
@@ -204,6 +233,18 @@ class SlipObserver:
         self._recent: list[float] = []
         self.proven = 0.0
         self.rate = 0.0
+
+    def unexplained_text(self) -> str:
+        """Why the alarm is not the friction's limit reached (:attr:`onset_explained`
+        False), in words: how many times the friction held before its state needs, and
+        whether the model puts the load on the other side; empty otherwise."""
+        if self.onset_explained is not False or self.onset_need is None:
+            return ""
+        parts = [f"its state needs {self.onset_need / self.mu_at_onset:.1f} times the "
+                 f"friction held before it"] if self.mu_at_onset else []
+        if self._onset_sign != self._mu_low_sign:
+            parts.append("with the load on the other side")
+        return ", ".join(parts)
 
     def _regularised(self) -> np.ndarray:
         return self._A + 1e-9 * np.diag(np.maximum(np.diag(self._A), 1e-300))
@@ -339,8 +380,12 @@ class SlipObserver:
             if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
                 self.detected_at = t
                 self.mu_at_onset = self.mu_low
+                self.onset_need, self._onset_sign = held_ratio, direction
+                self.onset_explained = onset_is_explained(held_ratio, direction, self.mu_low,
+                                                          self._mu_low_sign)
             else:
-                self.mu_low = max(self.mu_low, held_ratio)
+                if held_ratio > self.mu_low:
+                    self.mu_low, self._mu_low_sign = held_ratio, direction
                 self._recent.append(held_ratio)
                 if len(self._recent) > PROVEN_LAG_RECORDS:
                     self.proven = max(self.proven, self._recent.pop(0))

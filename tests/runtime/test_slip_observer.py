@@ -105,7 +105,7 @@ def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, cas
     run = runs[case]
     s = run.summary
     onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
-    assert s["slip_detected"] is True
+    assert s["slip_detected"] is True and s["slip_explained"] is True
     assert 0.0 <= s["slip_detected_at_s"] - onset <= 0.05          # within five ticks
     mu_true = plan_doc["patient"]["mu"] * mu_factor
     assert s["mu_estimate"] == pytest.approx(mu_true, rel=0.10)
@@ -294,3 +294,19 @@ def test_an_operator_stop_while_re_planning_is_final(runs):
     q = np.array([r["q_cmd"] for r in run.log[-10:]])
     assert np.abs(q - q[0]).max() < 1e-12
 
+
+
+def test_an_onset_is_explained_by_the_friction_only_at_what_was_held_and_on_its_side():
+    """The friction's limit reached: the alarm's state needs at most UNEXPLAINED_NEED_FACTOR
+    times the friction held before it, with the tension ratio's sign of the state that
+    needed the most (a friction slip's pose jump lowers the need: 0.78-1.00 times measured
+    over 90 onsets; a push's alarm needed 1.86-2.38 times, or the model put the load on the
+    other side). Nothing held yet: nothing to compare, explained."""
+    from runtime.slip_observer import UNEXPLAINED_NEED_FACTOR, onset_is_explained
+
+    assert onset_is_explained(0.08, -1.0, 0.10, -1.0)
+    assert onset_is_explained(UNEXPLAINED_NEED_FACTOR * 0.1, 1.0, 0.1, 1.0)
+    assert not onset_is_explained(UNEXPLAINED_NEED_FACTOR * 0.1 + 1e-9, 1.0, 0.1, 1.0)
+    assert not onset_is_explained(0.197, 1.0, 0.087, 1.0)
+    assert not onset_is_explained(0.05, 1.0, 0.087, -1.0)       # the other side
+    assert onset_is_explained(0.3, 1.0, 0.0, 0.0)               # nothing held yet

@@ -177,3 +177,35 @@ def test_an_operators_stop_during_the_turn_towards_margin_does_not_cut_it(plan_d
     travel = np.ptp(commands(run)[stop_at(run):], axis=0)
     relief_travel = np.ptp(commands(uncut_run)[stop_at(uncut_run):], axis=0)
     assert travel[0] == pytest.approx(relief_travel[0], rel=0.05)     # arm 1, the whole relief
+
+
+@pytest.mark.slow
+def test_a_slip_the_model_does_not_explain_is_stopped_plainly_not_estimated_nor_replanned(
+        plan_doc, monkeypatch):
+    """A sudden 5 cm shift of the centre of mass (20 N m) on a patient 10 % smaller, the
+    friction as planned: the pose jumps, the sheet slides, the observer alarms at a state
+    that needs 2.3 times the friction held before it, with the model's load on the other
+    side than the true one. The model's direction of more margin is then wrong: taken as a
+    friction slip (the observer's verdict forced), the stop towards it slid the patient to
+    67.8 mm, the plain stop 48.3 mm (measured). So: the plain stop, no friction estimate
+    (the true friction is the planned one), no re-plan, the reason said."""
+    import runtime.slip_observer as so
+    from runtime.sim.scenario import Disturbance
+
+    push = Disturbance("com_shift", t_start=3.0, duration=0.5, moment_nm=20.0, shift_m=0.05)
+    sc = dataclasses.replace(Scenario.demo(), a_factor=0.9, b_factor=0.9, disturbances=(push,))
+    run = execute_on_virtual_bed(plan_doc, sc)
+    plain = execute_on_virtual_bed(plan_doc, sc, relieve_on_slip=False)
+    s = run.summary
+    assert s["slip_detected"] is True and s["slip_explained"] is False
+    assert s["mu_estimate"] is None and s["replans"] == 0 and s["outcome"] == "stopped"
+    assert "not explained by the model's tensions" in s["halt_reason"]
+    assert "a push or a shifted weight" in s["halt_reason"]
+    assert "not re-planned" in s["replan_refused"]
+    assert s["limit_violations"] == 0
+    assert "relieving" not in [r["state"] for r in run.log]
+    assert s["max_slip_mm"] == pytest.approx(plain.summary["max_slip_mm"], abs=0.5)
+    monkeypatch.setattr(so, "onset_is_explained", lambda *args: True)
+    as_friction = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
+    assert as_friction.summary["slip_explained"] is True
+    assert as_friction.summary["max_slip_mm"] > s["max_slip_mm"] + 10.0
