@@ -13,7 +13,12 @@ centre of mass far off, moves the body by a force the model does not see, so a s
 causes is taken for an onset at a smaller friction: measured by a hostile test, a run with
 a 0.3 m shift of the centre of mass (true mu 0.2) gave ``mu <= 0.160``, a 200 N m push the
 same. The error is on the safe side (a lower mu plans more cautiously), but such a run says
-nothing about the sheet: leave it out of the calibration.
+nothing about the sheet. The executor tells such an onset (its log's ``slip_explained``
+false from the detection on: the alarm's state needed far more friction than any held
+before it, or the model put the load on the other side, :mod:`runtime.slip_observer`):
+its onset is then no estimate and no upper bound, and is named in a warning; the states
+held before it still bound mu from below. A log of an executor before that field counts
+every onset.
 """
 
 from __future__ import annotations
@@ -57,9 +62,10 @@ class FrictionInterval:
     """``mu_low`` (every run's held states; 0 without one), ``mu_high`` (None without an
     onset), both widened by :data:`MEASUREMENT_TOLERANCE`, ``mu_estimate`` (the mean of the
     onsets' estimates, None without one), ``runs``,
-    ``onsets`` (per run with slip: the file and its estimate), the patient's fingerprint; all
-    mu dimensionless. :attr:`bounded_below`: whether ``mu_low`` says anything (at least
-    :data:`MU_LOWEST`)."""
+    ``onsets`` (per run with slip: the file and its estimate), ``unexplained`` (the onsets
+    left out: the file and the time of a slip the model's tensions did not explain), the
+    patient's fingerprint; all mu dimensionless. :attr:`bounded_below`: whether ``mu_low``
+    says anything (at least :data:`MU_LOWEST`)."""
 
     mu_low: float
     mu_high: float | None
@@ -69,6 +75,7 @@ class FrictionInterval:
     onsets: list[dict] = field(default_factory=list)
     patient_id: str | None = None
     """The patient's id, as the runs name it (None: the runs name none)."""
+    unexplained: list[dict] = field(default_factory=list)
 
     @property
     def bounded_below(self) -> bool:
@@ -79,7 +86,8 @@ class FrictionInterval:
                 "mu_high": self.mu_high, "mu_estimate": self.mu_estimate,
                 "runs": self.runs, "patient_fingerprint": self.patient_fingerprint,
                 "patient_id": self.patient_id,
-                "onsets": self.onsets, "tolerance": MEASUREMENT_TOLERANCE,
+                "onsets": self.onsets, "unexplained_onsets": self.unexplained,
+                "tolerance": MEASUREMENT_TOLERANCE,
                 "source": "calibrated from run logs"}
 
 
@@ -168,7 +176,7 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
         raise DataError(f"the logs are of different patients by their ids: {names}",
                         hint="calibrate one patient at a time")
     mu_low = 0.0
-    onsets = []
+    onsets, unexplained = [], []
     for path, log in logs:
         _check_detection_flags(path, log)
         needed = [r.get("friction_needed") for r in log]
@@ -192,6 +200,16 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
                                "below any plausible patient's (%g): a push, or a corrupted "
                                "log? check the run before using its estimate", where,
                                max(upto), MU_LOWEST)
+            explained = log[detected].get("slip_explained", True)
+            if explained not in (True, False):
+                raise DataError(f"{where}: slip_explained is {explained!r}, not true or false",
+                                hint="the log is corrupted")
+            if explained is False:
+                logger.warning("%s: a slip the model's tensions did not explain (a push or a "
+                               "shifted weight?): its onset is not counted as a friction "
+                               "estimate", where)
+                unexplained.append({"log": str(path), "t_s": log[detected].get("t")})
+                continue
             onsets.append({"log": str(path), "t_s": log[detected].get("t"), "mu": max(upto)})
     mu_high = min((o["mu"] for o in onsets), default=None)
     estimate = sum(o["mu"] for o in onsets) / len(onsets) if onsets else None
@@ -204,4 +222,4 @@ def friction_interval(logs: list[tuple[str | Path, list[dict]]]) -> FrictionInte
     mu_high = None if mu_high is None else mu_high * (1.0 + tol)
     return FrictionInterval(float(mu_low), mu_high, estimate, len(logs),
                             next(iter(fingerprints.values())), onsets,
-                            next(iter(named), None))
+                            next(iter(named), None), unexplained)

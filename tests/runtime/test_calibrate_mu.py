@@ -203,3 +203,36 @@ def test_a_log_whose_measurements_cannot_give_the_friction_is_refused(logs, tmp_
     # the text of a run held throughout: no upper bound, said once
     code, out, _ = _json(["calibrate-mu", str(logs[0])], capsys)
     assert code == 0 and "no upper bound (no slip in these runs)" in out and "mu <=" not in out
+
+
+@pytest.mark.slow
+def test_an_onset_the_model_did_not_explain_is_no_estimate(logs, tmp_path, capsys):
+    """A run whose slip the executor found unexplained by the model's tensions (a push, a
+    shifted weight: ``slip_explained`` false from the detection on) says nothing of the
+    sheet: its onset is neither an estimate nor an upper bound, and is named in a warning;
+    its held states still bound mu from below. A value that is neither true nor false is a
+    corrupted log (exit 2)."""
+    records = [json.loads(line) for line in logs[1].read_text().splitlines()]
+    assert all(r["slip_explained"] is (True if r["slip_detected"] else None) for r in records)
+    code, out, err = _json(["calibrate-mu", str(logs[1]), "--json"], capsys)
+    counted = json.loads(out)
+    assert code == 0 and len(counted["onsets"]) == 1
+
+    def unexplained(r):
+        if r["slip_detected"]:
+            r["slip_explained"] = False
+
+    pushed = _edited(logs[1], tmp_path, "pushed.jsonl", unexplained)
+    code, out, err = _json(["calibrate-mu", str(pushed), "--json"], capsys)
+    r = json.loads(out)
+    assert code == 0 and r["onsets"] == [] and r["mu_high"] is None and r["mu_estimate"] is None
+    assert r["mu_low"] == pytest.approx(counted["mu_low"])
+    assert "did not explain" in err and "not counted as a friction estimate" in err
+    assert r["unexplained_onsets"] == [{"log": str(pushed), "t_s": records[next(
+        i for i, x in enumerate(records) if x["slip_detected"])]["t"]}]
+    code, out, err = _json(["calibrate-mu", str(pushed)], capsys)
+    assert code == 0 and "no upper bound (the slip in these runs not explained by the model" in out
+    garbled = _edited(logs[1], tmp_path, "garbled.jsonl",
+                      lambda r: r.update(slip_explained="yes") if r["slip_detected"] else None)
+    code, out, err = _json(["calibrate-mu", str(garbled)], capsys)
+    assert code == 2 and out == "" and "slip_explained is 'yes', not true or false" in err
