@@ -19,8 +19,9 @@ smaller than entered or a centre of mass off (smooth in the tilt), and the sheet
 whose antisymmetric part is ``c (T1 L1 - T2 L2) / 2`` with the free lengths ``L_i``, the
 tensions ``T_i`` of the measured state and an unknown compliance ``c``
 (:mod:`planner.model.forward`). The observer identifies it as ``s_bias = c_1 phi + c_2
-(T1 L1 - T2 L2) / 2`` (least squares) while slip is physically impossible — while the
-tension ratio is below what the lowest plausible friction :data:`MU_FLOOR` holds,
+(T1 L1 - T2 L2) / 2`` (least squares, the compliance ``c_2`` within
+``[0, SHEET_COMPLIANCE_MAX]``) while slip is physically impossible — while the tension ratio
+is below what the lowest plausible friction :data:`MU_FLOOR` holds,
 ``|ln(T1/T2)| <= MU_FLOOR (pi - alpha)``, or below what a state held
 :data:`PROVEN_LAG_RECORDS` ago without an alarm needed — and then runs a two-sided CUSUM
 and a jump test on the residual ``r = s - s_bias``, a step test on ``s`` with the
@@ -116,6 +117,18 @@ same runs' records: 7.8-9.0 mm (median per patient size; 10.1 at most) at half, 
 statistic reached 1.9 mm, the alarm level with the demo's tracker noise 2.4 mm; with the
 tracker's noise doubled, 3.9 mm against 4.0 (60 runs; one alarm with three standard
 deviations)."""
+SHEET_COMPLIANCE_MAX = 1.0 / 5000.0
+"""The largest compliance ``1 / EA`` [1/N] the mismatch fit may give the sheet (its second
+coefficient; at least 0): a sheet of 5 kN axial stiffness, whose most loaded segment on the
+default turn stretches about 12 % (the virtual bed's default 20 kN: 3 %). Found in session
+21: unbounded, the fit took 0.0018-0.0035 1/N (36-70 times the plant's), its stretch
+regressor ``(T1 L1 - T2 L2) / 2`` growing with the winding as a slide does, and a sheet
+whose kinetic friction equals its static one slid 30-40 mm unseen at 10-25 % of the planned
+friction (below :data:`MU_FLOOR` the fit never stops), the pose check stopping it. Bounded:
+those slides detected 80-120 ms after the onset, 13-18 mm of slip; on the virtual bed sheets
+of 5.5 to 8 kN (softer than the bound allows for, they run until the pose check stops them
+at 15 mm) and 10 and 20 kN, with the tracker's noise as the demo's and doubled, raised no
+alarm (36 runs), nor did the benchmark's 200 seeded runs without slip."""
 MIN_NOISE_M = 0.0001
 """Floor of the measurement noise estimate [m]."""
 NOISE_MEMORY_RECORDS = 200
@@ -260,6 +273,18 @@ class SlipObserver:
         r0, r1 = float(rhs[0]), float(rhs[1])
         return np.array([(d * r0 - b * r1) / det, (a * r1 - c * r0) / det])
 
+    def _fit(self) -> np.ndarray:
+        """The mismatch model's coefficients ``c`` (least squares on the records seen), the
+        sheet's compliance ``c_2`` held within ``[0, SHEET_COMPLIANCE_MAX]``: where the
+        unconstrained fit leaves that range, ``c_2`` at the bound and ``c_1`` fitted alone."""
+        c = self._solve(self._b)
+        hi = SHEET_COMPLIANCE_MAX
+        if 0.0 <= c[1] <= hi:
+            return c
+        c1 = min(max(float(c[1]), 0.0), hi)
+        A = self._regularised()
+        return np.array([(float(self._b[0]) - float(A[0, 1]) * c1) / float(A[0, 0]), c1])
+
     def _slide(self, direction: float) -> float:
         """The slide test's statistic [m]: over the history (the records of the last
         :data:`SLIDE_WINDOW_S`, at least ``2 m`` of them), the mean of the last ``m =``
@@ -335,7 +360,7 @@ class SlipObserver:
             self._b += x * s
             self._syy += s * s
             self._n += 1
-            self.c = self._solve(self._b)
+            self.c = self._fit()
             if self._n >= MIN_FIT_SAMPLES:   # residual variance from the running sums
                 var = (self._syy - 2 * self.c @ self._b + self.c @ self._A @ self.c) / self._n
                 self.sigma = max(MIN_SIGMA_M, math.sqrt(max(var, 0.0)))

@@ -310,3 +310,46 @@ def test_an_onset_is_explained_by_the_friction_only_at_what_was_held_and_on_its_
     assert not onset_is_explained(0.197, 1.0, 0.087, 1.0)
     assert not onset_is_explained(0.05, 1.0, 0.087, -1.0)       # the other side
     assert onset_is_explained(0.3, 1.0, 0.0, 0.0)               # nothing held yet
+
+
+def test_the_fit_holds_the_sheets_compliance_within_its_bounds(bed, patient):
+    """The mismatch fit's second coefficient, the sheet's compliance [1/N], stays within
+    [0, SHEET_COMPLIANCE_MAX]; where the unconstrained least squares leave that range it
+    sits at the bound and the first coefficient is fitted alone."""
+    import runtime.slip_observer as so
+
+    obs = so.SlipObserver(bed, patient.vector())
+    obs._A = np.array([[2.0, 10.0], [10.0, 400.0]])
+    c_free = np.array([0.1, 0.01])                      # 0.01 1/N: a 100 N sheet
+    obs._b = obs._A @ c_free
+    c = obs._fit()
+    assert c[1] == so.SHEET_COMPLIANCE_MAX
+    assert c[0] == pytest.approx((obs._b[0] - 10.0 * c[1]) / 2.0, rel=1e-6)
+    obs._b = obs._A @ np.array([0.1, -0.001])           # a negative compliance
+    assert obs._fit()[1] == 0.0
+    inside = np.array([0.1, 0.5 * so.SHEET_COMPLIANCE_MAX])
+    obs._b = obs._A @ inside
+    assert obs._fit() == pytest.approx(inside, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_a_slide_the_stretch_fit_would_absorb_is_seen(plan_doc, monkeypatch):
+    """Kinetic friction equal to static at 20 % of the planned friction: the sheet slides
+    on smoothly from early in the turn, below MU_FLOOR, where the mismatch fit never stops.
+    With the sheet's compliance unbounded, the fit's stretch term, which grows with the
+    winding as the slide does, absorbed the slide (measured: 0.0035 1/N, 70 times the
+    plant's): not detected, the pose check stopped it at 33 mm. Bounded: detected about
+    0.1 s after the onset, 10 mm in all."""
+    import runtime.slip_observer as so
+
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.2, mu_kinetic_factor=1.0)
+    run = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["slip_detected"] is True and s["slip_explained"] is True
+    assert 0.0 < s["slip_detected_at_s"] - onset < 0.15
+    assert s["max_slip_mm"] < 15.0 and s["limit_violations"] == 0
+    monkeypatch.setattr(so, "SHEET_COMPLIANCE_MAX", math.inf)
+    unbounded = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False).summary
+    assert unbounded["slip_detected"] is False and unbounded["max_slip_mm"] > 25.0
+    assert "tracking error" in unbounded["halt_reason"]
