@@ -59,6 +59,7 @@ from .slip_stop import SlipStop
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
 from .tick_model import cached_tick_function
 from .torque_ratio import torque_log_ratio
+from .tracker_watch import TrackerFollowWatch
 
 CORRECTION_GAIN = 0.05
 """Fraction of the saturated error corrected per tick (an integral gain of 5/s at 100 Hz;
@@ -315,6 +316,7 @@ class Executor:
         # the encoders' readings: the joints at a tracker record's time (as far back as the
         # supervisor lets a record be old) and the measured velocity
         joint_history = JointHistory(history_length(self.supervisor.cfg.tracker_timeout_s, dt))
+        tracker_watch = TrackerFollowWatch()    # a tracker that no longer follows the body
         joint_history.add(enc.t, q_meas0)
         stop: ControlledStop | None = None
         stop_t0 = 0.0
@@ -365,12 +367,18 @@ class Executor:
                     p_meas, beta, J, g0, G, log_ratio, edge_distance = m
                     # judged with the configured mu (no factor of safety)
                     margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
-                    if self.observer is not None:
+                    frozen = tracker_watch.update(tr, joint_history.at(tr.t), J)
+                    if frozen and not self.supervisor.stop_requested:
+                        self.supervisor.request_stop(frozen)
+                    if self.observer is not None and not frozen:
                         # the joints of the tracker record's own time (it is older than
                         # this tick's encoders by the tracker's latency)
                         slip_est = self.observer.update(t - t_plan0, p_meas,
                                                         joint_history.at(tr.t), sample_t=tr.t)
-                        if slip_est.detected and not slip_stop and stop is None:
+                        # (not while the tracker's reading stands still as the joints
+                        # move the body: a tracker off the chest reads as slip)
+                        if slip_est.detected and not slip_stop and stop is None \
+                                and not tracker_watch.doubtful:
                             explained = self.observer.onset_explained is not False
                             if self.slip_detected_at is None:
                                 self.slip_detected_at = t

@@ -48,12 +48,14 @@ STOPS = {
              (0.0, 0.05)),
     "margin": (dict(supervisor=SupervisorConfig(min_margin=0.2)), None, ("margin",), (0.5, 6.0)),
     "operator": (dict(tick_hook=_after(1.5, _operator)), None, ("operator stop",), (1.49, 1.51)),
-    # the turn goes on while the lying tracker says the patient stays: the pose check sees
-    # the body "left behind" (the slip observer must not take it for slip and re-plan)
-    # (a tracker that lies: fallen off the chest onto the mattress, it goes on sending the
-    # pose of that instant, each record with a fresh time: nothing stale to see)
+    # the turn goes on while the lying tracker says the patient stays: its reading stands
+    # still while the joints move the body (runtime.tracker_watch; the slip observer must
+    # not take it for slip and re-plan); before that watch, the pose check saw the body
+    # "left behind" a second later (a tracker that lies: fallen off the chest onto the
+    # mattress, it goes on sending the pose of that instant, each record with a fresh time:
+    # nothing stale to see; noise-free here, so its readings repeat exactly)
     "frozen tracker": ({}, Scenario(tracker_freeze_at_s=2.0),
-                       ("tracking error", "tracker off the chest"), (2.0, 3.5)),
+                       ("tracker repeating itself", "fallen off the chest"), (2.0, 2.5)),
 }
 MOVING = ("tracker", "following", "margin", "operator", "frozen tracker")
 """The stops that begin while the joints move."""
@@ -100,9 +102,9 @@ def test_breach_ends_in_controlled_stop_with_reason(name, stop_runs, plan_doc):
 
 @pytest.mark.slow
 def test_a_lying_tracker_ends_in_the_stop_not_in_a_re_plan(stop_runs):
-    """The frozen tracker's run: the pose check stops it; the patient did not slip (the
-    virtual bed's truth) and the slip observer did not say so, so no relief move and no
-    re-plan were made from a pose the tracker invented."""
+    """The frozen tracker's run: the watch of its following (runtime.tracker_watch) stops
+    it; the patient did not slip (the virtual bed's truth) and the slip observer did not
+    say so, so no relief move and no re-plan were made from a pose the tracker invented."""
     _, bed, res = stop_runs("frozen tracker")
     s = res.summary
     assert s["outcome"] == "stopped" and s["halted"]
@@ -113,14 +115,15 @@ def test_a_lying_tracker_ends_in_the_stop_not_in_a_re_plan(stop_runs):
 
 @pytest.mark.parametrize("text, words, window", [
     ("[tracker]\nnoise_pos_m = 0.0005\nnoise_phi_deg = 0.1\nfreeze_at_s = 2.0\n",
-     ("tracking error", "tracker off the chest"), (2.0, 3.5)),
+     ("tracker not following the body", "fallen off the chest"), (2.0, 2.6)),
     ("[motors]\nstall_at_s = 2.0\nstall_joint = 1\n", ("following error on joint 1",),
      (2.0, 3.0))], ids=["frozen tracker", "stalled motor"])
 def test_cradle_execute_stops_a_lying_tracker_and_a_stalled_motor(turn_plan_file, tmp_path,
                                                                   text, words, window):
     """The same through the command line: a scenario whose tracker freezes 2 s into the
-    turn (``[tracker] freeze_at_s``: the pose check stops it about a second later, naming
-    the tracker as a possible cause), or whose arm motor 1 stalls then (``[motors]
+    turn (``[tracker] freeze_at_s``: its reading, noisy, stands still while the joints
+    move the body, and the bed stops within 0.6 s, naming the tracker; the pose check
+    stopped it a second later before, runtime.tracker_watch), or whose arm motor 1 stalls then (``[motors]
     stall_at_s``: the following-error check); exit 5, nothing slipped, no slip seen, no
     re-plan."""
     import contextlib
