@@ -41,8 +41,10 @@ from .interface import TrackerSample
 
 WINDOW_S = 0.3
 """The records compared [s] (15 of the 50 Hz tracker)."""
-MIN_RECORDS = 10
-"""Fewest records in the window for a verdict [-]."""
+MIN_RECORDS = 5
+"""Fewest records in the window for a verdict [-] (a 20 Hz tracker has 6 or 7 in it)."""
+MIN_SPAN_S = 0.2
+"""Shortest time the window's records must span for a verdict [s]."""
 POSITION_SCALE_M = 0.005
 """5 mm of the body's motion count as much as :data:`ANGLE_SCALE_RAD` of its turning."""
 ANGLE_SCALE_RAD = math.radians(1.0)
@@ -163,6 +165,9 @@ class TrackerFollowWatch:
             return None
         ts = np.array([r[0] for r in recs])
         span = ts[-1] - ts[0]
+        if span < MIN_SPAN_S - 1e-9:
+            self.still, self.last = 0, None
+            return None
         slope = least_squares_slope(ts, np.array([r[1] for r in recs]))
         joints, seen = motion_measure(by_joints), motion_measure(slope * span)
         self.last = (joints, seen)

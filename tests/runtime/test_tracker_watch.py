@@ -113,3 +113,25 @@ def test_a_record_seen_twice_or_not_finite_changes_nothing():
     for k in range(MIN_RECORDS + 2):
         assert watch.update(TrackerSample(0.04 + k * DT, 0.0, 0.0, 0.0), turning(k * DT),
                             np.zeros((4, 4))) is None
+
+
+def test_a_slower_tracker_is_watched_too():
+    """A 20 Hz tracker has six or seven records in the window (found in session 21: with
+    ten required, the watch gave no verdict at 20 Hz, and the observer took the frozen
+    reading for slip): frozen, it is told within 0.6 s; followed, never."""
+    dt = 0.05
+    rng = np.random.default_rng(3)
+    for frozen_at, expect in ((1.0, True), (None, False)):
+        watch = TrackerFollowWatch()
+        reason = None
+        for k in range(100):
+            t = k * dt
+            phi = RATE * (t if frozen_at is None else min(t, frozen_at))
+            reason = watch.update(TrackerSample(t, rng.normal(0, 5e-4), rng.normal(0, 5e-4),
+                                                phi + rng.normal(0, math.radians(0.1))),
+                                  turning(t), J)
+            if reason:
+                break
+        assert (reason is not None) is expect
+        if expect:
+            assert t < frozen_at + 0.6 and reason.startswith("tracker not following the body")
