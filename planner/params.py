@@ -139,9 +139,34 @@ class _Params:
             else:
                 raise ParameterError(f"{source}.{key}", value,
                                      f"unknown key; known keys: {', '.join(sorted(names))}")
-        obj = cls(**kwargs)
-        obj.check_plausible()
+        try:
+            obj = cls(**kwargs)
+            obj.check_plausible()
+        except ParameterError as exc:
+            field = exc.name.rsplit(".", 1)[-1]
+            if field not in cls._angle_fields or f"{field}_deg" not in data:
+                raise
+            raise cls._as_typed_in_degrees(exc, field, data[f"{field}_deg"]) from None
         return obj
+
+    @classmethod
+    def _as_typed_in_degrees(cls, exc: ParameterError, field: str, typed) -> ParameterError:
+        """``exc`` about angle ``field``, which was given as ``<field>_deg = typed``, said
+        of what was typed: its key and value, and a plausible range in degrees (found by a
+        hostile test: ``theta_max_deg = 1000`` was refused as ``limits.theta_max =
+        17.453292519943297``, a number the user never wrote)."""
+        reason = exc.reason
+        degrees = re.search(r"\(([^ ]+) to ([^ ]+) in degrees\)", reason)
+        if reason.startswith("implausible") and degrees:   # (check_plausible's wording)
+            mistake = reason.rsplit("(", 1)[-1].rstrip(")")
+            reason = (f"implausible: expected {degrees.group(1)} to {degrees.group(2)} deg"
+                      f"{cls._rate_suffix(field)} ({mistake})")
+        return ParameterError(f"{exc.name}_deg", typed, reason)
+
+    @staticmethod
+    def _rate_suffix(field: str) -> str:
+        """``/s``, ``/s^2``, ``/s^3`` for a rate, acceleration or jerk field, else ""."""
+        return {"rate": "/s", "acc": "/s^2", "jerk": "/s^3"}.get(field.split("_")[-1], "")
 
     _prefix = "parameters"
     _plausible: dict[str, tuple[float, float]] = {}
@@ -508,8 +533,10 @@ class Limits(_Params):
             raise ParameterError("limits.alpha_max", self.alpha_max,
                                  f"need 0 < alpha_min ({self.alpha_min:.4g}) < alpha_max < pi")
         if not self.theta_min < self.theta_max:
+            self.check_plausible()     # a unit mistake named first, as for alpha
             raise ParameterError("limits.theta_max", self.theta_max,
-                                 f"must exceed theta_min = {self.theta_min:.4g}")
+                                 f"must exceed theta_min = {self.theta_min:.4g} rad "
+                                 f"({math.degrees(self.theta_min):.4g} deg)")
 
 
 def _limit_unit(name: str) -> str:

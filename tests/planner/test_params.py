@@ -206,7 +206,10 @@ def test_limits_alpha_and_theta_order():
         Limits(alpha_min=1.5, alpha_max=1.0)
     with raises_param("limits.alpha_max", "180 in degrees"):     # beyond pi: named as a range
         Limits(alpha_max=3.5)
-    with raises_param("limits.theta_max", "theta_min"):
+    with raises_param("limits.theta_max", "must exceed theta_min = 1.571 rad (90 deg)"):
+        Limits(theta_min=math.pi / 2, theta_max=math.pi / 2)
+    # an inverted range whose end is implausible is named for its unit mistake first
+    with raises_param("limits.theta_min", "10 to 90 in degrees"):
         Limits(theta_min=2.0, theta_max=1.0)
 
 
@@ -284,12 +287,12 @@ def test_from_mapping_needs_a_table():
     (Limits, {"theta_rate": 20}, "limits.theta_rate", ["degrees given as radians", "theta_rate_deg"]),
     (Limits, {"theta_max": 160}, "limits.theta_max", ["degrees given as radians"]),
     # found by a hostile test: both were accepted, the arm range opened to 0.35 or 178 deg
-    (Limits, {"theta_min_deg": 0.349}, "limits.theta_min",
-     ["radians given as degrees", "theta_min = 0.349", "theta_min_deg = 20", "10 to 90 in degrees"]),
+    (Limits, {"theta_min_deg": 0.349}, "limits.theta_min_deg",
+     ["radians given as degrees", "theta_min = 0.349", "theta_min_deg = 20", "10 to 90 deg"]),
     (Limits, {"theta_max": 3.1}, "limits.theta_max", ["90 to 170 in degrees"]),
-    (Limits, {"alpha_min_deg": 0.436}, "limits.alpha_min",
-     ["radians given as degrees", "alpha_min = 0.436", "alpha_min_deg = 25", "2.5 to 180 in degrees"]),
-    (Limits, {"alpha_max_deg": 1.745}, "limits.alpha_max", ["radians given as degrees"]),
+    (Limits, {"alpha_min_deg": 0.436}, "limits.alpha_min_deg",
+     ["radians given as degrees", "alpha_min = 0.436", "alpha_min_deg = 25", "2.5 to 180 deg"]),
+    (Limits, {"alpha_max_deg": 1.745}, "limits.alpha_max_deg", ["radians given as degrees"]),
     (Limits, {"alpha_max": 100}, "limits.alpha_max", ["degrees given as radians"]),
     (Limits, {"alpha_min": 25}, "limits.alpha_min", ["degrees given as radians"]),
     (Limits, {"factor_of_safety": 50}, "limits.factor_of_safety", ["1 to 10"]),
@@ -362,3 +365,21 @@ def test_limits_less_conservative_than_the_defaults_are_each_named():
     # given in degrees already: no hint to write the _deg key
     (line,) = Limits.from_mapping({"theta_rate_deg": 200}).less_conservative()
     assert "200 deg/s" in line and "_deg =" not in line
+
+
+@pytest.mark.parametrize("key, typed, words", [
+    ("theta_max_deg", 1000, "implausible: expected 90 to 170 deg (a mistyped value?)"),
+    ("theta_max_deg", 2.6, "radians given as degrees? write theta_max = 2.6"),
+    ("theta_rate_deg", 1e6, "deg/s"),
+    ("gamma_rate_deg", -5, "must be > 0"),
+    ("alpha_max_deg", 1.745, "write alpha_max = 1.745 or alpha_max_deg = 100")])
+def test_an_angle_typed_in_degrees_is_refused_as_typed(key, typed, words):
+    """Found by a hostile test: ``theta_max_deg = 1000`` was refused as ``limits.theta_max
+    = 17.453292519943297`` with a range in radians: the error names the key and the value
+    as typed, and the range in degrees."""
+    with pytest.raises(ParameterError) as info:
+        Limits.from_mapping({key: typed}, source="limits.toml")
+    err = info.value
+    assert err.name == f"limits.{key}" and err.value == typed
+    assert words in err.reason
+    assert "rad" not in err.reason.replace("radians", "")
