@@ -367,7 +367,12 @@ class Executor:
                     p_meas, beta, J, g0, G, log_ratio, edge_distance = m
                     # judged with the configured mu (no factor of safety)
                     margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
-                    frozen = tracker_watch.update(tr, joint_history.at(tr.t), J)
+                    try:          # dp/dq: the QP's and the tracker watch's
+                        J_pq = np.linalg.inv(J)
+                    except np.linalg.LinAlgError:
+                        J_pq = None
+                    frozen = None if J_pq is None else tracker_watch.update(
+                        tr, joint_history.at(tr.t), J_pq)
                     if frozen and not self.supervisor.stop_requested:
                         self.supervisor.request_stop(frozen)
                     if self.observer is not None and not frozen:
@@ -425,7 +430,8 @@ class Executor:
                     # (a relief move is fed forward: :meth:`_start_relief`)
                     if m is not None and self.mode != "open" and relief != "moving":
                         e_sat = saturate(p_ref - p_meas)
-                        J_pq = np.linalg.inv(J)
+                        if J_pq is None:
+                            J_pq = np.linalg.inv(J)     # singular: raises, as it did
                         if self.mode == "qp":
                             # no joint corrected faster than it can brake with what the plan
                             # leaves free of its acceleration

@@ -15,11 +15,12 @@ So, over the tracker records of the last :data:`WINDOW_S` (each with the joints 
 its own time, :class:`runtime.joint_history.JointHistory`), the reading's motion — the
 least-squares slope of ``(x, y, phi)`` times the window, so that its noise averages out — is
 compared with the motion the joints made, by the model's Jacobian ``dp = (dq/dp)^-1 dq``
-(the tick function's, :mod:`runtime.tick_model`), both in one measure, ``|(dx, dy)| /``
-:data:`POSITION_SCALE_M` ``+ |dphi| /`` :data:`ANGLE_SCALE_RAD` combined as a Euclidean
-norm. Where the joints moved the body by at least :data:`MIN_MOTION` of it and the reading
-by less than :data:`STILL_FRACTION` of that and less than :data:`STILL_MAX`, for
-:data:`HOLD_RECORDS` records in a row, the tracker no longer follows the body.
+(the tick function's, :mod:`runtime.tick_model`; the executor inverts it once a tick), both
+in one measure, :func:`motion_measure`: ``|(dx, dy)| /`` :data:`POSITION_SCALE_M` and
+``|dphi| /`` :data:`ANGLE_SCALE_RAD` combined as a Euclidean norm. Where the joints moved
+the body by at least :data:`MIN_MOTION` of it and the reading by less than
+:data:`STILL_FRACTION` of that and less than :data:`STILL_MAX`, for :data:`HOLD_RECORDS`
+records in a row, the tracker no longer follows the body.
 
 Measured, over 0.3 s windows, the default turn at 1.7 deg and 1.7 mm per window: a frozen
 reading moved 0.13-1.0 mm and 0.00-0.21 deg (about 0.1 of the measure); a slipping patient's
@@ -78,15 +79,57 @@ def motion_measure(dp: np.ndarray) -> float:
                             dp[2] / ANGLE_SCALE_RAD))
 
 
-def least_squares_slope(t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The least-squares slope of each column of ``y`` (n x k) over the times ``t`` (n)
-    [units of y per s]: ``sum (t - mean t)(y - mean y) / sum (t - mean t)^2``; zero when
-    the times do not spread."""
-    dt = t - t.mean()
-    den = float(dt @ dt)
-    if not den > 0.0:
-        return np.zeros(y.shape[1])
-    return (dt @ (y - y.mean(axis=0))) / den
+class WindowSlope:
+    """The least-squares slope of ``(x, y, phi)`` over a sliding window of records [per s],
+    ``(sum d y - sum d sum y / n) / (sum d^2 - (sum d)^2 / n)`` with ``d`` the time from an
+    anchor, from running sums (a record added and one dropped cost a few operations: the 15
+    records of a window summed afresh each time took 20 us, a NumPy fit more). The sums are
+    recomputed, from a new anchor, every :data:`REANCHOR_S`, so that rounding does not
+    accumulate."""
+
+    REANCHOR_S = 5.0
+
+    def __init__(self):
+        self._anchor = 0.0
+        self._n = 0
+        self._s = [0.0] * 8          # sum d, sum d^2, sum y (3), sum d y (3)
+
+    def _add(self, t: float, row: tuple[float, float, float], sign: float) -> None:
+        d = t - self._anchor
+        s = self._s
+        s[0] += sign * d
+        s[1] += sign * d * d
+        for j in range(3):
+            s[2 + j] += sign * row[j]
+            s[5 + j] += sign * d * row[j]
+        self._n += 1 if sign > 0 else -1
+
+    def refresh(self, records) -> None:
+        """Sums afresh over ``records`` (``(t, row, ...)``), anchored at the first."""
+        self._anchor = records[0][0] if records else 0.0
+        self._n, self._s = 0, [0.0] * 8
+        for r in records:
+            self._add(r[0], r[1], 1.0)
+
+    def add(self, t: float, row: tuple[float, float, float]) -> None:
+        self._add(t, row, 1.0)
+
+    def drop(self, t: float, row: tuple[float, float, float]) -> None:
+        self._add(t, row, -1.0)
+
+    def needs_refresh(self, t: float) -> bool:
+        return t - self._anchor > self.REANCHOR_S
+
+    def slope(self) -> tuple[float, float, float]:
+        """The slope of each of the three columns; zeros when the times do not spread."""
+        n, s = self._n, self._s
+        if n < 2:
+            return (0.0, 0.0, 0.0)
+        den = s[1] - s[0] * s[0] / n
+        if not den > 0.0:
+            return (0.0, 0.0, 0.0)
+        return ((s[5] - s[0] * s[2] / n) / den, (s[6] - s[0] * s[3] / n) / den,
+                (s[7] - s[0] * s[4] / n) / den)
 
 
 class TrackerFollowWatch:
@@ -94,11 +137,12 @@ class TrackerFollowWatch:
     :meth:`update` once per tick."""
 
     def __init__(self):
-        self._records: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self._records: deque[tuple[float, tuple[float, float, float], np.ndarray]] = deque()
+        self._slope = WindowSlope()
         self._t_last: float | None = None
         self.still = 0
         """Records in a row at which the reading stood still while the body moved [-]."""
-        self._repeat_reading: np.ndarray | None = None
+        self._repeat_reading: tuple[float, float, float] | None = None
         self._repeat_q: np.ndarray | None = None
         self._repeats = 0
         self._repeat_motion = 0.0
@@ -128,48 +172,47 @@ class TrackerFollowWatch:
         joints, seen = self.last
         return joints >= MIN_MOTION and seen < min(STILL_FRACTION * joints, STILL_MAX)
 
-    def _track_repeats(self, reading: np.ndarray, q: np.ndarray, dq_dp: np.ndarray) -> None:
-        if self._repeat_q is None or not np.array_equal(reading, self._repeat_reading):
-            self._repeat_reading, self._repeat_q = reading, q.copy()
+    def _track_repeats(self, reading: tuple[float, float, float], q: np.ndarray,
+                       dp_dq: np.ndarray) -> None:
+        if self._repeat_q is None or reading != self._repeat_reading:
+            self._repeat_reading, self._repeat_q = reading, q
             self._repeats, self._repeat_motion = 1, 0.0
             return
         self._repeats += 1
-        try:
-            self._repeat_motion = motion_measure(np.linalg.solve(dq_dp, q - self._repeat_q))
-        except np.linalg.LinAlgError:
-            self._repeat_motion = 0.0
+        self._repeat_motion = motion_measure((dp_dq @ (q - self._repeat_q)).tolist())
 
-    def update(self, record: TrackerSample, q: np.ndarray, dq_dp: np.ndarray) -> str | None:
+    def update(self, record: TrackerSample, q: np.ndarray, dp_dq: np.ndarray) -> str | None:
         """The reason to stop, or None, after the tracker's ``record``, the joints ``q``
-        [rad] at its time and the tick's Jacobian ``dq/dp`` (4 x 4) at the measured state.
-        A record seen before (the same time) changes nothing."""
-        if record.t == self._t_last:
+        [rad] at its time and the inverse ``dp/dq = (dq/dp)^-1`` (4 x 4) of the tick's
+        Jacobian at the measured state. A record seen before (the same time), or one
+        that is not finite, changes nothing."""
+        t = record.t
+        if t == self._t_last:
             return None
-        self._t_last = record.t
-        reading = np.array([record.x, record.y, record.phi], float)
-        q = np.asarray(q, float)
-        if not (np.all(np.isfinite(reading)) and np.all(np.isfinite(q))):
+        self._t_last = t
+        reading = (float(record.x), float(record.y), float(record.phi))
+        q = np.array(q, float)           # a copy: kept in the window
+        dp_dq = np.asarray(dp_dq, float)
+        if not (all(map(math.isfinite, reading)) and np.isfinite(q).all()
+                and np.isfinite(dp_dq).all()):
             return None
-        dq_dp = np.asarray(dq_dp, float)
-        self._track_repeats(reading, q, dq_dp)
-        recs = self._records
-        recs.append((record.t, reading, q.copy()))
-        while recs and record.t - recs[0][0] > WINDOW_S + 1e-9:
-            recs.popleft()
-        if len(recs) < MIN_RECORDS:
+        self._track_repeats(reading, q, dp_dq)
+        recs, fit = self._records, self._slope
+        recs.append((t, reading, q))
+        fit.add(t, reading)
+        while recs and t - recs[0][0] > WINDOW_S + 1e-9:
+            old = recs.popleft()
+            fit.drop(old[0], old[1])
+        if fit.needs_refresh(t):
+            fit.refresh(recs)
+        span = t - recs[0][0]
+        if len(recs) < MIN_RECORDS or span < MIN_SPAN_S - 1e-9:
             self.still, self.last = 0, None
             return None
-        try:
-            by_joints = np.linalg.solve(dq_dp, recs[-1][2] - recs[0][2])
-        except np.linalg.LinAlgError:
-            return None
-        ts = np.array([r[0] for r in recs])
-        span = ts[-1] - ts[0]
-        if span < MIN_SPAN_S - 1e-9:
-            self.still, self.last = 0, None
-            return None
-        slope = least_squares_slope(ts, np.array([r[1] for r in recs]))
-        joints, seen = motion_measure(by_joints), motion_measure(slope * span)
+        by_joints = (dp_dq @ (q - recs[0][2])).tolist()
+        slope = fit.slope()
+        seen_dp = (slope[0] * span, slope[1] * span, slope[2] * span)
+        joints, seen = motion_measure(by_joints), motion_measure(seen_dp)
         self.last = (joints, seen)
         if self.doubtful:
             self.still += 1
@@ -184,6 +227,6 @@ class TrackerFollowWatch:
         return (f"tracker not following the body: in {span:.2f} s the joints turned it "
                 f"{math.degrees(abs(by_joints[2])):.1f} deg and moved it "
                 f"{1e3 * math.hypot(by_joints[0], by_joints[1]):.0f} mm by the model, the "
-                f"tracker read {math.degrees(abs(slope[2] * span)):.1f} deg and "
-                f"{1e3 * math.hypot(slope[0], slope[1]) * span:.0f} mm (fallen off the "
+                f"tracker read {math.degrees(abs(seen_dp[2])):.1f} deg and "
+                f"{1e3 * math.hypot(seen_dp[0], seen_dp[1]):.0f} mm (fallen off the "
                 "chest?)")

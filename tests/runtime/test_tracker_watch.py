@@ -15,13 +15,13 @@ from runtime.tracker_watch import (
     MIN_RECORDS,
     REPEAT_RECORDS,
     TrackerFollowWatch,
-    least_squares_slope,
+    WindowSlope,
     motion_measure,
 )
 
 DT = 0.02                       # the 50 Hz tracker
 RATE = math.radians(1.7) / 0.3  # the default turn's inclination rate [rad/s]
-J = np.eye(4)                   # dq/dp: the joints move as the pose does
+J = np.eye(4)                   # dp/dq: the joints move as the pose does
 
 
 def feed(watch, n, reading_of, q_of, t0=0.0):
@@ -42,10 +42,28 @@ def turning(t):
 def test_the_measure_and_the_slope():
     assert motion_measure(np.array([0.005, 0.0, 0.0])) == pytest.approx(1.0)
     assert motion_measure(np.array([0.003, 0.004, math.radians(1.0)])) == pytest.approx(math.sqrt(2))
-    t = np.arange(10) * DT
-    y = np.column_stack([2.0 * t + 1.0, -0.5 * t])
-    assert least_squares_slope(t, y) == pytest.approx([2.0, -0.5])
-    assert np.all(least_squares_slope(np.zeros(3), np.ones((3, 2))) == 0.0)
+    # the running slope of a sliding window is the least-squares fit of the window, also
+    # after many records and a re-anchoring
+    rng = np.random.default_rng(0)
+    fit, window = WindowSlope(), []
+    for k in range(1000):
+        t = 100.0 + k * DT
+        row = (0.3 + 0.01 * t + rng.normal(0, 1e-3), -0.2 * t, math.sin(t))
+        window.append((t, row))
+        fit.add(t, row)
+        if len(window) > 15:
+            fit.drop(*window.pop(0))
+        if fit.needs_refresh(t):
+            fit.refresh(window)
+        if k % 97 == 0 and len(window) > 2:
+            ts = np.array([w[0] for w in window])
+            ys = np.array([w[1] for w in window])
+            assert fit.slope() == pytest.approx(np.polyfit(ts, ys, 1)[0], rel=1e-7, abs=1e-9)
+    empty = WindowSlope()
+    empty.add(1.0, (1.0, 2.0, 3.0))
+    assert empty.slope() == (0.0, 0.0, 0.0)
+    empty.add(1.0, (2.0, 2.0, 3.0))             # two records at one time: no spread
+    assert empty.slope() == (0.0, 0.0, 0.0)
 
 
 def test_a_reading_that_follows_the_body_or_lags_under_a_push_is_never_taken_for_frozen():
@@ -109,10 +127,10 @@ def test_a_record_seen_twice_or_not_finite_changes_nothing():
     assert len(watch._records) == 1
     assert watch.update(TrackerSample(0.02, math.nan, 0.0, 0.0), np.zeros(4), J) is None
     assert len(watch._records) == 1
-    # a singular Jacobian gives no verdict
-    for k in range(MIN_RECORDS + 2):
-        assert watch.update(TrackerSample(0.04 + k * DT, 0.0, 0.0, 0.0), turning(k * DT),
-                            np.zeros((4, 4))) is None
+    # nor does a Jacobian that is not finite
+    assert watch.update(TrackerSample(0.04, 0.0, 0.0, 0.0), np.zeros(4),
+                        np.full((4, 4), math.nan)) is None
+    assert len(watch._records) == 1
 
 
 def test_a_slower_tracker_is_watched_too():
