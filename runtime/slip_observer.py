@@ -125,7 +125,9 @@ default turn stretches about 12 % (the virtual bed's default 20 kN: 3 %). Found 
 regressor ``(T1 L1 - T2 L2) / 2`` growing with the winding as a slide does, and a sheet
 whose kinetic friction equals its static one slid 30-40 mm unseen at 10-25 % of the planned
 friction (below :data:`MU_FLOOR` the fit never stops), the pose check stopping it. Bounded:
-those slides detected 80-120 ms after the onset, 13-18 mm of slip; on the virtual bed sheets
+those slides detected 80-120 ms after the onset, 13-18 mm of slip with the plain stop
+(seed 0, 10-30 %), 10.0-12.4 mm with the stop towards margin (seeds 0-1, 10 and 20 %); on
+the virtual bed sheets
 of 5.5 to 8 kN (softer than the bound allows for, they run until the pose check stops them
 at 15 mm) and 10 and 20 kN, with the tracker's noise as the demo's and doubled, raised no
 alarm (36 runs), nor did the benchmark's 200 seeded runs without slip."""
@@ -143,7 +145,7 @@ UNEXPLAINED_NEED_FACTOR = 1.5
 """An alarm whose state needs more than this many times the friction of every state held
 before it (:attr:`SlipObserver.mu_low`), or whose tension ratio has the other sign than the
 held state that needed the most, is not the friction's limit reached: the model's tensions
-do not explain it (a push, a shifted weight, a tracker that lies) [-]
+do not explain it (a push, a shifted weight) [-]
 (:attr:`SlipObserver.onset_explained`). At a friction slip's onset the pose jumps as the
 sheet slides and the state then needs *less* than before (measured on the virtual bed, the
 demo's scenario, seed 0: 0.80 times at 35 % of the planned friction, 0.81 at 50 %); under
