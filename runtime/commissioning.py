@@ -49,7 +49,17 @@ JOG_FRACTION = 0.25
 """A jog moves at this fraction of the joint's speed, acceleration and jerk limits."""
 JOG_MAX_ROLLER_DEG = 360.0
 """The longest roller jog [deg] (one turn)."""
+JOG_BODY_MOTION_M = 0.05
+"""The most a jog may move the patient's centre, by the tracker [m]: a jog is for small
+adjustments, not for moving a patient (measured on the virtual bed, the default turn's
+start: an arm jogged 8 deg moves the centre 22-28 mm, a roller 90 deg 43-44 mm, one turn
+166 mm; found by an audit: three roller jogs of -360 deg lowered the centre by 26 cm with
+no word). Beyond it, or beyond :data:`JOG_BODY_TURN_RAD`, the jog stops (exit 5)."""
+JOG_BODY_TURN_RAD = math.radians(10.0)
+"""The most a jog may turn the patient, by the tracker [rad]."""
 JOG_TICK_S = 0.01
+JOG_TRACKER_WAIT_S = 0.3
+"""How long a jog waits for the tracker's first record before it goes on unwatched [s]."""
 
 
 class NotConfirmed(CradleError):
@@ -146,7 +156,6 @@ def _config(args):
 def read_state(bed, cfg) -> dict:
     """What the bed reports now: controller status and faults, joints (and the rollers
     relative to the recorded zero), one tracker record and the pose it gives."""
-    from planner.params import Patient
 
     from .drivers.motor_protocol import FaultBit, NackReason, StateFlag
     from .interface import chest_to_centre
@@ -192,7 +201,7 @@ def read_state(bed, cfg) -> dict:
         out["pose"] = None
         return out
     out["tracker"] = {"x_m": s.x, "y_m": s.y, "phi_deg": math.degrees(s.phi)}
-    mount = cfg.tracker.mount or (0.0, Patient().b)
+    mount = tracker_mount(cfg)
     c = chest_to_centre(s, mount)
     out["pose"] = {"x_c_m": float(c[0]), "y_c_m": float(c[1]), "phi_deg": math.degrees(c[2]),
                    "mount_m": list(mount)}
@@ -339,8 +348,16 @@ def jog_target(joint: int, q: np.ndarray, by: float, limits, homing: dict | None
     return target
 
 
+def body_moved(start, now) -> tuple[float, float]:
+    """How far the patient's centre moved [m] and how much they turned [rad] from the pose
+    ``start`` to ``now`` (``(x_c, y_c, phi)``, :func:`runtime.interface.chest_to_centre`)."""
+    return (float(math.hypot(now[0] - start[0], now[1] - start[1])),
+            float(abs(now[2] - start[2])))
+
+
 def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
-            say=lambda m: None, bed_params=None, stop=lambda: None) -> dict:
+            say=lambda m: None, bed_params=None, stop=lambda: None,
+            mount: tuple[float, float] | None = None) -> dict:
     """Jog ``joint`` by ``by`` [rad] on ``bed`` (a :class:`~runtime.serial_bed.SerialBed`):
     a ruckig profile at :data:`JOG_FRACTION` of the joint's limits, commanded every
     :data:`JOG_TICK_S` with the supervisor's checks each tick (device faults, stale
@@ -350,6 +367,7 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
     "halt_reason", "q_start_deg", "q_end_deg", "duration_s"}``."""
     from planner.constraints import JointBox
 
+    from .interface import chest_to_centre
     from .supervisor import Supervisor
 
     box = JointBox(limits)
@@ -357,6 +375,21 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
     if enc0 is None:
         raise BedRequestError(f"no encoder reading: {bed.fault_reason}")
     q0 = enc0.q.copy()
+    # the patient, when the tracker sees them: watched so that a jog does not move them
+    tr0 = None
+    if mount is not None:        # the stream's first record: within a few of its periods
+        give_up = bed.now() + JOG_TRACKER_WAIT_S
+        while True:
+            tr0 = bed.read_tracker()
+            fresh = tr0 is not None and bed.now() - tr0.t <= supervisor_cfg.tracker_timeout_s
+            if fresh or bed.now() >= give_up or not getattr(bed, "tracker_ok", True):
+                break
+            bed.wait_until(bed.now() + JOG_TICK_S)
+    fresh0 = tr0 is not None and bed.now() - tr0.t <= supervisor_cfg.tracker_timeout_s
+    pose0 = chest_to_centre(tr0, mount) if fresh0 else None
+    moved = (0.0, 0.0)
+    if mount is not None and pose0 is None:
+        say("no fresh tracker record: the patient is not watched during the jog")
     target = jog_target(joint, q0, by, limits, homing, bed_params)
     f = JOG_FRACTION
     traj = jog_profile(float(q0[joint]), target, f * box.vmax[joint], f * box.amax[joint],
@@ -393,6 +426,8 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
                           f"{math.degrees(err[joint]):.1f} deg")
             elif box.violated(q=q_cmd, tolerance=c.limit_tolerance):
                 reason = "arm command outside the joint range"
+            elif pose0 is not None:
+                reason, moved = _watch_body(bed, pose0, mount, c.tracker_timeout_s, moved)
         if reason:
             break
     if reason:
@@ -408,11 +443,46 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
         reason = bed.fault_reason
     enc = bed.read_encoders()
     q1 = enc.q if enc is not None else q0
+    if pose0 is not None and reason is None:
+        tr = bed.read_tracker()
+        if tr is not None:
+            moved = body_moved(pose0, chest_to_centre(tr, mount))
     return {"joint": JOINT_NAMES[joint], "by_deg": math.degrees(by),
             "completed": reason is None, "halt_reason": reason,
+            "patient_moved_mm": None if pose0 is None else 1e3 * moved[0],
+            "patient_turned_deg": None if pose0 is None else math.degrees(moved[1]),
             "q_start_deg": float(math.degrees(q0[joint])),
             "q_end_deg": float(math.degrees(q1[joint])),
             "target_deg": math.degrees(target), "duration_s": float(traj.duration)}
+
+
+def tracker_mount(cfg, b: float | None = None) -> tuple[float, float]:
+    """Where the tracker sits on the chest (body frame [m]): the configured mount, else the
+    upper chest ``(0, b)`` of the patient's half-depth ``b`` [m] (default: the default
+    patient's), as ``cradle status``, the dry run and the jog take it."""
+    from planner.params import Patient
+
+    if cfg.tracker.mount:
+        return (float(cfg.tracker.mount[0]), float(cfg.tracker.mount[1]))
+    return (0.0, Patient().b if b is None else float(b))
+
+
+def _watch_body(bed, pose0, mount, timeout_s: float, moved) -> tuple[str | None, tuple]:
+    """During a jog: the reason to stop (the tracker stale, or the patient moved more than
+    :data:`JOG_BODY_MOTION_M` or turned more than :data:`JOG_BODY_TURN_RAD` since the
+    jog's start) or None, and how far they have moved (``moved`` if no fresh record)."""
+    from .interface import chest_to_centre
+
+    tr = bed.read_tracker()
+    if tr is None or bed.now() - tr.t > timeout_s:
+        return "tracker stale during the jog (the patient is watched)", moved
+    moved = body_moved(pose0, chest_to_centre(tr, mount))
+    if moved[0] > JOG_BODY_MOTION_M or moved[1] > JOG_BODY_TURN_RAD:
+        return (f"the patient moved {1e3 * moved[0]:.0f} mm and turned "
+                f"{math.degrees(moved[1]):.1f} deg during the jog (a jog moves them at most "
+                f"{1e3 * JOG_BODY_MOTION_M:.0f} mm and {math.degrees(JOG_BODY_TURN_RAD):.0f} "
+                f"deg: move a patient with a planned task, cradle plan)"), moved
+    return None, moved
 
 
 def cmd_jog(args) -> int:
@@ -437,7 +507,7 @@ def cmd_jog(args) -> int:
         jog_target(joint, np.asarray(bed.motors.read_encoders().q, float), by, limits,
                    homing, cfg.bed)     # refused before anything moves
         d = run_jog(bed, joint, by, limits, cfg.supervisor, homing, say, cfg.bed,
-                    stop=lambda: operator.reason)
+                    stop=lambda: operator.reason, mount=tracker_mount(cfg))
     state = "done" if d["completed"] else f"STOPPED ({d['halt_reason']})"
     emit(d, args.json, f"jog {d['joint']} by {d['by_deg']:.2f} deg {state}: "
                        f"{d['q_start_deg']:.2f} -> {d['q_end_deg']:.2f} deg "
@@ -525,7 +595,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
         with open_bed(args, cfg) as bed:
             state = read_state(bed, cfg)
             s = bed.tracker.point()
-        mount = cfg.tracker.mount or (0.0, pat.b)
+        mount = tracker_mount(cfg, pat.b)
         meas = chest_to_centre(s, mount)
         check_start(doc, fingerprint(pat, bed_params), meas, cfg.supervisor)
         p0 = np.asarray(doc["samples"]["p"][0], float)

@@ -446,3 +446,55 @@ def test_a_stop_asked_for_before_the_question_moves_nothing(emulator, turn_plan_
     assert "operator stop (SIGINT) before the motion: nothing moved" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
     assert not log.exists() or log.stat().st_size == 0
+
+
+def test_a_jog_that_moves_the_patient_too_far_is_stopped(emulator, config):
+    """Found by an audit: three homed roller jogs of -360 deg lowered the patient's centre
+    by 26 cm with no word. The tracker watches the patient during a jog: a small jog
+    completes and says how far they moved; one that moves them more than 50 mm (or turns
+    them more than 10 deg) stops there, naming it, exit 5."""
+    from runtime.commissioning import JOG_BODY_MOTION_M
+
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "2", "--json"])
+    assert code == 0, err
+    small = json.loads(out)
+    assert small["completed"] and 1.0 < small["patient_moved_mm"] < 20.0
+    assert _main(["--config", str(config), "home", *ports(emulator)])[0] == 0
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "gamma1", "--by-deg", "-300", "--json"])
+    assert code == 5, err
+    d = json.loads(out)
+    assert not d["completed"] and "the patient moved" in d["halt_reason"]
+    assert "move a patient with a planned task" in d["halt_reason"]
+    assert 1e3 * JOG_BODY_MOTION_M < d["patient_moved_mm"] < 1e3 * JOG_BODY_MOTION_M + 10.0
+    assert -300.0 < d["q_end_deg"] - d["q_start_deg"] < -60.0    # stopped well short
+    assert emulator.controller.stats.watchdog_trips == 0
+
+
+def test_a_jog_whose_tracker_does_not_answer_goes_on_unwatched_and_says_so(emulator, config):
+    """The tracker powered off (the emulated bird mute): the jog waits 0.3 s for a record,
+    then moves unwatched (commissioning before the tracker is set up) and says so; the
+    JSON's patient_moved_mm is null."""
+    emulator.tracker.mute = True
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "2"])
+    assert code == 0, err
+    assert "the patient is not watched during the jog" in err
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "-2", "--json"])
+    assert code == 0 and json.loads(out)["patient_moved_mm"] is None
+
+
+def test_a_tracker_that_falls_silent_mid_jog_stops_it(emulator, config):
+    """The patient is watched from the jog's start: the tracker silent 0.4 s into an 8 deg
+    jog (1.8 s) stops it within the tracker's timeout, naming it, exit 5."""
+    import threading
+
+    threading.Timer(0.4, setattr, (emulator.tracker, "mute", True)).start()
+    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
+                            "theta1", "--by-deg", "8", "--json"])
+    assert code == 5, err
+    d = json.loads(out)
+    assert not d["completed"] and d["halt_reason"] == "tracker stale during the jog (the patient is watched)"
+    assert abs(d["q_end_deg"] - d["target_deg"]) > 1.0      # stopped short
