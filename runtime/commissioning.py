@@ -385,8 +385,10 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
             if fresh or bed.now() >= give_up or not getattr(bed, "tracker_ok", True):
                 break
             bed.wait_until(bed.now() + JOG_TICK_S)
-    fresh0 = tr0 is not None and bed.now() - tr0.t <= supervisor_cfg.tracker_timeout_s
-    pose0 = chest_to_centre(tr0, mount) if fresh0 else None
+    pose0 = None
+    if tr0 is not None and mount is not None \
+            and bed.now() - tr0.t <= supervisor_cfg.tracker_timeout_s:
+        pose0 = chest_to_centre(tr0, mount)
     moved = (0.0, 0.0)
     if mount is not None and pose0 is None:
         say("no fresh tracker record: the patient is not watched during the jog")
@@ -443,7 +445,7 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
         reason = bed.fault_reason
     enc = bed.read_encoders()
     q1 = enc.q if enc is not None else q0
-    if pose0 is not None and reason is None:
+    if pose0 is not None and mount is not None and reason is None:
         tr = bed.read_tracker()
         if tr is not None:
             moved = body_moved(pose0, chest_to_centre(tr, mount))
