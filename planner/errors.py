@@ -42,6 +42,17 @@ class ParameterError(CradleError, ValueError):
         super().__init__(f"invalid {name} = {value!r}: {reason}")
 
 
+class ImplausibleValue(ParameterError):
+    """A value outside what a bed, a patient or a limit can plausibly be: ``name`` =
+    ``value`` not within ``low`` .. ``high`` (SI units), ``mistake`` the likely one named
+    (a unit mistake, or "a mistyped value?")."""
+
+    def __init__(self, name: str, value, low: float, high: float, unit: str, mistake: str,
+                 reason: str):
+        self.low, self.high, self.unit, self.mistake = low, high, unit, mistake
+        super().__init__(name, value, reason)
+
+
 class WorkspaceError(CradleError):
     """Arm ``arm`` (1 = left, 2 = right) cannot reach the sheet line.
 

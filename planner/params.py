@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataError, ParameterError
+from .errors import DataError, ImplausibleValue, ParameterError
 from .files import TOML_MAX_BYTES, TOML_MAX_DEPTH, read_input_text
 from .unit_mistakes import unit_mistake
 
@@ -156,11 +156,10 @@ class _Params:
         hostile test: ``theta_max_deg = 1000`` was refused as ``limits.theta_max =
         17.453292519943297``, a number the user never wrote)."""
         reason = exc.reason
-        degrees = re.search(r"\(([^ ]+) to ([^ ]+) in degrees\)", reason)
-        if reason.startswith("implausible") and degrees:   # (check_plausible's wording)
-            mistake = reason.rsplit("(", 1)[-1].rstrip(")")
-            reason = (f"implausible: expected {degrees.group(1)} to {degrees.group(2)} deg"
-                      f"{cls._rate_suffix(field)} ({mistake})")
+        if isinstance(exc, ImplausibleValue):
+            reason = (f"implausible: expected {math.degrees(exc.low):.3g} to "
+                      f"{math.degrees(exc.high):.3g} deg{cls._rate_suffix(field)} "
+                      f"({exc.mistake})")
         return ParameterError(f"{exc.name}_deg", typed, reason)
 
     @staticmethod
@@ -203,9 +202,11 @@ class _Params:
                 unit = self._units.get(name, "")
                 if name in self._angle_fields:
                     unit += f" ({math.degrees(lo):.3g} to {math.degrees(hi):.3g} in degrees)"
-                raise ParameterError(f"{self._prefix}.{name}", v,
-                                     f"implausible: expected {lo:g} to {hi:g}{unit} "
-                                     f"({self._mistake(name, v, lo, hi)})")
+                mistake = self._mistake(name, v, lo, hi)
+                raise ImplausibleValue(f"{self._prefix}.{name}", v, lo, hi,
+                                       self._units.get(name, ""), mistake,
+                                       f"implausible: expected {lo:g} to {hi:g}{unit} "
+                                       f"({mistake})")
 
     @classmethod
     def from_toml(cls, path: str | Path):

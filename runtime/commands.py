@@ -295,11 +295,14 @@ def cmd_calibrate_mu(args) -> int:
 
     result = friction_interval([(path, read_log(path, ticks=True)) for path in args.logs]).to_dict()
     n_out = len(result["unexplained_onsets"])
-    hi = ("no upper bound (no slip in these runs)" if result["mu_high"] is None and not n_out
-          else f"no upper bound (the {'slip' if n_out == 1 else f'{n_out} slips'} in these runs "
-               f"not explained by the model's tensions, not counted)"
-          if result["mu_high"] is None
-          else f"mu <= {result['mu_high']:.3f} (slip onsets)")
+    if result["mu_high"] is not None:
+        hi = f"mu <= {result['mu_high']:.3f} (slip onsets)"
+    elif n_out:
+        slips = "slip" if n_out == 1 else f"{n_out} slips"
+        hi = (f"no upper bound (the {slips} in these runs not explained by the model's "
+              f"tensions, not counted)")
+    else:
+        hi = "no upper bound (no slip in these runs)"
     lo = (f"mu >= {result['mu_low']:.3f} (states held)" if result["bounded_below"] else
           f"no lower bound (no state held needed more than the lowest plausible friction, "
           f"{MU_LOWEST:g}: runs too short or too gentle)")
