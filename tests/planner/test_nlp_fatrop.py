@@ -66,8 +66,10 @@ def test_compiled_fatrop_gives_the_interpreted_solution_and_is_loaded_from_the_c
     if cg.compiler() is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv("CRADLE_CACHE_DIR", str(tmp_path / "cache"))
-    # compiled without optimisation (the same IEEE arithmetic): 28 s instead of 65
-    monkeypatch.setattr(cg, "CFLAGS", ("-O0", "-fPIC", "-shared"))
+    # compiled without optimisation (the same IEEE arithmetic) and without unwind tables:
+    # 27 s instead of 65 (and 32 with them)
+    monkeypatch.setattr(cg, "CFLAGS", ("-O0", "-fno-asynchronous-unwind-tables", "-fPIC",
+                                       "-shared"))
     n = 8
     from planner.planning import Planner
 

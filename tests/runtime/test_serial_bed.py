@@ -223,39 +223,6 @@ def test_execute_on_missing_ports_is_one_line(turn_plan_file, emulator, tmp_path
 
 
 # ------------------------------------------------------------------ end to end
-@pytest.mark.slow
-def test_execute_turn_through_ptys(turn_plan_file, plan_doc):
-    """The default turn, the whole loop through the OS's serial layer: completes (exit 0)
-    in real time; the measured and the true final pose within 3 mm and 1 deg of the goal;
-    the watchdog never trips; the emulator ends on SIGTERM with exit 0."""
-    proc, tracker, motors = start_emulate("--plan", str(turn_plan_file))
-    try:
-        code, s, err, wall = run_execute(turn_plan_file, tracker, motors)
-        ecode, _, out, eerr = stop_emulate(proc)
-    finally:
-        kill_quietly(proc)
-    assert code == 0, err
-    assert ecode == 0, eerr
-    goal = plan_doc["samples"]["p"][-1]
-    state = final_state(out)
-    true_mm, true_deg = pose_error(state["p_true"], goal)
-    print(f"\nserial turn: {wall:.1f} s wall, final error measured {s['final_error_mm']:.3f} mm "
-          f"{s['final_error_deg']:.4f} deg, true {true_mm:.3f} mm {true_deg:.4f} deg; tick "
-          f"p50 {s['tick_p50_ms']:.2f} ms p99 {s['tick_p99_ms']:.2f} ms; real-time factor "
-          f"{s['realtime_factor']:.3f}; emulator physics overruns {state['physics_overruns']}")
-    assert not s["halted"] and s["limit_violations"] == 0
-    # the real bed does not measure the patient's slip: not reported as 0 (found by a
-    # hostile test: a serial run whose patient slid 30 mm reported "slip 0.000 mm")
-    assert s["max_slip_mm"] is None
-    assert s["ticks"] == int(round(plan_doc["samples"]["t"][-1] / TICK)) + int(round(SETTLE_S / TICK))
-    assert s["final_error_mm"] < 3.0 and s["final_error_deg"] < 1.0
-    assert true_mm < 3.0 and true_deg < 1.0
-    assert 0.8 < s["realtime_factor"] < 1.05
-    assert state["watchdog_trips"] == 0 and state["physics_errors"] == 0
-    assert state["requests"]["SET_TARGETS"] >= s["ticks"]   # (a retry after a late reply counts twice)
-    assert state["requests"]["STOP"] == 1 and state["requests"]["DISABLE"] == 1
-
-
 DEMO_TOML = """\
 [patient]
 a_factor = 1.1
@@ -276,14 +243,17 @@ moment_nm = 6.0
 
 @pytest.mark.slow
 def test_execute_turn_through_ptys_on_the_demo_scenario(turn_plan_file, plan_doc, tmp_path):
-    """``cradle emulate --scenario``: the demo's mismatch (10 % larger patient, 10 % less
-    friction), tracker noise and a push mid-turn, through the serial layer: the closed
-    loop still completes within 3 mm and 1 deg, without slip."""
+    """The default turn, the whole loop through the OS's serial layer, under ``cradle emulate
+    --scenario`` with the demo's mismatch (10 % larger patient, 10 % less friction), tracker
+    noise and a push mid-turn: completes (exit 0) in real time, every tick of the plan and
+    its settling run; the measured and the true final pose within 3 mm and 1 deg of the goal,
+    without slip; the watchdog never trips; the emulator ends on SIGTERM with exit 0. (One
+    run for what were two tests, the nominal turn and this one: 11 s of real time each.)"""
     sc = tmp_path / "demo.toml"
     sc.write_text(DEMO_TOML)
     proc, tracker, motors = start_emulate("--plan", str(turn_plan_file), "--scenario", str(sc))
     try:
-        code, s, err, _ = run_execute(turn_plan_file, tracker, motors)
+        code, s, err, wall = run_execute(turn_plan_file, tracker, motors)
         ecode, _, out, eerr = stop_emulate(proc)
     finally:
         kill_quietly(proc)
@@ -291,13 +261,23 @@ def test_execute_turn_through_ptys_on_the_demo_scenario(turn_plan_file, plan_doc
     assert ecode == 0, eerr
     state = final_state(out)
     true_mm, true_deg = pose_error(state["p_true"], plan_doc["samples"]["p"][-1])
-    print(f"\nserial turn, demo scenario: final error measured {s['final_error_mm']:.3f} mm "
-          f"{s['final_error_deg']:.3f} deg, true {true_mm:.3f} mm {true_deg:.3f} deg, slip "
-          f"{1e3 * state['slip_total_m']:.3f} mm; tick p99 {s['tick_p99_ms']:.2f} ms")
+    print(f"\nserial turn, demo scenario: {wall:.1f} s wall, final error measured "
+          f"{s['final_error_mm']:.3f} mm {s['final_error_deg']:.3f} deg, true {true_mm:.3f} mm "
+          f"{true_deg:.3f} deg, slip {1e3 * state['slip_total_m']:.3f} mm; tick p50 "
+          f"{s['tick_p50_ms']:.2f} ms p99 {s['tick_p99_ms']:.2f} ms; real-time factor "
+          f"{s['realtime_factor']:.3f}; emulator physics overruns {state['physics_overruns']}")
     assert not s["halted"] and s["limit_violations"] == 0
+    # the real bed does not measure the patient's slip: not reported as 0 (found by a
+    # hostile test: a serial run whose patient slid 30 mm reported "slip 0.000 mm")
+    assert s["max_slip_mm"] is None
+    assert s["ticks"] == int(round(plan_doc["samples"]["t"][-1] / TICK)) + int(round(SETTLE_S / TICK))
     assert s["final_error_mm"] < 3.0 and s["final_error_deg"] < 1.0
     assert true_mm < 3.0 and true_deg < 1.0
-    assert state["slip_total_m"] < 0.5e-3 and state["watchdog_trips"] == 0
+    assert 0.8 < s["realtime_factor"] < 1.05
+    assert state["slip_total_m"] < 0.5e-3
+    assert state["watchdog_trips"] == 0 and state["physics_errors"] == 0
+    assert state["requests"]["SET_TARGETS"] >= s["ticks"]   # (a retry after a late reply counts twice)
+    assert state["requests"]["STOP"] == 1 and state["requests"]["DISABLE"] == 1
 
 
 @pytest.mark.slow
