@@ -54,7 +54,7 @@ from .replan import (
     as_tuple4,
 )
 from .run_result import ExecutionResult, max_slip_mm
-from .slip_observer import SlipObserver, cached_observation
+from .slip_observer import SlipObserver, cached_observation, friction_for_the_model
 from .slip_stop import SlipStop
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
 from .tick_model import cached_tick_function
@@ -137,6 +137,16 @@ class Executor:
         stop, with the friction estimated at the onset in the summary."""
         self.slip_detected_at: float | None = None
         self.mu_estimate: float | None = None
+        """The observer's friction estimate at the first explained onset [-] (the truth as
+        the tracker's geometry sees it: :attr:`SlipEstimate.mu_low`)."""
+        self.mu_for_model: float | None = None
+        """The friction the bed answers a slip with from then on [-]: the relief, the
+        re-plan, the tick QP's rows and the margin
+        (:func:`runtime.slip_observer.friction_for_the_model`: the observer's estimate, or
+        the model's own need at the held states where lower)."""
+        self._model_need_held = 0.0
+        """The largest ``|ln(T1/T2)| / (pi - alpha)`` of the model's tensions at the
+        measured states before the present observer's alarm [-]."""
         self.slip_explained: bool | None = None
         """Whether the detected slip is the friction's limit reached as the model sees it
         (:attr:`runtime.slip_observer.SlipObserver.onset_explained`): then the stop turns
@@ -207,6 +217,7 @@ class Executor:
         if self.observer is not None:
             self.observer = SlipObserver(self.bed, self.patient.vector(),
                                          observation=self.observer.observe)
+        self._model_need_held = 0.0
 
     def _start_relief(self, move: ReliefMove, q_hold: np.ndarray) -> None:
         """A relief move after a slip's stop (:func:`runtime.replan.relief_move`, worked out
@@ -367,6 +378,11 @@ class Executor:
                     p_meas, beta, J, g0, G, log_ratio, edge_distance = m
                     # judged with the configured mu (no factor of safety)
                     margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
+                    if self.observer is not None and self.observer.detected_at is None \
+                            and stop is None:     # held by the sheet, as far as known
+                        self._model_need_held = max(
+                            self._model_need_held,
+                            abs(float(log_ratio)) / (math.pi - float(p_meas[3])))
                     try:          # dp/dq: the QP's and the tracker watch's
                         J_pq = np.linalg.inv(J)
                     except np.linalg.LinAlgError:
@@ -385,13 +401,18 @@ class Executor:
                         if slip_est.detected and not slip_stop and stop is None \
                                 and not tracker_watch.doubtful:
                             explained = self.observer.onset_explained is not False
+                            mu_model = friction_for_the_model(slip_est.mu_low,
+                                                              self._model_need_held)
                             if self.slip_detected_at is None:
                                 self.slip_detected_at = t
                                 self.slip_explained = explained
                                 if explained:
                                     self.mu_estimate = slip_est.mu_low
+                                    self.mu_for_model = mu_model
+                            elif explained and self.mu_for_model is not None:
+                                self.mu_for_model = min(self.mu_for_model, mu_model)
                             slip_stop = True
-                            mu_cfg = min(mu_cfg, slip_est.mu_low)   # the margin judged with it
+                            mu_cfg = min(mu_cfg, mu_model)   # the margin judged with it
                             # what alarmed: the residual, or the raw slip's step within 30 ms
                             # (the fit may have absorbed the slip: the residual read 0.1 mm
                             # at a 10.6 mm step)
@@ -401,7 +422,9 @@ class Executor:
                                 slip_reason = (
                                     f"slip detected: {seen_mm:.1f} mm "
                                     f"(friction estimated at the onset: mu = "
-                                    f"{slip_est.mu_low:.3f}, configured {self.patient.mu:g})")
+                                    f"{slip_est.mu_low:.3f}, configured {self.patient.mu:g}"
+                                    + (f"; the model's tensions needed {mu_model:.3f} there"
+                                       if mu_model < slip_est.mu_low else "") + ")")
                             else:
                                 # the model's direction of more margin is not to be trusted
                                 # under what it does not know: the plain stop, no re-plan
@@ -507,7 +530,7 @@ class Executor:
                         if answer.moves:
                             # the relief: with the estimated friction from now on
                             self.patient = dataclasses.replace(self.patient,
-                                                               mu=float(self.mu_estimate))
+                                                               mu=float(self.mu_for_model))
                             self._start_relief(answer, cmd_prev)
                             pf, pt = answer.p[0], answer.p[-1]
                             self.progress(
@@ -611,7 +634,7 @@ class Executor:
                     if self.replan_worker is None:
                         self.replan_worker = ReplanWorker()
                     held = (self.doc, as_tuple4(p_held), as_tuple4(enc.q - offset0),
-                            float(self.mu_estimate))
+                            float(self.mu_for_model), self.mu_estimate)
                     if relief == "none":
                         # held after a slip: first where to move so that the estimated
                         # friction holds with the plan's factor of safety (less tilt, more
@@ -624,7 +647,7 @@ class Executor:
                         self.awaiting = "re-plan"
                         self.replan_worker.submit(ReplanRequest(*held))
                         self.progress(f"holding; re-planning the rest of the "
-                                      f"{self.doc['task']['kind']} with mu = {self.mu_estimate:.3f}")
+                                      f"{self.doc['task']['kind']} with mu = {self.mu_for_model:.3f}")
                     replan_wait = t
                     n_total = k + int(round((REPLAN_TIMEOUT_S + 1.0) / dt))
         finally:
@@ -710,6 +733,7 @@ class Executor:
             "slip_detected": self.slip_detected_at is not None,
             "slip_detected_at_s": self.slip_detected_at,
             "mu_estimate": self.mu_estimate,
+            "mu_replanned_with": self.mu_for_model,
             "slip_explained": self.slip_explained,
             "replans": len(self.replans),
             "replan_notes": [r["note"] for r in self.replans],

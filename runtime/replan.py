@@ -107,12 +107,15 @@ class ReplanRefused(CradleError):
 class ReplanRequest:
     """What a re-plan needs: the running plan's document ``doc`` (task, patient, bed,
     limits), the held pose ``p`` [m, m, rad, rad] and joints ``q`` [rad] in the plan's
-    frame, and the friction ``mu_estimate`` [-] estimated at the onset."""
+    frame, and the friction ``mu_estimate`` [-] to plan with: the one estimated at the onset
+    as the model's own tensions see it (:func:`runtime.slip_observer.friction_for_the_model`);
+    ``mu_observed`` [-]: the observer's estimate, where it is higher (the note names both)."""
 
     doc: dict
     p: tuple[float, float, float, float]
     q: tuple[float, float, float, float]
     mu_estimate: float
+    mu_observed: float | None = None
 
 
 @dataclass(frozen=True)
@@ -184,6 +187,17 @@ def _relief_model(bed):
             model = _RELIEF_MODELS[bed] = BedModel(bed)
         shared_forward_model(model)
     return model
+
+
+def _model_friction_note(request: ReplanRequest) -> str:
+    """Words for a friction to plan with below the observer's estimate (where the model's
+    tensions needed less than the tracker's geometry where the patient slipped); empty
+    otherwise."""
+    seen = request.mu_observed
+    if seen is None or not seen > request.mu_estimate:
+        return ""
+    return (f" (what the model's tensions needed where the patient slipped; the tracker's "
+            f"geometry estimated {seen:.3f})")
 
 
 def relief_move(request: ReliefRequest, forward=None) -> ReliefMove:
@@ -492,8 +506,9 @@ def plan_rest(request: ReplanRequest, rest_intervals: int = REST_INTERVALS,
                                 f"{math.degrees(t.angle):.1f} deg",
                 "smaller turn": f"a smaller turn, {math.degrees(t.angle):.1f} deg",
                 "supine": "back to supine"}[goal]
-        note = (f"re-planned {what} from the held pose with mu = {request.mu_estimate:.3f} and "
-                f"a factor of safety of {fos:.2f} ({side}; {res.summary['duration_s']:.1f} s)")
+        note = (f"re-planned {what} from the held pose with mu = {request.mu_estimate:.3f}"
+                f"{_model_friction_note(request)} and a factor of safety of {fos:.2f} ({side}; "
+                f"{res.summary['duration_s']:.1f} s)")
         timings["verify_s"] = time.perf_counter() - t1
         return ReplanResult(doc, goal, fos, note, time.perf_counter() - t0, timings)
     raise ReplanRefused("; ".join(tried) or "nothing to plan")

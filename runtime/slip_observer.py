@@ -206,6 +206,28 @@ def onset_is_explained(need: float, sign: float, mu_low: float, mu_low_sign: flo
     return need <= UNEXPLAINED_NEED_FACTOR * mu_low and sign == mu_low_sign
 
 
+def friction_for_the_model(mu_observed: float, model_need_held: float) -> float:
+    """The friction the bed answers a slip with [-]: the observer's estimate ``mu_observed``
+    (from the geometry's tensions, :func:`build_observation`), or where lower the largest
+    friction the model's own tensions (the moment balance of the entered patient, the
+    quantity the tick QP's no-slip rows, the margin and the re-plan bound) needed at the
+    states held before the onset, ``model_need_held`` (0: none measured).
+
+    At the onset the true capstan condition holds with equality (2.44), so each estimate is
+    the true friction as its own tensions see it. Planned with the observer's value, the
+    re-planned motion keeps the *model's* need below ``mu_observed / FoS``; where the model
+    needs less than the truth (the patient heavier and larger than entered, the centre of
+    mass 2 cm off: on the virtual bed the model needed 0.106 at the onset where the
+    geometry read 0.177 and the truth was 0.18) that left no margin at all: the re-planned
+    turn reached the friction's limit again, the sheet jumped 45 mm at the second onset and
+    the pose check stopped it, 91 mm in all. Planned with the model's own need, the factor of
+    safety holds in the model's terms as it does in the truth's, as far as the mismatch
+    scales the tensions."""
+    if not model_need_held > 0.0 or not math.isfinite(model_need_held):
+        return mu_observed
+    return min(mu_observed, model_need_held)
+
+
 class SlipObserver:
     """Slip estimate at each tracker record for one patient (``patient_vector``) on one bed."""
 

@@ -13,7 +13,7 @@ import pytest
 from planner.params import Limits, Patient
 from planner.tasks import Task, hang_height
 from runtime.sim.scenario import Scenario
-from runtime.slip_observer import SlipObserver
+from runtime.slip_observer import SlipObserver, friction_for_the_model
 from runtime.virtual_run import execute_on_virtual_bed
 
 
@@ -353,3 +353,43 @@ def test_a_slide_the_stretch_fit_would_absorb_is_seen(plan_doc, monkeypatch):
     unbounded = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False).summary
     assert unbounded["slip_detected"] is False and unbounded["max_slip_mm"] > 25.0
     assert "tracking error" in unbounded["halt_reason"]
+
+
+def test_the_friction_for_the_model_is_the_lower_of_the_two_needs():
+    """The bed answers a slip with the observer's estimate, or the model's own need at the
+    held states where that is lower; a need not measured (0, not finite) leaves the
+    observer's."""
+    assert friction_for_the_model(0.177, 0.106) == 0.106
+    assert friction_for_the_model(0.1, 0.12) == 0.1
+    assert friction_for_the_model(0.2, 0.0) == 0.2
+    assert friction_for_the_model(0.2, math.nan) == 0.2
+    assert friction_for_the_model(0.2, math.inf) == 0.2
+
+
+@pytest.mark.slow
+def test_a_patient_the_model_underrates_is_re_planned_with_the_models_need(plan_doc):
+    """A patient 10 % larger and 20 % heavier than entered, the centre of mass 2 cm off, the
+    friction as the demo's (0.9 of the planned): the model's tensions need far less than the
+    truth, so the sheet slips (found in session 21: the observer estimated 0.177 against
+    0.18 true, the re-plan with 0.177 and FoS 1.5 kept the *model's* need below 0.118 but
+    the true need reached the friction again, the sheet jumped 45 mm at a second onset and
+    the pose check stopped it at 91 mm in all). The bed now answers with the model's own
+    need at the held states (0.106): the re-planned motion holds, the sheet does not slide
+    again."""
+    sc = dataclasses.replace(Scenario.demo(), disturbances=(), a_factor=1.1, b_factor=1.1,
+                             mass_factor=1.2, com_offset=(0.02, 0.0))
+    run = execute_on_virtual_bed(plan_doc, sc)
+    s = run.summary
+    assert s["slip_detected"] and s["slip_explained"] and s["replans"] == 1
+    assert s["mu_estimate"] == pytest.approx(0.2 * sc.mu_factor, rel=0.1)
+    held = [abs(r["log_ratio_model"]) / (math.pi - r["alpha_est"]) for r in run.log
+            if r["t"] < s["slip_detected_at_s"] - 1e-9 and r["log_ratio_model"] is not None]
+    assert s["mu_replanned_with"] == pytest.approx(max(held), rel=1e-9)
+    assert s["mu_replanned_with"] < 0.7 * s["mu_estimate"]
+    note = s["replan_notes"][0]
+    assert f"mu = {s['mu_replanned_with']:.3f}" in note
+    assert f"the tracker's geometry estimated {s['mu_estimate']:.3f}" in note
+    at_switch = next(r["slip_total"] for r in run.log if r["t"] >= s["replan_wait_s"][0] +
+                     s["slip_detected_at_s"] and r["state"] == "tracking")
+    assert max(r["slip_total"] for r in run.log) - at_switch < 1e-3
+    assert s["max_slip_mm"] < 50.0
