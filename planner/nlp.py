@@ -56,13 +56,21 @@ MAX_ITER = 150
 """IPOPT iteration cap: solvable requests converge in 15 to 40 iterations here; a request
 that needs more is treated as infeasible (and the planner tries its other guesses)."""
 
-IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-8,
+IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "max_iter": MAX_ITER, "tol": 1e-6,
                  "acceptable_tol": 1e-6, "mu_strategy": "adaptive",
                  "adaptive_mu_globalization": "never-monotone-mode",
                  "alpha_for_y": "min-dual-infeas",
                  "linear_solver": "mumps", "mumps_pivot_order": MUMPS_PIVOT_ORDER}
-"""IPOPT's options for every solve. Besides the adaptive barrier strategy, two differ from
+"""IPOPT's options for every solve. Besides the adaptive barrier strategy, three differ from
 IPOPT's defaults:
+``tol = 1e-6`` (IPOPT's 1e-8: the scaled optimality error at which it stops; the constraint
+violation is still held to ``constr_viol_tol``, 1e-4 absolute, and every plan is replayed
+and checked against its limits whatever the solver says). Measured in session 22 on the
+envelope subset (147 requests, 100 knots, compiled, one BLAS thread), the two tolerances
+interleaved twice: all 147 VALID either way, median cold solve 0.098 and 0.107 s with 1e-8,
+0.089 and 0.088 s with 1e-6 (issue 11's target 0.1 s); on 16 turns (10-70 deg, both sides,
+the default and the large patient) median iterations 15.5 -> 13 and the NLP durations equal
+to 1e-4 s.
 ``adaptive_mu_globalization = never-monotone-mode`` (the adaptive barrier update is not
 switched to the monotone mode when a step makes too little progress) and ``alpha_for_y =
 min-dual-infeas`` (the multipliers' step the one that least leaves the dual infeasible).
