@@ -60,6 +60,7 @@ from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_star
 from .tick_model import cached_tick_function
 from .torque_ratio import torque_log_ratio
 from .tracker_watch import TrackerFollowWatch
+from .weight_check import WeightCheck, check_weight
 
 CORRECTION_GAIN = 0.05
 """Fraction of the saturated error corrected per tick (an integral gain of 5/s at 100 Hz;
@@ -103,7 +104,8 @@ class Executor:
                  progress: Callable[[str], None] | None = None,
                  tick_hook: Callable[[Executor, float], None] | None = None,
                  watch_slip: bool = True, replan_on_slip: bool = True,
-                 replan_worker: ReplanWorker | None = None, relieve_on_slip: bool = True):
+                 replan_worker: ReplanWorker | None = None, relieve_on_slip: bool = True,
+                 weight_check: bool = True):
         if mode not in MODES:
             from planner.errors import ParameterError
 
@@ -135,6 +137,11 @@ class Executor:
                          if watch_slip else None)
         """The slip observer (:mod:`runtime.slip_observer`): a detected slip is a controlled
         stop, with the friction estimated at the onset in the summary."""
+        self.weight_check = weight_check
+        """Before anything moves, measure where the patient's weight lies and refuse a plan
+        that keeps too little of its factor of safety with it (:meth:`_check_weight`). Off
+        only for studies of what the later checks do (the command line has no switch)."""
+        self.weight = WeightCheck(None, None, "not measured yet")
         self.slip_detected_at: float | None = None
         self.mu_estimate: float | None = None
         """The observer's friction estimate at the first explained onset [-] (the truth as
@@ -273,6 +280,37 @@ class Executor:
         p = np.array([meas[0], meas[1], meas[2], alpha])
         return tr, enc, (p, beta, J, g, G, log_ratio, float(edges.min()))
 
+    def _check_weight(self, tr, enc, m) -> WeightCheck:
+        """Where the patient's weight lies, from the sheet's tensions at rest, and the factor
+        of safety the plan keeps with it (:mod:`runtime.weight_check`: raises
+        :class:`~runtime.weight_check.WeightOffThePlan` below the least a plan that moves a
+        patient needs): the geometry's ``ln(T1/T2)`` at the first measurement against the
+        tick model's for the patient with its centre of mass moved along x'."""
+        if not self.weight_check:
+            return WeightCheck(None, None, "not checked (weight_check off)")
+        observe = self.observer.observe if self.observer is not None else \
+            cached_observation(self.bed)
+        meas = m[0][:3]
+        q = np.asarray(enc.q, float)     # at rest: the joints of the record's time too
+        pv = self.patient.vector()
+        measured = float(observe(meas, q, pv)[2])
+        mu_eff = self.patient.mu / self.limits.factor_of_safety
+
+        def model_log_ratio(dx: float) -> float:
+            v = pv.copy()
+            v[4] += dx
+            return float(self._tick(meas, q, float(m[1]), v, mu_eff, self.sheet, self.lim)[5])
+
+        found = check_weight(self.model, self.p_ref, self.patient, model_log_ratio, measured,
+                             float(meas[2]))
+        if found.offset_m is not None:
+            self.progress(f"the patient's weight lies {100 * found.offset_m:+.1f} cm along the "
+                          f"chest from where the plan puts it (the sheet's tensions at rest); "
+                          f"the plan keeps a factor of safety of {found.fos:.2f} with it")
+        else:
+            self.progress(f"where the patient's weight lies was not measured: {found.why}")
+        return found
+
     def run(self) -> ExecutionResult:
         """Run the plan to its end (plus :data:`SETTLE_S`) or to a controlled stop. First,
         before waiting for sensor data and before anything moves, the plan is replayed
@@ -311,6 +349,7 @@ class Executor:
 
             raise PlanRefused("no tracker or encoder data before the start")
         check_start(self.doc, fingerprint(self.patient, self.bed), m[0], self.supervisor.cfg)
+        self.weight = self._check_weight(tr, enc, m)
         q_meas0 = enc.q.copy()
         # bumpless start: the first command is where the joints are; the plan's gamma are
         # relative to the start anyway (the sheet's state on the bed is not known absolutely)
@@ -732,6 +771,9 @@ class Executor:
             "tracker_records_lost": int(getattr(self.device, "tracker_records_lost", 0)),
             "slip_detected": self.slip_detected_at is not None,
             "slip_detected_at_s": self.slip_detected_at,
+            "weight_offset_cm": (None if self.weight.offset_m is None
+                                 else 100 * self.weight.offset_m),
+            "weight_fos": self.weight.fos,
             "mu_estimate": self.mu_estimate,
             "mu_replanned_with": self.mu_for_model,
             "slip_explained": self.slip_explained,

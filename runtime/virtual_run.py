@@ -31,7 +31,8 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
                            supervisor: SupervisorConfig | None = None,
                            replan_on_slip: bool = True,
                            replan_worker: ReplanWorker | None = None,
-                           relieve_on_slip: bool = True) -> ExecutionResult:
+                           relieve_on_slip: bool = True,
+                           weight_check: bool = True) -> ExecutionResult:
     """Run ``plan`` (a :class:`~planner.plan.Plan` or its document) on the virtual
     bed under ``scenario`` (default: the nominal one), with the executor in ``mode``
     (``qp``, ``open`` or ``thesis``); the per-tick log goes to ``log_path`` when given;
@@ -41,7 +42,9 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     another); ``supervisor``: the supervisor's thresholds; ``replan_on_slip`` and
     ``replan_worker``: the executor's (after a slip: re-plan the rest of the task, in this
     worker process if given); ``relieve_on_slip``: the executor's (the stop of a detected
-    slip turns the joints towards more margin first, :mod:`runtime.slip_stop`)."""
+    slip turns the joints towards more margin first, :mod:`runtime.slip_stop`);
+    ``weight_check``: the executor's (where the patient's weight lies, measured before
+    anything moves, :mod:`runtime.weight_check`; off only to study the later checks)."""
     doc = _plan_document(plan)
     scenario = scenario if scenario is not None else Scenario()
     for value, kind, name in ((scenario, Scenario, "scenario"), (patient, Patient, "patient")):
@@ -62,7 +65,7 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     return Executor(doc, device, patient=patient, model=model, mode=mode, log_path=log_path,
                     progress=progress, tick_hook=tick_hook, supervisor=supervisor,
                     replan_on_slip=replan_on_slip, replan_worker=replan_worker,
-                    relieve_on_slip=relieve_on_slip).run()
+                    relieve_on_slip=relieve_on_slip, weight_check=weight_check).run()
 
 
 def _plan_document(plan) -> dict:

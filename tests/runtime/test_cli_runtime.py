@@ -19,7 +19,8 @@ from runtime.executor import SETTLE_S
 FIELDS = {"final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations", "halted",
           "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms", "realtime_factor",
           "qp_failures", "qp_failures_by_status", "tracker_records_lost", "slip_detected",
-          "slip_detected_at_s", "slip_explained", "mu_estimate", "mu_replanned_with",
+          "slip_detected_at_s", "slip_explained", "weight_offset_cm", "weight_fos",
+          "mu_estimate", "mu_replanned_with",
           "replans", "replan_notes", "replan_wait_s",
           "replan_refused", "outcome"}
 

@@ -368,18 +368,20 @@ def test_the_friction_for_the_model_is_the_lower_of_the_two_needs():
 
 @pytest.mark.slow
 def test_a_patient_the_model_underrates_is_re_planned_with_the_models_need(plan_doc):
-    """A patient 10 % larger and 20 % heavier than entered, the centre of mass 2 cm off, the
-    friction as the demo's (0.9 of the planned): the model's tensions need far less than the
-    truth, so the sheet slips (found in session 21: the observer estimated 0.177 against
-    0.18 true, the re-plan with 0.177 and FoS 1.5 kept the *model's* need below 0.118 but
-    the true need reached the friction again, the sheet jumped 45 mm at a second onset and
-    the pose check stopped it at 91 mm in all). The bed now answers with the model's own
-    need at the held states (0.106): the re-planned motion holds, the sheet does not slide
-    again."""
-    sc = dataclasses.replace(Scenario.demo(), disturbances=(), a_factor=1.1, b_factor=1.1,
-                             mass_factor=1.2, com_offset=(0.02, 0.0))
+    """A patient 10 % smaller than entered with the centre of mass 0.9 cm off sideways and
+    1.1 cm off along y' (the check at rest sees the first only and passes the plan with a
+    factor of safety of 1.15: runtime.weight_check), the friction as planned: the model's
+    tensions need far less than the truth, so the sheet slips (found in session 22 on 40
+    such patients: answered with the observer's estimate, 0.206 here, the re-plan with FoS
+    1.5 kept the *model's* need below 0.137 but the true need reached the friction again,
+    the sheet jumped at a second onset and the pose check stopped it, 72 mm in all). The bed
+    now answers with the model's own need at the held states (0.128): the re-planned turn
+    holds, the sheet does not slide again, the turn completes."""
+    sc = dataclasses.replace(Scenario.demo(), disturbances=(), mu_factor=1.0, a_factor=0.9,
+                             b_factor=0.9, com_offset=(0.009, -0.011), seed=135)
     run = execute_on_virtual_bed(plan_doc, sc)
     s = run.summary
+    assert 1.1 < s["weight_fos"] < 1.2 and s["weight_offset_cm"] == pytest.approx(1.0, abs=0.15)
     assert s["slip_detected"] and s["slip_explained"] and s["replans"] == 1
     assert s["mu_estimate"] == pytest.approx(0.2 * sc.mu_factor, rel=0.1)
     held = [abs(r["log_ratio_model"]) / (math.pi - r["alpha_est"]) for r in run.log
@@ -392,4 +394,4 @@ def test_a_patient_the_model_underrates_is_re_planned_with_the_models_need(plan_
     at_switch = next(r["slip_total"] for r in run.log if r["t"] >= s["replan_wait_s"][0] +
                      s["slip_detected_at_s"] and r["state"] == "tracking")
     assert max(r["slip_total"] for r in run.log) - at_switch < 1e-3
-    assert s["max_slip_mm"] < 50.0
+    assert s["outcome"] == "replanned" and s["max_slip_mm"] < 45.0
