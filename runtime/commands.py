@@ -79,6 +79,9 @@ def _execute(args, operator) -> int:
         emit(d, args.json, f"dry run: would {d['would']}" + (
             f"; the patient is {d['start_offset_mm']:.1f} mm and {d['start_offset_deg']:.1f} "
             "deg from the plan's start" if "start_offset_mm" in d else "")
+            + (f"; the patient's weight {d['weight_offset_cm']:+.1f} cm along the chest from "
+               f"where the plan puts it, which keeps a factor of safety of "
+               f"{d['weight_fos']:.2f}" if d.get("weight_fos") is not None else "")
             + "; motors not driven")
         return 0
     log = args.log or _default_log(cfg, args.plan)

@@ -578,6 +578,28 @@ def _answer(stdin, ask: Callable[[], object] = lambda: None) -> str:
             signal.signal(sig, handler)
 
 
+def _weight_at_rest(doc: dict, patient, bed_params, meas, state: dict):
+    """Where the patient's weight lies and what it leaves of the plan's factor of safety
+    (:func:`runtime.weight_check.check_at_rest`, as the executor checks it before its first
+    tick), from the tracker's ``meas`` and the joints the bed reported (``state``)."""
+    from planner.constraints import limits_vector
+    from planner.model.functions import BedModel
+    from planner.planfile import plan_objects
+
+    from .slip_observer import cached_observation
+    from .tick_model import cached_tick_function
+    from .weight_check import check_at_rest
+
+    limits = plan_objects(doc)[2]
+    model = BedModel(bed_params)
+    p = np.asarray(doc["samples"]["p"], float)
+    q = np.radians([state["joints_deg"][name] for name in JOINT_NAMES])
+    beta = float(model.solve_beta1(p[0][2], p[0][3], patient))
+    return check_at_rest(model, cached_tick_function(bed_params)[0],
+                         cached_observation(bed_params), p, patient, limits,
+                         np.asarray(doc["sheet"], float), limits_vector(limits), meas, q, beta)
+
+
 def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
     """``cradle execute --dry-run``: the plan replayed and checked (:func:`~runtime.
     supervisor.verify_plan`), the devices read (serial bed) and the plan's start checked
@@ -606,6 +628,9 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
                  start_offset_mm=float(1e3 * np.hypot(*(p0[:2] - meas[:2]))),
                  start_offset_deg=float(math.degrees(abs(p0[2] - meas[2]))))
         refuse_latched_faults(state["controller_faults"])
+        weight = _weight_at_rest(doc, pat, bed_params, meas, state)   # WeightOffThePlan: 4
+        d.update(weight_offset_cm=None if weight.offset_m is None else 100 * weight.offset_m,
+                 weight_fos=weight.fos)
     else:
         cfg.warn_virtual_despite_ports()
         d["bed"] = "sim"

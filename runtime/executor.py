@@ -60,7 +60,7 @@ from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_star
 from .tick_model import cached_tick_function
 from .torque_ratio import torque_log_ratio
 from .tracker_watch import TrackerFollowWatch
-from .weight_check import WeightCheck, check_weight
+from .weight_check import WeightCheck, check_at_rest
 
 CORRECTION_GAIN = 0.05
 """Fraction of the saturated error corrected per tick (an integral gain of 5/s at 100 Hz;
@@ -290,19 +290,8 @@ class Executor:
             return WeightCheck(None, None, "not checked (weight_check off)")
         observe = self.observer.observe if self.observer is not None else \
             cached_observation(self.bed)
-        meas = m[0][:3]
-        q = np.asarray(enc.q, float)     # at rest: the joints of the record's time too
-        pv = self.patient.vector()
-        measured = float(observe(meas, q, pv)[2])
-        mu_eff = self.patient.mu / self.limits.factor_of_safety
-
-        def model_log_ratio(dx: float) -> float:
-            v = pv.copy()
-            v[4] += dx
-            return float(self._tick(meas, q, float(m[1]), v, mu_eff, self.sheet, self.lim)[5])
-
-        found = check_weight(self.model, self.p_ref, self.patient, model_log_ratio, measured,
-                             float(meas[2]))
+        found = check_at_rest(self.model, self._tick, observe, self.p_ref, self.patient,
+                              self.limits, self.sheet, self.lim, m[0][:3], enc.q, float(m[1]))
         if found.offset_m is not None:
             self.progress(f"the patient's weight lies {100 * found.offset_m:+.1f} cm along the "
                           f"chest from where the plan puts it (the sheet's tensions at rest); "

@@ -147,3 +147,27 @@ def check_weight(model, samples_p: np.ndarray, patient: Patient, model_log_ratio
     if fos < MIN_EXECUTION_FOS:
         raise WeightOffThePlan(dx, fos, (100 * (ox + dx), 100 * oy))
     return WeightCheck(dx, fos)
+
+
+def check_at_rest(model, tick, observe, samples_p: np.ndarray, patient: Patient, limits,
+                  sheet: np.ndarray, lim: np.ndarray, meas: np.ndarray, q: np.ndarray,
+                  beta_guess: float) -> WeightCheck:
+    """:func:`check_weight` at the measured rest state: ``meas`` the body's centre and
+    inclination ``(x_c, y_c, phi)`` [m, m, rad], ``q`` the joints [rad]; the geometry's
+    ``ln(T1/T2)`` from ``observe`` (:func:`runtime.slip_observer.build_observation`), the
+    model's from ``tick`` (:func:`runtime.tick_model.build_tick_function`, its beta1 Newton
+    started at ``beta_guess`` [rad]) for the patient with its centre of mass moved along
+    x'; ``sheet``, ``lim`` the plan's sheet state and limit vector, as the tick takes them.
+    The executor's check before its first tick and ``cradle execute --dry-run``'s."""
+    meas = np.asarray(meas, float)[:3]
+    q = np.asarray(q, float)
+    pv = patient.vector()
+    measured = float(observe(meas, q, pv)[2])
+    mu_eff = patient.mu / limits.factor_of_safety
+
+    def model_log_ratio(dx: float) -> float:
+        v = pv.copy()
+        v[4] += dx
+        return float(tick(meas, q, beta_guess, v, mu_eff, sheet, lim)[5])
+
+    return check_weight(model, samples_p, patient, model_log_ratio, measured, float(meas[2]))

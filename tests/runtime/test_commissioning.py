@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner.planfile import plan_objects
 from runtime.cli import main
 from runtime.commissioning import NotConfirmed, confirm
 from runtime.drivers.motor_protocol import FaultBit
@@ -498,3 +499,37 @@ def test_a_tracker_that_falls_silent_mid_jog_stops_it(emulator, config):
     d = json.loads(out)
     assert not d["completed"] and d["halt_reason"] == "tracker stale during the jog (the patient is watched)"
     assert abs(d["q_end_deg"] - d["target_deg"]) > 1.0      # stopped short
+
+
+def test_the_dry_run_measures_where_the_weight_lies_as_the_run_does(config, turn_plan_file,
+                                                                    plan_doc, sim_model,
+                                                                    sim_forward):
+    """``cradle execute --dry-run`` on the serial bed checks the weight at rest as the run
+    would before its first tick (runtime.weight_check): a patient lying as planned is
+    measured there and passes; one whose centre of mass is 2 cm towards the bed's right is
+    refused, exit 4, naming the offset, and no motor was driven."""
+    import dataclasses
+
+    from runtime.emulate import BedEmulator
+    from runtime.sim.scenario import Scenario
+
+    patient, bed, limits = plan_objects(plan_doc)
+    for com, code_expected in (((0.0, 0.0), 0), ((0.02, 0.0), 4)):
+        sc = dataclasses.replace(Scenario(), com_offset=com)
+        emu = BedEmulator(scenario=sc, patient=patient, bed=bed, limits=limits,
+                          model=sim_model, forward=sim_forward,
+                          p_start=plan_doc["samples"]["p"][0]).start()
+        try:
+            code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
+                                    *ports(emu), "--dry-run", "--json"])
+        finally:
+            emu.stop()
+        assert code == code_expected, err
+        assert emu.controller.stats.requests.get("ENABLE", 0) == 0
+        if code == 0:
+            d = json.loads(out)
+            assert abs(d["weight_offset_cm"]) < 0.1 and d["weight_fos"] > 1.45
+        else:
+            e = json.loads(err)
+            assert "weight lies" in e["error"]
+            assert e["weight_offset_cm"] == pytest.approx(2.0, abs=0.1)
