@@ -33,6 +33,7 @@ from runtime.replan import (
 )
 from runtime.sim.scenario import Scenario
 from runtime.virtual_run import execute_on_virtual_bed, execute_then_hold
+from runtime.weight_check import WeightOffThePlan
 
 SEEDS = int(os.environ.get("CRADLE_BENCH_SLIP_SEEDS", "10"))
 NON_SLIP_RUNS = int(os.environ.get("CRADLE_BENCH_NON_SLIP_RUNS", "200"))
@@ -261,7 +262,7 @@ def false_detections(plan) -> int:
     """Slip detections over :data:`NON_SLIP_RUNS` seeded runs that do not slip (size, mass,
     centre of mass, push and seed varied; the demo among them), printed with the count."""
     rng = np.random.default_rng(2026)
-    false, slipped, stopped = 0, 0, 0
+    false, slipped, stopped, refused = 0, 0, 0, 0
     for i in range(NON_SLIP_RUNS):
         size = rng.choice([0.9, 1.0, 1.1])
         base = Scenario.demo() if i == 0 or rng.random() < 0.5 else \
@@ -270,7 +271,13 @@ def false_detections(plan) -> int:
             base, mu_factor=1.0, a_factor=size, b_factor=size,
             mass_factor=float(rng.choice([0.8, 1.0, 1.2])),
             com_offset=tuple(float(x) for x in rng.uniform(-0.01, 0.01, 2)), seed=i)
-        run_ = execute_on_virtual_bed(plan, sc, replan_on_slip=False)
+        try:
+            run_ = execute_on_virtual_bed(plan, sc, replan_on_slip=False)
+        except WeightOffThePlan as exc:     # refused before anything moved: no run
+            refused += 1
+            print(f"  run {i} refused before moving: size {size}, mass {sc.mass_factor}, com "
+                  f"{np.round(sc.com_offset, 3).tolist()}: {exc.one_line()}")
+            continue
         s = run_.summary
         if s["max_slip_mm"] > 0:
             slipped += 1          # not a non-slipping run after all
@@ -281,7 +288,8 @@ def false_detections(plan) -> int:
                   f"{np.round(sc.com_offset, 3).tolist()}, push {bool(sc.disturbances)}: "
                   f"{s['halt_reason']}")
         stopped += bool(s["halted"])
-    print(f"false detections: {false} of {NON_SLIP_RUNS - slipped} runs without slip "
-          f"({slipped} runs of the sample slid and are left out; {stopped} of the others "
-          f"were stopped by another check)")
+    print(f"false detections: {false} of {NON_SLIP_RUNS - slipped - refused} runs without "
+          f"slip ({slipped} runs of the sample slid and are left out, {refused} were refused "
+          f"before moving by the weight check; {stopped} of the others were stopped by "
+          f"another check)")
     return false
