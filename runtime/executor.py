@@ -24,7 +24,7 @@ import dataclasses
 import gc
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -367,6 +367,8 @@ class Executor:
         slip_est = None
         n_dev_faults = 0
         mu_cfg = self.patient.mu
+        # the last second's ticks: whether the QP's no-slip row held the correction back
+        held_window: deque[bool] = deque(maxlen=max(1, int(round(1.0 / dt))))
         try:
             k = 0
             c0 = time.perf_counter()
@@ -492,6 +494,7 @@ class Executor:
                                                 cmd_prev, v_prev, dt, self.box, g0, G)
                             qp_status, qp_time = sol.status, sol.solve_time_s
                             correction_step = sol.dq   # on failure: the hold, inside the box
+                            held_window.append(sol.found and self.qp.no_slip_held(sol.dq))
                             if not sol.found:
                                 faults.append(f"qp {sol.status}: correction held")
                                 problem = {k2: v.tolist() for k2, v in self.qp.problem().items()}
@@ -507,7 +510,8 @@ class Executor:
                         t_start + t, tr.t if tr else None, enc.t if enc else None, cmd_prev,
                         enc.q if enc else None, None if relief == "moving" else margin_est,
                         (p_ref - p_meas) if m is not None else None,
-                        edge_distance if m is not None else None)
+                        edge_distance if m is not None else None,
+                        sum(held_window) / held_window.maxlen)
                     if not reason and relief == "moving" and \
                             t - t_plan0 > self.t_ref[-1] + RELIEF_SETTLE_S:
                         relief = "done"

@@ -97,6 +97,11 @@ checked before the solve; with the default, OSQP issued false certificates on th
 scaled problems (increments of 1e-4 rad against rows of order 1): 247 of 30000 random
 feasible ticks of the property test's kind were answered "primal infeasible", 0 with 1e-9."""
 SOFT_ROWS = ("alpha_min", "alpha_max", "clearance", "edge_left", "edge_right")
+NO_SLIP_ROWS = ("no_slip_+", "no_slip_-")
+HELD_TOLERANCE = 1e-3
+"""A no-slip row holds the correction back when the increment takes it within this much of
+its bound [-, the row's units: ln(T1/T2) against mu_eff (pi - alpha)]
+(:meth:`TickQP.no_slip_held`)."""
 OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 INTERRUPTED = osqp.SolverStatus.OSQP_SIGINT
 MAX_ITER_REACHED = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
@@ -154,6 +159,7 @@ class TickQP:
         self.n_rows = k = len(self.row_names)
         self.soft = [i for i, n in enumerate(self.row_names) if n in SOFT_ROWS]
         self._hard = np.array([i not in self.soft for i in range(k)])
+        self._no_slip = [i for i, n in enumerate(self.row_names) if n in NO_SLIP_ROWS]
         ns = len(self.soft)
         self.nx = nx = 4 + ns
         m = 4 + ns + k
@@ -254,6 +260,19 @@ class TickQP:
         # acceleration excess); a failed solve holds the correction as far as the box allows
         x = np.clip(x, lo, hi)
         return TickSolution(ok, x, status, dt_s, int(info.iter))
+
+    def no_slip_held(self, dq: np.ndarray) -> bool:
+        """Whether a no-slip row of the last problem is active at the increment ``dq``
+        [rad] (within :data:`HELD_TOLERANCE` of its bound): the correction the pose error
+        asks for is held back by the friction's margin."""
+        last = self._last
+        if last is None:
+            return False
+        A, upper, r0 = last["A"], last["u"], self.nx
+        for i in self._no_slip:
+            if float(A[r0 + i, :4] @ dq) >= float(upper[r0 + i]) - HELD_TOLERANCE:
+                return True
+        return False
 
     def _no_worse_than_hold(self, x: np.ndarray, hold: np.ndarray, GJ: np.ndarray,
                             row_upper: np.ndarray) -> bool:

@@ -43,6 +43,15 @@ class PlanRefused(CradleError):
                          hint="plan again for this patient and bed, from where the patient is")
 
 
+HELD_SHARE = 0.5
+"""From this share of the last second's ticks with the tick QP's no-slip row holding the
+correction back [-], a tracking error is reported as the friction's margin keeping the bed
+from following the plan (measured in session 22 on the virtual bed: patients the model
+underrates, re-planned after a slip with the friction the model's tensions needed, stopped
+at 15 mm with the row active most of the time; a pose check's stop otherwise read as a
+slip)."""
+
+
 @dataclass(frozen=True)
 class SupervisorConfig:
     """Thresholds. Times [s], angles [rad], lengths [m], margins [-]."""
@@ -239,10 +248,14 @@ class Supervisor:
 
     def check(self, t: float, tracker_t: float | None, encoder_t: float | None,
               q_cmd: np.ndarray, q_meas: np.ndarray | None, margin: float | None,
-              pose_error: np.ndarray | None, edge_distance: float | None) -> str | None:
+              pose_error: np.ndarray | None, edge_distance: float | None,
+              correction_held: float = 0.0) -> str | None:
         """``margin``: the estimated no-slip margin with the configured mu [-];
         ``pose_error``: plan minus measured pose; ``edge_distance``: the body's distance
-        from the nearer bed edge [m] (:func:`planner.model.trajectory.edge_distances`)."""
+        from the nearer bed edge [m] (:func:`planner.model.trajectory.edge_distances`);
+        ``correction_held``: the share of the last second's ticks in which the tick QP's
+        no-slip row held the correction back [-] (from :data:`HELD_SHARE` on, a tracking
+        error's reason says so)."""
         c = self.cfg
         if self.stop_requested:
             return self.stop_requested
@@ -260,8 +273,14 @@ class Supervisor:
         if pose_error is not None:
             d = float(np.hypot(pose_error[0], pose_error[1]))
             if d > c.max_pose_error_m or abs(pose_error[2]) > c.max_pose_error_rad:
+                why = ("the patient slipping or pushed, or the tracker off the chest?"
+                       if correction_held < HELD_SHARE else
+                       f"the tick QP's no-slip row held the correction back in "
+                       f"{100 * correction_held:.0f} % of the last second's ticks: the patient "
+                       f"lies where the friction's margin does not let the bed follow the "
+                       f"plan; or slipping, pushed, the tracker off the chest?")
                 return (f"tracking error {1e3 * d:.0f} mm, {math.degrees(abs(pose_error[2])):.1f} deg "
-                        "from the plan (the patient slipping or pushed, or the tracker off the chest?)")
+                        f"from the plan ({why})")
         if edge_distance is not None and edge_distance < c.min_edge_distance:
             return f"patient {1e3 * edge_distance:.0f} mm from the bed edge"
         if self.box.violated(q=q_cmd, tolerance=c.limit_tolerance):

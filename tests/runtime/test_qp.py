@@ -436,3 +436,40 @@ def test_a_sigint_held_back_during_the_solve_reaches_the_handler_after_it():
     assert out["seen"] == ["pthread_sigmask"]     # released by the QP's unblocking
     assert out["status"] == "maximum iterations reached" and out["iterations"] == out["cap"]
     assert "interrupted" not in proc.stderr
+
+
+def test_a_no_slip_row_at_its_bound_is_reported_as_holding_the_correction_back(qp):
+    """The pose error asks the joints along a direction whose no-slip row is at its bound:
+    the QP holds the correction there and says so (no_slip_held); the same error with the
+    row far from its bound moves freely and is not held; another hard row at its bound (a
+    torque) is not the friction's margin."""
+    s = _quiet_state()
+    s["J_pq"] = np.eye(4)
+    error = np.array([0.0, 0.0, 0.001, 0.0])     # asks gamma1 to move on
+    for row, g_row, held in (("no_slip_+", 0.0, True), ("no_slip_+", -1.0, False),
+                             ("arm_torque_1+", 0.0, False)):
+        g0, G = np.full(K, -1.0), np.zeros((K, 4))
+        i = QP_ROWS.index(row)
+        g0[i], G[i] = g_row, [0.0, 0.0, 1.0, 0.0]
+        sol = qp.solve(error=error, gain=1.0, **{**s, "g0": g0, "G": G})
+        assert sol.found
+        assert qp.no_slip_held(sol.dq) is held, (row, g_row)
+        if held:
+            assert sol.dq[2] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_supervisor_names_the_margin_that_held_the_correction_back():
+    """A tracking error past the pose check with the QP's no-slip row holding the correction
+    back in most of the last second's ticks reads as the friction's margin (not only a
+    slip or a push); held less often, the reason is as before."""
+    from runtime.supervisor import HELD_SHARE, Supervisor
+
+    sup = Supervisor(LIM)
+    args = (1.0, 1.0, 1.0, np.full(4, 1.5), np.full(4, 1.5), 0.1,
+            np.array([0.02, 0.0, 0.0, 0.0]), 0.5)
+    held = sup.check(*args, correction_held=0.8)
+    assert held.startswith("tracking error 20 mm, 0.0 deg from the plan (the tick QP's "
+                           "no-slip row held the correction back in 80 % of the last second")
+    plain = sup.check(*args, correction_held=HELD_SHARE - 0.01)
+    assert plain == ("tracking error 20 mm, 0.0 deg from the plan (the patient slipping or "
+                     "pushed, or the tracker off the chest?)")
