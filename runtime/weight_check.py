@@ -51,6 +51,10 @@ of a return to supine, the offset read as x' alone refused a patient (10 % small
 centre of mass (1, -1) cm off) whose true factor of safety was 2.1 (measured on the
 virtual bed in session 22; 3 of the 4 refused of 8 such patients were within 1.05 of
 slipping or slid). From a level start the y' offset makes no moment."""
+IMPLAUSIBLE_OFFSET_M = 0.05
+"""A centre of mass measured further than this from where the plan puts it [m] is taken for
+a measurement gone wrong (a tracker mounted elsewhere than configured, an arm's encoder off),
+not for a body to plan for: the refusal says to check those instead."""
 SECANT_STEP_M = 0.01
 """The secant method's second point [m of centre-of-mass offset] (the first: none)."""
 SECANT_ITERATIONS = 6
@@ -75,9 +79,13 @@ class WeightOffThePlan(PlanRefused):
             f"factor of safety of "
             f"{fos:.2f} on the friction, below the {MIN_EXECUTION_FOS:g} a plan that moves a "
             f"patient needs")
-        self.hint = (f"centre the patient's weight on the sheet, or enter com_offset_cm = "
-                     f"[{com_offset_cm[0]:.1f}, {com_offset_cm[1]:.1f}] in the patient's "
-                     f"profile and plan again")
+        if abs(offset_m) > IMPLAUSIBLE_OFFSET_M:
+            self.hint = ("an offset this large is not a body's: check the tracker's mount and "
+                         "the arms' encoders, then measure again")
+        else:
+            self.hint = (f"centre the patient's weight on the sheet, or enter com_offset_cm = "
+                         f"[{com_offset_cm[0]:.1f}, {com_offset_cm[1]:.1f}] in the patient's "
+                         f"profile and plan again")
 
     def details(self) -> dict:
         return {"weight_offset_cm": 100 * self.offset_m, "predicted_fos": self.fos,

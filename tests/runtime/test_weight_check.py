@@ -154,3 +154,13 @@ def test_from_a_turned_start_nothing_is_measured_and_the_plan_runs(planner):
     assert s["weight_offset_cm"] is None and s["weight_fos"] is None
     assert any("was not measured: the start is turned 60 deg" in m for m in msgs)
     assert s["outcome"] == "completed" and s["max_slip_mm"] == 0.0
+
+
+def test_an_offset_no_body_has_is_named_a_measurement_to_check():
+    """Measured 8 cm off: the refusal does not ask for that centre of mass to be entered but
+    for the tracker's mount and the encoders to be checked; 2 cm: what to enter."""
+    far = WeightOffThePlan(0.08, 0.4, (8.0, 0.0))
+    assert "not a body's" in far.hint and "com_offset_cm" not in far.hint
+    near = WeightOffThePlan(-0.02, 0.9, (-2.0, 0.0))
+    assert "towards the bed's left" in near.message
+    assert "com_offset_cm = [-2.0, 0.0]" in near.hint
