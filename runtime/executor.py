@@ -33,7 +33,7 @@ import numpy as np
 from planner.constraints import CORRECTION_ACC_SHARE, JointBox, limits_vector
 from planner.model.functions import BedModel
 from planner.model.packed import PackedFunction
-from planner.model.statics import no_slip_margin_of
+from planner.model.statics import friction_needed, no_slip_margin_of
 from planner.params import Bed, Limits, Patient
 from planner.plan import Plan, as_document
 from planner.planfile import fingerprint, plan_objects
@@ -412,7 +412,7 @@ class Executor:
                             and stop is None:     # held by the sheet, as far as known
                         self._model_need_held = max(
                             self._model_need_held,
-                            abs(float(log_ratio)) / (math.pi - float(p_meas[3])))
+                            float(friction_needed(float(p_meas[3]), float(log_ratio))))
                     try:          # dp/dq: the QP's and the tracker watch's
                         J_pq = np.linalg.inv(J)
                     except np.linalg.LinAlgError:

@@ -377,8 +377,7 @@ class SlipObserver:
         d = lv - self.l0
         s = 0.5 * float(d[0] - d[1])
         p = np.array([meas[0], meas[1], meas[2], alpha])
-        wrap = math.pi - float(p[3])
-        held_ratio = abs(log_ratio) / wrap
+        held_ratio = float(st.friction_needed(float(p[3]), log_ratio))
         if self.detected_at is None and held_ratio <= max(self.mu_floor, self.proven):
             self._A += np.outer(x, x)
             self._b += x * s

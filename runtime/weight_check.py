@@ -129,7 +129,7 @@ def plan_factor_of_safety(model, samples_p: np.ndarray, patient: Patient) -> flo
     P = np.asarray(samples_p, float)
     beta = np.asarray(model.solve_beta1(P[:, 2], P[:, 3], patient), float).ravel()
     lr = np.asarray(ca.DM(st.log_tension_ratio(ca.DM(P[:, 3]), ca.DM(beta)))).ravel()
-    need = float(np.max(np.abs(lr) / (math.pi - P[:, 3])))
+    need = float(np.max(st.friction_needed(P[:, 3], lr)))
     return math.inf if need <= 0.0 else patient.mu / need
 
 

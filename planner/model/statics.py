@@ -89,6 +89,13 @@ def wrap_angle_of_contact(alpha):
     return np.pi - alpha
 
 
+def friction_needed(alpha, log_ratio):
+    """``|ln(T1/T2)| / (pi - alpha)`` [-]: the least friction coefficient that holds a state
+    of tension ratio ``log_ratio`` and sheet angle ``alpha`` [rad] without slip ((2.44) with
+    equality, two-sided). Floats and NumPy arrays alike."""
+    return abs(log_ratio) / wrap_angle_of_contact(alpha)
+
+
 def no_slip_inequalities(alpha, beta1, mu_eff):
     """The two-sided capstan condition as two smooth inequalities ``<= 0`` (model notes):
 

@@ -269,3 +269,18 @@ def test_frictionless_inclinations_outside_range(d_over):
     if 2 * b < d < 2 * a:
         pytest.skip("inside the range")
     assert S.frictionless_inclinations(d, a, b) == ()
+
+
+def test_the_friction_a_state_needs_leaves_it_no_margin():
+    """friction_needed is the mu at which the two-sided margin of (2.44) is exactly zero,
+    for either sign of the ratio, on floats and arrays alike."""
+    import numpy as np
+
+    from planner.model.statics import friction_needed, no_slip_margin_of
+
+    alpha = np.array([0.4, 1.2, 2.0])
+    lr = np.array([-0.3, 0.05, 0.2])
+    mu = friction_needed(alpha, lr)
+    assert np.allclose(mu, np.abs(lr) / (np.pi - alpha), rtol=0, atol=1e-15)
+    assert np.allclose(no_slip_margin_of(alpha, lr, mu), 0.0, atol=1e-15)
+    assert friction_needed(1.0, -0.5) == 0.5 / (np.pi - 1.0)
