@@ -34,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import casadi as ca
 import numpy as np
 
 from planner.errors import CradleError
@@ -127,9 +126,8 @@ def plan_factor_of_safety(model, samples_p: np.ndarray, patient: Patient) -> flo
     ``(x_c, y_c, phi, alpha)``) keep for ``patient``: ``need = |ln(T1/T2)| / (pi -
     alpha)`` (2.44), ``beta1`` from the patient's moment balance at each pose."""
     P = np.asarray(samples_p, float)
-    beta = np.asarray(model.solve_beta1(P[:, 2], P[:, 3], patient), float).ravel()
-    lr = np.asarray(ca.DM(st.log_tension_ratio(ca.DM(P[:, 3]), ca.DM(beta)))).ravel()
-    need = float(np.max(st.friction_needed(P[:, 3], lr)))
+    stat = model.statics(P[:, 2], P[:, 3], patient)     # beta1 from the moment balance
+    need = float(np.max(st.friction_needed(P[:, 3], stat.log_ratio)))
     return math.inf if need <= 0.0 else patient.mu / need
 
 
