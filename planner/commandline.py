@@ -270,7 +270,11 @@ def say(line: str, stream=None) -> None:
     executor's loop and from signal handlers)."""
     stream = sys.stderr if stream is None else stream
     try:
-        print(line, file=stream, flush=True)
+        # the line and its newline in one write: print() writes them apart, and a Ctrl-C
+        # between the two left the line open, so that "cradle plan: interrupted" ended it
+        # (found by a fresh clone's run of tests/runtime/test_entry.py, 1 of 6 moments)
+        stream.write(line + "\n")
+        stream.flush()
     except (OSError, ValueError):   # EIO (a closed terminal), EPIPE (a closed pipe), closed
         drop_output(stream)
 

@@ -221,3 +221,34 @@ def test_a_ctrl_c_before_a_command_inside_the_console_script_s_is_not_forgotten(
     assert interrupts._commands == 0
     with interrupts.command():                 # a later command of the same process
         assert not interrupts.requested()
+
+
+def test_a_line_is_written_with_its_newline_in_one_write():
+    """say() hands the stream the line and its newline in one write: print() wrote them
+    apart, and a Ctrl-C between the two left the progress line open, so that the command's
+    "cradle plan: interrupted" ended that line instead of standing on its own (found by a
+    fresh clone's run of test_ctrl_c_at_any_moment_of_a_plan_is_exit_130_and_no_output)."""
+    from planner.commandline import progress, say
+
+    class Recorder:
+        def __init__(self):
+            self.writes = []
+
+        def write(self, text):
+            self.writes.append(text)
+
+        def flush(self):
+            pass
+
+    r = Recorder()
+    say("one line", r)
+    assert r.writes == ["one line\n"]
+    import contextlib
+    import io
+    import sys
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        progress("searching the largest turn")
+    assert err.getvalue() == "  ... searching the largest turn\n"
+    assert sys.stderr is not err
