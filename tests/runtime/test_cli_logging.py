@@ -10,6 +10,7 @@ import json
 import logging
 
 import pytest
+from cradle_in_process import run_cradle
 
 from runtime.cli import main
 
@@ -21,13 +22,6 @@ def _no_configuration(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
 
 
-def _main(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
-
-
 @pytest.mark.parametrize("flags", [
     pytest.param(["-vv"], id="vv-after"),
     pytest.param(["--log-level", "debug"], id="log-level-after"),
@@ -36,7 +30,7 @@ def _main(argv):
 def test_a_diagnostic_appears_at_the_debug_level(tmp_path, flags):
     argv = ["execute", str(tmp_path / "missing.json")]
     argv = ([*flags[1:], *argv] if flags[0] == "BEFORE" else [*argv, *flags])
-    code, out, err = _main(argv)
+    code, out, err = run_cradle(argv)
     assert code == 2 and out == ""
     lines = err.splitlines()
     assert any(ln.startswith("cradle DEBUG runtime.config: no configuration file") for ln in lines), err
@@ -44,31 +38,31 @@ def test_a_diagnostic_appears_at_the_debug_level(tmp_path, flags):
 
 
 def test_nothing_extra_by_default(tmp_path):
-    code, out, err = _main(["execute", str(tmp_path / "missing.json")])
+    code, out, err = run_cradle(["execute", str(tmp_path / "missing.json")])
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and err.startswith("cradle execute: error: ")
 
 
 def test_info_level_leaves_out_debug(tmp_path):
-    code, out, err = _main(["execute", str(tmp_path / "missing.json"), "-v"])
+    code, out, err = run_cradle(["execute", str(tmp_path / "missing.json"), "-v"])
     assert code == 2 and "DEBUG" not in err and err.count("\n") == 1
 
 
 def test_json_stdout_stays_json_at_the_debug_level(turn_plan_file):
     """``execute --dry-run --json -vv`` on the virtual bed: stdout is one JSON document,
     the diagnostics are all on stderr; without -vv stderr is empty."""
-    code, out, err = _main(["execute", str(turn_plan_file), "--dry-run", "--json", "-vv"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--dry-run", "--json", "-vv"])
     assert code == 0, err
     d = json.loads(out)
     assert d["verified"] is True and d["motors_driven"] is False
     assert "cradle DEBUG" in err and "cradle DEBUG" not in out
-    code, out, err = _main(["execute", str(turn_plan_file), "--dry-run", "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--dry-run", "--json"])
     assert code == 0 and err == "" and json.loads(out)["bed"] == "sim"
 
 
 def test_the_handler_is_removed_after_the_command(tmp_path):
     before = [list(logging.getLogger(n).handlers) for n in ("planner", "runtime")]
-    _main(["execute", str(tmp_path / "missing.json"), "-vv"])
+    run_cradle(["execute", str(tmp_path / "missing.json"), "-vv"])
     assert [list(logging.getLogger(n).handlers) for n in ("planner", "runtime")] == before
 
 

@@ -3,17 +3,16 @@ one-line errors. The one full run on the virtual bed is shared by the module."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 
 import numpy as np
 import pytest
+from cradle_in_process import run_cradle
 
 from planner import planfile
 from planner.checker import check_document
-from runtime.cli import SUMMARY_KEYS, main
+from runtime.cli import SUMMARY_KEYS
 from runtime.executor import SETTLE_S
 
 FIELDS = {"final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations", "halted",
@@ -23,17 +22,6 @@ FIELDS = {"final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations"
           "mu_estimate", "mu_replanned_with",
           "replans", "replan_notes", "replan_wait_s",
           "replan_refused", "outcome"}
-
-
-def _run(argv):
-    """main(argv) -> (exit code, stdout, stderr), whether it returns or exits."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def _one_line_error(code, out, err, expected_code, word):
@@ -53,8 +41,8 @@ def _one_line_error(code, out, err, expected_code, word):
 @pytest.fixture(scope="module")
 def json_run(turn_plan_file, tmp_path_factory):
     log = tmp_path_factory.mktemp("cli") / "run.jsonl"
-    code, out, err = _run(["execute", str(turn_plan_file), "--bed", "sim", "--json",
-                           "--log", str(log)])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--bed", "sim", "--json",
+                                 "--log", str(log)])
     return code, out, err, log
 
 
@@ -107,7 +95,7 @@ def test_execute_halted_exits_5_with_text_summary(turn_plan_file, tmp_path):
     summary says so."""
     sc = tmp_path / "slow_tracker.toml"
     sc.write_text("[tracker]\nrate_hz = 5.0\n")
-    code, out, err = _run(["execute", str(turn_plan_file), "--scenario", str(sc)])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(sc)])
     assert code == 5, err
     assert out.startswith("execution HALTED (tracker stale)")
     assert len(out.strip().split("\n")) == 1
@@ -129,7 +117,7 @@ def test_execute_plan_failing_its_replay_exits_4(turn_plan_file, tmp_path):
     bad = planfile.save(doc, tmp_path / "slips.json")
     assert planfile.load(bad)["summary"]["valid"] is True    # loads: the hash matches
     log = tmp_path / "run.jsonl"
-    code, out, err = _run(["execute", str(bad), "--bed", "sim", "--log", str(log), "--json"])
+    code, out, err = run_cradle(["execute", str(bad), "--bed", "sim", "--log", str(log), "--json"])
     _one_line_error(code, out, err, 4, "replay")
     assert "failed rows" in err and "slip" in err
     assert not log.exists() or log.read_text() == ""
@@ -141,18 +129,18 @@ def test_a_plan_made_with_fos_1_is_refused_by_execute(tmp_path):
     execute refuses it before anything moves (exit 4; the serial bed's execute runs the same
     check_start, tests/runtime/test_supervisor.py)."""
     plan = tmp_path / "p.json"
-    code, out, err = _run(["plan", "turn", "--side", "left", "--angle-deg", "10", "--fos", "1",
-                           "-o", str(plan)])
+    code, out, err = run_cradle(["plan", "turn", "--side", "left", "--angle-deg", "10", "--fos", "1",
+                                 "-o", str(plan)])
     assert code == 0, err
     assert "cradle execute refuses such a plan (it needs at least 1.1)" in err
     assert check_document(planfile.load(plan)).valid
-    code, out, err = _run(["execute", str(plan), "--bed", "sim", "--json"])
+    code, out, err = run_cradle(["execute", str(plan), "--bed", "sim", "--json"])
     assert code == 4, err
     assert "factor of safety of 1.0" in json.loads(err.strip().splitlines()[-1])["error"]
 
 
 def test_execute_real_bed_is_refused(turn_plan_file):
-    code, out, err = _run(["execute", str(turn_plan_file), "--bed", "real", "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--bed", "real", "--json"])
     _one_line_error(code, out, err, 2, "--bed")
 
 
@@ -166,14 +154,14 @@ def test_execute_corrupted_plan_exits_2(turn_plan_file, tmp_path, damage):
         doc = json.loads(text)
         doc["samples"]["p"][5][0] += 0.001
         bad.write_text(json.dumps(doc))
-    code, out, err = _run(["execute", str(bad), "--bed", "sim", "--json"])
+    code, out, err = run_cradle(["execute", str(bad), "--bed", "sim", "--json"])
     _one_line_error(code, out, err, 2, "bad.json")
 
 
 def test_execute_scenario_unknown_key_exits_2(turn_plan_file, tmp_path):
     sc = tmp_path / "sc.toml"
     sc.write_text("[patient]\nheight_factor = 1.1\n")
-    code, out, err = _run(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
     _one_line_error(code, out, err, 2, "scenario.patient.height_factor")
 
 
@@ -182,18 +170,18 @@ def test_execute_scenario_bad_value_exits_2(turn_plan_file, tmp_path):
     internal error."""
     sc = tmp_path / "sc.toml"
     sc.write_text('[patient]\na_factor = "large"\n')
-    code, out, err = _run(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
     _one_line_error(code, out, err, 2, "a_factor")
 
 
 def test_execute_missing_scenario_exits_2(turn_plan_file, tmp_path):
-    code, out, err = _run(["execute", str(turn_plan_file), "--scenario",
-                           str(tmp_path / "none.toml"), "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario",
+                                 str(tmp_path / "none.toml"), "--json"])
     _one_line_error(code, out, err, 2, "not found")
 
 
 def test_execute_help():
-    code, out, err = _run(["execute", "--help"])
+    code, out, err = run_cradle(["execute", "--help"])
     assert code == 0
     assert "--device" in out and "--scenario" in out and "--log" in out
     assert "--bed" not in out    # the geometry file of cradle plan; --bed sim|serial is a hidden alias
@@ -288,7 +276,7 @@ def test_execute_restores_the_signal_handlers(turn_plan_file, tmp_path):
     import signal
 
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    code, _, _ = _run(["execute", str(tmp_path / "missing.json")])
+    code, _, _ = run_cradle(["execute", str(tmp_path / "missing.json")])
     assert code == 2
     assert {s: signal.getsignal(s) for s in before} == before
 
@@ -301,7 +289,7 @@ def test_replay_draws_the_run_log(json_run, tmp_path):
     _, _, _, log = json_run
     assert len(read_log(log, ticks=True)) > 100
     png = tmp_path / "replay.png"
-    code, out, err = _run(["replay", str(log), "-o", str(png)])
+    code, out, err = run_cradle(["replay", str(log), "-o", str(png)])
     assert code == 0, err
     assert png.stat().st_size > 0 and "ticks" in out
 
@@ -447,7 +435,7 @@ def test_an_internal_error_mid_run_holds_the_bed_and_keeps_the_log(turn_plan_fil
     monkeypatch.setattr(TickQP, "solve", failing_solve)
     monkeypatch.setattr(VirtualBed, "hold", watched_hold)
     log = tmp_path / "run.jsonl"
-    code, out, err = _run(["execute", str(turn_plan_file), "--bed", "sim", "--log", str(log)])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--bed", "sim", "--log", str(log)])
     assert code == EXIT_INTERNAL
     lines = err.strip("\n").split("\n")
     assert lines[-1].startswith("cradle execute: internal error: RuntimeError: injected fault")
@@ -491,8 +479,8 @@ def test_cradle_execute_sees_a_slide_without_a_jump_and_re_plans(turn_plan_file,
     stopped them at 57-63 mm, exit 5), the rest re-planned and completed, exit 0."""
     scenario = tmp_path / "slide.toml"
     scenario.write_text("[patient]\nmu_factor = 0.35\n\n[sheet]\nmu_kinetic_factor = 1.0\n")
-    code, out, err = _run(["execute", str(turn_plan_file), "--scenario", str(scenario),
-                           "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(scenario),
+                                 "--json"])
     assert code == 0, err
     s = json.loads(out)
     assert s["slip_detected"] is True and s["outcome"] == "replanned" and s["replans"] == 1
@@ -510,7 +498,7 @@ def test_demo_outputs_are_checked_before_the_planning(tmp_path, case):
         (tmp_path / "plan.json").write_text("duration_h = 1\n")
     if case == "cannot be made":
         (tmp_path / "f").write_text("a file, not a folder")
-    code, out, err = _run(["demo", "--output-dir", folder])
+    code, out, err = run_cradle(["demo", "--output-dir", folder])
     assert code == 2, err
     assert "planning" not in err and len(err.strip().splitlines()) == 1
     if case == "not a plan":

@@ -4,7 +4,6 @@ pseudo-terminals with the real drivers: ``cradle status``, ``home``, ``jog``,
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
@@ -13,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cradle_in_process import run_cradle
 
 from planner.planfile import plan_objects
-from runtime.cli import main
 from runtime.commissioning import NotConfirmed, confirm
 from runtime.drivers.motor_protocol import FaultBit
 
@@ -28,13 +27,6 @@ def config(tmp_path):
     path = tmp_path / "cradle.toml"
     path.write_text(f'log_folder = "{tmp_path / "logs"}"\n')
     return path
-
-
-def _main(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 def ports(emu):
@@ -61,13 +53,13 @@ def test_status_as_a_process_reports_joints_pose_and_no_faults(plan_doc, turn_pl
 
 
 def test_home_records_the_roller_zero_atomically(emulator, config, tmp_path):
-    code, out, err = _main(["--config", str(config), "home", *ports(emulator), "--json"])
+    code, out, err = run_cradle(["--config", str(config), "home", *ports(emulator), "--json"])
     assert code == 0, err
     rec = json.loads((tmp_path / "logs" / "homing.json").read_text())
     q = emulator.snapshot()["q"]
     assert np.allclose(rec["roller_offset_rad"], q[2:], atol=1e-3)   # encoder resolution
     assert not list((tmp_path / "logs").glob(".homing.json.*"))    # no temporary left
-    code, out, err = _main(["--config", str(config), "status", *ports(emulator), "--json"])
+    code, out, err = run_cradle(["--config", str(config), "status", *ports(emulator), "--json"])
     assert code == 0, err
     d = json.loads(out)
     assert abs(d["rollers_from_home_deg"]["gamma1"]) < 1e-2
@@ -76,8 +68,8 @@ def test_home_records_the_roller_zero_atomically(emulator, config, tmp_path):
 
 def test_jog_moves_one_joint_and_nothing_else(emulator, config):
     q0 = np.array(emulator.snapshot()["q"])
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "2", "--json"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "2", "--json"])
     assert code == 0, err
     d = json.loads(out)
     q1 = np.array(emulator.snapshot()["q"])
@@ -88,16 +80,16 @@ def test_jog_moves_one_joint_and_nothing_else(emulator, config):
 
 
 def test_jog_beyond_the_range_is_refused_before_anything_moves(emulator, config):
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta2", "--by-deg", "200"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta2", "--by-deg", "200"])
     assert code == 3 and "outside its range" in err and err.count("\n") == 1
     assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "gamma1", "--by-deg", "400"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "gamma1", "--by-deg", "400"])
     assert code == 3 and "one turn" in err
     # a huge angle is named in a short line (it was 309 digits, 385 characters)
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "1e308"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "1e308"])
     assert code == 3 and "1e+308 deg" in err and len(err) < 200
 
 
@@ -106,8 +98,8 @@ def test_jog_stops_on_a_fault(emulator, config):
     import threading
 
     threading.Timer(0.4, emulator.controller.inject_fault, (FaultBit.OVERCURRENT,)).start()
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "8", "--json"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "8", "--json"])
     assert code == 5, err
     d = json.loads(out)
     assert not d["completed"] and "FAULT" in d["halt_reason"]
@@ -118,17 +110,17 @@ def test_clear_faults_clears_a_stop_and_names_latched_faults(emulator, config):
     c = emulator.controller
     with c.lock:
         c._stopped = True
-    code, out, err = _main(["--config", str(config), "clear-faults", *ports(emulator), "--json"])
+    code, out, err = run_cradle(["--config", str(config), "clear-faults", *ports(emulator), "--json"])
     assert code == 0, err
     assert json.loads(out)["cleared"] == ["STOPPED"] and not c.stopped and not c.enabled
     c.inject_fault(FaultBit.EMERGENCY_STOP)
-    code, out, err = _main(["--config", str(config), "clear-faults", *ports(emulator)])
+    code, out, err = run_cradle(["--config", str(config), "clear-faults", *ports(emulator)])
     assert code == 3 and "EMERGENCY_STOP" in err and err.count("\n") == 1
 
 
 def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, config, turn_plan_file):
-    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
-                            *ports(emulator), "--dry-run", "--json"])
+    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+                                 *ports(emulator), "--dry-run", "--json"])
     assert code == 0, err
     d = json.loads(out)
     assert d["verified"] and d["motors_driven"] is False and d["start_offset_mm"] < 5
@@ -143,8 +135,8 @@ def test_a_scenario_for_the_serial_bed_is_refused_by_the_dry_run_as_by_the_run(
     would execute (exit 0); the run itself refused it. Both refuse it now, exit 2."""
     scenario = tmp_path / "scenario.toml"
     scenario.write_text("[patient]\nmu_factor = 0.5\n")
-    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
-                            *ports(emulator), flag, "--scenario", str(scenario)])
+    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+                                 *ports(emulator), flag, "--scenario", str(scenario)])
     assert code == 2 and "is for the virtual bed" in err and err.count("\n") == 1
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
@@ -159,8 +151,8 @@ def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_
     controller driven by nothing."""
     tracker, motors = emulator.tracker_path, emulator.motors_path
     argv = [str(turn_plan_file) if a == "PLAN" else a for a in command]
-    code, out, err = _main(["--config", str(config), *argv, "--tracker", motors,
-                            "--motors", tracker])
+    code, out, err = run_cradle(["--config", str(config), *argv, "--tracker", motors,
+                                 "--motors", tracker])
     assert code == 2, err
     assert err.count("\n") == 1 and f"no motor controller answers on {tracker}" in err
     assert "swapped" in err
@@ -169,8 +161,8 @@ def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_
 
 
 def test_serial_execute_without_a_terminal_or_yes_is_refused(emulator, config, turn_plan_file):
-    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
-                            *ports(emulator)])
+    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+                                 *ports(emulator)])
     assert code == 2 and "--yes" in err and err.count("\n") == 1
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
@@ -200,8 +192,8 @@ def test_serial_execution_logs_and_audits_by_default(emulator, turn_plan_file, t
     import hashlib
     import os
 
-    code, out, err = _main(["execute", str(turn_plan_file), *ports(emulator), "--yes",
-                            "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), *ports(emulator), "--yes",
+                                 "--json"])
     assert code == 0, err
     folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
     lines = (folder / "audit.jsonl").read_text().splitlines()
@@ -213,7 +205,7 @@ def test_serial_execution_logs_and_audits_by_default(emulator, turn_plan_file, t
 
 
 def test_errors_are_one_json_line_with_json(tmp_path):
-    code, out, err = _main(["execute", str(tmp_path / "missing.json"), "--json"])
+    code, out, err = run_cradle(["execute", str(tmp_path / "missing.json"), "--json"])
     assert code == 2 and err.count("\n") == 1
     d = json.loads(err)
     assert d["exit_code"] == 2 and "missing.json" in d["error"]
@@ -226,12 +218,12 @@ def test_jog_keeps_the_rollers_within_the_configured_sheet(emulator, tmp_path):
     degrees from home). Here 400 degrees of sheet, one turn of which stays: 40 to jog."""
     cfg = tmp_path / "cradle.toml"
     cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\nsheet_wrap_deg = 400\n')
-    assert _main(["--config", str(cfg), "home", *ports(emulator)])[0] == 0
-    code, out, err = _main(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
-                            "--by-deg", "30"])
+    assert run_cradle(["--config", str(cfg), "home", *ports(emulator)])[0] == 0
+    code, out, err = run_cradle(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
+                                 "--by-deg", "30"])
     assert code == 0, err
-    code, out, err = _main(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
-                            "--by-deg", "30"])
+    code, out, err = run_cradle(["--config", str(cfg), "jog", *ports(emulator), "--joint", "gamma1",
+                                 "--by-deg", "30"])
     assert code == 3 and "beyond the +-40 deg of sheet" in err
 
 
@@ -239,17 +231,17 @@ def test_a_roller_that_was_never_homed_is_not_jogged(emulator, config):
     """Found by an audit: a roller that was never homed jogged one turn at a time with no
     overall limit (how much sheet is on it is not known). Refused before anything moves,
     exit 3; the arms, absolute, still jog; once homed, the roller jogs."""
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "gamma2", "--by-deg", "10"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "gamma2", "--by-deg", "10"])
     assert code == 3 and "gamma2 is not homed" in err and "cradle home" in err
     assert err.count("\n") == 1
     assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
-    assert _main(["--config", str(config), "jog", *ports(emulator), "--joint", "theta1",
-                  "--by-deg", "1"])[0] == 0
-    assert _main(["--config", str(config), "home", *ports(emulator)])[0] == 0
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "gamma2", "--by-deg", "10", "--json"])
+    assert run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint", "theta1",
+                       "--by-deg", "1"])[0] == 0
+    assert run_cradle(["--config", str(config), "home", *ports(emulator)])[0] == 0
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "gamma2", "--by-deg", "10", "--json"])
     assert code == 0, err
     assert json.loads(out)["completed"]
 
@@ -261,8 +253,8 @@ def test_a_port_given_twice_is_named_where_it_came_from(emulator, tmp_path, turn
     cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[serial]\ntracker = '
                    f'"{emulator.tracker_path}"\nmotors = "{emulator.motors_path}"\n')
     for command in (["status"], ["execute", str(turn_plan_file), "--dry-run"]):
-        code, out, err = _main(["--config", str(cfg), *command, "--tracker",
-                                emulator.motors_path])
+        code, out, err = run_cradle(["--config", str(cfg), *command, "--tracker",
+                                     emulator.motors_path])
         assert code == 2 and err.count("\n") == 1, err
         assert f"invalid [serial] motors in {cfg}" in err and "(--tracker = " in err
         assert "invalid --motors" not in err
@@ -271,8 +263,8 @@ def test_a_port_given_twice_is_named_where_it_came_from(emulator, tmp_path, turn
 
 def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
     emulator.controller.inject_fault(FaultBit.OVERCURRENT)
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "2"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "2"])
     assert code == 3 and "OVERCURRENT" in err and "clear them at the controller" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
@@ -283,8 +275,8 @@ def test_execute_with_a_fault_latched_is_refused_up_front(emulator, turn_plan_fi
     which refused it, and the run ended as a halt (exit 5). It is refused before the drives
     are enabled now, like home and jog: exit 3, the fault named, the audit line says so."""
     emulator.controller.inject_fault(FaultBit.OVERCURRENT)
-    code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
-                            *ports(emulator), "--yes", "--log", str(tmp_path / "run.jsonl")])
+    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+                                 *ports(emulator), "--yes", "--log", str(tmp_path / "run.jsonl")])
     assert code == 3, err
     assert "OVERCURRENT" in err and "clear them at the controller" in err
     assert len(err.strip().splitlines()) <= 2      # the message and its hint
@@ -297,7 +289,7 @@ def test_execute_with_a_fault_latched_is_refused_up_front(emulator, turn_plan_fi
 def test_home_with_a_fault_latched_records_no_zero(emulator, config, tmp_path):
     """An ENCODER fault latched: home wrote homing.json from the faulty angles, exit 0."""
     emulator.controller.inject_fault(FaultBit.ENCODER)
-    code, out, err = _main(["--config", str(config), "home", *ports(emulator)])
+    code, out, err = run_cradle(["--config", str(config), "home", *ports(emulator)])
     assert code == 3 and "ENCODER" in err and "no zero recorded" in err
     assert not (tmp_path / "logs" / "homing.json").exists()
 
@@ -355,8 +347,8 @@ def test_a_plan_for_another_bed_is_refused_on_the_serial_bed_without_a_patient(
     cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\narm1 = 0.7\narm2 = 0.7\n'
                    'pivot1 = [-0.6, 0.3]\npivot2 = [0.6, 0.3]\n')
     for extra in (["--dry-run"], ["--yes"]):
-        code, out, err = _main(["--config", str(cfg), "execute", str(turn_plan_file),
-                                *ports(emulator), *extra])
+        code, out, err = run_cradle(["--config", str(cfg), "execute", str(turn_plan_file),
+                                     *ports(emulator), *extra])
         assert code == 4, err
         assert "another patient or bed" in err and "arm1 plan 0.6, this bed 0.7" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
@@ -370,7 +362,7 @@ def test_configured_ports_without_device_serial_warn_that_the_bed_is_virtual(tmp
     say so."""
     cfg = tmp_path / "cradle.toml"
     cfg.write_text('[serial]\ntracker = "/dev/ttyNONE0"\nmotors = "/dev/ttyNONE1"\n')
-    code, out, err = _main(["--config", str(cfg), "execute", str(turn_plan_file), "--dry-run"])
+    code, out, err = run_cradle(["--config", str(cfg), "execute", str(turn_plan_file), "--dry-run"])
     assert code == 0, err
     assert "on the VIRTUAL bed" in err and "/dev/ttyNONE0" in err
     assert "virtual (sim) bed, no device read" in out
@@ -441,8 +433,8 @@ def test_a_stop_asked_for_before_the_question_moves_nothing(emulator, turn_plan_
 
     monkeypatch.setattr(replan, "compile_ahead", compile_then_ctrl_c)
     log = tmp_path / "run.jsonl"
-    code, out, err = _main(["execute", str(turn_plan_file), *ports(emulator), "--yes",
-                            "--log", str(log)])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), *ports(emulator), "--yes",
+                                 "--log", str(log)])
     assert code == 2, err
     assert "operator stop (SIGINT) before the motion: nothing moved" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
@@ -456,14 +448,14 @@ def test_a_jog_that_moves_the_patient_too_far_is_stopped(emulator, config):
     them more than 10 deg) stops there, naming it, exit 5."""
     from runtime.commissioning import JOG_BODY_MOTION_M
 
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "2", "--json"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "2", "--json"])
     assert code == 0, err
     small = json.loads(out)
     assert small["completed"] and 1.0 < small["patient_moved_mm"] < 20.0
-    assert _main(["--config", str(config), "home", *ports(emulator)])[0] == 0
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "gamma1", "--by-deg", "-300", "--json"])
+    assert run_cradle(["--config", str(config), "home", *ports(emulator)])[0] == 0
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "gamma1", "--by-deg", "-300", "--json"])
     assert code == 5, err
     d = json.loads(out)
     assert not d["completed"] and "the patient moved" in d["halt_reason"]
@@ -478,12 +470,12 @@ def test_a_jog_whose_tracker_does_not_answer_goes_on_unwatched_and_says_so(emula
     then moves unwatched (commissioning before the tracker is set up) and says so; the
     JSON's patient_moved_mm is null."""
     emulator.tracker.mute = True
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "2"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "2"])
     assert code == 0, err
     assert "the patient is not watched during the jog" in err
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "-2", "--json"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "-2", "--json"])
     assert code == 0 and json.loads(out)["patient_moved_mm"] is None
 
 
@@ -493,8 +485,8 @@ def test_a_tracker_that_falls_silent_mid_jog_stops_it(emulator, config):
     import threading
 
     threading.Timer(0.4, setattr, (emulator.tracker, "mute", True)).start()
-    code, out, err = _main(["--config", str(config), "jog", *ports(emulator), "--joint",
-                            "theta1", "--by-deg", "8", "--json"])
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta1", "--by-deg", "8", "--json"])
     assert code == 5, err
     d = json.loads(out)
     assert not d["completed"] and d["halt_reason"] == "tracker stale during the jog (the patient is watched)"
@@ -520,8 +512,8 @@ def test_the_dry_run_measures_where_the_weight_lies_as_the_run_does(config, turn
                           model=sim_model, forward=sim_forward,
                           p_start=plan_doc["samples"]["p"][0]).start()
         try:
-            code, out, err = _main(["--config", str(config), "execute", str(turn_plan_file),
-                                    *ports(emu), "--dry-run", "--json"])
+            code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+                                         *ports(emu), "--dry-run", "--json"])
         finally:
             emu.stop()
         assert code == code_expected, err

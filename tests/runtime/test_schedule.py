@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from cradle_in_process import run_cradle
 
 from planner.errors import DataError, ParameterError
 from runtime.recorder import read_log
@@ -322,27 +323,11 @@ def test_a_stop_asked_for_while_a_motion_is_planned_starts_no_motion(planner, tm
     assert not list(tmp_path.glob("run_*.jsonl"))
 
 
-def _cradle(argv):
-    """``cradle argv`` in this process: (exit code, stderr)."""
-    import contextlib
-    import io
-
-    from runtime.cli import main
-
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            code = main(argv)
-        except SystemExit as exc:
-            code = exc.code
-    return code, err.getvalue()
-
-
 def test_an_empty_log_dir_is_refused(tmp_path):
     """Before, --log-dir "" fell back to the default folder silently."""
     sched = tmp_path / "s.toml"
     sched.write_text('duration_h = 0.02\n[[step]]\nposition = "supine"\ndwell_min = 1\n')
-    code, err = _cradle(["schedule", str(sched), "--log-dir", ""])
+    code, _, err = run_cradle(["schedule", str(sched), "--log-dir", ""])
     assert code == 2 and "--log-dir" in err and "empty" in err
 
 
@@ -352,7 +337,7 @@ def test_a_programme_file_where_the_schedule_writes_its_log_is_refused(tmp_path)
     text = 'duration_h = 0.02\n[[step]]\nposition = "supine"\ndwell_min = 1\n'
     sched = tmp_path / "schedule.jsonl"
     sched.write_text(text)
-    code, err = _cradle(["schedule", str(sched), "--log-dir", str(tmp_path)])
+    code, _, err = run_cradle(["schedule", str(sched), "--log-dir", str(tmp_path)])
     assert code == 2 and "holds the programme file itself" in err
     assert sched.read_text() == text
 
@@ -381,7 +366,7 @@ def test_a_supine_step_with_an_angle_is_refused(tmp_path):
         with pytest.raises(ParameterError, match="a supine step has no angle") as info:
             Schedule.from_toml(f)
         assert info.value.name == "schedule.step.angle_deg" and info.value.value == int(angle)
-    code, err = _cradle(["schedule", str(f), "--log-dir", str(tmp_path / "logs")])
+    code, _, err = run_cradle(["schedule", str(f), "--log-dir", str(tmp_path / "logs")])
     assert code == 2 and "a supine step has no angle" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "logs").exists()
     f.write_text('[[step]]\nposition = "supine"\ndwell_min = 30\n')

@@ -6,8 +6,6 @@ scale, no confirmation)."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import os
@@ -17,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
+from cradle_in_process import run_cradle
 
 from planner import planfile
 from planner.planfile import plan_objects
-from runtime.cli import main
 from runtime.schedule import SerialSession
 
 from bed_processes import CRADLE, final_state, kill_quietly, read_log, start_emulate, stop_emulate
@@ -36,13 +34,6 @@ position = "left"
 angle_deg = {TURN_DEG:g}
 dwell_min = 30
 '''
-
-
-def _main(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture
@@ -63,11 +54,10 @@ def schedule_file(tmp_path):
 ])
 def test_serial_schedule_refusals_before_anything_moves(schedule_file, tmp_path, extra, word):
     """Each is one line naming the option, exit 2, and nothing written (no log folder)."""
-    code, out, err = _main(["schedule", str(schedule_file), *extra])
+    code, out, err = run_cradle(["schedule", str(schedule_file), *extra])
     assert code == 2, (out, err)
     assert out == "" and err.count("\n") == 1 and word in err
     assert not (Path(os.environ["XDG_STATE_HOME"]) / "cradle").exists()
-
 
 
 def test_the_dwell_watches_without_enabling_the_drives(emulator, plan_doc):

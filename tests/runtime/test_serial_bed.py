@@ -11,8 +11,6 @@ The run is real time (6.8 s of plan + 2 s of settling): each end-to-end test tak
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import subprocess
@@ -20,8 +18,8 @@ import time
 
 import numpy as np
 import pytest
+from cradle_in_process import run_cradle
 
-from runtime.cli import main
 from runtime.executor import SETTLE_S
 from runtime.serial_bed import SerialBed
 
@@ -42,7 +40,6 @@ WATCHDOG_S = 0.1
 
 def pose_error(p, goal):
     return 1e3 * math.hypot(p[0] - goal[0], p[1] - goal[1]), math.degrees(abs(p[2] - goal[2]))
-
 
 
 def wait_for(cond, timeout, what):
@@ -192,12 +189,6 @@ def test_watchdog_trip_is_a_rejected_command(emulator):
 
 
 # ------------------------------------------------------------------ the CLI
-def _main(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
-
 
 @pytest.mark.parametrize("extra, word", [
     (["--tracker", "/dev/null"], "--motors"),
@@ -205,7 +196,7 @@ def _main(argv):
     (["--tracker", "/dev/null", "--motors", "/dev/null", "--scenario", "s.toml"], "--scenario"),
 ])
 def test_execute_serial_argument_errors(turn_plan_file, extra, word):
-    code, out, err = _main(["execute", str(turn_plan_file), "--json", *extra])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--json", *extra])
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and word in err and "Traceback" not in err
 
@@ -215,8 +206,8 @@ def test_execute_on_missing_ports_is_one_line(turn_plan_file, emulator, tmp_path
     missing = str(tmp_path / "no-such-port")
     for tracker, motors, word in ((missing, emulator.motors_path, "cannot open the tracker port"),
                                   (emulator.tracker_path, missing, "motor controller on")):
-        code, out, err = _main(["execute", str(turn_plan_file), "--tracker", tracker,
-                                "--motors", motors, "--json", "--yes"])
+        code, out, err = run_cradle(["execute", str(turn_plan_file), "--tracker", tracker,
+                                     "--motors", motors, "--json", "--yes"])
         assert code == 2 and out == ""
         assert err.count("\n") == 1 and word in err and missing in err, err
     assert not emulator.controller.enabled

@@ -3,17 +3,15 @@ refused before anything moves when it keeps too little of its factor of safety w
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io
 import json
 import math
 
 import pytest
+from cradle_in_process import run_cradle
 
 from planner.params import MIN_EXECUTION_FOS, Limits, Patient
 from planner.tasks import Task
-from runtime.cli import main
 from runtime.sim.scenario import Scenario
 from runtime.virtual_run import execute_on_virtual_bed
 from runtime.weight_check import (
@@ -21,16 +19,6 @@ from runtime.weight_check import (
     lateral_weight_offset,
     plan_factor_of_safety,
 )
-
-
-def _quiet(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else 1
-    return code, out.getvalue(), err.getvalue()
 
 
 def test_the_offset_is_where_the_models_ratio_meets_the_measured_one():
@@ -128,13 +116,13 @@ def test_cradle_execute_refuses_it_with_exit_4_and_one_line(turn_plan_file, tmp_
     (JSON with --json, carrying the offset, the factor of safety and what to enter)."""
     sc = tmp_path / "offset.toml"
     sc.write_text("[patient]\ncom_offset = [0.02, 0.0]\n")
-    code, out, err = _quiet(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
     assert code == 4 and out == "" and err.count("\n") == 1, err
     d = json.loads(err)
     assert d["exit_code"] == 4 and "weight lies" in d["error"] and "com_offset_cm" in d["error"]
     assert d["weight_offset_cm"] == pytest.approx(2.0, rel=0.15)
     assert d["predicted_fos"] < MIN_EXECUTION_FOS
-    code, out, err = _quiet(["execute", str(turn_plan_file), "--scenario", str(sc)])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(sc)])
     last = err.strip("\n").split("\n")[-1]     # (after the progress lines)
     assert code == 4 and out == "" and "Traceback" not in err
     assert last.startswith("cradle execute: error: plan refused before anything moved: the "
