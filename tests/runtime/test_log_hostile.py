@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_cli_runtime import _run  # main(argv) -> (exit code, stdout, stderr)
+from cradle_in_process import run_cradle as _run  # (exit code, stdout, stderr)
 
 from planner.errors import DataError
 from runtime.recorder import FlightRecorder
