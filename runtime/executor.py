@@ -428,8 +428,13 @@ class Executor:
                                                         joint_history.at(tr.t), sample_t=tr.t)
                         # (not while the tracker's reading stands still as the joints
                         # move the body: a tracker off the chest reads as slip)
-                        if slip_est.detected and not slip_stop and stop is None \
+                        # (during a stop for something else too: found by a hostile test,
+                        # an operator's stop just before the onset let the sheet slide 32-46
+                        # mm unseen, the log reading no slip, at half the planned friction)
+                        if slip_est.detected and not slip_stop \
+                                and not isinstance(stop, SlipStop) \
                                 and not tracker_watch.doubtful:
+                            during = stop is not None    # a stop for another reason
                             explained = self.observer.onset_explained is not False
                             mu_model = friction_for_the_model(slip_est.mu_low,
                                                               self._model_need_held)
@@ -441,7 +446,7 @@ class Executor:
                                     self.mu_for_model = mu_model
                             elif explained and self.mu_for_model is not None:
                                 self.mu_for_model = min(self.mu_for_model, mu_model)
-                            slip_stop = True
+                            slip_stop = not during    # (then no relief move nor re-plan)
                             mu_cfg = min(mu_cfg, mu_model)   # the margin judged with it
                             # what alarmed: the residual, or the raw slip's step within 30 ms
                             # (the fit may have absorbed the slip: the residual read 0.1 mm
@@ -468,8 +473,14 @@ class Executor:
                                         "a slip the model's tensions do not explain is not "
                                         "re-planned with the model: check the patient, then "
                                         "plan from where they lie")
-                            self.supervisor.request_stop(slip_reason)
-                            if self._may_replan():
+                            if during:
+                                stop, stop_t0, cmd_prev, v_prev, halt_reason = \
+                                    self._slip_during_stop(stop, stop_t0, halt_reason,
+                                                           slip_reason, enc, joint_history,
+                                                           cmd_prev, v_prev, m, t_start + t, t)
+                            else:
+                                self.supervisor.request_stop(slip_reason)
+                            if self._may_replan() and not during:
                                 # the worker gets ready for the relief during the stop
                                 if self.replan_worker is None:
                                     self.replan_worker = ReplanWorker()
@@ -713,6 +724,31 @@ class Executor:
             return SlipStop(self.limits, q0, v0, dg_dq, reason,
                             side=1.0 if log_ratio >= 0.0 else -1.0)
         return ControlledStop(self.limits, q0, v0, np.zeros(4), reason)
+
+    def _slip_during_stop(self, stop, stop_t0: float, halt_reason: str | None,
+                          slip_reason: str, enc, joint_history: JointHistory, cmd_prev, v_prev,
+                          m, now: float, t: float):
+        """A slip detected while a stop for another reason (the operator's, the pose
+        check's, a fault's) is under way: the reason names both, and the stop becomes the
+        slip's stop towards more margin from the measured state (:meth:`_stop_for`) where
+        that turns the joints at all (else the stop under way goes on). The first reason
+        stands: nothing is relieved or re-planned after it (:attr:`replan_refusal` says
+        so). Returns ``(stop, stop_t0, cmd_prev, v_prev, halt_reason)``."""
+        first = halt_reason or stop.reason
+        halt_reason = f"{first}; during the stop, {slip_reason}"
+        if self.replan_refusal is None:
+            self.replan_refusal = (f"the slip began during a stop for another reason "
+                                   f"({first}): nothing is re-planned after it")
+        q0, v0 = self._stop_start(enc, joint_history, cmd_prev, v_prev, now)
+        turned = self._stop_for(slip_reason, slip_reason, q0, v0, m)
+        towards_margin = isinstance(turned, SlipStop) and turned.relief is not None
+        self.progress(f"slip during the stop at t = {t:.2f} s: {slip_reason}"
+                      + ("; the stop turns the joints towards more no-slip margin"
+                         if towards_margin else ""))
+        if not towards_margin:
+            return stop, stop_t0, cmd_prev, v_prev, halt_reason
+        # the stop's commands judged from its own start, the measured state (as a stop's)
+        return turned, t - self.dt, q0, v0, halt_reason
 
     def _stop_start(self, enc, joint_history: JointHistory, cmd_prev, v_prev, now: float):
         """Where a controlled stop starts: the measured joints and their measured velocity

@@ -180,6 +180,37 @@ def test_an_operators_stop_during_the_turn_towards_margin_does_not_cut_it(plan_d
 
 
 @pytest.mark.slow
+def test_a_slip_that_begins_during_an_operators_stop_is_seen_and_the_stop_turns_towards_margin(
+        plan_doc):
+    """Found by a hostile test: the operator's stop 0.05 s before the onset (half the
+    planned friction) and the sheet slid on through the stop, 45.7 mm, the log and the
+    summary reading no slip (the observer's alarm was answered only while tracking). Now the
+    slip is detected during the stop, named beside the operator's reason, and the stop under
+    way becomes the slip's stop towards more margin: less slip than the plain stop that went
+    on (measured: 40.9 against 45.7 mm); nothing is re-planned after an operator's stop."""
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.5)
+    onset = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False).summary[
+        "slip_detected_at_s"]
+    assert onset is not None
+
+    def operator(executor, t):
+        if t >= onset - 0.05 and executor.supervisor.stop_requested is None:
+            executor.supervisor.request_stop("operator stop (test)")
+
+    run = execute_on_virtual_bed(plan_doc, sc, tick_hook=operator)
+    plain = execute_on_virtual_bed(plan_doc, sc, tick_hook=operator, relieve_on_slip=False)
+    s = run.summary
+    assert s["slip_detected"] is True and s["slip_detected_at_s"] >= onset - 0.05
+    assert s["mu_estimate"] == pytest.approx(0.1, rel=0.1)        # the truth 0.5 x 0.2
+    assert s["halt_reason"].startswith("operator stop (test); during the stop, slip detected")
+    assert s["replans"] == 0 and s["outcome"] == "stopped" and s["limit_violations"] == 0
+    assert "nothing is re-planned" in s["replan_refused"]
+    assert any(r["slip_detected"] for r in run.log) and run.log[-1]["slip_detected"]
+    assert plain.summary["slip_detected"] is True
+    assert s["max_slip_mm"] < plain.summary["max_slip_mm"] - 2.0
+
+
+@pytest.mark.slow
 def test_a_slip_the_model_does_not_explain_is_stopped_plainly_not_estimated_nor_replanned(
         plan_doc, monkeypatch):
     """A sudden 5 cm shift of the centre of mass (20 N m) on a patient 10 % smaller, the
