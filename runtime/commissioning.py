@@ -518,18 +518,22 @@ def cmd_jog(args) -> int:
 
 
 # ------------------------------------------------------------------ execute: dry run, confirmation
-def plan_summary_text(doc: dict) -> str:
-    """One line about a plan: task, duration, validity, margin."""
-    s = doc.get("summary", {})
+def plan_summary_text(doc: dict, model=None) -> str:
+    """One line about a plan: its task, and the duration and no-slip margin of its replay
+    (:func:`runtime.supervisor.verified_figures`: the plan is replayed here, or its verdict
+    of this process reused; a plan that fails it raises
+    :class:`~runtime.supervisor.PlanRefused`). The file's ``summary`` is not read."""
+    from .supervisor import verified_figures
+
+    figures = verified_figures(doc, model)
     task = doc.get("task", {})
     what = " ".join(str(task.get(k)) for k in ("kind", "side") if task.get(k)) or "plan"
     if task.get("angle") is not None:
         what += f" {math.degrees(float(task['angle'])):.0f} deg"
-    dur = s.get("duration_s")
-    return (f"{what}: {'VALID' if s.get('valid') else 'INVALID'}, "
-            f"duration {dur:.2f} s" if isinstance(dur, (int, float)) else f"{what}") + \
-        (f", no-slip margin with FoS {s['min_margin_with_fos']:.3f} (dimensionless, < 0 slips)"
-         if isinstance(s.get("min_margin_with_fos"), (int, float)) else "")
+    margin = figures["min_margin_with_fos"]
+    return (f"{what}: VALID (replayed), duration {figures['duration_s']:.2f} s"
+            + (f", no-slip margin with FoS {margin:.3f} (dimensionless, < 0 slips)"
+               if margin is not None else ""))
 
 
 def confirm(doc: dict, plan_path, args, stdin=None, out=None) -> None:
@@ -608,11 +612,10 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
     from planner.planfile import fingerprint, plan_objects
 
     from .interface import chest_to_centre
-    from .supervisor import check_start, verify_plan
+    from .supervisor import check_start
 
     p_plan, bed_params, _ = plan_objects(doc)
-    verify_plan(doc)
-    d: dict = {"plan": str(plan_path), "plan_summary": plan_summary_text(doc),
+    d: dict = {"plan": str(plan_path), "plan_summary": plan_summary_text(doc),   # replayed
                "verified": True, "motors_driven": False}
     pat = patient[0] if patient else p_plan
     if getattr(args, "tracker", None) or getattr(args, "motors", None) or args.device == "serial":

@@ -26,9 +26,10 @@ from planner.errors import CradleError
 from planner.params import MIN_EXECUTION_FOS, Limits
 from planner.unit_mistakes import unit_mistake
 
-_VERIFIED: dict[str, str | None] = {}
-"""Replay verdicts of this process, by the SHA-256 of the document's content computed here
-(never the file's own hash): a document replayed once is not replayed again."""
+_VERIFIED: dict[str, tuple[str | None, float | None]] = {}
+"""Replay verdicts of this process and the replay's smallest no-slip margin with FoS (None
+where it could not replay), by the SHA-256 of the document's content computed here (never
+the file's own hash): a document replayed once is not replayed again."""
 _VERIFIED_MAX = 32
 
 
@@ -109,19 +110,21 @@ def plausible(name: str, value: float, lo: float, hi: float, unit: str) -> float
     raise ParameterError(name, value, f"implausible: expected {shown} ({hint})")
 
 
-def _replay_verdict(doc: dict, model=None) -> str | None:
-    """Replay ``doc`` (:func:`planner.checker.check_document`): None if it passes, else why
-    not (the failed rows, each with its excess and time)."""
+def _replay_verdict(doc: dict, model=None) -> tuple[str | None, float | None]:
+    """Replay ``doc`` (:func:`planner.checker.check_document`): ``(verdict, margin)``, the
+    verdict None if it passes, else why not (the failed rows, each with its excess and
+    time); ``margin`` the replay's smallest no-slip margin with FoS [-] (None where it could
+    not replay)."""
     from planner.checker import check_document
 
     try:
         rep = check_document(doc, model)
     except CradleError as exc:        # e.g. a joint state outside the workspace
-        return f"its joints cannot be replayed ({exc.message})"
+        return f"its joints cannot be replayed ({exc.message})", None
     except (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError) as exc:
-        return f"its joints cannot be replayed ({type(exc).__name__}: {exc})"
+        return f"its joints cannot be replayed ({type(exc).__name__}: {exc})", None
     if rep.valid:
-        return None
+        return None, rep.min_margin_with_fos
     rows = []
     for v in rep.violations:
         at = "" if not math.isfinite(v["t_s"]) else f" at t = {v['t_s']:.2f} s"
@@ -129,7 +132,7 @@ def _replay_verdict(doc: dict, model=None) -> str | None:
         rows.append(f"{v['limit']} (excess {v['excess']:.3g}{unit}{at})")
     if rep.min_margin_with_fos < 0:
         rows.append(f"no-slip margin with FoS {rep.min_margin_with_fos:.3f} < 0")
-    return "failed rows: " + "; ".join(rows)
+    return "failed rows: " + "; ".join(rows), rep.min_margin_with_fos
 
 
 def _digest(doc: dict) -> str:
@@ -141,22 +144,36 @@ def _digest(doc: dict) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def verify_plan(doc: dict, model=None) -> None:
+def verify_plan(doc: dict, model=None) -> float | None:
     """Replay the plan's sampled joints through the forward model with the plan's own
     patient, bed and limits and raise :class:`PlanRefused`, naming the failed rows, if
     anything fails: slip, a limit row, the deviation from the planned pose. The file's
     ``summary``/``check`` flags are never read: they are not a reason to move. ``model``: a
     :class:`~planner.model.functions.BedModel` to reuse (used only if its bed is the
-    plan's). Verdicts are kept per content digest (computed here) for this process."""
+    plan's). Verdicts are kept per content digest (computed here) for this process. Returns
+    the replay's smallest no-slip margin with FoS [-]."""
     key = _digest(doc)
     if key not in _VERIFIED:
         if len(_VERIFIED) >= _VERIFIED_MAX:
             _VERIFIED.clear()
         _VERIFIED[key] = _replay_verdict(doc, model)
-    verdict = _VERIFIED[key]
+    verdict, margin = _VERIFIED[key]
     if verdict is not None:
         raise PlanRefused("the plan fails its replay through the forward model (the file's "
                           f"flags are not trusted): {verdict}")
+    return margin
+
+
+def verified_figures(doc: dict, model=None) -> dict:
+    """:func:`verify_plan` (raises :class:`PlanRefused`), then what an operator is shown
+    before the bed moves, from the replay and the samples the bed executes, never from the
+    file's ``summary`` (found by a hostile test: a file edited to read "duration 60.00 s,
+    no-slip margin with FoS 0.500" and given a new checksum was shown so at the serial
+    bed's question and by ``--dry-run``, its replay's 6.67 s and 0.0011 unseen):
+    ``duration_s`` [s], the samples' last time; ``min_margin_with_fos`` [-], the replay's."""
+    margin = verify_plan(doc, model)
+    t = np.asarray(doc["samples"]["t"], float)
+    return {"duration_s": float(t[-1] - t[0]), "min_margin_with_fos": margin}
 
 
 def check_start(doc: dict, patient_fp: str, p_measured: np.ndarray,

@@ -185,6 +185,36 @@ def test_confirmation_on_a_terminal(plan_doc, answer, ok):
     assert "Proceed? [y/N]" in out.getvalue() and "VALID" in out.getvalue()
 
 
+def test_the_question_and_the_dry_run_show_the_replays_figures_not_the_files(
+        plan_doc, turn_plan_file, tmp_path):
+    """Found by a hostile test: a plan whose summary was edited (duration 60 s, no-slip
+    margin with FoS 0.5) and given a new checksum was shown so before the serial bed moved
+    and by ``--dry-run``: the operator confirmed on figures nobody had checked. Now both show
+    the replay's margin and the samples' duration; the file's are not read."""
+    from planner import planfile
+    from runtime.supervisor import verified_figures
+
+    doc = json.loads(turn_plan_file.read_text())
+    doc["summary"].update(duration_s=60.0, min_margin_with_fos=0.5)
+    doc["sha256"] = planfile.content_hash(doc)
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(doc))
+    true = verified_figures(plan_doc)
+    assert true["duration_s"] == pytest.approx(plan_doc["samples"]["t"][-1])
+    assert 0.0 <= true["min_margin_with_fos"] < 0.1
+    shown = (f"duration {true['duration_s']:.2f} s, no-slip margin with FoS "
+             f"{true['min_margin_with_fos']:.3f}")
+    out = io.StringIO()
+    confirm(planfile.load(edited), "edited.json", type("A", (), {"yes": False})(),
+            stdin=_Tty("y"), out=out)
+    assert shown in out.getvalue() and "60.00" not in out.getvalue()
+    assert "0.500" not in out.getvalue()
+    code, stdout, err = run_cradle(["execute", str(edited), "--dry-run", "--json"])
+    assert code == 0, err
+    d = json.loads(stdout)
+    assert shown in d["plan_summary"] and "60.00" not in d["plan_summary"]
+
+
 @pytest.mark.slow
 def test_serial_execution_logs_and_audits_by_default(emulator, turn_plan_file, tmp_path):
     """No --log and no log_folder: the run's log and one audit line go to
