@@ -96,15 +96,28 @@ def _deliver_again() -> None:
     timer.start()
 
 
-def install() -> bool:
-    """:func:`on_sigint` as the SIGINT handler, where Python's default one is installed (the
-    main thread of a process that has not chosen another: an executor's operator stop
-    installs its own for the motion). Whether it did."""
-    if threading.current_thread() is threading.main_thread() and \
-            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        signal.signal(signal.SIGINT, on_sigint)
-        return True
-    return False
+PYTHON_DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+"""The signals that end a command as a Ctrl-C does (:func:`install`), each with the handler
+Python starts with. SIGTERM too: found by a hostile test in session 23, ``timeout -s TERM``
+on ``cradle plan`` or ``cradle show`` killed them outright (exit 143, a code the README does
+not give, no word said) and left their temporary files (``.s.json.XXXX.tmp``, a 0-byte
+``.gif``) beside the output; handled as a Ctrl-C, the temporary files are removed, one line
+is said and the exit code is 130."""
+
+
+def install() -> tuple[int, ...]:
+    """:func:`on_sigint` as the handler of each signal of :data:`PYTHON_DEFAULTS` whose
+    handler is still Python's own (the main thread of a process that has not chosen another:
+    an executor's operator stop installs its own for the motion). The signals it installed
+    it for."""
+    if threading.current_thread() is not threading.main_thread():
+        return ()
+    done = []
+    for sig, default in PYTHON_DEFAULTS.items():
+        if signal.getsignal(sig) is default:
+            signal.signal(sig, on_sigint)
+            done.append(sig)
+    return tuple(done)
 
 
 _commands = 0
@@ -131,8 +144,9 @@ def command() -> Iterator[None]:
         yield
     finally:
         _commands -= 1
-        if installed and signal.getsignal(signal.SIGINT) is on_sigint:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
+        for sig in installed:
+            if signal.getsignal(sig) is on_sigint:
+                signal.signal(sig, PYTHON_DEFAULTS[sig])
 
 
 def requested() -> bool:
@@ -156,8 +170,14 @@ def interruptible() -> Iterator[None]:
     after the call returns (only where Python's default SIGINT handler or
     :func:`on_sigint` is installed, in the main thread; elsewhere a no-op: a handler of the
     program's own, e.g. the executor's operator stop, keeps its meaning)."""
-    previous = signal.getsignal(signal.SIGINT)
-    if threading.current_thread() is not threading.main_thread() or previous not in _DEFAULTS:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    # SIGINT where a default handler is installed; SIGTERM where a command made it a Ctrl-C
+    previous = {sig: signal.getsignal(sig) for sig in PYTHON_DEFAULTS}
+    watched = [sig for sig, h in previous.items()
+               if h in _DEFAULTS and (sig == signal.SIGINT or h is on_sigint)]
+    if signal.SIGINT not in watched:
         yield
         return
     received: list[int] = []
@@ -166,7 +186,8 @@ def interruptible() -> Iterator[None]:
         received.append(signum)
         on_sigint(signum, frame)
 
-    signal.signal(signal.SIGINT, note)
+    for sig in watched:
+        signal.signal(sig, note)
     try:
         yield
     except Exception as exc:    # what the SIGINT turned into (a failed solve, a killed compiler)
@@ -174,6 +195,7 @@ def interruptible() -> Iterator[None]:
             raise KeyboardInterrupt from exc
         raise
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig in watched:
+            signal.signal(sig, previous[sig])
     if received:
         raise KeyboardInterrupt

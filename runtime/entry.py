@@ -2,9 +2,10 @@
 inside a guard. Importing the command and building its parser take about two tenths of a
 second; a Ctrl-C in that time ended the process with a ``KeyboardInterrupt``
 traceback and exit -2 (killed by SIGINT) or 1 instead of the one line and exit 130 that
-a Ctrl-C later gets (:func:`planner.commandline.run`). Only the interpreter's own start-up,
-before this module runs, is left outside the guard. Once the command has returned, SIGINT
-is ignored: the exit code is the command's."""
+a Ctrl-C later gets (:func:`planner.commandline.run`). SIGTERM is taken as a Ctrl-C
+(:data:`planner.interrupts.PYTHON_DEFAULTS`). Only the interpreter's own start-up, before
+this module runs, is left outside the guard. Once the command has returned, SIGINT and
+SIGTERM are ignored: the exit code is the command's."""
 
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         # interpreter exits, no longer changes its exit code (a second Ctrl-C pressed 50 ms
         # after the one that stopped a fast virtual schedule killed it, exit -2 instead of 5)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return code
 
 

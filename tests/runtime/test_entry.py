@@ -24,9 +24,10 @@ part outside the guard), with a line to say the guard is reached."""
 def _sigint_handler_restored():
     """entry.main installs the process's handlers (it is the top of a process): put the
     test process's own back after each test."""
-    previous = signal.getsignal(signal.SIGINT)
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     yield
-    signal.signal(signal.SIGINT, previous)
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
 
 
 def test_an_interrupt_before_the_command_runs_is_one_line_and_130(monkeypatch, capsys):
@@ -63,6 +64,27 @@ def test_ctrl_c_at_any_moment_of_a_plan_is_exit_130_and_no_output(tmp_path, dela
     assert not (tmp_path / "x.json").exists()
 
 
+@pytest.mark.parametrize("delay_s", [0.05, 0.3, 0.6])
+def test_sigterm_ends_a_plan_as_a_ctrl_c_does_and_leaves_no_file(tmp_path, delay_s):
+    """Found by a hostile test: SIGTERM (``timeout``, a process manager) killed ``cradle
+    plan`` outright, exit 143 (a code the README does not give), no word, and now and then
+    its temporary output beside the plan (``.x.json.XXXX.tmp``, 430 kB, never renamed). It
+    is taken as a Ctrl-C: one line, exit 130, nothing left in the folder."""
+    p = subprocess.Popen([sys.executable, "-c", CHILD], cwd=tmp_path, stderr=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
+    assert p.stderr is not None
+    assert p.stderr.readline() == "ready\n"
+    time.sleep(delay_s)
+    os.kill(p.pid, signal.SIGTERM)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert err.strip().splitlines()[-1] in ("cradle: interrupted",
+                                            "cradle plan: interrupted")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_once_the_command_has_returned_a_ctrl_c_does_not_change_its_exit_code(monkeypatch):
     """A second Ctrl-C that comes after a fast controlled stop has ended the command (a
     virtual schedule at a large time scale is over in 50 ms) killed the exiting process
@@ -74,6 +96,7 @@ def test_once_the_command_has_returned_a_ctrl_c_does_not_change_its_exit_code(mo
     try:
         assert entry.main(["schedule", "x.toml"]) == 5
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
         signal.raise_signal(signal.SIGINT)       # ignored: no KeyboardInterrupt
     finally:
         signal.signal(signal.SIGINT, previous)
