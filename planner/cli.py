@@ -213,8 +213,12 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"configuration of this bed with the patient ({exc.message})"
                                  ) from None
     phi = start.p[2]
-    side, angle = args.side, math.radians(args.angle_deg or 30.0)
+    side, angle = args.side or "left", math.radians(args.angle_deg or 30.0)
     if kind == "supine":
+        if args.side is not None:
+            raise ParameterError("--side", args.side, "a supine from "
+                                 + ("--from-plan" if args.from_plan else "--from-log")
+                                 + " returns from the side the patient lies on; leave it out")
         if args.angle_deg is not None:
             raise ParameterError("--angle-deg", args.angle_deg, "a supine from "
                                  + ("--from-plan" if args.from_plan else "--from-log")
@@ -261,11 +265,17 @@ def cmd_plan(args) -> int:
                              "use it (leave it out, or plan a transfer)")
     if args.angle_deg is not None and kind in ("recenter", "transfer"):
         raise ParameterError("--angle-deg", args.angle_deg, f"a {kind} is level; leave it out")
+    if args.side is not None and kind in ("recenter", "transfer"):
+        # (found by a hostile test: transfer --side left --dx 0.1 moved the patient to the
+        # right, the file's task reading side "left")
+        raise ParameterError("--side", args.side, f"a {kind} is level (a transfer's direction "
+                             "is the sign of --dx); leave it out")
     if getattr(args, "from_plan", None) or getattr(args, "from_log", None):
         patient, bed, limits, task = _task_from_where_the_patient_is(args, kind)
     else:
         patient, bed, limits = _load_params(args)
-        task = Task(kind=kind, side=args.side, angle=math.radians(args.angle_deg or 30.0),
+        task = Task(kind=kind, side=args.side or "left",
+                    angle=math.radians(args.angle_deg or 30.0),
                     dx=args.dx or 0.0, x_start=args.from_x)
     for line in limits.less_conservative():
         logging.getLogger(__name__).warning(line)
@@ -448,8 +458,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("task", choices=["turn", "supine", "recenter", "transfer", "recenter-turn"],
                    help="turn: roll onto a side; supine: back to flat from a turn; recenter: "
                         "to the middle of the bed; transfer: sideways by --dx, level")
-    p.add_argument("--side", choices=["left", "right"], default="left",
-                   help="left: towards roller 1 (world -x, phi > 0); right: the other way")
+    p.add_argument("--side", choices=["left", "right"],
+                   help="left: towards roller 1 (world -x, phi > 0); right: the other way "
+                        "(a turn's or a supine's from a given tilt; default left)")
     p.add_argument("--angle-deg", type=bounded(-math.inf, math.inf, " deg"),   # check_turn_deg
                    help="turn angle, or the tilt supine starts from [deg] (default 30)")
     p.add_argument("--dx", type=bounded(-2.0, 2.0, " m"),

@@ -73,6 +73,9 @@ def _with(flag, value):
 @pytest.mark.parametrize("argv,word", [
     (["plan", "turn", "--dx", "0.1", "-o", "p.json"], "--dx"),          # was silently ignored
     (["plan", "recenter", "--angle-deg", "30", "-o", "p.json"], "--angle-deg"),
+    # was silently ignored, the file's task reading the side (a transfer to the right "left")
+    (["plan", "transfer", "--side", "left", "--dx", "0.1", "-o", "p.json"], "--side"),
+    (["plan", "recenter", "--side", "right", "-o", "p.json"], "--side"),
     (_with("--mu", "-1"), "mu"),
     (_with("--mu", "nan"), "--mu"),
     (_with("--mu", "abc"), "--mu"),

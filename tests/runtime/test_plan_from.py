@@ -119,6 +119,18 @@ def test_from_plan_refuses_an_angle_for_supine(turn_plan, tmp_path, capsys):
     assert "--angle-deg" in capsys.readouterr().err and not out.exists()
 
 
+def test_from_plan_refuses_a_side_for_supine(turn_plan, tmp_path, capsys):
+    """... and so is a --side (found by a hostile test: the side of the tilt the plan ends
+    at is the one a supine returns from, whatever was given)."""
+    _, turn = turn_plan
+    capsys.readouterr()
+    out = tmp_path / "s.json"
+    assert main(["plan", "supine", "--from-plan", str(turn), "--side", "right",
+                 "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--side" in err and "leave it out" in err and not out.exists()
+
+
 def test_supine_from_the_log_of_a_stopped_turn(turn_plan, capsys):
     tmp, turn = turn_plan
     log = tmp / "stopped.jsonl"
