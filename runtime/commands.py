@@ -53,6 +53,7 @@ def _execute(args, operator) -> int:
     from planner import planfile
     from planner.errors import CradleError, ParameterError
 
+    args.device = chosen_device(args)
     cfg, patient = _configured_patient(args)
     doc = planfile.load(args.plan)
     # the bed the plan is checked against: the configured one, and on the serial bed always
@@ -343,6 +344,21 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def chosen_device(args) -> str:
+    """The bed a command runs on: ``--device`` as given, else ``serial`` where a port is
+    given (``--tracker``/``--motors``), else ``sim``. ``--device sim`` with a port is
+    refused (:class:`~planner.errors.ParameterError`): found by a hostile test, it ran on
+    the serial bed and then asked for the other port."""
+    from planner.errors import ParameterError
+
+    ports = [f"--{name}" for name in ("tracker", "motors") if getattr(args, name, None)]
+    if args.device == "sim" and ports:
+        what = " and ".join(ports) + (" are ports" if len(ports) > 1 else " is a port")
+        raise ParameterError("--device", "sim", f"runs the virtual bed, but {what} of the "
+                             "serial bed: leave the port out, or use --device serial")
+    return args.device or ("serial" if ports else "sim")
+
+
 def _serial_requested(args) -> bool:
     """Whether the command runs on the serial bed: ``--device serial``, or a port given."""
     return bool(getattr(args, "tracker", None) or getattr(args, "motors", None)
@@ -365,6 +381,7 @@ def cmd_schedule(args) -> int:
     from .schedule import Schedule, ScheduleRunner, SerialSession
     from .sim.scenario import Scenario
 
+    args.device = chosen_device(args)
     cfg, configured = _configured_patient(args)
     schedule = Schedule.from_toml(args.schedule)
     if args.log_dir is not None:
@@ -490,7 +507,7 @@ def device_args(p) -> None:
     """The options that choose the bed: ``--device``, ``--tracker``, ``--motors``,
     ``--scenario`` (``--bed sim|serial``: the former name of ``--device``, hidden; ``--bed``
     is the bed's geometry file in ``cradle plan``)."""
-    p.add_argument("--device", choices=["sim", "serial"], default="sim",
+    p.add_argument("--device", choices=["sim", "serial"],     # chosen_device
                    help="which bed: sim (the virtual bed, the default) or serial (the real "
                         "bed, or cradle emulate; implied by --tracker/--motors)")
     p.add_argument("--bed", dest="device", choices=["sim", "serial"], default=argparse.SUPPRESS,

@@ -194,6 +194,9 @@ def test_watchdog_trip_is_a_rejected_command(emulator):
     (["--tracker", "/dev/null"], "--motors"),
     (["--bed", "serial", "--motors", "/dev/null"], "--tracker"),
     (["--tracker", "/dev/null", "--motors", "/dev/null", "--scenario", "s.toml"], "--scenario"),
+    # was taken for the serial bed, then asked for the other port (a hostile test)
+    (["--device", "sim", "--tracker", "/dev/null"], "--device"),
+    (["--device", "sim", "--motors", "/dev/null", "--dry-run"], "--device"),
 ])
 def test_execute_serial_argument_errors(turn_plan_file, extra, word):
     code, out, err = run_cradle(["execute", str(turn_plan_file), "--json", *extra])
