@@ -133,6 +133,44 @@ def _check_log_patient(args, records: list, patient, bed) -> None:
         args.patient_identity = PatientIdentity(run_id)
 
 
+END_AT_REST_WINDOW_S = 0.1
+"""A run log's last this many seconds of fresh joint readings are what tells whether it ends
+with the bed at rest [s] (:func:`_refuse_a_moving_end`)."""
+END_AT_REST_DEG_S = 2.0
+"""The fastest joint speed over :data:`END_AT_REST_WINDOW_S` at which a run's end counts as
+at rest [deg/s]: the encoders' quantisation reads up to 0.44 deg/s at rest over 50 ms; a log
+cut mid-turn read 5 deg/s on an arm and 23-44 deg/s on the rollers."""
+
+
+def _refuse_a_moving_end(path, records) -> None:
+    """Refuse a run log whose fresh joint readings of its last :data:`END_AT_REST_WINDOW_S`
+    move faster than :data:`END_AT_REST_DEG_S`: it ends mid-motion (the host crashed, the
+    file was cut), and where the bed then stopped is not in it (found by a hostile test:
+    ``plan supine --from-log`` of the first second of a turn planned VALID from the joints'
+    last reading, 44 deg/s on a roller). Fewer than two such readings: not judged."""
+    import numpy as np
+
+    fresh = [r for r in records if r.get("q_meas") is not None and r.get("q_meas_fresh") is True
+             and isinstance(r.get("t"), (int, float))]
+    if len(fresh) < 2:
+        return
+    t_end = float(fresh[-1]["t"])
+    window = [r for r in fresh if r["t"] >= t_end - END_AT_REST_WINDOW_S - 1e-9]
+    if len(window) < 2:
+        return
+    dt = t_end - float(window[0]["t"])
+    if not dt > 0:
+        return
+    speed = np.degrees(np.abs(np.asarray(window[-1]["q_meas"], float)
+                              - np.asarray(window[0]["q_meas"], float))) / dt
+    if float(np.max(speed)) > END_AT_REST_DEG_S:
+        joint = ("theta1", "theta2", "gamma1", "gamma2")[int(np.argmax(speed))]
+        raise ParameterError("--from-log", path, f"the run ends with the bed moving ({joint} "
+                             f"at {float(np.max(speed)):.1f} deg/s at t = {t_end:.3f} s): the "
+                             f"log was cut mid-motion, and where the bed stopped is not in it; "
+                             f"read the bed (cradle status) and plan from a new run or a plan")
+
+
 def _task_from_where_the_patient_is(args, kind: str):
     """``(patient, bed, limits, task)`` for ``plan --from-plan`` / ``--from-log``: the task
     starts at the earlier plan's end, or at the last measured state of a run (the records
@@ -212,6 +250,7 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"(q_meas = [{joints}] deg at t = {last['t']:.3f} s) are no "
                                  f"configuration of this bed with the patient ({exc.message})"
                                  ) from None
+        _refuse_a_moving_end(args.from_log, records)   # (joints that are a configuration)
     phi = start.p[2]
     side, angle = args.side or "left", math.radians(args.angle_deg or 30.0)
     if kind == "supine":

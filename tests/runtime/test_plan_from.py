@@ -156,6 +156,26 @@ def test_supine_from_the_log_of_a_stopped_turn(turn_plan, capsys):
     capsys.readouterr()
 
 
+def test_a_log_cut_mid_motion_is_refused(turn_plan, capsys):
+    """Found by a hostile test: the first second of a turn's log (the host crashed, the file
+    cut) planned a VALID supine from its last reading, the rollers turning at 44 deg/s
+    there; where the bed then stopped is not in the log. Refused, naming the joint and its
+    speed; the whole log of the same run (it ends at rest) still plans."""
+    tmp, turn = turn_plan
+    log = tmp / "whole.jsonl"
+    execute_on_virtual_bed(planfile.load(turn), log_path=log)
+    cut = tmp / "cut.jsonl"
+    cut.write_text("".join(log.read_text().splitlines(keepends=True)[:100]))
+    capsys.readouterr()
+    assert main(["plan", "supine", "--from-log", str(cut), "-o", str(tmp / "c.json")]) == 2
+    err = capsys.readouterr().err
+    assert "the run ends with the bed moving" in err and "deg/s at t = 1.000 s" in err
+    assert err.count("\n") == 1 and not (tmp / "c.json").exists()
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS,
+                 "-o", str(tmp / "w.json")]) == 0
+    capsys.readouterr()
+
+
 def test_planner_api_chains(turn_plan, patient, limits):
     from planner.tasks import start_of_plan_end
 
