@@ -451,8 +451,9 @@ def cmd_schedule(args) -> int:
 
 
 def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
-    """Refuse an empty ``--log-dir`` (it fell back to the default folder silently) and a
-    folder in which the programme file itself bears a name the schedule writes (given as
+    """Refuse an empty ``--log-dir`` (it fell back to the default folder silently), a folder
+    that cannot be written (the folder or, not there yet, the nearest folder above it), and
+    a folder in which the programme file itself bears a name the schedule writes (given as
     ``schedule.jsonl`` in it, it was replaced by the event log)."""
     import os
 
@@ -464,6 +465,12 @@ def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
         raise ParameterError("--log-dir", log_dir, "is empty: give a folder (or leave it out "
                              "for the default)")
     folder = Path(log_dir)
+    existing = next((a for a in (folder, *folder.parents) if a.exists()), Path("."))
+    if existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
+        # (found by a hostile test: a read-only folder was found only when the first plan
+        # was saved, and refused as a programme that cannot be planned)
+        raise ParameterError("--log-dir", log_dir, f"cannot be written (the folder "
+                             f"{existing} takes no new file): choose a writable folder")
     if folder.is_dir():
         for p in earlier_outputs(folder):
             try:

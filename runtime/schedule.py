@@ -386,7 +386,8 @@ class ProgrammeInfeasible(CradleError):
         self.exit_code = cause.exit_code
         super().__init__(f"the programme's step {step} cannot be planned, nothing has moved: "
                          f"{cause}" + (f" ({cause.hint})" if cause.hint else ""),
-                         hint="change the programme, or the patient's limits")
+                         hint="change the programme, or the patient's limits"
+                         if cause.exit_code == 3 else "")
 
 
 class ScheduleRunner:

@@ -3,7 +3,9 @@ drifting patient, and stops cleanly on request."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 
 import numpy as np
 import pytest
@@ -329,6 +331,50 @@ def test_an_empty_log_dir_is_refused(tmp_path):
     sched.write_text('duration_h = 0.02\n[[step]]\nposition = "supine"\ndwell_min = 1\n')
     code, _, err = run_cradle(["schedule", str(sched), "--log-dir", ""])
     assert code == 2 and "--log-dir" in err and "empty" in err
+
+
+@contextlib.contextmanager
+def _read_only(folder):
+    """``folder`` made read-only for this process: its mode without write permission and,
+    as root (which the mode does not stop), the immutable flag (``chattr +i``); skips the
+    test where neither holds."""
+    import shutil
+    import subprocess
+
+    folder.chmod(0o500)
+    flagged = False
+    try:
+        if not os.access(folder, os.W_OK):
+            yield
+            return
+        if shutil.which("chattr") and subprocess.run(["chattr", "+i", str(folder)],
+                                                      capture_output=True).returncode == 0:
+            flagged = True
+        if os.access(folder, os.W_OK):
+            pytest.skip("no way to make a folder read-only for this process here")
+        yield
+    finally:
+        if flagged:
+            subprocess.run(["chattr", "-i", str(folder)], check=True)
+        folder.chmod(0o700)
+
+
+def test_a_log_dir_that_cannot_be_written_is_refused_before_any_plan(tmp_path):
+    """Found by a hostile test: a read-only --log-dir was found only when the first plan was
+    saved there, and refused as "the programme's step ... cannot be planned ...; change the
+    programme, or the patient's limits". Now refused first, naming the folder; below it too."""
+    sched = tmp_path / "s.toml"
+    sched.write_text('duration_h = 1\n[[step]]\nposition = "left"\nangle_deg = 10\n'
+                     'dwell_min = 30\n')
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    with _read_only(ro):
+        for given in (ro, ro / "new" / "deeper"):
+            code, out, err = run_cradle(["schedule", str(sched), "--log-dir", str(given)])
+            assert code == 2 and err.count("\n") == 1, err
+            assert "cannot be written" in err and f"the folder {ro} takes no new file" in err
+            assert "change the programme" not in err and "planning" not in err
+    assert list(ro.iterdir()) == []
 
 
 def test_a_programme_file_where_the_schedule_writes_its_log_is_refused(tmp_path):
