@@ -271,7 +271,13 @@ class BedConfig:
                                 hint="check the path given with --config")
         else:
             candidates = search_paths(cwd, env)
-            hit = next((p for p in candidates if p.is_file()), None)
+            hit = next((p for p in candidates if p.exists()), None)
+            if hit is not None and not hit.is_file():
+                # (found by a hostile test: a folder named cradle.toml in the working
+                # directory was passed over silently, and the next file or the defaults
+                # used: the bed's configuration was not the one the folder suggests)
+                raise DataError(f"the configuration file {hit} is not a file",
+                                hint="rename it, or give the file with --config")
             if hit is None:
                 logger.debug("no configuration file (looked for %s): the defaults",
                           ", ".join(map(str, candidates)))

@@ -131,6 +131,18 @@ def test_missing_given_file(tmp_path):
         BedConfig.load(tmp_path / "nope.toml")
 
 
+def test_a_folder_where_the_configuration_file_is_looked_for_is_refused(tmp_path):
+    """Found by a hostile test: a folder named cradle.toml in the working directory was
+    passed over and the user's file (or the defaults) used without a word."""
+    cwd, home = tmp_path / "cwd", tmp_path / "home"
+    (cwd / "cradle.toml").mkdir(parents=True)
+    (home / ".config" / "cradle").mkdir(parents=True)
+    (home / ".config" / "cradle" / "cradle.toml").write_text("log_folder = 'logs'\n")
+    with pytest.raises(DataError, match="is not a file") as info:
+        BedConfig.load(cwd=cwd, env={"HOME": str(home)})
+    assert str(cwd / "cradle.toml") in info.value.one_line() and info.value.exit_code == 2
+
+
 @pytest.fixture(scope="module")
 def plan_mu04(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ident")
