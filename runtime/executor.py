@@ -348,6 +348,7 @@ class Executor:
         n_total = self._plan_ticks()
         t_plan0 = 0.0            # when the plan being tracked started (a re-plan starts later)
         slip_stop = False        # the controlled stop under way answers a detected slip
+        slip_in_stop = False     # a slip detected during a stop for another reason
         replan_wait: float | None = None   # since when the bed holds for a re-plan [s]
         p_held = None
         relief = "none"          # after a slip's stop: "moving" while relieving, then "done"
@@ -431,7 +432,7 @@ class Executor:
                         # (during a stop for something else too: found by a hostile test,
                         # an operator's stop just before the onset let the sheet slide 32-46
                         # mm unseen, the log reading no slip, at half the planned friction)
-                        if slip_est.detected and not slip_stop \
+                        if slip_est.detected and not slip_stop and not slip_in_stop \
                                 and not isinstance(stop, SlipStop) \
                                 and not tracker_watch.doubtful:
                             during = stop is not None    # a stop for another reason
@@ -473,7 +474,8 @@ class Executor:
                                         "a slip the model's tensions do not explain is not "
                                         "re-planned with the model: check the patient, then "
                                         "plan from where they lie")
-                            if during:
+                            if during:     # answered once (the alarm stays raised)
+                                slip_in_stop = True
                                 stop, stop_t0, cmd_prev, v_prev, halt_reason = \
                                     self._slip_during_stop(stop, stop_t0, halt_reason,
                                                            slip_reason, enc, joint_history,

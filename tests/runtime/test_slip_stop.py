@@ -208,6 +208,9 @@ def test_a_slip_that_begins_during_an_operators_stop_is_seen_and_the_stop_turns_
     assert any(r["slip_detected"] for r in run.log) and run.log[-1]["slip_detected"]
     assert plain.summary["slip_detected"] is True
     assert s["max_slip_mm"] < plain.summary["max_slip_mm"] - 2.0
+    # answered once, though the alarm stays raised (the relief's end, a plain stop after it)
+    for r in (run, plain):
+        assert r.summary["halt_reason"].count("during the stop") == 1
 
 
 @pytest.mark.slow
