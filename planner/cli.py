@@ -33,9 +33,18 @@ from .knots import DEFAULT_INTERVALS
 # ---------------------------------------------------------------------------- commands
 def cmd_slip_limit(args) -> int:
     from . import slip
+    from .params import Limits
 
     if not 0 < args.alpha_deg < 180:
         raise ParameterError("--alpha-deg", args.alpha_deg, "must lie strictly inside (0, 180)")
+    lowest = math.degrees(Limits().alpha_min)
+    if args.alpha_deg < lowest and lowest <= math.degrees(args.alpha_deg) < 180:
+        # (found by a hostile test: --alpha-deg 0.7, meant as 0.7 rad = 40 deg, answered
+        # "no slip for any phi up to 89.5 deg" without a word)
+        logging.getLogger(__name__).warning(
+            "--alpha-deg %g is below the smallest sheet angle of the nominal limits (%g "
+            "deg): radians given as degrees? (%g rad = %.1f deg)", args.alpha_deg, lowest,
+            args.alpha_deg, math.degrees(args.alpha_deg))
     phi = slip.phi_max(args.aspect, args.mu, math.radians(args.alpha_deg), fos=args.fos)
     value = None if math.isnan(phi) else round(math.degrees(phi), 6)
     text = (f"no slip up to phi = {value:.3f} deg at alpha = {args.alpha_deg:g} deg "

@@ -63,6 +63,17 @@ def test_slip_limit_no_slip_is_null(capsys):
 BASE = ["slip-limit", "--aspect", "2.9", "--mu", "0.2", "--alpha-deg", "40"]
 
 
+def test_a_sheet_angle_that_reads_as_radians_is_warned_of(capsys):
+    """Found by a hostile test: --alpha-deg 0.7 (0.7 rad = 40 deg) answered "no slip for any
+    phi" without a word; the answer stands (0.7 deg is a valid angle) with a warning."""
+    code, out, err = run(["slip-limit", "--aspect", "2.9", "--mu", "0.2", "--alpha-deg",
+                          "0.7"], capsys)
+    assert code == 0 and "no slip for any phi" in out
+    assert "radians given as degrees? (0.7 rad = 40.1 deg)" in err
+    code, out, err = run(BASE, capsys)
+    assert code == 0 and "radians" not in err
+
+
 def _with(flag, value):
     argv = list(BASE)
     i = argv.index(flag)
