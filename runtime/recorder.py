@@ -420,5 +420,10 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
                                 "logs were concatenated")
         out.append(rec)
     if not out:
+        if lines and lines[-1].strip():
+            # (found by a hostile test: one line of 100 000 '[' read "holds no records")
+            raise DataError(f"{p} holds no records: its only line is not JSON (a cut "
+                            "record, or not a run log)", hint="give the log written by "
+                            "cradle execute --log")
         raise DataError(f"{p} holds no records", hint="was the run started?")
     return out

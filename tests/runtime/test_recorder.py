@@ -37,6 +37,22 @@ def test_truncated_last_line_is_ignored_but_corruption_is_not(tmp_path):
         read_log(path)
     with pytest.raises(DataError, match="not found"):
         read_log(tmp_path / "missing.jsonl")
+    # a file of one line that is not JSON is named so (it read "holds no records", the
+    # hint "was the run started?": found by a hostile test), an empty one as empty
+    path.write_text("[" * 1000 + "\n")
+    with pytest.raises(DataError, match="its only line is not JSON"):
+        read_log(path)
+    path.write_text("")
+    with pytest.raises(DataError, match="holds no records; was the run started"):
+        raise_one_line(read_log, path)
+
+
+def raise_one_line(f, *args):
+    """``f(*args)``, its :class:`DataError` raised with its one line as the message."""
+    try:
+        return f(*args)
+    except DataError as exc:
+        raise DataError(exc.one_line()) from None
 
 
 @pytest.mark.slow
