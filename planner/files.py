@@ -139,10 +139,15 @@ def _writable_folder(out: Path, what: str, path) -> None:
     """Refuse (:class:`DataError`) a new file ``out`` whose folder exists but takes no new
     file, found by making and removing one there (permissions alone do not tell: as root,
     ``-o /proc/x`` was refused only after the whole plan had been computed, naming a
-    temporary file). A folder that does not exist yet is made by the writer."""
+    temporary file). A folder that does not exist yet is made by the writer: then the
+    nearest folder above it that exists is probed (found by a hostile test: ``-o
+    <read-only folder>/sub/x.json`` was refused only after the plan had been computed)."""
     folder = out.parent
     if not folder.is_dir():
-        return
+        folder = next((a for a in folder.parents if a.exists()), Path("."))
+        if not folder.is_dir():
+            raise DataError(f"cannot write {what} {path}: {folder} is not a folder",
+                            hint="choose a writable folder")
     try:
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".cradle-probe-")
         os.close(fd)

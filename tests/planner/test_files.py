@@ -128,3 +128,22 @@ def test_a_plan_written_through_a_link_keeps_the_link_and_is_shareable(tmp_path,
     umask = os.umask(0)
     os.umask(umask)
     assert target.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_a_new_folder_below_one_that_takes_no_file_is_refused_before_planning(tmp_path):
+    """Found by a hostile test: ``-o <read-only folder>/sub/x.json`` was refused only after
+    the plan had been computed; the nearest folder that exists is probed first now, and a
+    writable one still gets its new folders."""
+    from read_only_folder import read_only
+
+    from planner.files import output_path
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    with read_only(ro):
+        with pytest.raises(DataError, match=f"the folder {ro} takes no new file"):
+            output_path(ro / "sub" / "x.json", "plan")
+    assert list(ro.iterdir()) == []
+    assert output_path(tmp_path / "new" / "sub" / "x.json", "plan") == \
+        tmp_path / "new" / "sub" / "x.json"
+    assert not (tmp_path / "new").exists()       # made by the writer, not by the check

@@ -3,13 +3,12 @@ drifting patient, and stops cleanly on request."""
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 
 import numpy as np
 import pytest
 from cradle_in_process import run_cradle
+from read_only_folder import read_only
 
 from planner.errors import DataError, ParameterError
 from runtime.recorder import read_log
@@ -333,32 +332,6 @@ def test_an_empty_log_dir_is_refused(tmp_path):
     assert code == 2 and "--log-dir" in err and "empty" in err
 
 
-@contextlib.contextmanager
-def _read_only(folder):
-    """``folder`` made read-only for this process: its mode without write permission and,
-    as root (which the mode does not stop), the immutable flag (``chattr +i``); skips the
-    test where neither holds."""
-    import shutil
-    import subprocess
-
-    folder.chmod(0o500)
-    flagged = False
-    try:
-        if not os.access(folder, os.W_OK):
-            yield
-            return
-        if shutil.which("chattr") and subprocess.run(["chattr", "+i", str(folder)],
-                                                      capture_output=True).returncode == 0:
-            flagged = True
-        if os.access(folder, os.W_OK):
-            pytest.skip("no way to make a folder read-only for this process here")
-        yield
-    finally:
-        if flagged:
-            subprocess.run(["chattr", "-i", str(folder)], check=True)
-        folder.chmod(0o700)
-
-
 def test_a_log_dir_that_cannot_be_written_is_refused_before_any_plan(tmp_path):
     """Found by a hostile test: a read-only --log-dir was found only when the first plan was
     saved there, and refused as "the programme's step ... cannot be planned ...; change the
@@ -368,7 +341,7 @@ def test_a_log_dir_that_cannot_be_written_is_refused_before_any_plan(tmp_path):
                      'dwell_min = 30\n')
     ro = tmp_path / "ro"
     ro.mkdir()
-    with _read_only(ro):
+    with read_only(ro):
         for given in (ro, ro / "new" / "deeper"):
             code, out, err = run_cradle(["schedule", str(sched), "--log-dir", str(given)])
             assert code == 2 and err.count("\n") == 1, err
