@@ -143,41 +143,51 @@ def _check_log_patient(args, records: list, patient, bed) -> None:
 
 
 END_AT_REST_WINDOW_S = 0.1
-"""A run log's last this many seconds of fresh joint readings are what tells whether it ends
-with the bed at rest [s] (:func:`_refuse_a_moving_end`)."""
+"""A run log's last this many seconds tell whether it ends with the bed at rest [s]
+(:func:`_refuse_a_moving_end`)."""
 END_AT_REST_DEG_S = 2.0
-"""The fastest joint speed over :data:`END_AT_REST_WINDOW_S` at which a run's end counts as
-at rest [deg/s]: the encoders' quantisation reads up to 0.44 deg/s at rest over 50 ms; a log
-cut mid-turn read 5 deg/s on an arm and 23-44 deg/s on the rollers."""
+"""The fastest joint speed over :data:`END_AT_REST_WINDOW_S` of what the bed was told to do
+at which a run's end counts as at rest [deg/s] (:func:`_refuse_a_moving_end`): while
+tracking, the plan's reference (``q_ref``: constant once the plan has ended, 20-40 deg/s on
+the rollers mid-turn); in a stop, a relief or a hold, the command (``q_cmd``: the stop's
+trajectory, no correction in it)."""
 
 
 def _refuse_a_moving_end(path, records) -> None:
-    """Refuse a run log whose fresh joint readings of its last :data:`END_AT_REST_WINDOW_S`
-    move faster than :data:`END_AT_REST_DEG_S`: it ends mid-motion (the host crashed, the
-    file was cut), and where the bed then stopped is not in it (found by a hostile test:
-    ``plan supine --from-log`` of the first second of a turn planned VALID from the joints'
-    last reading, 44 deg/s on a roller). Fewer than two such readings: not judged."""
+    """Refuse a run log whose last :data:`END_AT_REST_WINDOW_S` show the bed told to move
+    faster than :data:`END_AT_REST_DEG_S`: it ends mid-motion (the host crashed, the file
+    was cut), and where the bed then stopped is not in it (found by a hostile test: ``plan
+    supine --from-log`` of the first second of a turn planned VALID from the joints' last
+    reading, 44 deg/s on a roller). Judged on what the bed was told (the plan's reference,
+    or the stop's command), not on the measured joints: at the end of a completed run the
+    tick QP's corrections against the tracker's noise move the rollers by 2-6 deg/s (the
+    demo's own log, refused so at first). A log without those records is not judged."""
     import numpy as np
 
-    fresh = [r for r in records if r.get("q_meas") is not None and r.get("q_meas_fresh") is True
-             and isinstance(r.get("t"), (int, float))]
-    if len(fresh) < 2:
+    last = records[-1]
+    key = "q_ref" if last.get("state") == "tracking" else "q_cmd"
+    rows = [r for r in records if isinstance(r.get(key), list) and len(r[key]) == 4
+            and isinstance(r.get("t"), (int, float))]
+    if len(rows) < 2 or rows[-1] is not last:
         return
-    t_end = float(fresh[-1]["t"])
-    window = [r for r in fresh if r["t"] >= t_end - END_AT_REST_WINDOW_S - 1e-9]
-    if len(window) < 2:
-        return
+    t_end = float(last["t"])
+    window = [r for r in rows if r["t"] >= t_end - END_AT_REST_WINDOW_S - 1e-9]
     dt = t_end - float(window[0]["t"])
-    if not dt > 0:
+    if len(window) < 2 or not dt > 0:
         return
-    speed = np.degrees(np.abs(np.asarray(window[-1]["q_meas"], float)
-                              - np.asarray(window[0]["q_meas"], float))) / dt
+    try:
+        speed = np.degrees(np.abs(np.asarray(last[key], float)
+                                  - np.asarray(window[0][key], float))) / dt
+    except (TypeError, ValueError):
+        return
     if float(np.max(speed)) > END_AT_REST_DEG_S:
         joint = ("theta1", "theta2", "gamma1", "gamma2")[int(np.argmax(speed))]
-        raise ParameterError("--from-log", path, f"the run ends with the bed moving ({joint} "
-                             f"at {float(np.max(speed)):.1f} deg/s at t = {t_end:.3f} s): the "
-                             f"log was cut mid-motion, and where the bed stopped is not in it; "
-                             f"read the bed (cradle status) and plan from a new run or a plan")
+        told = "the plan's reference" if key == "q_ref" else "the command"
+        raise ParameterError("--from-log", path, f"the run ends with the bed moving ({told} "
+                             f"for {joint} at {float(np.max(speed)):.1f} deg/s at t = "
+                             f"{t_end:.3f} s, state {last.get('state')!r}): the log was cut "
+                             f"mid-motion, and where the bed stopped is not in it; read the "
+                             f"bed (cradle status) and plan from a new run or a plan")
 
 
 def _task_from_where_the_patient_is(args, kind: str):

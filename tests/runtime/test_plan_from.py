@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -160,19 +161,38 @@ def test_a_log_cut_mid_motion_is_refused(turn_plan, capsys):
     """Found by a hostile test: the first second of a turn's log (the host crashed, the file
     cut) planned a VALID supine from its last reading, the rollers turning at 44 deg/s
     there; where the bed then stopped is not in the log. Refused, naming the joint and its
-    speed; the whole log of the same run (it ends at rest) still plans."""
+    speed, judged on what the bed was told: the plan's reference while tracking, the
+    command in a stop (cut 50 ms into an operator's stop). The whole log of a run on the
+    demo scenario still plans: at its end the tick QP's corrections against the tracker's
+    noise move the rollers by a few deg/s (measured on the joints, it was refused)."""
+    from runtime.sim.scenario import Scenario
+
     tmp, turn = turn_plan
     log = tmp / "whole.jsonl"
-    execute_on_virtual_bed(planfile.load(turn), log_path=log)
+    execute_on_virtual_bed(planfile.load(turn), Scenario.demo(), log_path=log)
+    lines = log.read_text().splitlines(keepends=True)
     cut = tmp / "cut.jsonl"
-    cut.write_text("".join(log.read_text().splitlines(keepends=True)[:100]))
+    cut.write_text("".join(lines[:100]))
+
+    def stop(ex, t):
+        if t > 3.0 and ex.supervisor.stop_requested is None:
+            ex.supervisor.request_stop("test: operator stop")
+
+    stopped = tmp / "stopped_whole.jsonl"
+    execute_on_virtual_bed(planfile.load(turn), log_path=stopped, tick_hook=stop)
+    records = stopped.read_text().splitlines(keepends=True)
+    first_stop = next(i for i, line in enumerate(records) if json.loads(line)["state"] == "stopping")
+    mid_stop = tmp / "mid_stop.jsonl"
+    mid_stop.write_text("".join(records[:first_stop + 5]))
     capsys.readouterr()
-    assert main(["plan", "supine", "--from-log", str(cut), "-o", str(tmp / "c.json")]) == 2
-    err = capsys.readouterr().err
-    assert "the run ends with the bed moving" in err and "deg/s at t = 1.000 s" in err
-    assert err.count("\n") == 1 and not (tmp / "c.json").exists()
-    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS,
-                 "-o", str(tmp / "w.json")]) == 0
+    for path, told in ((cut, "the plan's reference"), (mid_stop, "the command")):
+        assert main(["plan", "supine", "--from-log", str(path), "-o", str(tmp / "c.json")]) == 2
+        err = capsys.readouterr().err
+        assert "the run ends with the bed moving" in err and told in err, err
+        assert err.count("\n") == 1 and not (tmp / "c.json").exists()
+    for path in (log, stopped):
+        assert main(["plan", "supine", "--from-log", str(path), "--knots", KNOTS,
+                     "-o", str(tmp / "w.json")]) == 0, capsys.readouterr().err
     capsys.readouterr()
 
 
