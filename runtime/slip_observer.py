@@ -93,6 +93,15 @@ to 10.7 mm at 15 %, 11.7-13.3 at 20 %, 12.9-15.9 at 25 %, 15.8-18.1 at 30 %, 17.
 35 %, 23.6-26.1 at 50 %; over the benchmark's 200 seeded runs without slip at most 3.09 mm,
 and under a sharp push of 10 or 20 N m (a pulse or a shift of the centre of mass) that did
 not make the sheet slide at most 4.8 mm."""
+STEP_NOISE_SIGMAS = 5.0
+"""The step tests' alarm level is at least this many standard deviations of the difference
+of two records of the measurement noise, ``noise sqrt 2`` [-] (:attr:`SlipObserver.step_threshold`).
+Found by a hostile test in session 23: with the tracker's noise four times the demo's
+(2 mm), a fixed 6 mm level was 2.4-3.3 such deviations and the noise alone set off the
+step test in 3 of 4 seeded runs without slip (estimated friction 0.035-0.094 against the
+true 0.2, a relief move and a re-plan that left the patient 2 cm off the centre line); at
+3 mm in 4 of 4. With the demo's noise (the raw slip's 0.43-0.49 mm) the level stays
+:data:`STEP_THRESHOLD_M`."""
 STEP_WINDOW_S = 0.03
 """Window of the step test [s] (two records of the 50 Hz tracker)."""
 SLIDE_WINDOW_S = 0.1
@@ -325,6 +334,13 @@ class SlipObserver:
         return direction * (late - early) / m
 
     @property
+    def step_threshold(self) -> float:
+        """The step tests' alarm level [m]: :data:`STEP_THRESHOLD_M`, or
+        :data:`STEP_NOISE_SIGMAS` standard deviations of the difference of two noisy
+        records, ``noise sqrt 2`` (:attr:`noise`), where that is more (a noisier tracker)."""
+        return max(STEP_THRESHOLD_M, STEP_NOISE_SIGMAS * math.sqrt(2.0) * self.noise)
+
+    @property
     def slide_threshold(self) -> float:
         """The slide test's alarm level [m]: :data:`SLIDE_THRESHOLD_M` plus
         :data:`SLIDE_NOISE_SIGMAS` standard deviations of the difference of two means of
@@ -422,8 +438,8 @@ class SlipObserver:
             self.g_pos = max(0.0, self.g_pos + r - k) if fitted else 0.0
             self.g_neg = max(0.0, self.g_neg - r - k) if fitted else 0.0
             jump = fitted and (abs(r) > JUMP_THRESHOLD_M + 3 * sigma
-                               or self.step > STEP_THRESHOLD_M
-                               or self.raw_step > STEP_THRESHOLD_M
+                               or self.step > self.step_threshold
+                               or self.raw_step > self.step_threshold
                                or self.slide > self.slide_threshold)
             if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
                 self.detected_at = t

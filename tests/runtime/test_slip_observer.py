@@ -89,6 +89,38 @@ def test_no_detection_without_slip(runs, case):
 
 
 @pytest.mark.slow
+def test_a_noisy_tracker_raises_the_step_level_instead_of_an_alarm(plan_doc):
+    """Found by a hostile test: a tracker four times as noisy as the demo's (2 mm) set off
+    the step test, fixed at 6 mm, in 3 of 4 seeded runs without slip (seeds 0, 2, 3): a
+    friction estimated at 0.035-0.094 against the true 0.2, a relief and a re-plan that
+    left the patient 2 cm off the centre line. The level now rises with the noise the
+    observer measures (five standard deviations of a record's difference): none of those
+    alarms; the same tracker still sees a slip at half the friction at its onset, the
+    friction estimated within 10 %."""
+    from runtime.slip_observer import STEP_THRESHOLD_M
+
+    noisy = Scenario(tracker_noise_pos_m=0.002, tracker_noise_phi=math.radians(0.1))
+    seen: dict = {}
+
+    def hook(ex, t):
+        seen["level"] = ex.observer.step_threshold
+
+    for seed in (0, 2, 3):
+        seen.clear()
+        run = execute_on_virtual_bed(plan_doc, dataclasses.replace(noisy, seed=seed),
+                                     tick_hook=hook)
+        assert run.summary["slip_detected"] is False and run.summary["outcome"] == "completed"
+        assert seen["level"] > 1.3 * STEP_THRESHOLD_M
+    slip = execute_on_virtual_bed(plan_doc, dataclasses.replace(
+        Scenario.demo(), tracker_noise_pos_m=0.002, mu_factor=0.5)).summary
+    onset_run = execute_on_virtual_bed(plan_doc, dataclasses.replace(
+        Scenario.demo(), mu_factor=0.5), replan_on_slip=False).summary
+    assert slip["slip_detected"] is True and slip["slip_explained"] is True
+    assert abs(slip["slip_detected_at_s"] - onset_run["slip_detected_at_s"]) <= 0.05
+    assert slip["mu_estimate"] == pytest.approx(0.1, rel=0.1)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("case, mu_factor, goal_deg, min_fos", [
     ("friction 35 %", 0.35, None, 1.40), ("friction 50 %, larger", 0.5, 30.0, 1.45)])
 def test_slip_is_detected_at_once_and_the_friction_estimated(runs, plan_doc, case, mu_factor,
