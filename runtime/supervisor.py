@@ -73,6 +73,38 @@ class SupervisorConfig:
     start_tolerance_rad: float = math.radians(3.0)
     limit_tolerance: float = 1e-6
 
+    def __post_init__(self):
+        """Each threshold a finite number (not a bool), and no looser than
+        :data:`SUPERVISOR_RANGES` allows: not above its upper bound where a larger value
+        checks less (the timeouts, the following and pose errors, the start tolerances),
+        not below its lower bound where a smaller one does (the margin, the edge distance),
+        and not negative. A tighter one is the caller's choice (a study, a test that
+        provokes a stop). Found by a hostile test of the API: NaN pose limits, or 15 (mm
+        typed as m), switched the pose check off, and a patient slid 52.8 mm unstopped; a
+        string was a TypeError from deep inside the run. ``cradle.toml`` holds each
+        threshold to the whole range (:func:`runtime.config.BedConfig.load`)."""
+        from planner.errors import ParameterError
+
+        for name, (lo, hi, unit) in SUPERVISOR_RANGES.items():
+            value = getattr(self, name)
+            where = f"supervisor.{name}"
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating,
+                                                                 np.integer)):
+                raise ParameterError(where, value, "must be a number"
+                                     + ("" if unit == "-" else f" [{unit}]"))
+            if not math.isfinite(value) or value < 0:
+                raise ParameterError(where, value, "must be a finite number >= 0")
+            if name in LOOSER_WHEN_SMALLER:
+                if value < lo:
+                    plausible(where, float(value), lo, hi, unit)
+            elif value > hi:
+                plausible(where, float(value), lo, hi, unit)
+
+
+LOOSER_WHEN_SMALLER = ("min_margin", "min_edge_distance")
+"""The thresholds of :class:`SupervisorConfig` that check less the smaller they are (the
+others check less the larger they are)."""
+
 
 SUPERVISOR_RANGES: dict[str, tuple[float, float, str]] = {
     "tracker_timeout_s": (0.02, 1.0, "s"),

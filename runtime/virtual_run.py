@@ -47,10 +47,20 @@ def execute_on_virtual_bed(plan: Plan | dict, scenario: Scenario | None = None, 
     anything moves, :mod:`runtime.weight_check`; off only to study the later checks)."""
     doc = _plan_document(plan)
     scenario = scenario if scenario is not None else Scenario()
-    for value, kind, name in ((scenario, Scenario, "scenario"), (patient, Patient, "patient")):
+    for value, kind, name in ((scenario, Scenario, "scenario"), (patient, Patient, "patient"),
+                              (supervisor, SupervisorConfig, "supervisor")):
         if value is not None and not isinstance(value, kind):   # (a dict or the class: an
             # AttributeError from deep inside, found by a hostile test)
             raise ParameterError(name, value, f"must be a {kind.__name__} (or None)")
+    for value, name in ((replan_on_slip, "replan_on_slip"), (relieve_on_slip, "relieve_on_slip"),
+                        (weight_check, "weight_check")):
+        if not isinstance(value, bool):      # ('no' counted as true: a hostile test)
+            raise ParameterError(name, value, "must be True or False")
+    for value, name in ((progress, "progress"), (tick_hook, "tick_hook")):
+        if value is not None and not callable(value):
+            raise ParameterError(name, value, "must be a function (or None)")
+    if log_path is not None and not isinstance(log_path, (str, Path)):
+        raise ParameterError("log_path", log_path, "must be a path (str or pathlib.Path)")
     plan_patient, bed, limits = plan_objects(doc)
     patient = patient or plan_patient
     late = scenario.events_after(float(doc["samples"]["t"][-1]) + SETTLE_S)

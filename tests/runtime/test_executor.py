@@ -155,6 +155,23 @@ def test_unknown_mode_is_a_parameter_error(plan_doc, make_run):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("kw, name", [
+    (dict(supervisor={"max_pose_error_m": 0.001}), "supervisor"),   # was an AttributeError
+    (dict(replan_on_slip="no"), "replan_on_slip"),                 # was taken for True
+    (dict(weight_check=None), "weight_check"),
+    (dict(progress=3), "progress"), (dict(tick_hook=3), "tick_hook"),   # TypeErrors inside
+    (dict(log_path=3), "log_path"),
+])
+def test_the_virtual_run_refuses_arguments_of_the_wrong_kind(plan_doc, kw, name):
+    """Found by a hostile test of the API: each was a bare error from deep inside the run,
+    or a wrong meaning. Each is a ParameterError naming the argument, before anything runs."""
+    from planner.errors import ParameterError
+    from runtime.virtual_run import execute_on_virtual_bed
+
+    with pytest.raises(ParameterError, match=name):
+        execute_on_virtual_bed(plan_doc, **kw)
+
+
 def test_summary_reports_controller_and_plant_time_apart(demo_qp):
     """The controller's tick (measurement, QP, supervisor, command) and the virtual bed's
     plant time (inside ``wait_until``) are reported apart; ``tick_*`` stay the controller's."""

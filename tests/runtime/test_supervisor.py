@@ -459,3 +459,27 @@ def test_an_invalid_plan_is_refused(make_run, plan_doc):
     with pytest.raises(PlanRefused, match="failed its check"):
         ex.run()
     assert np.array_equal(bed.motors.q, q0)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(max_pose_error_m=float("nan")), "finite"),
+    (dict(max_pose_error_m=15.0), "millimetres given as metres"),
+    (dict(min_margin=-5.0), ">= 0"),
+    (dict(following_error_arm=3.0), "degrees given as radians"),
+    (dict(tracker_timeout_s="0.1"), "must be a number"),
+    (dict(start_tolerance_rad=True), "must be a number"),
+    (dict(min_edge_distance=-0.1), ">= 0"),
+])
+def test_a_threshold_that_would_check_less_than_any_plausible_one_is_refused(kw, words):
+    """Found by a hostile test of the API: NaN pose limits, or 15 (mm typed as m), switched
+    the pose check off and a pushed patient slid 52.8 mm unstopped; a string was a TypeError
+    from deep inside the run. The checks that cradle.toml gets hold on the loose side;
+    a tighter threshold (a study or a test that provokes a stop) is still the caller's."""
+    from planner.errors import ParameterError
+
+    name = next(iter(kw))
+    with pytest.raises(ParameterError, match=f"supervisor.{name}") as info:
+        SupervisorConfig(**kw)
+    assert words in str(info.value)
+    assert SupervisorConfig(min_edge_distance=0.5).min_edge_distance == 0.5
+    assert SupervisorConfig(max_pose_error_m=0.001).max_pose_error_m == 0.001
