@@ -28,7 +28,7 @@ from .model.forward import ForwardModel
 from .model.functions import BedModel
 from .nlp import DEFAULT_INTERVALS, NLPSolution, RepositioningNLP, Weights
 from .params import Bed, Limits, Patient
-from .smoothing import CONTROL_RATE_HZ, SmoothProfile
+from .smoothing import CONTROL_RATE_HZ, MAX_SAMPLE_RATE_HZ, SmoothProfile
 from .strategies import PlanContext, PlanResult, Strategy, optimal
 from .strategies.optimal import OptimalStrategy
 from .strategies.thesis import ThesisStrategy
@@ -48,6 +48,10 @@ class Planner:
 
     def __init__(self, bed: Bed | None = None, n_intervals: int = DEFAULT_INTERVALS,
                  progress: Callable[[str], None] | None = None, compiled: bool | str | None = None):
+        if bed is not None:      # plausible, as a bed file's is (found by a hostile test:
+            if not isinstance(bed, Bed):    # Bed(arm1=60, arm2=60), centimetres typed as
+                raise ParameterError("bed", bed, "must be a Bed (or None)")   # metres,
+            bed.check_plausible()           # planned a VALID turn)
         self.context = PlanContext(bed, n_intervals, progress, compiled)
 
     # ------------------------------------------------------------------ the context
@@ -108,6 +112,16 @@ class Planner:
         for given in (patient, limits):   # plausible, as a file's are (a hostile test:
             if given is not None:         # Patient(mu=20.0) planned, execute refused it)
                 given.check_plausible()
+        # (found by a hostile test: 0 crashed the interpreter, a negative or NaN rate was a
+        # bare error, 10 Hz a VALID plan that its document's check and the executor refused
+        # for its sample spacing, 1e6 Hz ran for minutes)
+        if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float, np.integer,
+                                                                 np.floating)) \
+                or not CONTROL_RATE_HZ <= rate_hz <= MAX_SAMPLE_RATE_HZ:
+            raise ParameterError("rate_hz", rate_hz, f"must be a number of samples a second "
+                                 f"from the control rate, {CONTROL_RATE_HZ:g}, to "
+                                 f"{MAX_SAMPLE_RATE_HZ:g} [Hz] (the samples the bed executes "
+                                 "are at most a control period apart)")
         return STRATEGIES[strategy].plan(self.context.for_task(task), task, patient or Patient(),
                                          limits or Limits(), rate_hz, weights=weights)
 

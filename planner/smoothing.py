@@ -23,6 +23,11 @@ from .params import Limits
 
 CONTROL_RATE_HZ = 100.0
 """Default sampling rate of a plan: the executor's control rate [Hz]."""
+MAX_SAMPLE_RATE_HZ = 1000.0
+"""The highest sampling rate a plan may ask for [Hz] (:meth:`planner.planning.Planner.plan`;
+its replay check takes as many samples: at 1e6 Hz it ran for minutes). The lowest is
+:data:`CONTROL_RATE_HZ`: the samples the bed executes are at most a control period apart
+(:func:`planner.checker.task_violations`' ``sample_spacing``)."""
 JERK_HEADROOM = 2.0
 """Smoothing jerk limit per joint: this many times the largest jerk between the NLP's
 knots (never above the joint's jerk limit)."""

@@ -12,6 +12,7 @@ right, roller 1 is on the left. ``turn --side left`` rolls the patient towards t
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -98,8 +99,15 @@ class Task:
             raise ParameterError("task.side", self.side, "must be left or right")
         for name in ("angle", "dx", "x_start"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            # a bool is no angle (found by a hostile test: True planned a VALID 57.3-degree
+            # turn); NumPy's numbers are numbers (np.int64(30) was "not a number")
+            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v)):
                 raise ParameterError(f"task.{name}", v, "must be a finite number")
+            object.__setattr__(self, name, float(v))
+        if self.start is not None and not isinstance(self.start, StartState):
+            # (a tuple was an AttributeError from deep inside the planner: a hostile test)
+            raise ParameterError("task.start", self.start, "must be a StartState (or None): "
+                                 "planner.tasks.StartState(p, sheet), or start_of_measured")
         if self.kind in ("turn", "supine", "recenter+turn") and not (0 < self.angle <= math.radians(80)):
             raise ParameterError("task.angle", self.angle,
                                  "must lie in (0, 80] degrees (the model is airborne and quasi-static)")
@@ -163,7 +171,7 @@ def _radians(name: str, deg) -> float:
     and :data:`~planner.params.MAX_TURN_DEG` as on the command line (found by a hostile
     test: ``Task.turn("left", angle_deg=math.radians(30))`` planned a 0.52-degree turn that
     ``--angle-deg 0.5236`` refuses, naming radians given as degrees)."""
-    if isinstance(deg, bool) or not isinstance(deg, (int, float)) or not math.isfinite(deg):
+    if isinstance(deg, bool) or not isinstance(deg, numbers.Real) or not math.isfinite(deg):
         raise ParameterError(name, deg, "must be a finite number of degrees")
     return math.radians(check_turn_deg(name, float(deg)))
 

@@ -127,6 +127,28 @@ def test_bad_strategy_is_refused(planner):
         planner.plan(Task(), strategy="fastest")
 
 
+@pytest.mark.parametrize("rate_hz", [0, -100.0, float("nan"), "100", True, 10.0, 1e6])
+def test_a_sampling_rate_the_bed_cannot_execute_is_refused_before_planning(planner, rate_hz):
+    """Found by a hostile test of the API: 0 crashed the interpreter (a segmentation fault),
+    a negative or NaN rate or a string was a bare error from the smoothing, 10 Hz a plan
+    summed up VALID that its document's check and the executor refused (its samples 0.1 s
+    apart), 1e6 Hz ran for minutes. Each is a ParameterError naming the rate."""
+    with pytest.raises(ParameterError, match="rate_hz"):
+        planner.plan(Task("turn", "left", math.radians(30.0)), rate_hz=rate_hz)
+
+
+def test_an_implausible_bed_is_refused_as_its_file_would_be():
+    """Found by a hostile test of the API: arms of 60 m (centimetres typed as metres)
+    planned a VALID turn; a bed file with them is refused, and so is the Bed now."""
+    from planner.params import Bed
+    from planner.planning import Planner
+
+    with pytest.raises(ParameterError, match="bed.arm1.*centimetres given as metres"):
+        Planner(bed=Bed(arm1=60.0, arm2=60.0))
+    with pytest.raises(ParameterError, match="must be a Bed"):
+        Planner(bed={"arm1": 0.6})      # type: ignore[arg-type]
+
+
 def test_bad_tasks_are_refused():
     with pytest.raises(ParameterError, match="task.kind"):
         Task("somersault")
@@ -138,6 +160,14 @@ def test_bad_tasks_are_refused():
         Task("transfer", dx=0.0)
     with pytest.raises(ParameterError, match="task.angle"):
         Task("turn", angle=float("nan"))
+    # found by a hostile test of the API: True planned a 57.3-degree turn, a tuple as the
+    # start was an AttributeError from deep inside, np.int64(30) degrees "not a number"
+    with pytest.raises(ParameterError, match="task.angle"):
+        Task("turn", angle=True)
+    with pytest.raises(ParameterError, match="task.start"):
+        Task("turn", start=(0.0, 0.125, 0.0, 1.745))     # type: ignore[arg-type]
+    assert Task.turn(angle_deg=np.int64(30)).angle == pytest.approx(math.radians(30.0))
+    assert type(Task("turn", angle=np.float64(0.5)).angle) is float
 
 
 def test_tightened_limits_slow_the_plan(planner, turn_plan):
