@@ -197,5 +197,18 @@ def interruptible() -> Iterator[None]:
     finally:
         for sig in watched:
             signal.signal(sig, previous[sig])
+        if received and _commands == 0:
+            _forget()
     if received:
         raise KeyboardInterrupt
+
+
+def _forget() -> None:
+    """Outside a command (:func:`command`: the API, a notebook) the ``KeyboardInterrupt``
+    that :func:`interruptible` raises is the whole answer to a Ctrl-C: nothing is remembered
+    after it. Found by a test-order failure: a Ctrl-C during a solve in a notebook left
+    :func:`requested` true for good, and every later ``plan.save()`` or ``run.save()``
+    raised ``KeyboardInterrupt`` in :func:`before_commit` until the kernel restarted."""
+    global _requested, _deferred
+    _requested = False
+    _deferred = False

@@ -52,11 +52,18 @@ def test_casadi_swallows_a_ctrl_c_inside_ipopt():
     assert solve_with_a_sigint() == "NonIpopt_Exception_Thrown"     # no KeyboardInterrupt
 
 
-def test_around_the_solver_the_ctrl_c_is_raised_after_it_returns():
+def test_around_the_solver_the_ctrl_c_is_raised_after_it_returns(tmp_path):
+    from planner import interrupts, planfile
+
     with pytest.raises(KeyboardInterrupt):
         with interruptible():
             solve_with_a_sigint()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+    # outside a command (the API, a notebook) nothing is remembered after it: before, every
+    # later save raised KeyboardInterrupt (test_public_api's after this module, one worker)
+    assert not interrupts.requested()
+    planfile.write_atomically(tmp_path / "p.json", "{}", "plan")
+    assert (tmp_path / "p.json").read_text() == "{}"
 
 
 def test_a_program_s_own_sigint_handler_is_left_alone():
