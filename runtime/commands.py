@@ -333,14 +333,20 @@ def cmd_replay(args) -> int:
     last = log[-1]
     end = np.asarray(last.get("p_true") or last["p_meas"] or last["p_ref"], float)
     ref = np.asarray(last["p_ref"], float)
-    reason = next((r["halt_reason"] for r in log if r.get("halt_reason")), None)
+    # the run's end is its last record's (found by a hostile test: a slip re-planned and
+    # completed was titled "HALTED: slip detected", from a record before the re-plan)
+    reason = last.get("halt_reason") or None
+    replans = sum(1 for r in log if r.get("replan"))
     summary = {"halted": reason is not None, "halt_reason": reason,
                "final_error_mm": float(1e3 * np.hypot(*(end[:2] - ref[:2]))),
                "final_error_deg": float(np.degrees(abs(end[2] - ref[2]))),
                "max_slip_mm": max_slip_mm(log)}
-    out = execution_figure(log, summary, args.output, title=f"replay of {args.log}:")
+    replanned = f" after {replans} re-plan{'s' if replans > 1 else ''}" if replans else ""
+    out = execution_figure(log, summary, args.output, title=f"replay of {args.log}:",
+                           ended=replanned)
     print(f"wrote {out} ({len(log)} control ticks over {log[-1]['t']:.2f} s"
-          + (f", halted: {reason}" if reason else "") + ")")
+          + (f", halted{replanned}: {reason}" if reason else
+             f", completed{replanned}" if replanned else "") + ")")
     return 0
 
 

@@ -12,9 +12,11 @@ from planner.plots import pyplot, save_figure
 from .run_result import slip_text
 
 
-def execution_figure(log: list[dict], summary: dict, path: str | Path, title: str = "") -> Path:
+def execution_figure(log: list[dict], summary: dict, path: str | Path, title: str = "",
+                     ended: str = "") -> Path:
     """Four panels against time: x_c, y_c [mm]; phi, alpha [deg] (planned, measured, true);
-    the joint corrections [deg]; the no-slip margins (estimated, true)."""
+    the joint corrections [deg]; the no-slip margins (estimated, true). ``ended``: words
+    after "completed" or "HALTED" in the title (" after 1 re-plan")."""
     plt = pyplot()
     t = np.array([r["t"] for r in log])
     ref = np.array([r["p_ref"] for r in log])
@@ -51,13 +53,15 @@ def execution_figure(log: list[dict], summary: dict, path: str | Path, title: st
     a.plot(t, me, label="estimated (configured mu, no FoS)")
     a.plot(t, mt, ls="--", label="true (true mu)")
     a.axhline(0.0, color="red", lw=1.5)
-    lo = min(np.nanmin(me), np.nanmin(mt), 0.0)
+    # (a serial bed's log has no true margin: all NaN, whose nanmin warned)
+    lo = min([float(np.nanmin(v)) for v in (me, mt) if np.isfinite(v).any()] + [0.0])
     a.axhspan(lo - 0.05, 0.0, color="red", alpha=0.12, label="slip")
     a.set_ylabel("no-slip margin [-]")
     a.set_xlabel("time t [s]")
     a.set_title("(d) no-slip margin")
     a.legend(fontsize=7)
-    halted = f"HALTED: {summary['halt_reason']}" if summary.get("halted") else "completed"
+    halted = (f"HALTED{ended}: {summary['halt_reason']}" if summary.get("halted")
+              else f"completed{ended}")
     fig.suptitle(f"{title} {halted}; final error {summary['final_error_mm']:.2f} mm, "
                  f"{summary['final_error_deg']:.2f} deg; {slip_text(summary['max_slip_mm'])}")
     for row in ax:

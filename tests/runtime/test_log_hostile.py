@@ -251,3 +251,24 @@ def test_a_previous_run_log_is_kept_beside_the_new_one(run_log, turn_plan_file, 
     assert kept[0].read_bytes() == before                      # the previous log, whole
     assert f"kept as {kept[0]}" in err
     assert Path(log).read_bytes() != before and json.loads(_lines(Path(log))[0])["t"] > 0
+
+
+@pytest.mark.slow
+def test_replay_of_a_run_re_planned_after_a_slip_says_it_completed(plan_doc, tmp_path):
+    """Found by a hostile test: ``cradle replay`` of a run that slipped at half the planned
+    friction, was re-planned and completed (exit 0, outcome ``replanned``) printed and
+    titled it "HALTED: slip detected ...", from a record before the re-plan. The end is the
+    last record's."""
+    import dataclasses
+
+    from runtime.sim.scenario import Scenario
+    from runtime.virtual_run import execute_on_virtual_bed
+
+    log = tmp_path / "slip.jsonl"
+    run = execute_on_virtual_bed(plan_doc, dataclasses.replace(Scenario.demo(), mu_factor=0.5),
+                                 log_path=log)
+    assert run.summary["outcome"] == "replanned" and not run.summary["halted"]
+    code, out, err = _run(["replay", str(log), "-o", str(tmp_path / "slip.png")])
+    assert code == 0, err
+    assert "completed after 1 re-plan" in out and "halted" not in out, out
+    assert "RuntimeWarning" not in err
