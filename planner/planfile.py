@@ -324,7 +324,7 @@ def _check_schema(doc: dict) -> tuple[dict, dict]:
     for k in ("angle", "dx", "x_start"):
         if k in task and not _is_number(task[k]):
             raise ValueError(f"task.{k} must be a number, not {task[k]!r:.40}")
-    t = Task(**{k: v for k, v in task.items() if k != "angle_deg"})
+    t = Task.from_dict(task)      # (its start a StartState, checked as a start)
     if "angle_deg" in task and not (_is_number(task["angle_deg"])
                                     and math.isclose(task["angle_deg"], math.degrees(t.angle))):
         raise ValueError("task.angle_deg must be the task's angle in degrees")
