@@ -364,7 +364,8 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
     encoders, following error, the arms' range) and ``stop()`` (the operator's stop: its
     reason, or None); any of them is a STOP (hold). ``bed_params``: the configured
     :class:`~planner.params.Bed` (:func:`jog_target`). The result: ``{"completed",
-    "halt_reason", "q_start_deg", "q_end_deg", "duration_s"}``."""
+    "halt_reason", "q_start_deg", "q_end_deg", "duration_s"`` (the profile's),
+    ``"moved_for_s"`` (how long it ran: the whole profile, or to the stop)}``."""
     from planner.constraints import JointBox
 
     from .interface import chest_to_centre
@@ -402,6 +403,7 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
     t0 = bed.now()
     n = int(math.ceil(traj.duration / JOG_TICK_S)) + 1
     q_cmd = q0.copy()
+    k = 0
     for k in range(1, n + 1):
         t = min(k * JOG_TICK_S, traj.duration)
         bed.wait_until(t0 + k * JOG_TICK_S)
@@ -455,7 +457,10 @@ def run_jog(bed, joint: int, by: float, limits, supervisor_cfg, homing,
             "patient_turned_deg": None if pose0 is None else math.degrees(moved[1]),
             "q_start_deg": float(math.degrees(q0[joint])),
             "q_end_deg": float(math.degrees(q1[joint])),
-            "target_deg": math.degrees(target), "duration_s": float(traj.duration)}
+            "target_deg": math.degrees(target), "duration_s": float(traj.duration),
+            # what ran: to the stop's tick, or the whole profile (found by a hostile test:
+            # a jog cut 0.8 s in by a pulled cable reported the profile's 2.12 s)
+            "moved_for_s": float(min(k * JOG_TICK_S, traj.duration))}
 
 
 def tracker_mount(cfg, b: float | None = None) -> tuple[float, float]:

@@ -74,6 +74,7 @@ def test_jog_moves_one_joint_and_nothing_else(emulator, config):
     d = json.loads(out)
     q1 = np.array(emulator.snapshot()["q"])
     assert d["completed"] and abs(math.degrees(q1[0] - q0[0]) - 2.0) < 0.1
+    assert d["moved_for_s"] == pytest.approx(d["duration_s"])
     assert np.allclose(q1[1:], q0[1:], atol=1e-3)
     assert emulator.controller.stats.watchdog_trips == 0
     assert not emulator.controller.enabled        # disabled at the end, brakes on
@@ -104,6 +105,8 @@ def test_jog_stops_on_a_fault(emulator, config):
     d = json.loads(out)
     assert not d["completed"] and "FAULT" in d["halt_reason"]
     assert abs(d["q_end_deg"] - d["target_deg"]) > 0.5      # stopped short
+    # how long it ran, not the profile's length (found by a hostile test)
+    assert 0.3 < d["moved_for_s"] < d["duration_s"] - 0.3
 
 
 def test_clear_faults_clears_a_stop_and_names_latched_faults(emulator, config):
