@@ -49,19 +49,26 @@ def test_ctrl_c_at_any_moment_of_a_plan_is_exit_130_and_no_output(tmp_path, dela
     before, the first 0.2 s ended in a KeyboardInterrupt traceback (exit -2 or 1), and later,
     CasADi turning the KeyboardInterrupt into an exception of its own, in a saved plan
     (exit 0) or an internal error (exit 70): measured on a plain turn, 6 and 4 of 24."""
+    _interrupted_plan(tmp_path, signal.SIGINT, delay_s)
+    assert not (tmp_path / "x.json").exists()
+
+
+def _interrupted_plan(tmp_path, sig: int, delay_s: float) -> None:
+    """:data:`CHILD` in ``tmp_path``, sent ``sig`` ``delay_s`` seconds after its guard is
+    reached (the signal's default disposition in the child): exit 130, one line, no
+    traceback."""
     p = subprocess.Popen([sys.executable, "-c", CHILD], cwd=tmp_path, stderr=subprocess.PIPE,
                          stdout=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
     assert p.stderr is not None
     assert p.stderr.readline() == "ready\n"
     time.sleep(delay_s)
-    os.kill(p.pid, signal.SIGINT)
+    os.kill(p.pid, sig)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().splitlines()[-1] in ("cradle: interrupted",
                                             "cradle plan: interrupted")
-    assert not (tmp_path / "x.json").exists()
 
 
 @pytest.mark.parametrize("delay_s", [0.05, 0.3, 0.6])
@@ -70,18 +77,7 @@ def test_sigterm_ends_a_plan_as_a_ctrl_c_does_and_leaves_no_file(tmp_path, delay
     plan`` outright, exit 143 (a code the README does not give), no word, and now and then
     its temporary output beside the plan (``.x.json.XXXX.tmp``, 430 kB, never renamed). It
     is taken as a Ctrl-C: one line, exit 130, nothing left in the folder."""
-    p = subprocess.Popen([sys.executable, "-c", CHILD], cwd=tmp_path, stderr=subprocess.PIPE,
-                         stdout=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
-    assert p.stderr is not None
-    assert p.stderr.readline() == "ready\n"
-    time.sleep(delay_s)
-    os.kill(p.pid, signal.SIGTERM)
-    out, err = p.communicate(timeout=120)
-    assert p.returncode == 130, err
-    assert "Traceback" not in err and "KeyboardInterrupt" not in err
-    assert err.strip().splitlines()[-1] in ("cradle: interrupted",
-                                            "cradle plan: interrupted")
+    _interrupted_plan(tmp_path, signal.SIGTERM, delay_s)
     assert list(tmp_path.iterdir()) == []
 
 
