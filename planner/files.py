@@ -142,19 +142,31 @@ def _writable_folder(out: Path, what: str, path) -> None:
     temporary file). A folder that does not exist yet is made by the writer: then the
     nearest folder above it that exists is probed (found by a hostile test: ``-o
     <read-only folder>/sub/x.json`` was refused only after the plan had been computed)."""
-    folder = out.parent
+    refused = folder_refusing_files(out.parent)
+    if refused is not None:
+        folder, why = refused
+        raise DataError(f"cannot write {what} {path}: " + (
+            f"{folder} is not a folder" if why is None else
+            f"the folder {folder} takes no new file ({why})"), hint="choose a writable folder")
+
+
+def folder_refusing_files(folder: Path) -> tuple[Path, str | None] | None:
+    """Whether new files can be made in ``folder``, or (not there yet) in the nearest folder
+    above it that exists, found by making and removing one there: None if they can, else
+    ``(that folder, why)``, ``why`` None where what exists there is not a folder. The
+    outputs' check (:func:`output_path`) and ``cradle schedule``'s ``--log-dir``."""
+    folder = Path(folder)
     if not folder.is_dir():
         folder = next((a for a in folder.parents if a.exists()), Path("."))
         if not folder.is_dir():
-            raise DataError(f"cannot write {what} {path}: {folder} is not a folder",
-                            hint="choose a writable folder")
+            return folder, None
     try:
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".cradle-probe-")
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise DataError(f"cannot write {what} {path}: the folder {folder} takes no new file "
-                        f"({exc.strerror or exc})", hint="choose a writable folder") from None
+        return folder, str(exc.strerror or exc)
+    return None
 
 
 def shareable(fd: int) -> None:

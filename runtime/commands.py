@@ -464,6 +464,7 @@ def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
     import os
 
     from planner.errors import ParameterError
+    from planner.files import folder_refusing_files
 
     from .schedule import earlier_outputs
 
@@ -471,12 +472,12 @@ def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
         raise ParameterError("--log-dir", log_dir, "is empty: give a folder (or leave it out "
                              "for the default)")
     folder = Path(log_dir)
-    existing = next((a for a in (folder, *folder.parents) if a.exists()), Path("."))
-    if existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
+    refused = folder_refusing_files(folder)
+    if refused is not None and refused[1] is not None:
         # (found by a hostile test: a read-only folder was found only when the first plan
         # was saved, and refused as a programme that cannot be planned)
         raise ParameterError("--log-dir", log_dir, f"cannot be written (the folder "
-                             f"{existing} takes no new file): choose a writable folder")
+                             f"{refused[0]} takes no new file): choose a writable folder")
     if folder.is_dir():
         for p in earlier_outputs(folder):
             try:
