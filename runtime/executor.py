@@ -357,6 +357,7 @@ class Executor:
         # supervisor lets a record be old) and the measured velocity
         joint_history = JointHistory(history_length(self.supervisor.cfg.tracker_timeout_s, dt))
         tracker_watch = TrackerFollowWatch()    # a tracker that no longer follows the body
+        tracker_lying = False                   # ... found so at some tick of this run
         joint_history.add(enc.t, q_meas0)
         stop: ControlledStop | None = None
         stop_t0 = 0.0
@@ -422,7 +423,12 @@ class Executor:
                         tr, joint_history.at(tr.t), J_pq)
                     if frozen and not self.supervisor.stop_requested:
                         self.supervisor.request_stop(frozen)
-                    if self.observer is not None and not frozen:
+                    # a tracker found not following the body reads no slip for the rest of
+                    # the run (found in session 24: the long slide test's window still held
+                    # the frozen reading's drift once the stop had slowed the joints, and
+                    # took it for a slip during the stop)
+                    tracker_lying = tracker_lying or bool(frozen)
+                    if self.observer is not None and not tracker_lying:
                         # the joints of the tracker record's own time (it is older than
                         # this tick's encoders by the tracker's latency)
                         slip_est = self.observer.update(t - t_plan0, p_meas,

@@ -26,8 +26,8 @@ is below what the lowest plausible friction :data:`MU_FLOOR` holds,
 :data:`PROVEN_LAG_RECORDS` ago without an alarm needed — and then runs a two-sided CUSUM
 and a jump test on the residual ``r = s - s_bias``, a step test on ``s`` with the
 present fit (a rise by :data:`STEP_THRESHOLD_M` within :data:`STEP_WINDOW_S`) and a slide
-test (the residual's rise over :data:`SLIDE_WINDOW_S`, averaged, beyond what the measured
-noise explains); an alarm is slip. At the onset the capstan
+test (the residual's rise over :data:`SLIDE_WINDOW_S`, and over :data:`SLIDE_LONG_WINDOW_S`,
+averaged, beyond what the measured noise explains); an alarm is slip. At the onset the capstan
 condition holds with equality, so the friction is estimated as the largest
 ``|ln(T1/T2)| / (pi - alpha)`` held before the alarm (every held state is a lower bound on
 mu).
@@ -126,6 +126,34 @@ same runs' records: 7.8-9.0 mm (median per patient size; 10.1 at most) at half, 
 statistic reached 1.9 mm, the alarm level with the demo's tracker noise 2.4 mm; with the
 tracker's noise doubled, 3.9 mm against 4.0 (60 runs; one alarm with three standard
 deviations)."""
+SLIDE_LONG_WINDOW_S = 0.3
+"""Window of the long slide test [s] (sixteen records of the 50 Hz tracker)."""
+SLIDE_LONG_MEAN_RECORDS = 5
+"""The long slide test compares the means of the window's last and first this many
+residuals [-]."""
+SLIDE_LONG_THRESHOLD_M = 0.002
+"""A rise of the residual by this much plus :data:`SLIDE_NOISE_SIGMAS` standard deviations
+of the difference of two means of :data:`SLIDE_LONG_MEAN_RECORDS` records of the noise
+within :data:`SLIDE_LONG_WINDOW_S`, in the direction the tension ratio slides the sheet, is
+slip too [m] (the long slide test, beside the short one of :data:`SLIDE_WINDOW_S`). Found
+in session 24: the short test's level rises with the tracker's noise faster than a slide
+of the default turn's rates rises in 100 ms, so that with the tracker's noise twice the
+demo's (1 mm), a sheet whose kinetic friction equals its static one at 35 % of the planned
+friction slid unseen until the pose check stopped the turn in 6 of 9 runs (90/100/110 %
+size, 3 seeds; the stop naming "the patient slipping or pushed, or the tracker off the
+chest?"), and in 9 of 9 at 1.5 and 2 mm. On the records of runs without slip the long
+statistic exceeded its noise term by at most 0.53 mm on the default turn (100 of the
+benchmark's seeded runs at the demo's noise, 40 at 1 mm, 40 at 1.5 mm) and by 1.05 mm on
+a re-centring under the demo's push (1 mm gave a false alarm there): hence 2 mm. Measured
+side by side on the virtual bed, the plain stop, max slip median/max over those 9 runs,
+before -> with the long test: at 35 % 12.7/16.1 -> 10.7/12.7 mm with the demo's noise,
+44.3/50.7 -> 13.9/17.2 at 1 mm, 48.4/54.6 -> 16.9/22.9 at 1.5 mm, 48.9/54.9 -> 20.3/29.6 at 2
+mm, every run now seen by the observer first; at 50 % 24.2/25.6 the same with the demo's
+noise and 29.1/35.1 -> 25.4/32.6 at 2 mm; the jumps of a sheet whose kinetic friction is
+below its static one the same (seen by the step tests). No false alarm in the benchmark's
+200 seeded runs without slip, in 40 each at 1, 1.5 and 2 mm of noise, nor in 96 runs of
+other tasks (re-centrings both ways, a transfer, a recenter-turn, supine from 40 deg, turns
+of 15 to 60 deg for the small, default and large patients, with and without the push)."""
 SHEET_COMPLIANCE_MAX = 1.0 / 5000.0
 """The largest compliance ``1 / EA`` [1/N] the mismatch fit may give the sheet (its second
 coefficient; at least 0): a sheet of 5 kN axial stiffness, whose most loaded segment on the
@@ -269,6 +297,7 @@ class SlipObserver:
         self.step = 0.0
         self.raw_step = 0.0
         self.slide = 0.0
+        self.slide_long = 0.0
         self._sample_t: float | None = None
         self._last_estimate: SlipEstimate | None = None
         self.noise = MIN_SIGMA_M
@@ -318,19 +347,24 @@ class SlipObserver:
         A = self._regularised()
         return np.array([(float(self._b[0]) - float(A[0, 1]) * c1) / float(A[0, 0]), c1])
 
-    def _slide(self, direction: float) -> float:
-        """The slide test's statistic [m]: over the history (the records of the last
-        :data:`SLIDE_WINDOW_S`, at least ``2 m`` of them), the mean of the last ``m =``
-        :data:`SLIDE_MEAN_RECORDS` residuals with the present fit, ``s - c x``, less the mean
-        of the first ``m``, in ``direction`` (+1: the sheet slides to side 1); 0 until
+    def _slide(self, direction: float, window_s: float = SLIDE_WINDOW_S,
+               m: int = SLIDE_MEAN_RECORDS) -> float:
+        """The slide test's statistic [m]: over the records of the last ``window_s``
+        (:data:`SLIDE_WINDOW_S`; at least the last ``2 m`` records where a slower or
+        jittering tracker has fewer within it), the mean of the last ``m``
+        (:data:`SLIDE_MEAN_RECORDS`) residuals with the present fit, ``s - c x``, less the
+        mean of the first ``m``, in ``direction`` (+1: the sheet slides to side 1); 0 until
         ``2 m`` records have been seen."""
-        m = SLIDE_MEAN_RECORDS
         h = self._history
         if len(h) < 2 * m:
             return 0.0
+        t = h[-1][0]
+        first = len(h) - 2 * m
+        while first > 0 and t - h[first - 1][0] <= window_s + 1e-9:
+            first -= 1
         c0, c1 = float(self.c[0]), float(self.c[1])
         late = sum(sv - c0 * xv[0] - c1 * xv[1] for _, sv, xv in h[-m:])
-        early = sum(sv - c0 * xv[0] - c1 * xv[1] for _, sv, xv in h[:m])
+        early = sum(sv - c0 * xv[0] - c1 * xv[1] for _, sv, xv in h[first:first + m])
         return direction * (late - early) / m
 
     @property
@@ -348,6 +382,14 @@ class SlipObserver:
         ``noise sqrt(2 / m)`` (:attr:`noise`: a noisier tracker raises it)."""
         return SLIDE_THRESHOLD_M + SLIDE_NOISE_SIGMAS * self.noise * math.sqrt(
             2.0 / SLIDE_MEAN_RECORDS)
+
+    @property
+    def slide_long_threshold(self) -> float:
+        """The long slide test's alarm level [m]: :data:`SLIDE_LONG_THRESHOLD_M` plus
+        :data:`SLIDE_NOISE_SIGMAS` standard deviations of the difference of two means of
+        :data:`SLIDE_LONG_MEAN_RECORDS` samples of the measurement noise."""
+        return SLIDE_LONG_THRESHOLD_M + SLIDE_NOISE_SIGMAS * self.noise * math.sqrt(
+            2.0 / SLIDE_LONG_MEAN_RECORDS)
 
     def _update_noise(self, s: float) -> None:
         """The measurement noise of the raw slip, :attr:`noise` [m], from its second
@@ -413,20 +455,26 @@ class SlipObserver:
         # slide the sheet, less what the regressors' change explains with the present fit
         # (so that a fit that moves does not look like a step)
         self._history.append((t, s, x))
-        # the window: SLIDE_WINDOW_S, or the last 2 SLIDE_MEAN_RECORDS records where a slower
-        # or jittering tracker has fewer within it (the slide test then still runs)
-        while len(self._history) > 2 * SLIDE_MEAN_RECORDS and \
-                t - self._history[0][0] > SLIDE_WINDOW_S + 1e-9:
+        # the longest window: SLIDE_LONG_WINDOW_S, or the last 2 SLIDE_LONG_MEAN_RECORDS
+        # records where a slower or jittering tracker has fewer within it (the slide tests
+        # then still run)
+        while len(self._history) > 2 * SLIDE_LONG_MEAN_RECORDS and \
+                t - self._history[0][0] > SLIDE_LONG_WINDOW_S + 1e-9:
             self._history.pop(0)
         direction = 1.0 if log_ratio >= 0.0 else -1.0
-        window = [(s_old, x_old) for t_old, s_old, x_old in self._history
-                  if t - t_old <= STEP_WINDOW_S + 1e-9]
+        window = []
+        for t_old, s_old, x_old in reversed(self._history):
+            if t - t_old > STEP_WINDOW_S + 1e-9:
+                break
+            window.append((s_old, x_old))
         self.step = max(direction * ((s - s_old) - float(self.c @ (x - x_old)))
                         for s_old, x_old in window)
         # and without the fit (RAW_STEP): a slip's jump of the pose moves the regressors
         # too, and the fit then explained up to 60 % of the jump away
         self.raw_step = max(direction * (s - s_old) for s_old, _ in window)
         self.slide = self._slide(direction)
+        self.slide_long = self._slide(direction, SLIDE_LONG_WINDOW_S,
+                                      SLIDE_LONG_MEAN_RECORDS)
         extrap = 0.0
         if self._n >= MIN_FIT_SAMPLES:    # the fit's uncertainty at x: sigma sqrt(x^T A^-1 x)
             extrap = self.sigma * math.sqrt(max(float(x @ self._solve(x)),
@@ -440,7 +488,8 @@ class SlipObserver:
             jump = fitted and (abs(r) > JUMP_THRESHOLD_M + 3 * sigma
                                or self.step > self.step_threshold
                                or self.raw_step > self.step_threshold
-                               or self.slide > self.slide_threshold)
+                               or self.slide > self.slide_threshold
+                               or self.slide_long > self.slide_long_threshold)
             if max(self.g_pos, self.g_neg) > CUSUM_THRESHOLD_M or jump:
                 self.detected_at = t
                 self.mu_at_onset = self.mu_low

@@ -225,6 +225,30 @@ def test_a_slide_without_a_jump_is_seen_by_the_slide_test(runs):
 
 
 @pytest.mark.slow
+def test_a_slide_under_a_noisier_tracker_is_seen_by_the_long_slide_test(plan_doc):
+    """Found in session 24: with the tracker's noise twice the demo's (1 mm), the short
+    slide test's level (4.5 mm in 100 ms) was above what this slide rises in 100 ms (3-4
+    mm), and nothing saw it until the pose check stopped the turn at 16 mm of pose error,
+    the sheet having slid 49 mm, the stop naming "the patient slipping or pushed, or the
+    tracker off the chest?". The long slide test (300 ms, means of five) sees it within a
+    centimetre, with the friction right (measured: 13.9 mm of slip in all, median of 9
+    runs, against 44.3)."""
+    from runtime.slip_observer import SLIDE_LONG_WINDOW_S
+
+    sc = dataclasses.replace(Scenario.demo(), mu_factor=0.35, mu_kinetic_factor=1.0,
+                             tracker_noise_pos_m=0.001, tracker_noise_phi=math.radians(0.2))
+    run = execute_on_virtual_bed(plan_doc, sc, replan_on_slip=False)
+    s = run.summary
+    onset = next(r["t"] for r in run.log if r["slip_total"] > 1e-6)
+    assert s["halt_reason"].startswith("slip detected")
+    assert 0.0 <= s["slip_detected_at_s"] - onset <= SLIDE_LONG_WINDOW_S
+    at_detection = next(r["slip_total"] for r in run.log if r["slip_detected"])
+    assert at_detection < 0.010
+    assert s["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.05)
+    assert s["max_slip_mm"] < 20.0
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("task, patient", [
     (Task.supine("left", 40.0), Patient()),
     (Task.recenter(0.08), Patient()),
