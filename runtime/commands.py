@@ -14,6 +14,7 @@ from pathlib import Path
 from planner.cli import LIMITS_HELP
 from planner.commandline import bounded, emit, progress
 from planner.commandline import say as say_line
+from planner.errors import CradleError
 
 from .run_result import max_slip_mm, slip_text
 
@@ -55,6 +56,7 @@ def _execute(args, operator) -> int:
 
     args.device = chosen_device(args)
     cfg, patient = _configured_patient(args)
+    _require_patient_on_serial(args, patient, "execute")
     doc = planfile.load(args.plan)
     # the bed the plan is checked against: the configured one, and on the serial bed always
     # (the nominal bed when none is configured: that is the geometry the drivers assume);
@@ -160,17 +162,53 @@ def _execute_virtual(doc, args, operator, log, patient, cfg) -> int:
     return 5 if s["halted"] else 0
 
 
+class PatientNotGiven(CradleError):
+    """The serial bed was asked to move a patient it was not told of (exit 2)."""
+
+    exit_code = 2
+
+    def __init__(self, command: str):
+        self.command = command
+        super().__init__(
+            f"cradle {command} on the serial bed needs to know who is on it: no patient "
+            "given and none configured",
+            hint="give the patient's file with --patient FILE, or name it in cradle.toml "
+                 "(patient = \"FILE\")")
+
+
 def _configured_patient(args):
     """The bed's configuration (``cradle --config``, :meth:`runtime.config.BedConfig.load`)
     and the patient on the bed: ``--patient``, else the configured current patient, as
-    ``(Patient, identity or None)``; None when neither is given."""
+    ``(Patient, identity or None)``; None when neither is given. A ``--patient`` whose id
+    differs from the configured current patient's is taken, with a warning naming both
+    (found by a hostile test: a plan refused for the configured patient ran, without a
+    word, once another patient's file was given)."""
     from planner.patient_profile import load_patient
 
     from .config import BedConfig
 
     cfg = BedConfig.load(getattr(args, "config", None))
-    path = getattr(args, "patient", None) or cfg.patient
-    return cfg, (load_patient(path) if path else None)
+    given = getattr(args, "patient", None)
+    path = given or cfg.patient
+    patient = load_patient(path) if path else None
+    if given and cfg.patient is not None and patient is not None:
+        configured = load_patient(cfg.patient)
+        ids = (patient[1].id if patient[1] else None, configured[1].id if configured[1] else None)
+        if ids[0] != ids[1] or patient[0] != configured[0]:
+            logger.warning(
+                "--patient %s (%s) is not the configured current patient, %s (%s): the run is "
+                "checked against --patient", given, ids[0] or "no id", cfg.patient,
+                ids[1] or "no id")
+    return cfg, patient
+
+
+def _require_patient_on_serial(args, patient, command: str) -> None:
+    """Refuse (:class:`PatientNotGiven`) a serial-bed command given no patient: the plan
+    would otherwise be checked against the patient it was made for, itself (found by a
+    hostile test: a plan for a patient of mu 0.5 ran on an emulated patient of mu 0.2, the
+    dry run saying it kept a factor of safety of 1.5; the sheet slid 64 mm)."""
+    if patient is None and _serial_requested(args):
+        raise PatientNotGiven(command)
 
 
 def with_bed_config(func):
@@ -389,6 +427,7 @@ def cmd_schedule(args) -> int:
 
     args.device = chosen_device(args)
     cfg, configured = _configured_patient(args)
+    _require_patient_on_serial(args, configured, "schedule")
     schedule = Schedule.from_toml(args.schedule)
     if args.log_dir is not None:
         _check_schedule_log_dir(args.log_dir, args.schedule)

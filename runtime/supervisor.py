@@ -241,12 +241,18 @@ _MEASUREMENTS = (("a", "chest_width_cm", 200.0), ("b", "chest_depth_cm", 200.0),
 def plan_differences(doc: dict, patient, bed=None, patient_id: str | None = None) -> list[str]:
     """What differs between the patient and bed a plan was made for and ``patient`` (a
     :class:`planner.params.Patient`), ``bed`` (a :class:`planner.params.Bed`, None: not
-    compared) and ``patient_id`` (None, or a plan without one: not compared): one phrase
-    each, in the clinician's units for the measurements. Empty when they agree."""
+    compared) and ``patient_id`` (None: not compared): one phrase
+    each, in the clinician's units for the measurements. Empty when they agree. A patient
+    with an id and a plan without one differ (found by a hostile test: a plan made without
+    a patient profile, or with its id deleted, ran for any identified patient whose numbers
+    it happened to match, the default 75 kg adult among them)."""
     out = []
     plan_id = doc.get("patient_id")
-    if patient_id is not None and plan_id is not None and plan_id != patient_id:
-        out.append(f"patient id: the plan is for {plan_id!r}, the patient is {patient_id!r}")
+    if patient_id is not None and plan_id != patient_id:
+        out.append(f"patient id: the plan is for {plan_id!r}, the patient is {patient_id!r}"
+                   if plan_id is not None else
+                   f"patient id: the plan names no patient, the patient is {patient_id!r} "
+                   "(plan with their profile, --patient)")
     planned = doc["patient"]
     here = patient.to_dict()
     for key, label, scale in _MEASUREMENTS:

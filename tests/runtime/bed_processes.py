@@ -14,6 +14,9 @@ import time
 from pathlib import Path
 
 CRADLE = str(Path(sys.executable).with_name("cradle"))
+PATIENT_FILE = str(Path(__file__).with_name("data") / "patient-default.toml")
+"""The default patient, the tests' plans' own, as an SI patient file: the serial bed is told
+who is on it (``cradle execute`` and ``cradle schedule`` refuse to run on it without one)."""
 """The console script next to the interpreter running the tests (the venv's)."""
 if not os.path.exists(CRADLE):  # pragma: no cover - tests run from another interpreter
     CRADLE = "/work/main/.venv/bin/cradle"
@@ -67,7 +70,8 @@ def final_state(out: str) -> dict:
 
 def execute_args(plan, tracker: str, motors: str, log=None, config=None) -> list[str]:
     args = [CRADLE, *(["--config", str(config)] if config is not None else []), "execute",
-            str(plan), "--tracker", tracker, "--motors", motors, "--json", "--yes"]
+            str(plan), "--tracker", tracker, "--motors", motors, "--patient", PATIENT_FILE,
+            "--json", "--yes"]
     if log is not None:
         args += ["--log", str(log)]
     return args

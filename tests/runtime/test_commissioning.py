@@ -18,14 +18,15 @@ from planner.planfile import plan_objects
 from runtime.commissioning import NotConfirmed, confirm
 from runtime.drivers.motor_protocol import FaultBit
 
-from bed_processes import CRADLE, kill_quietly, start_emulate, stop_emulate
+from bed_processes import CRADLE, PATIENT_FILE, kill_quietly, start_emulate, stop_emulate
 
 
 @pytest.fixture
 def config(tmp_path):
-    """A cradle.toml whose log folder is in tmp_path (homing.json goes there)."""
+    """A cradle.toml whose log folder is in tmp_path (homing.json goes there), its current
+    patient the default one (the serial bed is told who is on it)."""
     path = tmp_path / "cradle.toml"
-    path.write_text(f'log_folder = "{tmp_path / "logs"}"\n')
+    path.write_text(f'log_folder = "{tmp_path / "logs"}"\npatient = "{PATIENT_FILE}"\n')
     return path
 
 
@@ -212,7 +213,8 @@ def test_the_question_and_the_dry_run_show_the_replays_figures_not_the_files(
             stdin=_Tty("y"), out=out)
     assert shown in out.getvalue() and "60.00" not in out.getvalue()
     assert "0.500" not in out.getvalue()
-    code, stdout, err = run_cradle(["execute", str(edited), "--dry-run", "--json"])
+    code, stdout, err = run_cradle(["execute", str(edited), "--dry-run", "--json",
+                                    "--patient", PATIENT_FILE])
     assert code == 0, err
     d = json.loads(stdout)
     assert shown in d["plan_summary"] and "60.00" not in d["plan_summary"]
@@ -226,7 +228,7 @@ def test_serial_execution_logs_and_audits_by_default(emulator, turn_plan_file, t
     import os
 
     code, out, err = run_cradle(["execute", str(turn_plan_file), *ports(emulator), "--yes",
-                                 "--json"])
+                                 "--json", "--patient", PATIENT_FILE])
     assert code == 0, err
     folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
     lines = (folder / "audit.jsonl").read_text().splitlines()
@@ -283,8 +285,9 @@ def test_a_port_given_twice_is_named_where_it_came_from(emulator, tmp_path, turn
     """Found by a hostile test: ``--tracker X`` with X the configured motors port was told
     "invalid --motors = X", an option not given. Each port is named by its source."""
     cfg = tmp_path / "cradle.toml"
-    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[serial]\ntracker = '
-                   f'"{emulator.tracker_path}"\nmotors = "{emulator.motors_path}"\n')
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\npatient = "{PATIENT_FILE}"\n'
+                   f'[serial]\ntracker = "{emulator.tracker_path}"\n'
+                   f'motors = "{emulator.motors_path}"\n')
     for command in (["status"], ["execute", str(turn_plan_file), "--dry-run"]):
         code, out, err = run_cradle(["--config", str(cfg), *command, "--tracker",
                                      emulator.motors_path])
@@ -371,14 +374,15 @@ def test_a_signal_during_a_jog_is_the_operators_stop(turn_plan_file, tmp_path, s
     assert "ENABLED" not in json.loads(status.stdout)["controller_state"]
 
 
-def test_a_plan_for_another_bed_is_refused_on_the_serial_bed_without_a_patient(
-        emulator, tmp_path, turn_plan_file):
-    """No patient configured, a [bed] of other arms and pivots: the nominal bed's plan was
-    dry-run (exit 0) and executed with --yes (exit 0, 'completed'). Refused, exit 4, before
-    anything moves, naming what differs."""
+def test_a_plan_for_another_bed_is_refused_on_the_serial_bed(emulator, tmp_path,
+                                                              turn_plan_file):
+    """A [bed] of other arms and pivots: the nominal bed's plan was dry-run (exit 0) and
+    executed with --yes (exit 0, 'completed'). Refused, exit 4, before anything moves,
+    naming what differs. (Found then without a patient configured; the serial bed now
+    refuses to run without one, exit 2: tests/runtime/test_config.py.)"""
     cfg = tmp_path / "cradle.toml"
-    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\n[bed]\narm1 = 0.7\narm2 = 0.7\n'
-                   'pivot1 = [-0.6, 0.3]\npivot2 = [0.6, 0.3]\n')
+    cfg.write_text(f'log_folder = "{tmp_path / "logs"}"\npatient = "{PATIENT_FILE}"\n'
+                   '[bed]\narm1 = 0.7\narm2 = 0.7\npivot1 = [-0.6, 0.3]\npivot2 = [0.6, 0.3]\n')
     for extra in (["--dry-run"], ["--yes"]):
         code, out, err = run_cradle(["--config", str(cfg), "execute", str(turn_plan_file),
                                      *ports(emulator), *extra])
@@ -467,7 +471,7 @@ def test_a_stop_asked_for_before_the_question_moves_nothing(emulator, turn_plan_
     monkeypatch.setattr(replan, "compile_ahead", compile_then_ctrl_c)
     log = tmp_path / "run.jsonl"
     code, out, err = run_cradle(["execute", str(turn_plan_file), *ports(emulator), "--yes",
-                                 "--log", str(log)])
+                                 "--log", str(log), "--patient", PATIENT_FILE])
     assert code == 2, err
     assert "operator stop (SIGINT) before the motion: nothing moved" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0

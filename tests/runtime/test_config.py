@@ -189,3 +189,47 @@ def test_example_configuration_loads():
     cfg = BedConfig.load(EXAMPLES / "cradle.toml")
     assert cfg.patient == (EXAMPLES / "patient-adult.toml").resolve()
     assert cfg.bed == Bed() and cfg.serial.motors == "/dev/ttyUSB1"
+
+
+def test_a_plan_naming_no_patient_is_refused_for_an_identified_one(tmp_path, capsys):
+    """Found by a hostile test: a plan made without a patient profile (or with its id
+    deleted) ran for any identified patient whose numbers it matched, the default 75 kg
+    adult among them. The patient's id must be the plan's."""
+    prof = profile(tmp_path, "adult.toml")          # the default adult's numbers, with an id
+    plan = tmp_path / "anonymous.json"
+    assert main(["plan", "turn", "--knots", "40", "-o", str(plan), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["execute", str(plan), "--patient", str(prof), "--json"]) == 4
+    err = capsys.readouterr().err
+    assert "patient id: the plan names no patient, the patient is 'W3-B2-0417'" in err
+
+
+def test_the_serial_bed_needs_to_be_told_who_is_on_it(turn_plan_file, capsys):
+    """Found by a hostile test: without a patient given or configured, the serial bed
+    checked a plan against its own patient, and ran a plan for a patient of mu 0.5 on one
+    of mu 0.2 (the dry run saying it kept a factor of safety of 1.5; the sheet slid 64 mm).
+    Now both execute (and its dry run) and schedule refuse, exit 2, before any port is
+    opened (these ports do not exist)."""
+    for argv in (["execute", str(turn_plan_file), "--tracker", "/nonexistent/t", "--motors",
+                  "/nonexistent/m", "--yes"],
+                 ["execute", str(turn_plan_file), "--device", "serial", "--dry-run"],
+                 ["schedule", str(EXAMPLES / "schedule_thesis.toml"), "--tracker",
+                  "/nonexistent/t", "--motors", "/nonexistent/m", "--yes"]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "on the serial bed needs to know who is on it" in err and "--patient" in err
+
+
+def test_a_patient_given_over_the_configured_one_is_warned_of(plan_mu04, capsys):
+    """Found by a hostile test: --patient silently replaced cradle.toml's current patient,
+    so that a plan refused for the configured patient ran once another file was given."""
+    tmp, own, plan = plan_mu04
+    other = profile(tmp, "configured.toml", id="W9-B9-0001")
+    (tmp / "current.toml").write_text(f"patient = '{other}'\n")
+    capsys.readouterr()
+    assert main(["--config", str(tmp / "current.toml"), "execute", str(plan),
+                 "--patient", str(own), "--json"]) == 0
+    warned = capsys.readouterr().err
+    assert "is not the configured current patient" in warned
+    assert "W3-B2-0417" in warned and "W9-B9-0001" in warned
+

@@ -21,7 +21,15 @@ from planner import planfile
 from planner.planfile import plan_objects
 from runtime.schedule import SerialSession
 
-from bed_processes import CRADLE, final_state, kill_quietly, read_log, start_emulate, stop_emulate
+from bed_processes import (
+    CRADLE,
+    PATIENT_FILE,
+    final_state,
+    kill_quietly,
+    read_log,
+    start_emulate,
+    stop_emulate,
+)
 
 TURN_DEG = 10.0
 """The programme's turn in the end-to-end test: what it checks (the turn through the ports
@@ -54,7 +62,8 @@ def schedule_file(tmp_path):
 ])
 def test_serial_schedule_refusals_before_anything_moves(schedule_file, tmp_path, extra, word):
     """Each is one line naming the option, exit 2, and nothing written (no log folder)."""
-    code, out, err = run_cradle(["schedule", str(schedule_file), *extra])
+    code, out, err = run_cradle(["schedule", str(schedule_file), "--patient", PATIENT_FILE,
+                                 *extra])
     assert code == 2, (out, err)
     assert out == "" and err.count("\n") == 1 and word in err
     assert not (Path(os.environ["XDG_STATE_HOME"]) / "cradle").exists()
@@ -93,7 +102,7 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     in a new folder of the state folder."""
     emu, tracker, motors = start_emulate()     # the patient level at the default turn's start
     proc = subprocess.Popen([CRADLE, "schedule", str(schedule_file), "--tracker", tracker,
-                             "--motors", motors, "--yes"],
+                             "--motors", motors, "--yes", "--patient", PATIENT_FILE],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = []

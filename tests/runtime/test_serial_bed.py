@@ -24,6 +24,7 @@ from runtime.executor import SETTLE_S
 from runtime.serial_bed import SerialBed
 
 from bed_processes import (
+    PATIENT_FILE,
     execute_args,
     final_state,
     kill_quietly,
@@ -199,7 +200,8 @@ def test_watchdog_trip_is_a_rejected_command(emulator):
     (["--device", "sim", "--motors", "/dev/null", "--dry-run"], "--device"),
 ])
 def test_execute_serial_argument_errors(turn_plan_file, extra, word):
-    code, out, err = run_cradle(["execute", str(turn_plan_file), "--json", *extra])
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--json", "--patient",
+                                 PATIENT_FILE, *extra])
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and word in err and "Traceback" not in err
 
@@ -210,7 +212,8 @@ def test_execute_on_missing_ports_is_one_line(turn_plan_file, emulator, tmp_path
     for tracker, motors, word in ((missing, emulator.motors_path, "cannot open the tracker port"),
                                   (emulator.tracker_path, missing, "motor controller on")):
         code, out, err = run_cradle(["execute", str(turn_plan_file), "--tracker", tracker,
-                                     "--motors", motors, "--json", "--yes"])
+                                     "--motors", motors, "--json", "--yes",
+                                     "--patient", PATIENT_FILE])
         assert code == 2 and out == ""
         assert err.count("\n") == 1 and word in err and missing in err, err
     assert not emulator.controller.enabled
