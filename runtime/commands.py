@@ -58,6 +58,11 @@ def _execute(args, operator) -> int:
     cfg, patient = _configured_patient(args)
     _require_patient_on_serial(args, patient, "execute")
     doc = planfile.load(args.plan)
+    # the plan's limits are the run's (the supervisor's joint box too): any looser than the
+    # defaults said here as at planning (found by a hostile test: a plan of ten loosened
+    # limits ran without a word, its "0 limit violations" judged against them)
+    for line in planfile.plan_objects(doc)[2].less_conservative():
+        logger.warning("the plan's limits: %s", line)
     # the bed the plan is checked against: the configured one, and on the serial bed always
     # (the nominal bed when none is configured: that is the geometry the drivers assume);
     # before, without a configured patient, a plan for another bed geometry ran on the
@@ -188,6 +193,8 @@ def _configured_patient(args):
     from .config import BedConfig
 
     cfg = BedConfig.load(getattr(args, "config", None))
+    for line in cfg.supervisor.less_conservative():
+        logger.warning(line)
     given = getattr(args, "patient", None)
     path = given or cfg.patient
     patient = load_patient(path) if path else None

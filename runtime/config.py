@@ -213,8 +213,10 @@ def _supervisor(d: Mapping, where: str) -> SupervisorConfig:
         lo, hi, unit = SUPERVISOR_RANGES[key]
         given = next((k for k in d if deg_keys.get(k) == key), key)
         if given != key:               # given in degrees: judged and named in degrees
-            plausible(f"{where}.{given}", float(d[given]), math.degrees(lo),
-                      math.degrees(hi), "deg")
+            # (rounded: degrees(radians(15)) is 14.999999999999998, and 15 deg, the
+            # range's own end, was refused; found by a hostile test)
+            plausible(f"{where}.{given}", float(d[given]), round(math.degrees(lo), 9),
+                      round(math.degrees(hi), 9), "deg")
         else:
             plausible(f"{where}.{key}", value, lo, hi, unit)
     return SupervisorConfig(**kw)

@@ -100,6 +100,29 @@ class SupervisorConfig:
             elif value > hi:
                 plausible(where, float(value), lo, hi, unit)
 
+    def less_conservative(self) -> list[str]:
+        """One line for each threshold that checks less than its default (larger, or
+        smaller for :data:`LOOSER_WHEN_SMALLER`), with its value and the default (an angle
+        in degrees): what ``cradle execute`` and ``cradle schedule`` warn of. Found by a
+        hostile test: ``min_edge_distance = 0`` (the edge stop only once the body is past
+        the edge), a tracker timeout of 1 s and a pose error of 50 mm were taken without a
+        word, while docs/safety.md gives the defaults' figures."""
+        out = []
+        default = SupervisorConfig()
+        for name, (_, _, unit) in SUPERVISOR_RANGES.items():
+            v, d = float(getattr(self, name)), float(getattr(default, name))
+            looser = v < d if name in LOOSER_WHEN_SMALLER else v > d
+            if not looser or math.isclose(v, d, rel_tol=1e-9):
+                continue
+            if unit == "rad":
+                shown = f"{math.degrees(v):g} deg (the default {math.degrees(d):g} deg)"
+            else:
+                u = "" if unit == "-" else f" {unit}"
+                shown = f"{v:g}{u} (the default {d:g}{u})"
+            out.append(f"supervisor.{name} = {shown} checks less than the default: the safety "
+                       "figures of docs/safety.md are measured with the defaults")
+        return out
+
 
 LOOSER_WHEN_SMALLER = ("min_margin", "min_edge_distance")
 """The thresholds of :class:`SupervisorConfig` that check less the smaller they are (the

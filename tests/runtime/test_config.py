@@ -233,3 +233,28 @@ def test_a_patient_given_over_the_configured_one_is_warned_of(plan_mu04, capsys)
     assert "is not the configured current patient" in warned
     assert "W3-B2-0417" in warned and "W9-B9-0001" in warned
 
+
+def test_loosened_thresholds_and_limits_are_warned_of_at_execute(tmp_path, capsys):
+    """Found by a hostile test: cradle.toml could loosen a supervisor threshold to the end
+    of its range (an edge distance of 0, a tracker timeout of 1 s) and a plan could carry
+    ten loosened limits (its "0 limit violations" judged against them), each without a
+    word at execute. Each is now a warning naming the value and the default; and the
+    range's own end in degrees, 15 deg, is taken (it read 14.999999999999998 and was
+    refused)."""
+    (tmp_path / "loose.toml").write_text("phi_rate_deg = 8\n")
+    plan = tmp_path / "loose.json"
+    assert main(["plan", "turn", "--knots", "40", "--limits", str(tmp_path / "loose.toml"),
+                 "-o", str(plan), "--json"]) == 0
+    cfg = tmp_path / "cradle.toml"
+    cfg.write_text("[supervisor]\nmin_edge_distance = 0\ntracker_timeout_s = 1.0\n"
+                   "max_pose_error_deg = 15\n")
+    capsys.readouterr()
+    assert main(["--config", str(cfg), "execute", str(plan), "--json"]) == 0
+    warned = capsys.readouterr().err.splitlines()
+    assert any("supervisor.min_edge_distance = 0 m (the default 0.015 m)" in w for w in warned)
+    assert any("supervisor.tracker_timeout_s = 1 s (the default 0.1 s)" in w for w in warned)
+    assert any("supervisor.max_pose_error_rad = 15 deg (the default 6 deg)" in w
+               for w in warned)
+    assert any("the plan's limits: limits.phi_rate" in w for w in warned), warned
+    assert BedConfig.load(cfg).supervisor.max_pose_error_rad == pytest.approx(math.radians(15))
+    assert SupervisorConfig().less_conservative() == []
