@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
@@ -126,7 +127,22 @@ def _check_log_patient(args, records: list, patient, bed) -> None:
     if run is None:
         raise ParameterError("--from-log", args.from_log, "names no patient (its first record "
                              "has no 'run' entry): plan from a run log of cradle execute")
-    if run.get("patient_fingerprint") != planfile.fingerprint(patient, bed):
+    run_mu = run.get("mu_configured")
+    # the same patient with a lower friction (calibrated since the run) is that patient:
+    # found by a hostile test, the profile calibrated from the run's own slip was refused
+    # as "another patient", so that only the friction it had slipped with could be planned
+    # (a higher one is not taken: the run's patient with it is another patient)
+    as_run = (dataclasses.replace(patient, mu=float(run_mu))
+              if isinstance(run_mu, (int, float)) and not isinstance(run_mu, bool)
+              and math.isfinite(run_mu) and 0 < patient.mu < run_mu else patient)
+    friction = getattr(args, "from_log_friction", None)
+    if friction is not None and friction.mu_high is not None and patient.mu > friction.mu_high:
+        raise ParameterError(
+            "--from-log", args.from_log,
+            f"records a slip of this patient (its friction estimated at most "
+            f"{friction.mu_high:.3f}): planning with mu = {patient.mu:g} would repeat it; give "
+            "the patient's calibrated friction (cradle calibrate-mu on the log) in --patient")
+    if run.get("patient_fingerprint") != planfile.fingerprint(as_run, bed):
         raise ParameterError("--from-log", args.from_log, "was recorded for another patient or "
                              "bed than the one planned for now (its patient fingerprint "
                              f"{str(run.get('patient_fingerprint'))[:12]}): give that "

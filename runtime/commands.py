@@ -218,6 +218,21 @@ def _require_patient_on_serial(args, patient, command: str) -> None:
         raise PatientNotGiven(command)
 
 
+def _logged_friction(path, records):
+    """``cradle plan --from-log``: the friction interval the run's own records give
+    (:func:`runtime.calibrate_mu.friction_interval`: a detected onset bounds mu from above),
+    None where they give none (a log the calibration cannot read is refused by the plan's
+    own checks of it)."""
+    from planner.errors import CradleError
+
+    from .calibrate_mu import friction_interval
+
+    try:
+        return friction_interval([(path, records)])
+    except CradleError:
+        return None
+
+
 def with_bed_config(func):
     """``func`` (``cradle plan``) taking the configured current patient and the configured
     bed geometry (:mod:`runtime.config`) when ``--patient`` / ``--bed`` are not given, and
@@ -237,6 +252,7 @@ def with_bed_config(func):
             # logs concatenated planned from the second run's joints with the first run's
             # patient, VALID; a string as the last time was an internal error)
             args.from_log_records = read_log(args.from_log, ticks=True)
+            args.from_log_friction = _logged_friction(args.from_log, args.from_log_records)
         return func(args)
 
     return planned

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -393,3 +394,45 @@ def test_a_transfer_below_a_millimetre_is_refused():
         with pytest.raises(ParameterError, match="at least 1 mm"):
             Task("transfer", dx=dx)
     assert Task("transfer", dx=-1e-3).dx == -1e-3
+
+
+def test_from_log_after_a_slip_plans_with_the_calibrated_friction_only(tmp_path, capsys):
+    """Found by two hostile tests: after a run stopped by a detected slip (mu estimated
+    0.100 against the configured 0.2), --from-log planned the way back with mu 0.2, VALID,
+    without a word (executed, the sheet slid again, 24.5 mm), and refused the patient's
+    profile calibrated from that very log as "another patient". Now the friction may only
+    be lowered, and a friction above what the log's slip bounds it to is refused."""
+    from pathlib import Path
+
+    from runtime.calibrate_mu import friction_interval
+    from runtime.sim.scenario import Scenario
+
+    profile = Path(__file__).parents[2] / "examples" / "patient-adult.toml"
+    plan = tmp_path / "turn.json"
+    assert main(["plan", "turn", "--knots", KNOTS, "--patient", str(profile), "-o", str(plan),
+                 "--json"]) == 0
+    log = tmp_path / "slip.jsonl"
+    from planner.patient_profile import load_patient
+
+    patient, _ = load_patient(profile)
+    run = execute_on_virtual_bed(planfile.load(plan), dataclasses.replace(
+        Scenario.demo(), mu_factor=0.5), patient=patient, log_path=log, replan_on_slip=False)
+    assert run.summary["slip_detected"] is True
+    high = friction_interval([(log, read_log(log, ticks=True))]).mu_high
+    assert 0.09 < high < 0.12
+    capsys.readouterr()
+    out = tmp_path / "back.json"
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "--patient",
+                 str(profile), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "records a slip of this patient" in err and f"at most {high:.3f}" in err
+    assert "mu = 0.2 would repeat it" in err and not out.exists()
+    calibrated = tmp_path / "calibrated.toml"
+    calibrated.write_text(profile.read_text().replace("mu = 0.2 ", f"mu = {math.floor(1e3 * high) / 1e3} ")
+                          .replace('mu_source = "table"', 'mu_source = "calibrated"'))
+    assert load_patient(calibrated)[0].mu == pytest.approx(high, abs=1e-3)
+    assert main(["plan", "supine", "--from-log", str(log), "--knots", KNOTS, "--patient",
+                 str(calibrated), "-o", str(out), "--json"]) == 0
+    doc = planfile.load(out)
+    assert doc["patient_id"] == "W3-B2-0417"
+    assert doc["patient"]["mu"] == pytest.approx(high, abs=1e-3)
