@@ -271,6 +271,12 @@ class SerialSession:
     """During a dwell a stop request is seen within this long [s]."""
     FIRST_RECORD_S = 1.0
     """How long a measurement waits for the tracker's first record [s]."""
+    STALE_RECORD_S = 0.5
+    """A measurement takes no tracker record older than this [s] (25 periods of the 50 Hz
+    tracker): it waits :data:`FIRST_RECORD_S` for a newer one, else the tracker has fallen
+    silent (found by a hostile test: with the tracker silent after the turn, every watch of
+    the dwell read the turn's last record, and a patient who drifted 4 cm and rolled from
+    20 to 9 deg was reported as held, the schedule completed)."""
 
     def __init__(self, tracker: str, motors: str, mount: tuple[float, float],
                  supervisor: Any = None, progress: Callable[[str], None] | None = None,
@@ -304,13 +310,21 @@ class SerialSession:
     def measure(self) -> np.ndarray | None:
         bed = self._watch_bed()
         end = bed.now() + self.FIRST_RECORD_S
+
+        def stale(tr) -> bool:
+            return tr is None or bed.now() - tr.t > self.STALE_RECORD_S
+
         tr = bed.read_tracker()
-        while tr is None and bed.now() < end and not bed.faults:
+        while stale(tr) and bed.now() < end and not bed.faults:
             bed.wait_until(bed.now() + 0.01)
             tr = bed.read_tracker()
         if bed.faults:
             raise CradleError(f"while watching the patient: {bed.fault_reason}",
                               hint="check the cable; cradle status")
+        if tr is not None and stale(tr):
+            raise CradleError(f"the tracker's newest record is {bed.now() - tr.t:.1f} s old: "
+                              "it has fallen silent, and where the patient lies is not known",
+                              hint="check the tracker's cable and power; cradle status")
         return None if tr is None else chest_to_centre(tr, self.mount)
 
     def pass_time(self, t: float, stopped: Callable[[], bool]) -> None:
@@ -425,6 +439,8 @@ class ScheduleRunner:
         """The schedule's event log while it runs."""
         self._last_doc: dict | None = None
         """The plan of the last motion done (a return to supine starts where it ended)."""
+        self._held_phi: float | None = None
+        """The inclination the last motion ended at [rad] (what a dwell's watch expects)."""
         self.position = "supine"
         self.angle = 0.0
 
@@ -508,6 +524,8 @@ class ScheduleRunner:
             report.events.append({"t_h": self._now() / 3600, "task": task.kind, "refused": exc.one_line()})
             return False
         self._last_doc = doc if not s["halted"] else None
+        # the inclination the patient is held at until the next motion (the dwell's watch)
+        self._held_phi = None if s["halted"] else float(doc["samples"]["p"][-1][2])
         report.log_lines += s["ticks"]
         report.limit_violations += s["limit_violations"]
         slip = self.session.slip_mm()
@@ -577,6 +595,16 @@ class ScheduleRunner:
                 report.halted, report.halt_reason = True, f"watch: {exc.one_line()}"
                 return False
             x = float(meas[0])
+            held = self._held_phi
+            if held is not None and abs(float(meas[2]) - held) > self._phi_tolerance():
+                # (found by a hostile test: a patient who slid 60 mm and rolled from 20 deg
+                # back to level during a dwell was reported as held, the schedule completed)
+                report.halted, report.halt_reason = True, (
+                    f"watch: the patient's inclination is {math.degrees(float(meas[2])):.1f} "
+                    f"deg, {math.degrees(abs(float(meas[2]) - held)):.1f} deg from the "
+                    f"{math.degrees(held):.1f} deg of the last motion's end (slid or rolled on "
+                    "the sheet?); check the patient, then plan from where they lie")
+                return False
             pose = np.array([x, 0.0, meas[2], 0.0])
             edges = np.asarray(edge_distances(pose, self.patient.vector(), self.planner.bed))
             near_edge = float(np.min(edges)) < 2 * self.limits.edge_margin
@@ -600,6 +628,15 @@ class ScheduleRunner:
                 if side != "supine" and not self._move(Task("turn", side, angle), report):
                     return False
         return True
+
+    def _phi_tolerance(self) -> float:
+        """How far the measured inclination may move during a dwell from the last motion's
+        end [rad]: the supervisor's pose tolerance (``max_pose_error_rad``), the session's
+        configured one where it has one."""
+        from .supervisor import SupervisorConfig
+
+        cfg = getattr(self.session, "supervisor", None)
+        return (cfg if isinstance(cfg, SupervisorConfig) else SupervisorConfig()).max_pose_error_rad
 
     def _pace(self, wall0: float) -> None:
         if self.session is not None and self.session.time_scale_fixed is not None:
@@ -625,6 +662,8 @@ class ScheduleRunner:
             self.session = VirtualSession(self.planner, self.patient, self.limits, self.scenario)
         session = self.session
         report.bed = session.name
+        if session.slip_mm() is None:    # the real bed: the slip is not measured (found by a
+            report.max_slip_mm = None    # hostile test: 0.0 when the first motion was refused)
         events = self._events = FlightRecorder(self.log_dir / "schedule.jsonl")
         # who is on the bed and what the programme is (found by a hostile test: the
         # schedule's log named neither)

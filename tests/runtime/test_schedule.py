@@ -63,6 +63,27 @@ def test_drifting_patient_is_noticed_during_the_dwell(planner, tmp_path):
         assert abs(runner.bed.p_true[0]) < 0.03
 
 
+@pytest.mark.slow
+def test_a_patient_who_rolls_during_the_dwell_halts_the_programme(planner, tmp_path):
+    """Found by a hostile test: a patient who rolled from 20 deg back to level during a
+    dwell (a shift of the centre of mass; on the emulated bed the sheet slid 60 mm) was
+    reported as held and the programme completed: the watch looked only at the drift off
+    the centre line. An inclination more than the supervisor's pose tolerance (6 deg) from
+    where the last motion ended halts it, naming both (measured: 12.8 and -1.5 deg for a
+    2 and a 4 cm shift)."""
+    schedule = Schedule((Step("left", 20 * DEG, 120.0),), 120.0)
+    roll = Scenario(disturbances=(Disturbance("com_shift", t_start=30.0, shift_m=0.04),))
+    runner = ScheduleRunner(schedule, scenario=roll, time_scale=1e9, log_dir=tmp_path,
+                            planner=planner)
+    report = runner.run()
+    assert report.halted and report.turns_done == 1
+    assert "the patient's inclination is -1.5 deg" in report.halt_reason
+    assert "from the 20.0 deg of the last motion's end" in report.halt_reason
+    steady = ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path / "steady",
+                            planner=planner).run()
+    assert not steady.halted and steady.turns_done == 1
+
+
 def test_stop_request_ends_cleanly(planner, tmp_path):
     schedule = Schedule((Step("supine", 30 * DEG, 600.0), Step("left", 30 * DEG, 600.0)), 7200.0)
     runner = ScheduleRunner(schedule, time_scale=1e9, log_dir=tmp_path, planner=planner)

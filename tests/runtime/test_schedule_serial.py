@@ -88,6 +88,31 @@ def test_the_dwell_watches_without_enabling_the_drives(emulator, plan_doc):
         assert session.now() - t0 < 0.3 + SerialSession.POLL_S + 0.2
     finally:
         session.close()
+
+
+def test_a_dwell_watch_never_takes_a_silent_trackers_last_record(emulator, plan_doc):
+    """Found by a hostile test: with the tracker silent after the turn (its line up, no
+    record), every watch of the dwell read the turn's last record, and a patient who had
+    drifted 4 cm and rolled from 20 to 9 deg was reported as held, the schedule completed.
+    A record older than :attr:`SerialSession.STALE_RECORD_S` is now no measurement: the
+    watch waits for a newer one and then says the tracker has fallen silent."""
+    from planner.errors import CradleError
+
+    emu = emulator
+    session = SerialSession(emu.tracker_path, emu.motors_path, (0.0, plan_objects(plan_doc)[0].b))
+    try:
+        assert session.measure() is not None
+        emu.tracker.mute = True           # the bird sends nothing more
+        time.sleep(SerialSession.STALE_RECORD_S + 0.1)
+        t0 = session.now()
+        with pytest.raises(CradleError, match="fallen silent") as info:
+            session.measure()
+        assert session.now() - t0 >= SerialSession.FIRST_RECORD_S - 0.05   # it waited
+        assert "s old" in info.value.message and "cradle status" in info.value.hint
+        emu.tracker.mute = False
+        assert session.measure() is not None        # a record again: measured again
+    finally:
+        session.close()
     assert emu.controller.stats.requests.get("ENABLE", 0) == 0
     assert not emu.controller.watchdog_tripped
 
