@@ -397,6 +397,13 @@ def cmd_replay(args) -> int:
     # the run's end is its last record's (found by a hostile test: a slip re-planned and
     # completed was titled "HALTED: slip detected", from a record before the re-plan)
     reason = last.get("halt_reason") or None
+    # a log whose last record is not the run's last was cut (found by a hostile test: a run
+    # killed mid-turn, kill -9, was titled "completed"); logs of before the flag read as
+    # before
+    run = log[0].get("run")
+    if isinstance(run, dict) and run.get("end_flagged") is True and not last.get("run_ended"):
+        reason = (f"the log ends at {last['t']:.2f} s without the run's end (the process "
+                  "was killed, or the power lost?)")
     replans = sum(1 for r in log if r.get("replan"))
     summary = {"halted": reason is not None, "halt_reason": reason,
                "final_error_mm": float(1e3 * np.hypot(*(end[:2] - ref[:2]))),

@@ -622,6 +622,14 @@ class Executor:
                 tick_times.append(time.perf_counter() - c0)
                 tracker_fresh, encoders_fresh = self.supervisor.fresh(
                     t_start + t, tr.t if tr else None, enc.t if enc else None)
+                # at rest after a stop: a slip's asks for the relief soon, anything else
+                # holds a while (and ends the run or asks for the re-plan)
+                held_for = (HELD_BEFORE_RELIEF_S if relief == "none" and slip_stop
+                            and self._may_replan() else HELD_AFTER_STOP_S)
+                held_out = (stop is not None and t - stop_t0 > stop.duration + held_for
+                            and replan_wait is None)
+                stop_ends_run = held_out and not (slip_stop and self._may_replan()
+                                                  and p_held is not None and enc is not None)
                 rec = {"t": round(t, 6), "wall": time.time(),
                        "p_meas": None if m is None else m[0].tolist(),
                        "alpha_est": None if m is None else float(m[0][3]),
@@ -651,11 +659,14 @@ class Executor:
                        "halt_reason": halt_reason, "faults": faults}
                 if replan_note is not None:
                     rec["replan"] = replan_note
+                if k >= n_total or stop_ends_run:   # the run's own last record: a log
+                    rec["run_ended"] = True   # without one was cut (killed, the power lost)
                 if k == 1:    # who and what this run is (cradle calibrate-mu groups by it)
                     rec["run"] = {"patient_fingerprint": fingerprint(self.patient, self.bed),
                                   "patient_id": self.doc.get("patient_id"),
                                   "mu_configured": self.patient.mu,
-                                  "plan_sha256": self.doc.get("sha256")}
+                                  "plan_sha256": self.doc.get("sha256"),
+                                  "end_flagged": True}   # its last record says run_ended
                 p_true = getattr(dev, "p_true", None)
                 if p_true is not None:
                     rec["p_true"] = np.asarray(p_true).tolist()
@@ -674,13 +685,8 @@ class Executor:
                 if time.perf_counter() - last_progress > 2.0:
                     last_progress = time.perf_counter()
                     self.progress(f"t = {t:5.2f} s of {n_total * dt:.2f} s")
-                # at rest after a stop: a slip's asks for the relief soon, anything else
-                # holds a while (and ends the run or asks for the re-plan)
-                held_for = (HELD_BEFORE_RELIEF_S if relief == "none" and slip_stop
-                            and self._may_replan() else HELD_AFTER_STOP_S)
-                if stop is not None and t - stop_t0 > stop.duration + held_for and replan_wait is None:
-                    if not (slip_stop and self._may_replan() and p_held is not None
-                            and enc is not None):
+                if held_out:
+                    if stop_ends_run:
                         break
                     if self.replan_worker is None:
                         self.replan_worker = ReplanWorker()

@@ -229,11 +229,13 @@ is never a number): what ``cradle replay`` reads. ``p_true``, ``slip_total``,
 ``margin_true``, ``halt_reason``, ``friction_needed`` and ``slip_detected`` are optional
 (``cradle calibrate-mu`` reads the last two), and so are the measured joints ``q_meas`` (4
 numbers, like a pose) and the freshness flags ``q_meas_fresh``, ``p_meas_fresh``
-(``cradle plan --from-log`` reads them)."""
+(``cradle plan --from-log`` reads them), and ``run_ended``, true on the run's own last
+record (``cradle replay`` reads it: a log without it was cut, the process killed)."""
 OPTIONAL_TICK_FIELDS = {"p_true": "pose", "slip_total": "number?", "margin_true": "number?",
                         "halt_reason": "string?", "friction_needed": "number?",
                         "slip_detected": "boolean", "q_meas": "pose?",
-                        "q_meas_fresh": "boolean", "p_meas_fresh": "boolean"}
+                        "q_meas_fresh": "boolean", "p_meas_fresh": "boolean",
+                        "run_ended": "boolean"}
 
 
 def is_number(v) -> bool:

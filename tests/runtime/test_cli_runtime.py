@@ -504,3 +504,21 @@ def test_demo_outputs_are_checked_before_the_planning(tmp_path, case):
     if case == "not a plan":
         assert (tmp_path / "plan.json").read_text() == "duration_h = 1\n"
         assert "--output-dir" in err
+
+
+@pytest.mark.slow
+def test_replay_says_when_a_log_was_cut(json_run, tmp_path):
+    """Found by a hostile test: a run killed mid-turn (kill -9) left a log that cradle
+    replay titled "completed". The run's own last record says ``run_ended``; a log that
+    ends without it was cut, and replay says so."""
+    _, _, _, log = json_run
+    lines = log.read_text().splitlines()
+    assert json.loads(lines[-1])["run_ended"] is True
+    assert not any(json.loads(ln).get("run_ended") for ln in lines[:-1])
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text("\n".join(lines[:300]) + "\n")
+    code, out, err = run_cradle(["replay", str(cut), "-o", str(tmp_path / "cut.png")])
+    assert code == 0, err
+    assert "halted: the log ends at 3.00 s without the run's end" in out
+    code, out, err = run_cradle(["replay", str(log), "-o", str(tmp_path / "whole.png")])
+    assert code == 0 and "halted" not in out
