@@ -130,12 +130,12 @@ def _execute(args, operator) -> int:
 def _refuse_if_stopped(operator) -> None:
     """Before the serial bed's drives are enabled: an operator's stop already asked for (a
     signal before the question, or in the moment before its own refusal was in place) is a
-    "no" (exit 2, nothing moved); before, the question was asked anyway and a "y" enabled
+    "no" (exit 130, nothing moved); before, the question was asked anyway and a "y" enabled
     the drives for the stop's few ticks (found by a hostile test)."""
-    from .commissioning import NotConfirmed
+    from .commissioning import StoppedBeforeTheMotion
 
     if operator is not None and operator.reason is not None:
-        raise NotConfirmed(f"{operator.reason} before the motion: nothing moved")
+        raise StoppedBeforeTheMotion(f"{operator.reason} before the motion: nothing moved")
 
 
 def _run_serial(doc, args, operator, log, patient, cfg):

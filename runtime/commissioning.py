@@ -68,6 +68,15 @@ class NotConfirmed(CradleError):
     exit_code = 2
 
 
+class StoppedBeforeTheMotion(NotConfirmed):
+    """The operator's stop (Ctrl-C, SIGTERM) came before the drives were enabled: nothing
+    moved; exit 130, as for any command such a stop ends outside a motion (found by a
+    hostile test: it was exit 2, the code of a bad argument, while a few milliseconds
+    earlier the same signal gave 130)."""
+
+    exit_code = 130
+
+
 # ------------------------------------------------------------------ folders and state
 def state_folder(cfg) -> Path:
     """The configured log folder, else ``$XDG_STATE_HOME/cradle/logs`` (default
@@ -574,7 +583,8 @@ def _answer(stdin, ask: Callable[[], object] = lambda: None) -> str:
     import threading
 
     def refuse(signum, frame):
-        raise NotConfirmed(f"{signal.Signals(signum).name} at the question: nothing moved")
+        raise StoppedBeforeTheMotion(f"{signal.Signals(signum).name} at the question: "
+                                     "nothing moved")
 
     sigs = (signal.SIGINT, signal.SIGTERM)
     main = threading.current_thread() is threading.main_thread()

@@ -472,7 +472,7 @@ def test_a_stop_asked_for_before_the_question_moves_nothing(emulator, turn_plan_
     log = tmp_path / "run.jsonl"
     code, out, err = run_cradle(["execute", str(turn_plan_file), *ports(emulator), "--yes",
                                  "--log", str(log), "--patient", PATIENT_FILE])
-    assert code == 2, err
+    assert code == 130, err
     assert "operator stop (SIGINT) before the motion: nothing moved" in err
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
     assert not log.exists() or log.stat().st_size == 0
