@@ -101,6 +101,10 @@ def write_atomic(path: Path, text: str) -> None:
                                           "folder") from None
 
 
+MAX_ROLLER_OFFSET_RAD = 1e4
+"""The largest roller offset a homing record may hold [rad] (about 1600 turns)."""
+
+
 def read_homing(cfg) -> dict | None:
     """The recorded zero (``{"roller_offset_rad": [g1, g2], ...}``) or None if not homed."""
     path = state_folder(cfg) / HOMING_FILE
@@ -108,9 +112,18 @@ def read_homing(cfg) -> dict | None:
         return None
     try:
         d = json.loads(path.read_text())
-        off = [float(x) for x in d["roller_offset_rad"]]
-        if len(off) != 2 or not all(math.isfinite(x) for x in off):
-            raise ValueError("roller_offset_rad needs two finite numbers")
+        # two real numbers, no larger than any encoder reads (found by a hostile test: true
+        # was read as an offset of 1 rad and a roller jogged with it, "0" as 0, 1e300 taken;
+        # a list for the record gave "list indices must be integers or slices, not str")
+        if not isinstance(d, dict) or "roller_offset_rad" not in d:
+            raise ValueError("it holds no roller_offset_rad")
+        raw = d["roller_offset_rad"]
+        if not (isinstance(raw, list) and len(raw) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                and abs(x) <= MAX_ROLLER_OFFSET_RAD for x in raw)):
+            raise ValueError(f"roller_offset_rad = {str(raw)[:40]} is not two numbers of at "
+                             f"most {MAX_ROLLER_OFFSET_RAD:g} rad")
+        off = [float(x) for x in raw]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise DataError(f"{path} is not a homing record: {exc}",
                         hint="run cradle home again with the sheet wound") from None

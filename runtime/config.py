@@ -95,10 +95,17 @@ MAX_MOTOR_TIMEOUT_S = 0.5
 is seen within a few of these (5 typed for 5 ms let a silent controller go unseen 20 s)."""
 
 
-def _int(name: str, value, lo: int = 1) -> int:
+def _int(name: str, value, lo: int = 1, hi: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
         raise ParameterError(name, value, f"must be a whole number >= {lo}")
+    if hi is not None and value > hi:
+        raise ParameterError(name, value, f"must be a whole number <= {hi}")
     return value
+
+
+MAX_BAUD = 4_000_000
+"""The fastest line rate a port of the bed is configured for [baud] (found by a hostile
+test: 3000000000 reached the serial driver and was an internal error, OverflowError)."""
 
 
 def _float(name: str, value, lo: float = 0.0) -> float:
@@ -135,7 +142,7 @@ class SerialConfig:
                 out[key] = d[key]
         for key in ("tracker_baud", "motors_baud"):
             if key in d:
-                out[key] = _int(f"{where}.{key}", d[key], 300)
+                out[key] = _int(f"{where}.{key}", d[key], 300, MAX_BAUD)
         if "motor_timeout_s" in d:
             out["motor_timeout_s"] = plausible(
                 f"{where}.motor_timeout_s", _float(f"{where}.motor_timeout_s", d["motor_timeout_s"]),

@@ -562,3 +562,25 @@ def test_the_dry_run_measures_where_the_weight_lies_as_the_run_does(config, turn
             e = json.loads(err)
             assert "weight lies" in e["error"]
             assert e["weight_offset_cm"] == pytest.approx(2.0, abs=0.1)
+
+
+@pytest.mark.parametrize("record", [
+    '{"roller_offset_rad": [true, 0]}', '{"roller_offset_rad": ["0", 0]}',
+    '{"roller_offset_rad": [1e300, 0]}', '{"roller_offset_rad": [0.1]}', '[1, 2]', '{}'])
+def test_a_homing_record_holds_two_plausible_numbers(config, tmp_path, record):
+    """Found by a hostile test: ``true`` in homing.json was read as an offset of 1 rad (and
+    a roller jogged with it), ``"0"`` as 0, 1e300 taken (status printed a 300-digit angle),
+    and a list for the record gave a raw Python message. Each is refused, naming the file
+    and what to do."""
+    from planner.errors import DataError
+    from runtime.commissioning import read_homing
+    from runtime.config import BedConfig
+
+    cfg = BedConfig.load(config)
+    (tmp_path / "logs").mkdir(exist_ok=True)
+    (tmp_path / "logs" / "homing.json").write_text(record)
+    with pytest.raises(DataError, match="is not a homing record") as info:
+        read_homing(cfg)
+    assert "cradle home" in info.value.hint and "list indices" not in info.value.message
+    (tmp_path / "logs" / "homing.json").write_text('{"roller_offset_rad": [0.25, -2]}')
+    assert read_homing(cfg)["roller_offset_rad"] == [0.25, -2.0]

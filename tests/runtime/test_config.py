@@ -88,6 +88,9 @@ start_tolerance_deg = 2.0
     ("[tracker.calibration]\nspin = 1\n", "bed.toml.tracker.calibration.tracker calibration"),
     ("[supervisor]\nmax_pose_error = 0.02\n", "bed.toml.supervisor.max_pose_error"),
     ("[serial]\ntracker_baud = 'fast'\n", "bed.toml.serial.tracker_baud"),
+    # an internal error (OverflowError in the serial driver) before: a hostile test
+    ("[serial]\ntracker_baud = 3000000000\n", "bed.toml.serial.tracker_baud"),
+    ("[serial]\nmotors_baud = 99999999999\n", "bed.toml.serial.motors_baud"),
 ])
 def test_strict_keys_and_values(tmp_path, text, name):
     f = tmp_path / "bed.toml"
