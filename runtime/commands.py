@@ -109,6 +109,9 @@ def _execute(args, operator) -> int:
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
         _refuse_if_stopped(operator)
         log = log or _prepared_log(serial_log_path(cfg, args.plan), args.plan)  # always one
+        # before the drives are enabled (found by a hostile test: a run killed with kill -9,
+        # or the power lost, left no trace in the audit of a run that had moved the bed)
+        audit(cfg, args.plan, "started", None, log)
         logger.debug("serial execution of %s on %s / %s, log %s", args.plan, args.tracker,
                    args.motors, log)
         try:
@@ -502,6 +505,9 @@ def cmd_schedule(args) -> int:
         _check_schedule_log_dir(str(log_dir), args.schedule)
     scenario = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
     planner = Planner(cfg.bed if cfg.bed_configured else None, progress=say)
+    if session is not None:        # before anything moves (a killed programme leaves it)
+        audit(cfg, args.schedule, "started", None, Path(log_dir) / "schedule.jsonl",
+              command="schedule")
     with OperatorStop(say) as operator:
         runner = ScheduleRunner(schedule, patient, limits, scenario, time_scale, log_dir,
                                 planner=planner, progress=say, tick_hook=operator.tick_hook,

@@ -728,7 +728,8 @@ def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
           log: Path | None = None, folder: Path | None = None, command: str = "execute") -> Path:
     """Append one line to ``audit.jsonl`` in the state folder: who (the login name), which
     command, which plan or schedule (path and SHA-256 of the file), when (ISO time), the
-    outcome and the halt reason."""
+    outcome and the halt reason; ``started`` is the outcome of the line written before the
+    drives are enabled (a run killed, or the power lost, leaves that line)."""
     import datetime
     import getpass
     import hashlib
@@ -741,7 +742,9 @@ def audit(cfg, plan_path, outcome: str, halt_reason: str | None = None,
            "time": datetime.datetime.now(datetime.UTC).astimezone().isoformat(
                timespec="seconds"),
            "plan": str(Path(plan_path).resolve()), "plan_sha256": sha, "outcome": outcome,
-           "halt_reason": halt_reason, "log": None if log is None else str(log)}
+           "halt_reason": halt_reason,
+           # resolved (found by a hostile test: a relative --log could not be found later)
+           "log": None if log is None else str(Path(log).resolve())}
     path = (folder or state_folder(cfg)) / "audit.jsonl"
     logger.debug("audit line to %s: %s", path, rec)
     try:

@@ -232,8 +232,11 @@ def test_serial_execution_logs_and_audits_by_default(emulator, turn_plan_file, t
     assert code == 0, err
     folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
     lines = (folder / "audit.jsonl").read_text().splitlines()
-    assert len(lines) == 1
-    rec = json.loads(lines[0])
+    # a line before the drives are enabled (a killed run leaves it: a hostile test), one
+    # at the end, both naming the same log by its full path
+    assert len(lines) == 2
+    started, rec = json.loads(lines[0]), json.loads(lines[1])
+    assert started["outcome"] == "started" and started["log"] == rec["log"]
     assert rec["outcome"] == "completed" and rec["halt_reason"] is None and rec["user"]
     assert rec["plan_sha256"] == hashlib.sha256(turn_plan_file.read_bytes()).hexdigest()
     assert Path(rec["log"]).parent == folder and Path(rec["log"]).stat().st_size > 0

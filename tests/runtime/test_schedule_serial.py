@@ -157,8 +157,8 @@ def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     # the records: one audit line naming the schedule, the logs in their own folder
     folder = Path(os.environ["XDG_STATE_HOME"]) / "cradle" / "logs"
     audit = [json.loads(x) for x in (folder / "audit.jsonl").read_text().splitlines()]
-    assert len(audit) == 1
-    rec = audit[0]
+    assert len(audit) == 2 and audit[0]["outcome"] == "started"   # before anything moved
+    rec = audit[1]
     assert rec["command"] == "schedule" and rec["outcome"] == "stopped"
     assert rec["halt_reason"] == "operator stop (SIGINT)" and rec["plan"] == str(schedule_file)
     logs = Path(rec["log"]).parent
