@@ -334,9 +334,16 @@ class Executor:
             tr, enc, m = self.measure(beta)
         t_start = dev.now()
         if m is None:
-            from .supervisor import PlanRefused
+            # a device that does not answer, not the plan (found by a hostile test: an echoing
+            # tracker port was "plan refused ...; plan again for this patient", exit 4)
+            from .bed_faults import BedRequestError
 
-            raise PlanRefused("no tracker or encoder data before the start")
+            missing = " and ".join(n for n, v in (("tracker record", tr), ("encoder reading", enc))
+                                   if v is None) or "usable measurement"
+            raise BedRequestError(f"no {missing} within {STARTUP_WAIT_S:g} s of the start: "
+                                  "nothing moved",
+                                  hint="check the device (its cable, power and port); "
+                                       "cradle status")
         check_start(self.doc, fingerprint(self.patient, self.bed), m[0], self.supervisor.cfg)
         self.weight = self._check_weight(tr, enc, m)
         q_meas0 = enc.q.copy()

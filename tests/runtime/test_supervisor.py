@@ -324,11 +324,17 @@ def test_a_plan_made_without_a_factor_of_safety_is_refused(make_run, plan_doc, f
 
 
 def test_no_sensor_data_is_refused(make_run):
+    """Encoders that never answer: nothing moves, and the device is named (exit 3, a
+    request the bed cannot do now), not the plan (found by a hostile test: "plan refused
+    ...; plan again for this patient", exit 4, for an echoing tracker port)."""
+    from runtime.bed_faults import BedRequestError
+
     ex, bed = make_run()
     bed.encoders_alive = False
     q0 = bed.motors.q.copy()
-    with pytest.raises(PlanRefused, match="no tracker or encoder data"):
+    with pytest.raises(BedRequestError, match="no encoder reading within 1 s") as info:
         ex.run()
+    assert info.value.exit_code == 3 and "cradle status" in info.value.hint
     assert np.array_equal(bed.motors.q, q0)
 
 
