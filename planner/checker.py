@@ -273,11 +273,16 @@ def check_document(doc: dict, model: BedModel | None = None,
     if model is None or model.bed != bed:
         model, forward, stage = BedModel(bed), None, None
     s = doc["samples"]
-    report = check_samples(model, patient, limits, np.asarray(doc["sheet"], float), s["t"],
-                           s["q"], s["qdot"], s["qddot"], s["p"], forward, stage,
-                           task_rows_skip=document_rows_skip(doc))
-    extra = task_violations(Task.from_dict(doc["task"]), patient, bed, limits,
-                            report.p_replayed, np.asarray(s["t"], float))
+    # a file's numbers near the float's end (1e308) overflow in the rows' arithmetic: the
+    # verdict says so (an excess of inf), without a screen of NumPy warnings before it
+    # (found by a hostile test: 12 lines of RuntimeWarning with file paths on stderr,
+    # before the one-line refusal, and --json's one line of error broken)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        report = check_samples(model, patient, limits, np.asarray(doc["sheet"], float),
+                               s["t"], s["q"], s["qdot"], s["qddot"], s["p"], forward, stage,
+                               task_rows_skip=document_rows_skip(doc))
+        extra = task_violations(Task.from_dict(doc["task"]), patient, bed, limits,
+                                report.p_replayed, np.asarray(s["t"], float))
     if extra:
         report.violations.extend(extra)
         report.valid = False

@@ -201,8 +201,9 @@ class Executor:
         amax = self.box.amax
         if len(self.t_ref) < 2:
             return CORRECTION_ACC_SHARE * amax
-        peak = np.max(np.abs(np.gradient(self.qd_ref, self.t_ref, axis=0)), axis=0)
-        return np.maximum(CORRECTION_ACC_SHARE * amax, amax - peak)
+        with np.errstate(over="ignore", invalid="ignore"):   # a file's 1e308: refused by
+            peak = np.max(np.abs(np.gradient(self.qd_ref, self.t_ref, axis=0)), axis=0)
+        return np.maximum(CORRECTION_ACC_SHARE * amax, amax - peak)   # the replay, quietly
 
     def _switch_to(self, res: ReplanResult, p_held: np.ndarray) -> None:
         """Track the re-planned rest of the task from now on: its document, patient (the
