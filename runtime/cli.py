@@ -59,6 +59,10 @@ def build_parser() -> Parser:
     add_common_options(parser, sub)
     plan = sub.choices["plan"]
     plan.set_defaults(func=runtime_commands.with_bed_config(plan.get_default("func")))
+    for name in ("check", "show"):
+        command = sub.choices[name]
+        command.set_defaults(func=runtime_commands.noting_the_configured_patient(
+            command.get_default("func")))
     return parser
 
 

@@ -236,6 +236,38 @@ def _logged_friction(path, records):
         return None
 
 
+def noting_the_configured_patient(func):
+    """``func`` (``cradle check``, ``cradle show``) saying, as a warning, when the plan is
+    not for the configured current patient or bed (:func:`runtime.supervisor.plan_differences`):
+    their verdict is for the plan's own patient, and ``cradle execute`` would refuse it.
+    Found by a hostile test: with cradle.toml's patient of mu 0.2, a plan for mu 0.5 was
+    checked "VALID" and drawn, its margins those of mu 0.5, without a word."""
+    def noted(args):
+        from planner import planfile
+        from planner.errors import CradleError
+        from planner.patient_profile import load_patient
+
+        from .config import BedConfig
+        from .supervisor import plan_differences
+
+        try:
+            cfg = BedConfig.load(getattr(args, "config", None))
+            if cfg.patient is not None or cfg.bed_configured:
+                doc = planfile.load(args.plan)
+                patient, identity = (load_patient(cfg.patient) if cfg.patient is not None
+                                     else (planfile.plan_objects(doc)[0], None))
+                diff = plan_differences(doc, patient, cfg.bed if cfg.bed_configured else None,
+                                        identity.id if identity is not None else None)
+                if diff:
+                    logger.warning("%s is not for the configured current patient and bed "
+                                   "(%s): the verdict is for the plan's own; cradle execute "
+                                   "refuses it", args.plan, "; ".join(diff))
+        except CradleError:
+            pass       # the command itself reports what is wrong with its inputs
+        return func(args)
+    return noted
+
+
 def with_bed_config(func):
     """``func`` (``cradle plan``) taking the configured current patient and the configured
     bed geometry (:mod:`runtime.config`) when ``--patient`` / ``--bed`` are not given, and

@@ -261,3 +261,21 @@ def test_loosened_thresholds_and_limits_are_warned_of_at_execute(tmp_path, capsy
     assert any("the plan's limits: limits.phi_rate" in w for w in warned), warned
     assert BedConfig.load(cfg).supervisor.max_pose_error_rad == pytest.approx(math.radians(15))
     assert SupervisorConfig().less_conservative() == []
+
+
+def test_check_and_show_say_when_the_plan_is_not_for_the_configured_patient(plan_mu04, capsys):
+    """Found by a hostile test: with cradle.toml's current patient of mu 0.2, cradle check
+    and cradle show judged a plan for mu 0.4 "VALID" by its own patient, its margins those
+    of mu 0.4, without a word. The verdict stays the plan's own (exit 0), and a warning
+    says that it is not for the configured patient and that execute refuses it."""
+    tmp, _, plan = plan_mu04
+    configured = profile(tmp, "configured-mu02.toml", mu=0.2)
+    cfg = tmp / "configured.toml"
+    cfg.write_text(f"patient = '{configured}'\n")
+    capsys.readouterr()
+    assert main(["--config", str(cfg), "check", str(plan)]) == 0
+    err = capsys.readouterr().err
+    assert "is not for the configured current patient" in err and "mu: plan 0.4, patient 0.2" in err
+    assert main(["--config", str(cfg), "show", str(plan), "-o", str(tmp / "p.png")]) == 0
+    assert "cradle execute refuses it" in capsys.readouterr().err
+    assert main(["check", str(plan)]) == 0 and capsys.readouterr().err == ""
