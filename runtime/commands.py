@@ -33,8 +33,19 @@ def _summary_text(s: dict) -> str:
     if s.get("outcome") == "replanned":
         state = (f"completed after a slip at t = {s['slip_detected_at_s']:.2f} s (friction "
                  f"estimated mu = {s['mu_estimate']:.3f}): {'; '.join(s['replan_notes'])}")
+    # a device that failed: the figures are its last readings, and the controller's own
+    # stop was not seen (found by a hostile test: a controller stalled mid-turn read as a
+    # plain halt, 16.5 mm "final error" from stale readings, no word of the bed's state)
+    reason = str(s.get("halt_reason") or "")
+    stale = ""
+    if reason.startswith("motors fault"):
+        stale = (" (from the last readings: the controller stopped answering, so its stop was "
+                 "not seen; its watchdog holds the joints: cradle status for where the bed is)")
+    elif reason.startswith("tracker fault"):
+        stale = " (the pose from the tracker's last record before its fault)"
     return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "
-            f"{s['final_error_deg']:.2f} deg from the plan's goal, {slip_text(s['max_slip_mm'])}, "
+            f"{s['final_error_deg']:.2f} deg from the plan's goal{stale}, "
+            f"{slip_text(s['max_slip_mm'])}, "
             f"{s['limit_violations']} limit violations, {s['ticks']} control ticks, tick "
             f"computation p50 {s['tick_p50_ms']:.3f} ms / p99 {s['tick_p99_ms']:.3f} ms, "
             f"{s['realtime_factor']:.1f} times real time")

@@ -522,3 +522,22 @@ def test_replay_says_when_a_log_was_cut(json_run, tmp_path):
     assert "halted: the log ends at 3.00 s without the run's end" in out
     code, out, err = run_cradle(["replay", str(log), "-o", str(tmp_path / "whole.png")])
     assert code == 0 and "halted" not in out
+
+
+def test_a_device_faults_figures_are_said_to_be_its_last_readings():
+    """Found by a hostile test: a controller stalled mid-turn read as a plain halt, its
+    "final error" of 16.5 mm from stale readings and no word of the bed's state. The text
+    says where the figures come from and what to do; a plain halt reads as before."""
+    from runtime.commands import _summary_text
+
+    s = dict(halted=True, halt_reason="motors fault: READ_SENSORS after 4 attempts",
+             outcome="stopped", final_error_mm=16.5, final_error_deg=22.3, max_slip_mm=None,
+             limit_violations=0, ticks=300, tick_p50_ms=0.5, tick_p99_ms=0.9,
+             realtime_factor=1.0)
+    text = _summary_text(s)
+    assert "from the plan's goal (from the last readings: the controller stopped" in text
+    assert "cradle status for where the bed is" in text
+    s["halt_reason"] = "tracker fault: the tracker's line hung up"
+    assert "tracker's last record before its fault" in _summary_text(s)
+    s["halt_reason"] = "operator stop (SIGINT)"
+    assert "last readings" not in _summary_text(s) and "last record" not in _summary_text(s)
