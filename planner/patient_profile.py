@@ -72,8 +72,14 @@ def _length_cm(name: str, value, rng: tuple[float, float], what: str) -> float:
         why += f"; did you give millimetres? ({v:g} mm = {v / 10:g} cm)"
     elif found := unit_mistake(v, lo, hi, "cm"):
         why += f"; {found[0]}? ({v:g} m = {found[1]:g} cm)"
-    elif lo <= v * 2.0 <= hi:
-        why += f"; half the {what.split()[-1]} given? (write the full {what}, {v * 2:g} cm)"
+    elif lo <= v * 2.54 <= hi or lo <= v * 2.0 <= hi:
+        # (found by a hostile test: inches were never suggested, and the hint read "write
+        # the full an adult's or a child's chest depth")
+        dimension = what.split()[-1]
+        guesses = ([f"inches? ({v:g} in = {v * 2.54:.1f} cm)"] if lo <= v * 2.54 <= hi else []) \
+            + ([f"half the {dimension}? (the whole {dimension} would be {v * 2:g} cm)"]
+               if lo <= v * 2.0 <= hi else [])
+        why += "; " + ", or ".join(guesses)
     elif v <= 0:
         why = f"must be > 0 cm ({what})"
     raise ParameterError(name, value, why)

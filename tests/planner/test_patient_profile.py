@@ -37,6 +37,10 @@ def test_examples_load(path):
     ("chest_depth_cm", 220, "millimetres"),
     ("chest_depth_cm", 0.22, "metres given as centimetres"),
     ("chest_depth_cm", 40.0, "swapped"),
+    # inches were never suggested, and the hint read "write the full an adult's or a
+    # child's chest depth" (found by a hostile test)
+    ("chest_depth_cm", 8.7, "inches? (8.7 in = 22.1 cm), or half the depth? (the whole depth "
+                            "would be 17.4 cm)"),
     ("mass_kg", 75000, "grams"),
     ("mass_kg", -3, "plausible range"),
     ("mu", 20, "plausible range"),
