@@ -323,7 +323,7 @@ def _task_from_where_the_patient_is(args, kind: str):
 
 def cmd_plan(args) -> int:
     from . import planfile
-    from .params import MIN_EXECUTION_FOS, check_turn_deg
+    from .params import MAX_TURN_DEG, MIN_EXECUTION_FOS, check_turn_deg
     from .planning import Planner
     from .tasks import Task
 
@@ -353,6 +353,15 @@ def cmd_plan(args) -> int:
                     dx=args.dx or 0.0, x_start=args.from_x)
     for line in limits.less_conservative():
         logging.getLogger(__name__).warning(line)
+    angle_deg = getattr(args, "angle_deg", None)
+    if angle_deg is not None and 1.0 <= angle_deg <= math.radians(MAX_TURN_DEG):
+        # a turn of a degree or so, a number that is a turn in radians: planned as asked,
+        # and said (found by a hostile test: --angle-deg 1.2, 1.2 rad meant, planned a
+        # 1.2-degree turn without a word; below 1 it is refused naming radians)
+        logging.getLogger(__name__).warning(
+            "--angle-deg %g: a turn of %g deg; if %g rad was meant, that is %.1f deg "
+            "(--angle-deg %.1f)", angle_deg, angle_deg, angle_deg, math.degrees(angle_deg),
+            math.degrees(angle_deg))
     if limits.factor_of_safety < MIN_EXECUTION_FOS:
         logging.getLogger(__name__).warning(
             "a factor of safety of %g plans at the limit of the entered friction: cradle "

@@ -74,6 +74,18 @@ def test_a_sheet_angle_that_reads_as_radians_is_warned_of(capsys):
     assert code == 0 and "radians" not in err
 
 
+def test_a_turn_angle_that_reads_as_radians_is_warned_of(capsys, tmp_path):
+    """Found by a hostile test: --angle-deg 1.2 (1.2 rad meant, 68.8 deg) planned a
+    1.2-degree turn without a word (below 1 it is refused naming radians). It is planned as
+    asked, with a warning that names the turn in radians; a turn of 30 deg has none."""
+    code, out, err = run(["plan", "turn", "--angle-deg", "1.2", "--knots", "40", "-o",
+                          str(tmp_path / "a.json")], capsys)
+    assert code == 0 and "if 1.2 rad was meant, that is 68.8 deg (--angle-deg 68.8)" in err
+    code, out, err = run(["plan", "turn", "--angle-deg", "30", "--knots", "40", "-o",
+                          str(tmp_path / "b.json")], capsys)
+    assert code == 0 and "rad was meant" not in err
+
+
 def _with(flag, value):
     argv = list(BASE)
     i = argv.index(flag)
