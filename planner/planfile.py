@@ -180,6 +180,19 @@ def _object_without_duplicates(pairs: list) -> dict:
     return out
 
 
+def _looks_like_toml(text: str) -> bool:
+    """Whether ``text``'s first line that is neither blank nor a comment is a TOML key or
+    table (``name = value``, ``[table]``) rather than JSON."""
+    import re
+
+    for line in text.splitlines()[:50]:
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        return bool(re.match(r"^(\[{1,2}[A-Za-z0-9_.\- \"]+\]{1,2}|[A-Za-z0-9_\-\"]+\s*=)", line))
+    return False
+
+
 def load(path: str | Path) -> dict:
     """Read and verify a plan file; returns the document with arrays as NumPy arrays under
     ``knots`` and ``samples``."""
@@ -195,6 +208,16 @@ def load(path: str | Path) -> dict:
         if _is_run_log_text(text):   # (found by a hostile test: "truncated or corrupted")
             raise DataError(f"{p} is a run log (cradle execute --log), not a plan",
                             hint="give the plan file the run was made from") from None
+        # (found by a hostile test: a byte-order mark, or a patient's TOML file, read as a
+        # plan "truncated or corrupted at line 1, column 1")
+        if text.startswith("\ufeff"):
+            raise DataError(f"{p} starts with a byte-order mark (an editor's UTF-8 with BOM): "
+                            "a plan is plain JSON", hint="re-create it with cradle plan; "
+                            "never edit a plan by hand") from None
+        if _looks_like_toml(text):
+            raise DataError(f"{p} is a TOML file (a patient, limits, scenario, schedule or "
+                            "configuration file?), not a plan",
+                            hint="give the plan cradle plan wrote (-o FILE.json)") from None
         raise DataError(f"{p} is not a complete JSON plan (truncated or corrupted at line "
                         f"{exc.lineno}, column {exc.colno})", hint="re-create it with cradle plan") from None
     except RecursionError:      # arrays or objects nested thousands deep

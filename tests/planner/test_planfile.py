@@ -244,3 +244,21 @@ def test_a_run_log_given_as_a_plan_is_named_a_run_log(tmp_path):
     torn.write_text('{"schema_version": 1,\n "samples": [')
     with pytest.raises(DataError, match="truncated or corrupted at line"):
         planfile.load(torn)
+
+
+def test_a_toml_file_or_a_plan_with_a_byte_order_mark_is_named(tmp_path, turn_plan_file):
+    """Found by a hostile test: a patient's TOML file given as the plan, and a plan saved
+    by an editor with a UTF-8 byte-order mark, were both "truncated or corrupted at line 1,
+    column 1"."""
+    from pathlib import Path
+
+    from planner.errors import DataError
+
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    for name in ("patient-adult.toml", "cradle.toml", "schedule_thesis.toml"):
+        with pytest.raises(DataError, match="is a TOML file .* not a plan"):
+            planfile.load(examples / name)
+    bom = tmp_path / "bom.json"
+    bom.write_bytes(b"\xef\xbb\xbf" + turn_plan_file.read_bytes())
+    with pytest.raises(DataError, match="starts with a byte-order mark"):
+        planfile.load(bom)
