@@ -387,7 +387,7 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
     """The records of a flight-recorder log; a truncated last line (a killed run) is
     ignored, any other unparsable line is an error, and so is a line that is not a JSON
     object. ``ticks``: the log of an execution, every record a tick (:func:`check_tick`) and
-    time never running backwards."""
+    its time advancing from each record to the next."""
     p = Path(path)
     text = read_input_text(p, "log", LOG_MAX_BYTES)
     lines = text.splitlines()
@@ -416,10 +416,14 @@ def read_log(path: str | Path, ticks: bool = False) -> list[dict]:
                 raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s, before the run's "
                                 "start (the recorder's times begin after 0)",
                                 hint="the log is corrupted")
-            if out and rec["t"] < out[-1]["t"]:
-                raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s runs backwards (after "
-                                f"{out[-1]['t']:g} s)", hint="the log is corrupted, or two "
-                                "logs were concatenated")
+            if out and rec["t"] <= out[-1]["t"]:
+                # (a tick is a control period after the one before; found by a hostile test:
+                # a log of a run cut mid-motion, every time edited to 1.0 s, had no time span
+                # to show the motion in, and plan --from-log took its end for at rest)
+                raise DataError(f"{p} line {i + 1}: t = {rec['t']:g} s "
+                                + ("runs backwards" if rec["t"] < out[-1]["t"] else
+                                   "does not advance") + f" (after {out[-1]['t']:g} s)",
+                                hint="the log is corrupted, or two logs were concatenated")
         out.append(rec)
     if not out:
         if lines and lines[-1].strip():

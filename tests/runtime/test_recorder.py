@@ -103,6 +103,9 @@ def _log(tmp_path, records):
     pytest.param([{**TICK, "halt_reason": 5}], ["halt_reason", "string"], id="reason-int"),
     pytest.param([{**TICK, "p_true": 1.0}], ["p_true"], id="p_true-number"),
     pytest.param([{**TICK, "t": 1.0}, {**TICK, "t": 0.5}], ["runs backwards"], id="t-backwards"),
+    # (a hostile test: every time of a cut log edited to 1.0 s, --from-log took its end
+    # for at rest)
+    pytest.param([{**TICK, "t": 1.0}, {**TICK, "t": 1.0}], ["does not advance"], id="t-standing"),
 ])
 def test_structurally_wrong_execution_log_is_refused(tmp_path, records, words):
     with pytest.raises(DataError) as info:
