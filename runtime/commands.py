@@ -213,7 +213,12 @@ def _configured_patient(args):
     path = given or cfg.patient
     patient = load_patient(path) if path else None
     if given and cfg.patient is not None and patient is not None:
-        configured = load_patient(cfg.patient)
+        try:
+            configured = load_patient(cfg.patient)
+        except CradleError as exc:      # not in the way of the patient given
+            logger.warning("the configured current patient %s cannot be read (%s): the run is "
+                           "checked against --patient %s", cfg.patient, exc.one_line(), given)
+            return cfg, patient
         ids = (patient[1].id if patient[1] else None, configured[1].id if configured[1] else None)
         if ids[0] != ids[1] or patient[0] != configured[0]:
             logger.warning(
