@@ -38,9 +38,14 @@ def _summary_text(s: dict) -> str:
     # plain halt, 16.5 mm "final error" from stale readings, no word of the bed's state)
     reason = str(s.get("halt_reason") or "")
     stale = ""
-    if reason.startswith("motors fault"):
+    if reason.startswith("motors fault") and "unavailable" in reason:
         stale = (" (from the last readings: the controller stopped answering, so its stop was "
                  "not seen; its watchdog holds the joints: cradle status for where the bed is)")
+    elif reason.startswith("motors fault"):
+        # answering, but refusing (its own stop button, a latched fault): not a silent line
+        # (found by following the docs: a refusal read "stopped answering")
+        stale = (" (from the last readings: the controller refused the bed's command, its own "
+                 "stop or a fault; cradle status for its state and where the bed is)")
     elif reason.startswith("tracker fault"):
         stale = " (the pose from the tracker's last record before its fault)"
     return (f"execution {state}: final error {s['final_error_mm']:.2f} mm and "

@@ -530,13 +530,17 @@ def test_a_device_faults_figures_are_said_to_be_its_last_readings():
     says where the figures come from and what to do; a plain halt reads as before."""
     from runtime.commands import _summary_text
 
-    s = dict(halted=True, halt_reason="motors fault: READ_SENSORS after 4 attempts",
+    s = dict(halted=True, halt_reason="motors fault: motor controller on /dev/pts/3 "
+             "unavailable: READ_SENSORS after 4 attempts: no answer within 0.02 s",
              outcome="stopped", final_error_mm=16.5, final_error_deg=22.3, max_slip_mm=None,
              limit_violations=0, ticks=300, tick_p50_ms=0.5, tick_p99_ms=0.9,
              realtime_factor=1.0)
     text = _summary_text(s)
     assert "from the plan's goal (from the last readings: the controller stopped" in text
     assert "cradle status for where the bed is" in text
+    s["halt_reason"] = "motors fault: the controller refused SET_TARGETS: STOPPED"
+    text = _summary_text(s)
+    assert "the controller refused the bed's command" in text and "stopped answering" not in text
     s["halt_reason"] = "tracker fault: the tracker's line hung up"
     assert "tracker's last record before its fault" in _summary_text(s)
     s["halt_reason"] = "operator stop (SIGINT)"
