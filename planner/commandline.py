@@ -183,6 +183,24 @@ def number(text: str) -> float:
     return v
 
 
+def json_safe(obj):
+    """``obj`` with every non-finite float (NaN, an infinity) as None: JSON has no such
+    numbers, and Python's ``NaN`` in the output is refused by strict parsers (found by
+    following the docs: ``cradle check --json`` of an invalid plan printed ``"t_s": NaN``).
+    NumPy scalars and arrays are taken as their Python numbers and lists."""
+    import math
+
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):   # NumPy
+        return json_safe(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def emit(obj, as_json: bool, text: str) -> None:
     """Print ``obj`` as JSON when ``as_json``, else ``text``; dropped if stdout has gone (a
     terminal that closed, a reader that left the pipe: ``cradle execute --json | head -1``),
@@ -196,7 +214,8 @@ def emit(obj, as_json: bool, text: str) -> None:
 
     interrupts.before_commit()
     try:
-        print(json.dumps(obj, indent=2) if as_json else text, flush=True)
+        print(json.dumps(json_safe(obj), indent=2, allow_nan=False) if as_json else text,
+              flush=True)
     except OSError as exc:
         drop_output(sys.stdout)
         if exc.errno not in (errno.EPIPE, errno.EIO):   # not a reader or a terminal gone

@@ -399,3 +399,22 @@ def test_a_number_with_an_underscore_is_refused(text):
     with pytest.raises(argparse.ArgumentTypeError, match="no '_' in a number"):
         number(text)
     assert number("1.5") == 1.5 and number("-2e-3") == -2e-3
+
+
+def test_json_output_holds_no_nan(capsys):
+    """Found by following the docs: ``cradle check --json`` of an invalid plan printed
+    ``"t_s": NaN``, which is not JSON (strict parsers refuse it). Every non-finite number
+    of a --json result is null."""
+    import numpy as np
+
+    from planner.commandline import emit
+
+    emit({"t_s": float("nan"), "x": [1.0, float("inf"), np.float64(-np.inf)],
+          "a": np.array([0.5, np.nan]), "n": 3, "ok": True}, True, "")
+    out = capsys.readouterr().out
+
+    def refuse(constant):
+        raise ValueError(constant)
+
+    assert json.loads(out, parse_constant=refuse) == {
+        "t_s": None, "x": [1.0, None, None], "a": [0.5, None], "n": 3, "ok": True}
