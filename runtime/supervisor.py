@@ -114,8 +114,9 @@ class SupervisorConfig:
             looser = v < d if name in LOOSER_WHEN_SMALLER else v > d
             if not looser or math.isclose(v, d, rel_tol=1e-9):
                 continue
-            if unit == "rad":
+            if unit == "rad":      # named by its degree key, as cradle.toml spells it
                 shown = f"{math.degrees(v):g} deg (the default {math.degrees(d):g} deg)"
+                name = (name[:-4] if name.endswith("_rad") else name) + "_deg"
             else:
                 u = "" if unit == "-" else f" {unit}"
                 shown = f"{v:g}{u} (the default {d:g}{u})"

@@ -256,7 +256,7 @@ def test_loosened_thresholds_and_limits_are_warned_of_at_execute(tmp_path, capsy
     warned = capsys.readouterr().err.splitlines()
     assert any("supervisor.min_edge_distance = 0 m (the default 0.015 m)" in w for w in warned)
     assert any("supervisor.tracker_timeout_s = 1 s (the default 0.1 s)" in w for w in warned)
-    assert any("supervisor.max_pose_error_rad = 15 deg (the default 6 deg)" in w
+    assert any("supervisor.max_pose_error_deg = 15 deg (the default 6 deg)" in w
                for w in warned)
     assert any("the plan's limits: limits.phi_rate" in w for w in warned), warned
     assert BedConfig.load(cfg).supervisor.max_pose_error_rad == pytest.approx(math.radians(15))
