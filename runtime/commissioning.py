@@ -160,7 +160,7 @@ def open_bed(args, cfg):
     from .serial_bed import SerialBed
 
     tracker, motors = ports(args, cfg)
-    logger.debug("opening the tracker on %s and the motor controller on %s (%s)", tracker, motors,
+    logger.info("opening the tracker on %s and the motor controller on %s (%s)", tracker, motors,
               cfg.serial.bed_kwargs())
     return SerialBed(tracker, motors, cfg.tracker.calibration,
                      full_scale_in=cfg.tracker.full_scale_in,

@@ -288,13 +288,13 @@ class BedConfig:
                 raise DataError(f"the configuration file {hit} is not a file",
                                 hint="rename it, or give the file with --config")
             if hit is None:
-                logger.debug("no configuration file (looked for %s): the defaults",
+                logger.info("no configuration file (looked for %s): the defaults",
                           ", ".join(map(str, candidates)))
                 return cls()
             found = hit
         cfg = cls.from_mapping(read_toml(found, "configuration file"), found.name,
                                found.resolve().parent)
-        logger.debug("configuration from %s: patient %s, log folder %s, ports %s / %s, bed %s",
+        logger.info("configuration from %s: patient %s, log folder %s, ports %s / %s, bed %s",
                   found, cfg.patient, cfg.log_folder, cfg.serial.tracker, cfg.serial.motors,
                   "configured" if cfg.bed_configured else "nominal")
         return dataclasses.replace(cfg, path=found)

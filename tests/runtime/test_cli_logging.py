@@ -33,7 +33,8 @@ def test_a_diagnostic_appears_at_the_debug_level(tmp_path, flags):
     code, out, err = run_cradle(argv)
     assert code == 2 and out == ""
     lines = err.splitlines()
-    assert any(ln.startswith("cradle DEBUG runtime.config: no configuration file") for ln in lines), err
+    assert any(ln.startswith("cradle INFO runtime.config: no configuration file") for ln in lines), err
+    assert any(ln.startswith("cradle DEBUG ") for ln in lines), err
     assert lines[-1].startswith("cradle execute: error: ") and "missing.json" in lines[-1]
 
 
@@ -44,8 +45,11 @@ def test_nothing_extra_by_default(tmp_path):
 
 
 def test_info_level_leaves_out_debug(tmp_path):
+    """-v shows which configuration was read (found by following the docs: README says -v
+    shows it, and -v showed nothing: every diagnostic was at the debug level)."""
     code, out, err = run_cradle(["execute", str(tmp_path / "missing.json"), "-v"])
-    assert code == 2 and "DEBUG" not in err and err.count("\n") == 1
+    assert code == 2 and "DEBUG" not in err and err.count("\n") == 2
+    assert err.startswith("cradle INFO runtime.config: no configuration file")
 
 
 def test_json_stdout_stays_json_at_the_debug_level(turn_plan_file):
