@@ -247,8 +247,6 @@ def _logged_friction(path, records):
     (:func:`runtime.calibrate_mu.friction_interval`: a detected onset bounds mu from above),
     None where they give none (a log the calibration cannot read is refused by the plan's
     own checks of it)."""
-    from planner.errors import CradleError
-
     from .calibrate_mu import friction_interval
 
     try:
@@ -265,7 +263,6 @@ def noting_the_configured_patient(func):
     checked "VALID" and drawn, its margins those of mu 0.5, without a word."""
     def noted(args):
         from planner import planfile
-        from planner.errors import CradleError
         from planner.patient_profile import load_patient
 
         from .config import BedConfig
