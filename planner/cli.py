@@ -206,6 +206,34 @@ def _refuse_a_moving_end(path, records) -> None:
                              f"bed (cradle status) and plan from a new run or a plan")
 
 
+def _start_measured_on_the_bed(args, patient, bed):
+    """``plan --from-bed``: the start state from what the bed measures now (the runtime reads
+    the serial bed into ``args.from_bed_state``: the tracker's pose ``(x_c, y_c, phi)`` [m, m,
+    rad] and the joints [rad], at rest): the sheet angle from the geometry
+    (:func:`planner.model.kinematics.exact_alpha_estimate`, the executor's estimate), then as
+    ``--from-log`` (:func:`planner.tasks.start_of_measured`). Found by following the docs:
+    after a stop for a device fault (whose log ends without fresh joints) or a jog (which
+    writes no log) no command could plan from where the patient lay."""
+    from .model import kinematics as kin
+    from .model.functions import BedModel
+    from .tasks import start_of_measured
+
+    state = getattr(args, "from_bed_state", None)
+    if state is None:
+        raise ParameterError("--from-bed", True, "is read by the whole cradle command "
+                             "(runtime.cli), from the serial bed's ports")
+    x, y, phi = (float(v) for v in state["pose"])
+    q = [float(v) for v in state["q"]]
+    alpha = float(kin.exact_alpha_estimate(x, y, phi, q[0], q[1], patient.vector(), bed))
+    try:
+        return start_of_measured((x, y, phi, alpha), q, patient, BedModel(bed), state["where"])
+    except SolverError as exc:
+        joints = ", ".join(f"{math.degrees(v):.1f}" for v in q)
+        raise ParameterError("--from-bed", "the bed", f"the joints it reports ([{joints}] deg) "
+                             f"and the tracker's pose are no configuration of this bed with "
+                             f"the patient ({exc.message})") from None
+
+
 def _task_from_where_the_patient_is(args, kind: str):
     """``(patient, bed, limits, task)`` for ``plan --from-plan`` / ``--from-log``: the task
     starts at the earlier plan's end, or at the last measured state of a run (the records
@@ -216,13 +244,17 @@ def _task_from_where_the_patient_is(args, kind: str):
     from .params import MIN_TURN_DEG
     from .tasks import Task, start_of_measured, start_of_plan_end
 
-    if args.from_plan and args.from_log:
-        raise ParameterError("--from-log", args.from_log, "give --from-plan or --from-log, not both")
+    given = [name for name, v in (("--from-plan", args.from_plan), ("--from-log", args.from_log),
+                                  ("--from-bed", getattr(args, "from_bed", False))) if v]
+    if len(given) > 1:
+        raise ParameterError(given[1], True, f"give one of --from-plan, --from-log and "
+                             f"--from-bed, not {' and '.join(given)}")
     if kind not in ("supine", "turn", "recenter"):
-        raise ParameterError("task", args.task, "--from-plan and --from-log plan supine, turn "
-                             "or recenter")
+        raise ParameterError("task", args.task, "--from-plan, --from-log and --from-bed plan "
+                             "supine, turn or recenter")
     if args.from_x:
-        raise ParameterError("--from-x", args.from_x, "the start comes from --from-plan/--from-log")
+        raise ParameterError("--from-x", args.from_x,
+                             f"the start comes from {given[0] if given else '--from-plan'}")
     patient, bed, limits = _load_params(args)
     if args.from_plan:
         doc = planfile.load(args.from_plan)
@@ -250,6 +282,8 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  f"{doc['patient_id']!r}, not {identity.id!r}")
         start = start_of_plan_end(doc, BedModel(bed))
         start = type(start)(start.p, start.sheet, f"end of {args.from_plan}")
+    elif getattr(args, "from_bed", False):
+        start = _start_measured_on_the_bed(args, patient, bed)
     else:
         records = getattr(args, "from_log_records", None)
         if records is None:
@@ -287,19 +321,19 @@ def _task_from_where_the_patient_is(args, kind: str):
                                  ) from None
         _refuse_a_moving_end(args.from_log, records)   # (joints that are a configuration)
     phi = start.p[2]
+    source = given[0]
+    source_value = {"--from-plan": args.from_plan, "--from-log": args.from_log,
+                    "--from-bed": "the bed"}[source]
     side, angle = args.side or "left", math.radians(args.angle_deg or 30.0)
     if kind == "supine":
         if args.side is not None:
-            raise ParameterError("--side", args.side, "a supine from "
-                                 + ("--from-plan" if args.from_plan else "--from-log")
-                                 + " returns from the side the patient lies on; leave it out")
+            raise ParameterError("--side", args.side, f"a supine from {source} returns from "
+                                 "the side the patient lies on; leave it out")
         if args.angle_deg is not None:
-            raise ParameterError("--angle-deg", args.angle_deg, "a supine from "
-                                 + ("--from-plan" if args.from_plan else "--from-log")
-                                 + " returns from the inclination the patient is at; leave it out")
+            raise ParameterError("--angle-deg", args.angle_deg, f"a supine from {source} "
+                                 "returns from the inclination the patient is at; leave it out")
         if abs(phi) < math.radians(0.5):
-            raise ParameterError("--from-plan" if args.from_plan else "--from-log",
-                                 args.from_plan or args.from_log,
+            raise ParameterError(source, source_value,
                                  f"the patient already lies level (phi = {math.degrees(phi):.2f} "
                                  "deg); supine returns from a turn")
         side, angle = ("left" if phi > 0 else "right"), min(abs(phi), math.radians(80.0))
@@ -307,15 +341,13 @@ def _task_from_where_the_patient_is(args, kind: str):
             < math.radians(MIN_TURN_DEG):
         # (found by a hostile test: a turn --from-plan a 30-degree turn's end, to 30 degrees,
         # was a VALID plan of half a second in which nothing moved)
-        source = "--from-plan" if args.from_plan else "--from-log"
         raise ParameterError("--angle-deg", round(math.degrees(angle), 6),
                              f"the patient already lies at {math.degrees(phi):.1f} deg (the "
                              f"start of {source}); a turn moves by {MIN_TURN_DEG:g} deg or more")
     elif kind == "recenter" and abs(phi) >= math.radians(0.5):
         # (found by a hostile test: "the start pose is infeasible; binding limits:
         # alpha_min", of a start that is the end of a VALID plan)
-        source = "--from-plan" if args.from_plan else "--from-log"
-        raise ParameterError(source, args.from_plan or args.from_log,
+        raise ParameterError(source, source_value,
                              f"the patient lies turned (phi = {math.degrees(phi):.1f} deg) and "
                              f"a recenter starts level: plan supine {source} first")
     return patient, bed, limits, Task(kind=kind, side=side, angle=angle, start=start)
@@ -344,7 +376,8 @@ def cmd_plan(args) -> int:
         # right, the file's task reading side "left")
         raise ParameterError("--side", args.side, f"a {kind} is level (a transfer's direction "
                              "is the sign of --dx); leave it out")
-    if getattr(args, "from_plan", None) or getattr(args, "from_log", None):
+    if getattr(args, "from_plan", None) or getattr(args, "from_log", None) \
+            or getattr(args, "from_bed", False):
         patient, bed, limits, task = _task_from_where_the_patient_is(args, kind)
     else:
         patient, bed, limits = _load_params(args)
@@ -557,6 +590,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-log", metavar="RUN.jsonl",
                    help="start from the last measured state of a run (cradle execute --log), "
                         "e.g. after a controlled stop (supine, turn, recenter)")
+    p.add_argument("--from-bed", action="store_true",
+                   help="start from what the serial bed measures now (its tracker and "
+                        "encoders, the bed at rest; --tracker/--motors or the configured "
+                        "ports): after a device fault or a jog (supine, turn, recenter)")
     p.add_argument("--patient", help="patient file: a profile (id, chest_width_cm, "
                    "chest_depth_cm, mass_kg, mu, mu_source; examples/patient-adult.toml) or "
                    "the SI file (a, b, mass, mu, com_offset)")

@@ -58,6 +58,7 @@ def build_parser() -> Parser:
                              help=config_help)
     add_common_options(parser, sub)
     plan = sub.choices["plan"]
+    runtime_commands.add_port_options(plan)        # for --from-bed
     plan.set_defaults(func=runtime_commands.with_bed_config(plan.get_default("func")))
     for name in ("check", "show"):
         command = sub.choices[name]

@@ -286,6 +286,48 @@ def noting_the_configured_patient(func):
     return noted
 
 
+BED_AT_REST_DEG = 0.2
+"""``cradle plan --from-bed``: the largest joint motion between two encoder readings
+:data:`BED_AT_REST_WAIT_S` apart at which the bed counts as at rest [deg]."""
+BED_AT_REST_WAIT_S = 0.1
+
+
+def read_bed_at_rest(args, cfg, b: float) -> dict:
+    """What the serial bed measures now, for ``cradle plan --from-bed``: the pose of the
+    patient's centre ``(x_c, y_c, phi)`` [m, m, rad] from a fresh tracker record and the
+    mount (the configured one, else the upper chest of the patient's half-depth ``b`` [m]:
+    :func:`runtime.commissioning.tracker_mount`), the joints [rad] from the encoders; the drives are not
+    enabled. Refused (:class:`runtime.bed_faults.BedRequestError`, exit 3) when a joint
+    moves more than :data:`BED_AT_REST_DEG` in :data:`BED_AT_REST_WAIT_S` (the bed is being
+    driven) or the tracker gives no record."""
+    import time
+
+    import numpy as np
+
+    from .bed_faults import BedRequestError
+    from .commissioning import open_bed, tracker_mount
+    from .interface import chest_to_centre
+
+    with open_bed(args, cfg) as bed:
+        q0 = np.asarray(bed.motors.read_encoders().q, float)
+        try:
+            s = bed.tracker.point()
+        except CradleError as exc:
+            raise BedRequestError(f"the tracker gives no record ({exc.message}): where the "
+                                  "patient lies is not known", hint="check the tracker; "
+                                  "cradle status") from None
+        time.sleep(BED_AT_REST_WAIT_S)
+        q1 = np.asarray(bed.motors.read_encoders().q, float)
+    moved = float(np.degrees(np.max(np.abs(q1 - q0))))
+    if moved > BED_AT_REST_DEG:
+        raise BedRequestError(f"the bed is moving (a joint turned {moved:.2f} deg in "
+                              f"{BED_AT_REST_WAIT_S:g} s): a plan starts from the bed at rest",
+                              hint="wait until it stops; cradle status")
+    pose = chest_to_centre(s, tracker_mount(cfg, b))
+    return {"pose": [float(v) for v in pose], "q": q1.tolist(),
+            "where": f"the bed as measured at {time.strftime('%H:%M:%S')}"}
+
+
 def with_bed_config(func):
     """``func`` (``cradle plan``) taking the configured current patient and the configured
     bed geometry (:mod:`runtime.config`) when ``--patient`` / ``--bed`` are not given, and
@@ -306,6 +348,18 @@ def with_bed_config(func):
             # patient, VALID; a string as the last time was an internal error)
             args.from_log_records = read_log(args.from_log, ticks=True)
             args.from_log_friction = _logged_friction(args.from_log, args.from_log_records)
+        if getattr(args, "from_bed", False):
+            if args.patient is None:      # the start is this patient's, on this bed
+                raise PatientNotGiven("plan --from-bed")
+            from planner.patient_profile import load_patient
+
+            args.from_bed_state = read_bed_at_rest(args, cfg, load_patient(args.patient)[0].b)
+        elif getattr(args, "tracker", None) or getattr(args, "motors", None):
+            from planner.errors import ParameterError
+
+            raise ParameterError("--tracker" if args.tracker else "--motors",
+                                 args.tracker or args.motors, "is read by cradle plan only "
+                                 "with --from-bed")
         return func(args)
 
     return planned
@@ -651,11 +705,17 @@ def device_args(p) -> None:
                         "bed, or cradle emulate; implied by --tracker/--motors)")
     p.add_argument("--bed", dest="device", choices=["sim", "serial"], default=argparse.SUPPRESS,
                    help=argparse.SUPPRESS)
+    add_port_options(p)
+    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
+
+
+def add_port_options(p) -> None:
+    """``--tracker`` and ``--motors``, the serial bed's ports, on the parser ``p`` (every
+    command that reads the serial bed, ``cradle plan --from-bed`` among them)."""
     p.add_argument("--tracker", help="serial port of the tracker (default: [serial] tracker "
                    "in cradle.toml)")
     p.add_argument("--motors", help="serial port of the motor controller (default: [serial] "
                    "motors in cradle.toml)")
-    p.add_argument("--scenario", help="virtual-bed scenario TOML (mismatch, noise, disturbances)")
 
 
 def add_commands(sub) -> None:

@@ -587,3 +587,35 @@ def test_a_homing_record_holds_two_plausible_numbers(config, tmp_path, record):
     assert "cradle home" in info.value.hint and "list indices" not in info.value.message
     (tmp_path / "logs" / "homing.json").write_text('{"roller_offset_rad": [0.25, -2]}')
     assert read_homing(cfg)["roller_offset_rad"] == [0.25, -2.0]
+
+
+@pytest.mark.slow
+def test_after_a_jog_a_plan_starts_from_what_the_bed_measures(emulator, config, tmp_path):
+    """Found by following the docs: after a stop for a device fault (its log ends without
+    fresh joints) or after a jog (which writes no log) no command planned from where the
+    patient lay; a plan from the nominal start was refused at the 10 mm start check (a
+    3-degree arm jog moved the patient 23 mm), and the patient had to be jogged back by
+    hand. ``cradle plan --from-bed`` starts from the bed's tracker and encoders, at rest,
+    without enabling the drives: its plan's start is where the dry run measures the
+    patient. Without a patient it is refused (exit 2), as on the serial bed everywhere."""
+    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+                                 "theta2", "--by-deg", "3", "--json"])
+    assert code == 0, err
+    plan = tmp_path / "from-bed.json"
+    code, out, err = run_cradle(["--config", str(config), "plan", "turn", "--from-bed",
+                                 *ports(emulator), "--knots", "40", "-o", str(plan), "--json"])
+    assert code == 0, err
+    assert not emulator.controller.enabled
+    code, out, err = run_cradle(["--config", str(config), "execute", str(plan),
+                                 *ports(emulator), "--dry-run", "--json"])
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["start_offset_mm"] < 1.0 and d["start_offset_deg"] < 0.1
+    bare = tmp_path / "bare.toml"
+    bare.write_text(f'log_folder = "{tmp_path / "logs"}"\n')
+    code, out, err = run_cradle(["--config", str(bare), "plan", "turn", "--from-bed",
+                                 *ports(emulator), "-o", str(tmp_path / "x.json")])
+    assert code == 2 and "needs to know who is on it" in err
+    code, out, err = run_cradle(["--config", str(config), "plan", "turn", "--tracker",
+                                 emulator.tracker_path, "-o", str(tmp_path / "y.json")])
+    assert code == 2 and "only with --from-bed" in err
