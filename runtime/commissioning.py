@@ -192,8 +192,16 @@ def read_state(bed, cfg) -> dict:
     out: dict = {
         "tracker_port": bed.tracker.port_name if hasattr(bed.tracker, "port_name") else None,
         "motors_port": bed.motors.port,
-        "motor_protocol": "docs/protocol.md (framed binary, CRC-16/CCITT-FALSE; the "
-                          "controller reports no version)",
+        # the version HELLO told when the ports opened (found by following the docs: status
+        # said "the controller reports no version" of a version-2 controller)
+        "motor_protocol": "docs/protocol.md (framed binary, CRC-16/CCITT-FALSE; " + (
+            "version not asked)" if getattr(bed.motors, "info", None) is None else
+            f"version {bed.motors.info.version}"
+            + (", roller torques measured)" if bed.motors.info.roller_torque else
+               ", no roller torques)" if bed.motors.info.version >= 2 else
+               ": it does not know HELLO, no roller torques)")),
+        "motor_protocol_version": (None if getattr(bed.motors, "info", None) is None
+                                   else int(bed.motors.info.version)),
         "tracker_protocol": "docs/tracker-protocol.md (Flock of Birds POSITION/ANGLES; "
                             "no version query used)",
         "controller_state": _flag_names(StateFlag, st.state),
@@ -232,7 +240,9 @@ def read_state(bed, cfg) -> dict:
 
 def _status_text(d: dict) -> str:
     j = d["joints_deg"]
-    lines = [f"motors on {d['motors_port']}: state {', '.join(d['controller_state']) or 'DISABLED'}; "
+    lines = [f"motors on {d['motors_port']} (protocol version "
+             f"{d.get('motor_protocol_version') or 'unknown'}): state "
+             f"{', '.join(d['controller_state']) or 'DISABLED'}; "
              f"faults {', '.join(d['controller_faults']) or 'none'}; last NACK "
              f"{d['last_nack'] or 'none'}; watchdog {d['watchdog_ms']} ms, "
              f"{d['watchdog_trips']} trips; {d['rx_frames']} frames received, "

@@ -48,6 +48,9 @@ def test_status_as_a_process_reports_joints_pose_and_no_faults(plan_doc, turn_pl
         stop_emulate(proc)
         kill_quietly(proc)
     assert d["controller_faults"] == [] and "ENABLED" not in d["controller_state"]
+    # the version HELLO gave (it said "the controller reports no version": following the docs)
+    assert d["motor_protocol_version"] == 2 and "roller torques measured" in d["motor_protocol"]
+    assert "(protocol version 2)" in text.stdout
     assert set(d["joints_deg"]) == {"theta1", "theta2", "gamma1", "gamma2"}
     p0 = plan_doc["samples"]["p"][0]
     assert abs(d["pose"]["x_c_m"] - p0[0]) < 0.005 and abs(d["pose"]["y_c_m"] - p0[1]) < 0.005
