@@ -380,16 +380,20 @@ class SlipObserver:
         :data:`SLIDE_NOISE_SIGMAS` standard deviations of the difference of two means of
         :data:`SLIDE_MEAN_RECORDS` samples of the measurement noise,
         ``noise sqrt(2 / m)`` (:attr:`noise`: a noisier tracker raises it)."""
-        return SLIDE_THRESHOLD_M + SLIDE_NOISE_SIGMAS * self.noise * math.sqrt(
-            2.0 / SLIDE_MEAN_RECORDS)
+        return self._slide_level(SLIDE_THRESHOLD_M, SLIDE_MEAN_RECORDS)
 
     @property
     def slide_long_threshold(self) -> float:
         """The long slide test's alarm level [m]: :data:`SLIDE_LONG_THRESHOLD_M` plus
         :data:`SLIDE_NOISE_SIGMAS` standard deviations of the difference of two means of
         :data:`SLIDE_LONG_MEAN_RECORDS` samples of the measurement noise."""
-        return SLIDE_LONG_THRESHOLD_M + SLIDE_NOISE_SIGMAS * self.noise * math.sqrt(
-            2.0 / SLIDE_LONG_MEAN_RECORDS)
+        return self._slide_level(SLIDE_LONG_THRESHOLD_M, SLIDE_LONG_MEAN_RECORDS)
+
+    def _slide_level(self, base: float, m: int) -> float:
+        """A slide test's alarm level [m]: ``base`` plus :data:`SLIDE_NOISE_SIGMAS` standard
+        deviations of the difference of two means of ``m`` records of the measured noise,
+        ``noise sqrt(2 / m)`` (:attr:`noise`)."""
+        return base + SLIDE_NOISE_SIGMAS * self.noise * math.sqrt(2.0 / m)
 
     def _update_noise(self, s: float) -> None:
         """The measurement noise of the raw slip, :attr:`noise` [m], from its second
