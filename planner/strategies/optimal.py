@@ -81,6 +81,16 @@ NO_SLIP_MARGIN = 1e-4
 the no-slip rows no tolerance, and an NLP solved to its constraint tolerance (~1e-8) with
 the no-slip row active would otherwise fail its check by that much and be re-planned.
 Fewer knots keep more (:func:`no_slip_margin`)."""
+CLEARANCE_RESERVE = 0.003
+"""Share of the clearance [-] the NLP keeps above the limit at its knots at 100 knots, more
+at fewer (:func:`clearance_reserve`: 0.1 mm of the default 10 mm at 30 knots). The NLP
+imposes the clearance at its knots; the replayed body between them hung up to 0.47 % lower
+(measured, session 25: the re-plans after a slip at 35 % of the planned friction on the
+virtual bed, patient 90/100/110 % × seeds 0-1, the default 30-degree turn: first attempts
+that failed their check on the clearance alone, excess 0.0020/0.0047 at 20 knots,
+0.0023-0.0041 in three of six at 30, 0.0011 in one at 50, none at 100), and each such
+failure cost a second NLP solve, smoothing and check (the re-plan 0.21-0.23 s instead of
+0.11-0.14). The start a task gives (a measured state) is judged with the limit itself."""
 TIME_SCALE_MARGIN = 0.01
 """``eps`` of :func:`time_scale`: the slowed profile stays this fraction inside its
 rate-type limits."""
@@ -235,6 +245,9 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         # no-slip bound, and the supine back from it at 10 to 29 knots was "infeasible,
         # none violated at the solver's last point")
         free_rows = [*free_rows, ("no_slip_+", 0), ("no_slip_-", 0)]
+        # ... and its clearance with the request's, not with the reserve the knots keep
+        # (clearance_reserve): a measured start may hang just above the request's clearance
+        free_rows.append(("clearance", 0))
     nlp = context.nlp
     # (a task from a known start is solved as it is: its mirror image would need the
     # start mirrored too, and the mirrored solution never met the real start)
@@ -254,7 +267,8 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         fold = fold_ceiling(context.model, patient, start_limits, spec)
     params = nlp.pack_params(
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
-        limits_vector(planning_limits(nlp_limits), slip_tightening), spec.p_start, spec.p_goal,
+        limits_vector(with_clearance_reserve(planning_limits(nlp_limits), nlp.N),
+                      slip_tightening), spec.p_start, spec.p_goal,
         spec.goal_mask, spec.phi_abs_max, weights.vector(), fold)
     if mirrored_request:
         mirrored = mirror_solution(nlp, left, params)
@@ -316,6 +330,18 @@ def crosses_fold(context: PlanContext, sol: NLPSolution, spec, patient: Patient,
     ``sheet``): then no smoothing makes the plan valid (the body would snap)."""
     side = fold_sign(context.model, sol.x[:, 0:4], patient, sheet)
     return bool(np.any(side != side[0]))
+
+
+def clearance_reserve(n_intervals: int) -> float:
+    """The share of the clearance [-] the NLP of ``n_intervals`` knot intervals keeps above
+    the limit at its knots: :data:`CLEARANCE_RESERVE` ``(100 / N)`` (never less)."""
+    return CLEARANCE_RESERVE * max(1.0, 100.0 / float(n_intervals))
+
+
+def with_clearance_reserve(limits: Limits, n_intervals: int) -> Limits:
+    """``limits`` with the clearance the NLP imposes at its knots: the limit times ``1 +``
+    :func:`clearance_reserve` (the smoothing and the check judge the limit itself)."""
+    return limits.replace(clearance=limits.clearance * (1.0 + clearance_reserve(n_intervals)))
 
 
 def no_slip_margin(n_intervals: int) -> float:

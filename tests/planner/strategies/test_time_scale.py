@@ -132,9 +132,11 @@ def test_a_re_plan_widens_a_gap_that_was_not_kept_between_knots():
 def test_a_looser_comfort_rate_does_not_make_a_turn_infeasible(planner):
     """Found by a hostile sweep: at twice the default phi_rate (12 deg/s) the 80-degree turn
     was refused (0.05 mm short of the 10 mm clearance between two knots in both attempts),
-    although the default limits plan it VALID and that plan meets the looser limit."""
+    although the default limits plan it VALID and that plan meets the looser limit. With the
+    clearance reserve the NLP keeps at its knots (clearance_reserve) in one attempt; without
+    it in two (the next test)."""
     plan = planner.plan(Task.turn("left", 80), Patient(), Limits(phi_rate=math.radians(12.0)))
-    assert plan.valid and plan.attempts >= 2
+    assert plan.valid and plan.attempts == 1
     assert plan.summary["final_phi_deg"] == pytest.approx(80.0, abs=0.1)
 
 
@@ -172,6 +174,8 @@ def test_a_re_plan_that_widens_the_clearance_still_ends_at_the_tasks_goal(planne
         return out.replace(clearance=1.4 * Limits().clearance)
 
     monkeypatch.setattr(optimal, "tighten", widening)
+    # without the reserve at the knots the first profile dips below the clearance (the re-plan)
+    monkeypatch.setattr(optimal, "CLEARANCE_RESERVE", 0.0)
     plan = planner.plan(Task.turn("left", 80), Patient(), Limits(phi_rate=math.radians(12.0)))
     assert plan.valid and plan.attempts >= 2
     report = check_document(plan.doc, planner.model, planner.forward, planner.stage)
@@ -249,6 +253,45 @@ def test_a_motion_too_fast_between_knots_for_slow_arms_is_refused_at_once_naming
     with pytest.raises(PlanInfeasible) as exc:
         plan_optimal(planner.context.for_task(task), task, Patient(), limits, search=False)
     assert exc.value.binding == ["smoothing", "theta_rate"]
-    assert exc.value.more_knots == 250
-    assert exc.value.details()["more_knots"] == 250
-    assert "--knots 250" in exc.value.hint
+    # (250 before the NLP kept a clearance reserve at its knots, 300 with it: the 77 s
+    # motion of 2.5 s intervals moves a little differently between them)
+    from planner.strategies.optimal import MAX_SUGGESTED_KNOTS, MORE_KNOTS_STEP
+
+    assert 250 <= exc.value.more_knots <= MAX_SUGGESTED_KNOTS
+    assert exc.value.more_knots % MORE_KNOTS_STEP == 0
+    assert exc.value.details()["more_knots"] == exc.value.more_knots
+    assert f"--knots {exc.value.more_knots}" in exc.value.hint
+
+
+def test_the_nlp_keeps_a_clearance_reserve_at_its_knots_larger_at_fewer_knots():
+    """clearance_reserve(N) = CLEARANCE_RESERVE (100 / N), never less than at 100 knots; the
+    NLP's clearance is the limit times 1 + it, every other limit as it is."""
+    from planner.strategies.optimal import CLEARANCE_RESERVE, clearance_reserve, with_clearance_reserve
+
+    assert clearance_reserve(100) == pytest.approx(CLEARANCE_RESERVE)
+    assert clearance_reserve(200) == pytest.approx(CLEARANCE_RESERVE)
+    assert clearance_reserve(20) == pytest.approx(5 * CLEARANCE_RESERVE)
+    lim = Limits()
+    r = with_clearance_reserve(lim, 30)
+    assert r.clearance == pytest.approx(lim.clearance * (1 + CLEARANCE_RESERVE * 100 / 30))
+    assert r.replace(clearance=lim.clearance) == lim
+
+
+def test_a_given_start_just_above_the_clearance_is_not_held_to_the_knots_reserve(planner):
+    """A measured start (a re-plan's held pose) may hang just above the request's clearance,
+    below the reserve the NLP keeps at its knots: the start is the task's, judged with the
+    limit itself (its clearance row at knot 0 is not imposed, as its no-slip rows), and the
+    turn from it plans VALID."""
+    from planner.model import trajectory as tr
+    from planner.strategies.optimal import clearance_reserve
+    from planner.tasks import StartState, task_spec
+
+    patient, limits = Patient(), Limits()
+    spec = task_spec(Task.turn("left", 10), patient, planner.bed, limits)
+    p = np.array(spec.p_start, float)
+    gap = float(tr.clearance(p, patient.vector(), planner.bed))
+    p[1] += limits.clearance * (1.0 + 0.1 * clearance_reserve(30)) - gap   # below the reserve
+    start = StartState(tuple(map(float, p)))
+    plan = planner.plan(Task("turn", "left", math.radians(10.0), start=start), patient, limits)
+    assert plan.valid and plan.attempts == 1
+    assert plan.report.min_clearance_m < limits.clearance * (1.0 + clearance_reserve(30))
