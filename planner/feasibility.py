@@ -213,24 +213,39 @@ class RestChecks:
         n = max(1, int(math.ceil(task.angle / PATH_REST_STEP - 1e-9)))
         angles = np.minimum(np.arange(1, n + 1) * PATH_REST_STEP, task.angle)
         alphas = np.linspace(limits.alpha_min, limits.alpha_max, 41)
-        poses, sheet = [], None
+        goals, sheet = [], None
         for angle in angles:
             spec = task_spec(turn_to(task, float(angle)), patient, self.bed, limits)
             if sheet is None:
                 sheet = self._sheet(spec, patient, limits)
             x = spec.p_start[0] if not spec.goal_mask[0] else spec.p_goal[0]
-            poses += [[x, spec.p_goal[1], spec.p_goal[2], a] for a in alphas]
+            goals.append((x, spec.p_goal[1], spec.p_goal[2]))
+
+        def rows(i_angles) -> np.ndarray:
+            """The rest rows at every alpha of each inclination ``i_angles``: (k, 41, rows)."""
+            poses = [[*goals[i], a] for i in i_angles for a in alphas]
+            return self.rest_rows_at(np.array(poses), patient, limits, sheet).reshape(
+                len(i_angles), len(alphas), -1)
+
         try:
-            g = self.rest_rows_at(np.array(poses), patient, limits, sheet)
+            # the first alpha at every inclination (it mostly holds: as goal_rest_rows),
+            # then every alpha only where it does not (the same answer, measured in session
+            # 25: 5.5 of a re-plan's 100 ms went into the 41 alphas of 12 inclinations)
+            first = np.array([[*g, alphas[0]] for g in goals])
+            held = np.all(self.rest_rows_at(first, patient, limits, sheet) <= 0, axis=1)
+            if held.all():
+                return None, []
+            open_ = np.flatnonzero(~held)
+            g = rows(open_)
         except CradleError:
             return None, []          # the one-by-one check of the goal decides
-        g = g.reshape(len(angles), len(alphas), -1)
         restable = np.any(np.all(g <= 0, axis=2), axis=1)
         if restable.all():
             return None, []
-        k = int(np.argmin(restable))
-        worst = g[k].max(axis=1)
-        best = g[k][int(np.argmin(worst))]
+        j = int(np.argmin(restable))
+        k = int(open_[j])
+        worst = g[j].max(axis=1)
+        best = g[j][int(np.argmin(worst))]
         bad = sorted(((v, n) for n, v in zip(self.stage.names, best) if v > 0), reverse=True)
         return float(angles[k]), [n for _, n in bad]
 

@@ -86,6 +86,30 @@ def test_the_way_of_a_turn_must_hold_at_rest(planner):
     assert planner.rest.path_rest_rows(Task.turn("left", 80.0), Patient(), Limits()) == (None, [])
 
 
+@pytest.mark.parametrize("mu, a, b, mass", [(0.1, 0.18, 0.11, 75.0), (0.1, 0.22, 0.13, 110.0),
+                                          (0.12, 0.22, 0.13, 110.0), (0.1, 0.15, 0.10, 55.0),
+                                          (0.35, 0.18, 0.11, 75.0)])
+def test_the_way_of_a_turn_is_what_the_goal_check_says_at_each_inclination(planner, mu, a, b,
+                                                                           mass):
+    """path_rest_rows (the first alpha at every inclination first, then every alpha only
+    where that one does not hold) answers as goal_rest_rows asked at each inclination of
+    its 2.5-degree grid: the first that cannot rest, with the same rows (at 42.5, 40 and 50
+    deg for the first three), or none."""
+    from planner.feasibility import PATH_REST_STEP
+
+    patient, limits, task = Patient(mu=mu, a=a, b=b, mass=mass), Limits(), Task.turn("left", 80.0)
+    first, rows = planner.rest.path_rest_rows(task, patient, limits)
+    want = (None, [])
+    for k in range(1, int(round(task.angle / PATH_REST_STEP)) + 1):
+        ok, bad = planner.rest.goal_rest_rows(task, patient, limits, k * PATH_REST_STEP)
+        if not ok:
+            want = (k * PATH_REST_STEP, bad)
+            break
+    assert (first is None) == (want[0] is None)
+    if first is not None:
+        assert first == pytest.approx(want[0]) and rows == want[1] and rows
+
+
 def test_a_turn_through_inclinations_that_cannot_hold_is_refused_with_a_largest_angle(planner):
     """It used to take three IPOPT solves of 150 iterations for the request and a bisection
     with failing candidates (309 s wall under load); now refused before any solve of the
