@@ -109,12 +109,14 @@ def replan_cases(doc: dict) -> dict:
 REPLAN_VARIANTS = {"cold, 100 knots": {"rest_intervals": 100},
                    "warm, 100 knots": {"rest_intervals": 100, "warm_start": True},
                    "cold, 50 knots": {"rest_intervals": 50},
+                   "cold, 30 knots": {"rest_intervals": 30},
                    f"cold, {REST_INTERVALS} knots": {},
                    f"warm, {REST_INTERVALS} knots": {"warm_start": True}}
 """The ways :func:`runtime.replan.plan_rest` is timed side by side: knots of the first NLP,
 and the NLP's guess (cold: minimum-jerk; warm: the running plan's rest,
-:func:`planner.guess.remainder_guess`). ``cold, 30 knots`` (:data:`runtime.replan.REST_INTERVALS`) is
-the re-plan's default."""
+:func:`planner.guess.remainder_guess`). ``cold, 20 knots`` (:data:`runtime.replan.REST_INTERVALS`) is
+the re-plan's default; every variant's NLP is compiled (the re-plan's own by
+:func:`runtime.replan.compile_ahead`, the others here), so that they compare alike."""
 
 
 def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
@@ -132,7 +134,13 @@ def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
     # update of the model's sources it would otherwise time the interpreted 50-knot NLP
     print(f"re-plan NLPs: {replan.compile_ahead(planner.bed, progress=print)}", flush=True)
     cases = replan_cases(doc)
-    for n in {v.get("rest_intervals", replan.REST_INTERVALS) for v in REPLAN_VARIANTS.values()}:
+    from planner.nlp import RepositioningNLP
+    from planner.nlp_codegen import codegen_default
+
+    for n in sorted({v.get("rest_intervals", replan.REST_INTERVALS)
+                     for v in REPLAN_VARIANTS.values()}):
+        if codegen_default():      # into the cache, where _planner finds it
+            RepositioningNLP(planner.bed, n, compiled=True, progress=print)
         _ = replan._planner(planner.bed, n).nlp
     print(f"\n== re-plan of the rest of the turn (runtime.replan.plan_rest, in process, "
           f"median of {repeats}; load average {os.getloadavg()[0]:.1f}) ==", flush=True)

@@ -51,7 +51,6 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import CradleError
-from planner.knots import DEFAULT_INTERVALS
 from planner.model.statics import wrap_angle_of_contact
 from planner.params import MIN_EXECUTION_FOS, PATIENT_RANGES
 from planner.planfile import plan_objects
@@ -72,16 +71,19 @@ planned friction, 9 runs (90/100/110 % size, seeds 0-2), the 30-degree turn: the
 28.0-28.5 deg; at the limit itself no run planned (IPOPT's iteration cap, 3.4-3.9 s each);
 at 0.95 all planned, 3 of 9 in a second attempt; at 0.9 all in one attempt (0.38-0.42 s),
 25.6-26.1 deg, against 15.8-16.5 deg for half-way."""
-REST_INTERVALS = DEFAULT_INTERVALS
-"""Knot intervals of the NLP a re-plan solves first: the planner's own
-(:data:`planner.knots.DEFAULT_INTERVALS`, 30), smoothed through at least 100 segments
-(:mod:`planner.refine`). Measured side by side on the re-plans of ``make bench`` (held
-mid-turn, and after a slip at 50 % and 35 % of the planned friction): 30 knots median
-0.18 s CPU, each in one attempt, durations 4.392/5.525/5.609/5.071 s against 100 knots'
-4.392/5.524/5.619/5.084 s (0.45 s CPU); 20 knots 0.15 s, the slip at 35 % in a second
-attempt (0.50 s); 50 knots 0.27 s, that one in a second attempt too. A candidate that does
-not plan with them is planned again with :data:`FALLBACK_INTERVALS` (unless its goal cannot
-be rested at, which no knot count changes)."""
+REST_INTERVALS = 20
+"""Knot intervals of the NLP a re-plan solves first (the planner's own are 30,
+:data:`planner.knots.DEFAULT_INTERVALS`), smoothed through at least 100 segments
+(:mod:`planner.refine`). Measured side by side in session 25 (one process, compiled NLPs,
+one BLAS thread, the fastest of three) on 13 re-plans of the default 30-degree turn: held
+mid-turn with the planned friction, and held after a slip at 50 % and 35 % of the planned
+friction on the virtual bed (the demo's noise, latency and push; patient 90/100/110 % x
+seeds 0-1): every one VALID in one attempt at 20 and at 30 knots (since the clearance
+reserve, :func:`planner.strategies.optimal.clearance_reserve`: before it three of the six
+at 35 % took a second attempt at 30 knots, 0.21-0.23 s), 20 knots median 0.084 s (max
+0.095) against 30 knots' 0.105 s (max 0.115), the rest's duration 0.0-0.7 % longer.
+A candidate that does not plan with them is planned again with :data:`FALLBACK_INTERVALS`
+(unless its goal cannot be rested at, which no knot count changes)."""
 FALLBACK_INTERVALS = 100
 """Knot intervals of the NLP a candidate is solved with when :data:`REST_INTERVALS` did not
 plan it."""

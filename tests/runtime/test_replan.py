@@ -480,13 +480,17 @@ def test_a_sub_knot_above_a_rate_limit_does_not_cost_the_re_plan_its_knots(share
                                                                           plan_doc):
     """Where the motion between the NLP's knots rides above a joint's rate limit, the
     smoothing goes through the knots alone (planner.strategies.optimal.SMOOTHING_CHOICE):
-    the re-plan plans the largest turn with its 30 knots in one attempt (through the refined
-    motion alone it failed three checks and fell back to 100 knots, 2.2 s)."""
+    the re-plan plans the largest turn with its first knots (REST_INTERVALS; and with 30,
+    where this was found) in one attempt (through the refined motion alone it failed three
+    checks at 30 knots and fell back to 100 knots, 2.2 s)."""
+    from runtime.replan import REST_INTERVALS
+
     p, q, mu = HELD_AFTER_A_SLIDE
-    res = plan_rest(ReplanRequest(plan_doc, p, q, mu))
-    assert res.goal == "largest turn" and res.timings["knots"] == [30]
-    assert res.doc["summary"]["attempts"] == 1 and res.doc["summary"]["valid"]
-    assert res.doc["summary"]["time_scale"] < 1.2
+    for knots in dict.fromkeys((REST_INTERVALS, 30)):
+        res = plan_rest(ReplanRequest(plan_doc, p, q, mu), rest_intervals=knots)
+        assert res.goal == "largest turn" and res.timings["knots"] == [knots]
+        assert res.doc["summary"]["attempts"] == 1 and res.doc["summary"]["valid"]
+        assert res.doc["summary"]["time_scale"] < 1.2
 
 
 def test_a_relief_asked_for_during_the_warm_up_is_answered_before_it_ends(shared_planner,
