@@ -438,6 +438,84 @@ def fatrop_over_envelope(planner: Planner, fatrop_nlp, problems: list) -> dict:
     return out
 
 
+LIBRARY_ANGLES = (10.0, 30.0, 50.0, 70.0)
+"""The turns of the warm-start library [deg] (:func:`library_warm_starts`)."""
+
+
+def _param_part(nlp, params, name: str) -> np.ndarray:
+    """The part ``name`` of an NLP parameter vector (:data:`planner.nlp.PARAMETER_LAYOUT`)."""
+    from planner.constraints import LIMIT_FIELDS
+    from planner.nlp import PARAMETER_LAYOUT
+
+    i = 0
+    for part, size in PARAMETER_LAYOUT:
+        n = len(LIMIT_FIELDS) + 1 if size is None else size
+        if part == name:
+            return np.asarray(params[i:i + n], float)
+        i += n
+    raise KeyError(name)
+
+
+def library_warm_starts(planner: Planner, problems: list,
+                        angles: tuple[float, ...] = LIBRARY_ANGLES) -> dict:
+    """Warm starts from a small library of solved turns, against the cold start, on every NLP
+    problem the envelope posed (:func:`recording_solves`): the library is the envelope's own
+    solutions of the default patient's turns from supine at ``angles`` [deg] with its first
+    friction (primal and dual); each other problem is solved from the library turn nearest
+    in angle (``|phi_goal - phi_start|``): ``library``, IPOPT's warm start (primal and dual,
+    ``warm_start_init_point``, :meth:`planner.nlp.RepositioningNLP.solve` with ``warm``);
+    ``library primal``, that turn's solution as the guess of the cold solver; ``cold``, from
+    its own guess; interleaved. Returns per start the solves that succeeded, how many reached the cold
+    optimum (objective within 1e-6 relative), the median and largest time [s] and iterations."""
+    nlp = planner.nlp
+    default = Patient().vector()
+    mu_first = min(float(_param_part(nlp, p, "mu_eff")[0]) for p, _, _ in problems)
+    library: dict[float, object] = {}
+    for params, w0, max_iter in problems:
+        start, goal = _param_part(nlp, params, "p_start"), _param_part(nlp, params, "p_goal")
+        turn = abs(math.degrees(goal[2] - start[2]))
+        if (np.allclose(_param_part(nlp, params, "pat"), default) and abs(start[2]) < 1e-9
+                and float(_param_part(nlp, params, "mu_eff")[0]) == mu_first):
+            for a in angles:
+                if abs(turn - a) < 1e-6 and a not in library:
+                    sol = nlp.solve(params, w0, max_iter=max_iter)
+                    if sol.success:
+                        library[a] = sol
+    rows: dict[str, list] = {"cold": [], "library": [], "library primal": []}
+    for params, w0, max_iter in problems if library else ():
+        start, goal = _param_part(nlp, params, "p_start"), _param_part(nlp, params, "p_goal")
+        turn = abs(math.degrees(goal[2] - start[2]))
+        if (np.allclose(_param_part(nlp, params, "pat"), default) and abs(start[2]) < 1e-9
+                and float(_param_part(nlp, params, "mu_eff")[0]) == mu_first
+                and any(abs(turn - a) < 1e-6 for a in library)):
+            continue          # a library turn itself: not compared
+        near = library[min(library, key=lambda a: abs(a - turn))]
+        cold = nlp.solve(params, w0, max_iter=max_iter)
+        warm = nlp.solve(params, near.raw["w"], warm=near.raw)
+        primal = nlp.solve(params, near.raw["w"], max_iter=max_iter)
+        for name, sol in (("cold", cold), ("library", warm), ("library primal", primal)):
+            same = sol.success and cold.success and abs(sol.objective - cold.objective) <= \
+                1e-6 * abs(cold.objective)
+            rows[name].append((sol.solve_time_s, sol.iterations, sol.success, same))
+    out: dict = {"library": sorted(library), "problems": len(rows["cold"])}
+    print(f"\n== warm starts from a library of solved turns ({', '.join(f'{a:g}' for a in sorted(library))}"
+          f" deg, the default patient), against the cold start: the envelope's other "
+          f"{len(rows['cold'])} NLP solves, interleaved ==", flush=True)
+    print(f"{'start':14} {'succeeded':>9} {'same opt':>8} {'median s':>8} {'max s':>7} "
+          f"{'med it':>6} {'max it':>6}")
+    for name, r in rows.items():
+        a = np.array(r, float).reshape(-1, 4)
+        if not len(a):
+            continue
+        out[name] = {"succeeded": int(a[:, 2].sum()), "same_optimum": int(a[:, 3].sum()),
+                     "median_s": float(np.median(a[:, 0])), "max_s": float(a[:, 0].max()),
+                     "median_it": float(np.median(a[:, 1])), "max_it": int(a[:, 1].max())}
+        o = out[name]
+        print(f"{name:8} {o['succeeded']:9d} {o['same_optimum']:8d} {o['median_s']:8.3f} "
+              f"{o['max_s']:7.3f} {o['median_it']:6.0f} {o['max_it']:6d}", flush=True)
+    return out
+
+
 def check_side_by_side(planner: Planner, doc: dict, repeats: int = 5) -> dict:
     """The replay check of one plan with the model's functions compiled and interpreted
     (:mod:`planner.function_codegen`), interleaved: CPU medians [s] and whether the two
@@ -545,6 +623,7 @@ def run() -> dict:
     knots = knots_side_by_side()
     fatrop = fatrop_side_by_side()
     fatrop["envelope"] = fatrop_over_envelope(planner, fatrop.pop("fatrop_nlp"), problems)
+    library = library_warm_starts(planner, problems)
 
     small = Planner(n_intervals=20)
     r20 = slsqp_solve(small, task, patient, limits, SLSQP_BUDGET_S)
@@ -558,6 +637,7 @@ def run() -> dict:
             "duration_s": s["duration_s"], "lower_bound_s": lb,
             "thesis_duration_s": thesis["duration_s"], "min_margin_with_fos": s["min_margin_with_fos"],
             "slsqp_20": r20, "slsqp_default": r_def, "codegen": codegen, "envelope": env,
+            "library_warm_starts": library,
             "cli": cli, "check": check, "knots": knots,
             "fatrop": fatrop}
 
