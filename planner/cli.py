@@ -258,6 +258,12 @@ def _task_from_where_the_patient_is(args, kind: str):
     patient, bed, limits = _load_params(args)
     if args.from_plan:
         doc = planfile.load(args.from_plan)
+        if not (doc["summary"].get("valid") is True and doc["check"].get("valid") is True):
+            # its end is not a state the bed reaches as planned (found by a hostile pass: a
+            # plan that failed its check was chained from, VALID, without a word)
+            raise ParameterError("--from-plan", args.from_plan, "is INVALID (it failed its "
+                                 "check): its end is no state the bed reaches; chain from a "
+                                 "VALID plan, or plan from where the patient lies (--from-bed)")
         plan_patient, plan_bed, plan_limits = planfile.plan_objects(doc)
         if not args.patient:
             patient = plan_patient

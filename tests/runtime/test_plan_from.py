@@ -97,6 +97,23 @@ def test_from_plan_refuses_a_level_start_for_supine(tmp_path, capsys):
     assert "already lies level" in capsys.readouterr().err
 
 
+def test_from_plan_refuses_a_plan_that_failed_its_check(turn_plan, tmp_path, capsys):
+    """A plan whose check failed (INVALID, saved for inspection) ends where the bed does not
+    go as planned: chaining from it is refused, exit 2, naming it and what to do; nothing
+    written. The same plan VALID chains (the first test)."""
+    _, turn = turn_plan
+    doc = planfile.load(turn)
+    doc["summary"]["valid"] = False
+    doc["check"]["valid"] = False
+    bad = planfile.save(doc, tmp_path / "invalid.json")
+    capsys.readouterr()
+    out = tmp_path / "s.json"
+    assert main(["plan", "supine", "--from-plan", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "invalid.json" in err and "is INVALID" in err and "--from-bed" in err
+    assert not out.exists()
+
+
 def test_from_plan_refuses_a_turned_start_for_a_recenter(turn_plan, tmp_path, capsys):
     """A recenter from a turn's end was refused as "the start pose is infeasible; binding
     limits: alpha_min", of a start that is the end of a VALID plan (a hostile test). It names
