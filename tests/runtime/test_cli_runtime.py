@@ -174,6 +174,24 @@ def test_execute_scenario_bad_value_exits_2(turn_plan_file, tmp_path):
     _one_line_error(code, out, err, 2, "a_factor")
 
 
+@pytest.mark.slow
+def test_the_example_slip_scenario_is_detected_estimated_and_re_planned(turn_plan_file):
+    """examples/scenario-slip.toml (the friction at 35 % of the planned) does what its
+    comments say, through the command line: the slip detected, the friction estimated at
+    the onset within 10 % of the true 0.35 x 0.2, the rest re-planned and completed (exit 0),
+    no limit violated."""
+    from pathlib import Path
+
+    scenario = Path(__file__).parents[2] / "examples" / "scenario-slip.toml"
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--bed", "sim", "--scenario",
+                                 str(scenario), "--json"])
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["slip_detected"] and d["outcome"] == "replanned" and d["replans"] == 1
+    assert d["mu_estimate"] == pytest.approx(0.35 * 0.2, rel=0.1)
+    assert d["limit_violations"] == 0 and d["final_error_mm"] < 5.0
+
+
 def test_execute_missing_scenario_exits_2(turn_plan_file, tmp_path):
     code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario",
                                  str(tmp_path / "none.toml"), "--json"])
