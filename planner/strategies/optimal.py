@@ -53,7 +53,7 @@ from ..smoothing import (
     smooth,
     stretch_of,
 )
-from ..tasks import Task
+from ..tasks import LIFT_CLEARANCE_FACTOR, Task
 from . import PlanContext, PlanResult
 
 SMOOTHING_CHOICE = 1e-6
@@ -267,7 +267,8 @@ def solve_nlp(context: PlanContext, task: Task, patient: Patient, limits: Limits
         fold = fold_ceiling(context.model, patient, start_limits, spec)
     params = nlp.pack_params(
         patient.vector(), patient.mu / limits.factor_of_safety, sheet,
-        limits_vector(with_clearance_reserve(planning_limits(nlp_limits), nlp.N),
+        limits_vector(with_clearance_reserve(planning_limits(nlp_limits), nlp.N,
+                                             LIFT_CLEARANCE_FACTOR * own.clearance),
                       slip_tightening), spec.p_start, spec.p_goal,
         spec.goal_mask, spec.phi_abs_max, weights.vector(), fold)
     if mirrored_request:
@@ -338,10 +339,15 @@ def clearance_reserve(n_intervals: int) -> float:
     return CLEARANCE_RESERVE * max(1.0, 100.0 / float(n_intervals))
 
 
-def with_clearance_reserve(limits: Limits, n_intervals: int) -> Limits:
+def with_clearance_reserve(limits: Limits, n_intervals: int, cap: float = math.inf) -> Limits:
     """``limits`` with the clearance the NLP imposes at its knots: the limit times ``1 +``
-    :func:`clearance_reserve` (the smoothing and the check judge the limit itself)."""
-    return limits.replace(clearance=limits.clearance * (1.0 + clearance_reserve(n_intervals)))
+    :func:`clearance_reserve`, but not above ``cap`` [m] (unless the limit itself is):
+    where the task's start and goal hang (:data:`planner.tasks.LIFT_CLEARANCE_FACTOR` times
+    the request's clearance), which a re-plan's widened clearance may reach
+    (:data:`MAX_GAP_WIDENING`; with the reserve above it the pinned start and goal broke
+    the NLP's row, "goal not reached"). The smoothing and the check judge the limit itself."""
+    reserved = min(limits.clearance * (1.0 + clearance_reserve(n_intervals)), cap)
+    return limits.replace(clearance=max(limits.clearance, reserved))
 
 
 def no_slip_margin(n_intervals: int) -> float:

@@ -275,6 +275,10 @@ def test_the_nlp_keeps_a_clearance_reserve_at_its_knots_larger_at_fewer_knots():
     r = with_clearance_reserve(lim, 30)
     assert r.clearance == pytest.approx(lim.clearance * (1 + CLEARANCE_RESERVE * 100 / 30))
     assert r.replace(clearance=lim.clearance) == lim
+    # never above the cap (where the task's start and goal hang), nor below the limit
+    assert with_clearance_reserve(lim, 30, 1.005 * lim.clearance).clearance == \
+        pytest.approx(1.005 * lim.clearance)
+    assert with_clearance_reserve(lim, 30, 0.5 * lim.clearance).clearance == lim.clearance
 
 
 def test_a_given_start_just_above_the_clearance_is_not_held_to_the_knots_reserve(planner):
@@ -295,3 +299,32 @@ def test_a_given_start_just_above_the_clearance_is_not_held_to_the_knots_reserve
     plan = planner.plan(Task("turn", "left", math.radians(10.0), start=start), patient, limits)
     assert plan.valid and plan.attempts == 1
     assert plan.report.min_clearance_m < limits.clearance * (1.0 + clearance_reserve(30))
+
+
+def test_the_clearance_reserve_never_lifts_the_nlps_clearance_above_the_tasks_hang(planner,
+                                                                                  monkeypatch):
+    """A re-plan that widens the NLP's clearance to its cap (MAX_GAP_WIDENING, 1.5 times the
+    request's: where the task's start and goal hang, LIFT_CLEARANCE_FACTOR) gets no reserve
+    above it: with one the pinned start and goal lay below the NLP's clearance and the
+    re-plan could not be solved. The 80-degree turn at twice the default phi_rate, its
+    first profile dipping below the clearance between knots (the reserve off for that
+    first attempt), the re-plan's clearance at the cap: VALID, ending at the task's goal."""
+    from planner.checker import check_document
+    from planner.strategies import optimal
+    from planner.tasks import LIFT_CLEARANCE_FACTOR
+
+    assert optimal.MAX_GAP_WIDENING == LIFT_CLEARANCE_FACTOR
+    original, calls = optimal.tighten, []
+
+    def to_the_cap(limits, violations, *request):
+        calls.append(1)
+        monkeypatch.setattr(optimal, "CLEARANCE_RESERVE", 0.003)     # on for the re-plan
+        out = original(limits, violations, *request)
+        return out.replace(clearance=optimal.MAX_GAP_WIDENING * Limits().clearance)
+
+    monkeypatch.setattr(optimal, "tighten", to_the_cap)
+    monkeypatch.setattr(optimal, "CLEARANCE_RESERVE", 0.0)     # the first attempt dips
+    plan = planner.plan(Task.turn("left", 80), Patient(), Limits(phi_rate=math.radians(12.0)))
+    assert calls and plan.valid and plan.attempts >= 2
+    assert plan.summary["final_phi_deg"] == pytest.approx(80.0, abs=0.1)
+    assert check_document(plan.doc, planner.model, planner.forward, planner.stage).valid
