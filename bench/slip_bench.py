@@ -119,10 +119,11 @@ the re-plan's default; every variant's NLP is compiled (the re-plan's own by
 :func:`runtime.replan.compile_ahead`, the others here), so that they compare alike."""
 
 
-def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
+def replan_timing(planner: Planner, doc: dict, repeats: int = 5) -> dict:
     """The re-plan of the rest of the turn, :func:`runtime.replan.plan_rest` in this process
     (planners built beforehand, as in the warmed worker), on :func:`replan_cases`, each
-    variant of :data:`REPLAN_VARIANTS`: CPU and wall time [s] (the median of ``repeats``),
+    variant of :data:`REPLAN_VARIANTS`: CPU and wall time [s] (the median of ``repeats``, the
+    variants interleaved repeat by repeat),
     IPOPT iterations, the NLP knots used, the plan's duration [s], VALID (its document
     replayed again by :func:`planner.checker.check_document`)."""
     from planner.checker import check_document
@@ -148,16 +149,23 @@ def replan_timing(planner: Planner, doc: dict, repeats: int = 2) -> dict:
           f"{'knots':>7s} {'goal':>13s} {'duration s':>10s} {'valid':>6s}")
     rows: dict = {}
     for name, request in cases.items():
-        for variant, kw in REPLAN_VARIANTS.items():
-            cpu, wall = [], []
-            for _ in range(repeats):
+        # the variants interleaved, repeat by repeat (this machine's speed drifts by up to
+        # half within minutes: measured in session 25)
+        cpu: dict = {v: [] for v in REPLAN_VARIANTS}
+        wall: dict = {v: [] for v in REPLAN_VARIANTS}
+        last: dict = {}
+        for _ in range(repeats):
+            for variant, kw in REPLAN_VARIANTS.items():
                 c0, w0 = time.process_time(), time.perf_counter()
-                res = replan.plan_rest(request, **kw)
-                cpu.append(time.process_time() - c0)
-                wall.append(time.perf_counter() - w0)
+                last[variant] = replan.plan_rest(request, **kw)
+                cpu[variant].append(time.process_time() - c0)
+                wall[variant].append(time.perf_counter() - w0)
+        for variant in REPLAN_VARIANTS:
+            res = last[variant]
             sm = res.doc["summary"]
             valid = bool(sm["valid"]) and check_document(res.doc, planner.model).valid
-            row = {"cpu_s": float(np.median(cpu)), "wall_s": float(np.median(wall)),
+            row = {"cpu_s": float(np.median(cpu[variant])),
+                   "wall_s": float(np.median(wall[variant])),
                    "iterations": int(sm["iterations"]), "knots": res.timings["knots"],
                    "goal": res.goal, "duration_s": float(sm["duration_s"]), "valid": valid}
             rows[(name, variant)] = row
