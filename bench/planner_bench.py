@@ -443,17 +443,12 @@ LIBRARY_ANGLES = (10.0, 30.0, 50.0, 70.0)
 
 
 def _param_part(nlp, params, name: str) -> np.ndarray:
-    """The part ``name`` of an NLP parameter vector (:data:`planner.nlp.PARAMETER_LAYOUT`)."""
-    from planner.constraints import LIMIT_FIELDS
-    from planner.nlp import PARAMETER_LAYOUT
+    """The part ``name`` of an NLP parameter vector (:data:`planner.nlp.PARAMETER_LAYOUT`,
+    :func:`planner.nlp.split_parameters`)."""
+    from planner.nlp import PARAMETER_LAYOUT, split_parameters
 
-    i = 0
-    for part, size in PARAMETER_LAYOUT:
-        n = len(LIMIT_FIELDS) + 1 if size is None else size
-        if part == name:
-            return np.asarray(params[i:i + n], float)
-        i += n
-    raise KeyError(name)
+    parts = split_parameters(ca.DM(np.asarray(params, float)), nlp._param_sizes)
+    return np.asarray(parts[[n for n, _ in PARAMETER_LAYOUT].index(name)], float).ravel()
 
 
 def library_warm_starts(planner: Planner, problems: list,
