@@ -24,8 +24,15 @@ SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_viola
                 "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
                 "realtime_factor", "qp_failures", "qp_failures_by_status",
                 "tracker_records_lost", "slip_detected", "slip_detected_at_s", "slip_explained",
-                "weight_offset_cm", "weight_fos", "mu_estimate", "mu_replanned_with",
+                "weight_offset_cm", "weight_fos", "sheet_on_rollers_turns", "mu_estimate",
+                "mu_replanned_with",
                 "replans", "replan_notes", "replan_wait_s", "replan_refused", "outcome")
+
+
+def _turns(w: dict) -> str:
+    """``sheet_on_rollers_turns`` in words: the turns on each roller now and the least."""
+    return (f"{w['now'][0]:.2f} / {w['now'][1]:.2f} turns now, at least {w['least'][0]:.2f} / "
+            f"{w['least'][1]:.2f} over the plan")
 
 
 def _summary_text(s: dict) -> str:
@@ -106,6 +113,10 @@ def _execute(args, operator) -> int:
             + (f"; the patient's weight {d['weight_offset_cm']:+.1f} cm along the chest from "
                f"where the plan puts it, which keeps a factor of safety of "
                f"{d['weight_fos']:.2f}" if d.get("weight_fos") is not None else "")
+            + (f"; the sheet on the rollers {_turns(d['sheet_on_rollers_turns'])}"
+               if d.get("sheet_on_rollers_turns") else "")
+            + ("; the rollers were never homed (cradle home): the sheet on them is not known"
+               if d.get("bed") == "serial" and d.get("sheet_on_rollers_turns") is None else "")
             + "; motors not driven")
         return 0
     log = args.log or _default_log(cfg, args.plan)
@@ -158,6 +169,7 @@ def _refuse_if_stopped(operator) -> None:
 
 
 def _run_serial(doc, args, operator, log, patient, cfg):
+    from .commissioning import roller_home
     from .serial_bed import execute_on_serial
 
     return execute_on_serial(doc, args.tracker, args.motors,
@@ -165,6 +177,7 @@ def _run_serial(doc, args, operator, log, patient, cfg):
                              tick_hook=operator.tick_hook,
                              patient=patient[0] if patient else None,
                              supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
+                             roller_home=roller_home(cfg),
                              calibration=cfg.tracker.calibration,
                              full_scale_in=cfg.tracker.full_scale_in,
                              tracker_latency_s=cfg.tracker.latency_s,
@@ -593,8 +606,11 @@ def cmd_schedule(args) -> int:
                                                   f"{time.strftime('%Y%m%d-%H%M%S')}")
         from planner.params import Patient
 
+        from .commissioning import roller_home
+
         session = SerialSession(tracker, motors, cfg.tracker.mount or (0.0, (patient or Patient()).b),
                                 supervisor=cfg.supervisor, progress=say,
+                                roller_home=roller_home(cfg),
                                 calibration=cfg.tracker.calibration,
                                 full_scale_in=cfg.tracker.full_scale_in,
                                 tracker_latency_s=cfg.tracker.latency_s, **cfg.serial.bed_kwargs())

@@ -132,6 +132,16 @@ def read_homing(cfg) -> dict | None:
     return d
 
 
+def roller_home(cfg) -> np.ndarray | None:
+    """The encoders' roller angles at ``gamma = 0`` [rad] from ``cradle home``'s record
+    (:func:`read_homing`), for the executor's check of the sheet on the rollers
+    (:mod:`runtime.sheet_on_rollers`); None when the rollers were never homed (the run
+    says so: :data:`runtime.sheet_on_rollers.NOT_HOMED_NOTE`). A record that is not one
+    raises :class:`DataError`."""
+    homing = read_homing(cfg)
+    return None if homing is None else np.asarray(homing["roller_offset_rad"], float)
+
+
 # ------------------------------------------------------------------ the bed
 def ports(args, cfg) -> tuple[str, str]:
     """``--tracker``/``--motors``, else the configured ports (both needed)."""
@@ -669,6 +679,17 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
                  start_offset_mm=float(1e3 * np.hypot(*(p0[:2] - meas[:2]))),
                  start_offset_deg=float(math.degrees(abs(p0[2] - meas[2]))))
         refuse_latched_faults(state["controller_faults"])
+        home = roller_home(cfg)
+        d["sheet_on_rollers_turns"] = None       # not known: never homed
+        if home is not None:        # SheetRunsOut: 4, as the run itself would refuse it
+            from planner.model.functions import BedModel
+
+            from .sheet_on_rollers import check_sheet_on_rollers
+
+            q_now = np.radians([state["joints_deg"][name] for name in JOINT_NAMES])
+            w = check_sheet_on_rollers(doc, BedModel(bed_params), pat, q_now, home)
+            d["sheet_on_rollers_turns"] = {"now": (w["now"] / (2 * math.pi)).tolist(),
+                                           "least": (w["min"] / (2 * math.pi)).tolist()}
         weight = _weight_at_rest(doc, pat, bed_params, meas, state)   # WeightOffThePlan: 4
         d.update(weight_offset_cm=None if weight.offset_m is None else 100 * weight.offset_m,
                  weight_fos=weight.fos)

@@ -54,6 +54,7 @@ from .replan import (
     as_tuple4,
 )
 from .run_result import ExecutionResult, max_slip_mm
+from .sheet_on_rollers import SheetRunsOut, check_sheet_on_rollers
 from .slip_observer import SlipObserver, cached_observation, friction_for_the_model
 from .slip_stop import SlipStop
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
@@ -105,7 +106,7 @@ class Executor:
                  tick_hook: Callable[[Executor, float], None] | None = None,
                  watch_slip: bool = True, replan_on_slip: bool = True,
                  replan_worker: ReplanWorker | None = None, relieve_on_slip: bool = True,
-                 weight_check: bool = True):
+                 weight_check: bool = True, roller_home=None):
         if mode not in MODES:
             from planner.errors import ParameterError
 
@@ -142,6 +143,12 @@ class Executor:
         that keeps too little of its factor of safety with it (:meth:`_check_weight`). Off
         only for studies of what the later checks do (the command line has no switch)."""
         self.weight = WeightCheck(None, None, "not measured yet")
+        self.roller_home = None if roller_home is None else np.asarray(roller_home, float)
+        """The encoders' roller angles at ``gamma = 0`` [rad] (``cradle home``'s record), or
+        None: then the sheet on the rollers is known only relative to the plan's start. With
+        it, a plan (and a re-plan) that would leave less than a turn of sheet on a roller is
+        refused (:mod:`runtime.sheet_on_rollers`)."""
+        self.sheet_turns: dict | None = None
         self.slip_detected_at: float | None = None
         self.mu_estimate: float | None = None
         """The observer's friction estimate at the first explained onset [-] (the truth as
@@ -281,6 +288,26 @@ class Executor:
         p = np.array([meas[0], meas[1], meas[2], alpha])
         return tr, enc, (p, beta, J, g, G, log_ratio, float(edges.min()))
 
+    def _note_sheet(self, w: dict) -> None:
+        """Keep the sheet on the rollers over the plan being started
+        (:func:`runtime.sheet_on_rollers.check_sheet_on_rollers`), in turns, for the
+        summary."""
+        self.sheet_turns = {"now": [float(x) / (2 * math.pi) for x in w["now"]],
+                            "least": [float(x) / (2 * math.pi) for x in w["min"]]}
+
+    def _sheet_refusal(self, doc: dict, q_now: np.ndarray) -> str | None:
+        """Why the re-planned ``doc``, started at the joints ``q_now`` [rad], may not run
+        (it would leave less than a turn of sheet on a roller), or None; nothing is judged
+        when the rollers' zero is not known."""
+        if self.roller_home is None:
+            return None
+        try:
+            self._note_sheet(check_sheet_on_rollers(doc, self.model, self.patient, q_now,
+                                                    self.roller_home))
+        except SheetRunsOut as exc:
+            return exc.reason
+        return None
+
     def _check_weight(self, tr, enc, m) -> WeightCheck:
         """Where the patient's weight lies, from the sheet's tensions at rest, and the factor
         of safety the plan keeps with it (:mod:`runtime.weight_check`: raises
@@ -348,6 +375,9 @@ class Executor:
         check_start(self.doc, fingerprint(self.patient, self.bed), m[0], self.supervisor.cfg)
         self.weight = self._check_weight(tr, enc, m)
         q_meas0 = enc.q.copy()
+        if self.roller_home is not None:     # SheetRunsOut: refused before anything moves
+            self._note_sheet(check_sheet_on_rollers(self.doc, self.model, self.patient,
+                                                    q_meas0, self.roller_home))
         # bumpless start: the first command is where the joints are; the plan's gamma are
         # relative to the start anyway (the sheet's state on the bed is not known absolutely)
         corr = q_meas0 - self.q_ref[0]
@@ -608,6 +638,12 @@ class Executor:
                         self.progress(answer.one_line())
                         replan_wait = None
                         n_total = k     # this tick is the last: the bed stays stopped
+                    elif answer is not None and (why := self._sheet_refusal(answer.doc, cmd_prev)):
+                        self.replan_refusal = why
+                        halt_reason = f"{halt_reason}; re-plan refused: {why}"
+                        self.progress(f"re-plan refused: {why}")
+                        replan_wait = None
+                        n_total = k     # this tick is the last: the bed stays stopped
                     elif answer is not None:
                         self.replans.append({"note": answer.note, "goal": answer.goal,
                                              "factor_of_safety": answer.factor_of_safety,
@@ -825,6 +861,9 @@ class Executor:
             "weight_offset_cm": (None if self.weight.offset_m is None
                                  else 100 * self.weight.offset_m),
             "weight_fos": self.weight.fos,
+            # the sheet on each roller [turns] now and the least over the plan (the last one
+            # started), judged from cradle home's zero; None where that is not known
+            "sheet_on_rollers_turns": self.sheet_turns,
             "mu_estimate": self.mu_estimate,
             "mu_replanned_with": self.mu_for_model,
             "slip_explained": self.slip_explained,

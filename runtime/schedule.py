@@ -262,7 +262,8 @@ class SerialSession:
     """The schedule on the real bed (or ``cradle emulate``) on its serial ports; see the
     module docstring. ``bed_kwargs`` go to :class:`~runtime.serial_bed.SerialBed`
     (calibration, range, latency, baud rates, the controller's timeout and retries);
-    ``supervisor`` and ``tracker_mount`` [m] to the executor."""
+    ``supervisor``, ``tracker_mount`` [m] and ``roller_home`` (the encoders' roller angles
+    at ``gamma = 0`` [rad], ``cradle home``'s record, or None) to the executor."""
 
     name = "serial"
     time_scale_fixed: float | None = 1.0
@@ -280,8 +281,9 @@ class SerialSession:
 
     def __init__(self, tracker: str, motors: str, mount: tuple[float, float],
                  supervisor: Any = None, progress: Callable[[str], None] | None = None,
-                 **bed_kwargs: Any):
+                 roller_home: Any = None, **bed_kwargs: Any):
         self.tracker, self.motors = tracker, motors
+        self.roller_home = roller_home
         self.mount = mount
         self.supervisor = supervisor
         self.progress = progress
@@ -345,7 +347,7 @@ class SerialSession:
         return execute_on_serial(doc, self.tracker, self.motors, "qp", kw.pop("log_path"),
                                  self.progress, kw.pop("tick_hook"), patient=kw.pop("patient"),
                                  supervisor=self.supervisor, tracker_mount=self.mount,
-                                 **self.bed_kwargs).summary
+                                 roller_home=self.roller_home, **self.bed_kwargs).summary
 
     def slip_mm(self) -> float | None:
         return None

@@ -352,13 +352,17 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
                       log_path: str | Path | None = None,
                       progress: Callable[[str], None] | None = None,
                       tick_hook: Callable | None = None, *, patient=None, supervisor=None,
-                      tracker_mount: tuple[float, float] | None = None, **bed_kwargs):
+                      tracker_mount: tuple[float, float] | None = None, roller_home=None,
+                      **bed_kwargs):
     """Run ``doc`` on the bed at ``tracker_port`` and ``motors_port`` (the real bed, or
     ``cradle emulate``); returns the ExecutionResult (``summary["device_faults"]``: the
     faults :class:`SerialBed` saw). ``tick_hook`` is called after the bed's own (an
     operator's stop: :mod:`runtime.operator_stop`). ``patient`` (the patient on the bed,
-    default the plan's), ``supervisor`` (a :class:`~runtime.supervisor.SupervisorConfig`) and
-    ``tracker_mount`` [m] go to the executor, ``bed_kwargs`` to :class:`SerialBed`. The ports
+    default the plan's), ``supervisor`` (a :class:`~runtime.supervisor.SupervisorConfig`),
+    ``tracker_mount`` [m] and ``roller_home`` (the encoders' roller angles at ``gamma = 0``
+    [rad], ``cradle home``'s record: the plan is then refused if it would leave less than a
+    turn of sheet on a roller, :mod:`runtime.sheet_on_rollers`) go to the executor,
+    ``bed_kwargs`` to :class:`SerialBed`. The ports
     are closed at the end, whatever happens. The re-planning process that answers a slip
     (:class:`runtime.replan.ReplanWorker`) is started at once with its planner built, so
     that the bed holds no longer than the re-plan itself takes."""
@@ -396,6 +400,10 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
         except _IO:
             latched = []
         refuse_latched_faults(latched, "then run it again")
+        if roller_home is None and say is not None:
+            from .sheet_on_rollers import NOT_HOMED_NOTE
+
+            say(NOT_HOMED_NOTE)
     except BaseException:
         device.close()
         if lines is not None:
@@ -408,7 +416,7 @@ def execute_on_serial(doc: dict, tracker_port: str, motors_port: str, mode: str 
                             log_path=log_path, progress=say,
                             tick_hook=chain(device.tick_hook, tick_hook),
                             supervisor=supervisor, tracker_mount=tracker_mount,
-                            replan_worker=worker)
+                            replan_worker=worker, roller_home=roller_home)
         result = executor.run()
     finally:
         device.close()

@@ -622,3 +622,38 @@ def test_after_a_jog_a_plan_starts_from_what_the_bed_measures(emulator, config, 
     code, out, err = run_cradle(["--config", str(config), "plan", "turn", "--tracker",
                                  emulator.tracker_path, "-o", str(tmp_path / "y.json")])
     assert code == 2 and "only with --from-bed" in err
+
+
+def _write_homing(config_dir, offset):
+    (config_dir / "logs").mkdir(exist_ok=True)
+    (config_dir / "logs" / "homing.json").write_text(
+        json.dumps({"roller_offset_rad": [float(x) for x in offset]}))
+
+
+def test_execute_judges_the_sheet_on_the_rollers_from_home(emulator, config, turn_plan_file,
+                                                          tmp_path):
+    """Through the emulated serial bed with the real drivers: after ``cradle home`` the
+    dry run reports the turns on the rollers; with a record that says roller 1 has been
+    unwound 3.3 turns since (as after repeated transfers), the dry run and the run itself
+    refuse the plan, exit 4, one line naming roller 1, and no motor is enabled; without a
+    record the dry run says the rollers were never homed."""
+    plan = str(turn_plan_file)
+    code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
+                                 "--dry-run"])
+    assert code == 0 and "never homed" in out, (out, err)
+    assert run_cradle(["--config", str(config), "home", *ports(emulator)])[0] == 0
+    code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
+                                 "--dry-run", "--json"])
+    assert code == 0, err
+    w = json.loads(out)["sheet_on_rollers_turns"]
+    assert w["now"] == pytest.approx([4.23, 4.23], abs=0.01)
+    assert 1.0 < min(w["least"]) <= min(w["now"])
+    home = json.loads((tmp_path / "logs" / "homing.json").read_text())["roller_offset_rad"]
+    _write_homing(tmp_path, [home[0] + 3.3 * 2 * math.pi, home[1]])
+    for flag in ("--dry-run", "--yes"):
+        code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
+                                     flag, "--json"])
+        assert code == 4 and out == "" and err.count("\n") == 1, (flag, err)
+        d = json.loads(err)
+        assert "roller 1 holds 0.93 turns" in d["error"] and "cradle home" in d["error"]
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
