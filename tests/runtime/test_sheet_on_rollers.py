@@ -107,3 +107,19 @@ def test_the_executor_refuses_it_before_anything_moves(plan_doc, sim_model, make
     assert s["outcome"] == "completed"
     ex, _ = make_run()
     assert ex.run().summary["sheet_on_rollers_turns"] is None
+
+
+def test_a_re_plan_is_judged_from_the_held_joints_before_the_switch(plan_doc, make_run):
+    """The re-plan after a slip starts where the bed holds: the executor judges its sheet
+    from the held joints and the zero (the reason a re-plan is refused, or None), and
+    judges nothing where the zero is not known."""
+    ex, bed = make_run()
+    q_enc = bed.read_encoders().q.copy()
+    ex, _ = make_run(roller_home=q_enc[2:])
+    assert ex._sheet_refusal(plan_doc, q_enc) is None
+    assert ex.sheet_turns["now"] == pytest.approx([4.23, 4.23], abs=0.01)
+    held = q_enc - np.array([0.0, 0.0, 3.3 * TURN, 0.0])     # roller 1 unwound 3.3 turns
+    why = ex._sheet_refusal(plan_doc, held)
+    assert why is not None and why.startswith("roller 1 holds 0.93 turns")
+    ex, _ = make_run()
+    assert ex._sheet_refusal(plan_doc, held) is None
