@@ -24,8 +24,8 @@ SUMMARY_KEYS = ("final_error_mm", "final_error_deg", "max_slip_mm", "limit_viola
                 "halted", "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms",
                 "realtime_factor", "qp_failures", "qp_failures_by_status",
                 "tracker_records_lost", "slip_detected", "slip_detected_at_s", "slip_explained",
-                "weight_offset_cm", "weight_fos", "sheet_on_rollers_turns", "mu_estimate",
-                "mu_replanned_with",
+                "weight_offset_cm", "weight_fos", "mass_measured_kg", "sheet_on_rollers_turns",
+                "mu_estimate", "mu_replanned_with",
                 "replans", "replan_notes", "replan_wait_s", "replan_refused", "outcome")
 
 
@@ -113,6 +113,8 @@ def _execute(args, operator) -> int:
             + (f"; the patient's weight {d['weight_offset_cm']:+.1f} cm along the chest from "
                f"where the plan puts it, which keeps a factor of safety of "
                f"{d['weight_fos']:.2f}" if d.get("weight_fos") is not None else "")
+            + (f"; the sheet's tensions weigh the patient at about {d['mass_measured_kg']:.0f} kg"
+               if d.get("mass_measured_kg") is not None else "")
             + (f"; the sheet on the rollers {_turns(d['sheet_on_rollers_turns'])}"
                if d.get("sheet_on_rollers_turns") else "")
             + ("; the rollers were never homed (cradle home): the sheet on them is not known"

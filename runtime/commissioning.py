@@ -670,6 +670,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
         with open_bed(args, cfg) as bed:
             state = read_state(bed, cfg)
             s = bed.tracker.point()
+            tau = bed.motors.read_sensors().tau     # None from a controller without torques
         mount = tracker_mount(cfg, pat.b)
         meas = chest_to_centre(s, mount)
         check_start(doc, fingerprint(pat, bed_params), meas, cfg.supervisor)
@@ -679,6 +680,7 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
                  start_offset_mm=float(1e3 * np.hypot(*(p0[:2] - meas[:2]))),
                  start_offset_deg=float(math.degrees(abs(p0[2] - meas[2]))))
         refuse_latched_faults(state["controller_faults"])
+        q_now = np.radians([state["joints_deg"][name] for name in JOINT_NAMES])
         home = roller_home(cfg)
         d["sheet_on_rollers_turns"] = None       # not known: never homed
         if home is not None:        # SheetRunsOut: 4, as the run itself would refuse it
@@ -686,10 +688,12 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
 
             from .sheet_on_rollers import check_sheet_on_rollers
 
-            q_now = np.radians([state["joints_deg"][name] for name in JOINT_NAMES])
             w = check_sheet_on_rollers(doc, BedModel(bed_params), pat, q_now, home)
             d["sheet_on_rollers_turns"] = {"now": (w["now"] / (2 * math.pi)).tolist(),
                                            "least": (w["min"] / (2 * math.pi)).tolist()}
+        from .weight_check import check_mass
+
+        d["mass_measured_kg"] = check_mass(bed_params, meas, q_now, pat, tau)  # MassOffThePlan: 4
         weight = _weight_at_rest(doc, pat, bed_params, meas, state)   # WeightOffThePlan: 4
         d.update(weight_offset_cm=None if weight.offset_m is None else 100 * weight.offset_m,
                  weight_fos=weight.fos)

@@ -61,7 +61,7 @@ from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_star
 from .tick_model import cached_tick_function
 from .torque_ratio import torque_log_ratio
 from .tracker_watch import TrackerFollowWatch
-from .weight_check import WeightCheck, check_at_rest
+from .weight_check import WeightCheck, check_at_rest, check_mass
 
 CORRECTION_GAIN = 0.05
 """Fraction of the saturated error corrected per tick (an integral gain of 5/s at 100 Hz;
@@ -149,6 +149,9 @@ class Executor:
         it, a plan (and a re-plan) that would leave less than a turn of sheet on a roller is
         refused (:mod:`runtime.sheet_on_rollers`)."""
         self.sheet_turns: dict | None = None
+        self.mass_measured: float | None = None
+        """The patient's mass the roller torques at rest say [kg] (None: not measured), from
+        :func:`runtime.weight_check.check_mass`."""
         self.slip_detected_at: float | None = None
         self.mu_estimate: float | None = None
         """The observer's friction estimate at the first explained onset [-] (the truth as
@@ -316,6 +319,13 @@ class Executor:
         tick model's for the patient with its centre of mass moved along x'."""
         if not self.weight_check:
             return WeightCheck(None, None, "not checked (weight_check off)")
+        # how much the patient weighs, from the roller torques when the bed measures them
+        # (MassOffThePlan: refused, exit 4): found by an audit, a profile of 55 kg left
+        # configured for a patient of 110 kg was run without a word
+        self.mass_measured = check_mass(self.bed, m[0][:3], enc.q, self.patient, enc.tau)
+        if self.mass_measured is not None:
+            self.progress(f"the sheet's tensions at rest weigh the patient at about "
+                          f"{self.mass_measured:.0f} kg (the plan: {self.patient.mass:.0f} kg)")
         observe = self.observer.observe if self.observer is not None else \
             cached_observation(self.bed)
         found = check_at_rest(self.model, self._tick, observe, self.p_ref, self.patient,
@@ -864,6 +874,7 @@ class Executor:
             # the sheet on each roller [turns] now and the least over the plan (the last one
             # started), judged from cradle home's zero; None where that is not known
             "sheet_on_rollers_turns": self.sheet_turns,
+            "mass_measured_kg": self.mass_measured,
             "mu_estimate": self.mu_estimate,
             "mu_replanned_with": self.mu_for_model,
             "slip_explained": self.slip_explained,

@@ -34,9 +34,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import casadi as ca
 import numpy as np
 
 from planner.errors import CradleError
+from planner.model import kinematics as kin
 from planner.model import statics as st
 from planner.params import MIN_EXECUTION_FOS, Patient
 
@@ -89,6 +91,86 @@ class WeightOffThePlan(PlanRefused):
     def details(self) -> dict:
         return {"weight_offset_cm": 100 * self.offset_m, "predicted_fos": self.fos,
                 "com_offset_cm": list(self.com_offset_cm)}
+
+
+MASS_RATIO_LIMIT = 1.5
+"""The measured weight may differ from the entered by this factor either way [-] before the
+plan is refused (:class:`MassOffThePlan`). The measurement holds the motors' torque
+constants (+-10 %, both may err alike) and the drives' friction at rest (about 2.5 % of the
+load at the default turn's start); measured on the virtual bed, the default turn's start,
+the demo's noise, three seeds a mass: 0.771-0.821 of the entered weight for a patient 20 %
+lighter, 0.965-1.027 for one as entered, 1.256-1.335 for one 30 % heavier (one reading
+each, 1.5-1.8 % of noise). So a patient within 35 % of the entered weight is never refused;
+one of half or twice it (another patient's profile, pounds entered as kilograms) always."""
+
+
+class MassOffThePlan(PlanRefused):
+    """The sheet's tensions at rest, measured by the roller motors, weigh the patient at
+    ``measured_kg`` [kg], more than :data:`MASS_RATIO_LIMIT` times from the plan's
+    ``entered_kg`` [kg] either way: not the patient the plan was made for, or a weight
+    entered wrongly (the body's size, which the tensions also depend on, may be wrong
+    with it)."""
+
+    def __init__(self, measured_kg: float, entered_kg: float):
+        self.measured_kg, self.entered_kg = measured_kg, entered_kg
+        super().__init__(
+            f"the sheet's tensions at rest weigh the patient at about {measured_kg:.0f} kg "
+            f"(the roller motors' torques, +-10 %), but the plan is for {entered_kg:.0f} kg")
+        self.hint = ("check that the configured patient is the one on the bed and their "
+                     "weight (kilograms, not pounds), then plan again")
+
+    def details(self) -> dict:
+        return {"measured_kg": self.measured_kg, "entered_kg": self.entered_kg}
+
+
+def rest_tensions_function(bed) -> ca.Function:
+    """``tensions(meas[3], q[4], pat[6]) -> (T1, T2)`` [N]: the force balance (2.1)-(2.4)
+    (:func:`planner.model.statics.tensions`) with the sheet's directions from the measured
+    ``(x_c, y_c, phi)`` and the arm angles alone
+    (:func:`planner.model.kinematics.exact_segment_directions`), for the entered mass: what
+    the roller motors should feel if the patient weighs that (the tensions scale with the
+    mass; their directions do not depend on it)."""
+    if bed not in _REST_TENSIONS:
+        meas, q, pat = ca.SX.sym("meas", 3), ca.SX.sym("q", 4), ca.SX.sym("pat", 6)
+        beta1, beta2 = kin.exact_segment_directions(meas[0], meas[1], meas[2], q[0], q[1],
+                                                     pat, bed)
+        T1, T2 = st.tensions(beta1 - beta2, beta1, pat[2])
+        _REST_TENSIONS[bed] = ca.Function("rest_tensions", [meas, q, pat], [ca.vertcat(T1, T2)])
+    return _REST_TENSIONS[bed]
+
+
+_REST_TENSIONS: dict = {}
+
+
+def measured_mass(bed, meas: np.ndarray, q: np.ndarray, patient: Patient,
+                  tau: np.ndarray | None) -> float | None:
+    """The patient's mass [kg] the roller torques ``tau`` [N m] at rest say: the entered
+    ``patient.mass`` times ``(T1 + T2)_measured / (T1 + T2)_geometry`` (the measured
+    tensions, :func:`runtime.torque_ratio.torque_log_ratio`, the drives' nominal friction
+    removed; the geometry's, :func:`rest_tensions_function`, at the measured pose ``meas``
+    and joints ``q``). None without torques or where a load is not clearly positive."""
+    from .torque_ratio import torque_log_ratio
+
+    ratio = torque_log_ratio(tau, None, bed)
+    if ratio is None:
+        return None
+    expected = np.asarray(rest_tensions_function(bed)(np.asarray(meas, float)[:3],
+                                                       np.asarray(q, float),
+                                                       patient.vector()), float).ravel()
+    total = float(expected.sum())
+    if not (math.isfinite(total) and total > 0):
+        return None
+    return patient.mass * float(sum(ratio.tensions)) / total
+
+
+def check_mass(bed, meas, q, patient: Patient, tau) -> float | None:
+    """:func:`measured_mass`, refused (:class:`MassOffThePlan`) when it lies more than
+    :data:`MASS_RATIO_LIMIT` times from ``patient.mass`` either way; the mass [kg], or None
+    when the bed does not measure the torques."""
+    m = measured_mass(bed, meas, q, patient, tau)
+    if m is not None and not (1.0 / MASS_RATIO_LIMIT <= m / patient.mass <= MASS_RATIO_LIMIT):
+        raise MassOffThePlan(m, patient.mass)
+    return m
 
 
 @dataclasses.dataclass(frozen=True)

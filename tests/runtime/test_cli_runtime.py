@@ -19,7 +19,7 @@ FIELDS = {"final_error_mm", "final_error_deg", "max_slip_mm", "limit_violations"
           "halt_reason", "ticks", "tick_p50_ms", "tick_p99_ms", "realtime_factor",
           "qp_failures", "qp_failures_by_status", "tracker_records_lost", "slip_detected",
           "slip_detected_at_s", "slip_explained", "weight_offset_cm", "weight_fos",
-          "sheet_on_rollers_turns",
+          "mass_measured_kg", "sheet_on_rollers_turns",
           "mu_estimate", "mu_replanned_with",
           "replans", "replan_notes", "replan_wait_s",
           "replan_refused", "outcome"}

@@ -131,6 +131,8 @@ def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, config, turn_plan_f
     assert code == 0, err
     d = json.loads(out)
     assert d["verified"] and d["motors_driven"] is False and d["start_offset_mm"] < 5
+    # weighed by the roller torques (the emulated controller measures them): the entered 75 kg
+    assert d["mass_measured_kg"] == pytest.approx(75.0, rel=0.12)
     assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 

@@ -152,3 +152,70 @@ def test_an_offset_no_body_has_is_named_a_measurement_to_check():
     near = WeightOffThePlan(-0.02, 0.9, (-2.0, 0.0))
     assert "towards the bed's left" in near.message
     assert "com_offset_cm = [-2.0, 0.0]" in near.hint
+
+
+# ------------------------------------------------------------------ how much the patient weighs
+
+def test_the_mass_is_the_entered_times_the_measured_over_the_geometrys_tensions(plan_doc):
+    """Roller torques made by hand from the geometry's own tensions at the plan's start,
+    ``tau_i = r_i k T_i``: the measured mass is ``k`` times the entered (the drives'
+    friction at rest, of unknown sign, is not removed); refused beyond 1.5 times either
+    way, exit 4, naming both masses; nothing measured without torques or with a slack side."""
+    import numpy as np
+
+    from planner.planfile import plan_objects
+    from runtime.weight_check import (
+        MASS_RATIO_LIMIT,
+        MassOffThePlan,
+        check_mass,
+        measured_mass,
+        rest_tensions_function,
+    )
+
+    patient, bed, _ = plan_objects(plan_doc)
+    p0 = np.asarray(plan_doc["samples"]["p"][0], float)
+    q0 = np.asarray(plan_doc["samples"]["q"][0], float)
+    T = np.asarray(rest_tensions_function(bed)(p0[:3], q0, patient.vector()), float).ravel()
+    assert np.all(T > 100.0)       # both sides carry the body
+    r = np.array([bed.roller1, bed.roller2])
+    for k in (0.7, 1.0, 1.45):
+        assert measured_mass(bed, p0, q0, patient, r * k * T) == pytest.approx(k * patient.mass,
+                                                                                rel=1e-9)
+        assert check_mass(bed, p0, q0, patient, r * k * T) == pytest.approx(k * patient.mass)
+    for k in (1.6, 0.6):
+        with pytest.raises(MassOffThePlan) as info:
+            check_mass(bed, p0, q0, patient, r * k * T)
+        e = info.value
+        assert e.exit_code == 4 and e.measured_kg == pytest.approx(k * patient.mass)
+        assert f"about {k * patient.mass:.0f} kg" in e.message and "75 kg" in e.message
+        assert "pounds" in e.hint and e.details()["entered_kg"] == patient.mass
+    assert MASS_RATIO_LIMIT == 1.5
+    assert check_mass(bed, p0, q0, patient, None) is None
+    assert check_mass(bed, p0, q0, patient, r * np.array([T[0], 0.0])) is None   # slack side
+
+
+@pytest.mark.parametrize("mass_factor", [0.8, 1.3])
+def test_a_patient_within_a_third_of_the_entered_weight_is_weighed_and_run(plan_doc,
+                                                                          mass_factor):
+    """The virtual bed's roller torques (gain error +-10 %, noise, drive friction): a
+    patient 20 % lighter or 30 % heavier than entered is weighed within 12 % of the truth,
+    three seeds each, and runs."""
+    for seed in range(3):
+        sc = dataclasses.replace(Scenario.demo(), mass_factor=mass_factor, seed=seed,
+                                 disturbances=())
+        s = execute_on_virtual_bed(plan_doc, sc).summary
+        truth = 75.0 * mass_factor
+        assert s["mass_measured_kg"] == pytest.approx(truth, rel=0.12), seed
+        assert s["outcome"] == "completed", (seed, s["halt_reason"])
+
+
+def test_another_patients_profile_is_refused_before_anything_moves(turn_plan_file, tmp_path):
+    """``cradle execute`` on a virtual patient twice the entered weight (a 75 kg profile
+    left configured for a 150 kg patient): exit 4, one line naming the weight measured."""
+    sc = tmp_path / "heavy.toml"
+    sc.write_text("[patient]\nmass_factor = 2.0\n")
+    code, out, err = run_cradle(["execute", str(turn_plan_file), "--scenario", str(sc), "--json"])
+    assert code == 4 and out == "" and err.count("\n") == 1, err
+    d = json.loads(err)
+    assert d["measured_kg"] == pytest.approx(150.0, rel=0.12) and d["entered_kg"] == 75.0
+    assert "weigh the patient at about" in d["error"]
