@@ -94,6 +94,85 @@ REPLAN_TIMEOUT_S = 60.0
 """How long the bed holds waiting for a re-plan before it gives up (stays stopped) [s]."""
 
 
+@dataclasses.dataclass
+class _RunState:
+    """What one run of the control loop carries from tick to tick (:meth:`Executor._run`).
+    Times [s] on the plan's clock unless said; joints [rad]."""
+
+    t_start: float
+    """The device's time of the plan's t = 0 (moved on by a late tick's lateness)."""
+    beta: float
+    """The last measured beta1 [rad]: the next measurement's guess."""
+    corr: np.ndarray
+    """The accumulated correction: the command is the plan's joints plus it."""
+    offset0: np.ndarray
+    """The encoders' frame minus the plan's at the start (gamma from the start)."""
+    cmd_prev: np.ndarray
+    v_prev: np.ndarray
+    """The last command and its rate (a stop's: from its own start, the measured state)."""
+    n_total: int
+    """The tick the run ends at (moved on by a relief, a re-plan or a hold)."""
+    joint_history: JointHistory
+    tracker_watch: TrackerFollowWatch
+    recorder: FlightRecorder | None
+    last_progress: float
+    mu_cfg: float
+    """The friction the estimated margin is judged with (the configured one, then the
+    onset's estimate) [-]."""
+    held_window: deque
+    """The last second's ticks: whether the QP's no-slip row held the correction back."""
+    k: int = 0
+    """The tick (1 is the first)."""
+    c0: float = 0.0
+    """When the tick's work began (wall clock, ``time.perf_counter``)."""
+    t_plan0: float = 0.0
+    """When the plan being tracked started (a re-plan or a relief starts later)."""
+    slip_stop: bool = False
+    """The controlled stop under way answers a detected slip."""
+    slip_in_stop: bool = False
+    """A slip was detected during a stop for another reason."""
+    replan_wait: float | None = None
+    """Since when the bed holds for the re-planning process."""
+    p_held: np.ndarray | None = None
+    """The measured pose at rest after a stop."""
+    relief: str = "none"
+    """After a slip's stop: "asked", "moving" while relieving, then "done"."""
+    slip_reason: str | None = None
+    stop: ControlledStop | None = None
+    stop_t0: float = 0.0
+    halt_reason: str | None = None
+    margin_est: float | None = None
+    n_dev_faults: int = 0
+    tracker_lying: bool = False
+    """A tracker found not following the body at some tick of this run."""
+    violations: int = 0
+    tick_times: list = dataclasses.field(default_factory=list)
+    log: list = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class _TickValues:
+    """What one tick measures and decides: the tracker record, the encoders' reading and
+    the measurement :meth:`Executor.measure` made of them (None when missing); the plan's
+    reference; the command; what the log records of it."""
+
+    tr: object
+    enc: object
+    m: tuple | None
+    p_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
+    q_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
+    qd_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
+    q_cmd: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
+    qd_cmd: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
+    J_pq: np.ndarray | None = None
+    slip_est: object = None
+    torque: object = None
+    qp_status: str = "-"
+    qp_time: float = 0.0
+    replan_note: str | None = None
+    faults: list = dataclasses.field(default_factory=list)
+
+
 class Executor:
     """Runs one plan on one bed device."""
 
@@ -360,10 +439,40 @@ class Executor:
                 gc.enable()
 
     def _run(self) -> ExecutionResult:
+        """The control loop (the module docstring): :meth:`_begin` checks the start and sets
+        up the run's state (:class:`_RunState`), then each tick :meth:`_step`, until the
+        plan (or a re-plan, a relief, the hold of a stop) ends."""
         dev = self.device
-        dt = self.dt
         wall0 = time.perf_counter()
         plant0 = getattr(dev, "plant_time_s", None)
+        r = self._begin(wall0)
+        try:
+            r.c0 = time.perf_counter()
+            while r.k < r.n_total:
+                r.k += 1
+                if self._step(r):
+                    break
+        finally:
+            dev.hold()
+            if r.recorder:
+                r.recorder.close()
+            if self.replan_worker is not None and self._own_worker:
+                self.replan_worker.close()
+        wall = time.perf_counter() - wall0
+        plant = getattr(dev, "plant_time_s", None)
+        plant_s = None if plant is None or plant0 is None else float(plant) - float(plant0)
+        return ExecutionResult(self._summary(r.log, r.tick_times, r.violations, r.halt_reason,
+                                             wall, plant_s), r.log)
+
+    def _begin(self, wall0: float) -> _RunState:
+        """Before anything moves: wait for the first measurement (a device that gives none
+        within :data:`STARTUP_WAIT_S` raises :class:`runtime.bed_faults.BedRequestError`),
+        check the plan's start against it (:func:`~runtime.supervisor.check_start`), where
+        the patient's weight lies and how much it is (:meth:`_check_weight`) and, with the
+        rollers' zero, the sheet on the rollers (:mod:`runtime.sheet_on_rollers`); then the
+        run's state, its first command where the joints are."""
+        dev = self.device
+        dt = self.dt
         beta = float(self.model.solve_beta1(self.p_ref[0][2], self.p_ref[0][3], self.patient))
         t_start = dev.now()
         tr, enc, m = self.measure(beta)
@@ -391,387 +500,411 @@ class Executor:
         # bumpless start: the first command is where the joints are; the plan's gamma are
         # relative to the start anyway (the sheet's state on the bed is not known absolutely)
         corr = q_meas0 - self.q_ref[0]
-        offset0 = corr.copy()    # the encoders' frame minus the plan's (gamma from the start)
-        cmd_prev, v_prev = q_meas0.copy(), np.zeros(4)
-        n_total = self._plan_ticks()
-        t_plan0 = 0.0            # when the plan being tracked started (a re-plan starts later)
-        slip_stop = False        # the controlled stop under way answers a detected slip
-        slip_in_stop = False     # a slip detected during a stop for another reason
-        replan_wait: float | None = None   # since when the bed holds for a re-plan [s]
-        p_held = None
-        relief = "none"          # after a slip's stop: "moving" while relieving, then "done"
-        slip_reason = None
-        # the encoders' readings: the joints at a tracker record's time (as far back as the
-        # supervisor lets a record be old) and the measured velocity
-        joint_history = JointHistory(history_length(self.supervisor.cfg.tracker_timeout_s, dt))
-        tracker_watch = TrackerFollowWatch()    # a tracker that no longer follows the body
-        tracker_lying = False                   # ... found so at some tick of this run
-        joint_history.add(enc.t, q_meas0)
-        stop: ControlledStop | None = None
-        stop_t0 = 0.0
-        halt_reason = None
-        tick_times, log, violations = [], [], 0
-        recorder = FlightRecorder(self.log_path) if self.log_path else None
-        last_progress = wall0
-        margin_est = None
-        slip_est = None
-        n_dev_faults = 0
-        mu_cfg = self.patient.mu
-        # the last second's ticks: whether the QP's no-slip row held the correction back
-        held_window: deque[bool] = deque(maxlen=max(1, int(round(1.0 / dt))))
-        try:
-            k = 0
-            c0 = time.perf_counter()
-            while k < n_total:
-                k += 1
-                t = k * dt
-                if replan_wait is not None and getattr(dev, "p_true", None) is not None:
-                    # a simulated bed waits as long as the re-plan really takes (wall time),
-                    # so the log holds the honest hold
-                    time.sleep(max(0.0, dt - (time.perf_counter() - c0)))
-                dev.wait_until(t_start + t)
-                late = dev.now() - (t_start + t)
-                if late > dt:   # held up (a tick missed): delay the plan rather than
-                    t_start += late   # replay the missed ticks back to back
-                if self.tick_hook is not None:
-                    self.tick_hook(self, t)
-                c0 = time.perf_counter()
-                tr, enc, m = self.measure(beta)
-                slip_est = None
-                if enc is not None:
-                    joint_history.add(enc.t, enc.q)
-                p_ref, q_ref, qd_ref = self.reference(t - t_plan0)
-                qp_status, qp_time, correction_step = "-", 0.0, np.zeros(4)
-                faults: list[str] = []
-                dev_faults = getattr(dev, "faults", None)   # a serial bed's port faults,
-                if dev_faults is not None and len(dev_faults) > n_dev_faults:   # the sim's
-                    faults += [str(f) for f in dev_faults[n_dev_faults:]]
-                    n_dev_faults = len(dev_faults)
-                    reason = getattr(dev, "fault_reason", None)
-                    if reason and not self.supervisor.stop_requested:   # a device fault stops
-                        self.supervisor.request_stop(reason)
-                if late > dt:
-                    faults.append(f"tick {1e3 * late:.0f} ms late: the plan delayed by as much")
-                if tr is None or enc is None:
-                    faults.append("no tracker data" if tr is None else "no encoder data")
-                if m is not None:
-                    p_meas, beta, J, g0, G, log_ratio, edge_distance = m
-                    # judged with the configured mu (no factor of safety)
-                    margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, mu_cfg))
-                    if self.observer is not None and self.observer.detected_at is None \
-                            and stop is None:     # held by the sheet, as far as known
-                        self._model_need_held = max(
-                            self._model_need_held,
-                            float(friction_needed(float(p_meas[3]), float(log_ratio))))
-                    try:          # dp/dq: the QP's and the tracker watch's
-                        J_pq = np.linalg.inv(J)
-                    except np.linalg.LinAlgError:
-                        J_pq = None
-                    frozen = None if J_pq is None else tracker_watch.update(
-                        tr, joint_history.at(tr.t), J_pq)
-                    if frozen and not self.supervisor.stop_requested:
-                        self.supervisor.request_stop(frozen)
-                    # a tracker found not following the body reads no slip for the rest of
-                    # the run (found in session 24: the long slide test's window still held
-                    # the frozen reading's drift once the stop had slowed the joints, and
-                    # took it for a slip during the stop)
-                    tracker_lying = tracker_lying or bool(frozen)
-                    if self.observer is not None and not tracker_lying:
-                        # the joints of the tracker record's own time (it is older than
-                        # this tick's encoders by the tracker's latency)
-                        slip_est = self.observer.update(t - t_plan0, p_meas,
-                                                        joint_history.at(tr.t), sample_t=tr.t)
-                        # (not while the tracker's reading stands still as the joints
-                        # move the body: a tracker off the chest reads as slip)
-                        # (during a stop for something else too: found by a hostile test,
-                        # an operator's stop just before the onset let the sheet slide 32-46
-                        # mm unseen, the log reading no slip, at half the planned friction)
-                        if slip_est.detected and not slip_stop and not slip_in_stop \
-                                and not isinstance(stop, SlipStop) \
-                                and not tracker_watch.doubtful:
-                            during = stop is not None    # a stop for another reason
-                            explained = self.observer.onset_explained is not False
-                            mu_model = friction_for_the_model(slip_est.mu_low,
-                                                              self._model_need_held)
-                            if self.slip_detected_at is None:
-                                self.slip_detected_at = t
-                                self.slip_explained = explained
-                                if explained:
-                                    self.mu_estimate = slip_est.mu_low
-                                    self.mu_for_model = mu_model
-                            elif explained and self.mu_for_model is not None:
-                                self.mu_for_model = min(self.mu_for_model, mu_model)
-                            slip_stop = not during    # (then no relief move nor re-plan)
-                            mu_cfg = min(mu_cfg, mu_model)   # the margin judged with it
-                            # what alarmed: the residual, or the raw slip's step within 30 ms
-                            # (the fit may have absorbed the slip: the residual read 0.1 mm
-                            # at a 10.6 mm step)
-                            seen_mm = 1e3 * max(abs(slip_est.slip_m), self.observer.raw_step,
-                                                self.observer.step)
-                            if explained:
-                                slip_reason = (
-                                    f"slip detected: {seen_mm:.1f} mm "
-                                    f"(friction estimated at the onset: mu = "
-                                    f"{slip_est.mu_low:.3f}, configured {self.patient.mu:g}"
-                                    + (f"; the model's tensions needed {mu_model:.3f} there"
-                                       if mu_model < slip_est.mu_low else "") + ")")
-                            else:
-                                # the model's direction of more margin is not to be trusted
-                                # under what it does not know: the plain stop, no re-plan
-                                slip_reason = (
-                                    f"slip detected: {seen_mm:.1f} mm, not "
-                                    f"explained by the model's tensions "
-                                    f"({self.observer.unexplained_text()}): a push or a "
-                                    f"shifted weight?")
-                                if self.replan_refusal is None:
-                                    self.replan_refusal = (
-                                        "a slip the model's tensions do not explain is not "
-                                        "re-planned with the model: check the patient, then "
-                                        "plan from where they lie")
-                            if during:     # answered once (the alarm stays raised)
-                                slip_in_stop = True
-                                stop, stop_t0, cmd_prev, v_prev, halt_reason = \
-                                    self._slip_during_stop(stop, stop_t0, halt_reason,
-                                                           slip_reason, enc, joint_history,
-                                                           cmd_prev, v_prev, m, t_start + t, t)
-                            else:
-                                self.supervisor.request_stop(slip_reason)
-                            if self._may_replan() and not during:
-                                # the worker gets ready for the relief during the stop
-                                if self.replan_worker is None:
-                                    self.replan_worker = ReplanWorker()
-                                self.replan_worker.prepare_relief(self.bed)
-                torque = None      # ln(T1/T2) from the roller torques, when measured
-                if enc is not None and enc.tau is not None:
-                    v_meas = joint_history.velocity(VELOCITY_WINDOW)
-                    gd = None if v_meas is None else v_meas[2:4]
-                    torque = torque_log_ratio(enc.tau, gd, self.bed)
-                if stop is None:
-                    # (a relief move is fed forward: :meth:`_start_relief`)
-                    if m is not None and self.mode != "open" and relief != "moving":
-                        e_sat = saturate(p_ref - p_meas)
-                        if J_pq is None:
-                            J_pq = np.linalg.inv(J)     # singular: raises, as it did
-                        if self.mode == "qp":
-                            # no joint corrected faster than it can brake with what the plan
-                            # leaves free of its acceleration
-                            gain = CORRECTION_GAIN * brake_factor(J @ e_sat, CORRECTION_GAIN, dt,
-                                                                  self.brake_acc)
-                            sol = self.qp.solve(J_pq, e_sat, gain, q_ref + corr, enc.q,
-                                                cmd_prev, v_prev, dt, self.box, g0, G)
-                            qp_status, qp_time = sol.status, sol.solve_time_s
-                            correction_step = sol.dq   # on failure: the hold, inside the box
-                            held_window.append(sol.found and self.qp.no_slip_held(sol.dq))
-                            if not sol.found:
-                                faults.append(f"qp {sol.status}: correction held")
-                                problem = {k2: v.tolist() for k2, v in self.qp.problem().items()}
-                                self.failed_qp.append({"t": t, "status": sol.status, "problem": problem})
-                        else:  # thesis: dq = J^-1 sat(e), no limits, no margin
-                            correction_step = CORRECTION_GAIN * (J @ e_sat)
-                    corr = corr + correction_step
-                    q_cmd = q_ref + corr
-                    qd_cmd = qd_ref
-                    # while relieving the margin is known to be at its limit: the move is
-                    # what answers it (the observer, the pose and every other check watch)
-                    reason = self.supervisor.check(
-                        t_start + t, tr.t if tr else None, enc.t if enc else None, cmd_prev,
-                        enc.q if enc else None, None if relief == "moving" else margin_est,
-                        (p_ref - p_meas) if m is not None else None,
-                        edge_distance if m is not None else None,
-                        sum(held_window) / held_window.maxlen)
-                    if not reason and relief == "moving" and \
-                            t - t_plan0 > self.t_ref[-1] + RELIEF_SETTLE_S:
-                        relief = "done"
-                        reason = "holding for the re-plan"
-                    elif reason and relief == "moving":
-                        # the patient sliding on under a push while relieving still ends in
-                        # the re-plan (no second relief); a stop for anything else is final
-                        slip_stop = reason.startswith("tracking error")
-                        relief = "done"
-                    if reason:
-                        halt_reason = slip_reason if reason == "holding for the re-plan" else reason
-                        q0, v0 = self._stop_start(enc, joint_history, cmd_prev, v_prev,
-                                                     t_start + t)
-                        stop = self._stop_for(reason, slip_reason, q0, v0, m)
-                        stop_t0 = t - dt   # this tick is the stop's first step
-                        # the stop's commands are judged (limits, logged rate) from its own
-                        # start, the measured state: the set point's move from the last
-                        # command back onto the measured joints is not a motion of the joints
-                        cmd_prev, v_prev = q0, v0
-                        self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
-                        if isinstance(stop, SlipStop) and stop.relief is not None:
-                            self.progress("the stop turns the joints towards more no-slip "
-                                          "margin first (less tilt, more wrap)")
-                if stop is not None:
-                    if isinstance(stop, SlipStop) and m is not None:
-                        # the relief ends where the measured tension ratio changes sign; not
-                        # when another stop is asked for meanwhile: it is what keeps the
-                        # patient from sliding on during the hold (measured, the operator's
-                        # stop 0.1 s into it ending it: 41.4 mm of slip after 3 s of hold
-                        # at 35 % of the planned friction, against 22.6 mm relieved)
-                        follow = stop.after_measuring(t - stop_t0 - dt, float(m[5]))
-                        if follow is not stop:
-                            stop, stop_t0 = follow, t - dt
-                    q_cmd, qd_cmd = stop.at(t - stop_t0)
-                    if m is not None and t - stop_t0 > stop.duration:
-                        p_held = m[0]
-                replan_note = None
-                if replan_wait is not None and self.replan_worker is not None:
-                    answer = self.replan_worker.poll()
-                    if answer is None and t - replan_wait > REPLAN_TIMEOUT_S:
-                        answer = ReplanRefused(f"no re-plan within {REPLAN_TIMEOUT_S:g} s")
-                    other = self.supervisor.stop_requested
-                    if other is not None and other not in (slip_reason, halt_reason):
-                        # an operator's stop while holding is final: no re-planned motion
-                        answer = ReplanRefused(f"stopped while re-planning: {other}")
-                    if isinstance(answer, ReliefMove):
-                        replan_wait = None
-                        if answer.moves:
-                            # the relief: with the estimated friction from now on
-                            self.patient = dataclasses.replace(self.patient,
-                                                               mu=float(self.mu_for_model))
-                            self._start_relief(answer, cmd_prev)
-                            pf, pt = answer.p[0], answer.p[-1]
-                            self.progress(
-                                f"relief move: inclination {math.degrees(pf[2]):.1f} -> "
-                                f"{math.degrees(pt[2]):.1f} deg, sheet angle "
-                                f"{math.degrees(pf[3]):.1f} -> {math.degrees(pt[3]):.1f} deg")
-                            t_plan0, corr = t, np.zeros(4)
-                            stop, halt_reason, relief = None, None, "moving"
-                            n_total = k + int(round((self.t_ref[-1] + RELIEF_SETTLE_S + 2.0) / dt))
-                        else:          # the next tick asks for the re-plan
-                            self.progress(answer.note)
-                            relief = "done"
-                    elif isinstance(answer, ReplanRefused):
-                        self.replan_refusal = answer.reason
-                        halt_reason = f"{halt_reason}; {answer.one_line()}"
-                        self.progress(answer.one_line())
-                        replan_wait = None
-                        n_total = k     # this tick is the last: the bed stays stopped
-                    elif answer is not None and (why := self._sheet_refusal(answer.doc, cmd_prev)):
-                        self.replan_refusal = why
-                        halt_reason = f"{halt_reason}; re-plan refused: {why}"
-                        self.progress(f"re-plan refused: {why}")
-                        replan_wait = None
-                        n_total = k     # this tick is the last: the bed stays stopped
-                    elif answer is not None:
-                        self.replans.append({"note": answer.note, "goal": answer.goal,
-                                             "factor_of_safety": answer.factor_of_safety,
-                                             "wait_s": t - replan_wait, "solve_s": answer.solve_s,
-                                             "timings": answer.timings, "at_s": t})
-                        self.progress(answer.note)
-                        replan_note = answer.note
-                        self._switch_to(answer, p_held)
-                        mu_cfg = self.patient.mu
-                        t_plan0 = t
-                        # bumpless: the new plan starts at the held command
-                        corr = cmd_prev - self.q_ref[0]
-                        stop, halt_reason, slip_stop, replan_wait = None, None, False, None
-                        n_total = k + self._plan_ticks()
-                v_cmd = (q_cmd - cmd_prev) / dt
-                a_cmd = (v_cmd - v_prev) / dt
-                if self._violates(q_cmd, v_cmd, a_cmd):
-                    violations += 1
-                dev.command(q_cmd, qd_cmd)
-                tick_times.append(time.perf_counter() - c0)
-                tracker_fresh, encoders_fresh = self.supervisor.fresh(
-                    t_start + t, tr.t if tr else None, enc.t if enc else None)
-                # at rest after a stop: a slip's asks for the relief soon, anything else
-                # holds a while (and ends the run or asks for the re-plan)
-                held_for = (HELD_BEFORE_RELIEF_S if relief == "none" and slip_stop
-                            and self._may_replan() else HELD_AFTER_STOP_S)
-                held_out = (stop is not None and t - stop_t0 > stop.duration + held_for
-                            and replan_wait is None)
-                stop_ends_run = held_out and not (slip_stop and self._may_replan()
-                                                  and p_held is not None and enc is not None)
-                rec = {"t": round(t, 6), "wall": time.time(),
-                       "p_meas": None if m is None else m[0].tolist(),
-                       "alpha_est": None if m is None else float(m[0][3]),
-                       "p_ref": p_ref.tolist(), "q_ref": q_ref.tolist(), "q_cmd": q_cmd.tolist(),
-                       "q_meas": None if enc is None else enc.q.tolist(),
-                       # whether the readings are of this tick (the supervisor's timeouts):
-                       # after a controller fault a serial bed repeats its last good joints
-                       "q_meas_fresh": encoders_fresh,
-                       "p_meas_fresh": m is not None and tracker_fresh,
-                       "correction": corr.tolist(), "qp": qp_status, "qp_time_ms": 1e3 * qp_time,
-                       "margin_est": margin_est,
-                       "slip_est_mm": None if slip_est is None else 1e3 * slip_est.slip_m,
-                       "slip_sigma_mm": None if slip_est is None else 1e3 * slip_est.sigma_m,
-                       "slip_detected": self.slip_detected_at is not None,
-                       "slip_explained": self.slip_explained,
-                       "friction_needed": None if slip_est is None else slip_est.ratio,
-                       "log_ratio_model": None if m is None else float(m[5]),
-                       "log_ratio_torque": None if torque is None else torque.log_ratio,
-                       "log_ratio_torque_unc": None if torque is None else torque.uncertainty,
-                       "log_ratio_torque_sigma": None if torque is None else torque.sigma,
-                       "margin_torque": None if torque is None or m is None else
-                       float(no_slip_margin_of(m[0][3], torque.log_ratio, mu_cfg)),
-                       "state": (f"holding ({'relief' if self.awaiting == 'relief' else 're-planning'})"
-                                 if replan_wait is not None else
-                                 "stopping" if stop is not None else
-                                 "relieving" if relief == "moving" else "tracking"),
-                       "halt_reason": halt_reason, "faults": faults}
-                if replan_note is not None:
-                    rec["replan"] = replan_note
-                if k >= n_total or stop_ends_run:   # the run's own last record: a log
-                    rec["run_ended"] = True   # without one was cut (killed, the power lost)
-                if k == 1:    # who and what this run is (cradle calibrate-mu groups by it)
-                    rec["run"] = {"patient_fingerprint": fingerprint(self.patient, self.bed),
-                                  "patient_id": self.doc.get("patient_id"),
-                                  "mu_configured": self.patient.mu,
-                                  "plan_sha256": self.doc.get("sha256"),
-                                  "end_flagged": True}   # its last record says run_ended
-                p_true = getattr(dev, "p_true", None)
-                if p_true is not None:
-                    rec["p_true"] = np.asarray(p_true).tolist()
-                    rec["slip_total"] = float(getattr(dev, "slip_total", 0.0))
-                    rec["margin_true"] = float(getattr(dev, "margin_true", float("nan")))
-                    if hasattr(dev, "log_ratio_true"):
-                        rec["log_ratio_true"] = float(dev.log_ratio_true)
-                log.append(rec)
-                if recorder:
-                    recorder.append(rec)
-                    if recorder.error and not self.supervisor.stop_requested:
-                        # the run is not continued unrecorded: a controlled stop, now
-                        self.supervisor.request_stop(f"flight recorder: {recorder.error}")
-                        self.progress(f"flight recorder: {recorder.error}; stopping the bed")
-                cmd_prev, v_prev = q_cmd, v_cmd
-                if time.perf_counter() - last_progress > 2.0:
-                    last_progress = time.perf_counter()
-                    self.progress(f"t = {t:5.2f} s of {n_total * dt:.2f} s")
-                if held_out:
-                    if stop_ends_run:
-                        break
-                    if self.replan_worker is None:
-                        self.replan_worker = ReplanWorker()
-                    held = (self.doc, as_tuple4(p_held), as_tuple4(enc.q - offset0),
-                            float(self.mu_for_model), self.mu_estimate)
-                    if relief == "none":
-                        # held after a slip: first where to move so that the estimated
-                        # friction holds with the plan's factor of safety (less tilt, more
-                        # wrap), worked out beside the loop, holding meanwhile
-                        relief, self.awaiting = "asked", "relief"
-                        self.replan_worker.submit(ReliefRequest(*held))
-                        self.progress("holding; working out the relief move")
-                    else:
-                        # then the re-plan of the rest, beside the loop, holding meanwhile
-                        self.awaiting = "re-plan"
-                        self.replan_worker.submit(ReplanRequest(*held))
-                        self.progress(f"holding; re-planning the rest of the "
-                                      f"{self.doc['task']['kind']} with mu = {self.mu_for_model:.3f}")
-                    replan_wait = t
-                    n_total = k + int(round((REPLAN_TIMEOUT_S + 1.0) / dt))
-        finally:
-            dev.hold()
-            if recorder:
-                recorder.close()
-            if self.replan_worker is not None and self._own_worker:
-                self.replan_worker.close()
-        wall = time.perf_counter() - wall0
-        plant = getattr(dev, "plant_time_s", None)
-        plant_s = None if plant is None or plant0 is None else float(plant) - float(plant0)
-        return ExecutionResult(self._summary(log, tick_times, violations, halt_reason, wall,
-                                             plant_s), log)
+        r = _RunState(
+            t_start=t_start, beta=beta, corr=corr,
+            offset0=corr.copy(),    # the encoders' frame minus the plan's (gamma from the start)
+            cmd_prev=q_meas0.copy(), v_prev=np.zeros(4), n_total=self._plan_ticks(),
+            # the encoders' readings: the joints at a tracker record's time (as far back as
+            # the supervisor lets a record be old) and the measured velocity
+            joint_history=JointHistory(history_length(self.supervisor.cfg.tracker_timeout_s, dt)),
+            tracker_watch=TrackerFollowWatch(),   # a tracker that no longer follows the body
+            recorder=FlightRecorder(self.log_path) if self.log_path else None,
+            last_progress=wall0, mu_cfg=self.patient.mu,
+            # the last second's ticks: whether the QP's no-slip row held the correction back
+            held_window=deque(maxlen=max(1, int(round(1.0 / dt)))))
+        r.joint_history.add(enc.t, q_meas0)
+        return r
+
+    def _step(self, r: _RunState) -> bool:
+        """Tick ``r.k`` of the run: wait for its time, measure, watch for slip, track (or
+        stop), take the re-planning process's answer, command, record; after a stop's hold
+        end the run (returns True) or ask for the relief or the re-plan."""
+        dev, dt = self.device, self.dt
+        t = r.k * dt
+        if r.replan_wait is not None and getattr(dev, "p_true", None) is not None:
+            # a simulated bed waits as long as the re-plan really takes (wall time),
+            # so the log holds the honest hold
+            time.sleep(max(0.0, dt - (time.perf_counter() - r.c0)))
+        dev.wait_until(r.t_start + t)
+        late = dev.now() - (r.t_start + t)
+        if late > dt:   # held up (a tick missed): delay the plan rather than
+            r.t_start += late   # replay the missed ticks back to back
+        if self.tick_hook is not None:
+            self.tick_hook(self, t)
+        r.c0 = time.perf_counter()
+        k = _TickValues(*self.measure(r.beta))
+        if k.enc is not None:
+            r.joint_history.add(k.enc.t, k.enc.q)
+        k.p_ref, k.q_ref, k.qd_ref = self.reference(t - r.t_plan0)
+        dev_faults = getattr(dev, "faults", None)   # a serial bed's port faults,
+        if dev_faults is not None and len(dev_faults) > r.n_dev_faults:   # the sim's
+            k.faults += [str(f) for f in dev_faults[r.n_dev_faults:]]
+            r.n_dev_faults = len(dev_faults)
+            reason = getattr(dev, "fault_reason", None)
+            if reason and not self.supervisor.stop_requested:   # a device fault stops
+                self.supervisor.request_stop(reason)
+        if late > dt:
+            k.faults.append(f"tick {1e3 * late:.0f} ms late: the plan delayed by as much")
+        if k.tr is None or k.enc is None:
+            k.faults.append("no tracker data" if k.tr is None else "no encoder data")
+        if k.m is not None:
+            self._watch(r, k, t)
+        if k.enc is not None and k.enc.tau is not None:   # ln(T1/T2) from the roller torques
+            v_meas = r.joint_history.velocity(VELOCITY_WINDOW)
+            gd = None if v_meas is None else v_meas[2:4]
+            k.torque = torque_log_ratio(k.enc.tau, gd, self.bed)
+        if r.stop is None:
+            self._track(r, k, t)
+        if r.stop is not None:
+            self._follow_stop(r, k, t)
+        if r.replan_wait is not None and self.replan_worker is not None:
+            self._take_answer(r, k, t)
+        v_cmd = (k.q_cmd - r.cmd_prev) / dt
+        a_cmd = (v_cmd - r.v_prev) / dt
+        if self._violates(k.q_cmd, v_cmd, a_cmd):
+            r.violations += 1
+        dev.command(k.q_cmd, k.qd_cmd)
+        r.tick_times.append(time.perf_counter() - r.c0)
+        # at rest after a stop: a slip's asks for the relief soon, anything else
+        # holds a while (and ends the run or asks for the re-plan)
+        held_for = (HELD_BEFORE_RELIEF_S if r.relief == "none" and r.slip_stop
+                    and self._may_replan() else HELD_AFTER_STOP_S)
+        held_out = (r.stop is not None and t - r.stop_t0 > r.stop.duration + held_for
+                    and r.replan_wait is None)
+        stop_ends_run = held_out and not (r.slip_stop and self._may_replan()
+                                          and r.p_held is not None and k.enc is not None)
+        self._record(r, k, t, stop_ends_run)
+        r.cmd_prev, r.v_prev = k.q_cmd, v_cmd
+        if time.perf_counter() - r.last_progress > 2.0:
+            r.last_progress = time.perf_counter()
+            self.progress(f"t = {t:5.2f} s of {r.n_total * dt:.2f} s")
+        if held_out:
+            if stop_ends_run:
+                return True
+            self._ask_worker(r, k, t)
+        return False
+
+    def _watch(self, r: _RunState, k: _TickValues, t: float) -> None:
+        """With this tick's measurement: the estimated margin (the configured friction, no
+        factor of safety), the model's need while held, ``dp/dq``, the tracker watch (a
+        tracker that does not follow the body stops the run) and the slip observer; a
+        detected slip is a controlled stop (:meth:`_slip_detected`)."""
+        p_meas, r.beta, J, _, _, log_ratio, _ = k.m
+        # judged with the configured mu (no factor of safety)
+        r.margin_est = float(no_slip_margin_of(p_meas[3], log_ratio, r.mu_cfg))
+        if self.observer is not None and self.observer.detected_at is None \
+                and r.stop is None:     # held by the sheet, as far as known
+            self._model_need_held = max(
+                self._model_need_held,
+                float(friction_needed(float(p_meas[3]), float(log_ratio))))
+        try:          # dp/dq: the QP's and the tracker watch's
+            k.J_pq = np.linalg.inv(J)
+        except np.linalg.LinAlgError:
+            k.J_pq = None
+        frozen = None if k.J_pq is None else r.tracker_watch.update(
+            k.tr, r.joint_history.at(k.tr.t), k.J_pq)
+        if frozen and not self.supervisor.stop_requested:
+            self.supervisor.request_stop(frozen)
+        # a tracker found not following the body reads no slip for the rest of
+        # the run (found in session 24: the long slide test's window still held
+        # the frozen reading's drift once the stop had slowed the joints, and
+        # took it for a slip during the stop)
+        r.tracker_lying = r.tracker_lying or bool(frozen)
+        if self.observer is not None and not r.tracker_lying:
+            # the joints of the tracker record's own time (it is older than
+            # this tick's encoders by the tracker's latency)
+            k.slip_est = self.observer.update(t - r.t_plan0, p_meas,
+                                              r.joint_history.at(k.tr.t), sample_t=k.tr.t)
+            # (not while the tracker's reading stands still as the joints
+            # move the body: a tracker off the chest reads as slip)
+            # (during a stop for something else too: found by a hostile test,
+            # an operator's stop just before the onset let the sheet slide 32-46
+            # mm unseen, the log reading no slip, at half the planned friction)
+            if k.slip_est.detected and not r.slip_stop and not r.slip_in_stop \
+                    and not isinstance(r.stop, SlipStop) \
+                    and not r.tracker_watch.doubtful:
+                self._slip_detected(r, k, t)
+
+    def _slip_detected(self, r: _RunState, k: _TickValues, t: float) -> None:
+        """The observer's alarm at tick time ``t``: the onset's friction estimated (when the
+        model's tensions explain it), the reason named, and the stop asked for (or the stop
+        under way for another reason turned towards margin, :meth:`_slip_during_stop`); the
+        re-planning process gets ready for the relief."""
+        slip_est = k.slip_est
+        during = r.stop is not None    # a stop for another reason
+        explained = self.observer.onset_explained is not False
+        mu_model = friction_for_the_model(slip_est.mu_low, self._model_need_held)
+        if self.slip_detected_at is None:
+            self.slip_detected_at = t
+            self.slip_explained = explained
+            if explained:
+                self.mu_estimate = slip_est.mu_low
+                self.mu_for_model = mu_model
+        elif explained and self.mu_for_model is not None:
+            self.mu_for_model = min(self.mu_for_model, mu_model)
+        r.slip_stop = not during    # (then no relief move nor re-plan)
+        r.mu_cfg = min(r.mu_cfg, mu_model)   # the margin judged with it
+        # what alarmed: the residual, or the raw slip's step within 30 ms
+        # (the fit may have absorbed the slip: the residual read 0.1 mm
+        # at a 10.6 mm step)
+        seen_mm = 1e3 * max(abs(slip_est.slip_m), self.observer.raw_step,
+                            self.observer.step)
+        if explained:
+            r.slip_reason = (
+                f"slip detected: {seen_mm:.1f} mm "
+                f"(friction estimated at the onset: mu = "
+                f"{slip_est.mu_low:.3f}, configured {self.patient.mu:g}"
+                + (f"; the model's tensions needed {mu_model:.3f} there"
+                   if mu_model < slip_est.mu_low else "") + ")")
+        else:
+            # the model's direction of more margin is not to be trusted
+            # under what it does not know: the plain stop, no re-plan
+            r.slip_reason = (
+                f"slip detected: {seen_mm:.1f} mm, not "
+                f"explained by the model's tensions "
+                f"({self.observer.unexplained_text()}): a push or a "
+                f"shifted weight?")
+            if self.replan_refusal is None:
+                self.replan_refusal = (
+                    "a slip the model's tensions do not explain is not "
+                    "re-planned with the model: check the patient, then "
+                    "plan from where they lie")
+        if during:     # answered once (the alarm stays raised)
+            r.slip_in_stop = True
+            r.stop, r.stop_t0, r.cmd_prev, r.v_prev, r.halt_reason = \
+                self._slip_during_stop(r.stop, r.stop_t0, r.halt_reason,
+                                       r.slip_reason, k.enc, r.joint_history,
+                                       r.cmd_prev, r.v_prev, k.m, r.t_start + t, t)
+        else:
+            self.supervisor.request_stop(r.slip_reason)
+        if self._may_replan() and not during:
+            # the worker gets ready for the relief during the stop
+            if self.replan_worker is None:
+                self.replan_worker = ReplanWorker()
+            self.replan_worker.prepare_relief(self.bed)
+
+    def _track(self, r: _RunState, k: _TickValues, t: float) -> None:
+        """Not stopping: the command is the plan plus the correction (the tick QP's
+        increment, or the thesis's inverse Jacobian; none fed forward, nor while relieving:
+        :meth:`_start_relief`), then the supervisor's checks; a reason to stop starts the
+        controlled stop (or, at a relief's end, the hold for the re-plan) from the measured
+        joints."""
+        dt = self.dt
+        m, enc = k.m, k.enc
+        correction_step = np.zeros(4)
+        if m is not None and self.mode != "open" and r.relief != "moving":
+            p_meas, _, J, g0, G, _, _ = m
+            e_sat = saturate(k.p_ref - p_meas)
+            if k.J_pq is None:
+                k.J_pq = np.linalg.inv(J)     # singular: raises, as it did
+            if self.mode == "qp":
+                # no joint corrected faster than it can brake with what the plan
+                # leaves free of its acceleration
+                gain = CORRECTION_GAIN * brake_factor(J @ e_sat, CORRECTION_GAIN, dt,
+                                                      self.brake_acc)
+                sol = self.qp.solve(k.J_pq, e_sat, gain, k.q_ref + r.corr, enc.q,
+                                    r.cmd_prev, r.v_prev, dt, self.box, g0, G)
+                k.qp_status, k.qp_time = sol.status, sol.solve_time_s
+                correction_step = sol.dq   # on failure: the hold, inside the box
+                r.held_window.append(sol.found and self.qp.no_slip_held(sol.dq))
+                if not sol.found:
+                    k.faults.append(f"qp {sol.status}: correction held")
+                    problem = {k2: v.tolist() for k2, v in self.qp.problem().items()}
+                    self.failed_qp.append({"t": t, "status": sol.status, "problem": problem})
+            else:  # thesis: dq = J^-1 sat(e), no limits, no margin
+                correction_step = CORRECTION_GAIN * (J @ e_sat)
+        r.corr = r.corr + correction_step
+        k.q_cmd = k.q_ref + r.corr
+        k.qd_cmd = k.qd_ref
+        # while relieving the margin is known to be at its limit: the move is
+        # what answers it (the observer, the pose and every other check watch)
+        reason = self.supervisor.check(
+            r.t_start + t, k.tr.t if k.tr else None, enc.t if enc else None, r.cmd_prev,
+            enc.q if enc else None, None if r.relief == "moving" else r.margin_est,
+            (k.p_ref - m[0]) if m is not None else None,
+            m[6] if m is not None else None,
+            sum(r.held_window) / r.held_window.maxlen)
+        if not reason and r.relief == "moving" and \
+                t - r.t_plan0 > self.t_ref[-1] + RELIEF_SETTLE_S:
+            r.relief = "done"
+            reason = "holding for the re-plan"
+        elif reason and r.relief == "moving":
+            # the patient sliding on under a push while relieving still ends in
+            # the re-plan (no second relief); a stop for anything else is final
+            r.slip_stop = reason.startswith("tracking error")
+            r.relief = "done"
+        if reason:
+            r.halt_reason = r.slip_reason if reason == "holding for the re-plan" else reason
+            q0, v0 = self._stop_start(enc, r.joint_history, r.cmd_prev, r.v_prev,
+                                      r.t_start + t)
+            r.stop = self._stop_for(reason, r.slip_reason, q0, v0, m)
+            r.stop_t0 = t - dt   # this tick is the stop's first step
+            # the stop's commands are judged (limits, logged rate) from its own
+            # start, the measured state: the set point's move from the last
+            # command back onto the measured joints is not a motion of the joints
+            r.cmd_prev, r.v_prev = q0, v0
+            self.progress(f"controlled stop at t = {t:.2f} s: {reason}")
+            if isinstance(r.stop, SlipStop) and r.stop.relief is not None:
+                self.progress("the stop turns the joints towards more no-slip "
+                              "margin first (less tilt, more wrap)")
+
+    def _follow_stop(self, r: _RunState, k: _TickValues, t: float) -> None:
+        """Stopping: the stop's command at its own time; the slip's stop towards margin
+        ends its turn where the measured tension ratio changes sign; at rest, the measured
+        pose is the held one."""
+        dt = self.dt
+        if isinstance(r.stop, SlipStop) and k.m is not None:
+            # the relief ends where the measured tension ratio changes sign; not
+            # when another stop is asked for meanwhile: it is what keeps the
+            # patient from sliding on during the hold (measured, the operator's
+            # stop 0.1 s into it ending it: 41.4 mm of slip after 3 s of hold
+            # at 35 % of the planned friction, against 22.6 mm relieved)
+            follow = r.stop.after_measuring(t - r.stop_t0 - dt, float(k.m[5]))
+            if follow is not r.stop:
+                r.stop, r.stop_t0 = follow, t - dt
+        k.q_cmd, k.qd_cmd = r.stop.at(t - r.stop_t0)
+        if k.m is not None and t - r.stop_t0 > r.stop.duration:
+            r.p_held = k.m[0]
+
+    def _take_answer(self, r: _RunState, k: _TickValues, t: float) -> None:
+        """Holding for the re-planning process: its answer, if there is one (a relief
+        move to start, a refusal that leaves the bed stopped, or a re-planned motion to
+        switch to without a jump in the command); no answer within
+        :data:`REPLAN_TIMEOUT_S`, or an operator's stop meanwhile, is a refusal."""
+        dt = self.dt
+        answer = self.replan_worker.poll()
+        if answer is None and t - r.replan_wait > REPLAN_TIMEOUT_S:
+            answer = ReplanRefused(f"no re-plan within {REPLAN_TIMEOUT_S:g} s")
+        other = self.supervisor.stop_requested
+        if other is not None and other not in (r.slip_reason, r.halt_reason):
+            # an operator's stop while holding is final: no re-planned motion
+            answer = ReplanRefused(f"stopped while re-planning: {other}")
+        if isinstance(answer, ReliefMove):
+            r.replan_wait = None
+            if answer.moves:
+                # the relief: with the estimated friction from now on
+                self.patient = dataclasses.replace(self.patient,
+                                                   mu=float(self.mu_for_model))
+                self._start_relief(answer, r.cmd_prev)
+                pf, pt = answer.p[0], answer.p[-1]
+                self.progress(
+                    f"relief move: inclination {math.degrees(pf[2]):.1f} -> "
+                    f"{math.degrees(pt[2]):.1f} deg, sheet angle "
+                    f"{math.degrees(pf[3]):.1f} -> {math.degrees(pt[3]):.1f} deg")
+                r.t_plan0, r.corr = t, np.zeros(4)
+                r.stop, r.halt_reason, r.relief = None, None, "moving"
+                r.n_total = r.k + int(round((self.t_ref[-1] + RELIEF_SETTLE_S + 2.0) / dt))
+            else:          # the next tick asks for the re-plan
+                self.progress(answer.note)
+                r.relief = "done"
+        elif isinstance(answer, ReplanRefused):
+            self._refuse_replan(r, answer.reason, answer.one_line())
+        elif answer is not None and (why := self._sheet_refusal(answer.doc, r.cmd_prev)):
+            self._refuse_replan(r, why, f"re-plan refused: {why}")
+        elif answer is not None:
+            self.replans.append({"note": answer.note, "goal": answer.goal,
+                                 "factor_of_safety": answer.factor_of_safety,
+                                 "wait_s": t - r.replan_wait, "solve_s": answer.solve_s,
+                                 "timings": answer.timings, "at_s": t})
+            self.progress(answer.note)
+            k.replan_note = answer.note
+            self._switch_to(answer, r.p_held)
+            r.mu_cfg = self.patient.mu
+            r.t_plan0 = t
+            # bumpless: the new plan starts at the held command
+            r.corr = r.cmd_prev - self.q_ref[0]
+            r.stop, r.halt_reason, r.slip_stop, r.replan_wait = None, None, False, None
+            r.n_total = r.k + self._plan_ticks()
+
+    def _refuse_replan(self, r: _RunState, reason: str, said: str) -> None:
+        """No re-planned motion (``reason``, said as ``said``): this tick is the run's last,
+        the bed stays stopped."""
+        self.replan_refusal = reason
+        r.halt_reason = f"{r.halt_reason}; {said}"
+        self.progress(said)
+        r.replan_wait = None
+        r.n_total = r.k     # this tick is the last: the bed stays stopped
+
+    def _ask_worker(self, r: _RunState, k: _TickValues, t: float) -> None:
+        """Held at rest after a slip's stop: ask the re-planning process for the relief
+        move, or (after it) for the re-plan of the rest, and hold meanwhile."""
+        if self.replan_worker is None:
+            self.replan_worker = ReplanWorker()
+        held = (self.doc, as_tuple4(r.p_held), as_tuple4(k.enc.q - r.offset0),
+                float(self.mu_for_model), self.mu_estimate)
+        if r.relief == "none":
+            # held after a slip: first where to move so that the estimated
+            # friction holds with the plan's factor of safety (less tilt, more
+            # wrap), worked out beside the loop, holding meanwhile
+            r.relief, self.awaiting = "asked", "relief"
+            self.replan_worker.submit(ReliefRequest(*held))
+            self.progress("holding; working out the relief move")
+        else:
+            # then the re-plan of the rest, beside the loop, holding meanwhile
+            self.awaiting = "re-plan"
+            self.replan_worker.submit(ReplanRequest(*held))
+            self.progress(f"holding; re-planning the rest of the "
+                          f"{self.doc['task']['kind']} with mu = {self.mu_for_model:.3f}")
+        r.replan_wait = t
+        r.n_total = r.k + int(round((REPLAN_TIMEOUT_S + 1.0) / self.dt))
+
+    def _record(self, r: _RunState, k: _TickValues, t: float, stop_ends_run: bool) -> None:
+        """The tick's record in the run's log and the flight recorder (a recorder that
+        cannot write stops the bed: the run is not continued unrecorded)."""
+        dev, m, enc, torque, slip_est = self.device, k.m, k.enc, k.torque, k.slip_est
+        tracker_fresh, encoders_fresh = self.supervisor.fresh(
+            r.t_start + t, k.tr.t if k.tr else None, enc.t if enc else None)
+        rec = {"t": round(t, 6), "wall": time.time(),
+               "p_meas": None if m is None else m[0].tolist(),
+               "alpha_est": None if m is None else float(m[0][3]),
+               "p_ref": k.p_ref.tolist(), "q_ref": k.q_ref.tolist(), "q_cmd": k.q_cmd.tolist(),
+               "q_meas": None if enc is None else enc.q.tolist(),
+               # whether the readings are of this tick (the supervisor's timeouts):
+               # after a controller fault a serial bed repeats its last good joints
+               "q_meas_fresh": encoders_fresh,
+               "p_meas_fresh": m is not None and tracker_fresh,
+               "correction": r.corr.tolist(), "qp": k.qp_status, "qp_time_ms": 1e3 * k.qp_time,
+               "margin_est": r.margin_est,
+               "slip_est_mm": None if slip_est is None else 1e3 * slip_est.slip_m,
+               "slip_sigma_mm": None if slip_est is None else 1e3 * slip_est.sigma_m,
+               "slip_detected": self.slip_detected_at is not None,
+               "slip_explained": self.slip_explained,
+               "friction_needed": None if slip_est is None else slip_est.ratio,
+               "log_ratio_model": None if m is None else float(m[5]),
+               "log_ratio_torque": None if torque is None else torque.log_ratio,
+               "log_ratio_torque_unc": None if torque is None else torque.uncertainty,
+               "log_ratio_torque_sigma": None if torque is None else torque.sigma,
+               "margin_torque": None if torque is None or m is None else
+               float(no_slip_margin_of(m[0][3], torque.log_ratio, r.mu_cfg)),
+               "state": (f"holding ({'relief' if self.awaiting == 'relief' else 're-planning'})"
+                         if r.replan_wait is not None else
+                         "stopping" if r.stop is not None else
+                         "relieving" if r.relief == "moving" else "tracking"),
+               "halt_reason": r.halt_reason, "faults": k.faults}
+        if k.replan_note is not None:
+            rec["replan"] = k.replan_note
+        if r.k >= r.n_total or stop_ends_run:   # the run's own last record: a log
+            rec["run_ended"] = True   # without one was cut (killed, the power lost)
+        if r.k == 1:    # who and what this run is (cradle calibrate-mu groups by it)
+            rec["run"] = {"patient_fingerprint": fingerprint(self.patient, self.bed),
+                          "patient_id": self.doc.get("patient_id"),
+                          "mu_configured": self.patient.mu,
+                          "plan_sha256": self.doc.get("sha256"),
+                          "end_flagged": True}   # its last record says run_ended
+        p_true = getattr(dev, "p_true", None)
+        if p_true is not None:
+            rec["p_true"] = np.asarray(p_true).tolist()
+            rec["slip_total"] = float(getattr(dev, "slip_total", 0.0))
+            rec["margin_true"] = float(getattr(dev, "margin_true", float("nan")))
+            if hasattr(dev, "log_ratio_true"):
+                rec["log_ratio_true"] = float(dev.log_ratio_true)
+        r.log.append(rec)
+        if r.recorder:
+            r.recorder.append(rec)
+            if r.recorder.error and not self.supervisor.stop_requested:
+                # the run is not continued unrecorded: a controlled stop, now
+                self.supervisor.request_stop(f"flight recorder: {r.recorder.error}")
+                self.progress(f"flight recorder: {r.recorder.error}; stopping the bed")
 
     def _stop_for(self, reason: str, slip_reason: str | None, q0: np.ndarray, v0: np.ndarray,
                   m) -> ControlledStop | SlipStop:
