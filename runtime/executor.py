@@ -27,6 +27,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -159,11 +160,13 @@ class _TickValues:
     tr: object
     enc: object
     m: tuple | None
-    p_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
-    q_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
-    qd_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
-    q_cmd: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
-    qd_cmd: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4))
+    # (set by every tick before they are read: the reference first, the command by the
+    # tracking or the stop)
+    p_ref: Any = None
+    q_ref: Any = None
+    qd_ref: Any = None
+    q_cmd: Any = None
+    qd_cmd: Any = None
     J_pq: np.ndarray | None = None
     slip_est: object = None
     torque: object = None
