@@ -408,6 +408,9 @@ class Executor:
         if self.mass_measured is not None:
             self.progress(f"the sheet's tensions at rest weigh the patient at about "
                           f"{self.mass_measured:.0f} kg (the plan: {self.patient.mass:.0f} kg)")
+        elif enc.tau is not None:     # (a sensor that reads no load on a side: said)
+            self.progress("the roller torques could not weigh the patient (a side reads no "
+                          "clear load)")
         observe = self.observer.observe if self.observer is not None else \
             cached_observation(self.bed)
         found = check_at_rest(self.model, self._tick, observe, self.p_ref, self.patient,

@@ -117,7 +117,8 @@ class MassOffThePlan(PlanRefused):
             f"the sheet's tensions at rest weigh the patient at about {measured_kg:.0f} kg "
             f"(the roller motors' torques, +-10 %), but the plan is for {entered_kg:.0f} kg")
         self.hint = ("check that the configured patient is the one on the bed and their "
-                     "weight (kilograms, not pounds), then plan again")
+                     "weight (kilograms, not pounds), and that the sheet carries them (clear "
+                     "of the mattress), then plan again")
 
     def details(self) -> dict:
         return {"measured_kg": self.measured_kg, "entered_kg": self.entered_kg}
