@@ -44,7 +44,13 @@ recorded and solved again in sequence, warm-started as in the loop; session 9): 
 ``adaptive_rho_interval`` 10, and the variables scaled by the box and the rows normalised
 by hand, all took as long or longer at the 99th percentile (232-860 us); ``eps`` 1e-5 took
 fewer iterations (175 at p99) but no less time at p99 (232 us) and moved the answer by 1 %.
-So OSQP alone takes about 0.2 ms of a hard tick here.
+So OSQP alone takes about 0.2 ms of a hard tick here. Session 26, the 1734 problems of two
+demo runs (seeds 0 and 1) solved again in sequence: as set 50 iterations median, 250 at
+p99, 46 / 222 us; posed in whitened variables (``P = L L^T``, ``z = L^T x``: the objective a
+plain distance, the box's rows then dense) 50 / 925 iterations, 43 / 692 us, and as long
+or longer without OSQP's scaling, with ``check_termination`` 5 or ``adaptive_rho_interval``
+25. So issue 11's 0.2 ms at the 99th percentile for the whole tick is out of reach with
+OSQP on this problem: its own 99th percentile is above it.
 
 OSQP's Ctrl-C listener (compiled into the wheel, no run-time setting) replaces the process's
 SIGINT handler during each ``solve`` and restores it afterwards: a SIGINT that arrives
