@@ -130,9 +130,11 @@ def _execute(args, operator) -> int:
         args.tracker, args.motors = ports(args, cfg)
         from planner.planfile import plan_objects
 
-        from .commissioning import audit, confirm, serial_log_path
+        from .commissioning import audit, confirm, roller_home, serial_log_path
         from .replan import compile_ahead
 
+        # the rollers' zero (a record that is not one: exit 2 before the question)
+        home = roller_home(cfg)
         compile_ahead(plan_objects(doc)[1], None if args.json else progress)  # before asking
         _refuse_if_stopped(operator)     # a stop asked for meanwhile: no question, no motion
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
@@ -144,7 +146,7 @@ def _execute(args, operator) -> int:
         logger.debug("serial execution of %s on %s / %s, log %s", args.plan, args.tracker,
                    args.motors, log)
         try:
-            result = _run_serial(doc, args, operator, log, patient, cfg)
+            result = _run_serial(doc, args, operator, log, patient, cfg, home)
         except CradleError as exc:
             audit(cfg, args.plan, "refused" if exc.exit_code == 4 else "error",
                   exc.one_line(), log)
@@ -170,8 +172,7 @@ def _refuse_if_stopped(operator) -> None:
         raise StoppedBeforeTheMotion(f"{operator.reason} before the motion: nothing moved")
 
 
-def _run_serial(doc, args, operator, log, patient, cfg):
-    from .commissioning import roller_home
+def _run_serial(doc, args, operator, log, patient, cfg, home=None):
     from .serial_bed import execute_on_serial
 
     return execute_on_serial(doc, args.tracker, args.motors,
@@ -179,7 +180,7 @@ def _run_serial(doc, args, operator, log, patient, cfg):
                              tick_hook=operator.tick_hook,
                              patient=patient[0] if patient else None,
                              supervisor=cfg.supervisor, tracker_mount=cfg.tracker.mount,
-                             roller_home=roller_home(cfg),
+                             roller_home=home,
                              calibration=cfg.tracker.calibration,
                              full_scale_in=cfg.tracker.full_scale_in,
                              tracker_latency_s=cfg.tracker.latency_s,
@@ -600,6 +601,9 @@ def cmd_schedule(args) -> int:
         if args.time_scale is not None and args.time_scale != 1.0:
             raise ParameterError("--time-scale", args.time_scale, "the serial bed runs in real "
                                  "time: leave it out")
+        from .commissioning import roller_home
+
+        home = roller_home(cfg)     # a record that is not one: exit 2 before the question
         confirm_text(f"about to run the schedule {args.schedule} on the serial bed: "
                      f"{schedule_summary_text(schedule)}", args)
         import time
@@ -608,11 +612,9 @@ def cmd_schedule(args) -> int:
                                                   f"{time.strftime('%Y%m%d-%H%M%S')}")
         from planner.params import Patient
 
-        from .commissioning import roller_home
-
         session = SerialSession(tracker, motors, cfg.tracker.mount or (0.0, (patient or Patient()).b),
                                 supervisor=cfg.supervisor, progress=say,
-                                roller_home=roller_home(cfg),
+                                roller_home=home,
                                 calibration=cfg.tracker.calibration,
                                 full_scale_in=cfg.tracker.full_scale_in,
                                 tracker_latency_s=cfg.tracker.latency_s, **cfg.serial.bed_kwargs())

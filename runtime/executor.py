@@ -394,7 +394,10 @@ class Executor:
         return None
 
     def _check_weight(self, tr, enc, m) -> WeightCheck:
-        """Where the patient's weight lies, from the sheet's tensions at rest, and the factor
+        """How much the patient weighs, where the bed measures the roller torques
+        (:func:`runtime.weight_check.check_mass`: raises
+        :class:`~runtime.weight_check.MassOffThePlan` beyond 1.5 times the plan's either
+        way), and where the weight lies, from the sheet's tensions at rest, with the factor
         of safety the plan keeps with it (:mod:`runtime.weight_check`: raises
         :class:`~runtime.weight_check.WeightOffThePlan` below the least a plan that moves a
         patient needs): the geometry's ``ln(T1/T2)`` at the first measurement against the

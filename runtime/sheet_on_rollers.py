@@ -68,13 +68,12 @@ _FUNCTIONS: dict = {}
 
 def _sheet_function(bed, n: int) -> ca.Function:
     """:func:`planner.model.kinematics.sheet_on_rollers` over ``n`` samples (``q`` (4, n),
-    ``beta1`` (1, n), ``alpha`` (1, n) -> (2, n) [rad]), built once per bed and size."""
-    key = (bed, n)
-    if key not in _FUNCTIONS:
+    ``beta1`` (1, n), ``alpha`` (1, n) -> (2, n) [rad]), built once per bed."""
+    if bed not in _FUNCTIONS:
         q, b, a = ca.SX.sym("q", 4), ca.SX.sym("beta1"), ca.SX.sym("alpha")
-        fn = ca.Function("sheet_on_rollers", [q, b, a], [kin.sheet_on_rollers(q, b, a, bed)])
-        _FUNCTIONS[key] = fn.map(n)
-    return _FUNCTIONS[key]
+        _FUNCTIONS[bed] = ca.Function("sheet_on_rollers", [q, b, a],
+                                      [kin.sheet_on_rollers(q, b, a, bed)])
+    return _FUNCTIONS[bed].map(n)
 
 
 def sheet_on_rollers_over_plan(doc: dict, model, patient, q_now, roller_home) -> dict:

@@ -659,3 +659,18 @@ def test_execute_judges_the_sheet_on_the_rollers_from_home(emulator, config, tur
         d = json.loads(err)
         assert "roller 1 holds 0.93 turns" in d["error"] and "cradle home" in d["error"]
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
+def test_a_broken_homing_record_refuses_execute_before_the_question(emulator, config,
+                                                                    turn_plan_file, tmp_path):
+    """A homing.json that is not a record: ``cradle execute`` on the serial bed is refused
+    (exit 2, one line naming the file) before it asks, audits a start or enables a drive
+    (it was read only once the run had begun, after the audit's "started")."""
+    _write_homing(tmp_path, [0.0, 0.0])
+    (tmp_path / "logs" / "homing.json").write_text("[1, 2]")
+    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+                                 *ports(emulator), "--yes", "--json"])
+    assert code == 2 and out == "" and err.count("\n") == 1, err
+    assert "is not a homing record" in json.loads(err)["error"]
+    assert not (tmp_path / "logs" / "audit.jsonl").exists()
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
