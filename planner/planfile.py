@@ -255,6 +255,12 @@ def load(path: str | Path) -> dict:
 SAMPLE_SHAPES = {"t": (), "p": (4,), "q": (4,), "qdot": (4,), "qddot": (4,), "margin": (),
                  "margin_with_fos": (), "tension": (2,), "p_replayed": (4,)}
 """The shape of one sample of each ``samples`` array (``()``: a number)."""
+KNOT_SHAPES = {"t": (), "p": (4,), "pdot": (4,), "pacc": (4,), "beta1": (), "q": (4,),
+               "qdot": (4,), "qddot": (4,), "phase": (), "q_jacobian": (4,), "sigma": ()}
+"""The shape of one knot of each ``knots`` array (both strategies' keys; the thesis's adds
+``phase``, ``q_jacobian`` and ``sigma``). A key not here, a knot of another shape or an array
+of another length than ``knots.t`` is refused (found by an audit: a plan edited so, and
+given a new checksum, was taken without a word)."""
 FINITE_SAMPLES = ("t", "p", "q", "qdot", "qddot")
 """Sample arrays that must be finite everywhere (the others hold null where the replay
 had no answer)."""
@@ -338,11 +344,16 @@ def _check_schema(doc: dict) -> tuple[dict, dict]:
         raise ValueError(f"samples.t must increase: t[{i + 1}] = {samples['t'][i + 1]:g} s after "
                          f"t[{i}] = {samples['t'][i]:g} s")
     knots = {}
+    unknown = sorted(set(doc["knots"]) - set(KNOT_SHAPES))
+    if unknown:
+        raise ValueError(f"unknown field 'knots.{unknown[0]:.40}'")
     for k, v in doc["knots"].items():
-        inner = (len(v[0]),) if isinstance(v, list) and v and isinstance(v[0], list) else ()
-        knots[k] = _numbers(v, f"knots.{k}", inner, finite=False)
+        knots[k] = _numbers(v, f"knots.{k}", KNOT_SHAPES[k], finite=False)
     if "t" in knots and knots["t"].size and not np.all(np.diff(knots["t"]) > 0):
         raise ValueError("knots.t must increase")
+    for k, arr in knots.items():
+        if "t" in knots and arr.shape[0] != knots["t"].shape[0]:
+            raise ValueError(f"knots.{k} has {arr.shape[0]} rows, knots.t {knots['t'].shape[0]}")
     task = doc["task"]
     for k in ("angle", "dx", "x_start"):
         if k in task and not _is_number(task[k]):

@@ -112,6 +112,13 @@ def _set(path, value):
     pytest.param(_set(("samples", "tension", 0), {"T1": 1}), ["samples.tension[0]"], id="tension-dict"),
     pytest.param(_set(("samples",), [1, 2]), ["samples must be an object"], id="samples-list"),
     pytest.param(_set(("knots", "t"), [0.0, "x"]), ["knots.t[1]"], id="knot-string"),
+    # found by an audit: knots of another shape, length or name were taken without a word
+    pytest.param(_set(("knots", "bogus"), [1.0, 2.0]), ["unknown field 'knots.bogus'"],
+                 id="knot-unknown"),
+    pytest.param(_set(("knots", "p", 3), [0.0, 0.1, 0.2]), ["knots.p[3]", "4 numbers"],
+                 id="knot-row-short"),
+    pytest.param(_set(("knots", "t"), [0.0, 1.0]), ["knots.", "rows, knots.t 2"],
+                 id="knots-lengths"),
     pytest.param(_set(("sheet",), {"a": 1}), ["sheet must be a list"], id="sheet-dict"),
     pytest.param(_set(("mu",), True), ["mu must be"], id="mu-bool"),
     pytest.param(_set(("fingerprint",), 5), ["fingerprint must be a string"], id="fingerprint-int"),
