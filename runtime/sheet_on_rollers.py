@@ -4,9 +4,10 @@ A plan's rollers are relative to its start (the executor starts bumpless), and i
 ``sheet_on_roller_i`` rows (:mod:`planner.constraints`) assume ``gamma = 0`` there: the
 bed's :attr:`planner.params.Bed.sheet_wrap` (four turns) wound on each roller. After a
 plan that does not come back (a transfer, a re-centring, a turn stopped half-way) the next
-plan assumes four turns again while a roller holds less: two level transfers of 0.15 m
-towards the right unwind roller 1 by about half a turn each, which no plan's own check
-sees. On the serial bed ``cradle home`` records the encoders' angles at ``gamma = 0``
+plan assumes four turns again while a roller holds less: a level transfer of 0.15 m towards
+the right unwinds roller 1 by about half a turn (4.23 -> 3.74 turns by the model), a
+re-centring from 0.2 m roller 2 by 0.8 turn, and no later plan's own check sees it. On the
+serial bed ``cradle home`` records the encoders' angles at ``gamma = 0``
 (:func:`runtime.commissioning.read_homing`), so the true roller angle at the start is
 known, and with it the sheet on each roller at every sample of the plan:
 
