@@ -1,8 +1,9 @@
 """The sheet left on each roller over a plan, judged from where the rollers really are.
 
 A plan's rollers are relative to its start (the executor starts bumpless), and its
-``sheet_on_roller_i`` rows (:mod:`planner.constraints`) assume ``gamma = 0`` there: the
-bed's :attr:`planner.params.Bed.sheet_wrap` (four turns) wound on each roller. After a
+``sheet_on_roller_i`` rows (:mod:`planner.constraints`) count the sheet from ``gamma = 0``,
+where the bed's :attr:`planner.params.Bed.sheet_wrap` (four turns) is wound on each roller:
+its own start (or, made ``--from-plan``, the start of the plan it follows). After a
 plan that does not come back (a transfer, a re-centring, a turn stopped half-way) the next
 plan assumes four turns again while a roller holds less: a level transfer of 0.15 m towards
 the right unwinds roller 1 by about half a turn (4.23 -> 3.74 turns by the model), a
