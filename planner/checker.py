@@ -54,6 +54,10 @@ class CheckReport:
     tensions: np.ndarray | None = field(default=None, repr=False)
     rows_skipped: tuple[str, ...] = ()
     """The stage rows this replay did not judge (``task_rows_skip`` of :func:`check_samples`)."""
+    clearance_judged_m: float | None = None
+    """The clearance [m] the replay judged the motion with where it is lower than the
+    plan's limit (a task from a start that hangs lower:
+    :meth:`planner.feasibility.RestChecks.start_clearance_limits`); None otherwise."""
 
     def to_dict(self) -> dict:
         return {"valid": self.valid, "min_margin": self.min_margin,
@@ -61,6 +65,8 @@ class CheckReport:
                 "max_deviation_mm": 1e3 * self.max_deviation_m,
                 "max_deviation_deg": float(np.degrees(self.max_deviation_rad)),
                 "min_clearance_mm": 1e3 * self.min_clearance_m,
+                "clearance_judged_mm": None if self.clearance_judged_m is None
+                else 1e3 * self.clearance_judged_m,
                 "max_slip_mm": 1e3 * self.max_slip_m, "max_tension_n": self.max_tension_n,
                 "violations": self.violations}
 
@@ -266,26 +272,35 @@ def check_document(doc: dict, model: BedModel | None = None,
                    stage: StageConstraints | None = None) -> CheckReport:
     """Check a loaded plan document (:func:`planner.planfile.load`) against its own
     patient, bed and limits: replay its sampled ``q`` through the forward model."""
+    from .feasibility import RestChecks
     from .planfile import plan_objects
     from .tasks import Task
 
     patient, bed, limits = plan_objects(doc)
     if model is None or model.bed != bed:
         model, forward, stage = BedModel(bed), None, None
+    stage = stage or StageConstraints(bed)
+    task = Task.from_dict(doc["task"])
+    # a task from a start that hangs lower than the clearance is judged, as it was planned,
+    # with the clearance lowered to just below the start's own (its goal by the request's)
+    judged, low_start = RestChecks(bed, model, stage).start_clearance_limits(task, patient,
+                                                                             limits)
     s = doc["samples"]
     # a file's numbers near the float's end (1e308) overflow in the rows' arithmetic: the
     # verdict says so (an excess of inf), without a screen of NumPy warnings before it
     # (found by a hostile test: 12 lines of RuntimeWarning with file paths on stderr,
     # before the one-line refusal, and --json's one line of error broken)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        report = check_samples(model, patient, limits, np.asarray(doc["sheet"], float),
+        report = check_samples(model, patient, judged, np.asarray(doc["sheet"], float),
                                s["t"], s["q"], s["qdot"], s["qddot"], s["p"], forward, stage,
                                task_rows_skip=document_rows_skip(doc))
-        extra = task_violations(Task.from_dict(doc["task"]), patient, bed, limits,
-                                report.p_replayed, np.asarray(s["t"], float))
+        extra = task_violations(task, patient, bed, limits, report.p_replayed,
+                                np.asarray(s["t"], float))
     if extra:
         report.violations.extend(extra)
         report.valid = False
+    if low_start is not None:
+        report.clearance_judged_m = judged.clearance
     return report
 
 

@@ -481,8 +481,10 @@ def _report_text(rep: dict, path) -> str:
              f"  no-slip margin ({MARGIN_MEANING}): min {rep['min_margin']:.4f} without "
              f"FoS, {rep['min_margin_with_fos']:.4f} with FoS",
              f"  deviation from plan: {rep['max_deviation_mm']:.3f} mm, {rep['max_deviation_deg']:.3f} deg",
-             f"  clearance above mattress: min {rep['min_clearance_mm']:.1f} mm; "
-             f"slip {rep['max_slip_mm']:.3f} mm; max tension {rep['max_tension_n']:.0f} N"]
+             f"  clearance above mattress: min {rep['min_clearance_mm']:.1f} mm"
+             + (f" (judged against {rep['clearance_judged_mm']:.1f} mm, not the limit: the "
+                "start hangs lower)" if rep.get("clearance_judged_mm") is not None else "")
+             + f"; slip {rep['max_slip_mm']:.3f} mm; max tension {rep['max_tension_n']:.0f} N"]
     for v in rep["violations"]:
         lines.append(f"  VIOLATION {violation_text(v)}")
     return "\n".join(lines)

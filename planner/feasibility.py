@@ -80,6 +80,16 @@ class PlanInfeasible(CradleError):
         return out
 
 
+START_CLEARANCE_SHARE = 0.9
+"""A task from a given start that hangs lower than the clearance keeps at least this share
+of the start's own clearance along its motion (:meth:`RestChecks.start_clearance_limits`)
+[-]."""
+MIN_START_CLEARANCE_M = 0.002
+"""... when the start hangs at least this far above the mattress [m]; lower, the body is as
+good as on it (the model of a body hung on the sheet no longer holds) and nothing is
+planned from it (:meth:`RestChecks.check_start` refuses it)."""
+
+
 class RestChecks:
     """The stage rows at rest (``pdot = pacc = 0``) for one bed: ``model`` a
     :class:`planner.model.functions.BedModel`, ``stage`` its
@@ -110,6 +120,38 @@ class RestChecks:
                                    np.full(n, patient.mu / limits.factor_of_safety),
                                    tile(sheet), tile(limits_vector(limits)))
         return np.asarray(out[0]).T
+
+    def start_clearance_limits(self, task: Task, patient: Patient,
+                               limits: Limits) -> tuple[Limits, float | None]:
+        """The limits the motion of a task from a given start (``task.start``: a plan's
+        end, a measured state) is planned and judged with when the start hangs lower above
+        the mattress than ``limits.clearance`` (its stage row ``clearance`` = ``1 - c /
+        limit`` at rest above :data:`INFEASIBLE_TOL`): the clearance lowered to
+        :data:`START_CLEARANCE_SHARE` of the start's own ``c`` [m], so that the motion may
+        hang no lower than the body does; the task's start and goal still hang where the
+        request's clearance puts them (:func:`planner.tasks.hang_height`), and a plan keeps
+        the request's limits in its document (the checker lowers them in the same way,
+        :func:`planner.checker.check_document`). Found in session 26 on the virtual bed:
+        after a slip the held body hung 3.9 mm above the mattress (the clearance 10 mm) and
+        every re-plan, the return to supine too, was refused ("the start pose is
+        infeasible; binding limits: clearance"), as was ``cradle plan --from-log``: the
+        patient stayed tilted. Returns ``(limits, c)``, ``c`` None where nothing is
+        lowered (no given start, a start clear of the limit, or one below
+        :data:`MIN_START_CLEARANCE_M`, which :meth:`check_start` refuses)."""
+        if task.start is None:
+            return limits, None
+        p = np.asarray(task.start.p, float)
+        try:
+            sheet = (self.model.reference_sheet(p, patient, limits) if task.start.sheet is None
+                     else np.asarray(task.start.sheet, float))
+            g = self.rest_rows(p, patient, limits, sheet)
+        except CradleError:
+            return limits, None            # refused with its reason by the plan itself
+        row = float(g[self.stage.names.index("clearance")])
+        c = (1.0 - row) * limits.clearance
+        if not (row > INFEASIBLE_TOL and math.isfinite(c) and c >= MIN_START_CLEARANCE_M):
+            return limits, None
+        return limits.replace(clearance=START_CLEARANCE_SHARE * c), c
 
     def check_start(self, spec: TaskSpec, patient: Patient, limits: Limits, sheet) -> None:
         """Refuse a start pose that already breaks a limit (a row above

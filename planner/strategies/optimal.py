@@ -511,6 +511,12 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
     rate_hz = CONTROL_RATE_HZ if rate_hz is None else rate_hz
     progress = context.progress
     tightening = no_slip_margin(context.n_intervals)
+    request_limits = limits         # the task's start and goal hang by its clearance
+    limits, start_clearance = context.rest.start_clearance_limits(task, patient, limits)
+    if start_clearance is not None:
+        progress(f"the start hangs {1e3 * start_clearance:.1f} mm above the mattress, below "
+                 f"the clearance of {1e3 * request_limits.clearance:.0f} mm: the motion keeps "
+                 f"at least {1e3 * limits.clearance:.1f} mm (no lower than the body hangs)")
     nlp_limits = limits
     timings = {"nlp_s": 0.0, "smooth_s": 0.0, "check_s": 0.0}
     max_shift = None
@@ -549,7 +555,9 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         progress(f"solving the NLP (attempt {attempt})")
         solves: list = []
         sol, spec, sheet, _ = solve_nlp(context, task, patient, nlp_limits, weights, tightening,
-                                        solves, guess_from=guess_from, task_limits=limits)
+                                        solves, guess_from=guess_from,
+                                        task_limits=limits.replace(
+                                            clearance=request_limits.clearance))
         iterations.append(int(sum(n for n, _ in solves)))
         solve_times.append(float(sum(dt for _, dt in solves)))
         timings["nlp_s"] += solve_times[-1]
@@ -627,7 +635,7 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
             tightening += SLIP_TIGHTENING_STEP
         if failed_rows - SLIP_ROWS:
             nlp_limits = tighten(nlp_limits, report.violations, limits, ceilings)
-    doc = build_document(task, patient, context.bed, limits, "optimal", sheet, knots,
+    doc = build_document(task, patient, context.bed, request_limits, "optimal", sheet, knots,
                          (t, p_plan, q, qd, qa), report,
                          solve_time_s=sum(solve_times), iterations=sum(iterations),
                          pd=pd_plan, pa=pa_plan, jerk=jerk_plan)
@@ -638,6 +646,8 @@ def plan_optimal(context: PlanContext, task: Task, patient: Patient, limits: Lim
         "time_scale": scale})
     if max_shift is not None:
         doc["summary"]["max_shift_m"] = max_shift
+    if start_clearance is not None:     # (the plan's limits hold the lowered clearance)
+        doc["summary"]["start_clearance_m"] = start_clearance
     doc["summary"]["solver_status"] = sol.status
     return PlanResult(doc, report, sol, attempt, timings)
 

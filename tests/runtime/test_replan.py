@@ -535,3 +535,24 @@ def test_a_relief_asked_for_during_the_warm_up_is_answered_before_it_ends(shared
     assert events.index("answer") < events.index(f"planner {replan.FALLBACK_INTERVALS}")
     assert events[-1] == "answer" and events.count("answer") == 2
     assert events.count(f"planner {replan.REST_INTERVALS}") == 1
+
+
+@pytest.mark.slow
+def test_a_patient_held_below_the_clearance_after_a_slip_is_re_planned(plan_doc):
+    """Found in session 26 on the virtual bed (the demo scenario with the centre of mass
+    (1, -1) cm off): the sheet slipped 36.6 mm near the turn's end, the held body hung
+    about 4 mm above the mattress by the model (the clearance 10 mm), and every re-plan,
+    the return to supine too, was refused ("the start pose is infeasible; binding limits:
+    clearance"): the bed held the patient tilted, "plan the rest by hand", which
+    ``cradle plan --from-log`` refused as well. Now the rest is planned no lower than the
+    body hangs (planner.feasibility.RestChecks.start_clearance_limits), its replay judged
+    the same way, and the turn completes at its goal with no limit violated."""
+    from runtime.sim.scenario import Scenario
+    from runtime.virtual_run import execute_on_virtual_bed
+
+    sc = dataclasses.replace(Scenario.demo(), com_offset=(0.01, -0.01))
+    s = execute_on_virtual_bed(plan_doc, sc).summary
+    assert s["slip_detected"] and s["outcome"] == "replanned", s["halt_reason"]
+    assert s["replans"] == 1 and "re-planned the turn" in s["replan_notes"][0]
+    assert s["final_error_mm"] < 1.0 and s["limit_violations"] == 0
+    assert s["max_slip_mm"] == pytest.approx(38.6, abs=1.0)       # the onset's, no more

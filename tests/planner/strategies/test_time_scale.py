@@ -301,6 +301,47 @@ def test_a_given_start_just_above_the_clearance_is_not_held_to_the_knots_reserve
     assert plan.report.min_clearance_m < limits.clearance * (1.0 + clearance_reserve(30))
 
 
+def test_a_start_hung_below_the_clearance_plans_no_lower_than_it_hangs(planner, tmp_path):
+    """Found on the virtual bed (session 26): after a slip the held body hung 3.9 mm above
+    the mattress, below the 10 mm clearance, and every re-plan, the return to supine too,
+    was "infeasible (the start pose; clearance)": the patient stayed tilted. A given start
+    that hangs lower is planned and judged with the clearance lowered to 0.9 of its own
+    (worked out here from the hang height: y_c - sqrt(a^2 sin^2 phi + b^2 cos^2 phi)); the
+    goal still hangs where the request's clearance puts it; the document keeps the
+    request's limits and its replay judges it the same way (VALID); a start under 2 mm,
+    or one clear of the limit, is not lowered."""
+    from planner import planfile
+    from planner.checker import check_document
+    from planner.feasibility import MIN_START_CLEARANCE_M, START_CLEARANCE_SHARE
+    from planner.tasks import StartState, hang_height, task_spec
+
+    patient, limits = Patient(), Limits()
+    phi = math.radians(20.0)
+    spec = task_spec(Task.supine("left", 20), patient, planner.bed, limits)
+    p = np.array(spec.p_start, float)                       # turned 20 deg
+    p[3] = math.radians(60.0)      # a sheet angle that holds there (alpha_max 100 deg does not)
+    low = math.sqrt(patient.a ** 2 * math.sin(phi) ** 2 + patient.b ** 2 * math.cos(phi) ** 2)
+    p[1] = planner.bed.mattress_y + low + 0.004             # 4 mm above the mattress
+    task = Task("supine", "left", phi, start=StartState(tuple(map(float, p))))
+    rest = planner.context.rest
+    lowered, c = rest.start_clearance_limits(task, patient, limits)
+    assert c == pytest.approx(0.004, abs=1e-9)
+    assert lowered.clearance == pytest.approx(START_CLEARANCE_SHARE * 0.004, abs=1e-9)
+    plan = planner.plan(task, patient, limits)
+    assert plan.valid and plan.doc["summary"]["start_clearance_m"] == pytest.approx(0.004)
+    assert plan.doc["limits"]["clearance"] == limits.clearance      # the request's
+    assert plan.report.min_clearance_m >= START_CLEARANCE_SHARE * 0.004 - 1e-9
+    y_goal = plan.doc["samples"]["p_replayed"][-1][1]
+    assert y_goal == pytest.approx(hang_height(patient, planner.bed, limits, 0.0), abs=1e-3)
+    doc = planfile.load(planfile.save(plan.doc, tmp_path / "low.json"))
+    rep = check_document(doc, planner.model)
+    assert rep.valid and rep.clearance_judged_m == pytest.approx(0.0036, abs=1e-9)
+    for above in (MIN_START_CLEARANCE_M - 0.0005, 0.012):
+        p[1] = planner.bed.mattress_y + low + above
+        t = Task("supine", "left", phi, start=StartState(tuple(map(float, p))))
+        assert rest.start_clearance_limits(t, patient, limits) == (limits, None)
+
+
 def test_the_clearance_reserve_never_lifts_the_nlps_clearance_above_the_tasks_hang(planner,
                                                                                   monkeypatch):
     """A re-plan that widens the NLP's clearance to its cap (MAX_GAP_WIDENING, 1.5 times the
