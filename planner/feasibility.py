@@ -135,7 +135,10 @@ class RestChecks:
         after a slip the held body hung 3.9 mm above the mattress (the clearance 10 mm) and
         every re-plan, the return to supine too, was refused ("the start pose is
         infeasible; binding limits: clearance"), as was ``cradle plan --from-log``: the
-        patient stayed tilted. Returns ``(limits, c)``, ``c`` None where nothing is
+        patient stayed tilted. The lowered clearance holds along the whole motion (the
+        NLP has no bound that rises with time): measured on that re-plan, the body lowest
+        at its start (3.9 mm), at least 5.4 mm after its first second, 15 mm at the goal.
+        Returns ``(limits, c)``, ``c`` None where nothing is
         lowered (no given start, a start clear of the limit, or one below
         :data:`MIN_START_CLEARANCE_M`, which :meth:`check_start` refuses)."""
         if task.start is None:
