@@ -34,6 +34,7 @@ from planner.constraints import MIN_SHEET_ON_ROLLER
 from planner.model import kinematics as kin
 
 from .supervisor import PlanRefused
+from .torque_ratio import WINDING_SIGN
 
 NOT_HOMED_NOTE = ("the rollers were never homed (cradle home, with the sheet wound four turns "
                   "on each): how much sheet they hold is not known, and the plan's limit on it "
@@ -41,9 +42,6 @@ NOT_HOMED_NOTE = ("the rollers were never homed (cradle home, with the sheet wou
 """Said by a run on the serial bed without ``cradle home``'s record (its ``--json`` summary
 has ``sheet_on_rollers_turns`` null)."""
 TURN = 2.0 * math.pi
-SIGNS = np.array([1.0, -1.0])
-"""How a roller's angle adds to the sheet on it: ``+gamma1`` winds roller 1, ``-gamma2``
-roller 2 (:func:`planner.model.kinematics.sheet_on_rollers`)."""
 
 
 class SheetRunsOut(PlanRefused):
@@ -90,7 +88,7 @@ def sheet_on_rollers_over_plan(doc: dict, model, patient, q_now, roller_home) ->
     beta = np.asarray(model.solve_beta1(p[:, 2], p[:, 3], patient), float).ravel()
     wound = np.asarray(_sheet_function(model.bed, len(t))(q.T, beta, p[:, 3])).T   # (n, 2)
     gamma_now = np.asarray(q_now, float)[2:] - np.asarray(roller_home, float)
-    shift = SIGNS * (gamma_now - q[0, 2:])
+    shift = WINDING_SIGN * (gamma_now - q[0, 2:])   # +gamma1 winds roller 1, -gamma2 roller 2
     true = wound + shift
     i = np.argmin(true, axis=0)
     return {"now": true[0], "min": true[i, [0, 1]], "at_s": t[i]}
