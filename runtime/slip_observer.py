@@ -207,10 +207,13 @@ class SlipEstimate:
 
 
 def build_observation(bed: Bed) -> ca.Function:
-    """``observe(meas[3], q[4], pat[6]) -> (l[2], x[2], log_ratio)``: from the measured
-    ``(x_c, y_c, phi)`` and the joints, the implied sheet state ``l`` [m], the mismatch
-    regressors ``x = (phi, (T1 L1 - T2 L2) / 2)`` [rad, N m] and ``ln(T1/T2)``, all with
-    the geometric segment directions (module docstring)."""
+    """``observe(meas[3], q[4], pat[6]) -> (l[2], x[2], log_ratio, alpha, T[2])``: from the
+    measured ``(x_c, y_c, phi)`` and the joints, the implied sheet state ``l`` [m], the
+    mismatch regressors ``x = (phi, (T1 L1 - T2 L2) / 2)`` [rad, N m], ``ln(T1/T2)``, the
+    sheet angle ``alpha`` [rad] and the tensions ``T = (T1, T2)`` [N] of the force balance
+    (2.1)-(2.4) for the patient's mass, all with the geometric segment directions (module
+    docstring; the tensions also weigh the patient, :func:`runtime.weight_check.
+    measured_mass`)."""
     meas, q, pat = ca.SX.sym("meas", 3), ca.SX.sym("q", 4), ca.SX.sym("pat", 6)
     beta1, beta2 = kin.exact_segment_directions(meas[0], meas[1], meas[2], q[0], q[1], pat, bed)
     alpha = beta1 - beta2
@@ -220,7 +223,7 @@ def build_observation(bed: Bed) -> ca.Function:
     T1, T2 = st.tensions(alpha, beta1, pat[2])
     x = ca.vertcat(meas[2], 0.5 * (T1 * L1 - T2 * L2))
     return ca.Function("observe", [meas, q, pat], [lv, x, st.log_tension_ratio(alpha, beta1),
-                                                   alpha])
+                                                   alpha, ca.vertcat(T1, T2)])
 
 
 def cached_observation(bed: Bed) -> ca.Function:
@@ -430,7 +433,7 @@ class SlipObserver:
         return estimate
 
     def _update(self, t: float, meas: np.ndarray, q: np.ndarray) -> SlipEstimate:
-        lv_dm, x_dm, lr_dm, alpha_dm = self.observe(meas[:3], q, self.pv)
+        lv_dm, x_dm, lr_dm, alpha_dm, _ = self.observe(meas[:3], q, self.pv)
         lv = np.asarray(lv_dm).ravel()
         x = np.asarray(x_dm).ravel()
         log_ratio, alpha = float(lr_dm), float(alpha_dm)

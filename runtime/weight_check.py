@@ -34,11 +34,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import casadi as ca
 import numpy as np
 
 from planner.errors import CradleError
-from planner.model import kinematics as kin
 from planner.model import statics as st
 from planner.params import MIN_EXECUTION_FOS, Patient
 
@@ -124,40 +122,25 @@ class MassOffThePlan(PlanRefused):
         return {"measured_kg": self.measured_kg, "entered_kg": self.entered_kg}
 
 
-def rest_tensions_function(bed) -> ca.Function:
-    """``tensions(meas[3], q[4], pat[6]) -> (T1, T2)`` [N]: the force balance (2.1)-(2.4)
-    (:func:`planner.model.statics.tensions`) with the sheet's directions from the measured
-    ``(x_c, y_c, phi)`` and the arm angles alone
-    (:func:`planner.model.kinematics.exact_segment_directions`), for the entered mass: what
-    the roller motors should feel if the patient weighs that (the tensions scale with the
-    mass; their directions do not depend on it)."""
-    if bed not in _REST_TENSIONS:
-        meas, q, pat = ca.SX.sym("meas", 3), ca.SX.sym("q", 4), ca.SX.sym("pat", 6)
-        beta1, beta2 = kin.exact_segment_directions(meas[0], meas[1], meas[2], q[0], q[1],
-                                                     pat, bed)
-        T1, T2 = st.tensions(beta1 - beta2, beta1, pat[2])
-        _REST_TENSIONS[bed] = ca.Function("rest_tensions", [meas, q, pat], [ca.vertcat(T1, T2)])
-    return _REST_TENSIONS[bed]
-
-
-_REST_TENSIONS: dict = {}
-
-
 def measured_mass(bed, meas: np.ndarray, q: np.ndarray, patient: Patient,
                   tau: np.ndarray | None) -> float | None:
     """The patient's mass [kg] the roller torques ``tau`` [N m] at rest say: the entered
     ``patient.mass`` times ``(T1 + T2)_measured / (T1 + T2)_geometry`` (the measured
     tensions, :func:`runtime.torque_ratio.torque_log_ratio`, the drives' nominal friction
-    removed; the geometry's, :func:`rest_tensions_function`, at the measured pose ``meas``
-    and joints ``q``). None without torques or where a load is not clearly positive."""
+    removed; the geometry's, the force balance (2.1)-(2.4) with the sheet's directions from
+    the measured pose ``meas`` and the arm angles of ``q`` alone, for the entered mass:
+    :func:`runtime.slip_observer.build_observation`'s ``T``; the tensions scale with the
+    mass, their directions do not). None without torques or where a load is not clearly
+    positive."""
+    from .slip_observer import cached_observation
     from .torque_ratio import torque_log_ratio
 
     ratio = torque_log_ratio(tau, None, bed)
     if ratio is None:
         return None
-    expected = np.asarray(rest_tensions_function(bed)(np.asarray(meas, float)[:3],
-                                                       np.asarray(q, float),
-                                                       patient.vector()), float).ravel()
+    expected = np.asarray(cached_observation(bed)(np.asarray(meas, float)[:3],
+                                                  np.asarray(q, float),
+                                                  patient.vector())[4], float).ravel()
     total = float(expected.sum())
     if not (math.isfinite(total) and total > 0):
         return None

@@ -29,7 +29,7 @@ def test_the_raw_slip_is_the_sheet_moved_between_the_sides(model, forward, patie
     for delta in (0.002, -0.01, 0.03):
         shifted = sheet + np.array([delta, -delta])
         res = forward.solve(q, shifted, patient, p)      # where the body hangs on it
-        lv, _, _, _ = obs.observe(res.p[:3], q, obs.pv)
+        lv = obs.observe(res.p[:3], q, obs.pv)[0]
         s = 0.5 * float((np.asarray(lv).ravel() - obs.l0) @ np.array([1.0, -1.0]))
         assert s == pytest.approx(delta, abs=1e-9)
 

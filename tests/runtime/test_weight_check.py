@@ -169,13 +169,14 @@ def test_the_mass_is_the_entered_times_the_measured_over_the_geometrys_tensions(
         MassOffThePlan,
         check_mass,
         measured_mass,
-        rest_tensions_function,
     )
 
     patient, bed, _ = plan_objects(plan_doc)
     p0 = np.asarray(plan_doc["samples"]["p"][0], float)
     q0 = np.asarray(plan_doc["samples"]["q"][0], float)
-    T = np.asarray(rest_tensions_function(bed)(p0[:3], q0, patient.vector()), float).ravel()
+    from runtime.slip_observer import cached_observation
+
+    T = np.asarray(cached_observation(bed)(p0[:3], q0, patient.vector())[4], float).ravel()
     assert np.all(T > 100.0)       # both sides carry the body
     r = np.array([bed.roller1, bed.roller2])
     for k in (0.7, 1.0, 1.45):
