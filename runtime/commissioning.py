@@ -686,11 +686,10 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
         if home is not None:        # SheetRunsOut: 4, as the run itself would refuse it
             from planner.model.functions import BedModel
 
-            from .sheet_on_rollers import check_sheet_on_rollers
+            from .sheet_on_rollers import check_sheet_on_rollers, in_turns
 
             w = check_sheet_on_rollers(doc, BedModel(bed_params), pat, q_now, home)
-            d["sheet_on_rollers_turns"] = {"now": (w["now"] / (2 * math.pi)).tolist(),
-                                           "least": (w["min"] / (2 * math.pi)).tolist()}
+            d["sheet_on_rollers_turns"] = in_turns(w)
         from .weight_check import check_mass
 
         d["mass_measured_kg"] = check_mass(bed_params, meas, q_now, pat, tau)  # MassOffThePlan: 4

@@ -55,7 +55,7 @@ from .replan import (
     as_tuple4,
 )
 from .run_result import ExecutionResult, max_slip_mm
-from .sheet_on_rollers import SheetRunsOut, check_sheet_on_rollers
+from .sheet_on_rollers import SheetRunsOut, check_sheet_on_rollers, in_turns
 from .slip_observer import SlipObserver, cached_observation, friction_for_the_model
 from .slip_stop import SlipStop
 from .supervisor import ControlledStop, Supervisor, SupervisorConfig, check_start, verify_plan
@@ -377,8 +377,7 @@ class Executor:
         """Keep the sheet on the rollers over the plan being started
         (:func:`runtime.sheet_on_rollers.check_sheet_on_rollers`), in turns, for the
         summary."""
-        self.sheet_turns = {"now": [float(x) / (2 * math.pi) for x in w["now"]],
-                            "least": [float(x) / (2 * math.pi) for x in w["min"]]}
+        self.sheet_turns = in_turns(w)
 
     def _sheet_refusal(self, doc: dict, q_now: np.ndarray) -> str | None:
         """Why the re-planned ``doc``, started at the joints ``q_now`` [rad], may not run

@@ -105,3 +105,10 @@ def check_sheet_on_rollers(doc: dict, model, patient, q_now, roller_home) -> dic
             raise SheetRunsOut(r + 1, float(w["now"][r] / TURN), float(w["min"][r] / TURN),
                                float(w["at_s"][r]))
     return w
+
+
+def in_turns(w: dict) -> dict:
+    """:func:`sheet_on_rollers_over_plan`'s answer as ``--json`` gives it,
+    ``sheet_on_rollers_turns``: ``{"now": [2], "least": [2]}`` in turns."""
+    return {"now": [float(x) / TURN for x in w["now"]],
+            "least": [float(x) / TURN for x in w["min"]]}
