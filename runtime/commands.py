@@ -132,9 +132,12 @@ def _execute(args, operator) -> int:
 
         from .commissioning import audit, confirm, roller_home, serial_log_path
         from .replan import compile_ahead
+        from .sheet_on_rollers import require_homed
 
-        # the rollers' zero (a record that is not one: exit 2 before the question)
+        # the rollers' zero (a record that is not one: exit 2 before the question; none:
+        # exit 4 unless --rollers-not-homed)
         home = roller_home(cfg)
+        require_homed(home, getattr(args, "rollers_not_homed", False), "plan")
         compile_ahead(plan_objects(doc)[1], None if args.json else progress)  # before asking
         _refuse_if_stopped(operator)     # a stop asked for meanwhile: no question, no motion
         confirm(doc, args.plan, args)    # the real bed moves only when confirmed
@@ -602,8 +605,10 @@ def cmd_schedule(args) -> int:
             raise ParameterError("--time-scale", args.time_scale, "the serial bed runs in real "
                                  "time: leave it out")
         from .commissioning import roller_home
+        from .sheet_on_rollers import require_homed
 
         home = roller_home(cfg)     # a record that is not one: exit 2 before the question
+        require_homed(home, getattr(args, "rollers_not_homed", False), "programme")   # none: exit 4
         confirm_text(f"about to run the schedule {args.schedule} on the serial bed: "
                      f"{schedule_summary_text(schedule)}", args)
         import time
@@ -738,6 +743,17 @@ def add_port_options(p) -> None:
                    "motors in cradle.toml)")
 
 
+def not_homed_arg(p) -> None:
+    """``--rollers-not-homed``: the serial bed moves although its rollers were never homed
+    (:func:`runtime.sheet_on_rollers.require_homed`)."""
+    from .sheet_on_rollers import NOT_HOMED_OPTION
+
+    p.add_argument(NOT_HOMED_OPTION, action="store_true",
+                   help="move the serial bed although its rollers were never homed (cradle "
+                        "home): the sheet left on them is then not checked (default: refused, "
+                        "exit 4)")
+
+
 def add_commands(sub) -> None:
     """Add the runtime's commands to the sub-parser action ``sub``."""
     p = sub.add_parser("execute", help="execute a plan on the bed (virtual, or serial)",
@@ -763,6 +779,7 @@ def add_commands(sub) -> None:
                    "with what would happen)")
     p.add_argument("--yes", action="store_true", help="move the serial bed without asking "
                    "'Proceed? [y/N]' (needed when there is no terminal)")
+    not_homed_arg(p)
     p.set_defaults(func=cmd_execute)
 
     p = sub.add_parser("emulate", help="serve the virtual bed on two serial ports",
@@ -806,6 +823,7 @@ def add_commands(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--yes", action="store_true", help="start on the serial bed without asking "
                    "'Proceed? [y/N]' (needed when there is no terminal)")
+    not_homed_arg(p)
     p.set_defaults(func=cmd_schedule)
 
     p = sub.add_parser("calibrate-mu", help="the patient's friction from run logs",

@@ -682,7 +682,11 @@ def dry_run(doc: dict, plan_path, args, cfg, patient) -> dict:
         refuse_latched_faults(state["controller_faults"])
         q_now = np.radians([state["joints_deg"][name] for name in JOINT_NAMES])
         home = roller_home(cfg)
-        d["sheet_on_rollers_turns"] = None       # not known: never homed
+        from .sheet_on_rollers import require_homed
+
+        # RollersNotHomed: 4, as the run itself would refuse it
+        require_homed(home, getattr(args, "rollers_not_homed", False), "plan")
+        d["sheet_on_rollers_turns"] = None       # not known: never homed (and allowed)
         if home is not None:        # SheetRunsOut: 4, as the run itself would refuse it
             from planner.model.functions import BedModel
 

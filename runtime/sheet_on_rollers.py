@@ -44,6 +44,37 @@ has ``sheet_on_rollers_turns`` null)."""
 TURN = 2.0 * math.pi
 
 
+NOT_HOMED_OPTION = "--rollers-not-homed"
+"""The option of ``cradle execute`` and ``cradle schedule`` that moves the serial bed
+although its rollers were never homed (:func:`require_homed`)."""
+
+
+class RollersNotHomed(PlanRefused):
+    """The serial bed's rollers were never homed (no ``cradle home`` record), so how much
+    sheet each holds is not known and the plan's limit on it, one turn
+    (:data:`planner.constraints.MIN_SHEET_ON_ROLLER`), cannot be judged: refused before
+    anything moves (exit 4) unless :data:`NOT_HOMED_OPTION` is given."""
+
+    def __init__(self, command: str):
+        self.command = command
+        super().__init__(f"the rollers were never homed (no cradle home record): how much "
+                         f"sheet they hold is not known, so whether the {command} would "
+                         f"unwind a roller to its end cannot be judged")
+        self.hint = (f"wind the sheet four turns on each roller and run cradle home (docs/"
+                     f"hardware.md, section 4); {NOT_HOMED_OPTION} moves the bed without it")
+
+
+def require_homed(roller_home, allowed: bool, command: str) -> None:
+    """Refuse a motion of the serial bed whose rollers were never homed (``roller_home``
+    None, :func:`runtime.commissioning.roller_home`): :class:`RollersNotHomed`, unless
+    ``allowed`` (:data:`NOT_HOMED_OPTION` given; the run then says
+    :data:`NOT_HOMED_NOTE`). Before (session 26), such a run only said so and moved: a
+    transfer planned after another, both assuming four turns at their start, could take a
+    roller below its last turn with no check seeing it."""
+    if roller_home is None and not allowed:
+        raise RollersNotHomed(command)
+
+
 class SheetRunsOut(PlanRefused):
     """The plan would leave less than one turn of sheet on a roller, judged from the
     rollers' angles from home. Carries ``roller`` (1 or 2), ``turns_now`` and

@@ -14,12 +14,31 @@ import time
 from pathlib import Path
 
 CRADLE = str(Path(sys.executable).with_name("cradle"))
-PATIENT_FILE = str(Path(__file__).with_name("data") / "patient-default.toml")
-"""The default patient, the tests' plans' own, as an SI patient file: the serial bed is told
-who is on it (``cradle execute`` and ``cradle schedule`` refuse to run on it without one)."""
 """The console script next to the interpreter running the tests (the venv's)."""
 if not os.path.exists(CRADLE):  # pragma: no cover - tests run from another interpreter
     CRADLE = "/work/main/.venv/bin/cradle"
+PATIENT_FILE = str(Path(__file__).with_name("data") / "patient-default.toml")
+"""The default patient, the tests' plans' own, as an SI patient file: the serial bed is told
+who is on it (``cradle execute`` and ``cradle schedule`` refuse to run on it without one)."""
+
+
+HOME_AT_THE_DEFAULT_START_RAD = (0.97868, -0.97868)
+"""The roller encoders' angles [rad] that ``cradle home`` records on an emulated bed at the
+default turn's start (the patient supine at the centre; the emulator's rollers are the
+model's absolute angles, its sheet taken as wound four turns there; checked by
+``test_commissioning.py::test_home_records_the_roller_zero_atomically``)."""
+
+
+def write_homing(log_folder, offset=HOME_AT_THE_DEFAULT_START_RAD) -> Path:
+    """``homing.json`` in ``log_folder`` (the state folder) with the rollers' zero
+    ``offset`` [rad]: the record ``cradle home`` writes on an emulated bed at the default
+    turn's start. ``cradle execute`` and ``cradle schedule`` refuse a serial bed never
+    homed."""
+    folder = Path(log_folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "homing.json"
+    path.write_text(json.dumps({"roller_offset_rad": [float(x) for x in offset]}))
+    return path
 
 
 def start_emulate(*args: str, timeout: float = 15.0):

@@ -90,5 +90,11 @@ def emulator(plan_doc, sim_model, sim_forward):
 @pytest.fixture(autouse=True)
 def _state_folder(tmp_path_factory, monkeypatch):
     """Logs and audit lines of serial-bed runs (runtime.commissioning.state_folder) go to a
-    temporary XDG_STATE_HOME, never the user's."""
-    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path_factory.mktemp("state")))
+    temporary XDG_STATE_HOME, never the user's; its rollers homed (``cradle home``'s record,
+    as on a commissioned bed: a serial bed never homed is refused, tested with a
+    configured log folder of its own in test_commissioning.py)."""
+    from bed_processes import write_homing
+
+    state = tmp_path_factory.mktemp("state")
+    monkeypatch.setenv("XDG_STATE_HOME", str(state))
+    write_homing(state / "cradle" / "logs")

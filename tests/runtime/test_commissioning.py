@@ -18,7 +18,15 @@ from planner.planfile import plan_objects
 from runtime.commissioning import NotConfirmed, confirm
 from runtime.drivers.motor_protocol import FaultBit
 
-from bed_processes import CRADLE, PATIENT_FILE, kill_quietly, start_emulate, stop_emulate
+from bed_processes import (
+    CRADLE,
+    HOME_AT_THE_DEFAULT_START_RAD,
+    PATIENT_FILE,
+    kill_quietly,
+    start_emulate,
+    stop_emulate,
+    write_homing,
+)
 
 
 @pytest.fixture
@@ -28,6 +36,14 @@ def config(tmp_path):
     path = tmp_path / "cradle.toml"
     path.write_text(f'log_folder = "{tmp_path / "logs"}"\npatient = "{PATIENT_FILE}"\n')
     return path
+
+
+@pytest.fixture
+def homed_config(config, tmp_path):
+    """:func:`config` with the rollers homed (``cradle home``'s record in its log folder):
+    a commissioned bed (``cradle execute`` and ``cradle schedule`` refuse one never homed)."""
+    write_homing(tmp_path / "logs")
+    return config
 
 
 def ports(emu):
@@ -62,6 +78,8 @@ def test_home_records_the_roller_zero_atomically(emulator, config, tmp_path):
     rec = json.loads((tmp_path / "logs" / "homing.json").read_text())
     q = emulator.snapshot()["q"]
     assert np.allclose(rec["roller_offset_rad"], q[2:], atol=1e-3)   # encoder resolution
+    # what the other tests' bed is homed with (bed_processes.write_homing)
+    assert np.allclose(rec["roller_offset_rad"], HOME_AT_THE_DEFAULT_START_RAD, atol=1e-4)
     assert not list((tmp_path / "logs").glob(".homing.json.*"))    # no temporary left
     code, out, err = run_cradle(["--config", str(config), "status", *ports(emulator), "--json"])
     assert code == 0, err
@@ -125,8 +143,8 @@ def test_clear_faults_clears_a_stop_and_names_latched_faults(emulator, config):
     assert code == 3 and "EMERGENCY_STOP" in err and err.count("\n") == 1
 
 
-def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, config, turn_plan_file):
-    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+def test_dry_run_reads_the_bed_and_drives_no_motor(emulator, homed_config, turn_plan_file):
+    code, out, err = run_cradle(["--config", str(homed_config), "execute", str(turn_plan_file),
                                  *ports(emulator), "--dry-run", "--json"])
     assert code == 0, err
     d = json.loads(out)
@@ -152,7 +170,7 @@ def test_a_scenario_for_the_serial_bed_is_refused_by_the_dry_run_as_by_the_run(
 
 @pytest.mark.parametrize("command", [["execute", "PLAN", "--dry-run"],
                                      ["execute", "PLAN", "--yes"]])
-def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_plan_file,
+def test_swapped_ports_are_refused_before_anything_moves(emulator, homed_config, turn_plan_file,
                                                          command):
     """``--tracker`` and ``--motors`` swapped: no controller answers on the tracker's port
     (before, exit 1, a code that means a numerical search, and no word of a swap); now one
@@ -160,7 +178,7 @@ def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_
     controller driven by nothing."""
     tracker, motors = emulator.tracker_path, emulator.motors_path
     argv = [str(turn_plan_file) if a == "PLAN" else a for a in command]
-    code, out, err = run_cradle(["--config", str(config), *argv, "--tracker", motors,
+    code, out, err = run_cradle(["--config", str(homed_config), *argv, "--tracker", motors,
                                  "--motors", tracker])
     assert code == 2, err
     assert err.count("\n") == 1 and f"no motor controller answers on {tracker}" in err
@@ -169,8 +187,8 @@ def test_swapped_ports_are_refused_before_anything_moves(emulator, config, turn_
     assert emulator.controller.stats.requests.get("SET_TARGETS", 0) == 0
 
 
-def test_serial_execute_without_a_terminal_or_yes_is_refused(emulator, config, turn_plan_file):
-    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+def test_serial_execute_without_a_terminal_or_yes_is_refused(emulator, homed_config, turn_plan_file):
+    code, out, err = run_cradle(["--config", str(homed_config), "execute", str(turn_plan_file),
                                  *ports(emulator)])
     assert code == 2 and "--yes" in err and err.count("\n") == 1
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
@@ -313,13 +331,13 @@ def test_jog_with_a_fault_latched_is_refused_up_front(emulator, config):
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
 
-def test_execute_with_a_fault_latched_is_refused_up_front(emulator, turn_plan_file, config,
+def test_execute_with_a_fault_latched_is_refused_up_front(emulator, turn_plan_file, homed_config,
                                                           tmp_path):
     """An OVERCURRENT fault latched: ``execute --yes`` went on to the controller's ENABLE,
     which refused it, and the run ended as a halt (exit 5). It is refused before the drives
     are enabled now, like home and jog: exit 3, the fault named, the audit line says so."""
     emulator.controller.inject_fault(FaultBit.OVERCURRENT)
-    code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+    code, out, err = run_cradle(["--config", str(homed_config), "execute", str(turn_plan_file),
                                  *ports(emulator), "--yes", "--log", str(tmp_path / "run.jsonl")])
     assert code == 3, err
     assert "OVERCURRENT" in err and "clear them at the controller" in err
@@ -538,7 +556,7 @@ def test_a_tracker_that_falls_silent_mid_jog_stops_it(emulator, config):
     assert abs(d["q_end_deg"] - d["target_deg"]) > 1.0      # stopped short
 
 
-def test_the_dry_run_measures_where_the_weight_lies_as_the_run_does(config, turn_plan_file,
+def test_the_dry_run_measures_where_the_weight_lies_as_the_run_does(homed_config, turn_plan_file,
                                                                     plan_doc, sim_model,
                                                                     sim_forward):
     """``cradle execute --dry-run`` on the serial bed checks the weight at rest as the run
@@ -557,7 +575,7 @@ def test_the_dry_run_measures_where_the_weight_lies_as_the_run_does(config, turn
                           model=sim_model, forward=sim_forward,
                           p_start=plan_doc["samples"]["p"][0]).start()
         try:
-            code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
+            code, out, err = run_cradle(["--config", str(homed_config), "execute", str(turn_plan_file),
                                          *ports(emu), "--dry-run", "--json"])
         finally:
             emu.stop()
@@ -595,7 +613,7 @@ def test_a_homing_record_holds_two_plausible_numbers(config, tmp_path, record):
 
 
 @pytest.mark.slow
-def test_after_a_jog_a_plan_starts_from_what_the_bed_measures(emulator, config, tmp_path):
+def test_after_a_jog_a_plan_starts_from_what_the_bed_measures(emulator, homed_config, tmp_path):
     """Found by following the docs: after a stop for a device fault (its log ends without
     fresh joints) or after a jog (which writes no log) no command planned from where the
     patient lay; a plan from the nominal start was refused at the 10 mm start check (a
@@ -603,15 +621,15 @@ def test_after_a_jog_a_plan_starts_from_what_the_bed_measures(emulator, config, 
     hand. ``cradle plan --from-bed`` starts from the bed's tracker and encoders, at rest,
     without enabling the drives: its plan's start is where the dry run measures the
     patient. Without a patient it is refused (exit 2), as on the serial bed everywhere."""
-    code, out, err = run_cradle(["--config", str(config), "jog", *ports(emulator), "--joint",
+    code, out, err = run_cradle(["--config", str(homed_config), "jog", *ports(emulator), "--joint",
                                  "theta2", "--by-deg", "3", "--json"])
     assert code == 0, err
     plan = tmp_path / "from-bed.json"
-    code, out, err = run_cradle(["--config", str(config), "plan", "turn", "--from-bed",
+    code, out, err = run_cradle(["--config", str(homed_config), "plan", "turn", "--from-bed",
                                  *ports(emulator), "--knots", "40", "-o", str(plan), "--json"])
     assert code == 0, err
     assert not emulator.controller.enabled
-    code, out, err = run_cradle(["--config", str(config), "execute", str(plan),
+    code, out, err = run_cradle(["--config", str(homed_config), "execute", str(plan),
                                  *ports(emulator), "--dry-run", "--json"])
     assert code == 0, err
     d = json.loads(out)
@@ -621,15 +639,9 @@ def test_after_a_jog_a_plan_starts_from_what_the_bed_measures(emulator, config, 
     code, out, err = run_cradle(["--config", str(bare), "plan", "turn", "--from-bed",
                                  *ports(emulator), "-o", str(tmp_path / "x.json")])
     assert code == 2 and "needs to know who is on it" in err
-    code, out, err = run_cradle(["--config", str(config), "plan", "turn", "--tracker",
+    code, out, err = run_cradle(["--config", str(homed_config), "plan", "turn", "--tracker",
                                  emulator.tracker_path, "-o", str(tmp_path / "y.json")])
     assert code == 2 and "only with --from-bed" in err
-
-
-def _write_homing(config_dir, offset):
-    (config_dir / "logs").mkdir(exist_ok=True)
-    (config_dir / "logs" / "homing.json").write_text(
-        json.dumps({"roller_offset_rad": [float(x) for x in offset]}))
 
 
 def test_execute_judges_the_sheet_on_the_rollers_from_home(emulator, config, turn_plan_file,
@@ -637,12 +649,8 @@ def test_execute_judges_the_sheet_on_the_rollers_from_home(emulator, config, tur
     """Through the emulated serial bed with the real drivers: after ``cradle home`` the
     dry run reports the turns on the rollers; with a record that says roller 1 has been
     unwound 3.3 turns since (as after repeated transfers), the dry run and the run itself
-    refuse the plan, exit 4, one line naming roller 1, and no motor is enabled; without a
-    record the dry run says the rollers were never homed."""
+    refuse the plan, exit 4, one line naming roller 1, and no motor is enabled."""
     plan = str(turn_plan_file)
-    code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
-                                 "--dry-run"])
-    assert code == 0 and "never homed" in out, (out, err)
     assert run_cradle(["--config", str(config), "home", *ports(emulator)])[0] == 0
     code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
                                  "--dry-run", "--json"])
@@ -651,7 +659,7 @@ def test_execute_judges_the_sheet_on_the_rollers_from_home(emulator, config, tur
     assert w["now"] == pytest.approx([4.23, 4.23], abs=0.01)
     assert 1.0 < min(w["least"]) <= min(w["now"])
     home = json.loads((tmp_path / "logs" / "homing.json").read_text())["roller_offset_rad"]
-    _write_homing(tmp_path, [home[0] + 3.3 * 2 * math.pi, home[1]])
+    write_homing(tmp_path / "logs", [home[0] + 3.3 * 2 * math.pi, home[1]])
     for flag in ("--dry-run", "--yes"):
         code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
                                      flag, "--json"])
@@ -666,7 +674,7 @@ def test_a_broken_homing_record_refuses_execute_before_the_question(emulator, co
     """A homing.json that is not a record: ``cradle execute`` on the serial bed is refused
     (exit 2, one line naming the file) before it asks, audits a start or enables a drive
     (it was read only once the run had begun, after the audit's "started")."""
-    _write_homing(tmp_path, [0.0, 0.0])
+    write_homing(tmp_path / "logs", [0.0, 0.0])
     (tmp_path / "logs" / "homing.json").write_text("[1, 2]")
     code, out, err = run_cradle(["--config", str(config), "execute", str(turn_plan_file),
                                  *ports(emulator), "--yes", "--json"])
@@ -674,3 +682,32 @@ def test_a_broken_homing_record_refuses_execute_before_the_question(emulator, co
     assert "is not a homing record" in json.loads(err)["error"]
     assert not (tmp_path / "logs" / "audit.jsonl").exists()
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
+def test_a_bed_never_homed_is_refused_unless_told(emulator, config, turn_plan_file, tmp_path):
+    """Without ``cradle home``'s record how much sheet is on each roller is not known, and
+    neither the plan's limit on it nor the executor's check from home can be judged: before,
+    ``cradle execute`` said so and moved. Now ``cradle execute`` (the run and its dry run)
+    and ``cradle schedule`` on the serial bed are refused, exit 4, one line naming the
+    missing homing and ``cradle home``, before the question, the audit or any drive;
+    ``--rollers-not-homed`` runs them as before, saying the sheet on the rollers is not
+    known."""
+    plan = str(turn_plan_file)
+    schedule = tmp_path / "s.toml"
+    schedule.write_text('duration_h = 1\n[[step]]\nposition = "left"\nangle_deg = 20\n'
+                        'dwell_min = 30\n')
+    for argv in (["execute", plan, "--yes"], ["execute", plan, "--dry-run"],
+                 ["schedule", str(schedule), "--yes"]):
+        code, out, err = run_cradle(["--config", str(config), *argv, *ports(emulator),
+                                     "--json"])
+        assert code == 4 and out == "" and err.count("\n") == 1, (argv, err)
+        msg = json.loads(err)["error"]
+        assert "never homed" in msg and "cradle home" in msg and "--rollers-not-homed" in msg
+    assert not (tmp_path / "logs" / "audit.jsonl").exists()
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+    code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
+                                 "--dry-run", "--rollers-not-homed"])
+    assert code == 0 and "never homed" in out, (out, err)
+    code, out, err = run_cradle(["--config", str(config), "execute", plan, *ports(emulator),
+                                 "--dry-run", "--rollers-not-homed", "--json"])
+    assert code == 0 and json.loads(out)["sheet_on_rollers_turns"] is None, err

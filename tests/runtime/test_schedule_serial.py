@@ -61,12 +61,15 @@ def schedule_file(tmp_path):
     pytest.param(["--tracker", "/dev/null", "--motors", "/dev/null"], "--yes", id="unconfirmed"),
 ])
 def test_serial_schedule_refusals_before_anything_moves(schedule_file, tmp_path, extra, word):
-    """Each is one line naming the option, exit 2, and nothing written (no log folder)."""
+    """Each is one line naming the option, exit 2, and nothing written (no log folder: the
+    state folder holds only the homing record the tests' bed starts with)."""
     code, out, err = run_cradle(["schedule", str(schedule_file), "--patient", PATIENT_FILE,
                                  *extra])
     assert code == 2, (out, err)
     assert out == "" and err.count("\n") == 1 and word in err
-    assert not (Path(os.environ["XDG_STATE_HOME"]) / "cradle").exists()
+    state = Path(os.environ["XDG_STATE_HOME"]) / "cradle"
+    assert sorted(str(p.relative_to(state)) for p in state.rglob("*")) == ["logs",
+                                                                          "logs/homing.json"]
 
 
 def test_the_dwell_watches_without_enabling_the_drives(emulator, plan_doc):
