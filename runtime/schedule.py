@@ -8,7 +8,9 @@ left and right). The runner moves the patient from the current position to the n
 (supine -> side: a turn; side -> supine: back; side -> other side: back, then a turn),
 holds for the dwell while it keeps watching the patient (every :data:`WATCH_INTERVAL_S` of
 bed time) and re-centres them when they drift towards an edge, and reports turns done, due
-and overdue. Every motion of the programme is planned before anything moves
+and overdue. Where the patient lies when the programme starts is measured
+(:meth:`ScheduleRunner.take_the_start`: supine, one of the programme's turns, or refused).
+Every motion of the programme is planned before anything moves
 (:meth:`ScheduleRunner.plan_programme`: a step that cannot be planned is refused at once,
 :class:`ProgrammeInfeasible`) and re-used (the planner's check runs on each) — from the
 bed's centre: a patient found 5 mm or more off it when a motion is due, and a re-centring,
@@ -220,17 +222,22 @@ class ScheduleReport:
 
 
 class VirtualSession:
-    """The schedule's virtual bed: the patient hanging level at the centre, bed time as fast
-    as the runner asks (:meth:`pass_time` fast-forwards the plant)."""
+    """The schedule's virtual bed: the patient hanging level at the centre (or at
+    ``p_start``, ``(x_c, y_c, phi, alpha)`` [m, m, rad, rad]: where the caregivers laid
+    them), bed time as fast as the runner asks (:meth:`pass_time` fast-forwards the plant)."""
 
     name = "sim"
     time_scale_fixed: float | None = None
 
-    def __init__(self, planner: Planner, patient: Patient, limits: Limits, scenario: Scenario):
+    def __init__(self, planner: Planner, patient: Patient, limits: Limits, scenario: Scenario,
+                 p_start=None):
         from planner.tasks import hang_height
 
-        start = np.array([0.0, 0.0, 0.0, limits.alpha_max])
-        start[1] = hang_height(patient, planner.bed, limits, 0.0)
+        if p_start is None:
+            start = np.array([0.0, 0.0, 0.0, limits.alpha_max])
+            start[1] = hang_height(patient, planner.bed, limits, 0.0)
+        else:
+            start = np.asarray(p_start, float)
         self.bed = VirtualBed(planner.model, patient, limits, scenario, start, planner.forward)
 
     def now(self) -> float:
@@ -406,6 +413,23 @@ class ProgrammeInfeasible(CradleError):
                          if cause.exit_code == 3 else "")
 
 
+class NotWhereTheProgrammeStarts(CradleError):
+    """The patient lies turned, but neither level nor at one of the programme's turns, when
+    the programme starts (:meth:`ScheduleRunner.take_the_start`): refused before anything
+    moves, exit 4. Carries ``phi_deg`` (the measured inclination [deg]) and ``side``."""
+
+    exit_code = 4
+
+    def __init__(self, phi_deg: float, side: str, turns: list[str]):
+        self.phi_deg, self.side = phi_deg, side
+        super().__init__(
+            f"the patient lies turned {abs(phi_deg):.1f} deg to the {side}: the programme "
+            f"starts from supine or from one of its turns ({', '.join(turns) or 'none'}), "
+            "within the start tolerance; nothing has moved",
+            hint="bring the patient back to supine first (cradle plan supine --from-bed -o "
+                 "back.json, then cradle execute back.json) and start the programme again")
+
+
 class ScheduleRunner:
     """Runs a :class:`Schedule` on the virtual bed, or on ``session`` (a
     :class:`SerialSession`: the real bed). ``patient_id``: the patient's identity, written
@@ -442,6 +466,8 @@ class ScheduleRunner:
         self._last_doc: dict | None = None
         """The plan of the last motion done (a return to supine starts where it ended)."""
         self._held_phi: float | None = None
+        self._held_since = "of the last motion's end"
+        """Where :attr:`_held_phi` came from, in the watch's words."""
         """The inclination the last motion ended at [rad] (what a dwell's watch expects)."""
         self.position = "supine"
         self.angle = 0.0
@@ -496,6 +522,43 @@ class ScheduleRunner:
             except CradleError as exc:
                 raise ProgrammeInfeasible(step_label(step), exc) from None
 
+    def take_the_start(self) -> None:
+        """Where the patient lies when the programme starts, measured (before, the runner
+        took every patient for supine at the start: on the serial bed a patient left turned
+        20 degrees to the left was reported as held supine for the first step's whole dwell,
+        and the turn counted as done): level within the supervisor's start tolerance
+        (``start_tolerance_rad``, 3 deg), supine; turned to a side by one of the programme's
+        turns within it, that turn (its return to supine planned from there and checked
+        against the measured patient by the executor); else
+        :class:`NotWhereTheProgrammeStarts`. The first dwell's watch then holds the
+        measured inclination, like every later one holds the last motion's end."""
+        meas = self._measured()
+        phi = float(meas[2])
+        tol = self._start_tolerance()
+        self._held_phi, self._held_since = phi, "measured at the programme's start"
+        if abs(phi) <= tol:
+            self.position, self.angle = "supine", 0.0
+            return
+        side = "left" if phi > 0 else "right"     # a left turn raises phi (Task.sign)
+        turns = {(st.position, st.angle): st for st in self.schedule.steps
+                 if st.position != "supine"}
+        for (position, angle), st in turns.items():
+            if position == side and abs(angle - abs(phi)) <= tol:
+                self.position, self.angle = position, angle
+                self.progress(f"the patient lies turned {math.degrees(abs(phi)):.1f} deg to "
+                              f"the {side}: the programme starts from its {step_label(st)}")
+                return
+        raise NotWhereTheProgrammeStarts(math.degrees(phi), side,
+                                         [step_label(st) for st in turns.values()])
+
+    def _start_tolerance(self) -> float:
+        """The supervisor's ``start_tolerance_rad`` [rad], the session's configured one where
+        it has one (as :meth:`_phi_tolerance`)."""
+        from .supervisor import SupervisorConfig
+
+        cfg = getattr(self.session, "supervisor", None)
+        return (cfg if isinstance(cfg, SupervisorConfig) else SupervisorConfig()).start_tolerance_rad
+
     def _measured(self) -> np.ndarray:
         """The measured ``(x_c, y_c, phi)``; no tracker record is a :class:`CradleError`."""
         assert self.session is not None
@@ -528,6 +591,7 @@ class ScheduleRunner:
         self._last_doc = doc if not s["halted"] else None
         # the inclination the patient is held at until the next motion (the dwell's watch)
         self._held_phi = None if s["halted"] else float(doc["samples"]["p"][-1][2])
+        self._held_since = "of the last motion's end"
         report.log_lines += s["ticks"]
         report.limit_violations += s["limit_violations"]
         slip = self.session.slip_mm()
@@ -604,7 +668,7 @@ class ScheduleRunner:
                 report.halted, report.halt_reason = True, (
                     f"watch: the patient's inclination is {math.degrees(float(meas[2])):.1f} "
                     f"deg, {math.degrees(abs(float(meas[2]) - held)):.1f} deg from the "
-                    f"{math.degrees(held):.1f} deg of the last motion's end (slid or rolled on "
+                    f"{math.degrees(held):.1f} deg {self._held_since} (slid or rolled on "
                     "the sheet?); check the patient, then plan from where they lie")
                 return False
             pose = np.array([x, 0.0, meas[2], 0.0])
@@ -663,6 +727,11 @@ class ScheduleRunner:
         if self.session is None:
             self.session = VirtualSession(self.planner, self.patient, self.limits, self.scenario)
         session = self.session
+        try:
+            self.take_the_start()       # where the patient lies, before anything moves
+        except BaseException:           # the watching ports closed (nothing has moved)
+            session.close()
+            raise
         report.bed = session.name
         if session.slip_mm() is None:    # the real bed: the slip is not measured (found by a
             report.max_slip_mm = None    # hostile test: 0.0 when the first motion was refused)

@@ -47,20 +47,81 @@ def test_short_programme_completes_without_slip_or_violations(short_run):
 @pytest.mark.slow
 def test_drifting_patient_is_noticed_during_the_dwell(planner, tmp_path):
     """A persistent 3 cm shift of the centre of mass during a dwell moves the body 3.5 cm
-    off the centre line (and tilts it by about 10 degrees): the dwell watch notices and
-    re-centres, or, when the tilted patient is too far from any plan's start, stops the
-    programme with the reason (the caregiver is called) instead of moving blindly."""
+    off the centre line and tilts it by about 11 degrees: the dwell watch notices and stops
+    the programme with the reason (the caregiver is called) instead of moving blindly.
+    Before session 27 the first dwell did not hold the inclination measured at the start
+    (every later one holds the last motion's end): it tried a re-centring from a level start,
+    which the executor refused 10.8 deg from the patient."""
     schedule = Schedule((Step("supine", 30 * DEG, 300.0),), 300.0)
     drift = Scenario(disturbances=(Disturbance("com_shift", t_start=60.0, shift_m=0.03),))
     runner = ScheduleRunner(schedule, scenario=drift, time_scale=1e9, log_dir=tmp_path,
                             planner=planner)
     report = runner.run()
-    assert report.recenterings >= 1
-    assert report.bed_time_h < 300 / 3600 or not report.halted
-    if report.halted:
-        assert "recenter" in report.halt_reason and "refused" in report.halt_reason
-    else:
-        assert abs(runner.bed.p_true[0]) < 0.03
+    assert report.halted and report.recenterings == 0 and report.turns_done == 1
+    assert "inclination is -10.8 deg" in report.halt_reason
+    assert "measured at the programme's start" in report.halt_reason
+    assert not list(tmp_path.glob("run_*.jsonl"))      # no motion tried
+    assert report.bed_time_h < 300 / 3600
+
+
+def _session_at(planner, p_start):
+    """The schedule's virtual bed with the patient hanging at ``p_start`` (the caregivers
+    laid them there), the default patient and limits."""
+    from planner.params import Limits, Patient
+    from runtime.schedule import VirtualSession
+
+    return VirtualSession(planner, Patient(), Limits(), Scenario(), p_start)
+
+
+@pytest.mark.slow
+def test_a_patient_laid_off_centre_is_re_centred_during_the_first_dwell(planner, tmp_path):
+    """Level but 4 cm off the centre line at the start: the first dwell's watch re-centres
+    (a level re-centring from where the patient lies), and the programme goes on."""
+    from planner.params import Limits, Patient
+    from planner.tasks import hang_height
+
+    start = [0.04, hang_height(Patient(), planner.bed, Limits(), 0.0), 0.0, Limits().alpha_max]
+    runner = ScheduleRunner(Schedule((Step("supine", 30 * DEG, 120.0),), 120.0), time_scale=1e9,
+                            log_dir=tmp_path, planner=planner, session=_session_at(planner, start))
+    report = runner.run()
+    assert not report.halted, report.halt_reason
+    assert report.recenterings == 1 and report.limit_violations == 0
+    assert abs(runner.bed.p_true[0]) < 0.005 and abs(runner.bed.p_true[2]) < 1 * DEG
+
+
+def test_a_patient_lying_turned_starts_the_programme_from_that_turn_or_is_refused(planner,
+                                                                                  tmp_path):
+    """Found by a hostile test on the emulated serial bed: the runner took every patient for
+    supine at the start, so a patient left turned 20 deg to the left was reported as held
+    supine for the first step's whole dwell (the turn counted as done). The start is now
+    measured: turned by one of the programme's turns, the programme starts from it (the
+    first step, supine, is the return from that turn); turned by another angle, refused
+    before anything moves, exit 4, naming the angle and what to do."""
+    from planner.params import Limits, Patient
+    from planner.tasks import hang_height
+    from runtime.schedule import NotWhereTheProgrammeStarts
+
+    turned = [0.0, hang_height(Patient(), planner.bed, Limits(), 20 * DEG), 20 * DEG,
+              Limits().alpha_max]
+    runner = ScheduleRunner(Schedule((Step("supine", 30 * DEG, 60.0), Step("left", 20 * DEG, 60.0)),
+                                     120.0),
+                            time_scale=1e9, log_dir=tmp_path / "a", planner=planner,
+                            session=_session_at(planner, turned))
+    report = runner.run()
+    assert not report.halted, report.halt_reason
+    assert [e["task"] for e in report.events] == ["supine", "turn"]
+    assert report.events[0]["side"] == "left" and report.limit_violations == 0
+    runner = ScheduleRunner(Schedule((Step("supine", 30 * DEG, 60.0), Step("right", 30 * DEG, 60.0)),
+                                     120.0),
+                            time_scale=1e9, log_dir=tmp_path / "b", planner=planner,
+                            session=_session_at(planner, turned))
+    with pytest.raises(NotWhereTheProgrammeStarts) as info:
+        runner.run()
+    assert info.value.exit_code == 4 and info.value.side == "left"
+    assert info.value.phi_deg == pytest.approx(20.0, abs=1.0)
+    assert "turned 20" in str(info.value) and "right 30 deg" in str(info.value)
+    assert "cradle plan supine --from-bed" in info.value.hint
+    assert not list((tmp_path / "b").glob("run_*.jsonl"))
 
 
 @pytest.mark.slow
