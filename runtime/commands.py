@@ -594,6 +594,7 @@ def cmd_schedule(args) -> int:
     say = None if args.json else progress
     session = None
     log_dir = args.log_dir
+    resume = _resume_point(args, schedule, patient, cfg)    # exit 2 before the question
     if _serial_requested(args):
         from .commissioning import audit, confirm_text, ports, state_folder
 
@@ -609,8 +610,9 @@ def cmd_schedule(args) -> int:
 
         home = roller_home(cfg)     # a record that is not one: exit 2 before the question
         require_homed(home, getattr(args, "rollers_not_homed", False), "programme")   # none: exit 4
-        confirm_text(f"about to run the schedule {args.schedule} on the serial bed: "
-                     f"{schedule_summary_text(schedule)}", args)
+        confirm_text(f"about to {'resume' if resume else 'run'} the schedule {args.schedule} "
+                     f"on the serial bed: {schedule_summary_text(schedule)}"
+                     + (_resume_text(resume, schedule) if resume else ""), args)
         import time
 
         log_dir = log_dir or (state_folder(cfg) / f"{Path(args.schedule).stem}-"
@@ -641,7 +643,8 @@ def cmd_schedule(args) -> int:
         runner = ScheduleRunner(schedule, patient, limits, scenario, time_scale, log_dir,
                                 planner=planner, progress=say, tick_hook=operator.tick_hook,
                                 session=session,
-                                patient_id=identity.id if identity is not None else None)
+                                patient_id=identity.id if identity is not None else None,
+                                resume=resume)
         operator.on_stop = runner.request_stop
         try:
             report = runner.run()
@@ -658,6 +661,39 @@ def cmd_schedule(args) -> int:
               Path(log_dir) / "schedule.jsonl", command="schedule")
     emit(d, args.json, schedule_text(d))
     return 5 if d["halted"] or d["stop_reason"] else 0
+
+
+def _resume_point(args, schedule, patient, cfg):
+    """``--resume DIR``: where the interrupted programme goes on
+    (:func:`runtime.schedule_resume.resume_point`, a refusal exit 2), said on stderr; None
+    without it."""
+    if not getattr(args, "resume", None):
+        return None
+    import time
+
+    from planner import planfile
+    from planner.params import Bed, Patient
+
+    from .schedule_resume import resume_point
+
+    bed = cfg.bed if cfg.bed_configured else Bed()
+    point = resume_point(args.resume, schedule, planfile.fingerprint(patient or Patient(), bed),
+                         "serial" if _serial_requested(args) else "sim", time.time())
+    if not args.json:
+        progress(f"resuming {point.log}{_resume_text(point, schedule)}")
+    return point
+
+
+def _resume_text(point, schedule) -> str:
+    """``; resuming at step 5 (left 30 deg), 12 of its 30 min left``."""
+    from .schedule import step_label
+    from .schedule_resume import duration_text
+
+    step = schedule.steps[point.step % len(schedule.steps)]
+    left = point.due_s + step.dwell - point.elapsed_s
+    return (f"; resuming at step {point.step + 1} ({step_label(step)}) at "
+            f"{point.elapsed_s / 3600:.2f} h of the programme, {duration_text(left)} of its "
+            f"{step.dwell / 60:.0f} min left")
 
 
 def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
@@ -701,7 +737,9 @@ def schedule_text(d: dict) -> str:
              f"HALTED: {d['halt_reason']}" if d["halted"] else "completed")
     slip = ("max slip not measured on the real bed" if d["max_slip_mm"] is None
             else f"max slip {d['max_slip_mm']:.3f} mm")
-    return (f"schedule {state}"
+    resumed = (f" (resumed at step {d['resumed_at_step']})" if d.get("resumed_at_step")
+               else "")
+    return (f"schedule {state}{resumed}"
             f" after {d['bed_time_h']:.2f} h of bed time on the {d['bed']} bed: {d['turns_done']} "
             f"of {d['turns_due']} turns done ({d['overdue']} overdue), {d['recenterings']} "
             f"re-centrings, {slip}, {d['limit_violations']} limit violations, "
@@ -820,6 +858,10 @@ def add_commands(sub) -> None:
     p.add_argument("--log-dir", help="folder for the plans and logs (default: schedule-logs, "
                    "or schedule in the configured log_folder; on the serial bed a new folder "
                    "in the state folder)")
+    p.add_argument("--resume", metavar="DIR", help="go on with the programme whose log folder "
+                   "is DIR (a crash, a pulled plug or the operator's stop ended it) at the step "
+                   "its timetable holds now; the patient, the programme and the bed must be "
+                   "the same (runtime/schedule_resume.py)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--yes", action="store_true", help="start on the serial bed without asking "
                    "'Proceed? [y/N]' (needed when there is no terminal)")

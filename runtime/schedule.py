@@ -37,6 +37,7 @@ real patient is not measured: ``max_slip_mm`` is None there.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -58,6 +59,7 @@ from planner.unit_mistakes import unit_mistake
 from .executor import Executor
 from .interface import chest_to_centre
 from .recorder import FlightRecorder
+from .schedule_resume import ResumePoint, duration_text, programme_record
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
@@ -213,6 +215,9 @@ class ScheduleReport:
     bed_time_h: float = 0.0
     bed: str = "sim"
     """Which bed ran it: ``sim`` (the virtual bed) or ``serial``."""
+    resumed_at_step: int | None = None
+    """The step (counting from 1, with the repeats) a resumed programme went on at
+    (:mod:`runtime.schedule_resume`); None for a programme run from its start."""
     events: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -440,7 +445,7 @@ class ScheduleRunner:
                  time_scale: float = 600.0, log_dir: str | Path = "schedule-logs",
                  planner: Planner | None = None, progress: Callable[[str], None] | None = None,
                  tick_hook: Callable | None = None, session: SerialSession | None = None,
-                 patient_id: str | None = None):
+                 patient_id: str | None = None, resume: ResumePoint | None = None):
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ParameterError("--time-scale", time_scale, "must be a finite number > 0")
         if session is not None and session.time_scale_fixed not in (None, time_scale):
@@ -460,6 +465,11 @@ class ScheduleRunner:
         """Passed to every :class:`~runtime.executor.Executor` (the CLI's operator stop)."""
         self.session: VirtualSession | SerialSession | None = session
         self.patient_id = patient_id
+        self.resume = resume
+        """Where an interrupted programme goes on (:mod:`runtime.schedule_resume`), or None."""
+        self._offset = resume.elapsed_s if resume is not None else 0.0
+        """Programme time at the session's time 0 [s]: a resumed programme goes on at its
+        timetable's present time."""
         self._plans: dict = {}
         self._events: FlightRecorder | None = None
         """The schedule's event log while it runs."""
@@ -570,7 +580,7 @@ class ScheduleRunner:
 
     def _now(self) -> float:
         assert self.session is not None
-        return self.session.now()
+        return self.session.now() + self._offset
 
     def _move(self, task: Task, report: ScheduleReport) -> bool:
         """Plan (or re-use) and execute ``task``; False when it could not be done, with the
@@ -648,7 +658,7 @@ class ScheduleRunner:
         assert self.session is not None
         while self._now() < until and not self.stop_requested:
             t = min(until, self._now() + WATCH_INTERVAL_S)
-            self.session.pass_time(t, lambda: self.stop_requested)
+            self.session.pass_time(t - self._offset, lambda: self.stop_requested)
             events = self._events
             if events is not None and events.error:    # not on unrecorded, in a dwell either
                 self.request_stop(f"flight recorder: {events.error}")
@@ -707,7 +717,7 @@ class ScheduleRunner:
     def _pace(self, wall0: float) -> None:
         if self.session is not None and self.session.time_scale_fixed is not None:
             return      # a real-time bed: pass_time has waited already
-        ahead = self._now() / self.time_scale - (time.monotonic() - wall0)
+        ahead = (self._now() - self._offset) / self.time_scale - (time.monotonic() - wall0)
         if ahead > 0:
             time.sleep(min(ahead, 1.0))
 
@@ -722,6 +732,10 @@ class ScheduleRunner:
                             hint="choose a writable --log-dir") from None
         if earlier is not None:
             self.progress(f"{self.log_dir} held an earlier schedule's files: moved to {earlier}")
+            point = self.resume
+            if point is not None and Path(point.log).parent.resolve() == self.log_dir.resolve():
+                # the log resumed from went with them (a resume into its own folder)
+                self.resume = dataclasses.replace(point, log=str(earlier / Path(point.log).name))
         self.progress("planning every motion of the programme before anything moves")
         self.plan_programme()
         if self.session is None:
@@ -738,20 +752,29 @@ class ScheduleRunner:
         events = self._events = FlightRecorder(self.log_dir / "schedule.jsonl")
         # who is on the bed and what the programme is (found by a hostile test: the
         # schedule's log named neither)
-        events.append({"t_h": 0.0, "patient_id": self.patient_id,
+        # and, to resume it (runtime.schedule_resume), on which bed and when it started
+        wall = time.time()
+        resume = self.resume
+        events.append({"t_h": self._now() / 3600, "patient_id": self.patient_id,
                        "patient_fingerprint": planfile.fingerprint(self.patient, self.planner.bed),
                        "patient": self.patient.to_dict(),
-                       "programme": {"duration_h": self.schedule.duration / 3600, "steps": [
-                           {"position": st.position, "angle_deg": step_angle_deg(st),
-                            "dwell_min": st.dwell / 60} for st in self.schedule.steps]}})
+                       "programme": programme_record(self.schedule), "bed": session.name,
+                       "wall_time": wall,
+                       "programme_start_wall": wall if resume is None else resume.start_wall,
+                       **({} if resume is None else {"resumed_from": resume.to_dict()})})
+        report.resumed_at_step = None if resume is None else resume.step + 1
         wall0 = time.monotonic()
-        due = 0.0
-        k = 0
+        due = 0.0 if resume is None else resume.due_s
+        k = 0 if resume is None else resume.step
+        first = True
         try:
             while due < self.schedule.duration and not self.stop_requested:
                 step = self.schedule.steps[k % len(self.schedule.steps)]
                 report.turns_due += 1
-                late = self._now() - due
+                # a resumed step the patient already holds is not late: it was reached
+                # before the programme was interrupted
+                late = 0.0 if first and resume is not None and self._holds(step) \
+                    else self._now() - due
                 if late > OVERDUE_S:
                     report.overdue += 1
                 if not self._holds(step):
@@ -768,12 +791,17 @@ class ScheduleRunner:
                 slip = session.slip_mm()
                 events.append({"t_h": self._now() / 3600, "step": k, "position": step.position,
                                "angle_deg": step_angle_deg(step),
-                               "late_s": max(late, 0.0), "slip_mm": slip})
+                               "late_s": max(late, 0.0), "slip_mm": slip, "wall_time": time.time()})
                 if events.error:        # the programme does not go on unrecorded
                     self.request_stop(f"flight recorder: {events.error}")
                     break
+                left = due + step.dwell - self._now()
                 self.progress(f"{self._now() / 3600:6.2f} h: {step_label(step)} for "
-                              f"{step.dwell / 60:.0f} min (step {k + 1})")
+                              + (f"{step.dwell / 60:.0f} min (step {k + 1})" if not (
+                                  first and resume is not None) else
+                                 f"{duration_text(left)} of its {step.dwell / 60:.0f} min "
+                                 f"(step {k + 1}, resumed)"))
+                first = False
                 due += step.dwell
                 # the programme ends at its duration, within a dwell too (before, the last
                 # dwell always ran to its end: 6 h of a programme of 0.01 h)

@@ -1,0 +1,146 @@
+"""Where an interrupted turning programme goes on (``cradle schedule PROG --resume DIR``).
+
+The runner (:class:`runtime.schedule.ScheduleRunner`) writes its event log
+``schedule.jsonl`` as it goes: a first record naming the patient and the programme
+(:func:`programme_record`) with the wall clock at the programme's start, a record for each
+step reached, and a last record when it ends. A programme is a fixed timetable in programme
+time: its step ``k`` (counting the repeats) is due at
+
+    due_k = sum_{j < k} dwell_(j mod n)          [s]
+
+and the programme ends at its duration, whenever the steps were really reached (a late
+step does not shift the next ones: the runner adds each dwell to the due time, not to the
+clock). So a programme that a crash, a pulled plug or the operator's stop ended goes on at
+the step its timetable holds now, until that step's due end:
+
+* on the serial bed programme time is the wall clock: ``elapsed = now - start`` with
+  ``start`` the wall clock at the programme's first start (carried through every resume);
+* on the virtual bed, bed time passes only while a programme runs: ``elapsed`` is the last
+  record's time.
+
+Where the patient lies is measured then, as at any start
+(:meth:`runtime.schedule.ScheduleRunner.take_the_start`): a step already held is not moved
+to again. Refused (:class:`planner.errors.DataError`, exit 2, before anything moves): a
+folder without an event log, a log of another programme or another patient, a programme
+that completed, one whose duration has passed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from planner.errors import DataError
+
+from .recorder import read_log
+
+EVENT_LOG = "schedule.jsonl"
+"""The runner's event log in its log folder."""
+
+
+@dataclass(frozen=True)
+class ResumePoint:
+    """Where a programme goes on: its step ``step`` (counting the repeats from 0), due at
+    programme time ``due_s`` [s], programme time now ``elapsed_s`` [s], the wall clock at the
+    programme's first start ``start_wall`` [s since the epoch], the event log it was read
+    from (``log``) and how many times the programme had been resumed before
+    (``resumes``)."""
+
+    step: int
+    due_s: float
+    elapsed_s: float
+    start_wall: float
+    log: str
+    resumes: int = 0
+
+    def to_dict(self) -> dict:
+        return {"log": self.log, "step": self.step, "due_h": self.due_s / 3600,
+                "elapsed_h": self.elapsed_s / 3600, "resumes": self.resumes}
+
+
+def duration_text(seconds: float) -> str:
+    """``25 s`` below two minutes, else ``12 min``."""
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
+
+
+def programme_record(schedule) -> dict:
+    """The programme as the event log names it: ``duration_h`` and each step's
+    ``position``, ``angle_deg`` (None for supine) and ``dwell_min``."""
+    from .schedule import step_angle_deg
+
+    return {"duration_h": schedule.duration / 3600, "steps": [
+        {"position": st.position, "angle_deg": step_angle_deg(st), "dwell_min": st.dwell / 60}
+        for st in schedule.steps]}
+
+
+def step_due_at(schedule, elapsed_s: float) -> tuple[int, float]:
+    """The step ``k`` (counting the repeats) of the timetable under way at programme time
+    ``elapsed_s`` [s], and its due time ``due_k`` [s] (the module docstring):
+    ``due_k <= elapsed_s < due_k + dwell_k``."""
+    dwells = [st.dwell for st in schedule.steps]
+    cycle = sum(dwells)
+    laps = math.floor(elapsed_s / cycle)
+    k, due = laps * len(dwells), laps * cycle
+    while due + dwells[k % len(dwells)] <= elapsed_s:
+        due += dwells[k % len(dwells)]
+        k += 1
+    return k, due
+
+
+def _records(log_dir: str | Path) -> tuple[Path, list[dict]]:
+    folder = Path(log_dir)
+    path = folder / EVENT_LOG if folder.is_dir() else folder
+    if not path.is_file():
+        raise DataError(f"{log_dir} holds no event log of a programme ({EVENT_LOG})",
+                        hint="give the log folder of the programme to resume (its path is "
+                             "in the schedule's last line and in audit.jsonl)")
+    return path, read_log(path)
+
+
+def resume_point(log_dir: str | Path, schedule, patient_fingerprint: str, bed: str,
+                 now_wall: float) -> ResumePoint:
+    """Where the programme ``schedule`` whose event log is in ``log_dir`` (the folder or
+    the file) goes on, for the patient of ``patient_fingerprint`` on the ``bed`` (``serial``
+    or ``sim``) at the wall clock ``now_wall`` [s since the epoch] (the module
+    docstring). Raises :class:`~planner.errors.DataError` when it cannot go on."""
+    path, records = _records(log_dir)
+    head = records[0] if records else {}
+    if "programme" not in head or "patient_fingerprint" not in head:
+        raise DataError(f"{path} is not the event log of a programme (its first record "
+                        "names no programme and no patient)",
+                        hint="give the log folder of the programme to resume")
+    if head["programme"] != programme_record(schedule):
+        raise DataError(f"{path} is the log of another programme than the one given",
+                        hint="resume with the programme file that was running")
+    if head["patient_fingerprint"] != patient_fingerprint:
+        raise DataError(f"{path} is the log of another patient's programme (the patient's "
+                        "fingerprint differs)", hint="resume with the patient who was on the "
+                                                     "bed, or start the programme anew")
+    if head.get("bed", bed) != bed:
+        raise DataError(f"{path} is the log of a programme on the {head['bed']} bed, not "
+                        f"the {bed} one", hint="resume it on the bed it ran on")
+    end = next((r for r in records if r.get("end")), None)
+    if end is not None and not (end.get("halted") or end.get("stopped")):
+        raise DataError(f"the programme of {path} completed: there is nothing to resume",
+                        hint="start the programme anew (without --resume)")
+    start = head.get("programme_start_wall", head.get("wall_time"))
+    if bed == "serial":
+        if not isinstance(start, (int, float)) or not math.isfinite(start):
+            raise DataError(f"{path} does not say when the programme started (a log of an "
+                            "older cradle)", hint="start the programme anew")
+        elapsed = float(now_wall) - float(start)
+        if elapsed < 0:
+            raise DataError(f"{path} says the programme started {-elapsed:.0f} s from now, "
+                            "in the future (the clock changed?)", hint="start it anew")
+    else:      # bed time passes only while the programme runs
+        elapsed = max(float(r.get("t_h", 0.0)) for r in records) * 3600
+        start = float(start) if isinstance(start, (int, float)) else float(now_wall)
+    if elapsed >= schedule.duration:
+        raise DataError(f"the programme of {path} ended {(elapsed - schedule.duration) / 60:.0f} "
+                        f"min ago (its duration, {schedule.duration / 3600:g} h, has passed)",
+                        hint="start the programme anew (without --resume)")
+    k, due = step_due_at(schedule, elapsed)
+    resumes = int(head.get("resumed_from", {}).get("resumes", -1)) + 1 \
+        if isinstance(head.get("resumed_from"), dict) else 0
+    return ResumePoint(k, due, elapsed, float(start), str(path), resumes)
