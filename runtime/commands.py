@@ -680,18 +680,19 @@ def _resume_point(args, schedule, patient, cfg):
     point = resume_point(args.resume, schedule, planfile.fingerprint(patient or Patient(), bed),
                          "serial" if _serial_requested(args) else "sim", time.time())
     if not args.json:
-        progress(f"resuming {point.log}{_resume_text(point, schedule)}")
+        progress(f"the programme of {point.log} goes on{_resume_text(point, schedule)}")
     return point
 
 
 def _resume_text(point, schedule) -> str:
-    """``; resuming at step 5 (left 30 deg), 12 of its 30 min left``."""
+    """``: at step 5 (left 30 deg) at 2.20 h of the programme, 12 min of its 30 min left``
+    (its timetable's due end; the step may begin up to a minute early)."""
     from .schedule import step_label
     from .schedule_resume import duration_text
 
     step = schedule.steps[point.step % len(schedule.steps)]
-    left = point.due_s + step.dwell - point.elapsed_s
-    return (f"; resuming at step {point.step + 1} ({step_label(step)}) at "
+    left = min(point.due_s + step.dwell - point.elapsed_s, step.dwell)
+    return (f": at step {point.step + 1} ({step_label(step)}) at "
             f"{point.elapsed_s / 3600:.2f} h of the programme, {duration_text(left)} of its "
             f"{step.dwell / 60:.0f} min left")
 

@@ -795,12 +795,14 @@ class ScheduleRunner:
                 if events.error:        # the programme does not go on unrecorded
                     self.request_stop(f"flight recorder: {events.error}")
                     break
-                left = due + step.dwell - self._now()
+                left = max(due + step.dwell - self._now(), 0.0)
                 self.progress(f"{self._now() / 3600:6.2f} h: {step_label(step)} for "
                               + (f"{step.dwell / 60:.0f} min (step {k + 1})" if not (
                                   first and resume is not None) else
-                                 f"{duration_text(left)} of its {step.dwell / 60:.0f} min "
-                                 f"(step {k + 1}, resumed)"))
+                                 f"{duration_text(left)}"
+                                 + (f" of its {step.dwell / 60:.0f} min" if left <= step.dwell
+                                    else " (begun before its due time)")
+                                 + f" (step {k + 1}, resumed)"))
                 first = False
                 due += step.dwell
                 # the programme ends at its duration, within a dwell too (before, the last

@@ -11,7 +11,8 @@ time: its step ``k`` (counting the repeats) is due at
 and the programme ends at its duration, whenever the steps were really reached (a late
 step does not shift the next ones: the runner adds each dwell to the due time, not to the
 clock). So a programme that a crash, a pulled plug or the operator's stop ended goes on at
-the step its timetable holds now, until that step's due end:
+the step its timetable holds now, until that step's due end (with less than
+:data:`MIN_LEFT_S` of it left, at the next step, early):
 
 * on the serial bed programme time is the wall clock: ``elapsed = now - start`` with
   ``start`` the wall clock at the programme's first start (carried through every resume);
@@ -37,6 +38,11 @@ from .recorder import read_log
 
 EVENT_LOG = "schedule.jsonl"
 """The runner's event log in its log folder."""
+MIN_LEFT_S = 60.0
+"""A step with less than this left of its dwell [s] (the shortest dwell,
+:data:`runtime.schedule.DWELL_MIN_S`) is not resumed: the programme goes on at the next
+step, that much early (found on the virtual bed: resumed with 3 s left of a turn to the
+left, the patient was turned and returned at once)."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,15 @@ def step_due_at(schedule, elapsed_s: float) -> tuple[int, float]:
     return k, due
 
 
+def _number(value, what: str, path: Path) -> float:
+    """``value`` as a finite float, else a :class:`DataError` naming ``what`` in ``path``
+    (an edited or damaged log)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DataError(f"{path}: {what} is {str(value)[:40]!r}, not a number the runner writes",
+                        hint="the log is damaged or edited: start the programme anew")
+    return float(value)
+
+
 def _records(log_dir: str | Path) -> tuple[Path, list[dict]]:
     folder = Path(log_dir)
     path = folder / EVENT_LOG if folder.is_dir() else folder
@@ -125,22 +140,32 @@ def resume_point(log_dir: str | Path, schedule, patient_fingerprint: str, bed: s
         raise DataError(f"the programme of {path} completed: there is nothing to resume",
                         hint="start the programme anew (without --resume)")
     start = head.get("programme_start_wall", head.get("wall_time"))
+    if start is None:
+        raise DataError(f"{path} does not say when the programme started (a log of an older "
+                        "cradle)", hint="start the programme anew")
+    start = _number(start, "programme_start_wall", path)
     if bed == "serial":
-        if not isinstance(start, (int, float)) or not math.isfinite(start):
-            raise DataError(f"{path} does not say when the programme started (a log of an "
-                            "older cradle)", hint="start the programme anew")
-        elapsed = float(now_wall) - float(start)
-        if elapsed < 0:
-            raise DataError(f"{path} says the programme started {-elapsed:.0f} s from now, "
-                            "in the future (the clock changed?)", hint="start it anew")
+        elapsed = float(now_wall) - start
     else:      # bed time passes only while the programme runs
-        elapsed = max(float(r.get("t_h", 0.0)) for r in records) * 3600
-        start = float(start) if isinstance(start, (int, float)) else float(now_wall)
+        elapsed = 3600 * max(_number(r.get("t_h", 0.0), f"t_h of record {i + 1}", path)
+                             for i, r in enumerate(records))
+    if elapsed < 0:
+        raise DataError(f"{path} says the programme started {-elapsed:.0f} s from now, in "
+                        "the future (the clock changed, or the log was edited?)",
+                        hint="start the programme anew")
     if elapsed >= schedule.duration:
         raise DataError(f"the programme of {path} ended {(elapsed - schedule.duration) / 60:.0f} "
                         f"min ago (its duration, {schedule.duration / 3600:g} h, has passed)",
                         hint="start the programme anew (without --resume)")
     k, due = step_due_at(schedule, elapsed)
-    resumes = int(head.get("resumed_from", {}).get("resumes", -1)) + 1 \
-        if isinstance(head.get("resumed_from"), dict) else 0
-    return ResumePoint(k, due, elapsed, float(start), str(path), resumes)
+    dwell = schedule.steps[k % len(schedule.steps)].dwell
+    if due + dwell - elapsed < MIN_LEFT_S:      # the next step, a little early
+        k, due = k + 1, due + dwell
+        if due >= schedule.duration:
+            raise DataError(f"the programme of {path} ends within a minute: there is "
+                            "nothing to resume", hint="start the programme anew (without "
+                                                      "--resume)")
+    before = head.get("resumed_from")
+    resumes = 0 if not isinstance(before, dict) else \
+        int(_number(before.get("resumes", 0), "resumed_from.resumes", path)) + 1
+    return ResumePoint(k, due, elapsed, start, str(path), resumes)

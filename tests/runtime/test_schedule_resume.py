@@ -89,7 +89,7 @@ def test_cradle_schedule_resume_on_the_virtual_bed(stopped, tmp_path):
     code, out, err = run_cradle(["schedule", str(prog), "--resume", str(logs), "--time-scale",
                                  "1e6", "--log-dir", str(tmp_path / "words")])
     assert code == 0, err
-    assert "resuming at step 3 (supine)" in err and "(resumed at step 3)" in out
+    assert "goes on: at step 3 (supine)" in err and "(resumed at step 3)" in out
 
 
 def _refusal(argv_tail, tmp_path) -> str:
@@ -114,13 +114,22 @@ def test_what_cannot_be_resumed_is_refused_before_anything_moves(stopped, tmp_pa
     run_log = sorted(logs.glob("run_*.jsonl"))[0]
     assert "not the event log of a programme" in _refusal([str(prog), "--resume",
                                                            str(run_log)], tmp_path)
+    edited = tmp_path / "edited"
+    edited.mkdir()
+    lines = (logs / "schedule.jsonl").read_text().splitlines()
+    last = json.loads(lines[-1])
+    last["t_h"] = "0.1"
+    (edited / "schedule.jsonl").write_text("\n".join([*lines[:-1], json.dumps(last)]) + "\n")
+    msg = _refusal([str(prog), "--resume", str(edited)], tmp_path)
+    assert "t_h of record" in msg and "damaged or edited" in msg
     assert not (tmp_path / "new").exists()
 
 
 def test_on_the_serial_bed_the_timetable_runs_on_the_wall_clock(stopped, tmp_path):
     """Programme time on the serial bed is the wall clock since the programme's first start:
-    250 s after it, step 3 (due at 240 s); past its 10 minutes, nothing to resume; a log of
-    the virtual bed is not resumed on the serial one."""
+    250 s after it, step 3 (due at 240 s), and 185 s after it too (step 2 has less than a
+    minute left); past its 10 minutes, or within a minute of them, nothing to resume; a log
+    of the virtual bed is not resumed on the serial one."""
     logs, _ = stopped
     log = read_log(logs / "schedule.jsonl")
     with pytest.raises(DataError, match="on the sim bed, not the serial one"):
@@ -134,6 +143,11 @@ def test_on_the_serial_bed_the_timetable_runs_on_the_wall_clock(stopped, tmp_pat
     (serial / "schedule.jsonl").write_text("\n".join([json.dumps(head), *text[1:]]) + "\n")
     point = resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1250.0)
     assert (point.step, point.due_s, point.elapsed_s, point.start_wall) == (2, 240.0, 250.0, 1000.0)
+    # less than a minute left of the step: the next one, a little early
+    point = resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1185.0)
+    assert (point.step, point.due_s) == (2, 240.0)
+    with pytest.raises(DataError, match="ends within a minute"):
+        resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1545.0)
     with pytest.raises(DataError, match="its duration, 0.166667 h, has passed"):
         resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1700.0)
     with pytest.raises(DataError, match="in the future"):
