@@ -50,7 +50,16 @@ p99, 46 / 222 us; posed in whitened variables (``P = L L^T``, ``z = L^T x``: the
 plain distance, the box's rows then dense) 50 / 925 iterations, 43 / 692 us, and as long
 or longer without OSQP's scaling, with ``check_termination`` 5 or ``adaptive_rho_interval``
 25. So issue 11's 0.2 ms at the 99th percentile for the whole tick is out of reach with
-OSQP on this problem: its own 99th percentile is above it.
+OSQP on this problem: its own 99th percentile is above it. Session 27, OSQP's polishing
+(the KKT system of the active set the ADMM found, solved directly), the same 1734 problems,
+four repeats interleaved, against the exact answers: ``eps`` 1e-5 polished 55.9 / 181 us
+(median / p99) against 60.8 / 224 us as set, exact at the median and p99 (the polish failed
+on about 1 % of the ticks, their answers within 3.7e-5 rad); but in the loop (the demo
+scenario, at half the planned friction and with the centre of mass (1, -1) cm off, three
+seeds each, both ways interleaved) the tick's p50 / p99 did not change beyond the
+machine's drift (0.35-0.47 / 0.64-1.12 ms either way), the same slip and final errors, and
+the ticks answered by the hold rose on one seed of the last case (31 -> 44) and fell on two
+(22 -> 17, 25 -> 14): not kept.
 
 OSQP's Ctrl-C listener (compiled into the wheel, no run-time setting) replaces the process's
 SIGINT handler during each ``solve`` and restores it afterwards: a SIGINT that arrives
