@@ -513,6 +513,16 @@ def cmd_replay(args) -> int:
     from .plots import execution_figure
     from .recorder import read_log
 
+    first = read_log(args.log)
+    if first and "programme" in first[0]:     # a schedule's event log: its timeline
+        from .schedule_plot import schedule_figure, schedule_timeline
+
+        out = schedule_figure(first, args.output, title=f"{args.log}:")
+        tl = schedule_timeline(first)
+        steps = sum(1 for r in first if "step" in r and "position" in r)
+        print(f"wrote {out} (a programme's {steps} steps over {tl['start_h']:.2f} to "
+              f"{tl['end_h']:.2f} h: {tl['ended']})")
+        return 0
     log = read_log(args.log, ticks=True)
     # the recorder writes a true margin it could not compute (NaN) as null: drawn as a gap
     log = [{**r, "margin_true": math.nan} if "margin_true" in r and r["margin_true"] is None
@@ -880,7 +890,10 @@ def add_commands(sub) -> None:
     p.set_defaults(func=cmd_calibrate_mu)
 
     p = sub.add_parser("replay", help="draw what happened in a run from its log",
-                       description="Draw a flight-recorder log (cradle execute --log).")
+                       description="Draw a flight-recorder log (cradle execute --log), or a "
+                                   "turning programme's event log (schedule.jsonl in its log "
+                                   "folder): the tilt held over its hours against its "
+                                   "timetable.")
     p.add_argument("log", help="JSON-lines log")
     p.add_argument("-o", "--output", required=True, help="PNG to write")
     p.set_defaults(func=cmd_replay)
