@@ -604,7 +604,8 @@ def cmd_schedule(args) -> int:
     say = None if args.json else progress
     session = None
     log_dir = args.log_dir
-    resume = _resume_point(args, schedule, patient, cfg)    # exit 2 before the question
+    resume = _resume_point(args, schedule, patient, cfg,    # exit 2 before the question
+                           identity.id if identity is not None else None)
     if _serial_requested(args):
         from .commissioning import audit, confirm_text, ports, state_folder
 
@@ -673,7 +674,7 @@ def cmd_schedule(args) -> int:
     return 5 if d["halted"] or d["stop_reason"] else 0
 
 
-def _resume_point(args, schedule, patient, cfg):
+def _resume_point(args, schedule, patient, cfg, patient_id=None):
     """``--resume DIR``: where the interrupted programme goes on
     (:func:`runtime.schedule_resume.resume_point`, a refusal exit 2), said on stderr; None
     without it."""
@@ -688,7 +689,8 @@ def _resume_point(args, schedule, patient, cfg):
 
     bed = cfg.bed if cfg.bed_configured else Bed()
     point = resume_point(args.resume, schedule, planfile.fingerprint(patient or Patient(), bed),
-                         "serial" if _serial_requested(args) else "sim", time.time())
+                         "serial" if _serial_requested(args) else "sim", time.time(),
+                         patient_id)
     if not args.json:
         progress(f"the programme of {point.log} goes on{_resume_text(point, schedule)}")
     return point

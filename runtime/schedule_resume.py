@@ -114,11 +114,12 @@ def _records(log_dir: str | Path) -> tuple[Path, list[dict]]:
 
 
 def resume_point(log_dir: str | Path, schedule, patient_fingerprint: str, bed: str,
-                 now_wall: float) -> ResumePoint:
+                 now_wall: float, patient_id: str | None = None) -> ResumePoint:
     """Where the programme ``schedule`` whose event log is in ``log_dir`` (the folder or
-    the file) goes on, for the patient of ``patient_fingerprint`` on the ``bed`` (``serial``
-    or ``sim``) at the wall clock ``now_wall`` [s since the epoch] (the module
-    docstring). Raises :class:`~planner.errors.DataError` when it cannot go on."""
+    the file) goes on, for the patient of ``patient_fingerprint`` (and ``patient_id``, the
+    profile's identity, None when there is none) on the ``bed`` (``serial`` or ``sim``) at
+    the wall clock ``now_wall`` [s since the epoch] (the module docstring). Raises
+    :class:`~planner.errors.DataError` when it cannot go on."""
     path, records = _records(log_dir)
     head = records[0] if records else {}
     if "programme" not in head or "patient_fingerprint" not in head:
@@ -132,6 +133,12 @@ def resume_point(log_dir: str | Path, schedule, patient_fingerprint: str, bed: s
         raise DataError(f"{path} is the log of another patient's programme (the patient's "
                         "fingerprint differs)", hint="resume with the patient who was on the "
                                                      "bed, or start the programme anew")
+    if head.get("patient_id") != patient_id:
+        # two patients of the same measurements share a fingerprint: the identity tells them
+        # apart, as cradle execute compares a plan's
+        raise DataError(f"{path} is the programme of patient id {head.get('patient_id')!r}, "
+                        f"not of {patient_id!r}", hint="resume with the patient who was on "
+                                                       "the bed, or start the programme anew")
     if head.get("bed", bed) != bed:
         raise DataError(f"{path} is the log of a programme on the {head['bed']} bed, not "
                         f"the {bed} one", hint="resume it on the bed it ran on")

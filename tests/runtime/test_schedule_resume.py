@@ -125,6 +125,25 @@ def test_what_cannot_be_resumed_is_refused_before_anything_moves(stopped, tmp_pa
     assert not (tmp_path / "new").exists()
 
 
+def test_another_patient_of_the_same_measurements_does_not_resume(planner, tmp_path):
+    """Two patients of the same measurements share a fingerprint: their identities (the
+    profiles' ids) tell the programmes apart."""
+    profile = ('id = "{}"\nchest_width_cm = 36.0\nchest_depth_cm = 22.0\nmass_kg = 75.0\n'
+               'mu = 0.2\nmu_source = "table"\n')
+    for pid in ("W3-B2-0417", "W3-B2-0418"):
+        (tmp_path / f"{pid}.toml").write_text(profile.format(pid))
+    prog = tmp_path / "prog.toml"
+    prog.write_text(PROGRAMME_TOML)
+    code, out, err = run_cradle(["schedule", str(prog), "--patient", str(tmp_path / "W3-B2-0417.toml"),
+                                 "--time-scale", "1e6", "--log-dir", str(tmp_path / "first"),
+                                 "--json"])
+    assert code == 0, err
+    # (completed: the refusal by identity comes first)
+    msg = _refusal([str(prog), "--resume", str(tmp_path / "first"), "--patient",
+                    str(tmp_path / "W3-B2-0418.toml")], tmp_path)
+    assert "patient id 'W3-B2-0417', not of 'W3-B2-0418'" in msg
+
+
 def test_on_the_serial_bed_the_timetable_runs_on_the_wall_clock(stopped, tmp_path):
     """Programme time on the serial bed is the wall clock since the programme's first start:
     250 s after it, step 3 (due at 240 s), and 185 s after it too (step 2 has less than a
