@@ -8,7 +8,7 @@ documents.
 * ``docs/model.md``: the Table 2.1 comparison quotes what :func:`planner.slip.compare_table`
   returns; every test it names exists.
 * Both: every repository path they name exists.
-* ``README.md`` links both documents.
+* ``README.md`` links both documents, and its layout names every module.
 """
 
 from __future__ import annotations
@@ -146,3 +146,14 @@ def test_readme_links_the_document(target):
     if not link.search(text):
         pytest.fail(f"README.md does not link {target}. Add a Markdown link, e.g. under "
                     "'## Layout':\n" + "\n".join(README_LINES), pytrace=False)
+
+
+def test_the_readme_layout_names_every_module():
+    """The README's layout names each module of both packages (found in session 27: twenty
+    modules, among them the weighing, the sheet on the rollers and the commissioning, were
+    nowhere in it): the next engineer finds a concept by its module."""
+    layout = README.read_text().split("## Layout", 1)[1].split("\n## ", 1)[0]
+    modules = sorted(p for pkg in ("planner", "runtime") for p in (ROOT / pkg).rglob("*.py")
+                     if p.name != "__init__.py" and "__pycache__" not in p.parts)
+    missing = [str(p.relative_to(ROOT)) for p in modules if f"`{p.name}`" not in layout]
+    assert not missing, "README.md's layout does not name: " + ", ".join(missing)
