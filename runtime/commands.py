@@ -699,8 +699,7 @@ def _resume_point(args, schedule, patient, cfg, patient_id=None):
 def _resume_text(point, schedule) -> str:
     """``: at step 5 (left 30 deg) at 2.20 h of the programme, 12 min of its 30 min left``
     (its timetable's due end; the step may begin up to a minute early)."""
-    from .schedule import step_label
-    from .schedule_resume import duration_text
+    from .schedule import duration_text, step_label
 
     step = schedule.steps[point.step % len(schedule.steps)]
     left = min(point.due_s + step.dwell - point.elapsed_s, step.dwell)

@@ -59,7 +59,6 @@ from planner.unit_mistakes import unit_mistake
 from .executor import Executor
 from .interface import chest_to_centre
 from .recorder import FlightRecorder
-from .schedule_resume import ResumePoint, duration_text, programme_record
 from .sim.scenario import Scenario
 from .sim.virtual_bed import VirtualBed
 
@@ -108,6 +107,40 @@ class Step:
 def step_angle_deg(step: Step) -> float | None:
     """The step's tilt in degrees, rounded to 0.1 mdeg (None for supine: no tilt)."""
     return None if step.position == "supine" else round(math.degrees(step.angle), 4)
+
+
+@dataclass(frozen=True)
+class ResumePoint:
+    """Where a programme goes on: its step ``step`` (counting the repeats from 0), due at
+    programme time ``due_s`` [s], programme time now ``elapsed_s`` [s], the wall clock at the
+    programme's first start ``start_wall`` [s since the epoch], the event log it was read
+    from (``log``) and how many times the programme had been resumed before
+    (``resumes``)."""
+
+    step: int
+    due_s: float
+    elapsed_s: float
+    start_wall: float
+    log: str
+    resumes: int = 0
+
+    def to_dict(self) -> dict:
+        return {"log": self.log, "step": self.step, "due_h": self.due_s / 3600,
+                "elapsed_h": self.elapsed_s / 3600, "resumes": self.resumes}
+
+
+def duration_text(seconds: float) -> str:
+    """``25 s`` below two minutes, else ``12 min``."""
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
+
+
+def programme_record(schedule) -> dict:
+    """The programme as the event log names it (the runner's first record, compared by
+    :func:`runtime.schedule_resume.resume_point`): ``duration_h`` and each step's
+    ``position``, ``angle_deg`` (None for supine) and ``dwell_min``."""
+    return {"duration_h": schedule.duration / 3600, "steps": [
+        {"position": st.position, "angle_deg": step_angle_deg(st), "dwell_min": st.dwell / 60}
+        for st in schedule.steps]}
 
 
 def step_label(step: Step) -> str:

@@ -2,7 +2,7 @@
 
 The runner (:class:`runtime.schedule.ScheduleRunner`) writes its event log
 ``schedule.jsonl`` as it goes: a first record naming the patient and the programme
-(:func:`programme_record`) with the wall clock at the programme's start, a record for each
+(:func:`runtime.schedule.programme_record`) with the wall clock at the programme's start, a record for each
 step reached, and a last record when it ends. A programme is a fixed timetable in programme
 time: its step ``k`` (counting the repeats) is due at
 
@@ -29,12 +29,12 @@ that completed, one whose duration has passed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 from planner.errors import DataError
 
 from .recorder import read_log
+from .schedule import ResumePoint, programme_record
 
 EVENT_LOG = "schedule.jsonl"
 """The runner's event log in its log folder."""
@@ -43,41 +43,6 @@ MIN_LEFT_S = 60.0
 :data:`runtime.schedule.DWELL_MIN_S`) is not resumed: the programme goes on at the next
 step, that much early (found on the virtual bed: resumed with 3 s left of a turn to the
 left, the patient was turned and returned at once)."""
-
-
-@dataclass(frozen=True)
-class ResumePoint:
-    """Where a programme goes on: its step ``step`` (counting the repeats from 0), due at
-    programme time ``due_s`` [s], programme time now ``elapsed_s`` [s], the wall clock at the
-    programme's first start ``start_wall`` [s since the epoch], the event log it was read
-    from (``log``) and how many times the programme had been resumed before
-    (``resumes``)."""
-
-    step: int
-    due_s: float
-    elapsed_s: float
-    start_wall: float
-    log: str
-    resumes: int = 0
-
-    def to_dict(self) -> dict:
-        return {"log": self.log, "step": self.step, "due_h": self.due_s / 3600,
-                "elapsed_h": self.elapsed_s / 3600, "resumes": self.resumes}
-
-
-def duration_text(seconds: float) -> str:
-    """``25 s`` below two minutes, else ``12 min``."""
-    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
-
-
-def programme_record(schedule) -> dict:
-    """The programme as the event log names it: ``duration_h`` and each step's
-    ``position``, ``angle_deg`` (None for supine) and ``dwell_min``."""
-    from .schedule import step_angle_deg
-
-    return {"duration_h": schedule.duration / 3600, "steps": [
-        {"position": st.position, "angle_deg": step_angle_deg(st), "dwell_min": st.dwell / 60}
-        for st in schedule.steps]}
 
 
 def step_due_at(schedule, elapsed_s: float) -> tuple[int, float]:
