@@ -366,10 +366,10 @@ class SerialSession:
             bed.wait_until(bed.now() + 0.01)
             tr = bed.read_tracker()
         if bed.faults:
-            raise CradleError(f"while watching the patient: {bed.fault_reason}",
+            raise WatchError(f"while watching the patient: {bed.fault_reason}",
                               hint="check the cable; cradle status")
         if tr is not None and stale(tr):
-            raise CradleError(f"the tracker's newest record is {bed.now() - tr.t:.1f} s old: "
+            raise WatchError(f"the tracker's newest record is {bed.now() - tr.t:.1f} s old: "
                               "it has fallen silent, and where the patient lies is not known",
                               hint="check the tracker's cable and power; cradle status")
         return None if tr is None else chest_to_centre(tr, self.mount)
@@ -433,6 +433,16 @@ def move_earlier_logs(log_dir: Path) -> Path | None:
     for p in old:
         p.rename(dest / p.name)
     return dest
+
+
+class WatchError(CradleError):
+    """The patient could not be seen: no tracker record, a record too old, a device fault
+    while watching. During a dwell the programme halts on it (exit 5); at the programme's
+    start nothing has moved and it ends the command, exit 5 as a tracker's failure
+    (:class:`runtime.drivers.flock_of_birds.TrackerError`): before session 27 it was a
+    plain :class:`CradleError`, exit 1, a code the CLI does not document."""
+
+    exit_code = 5
 
 
 class ProgrammeInfeasible(CradleError):
@@ -575,7 +585,11 @@ class ScheduleRunner:
         against the measured patient by the executor); else
         :class:`NotWhereTheProgrammeStarts`. The first dwell's watch then holds the
         measured inclination, like every later one holds the last motion's end."""
-        meas = self._measured()
+        try:
+            meas = self._measured()
+        except WatchError as exc:
+            raise WatchError(f"where the patient lies could not be measured at the programme's "
+                             f"start, nothing has moved: {exc.message}", hint=exc.hint) from None
         phi = float(meas[2])
         tol = self._start_tolerance()
         self._held_phi, self._held_since = phi, "measured at the programme's start"
@@ -607,7 +621,7 @@ class ScheduleRunner:
         assert self.session is not None
         pose = self.session.measure()
         if pose is None:
-            raise CradleError("no tracker record to see where the patient is",
+            raise WatchError("no tracker record to see where the patient is",
                               hint="check the tracker; cradle status")
         return np.asarray(pose, float)
 

@@ -120,6 +120,22 @@ def test_a_dwell_watch_never_takes_a_silent_trackers_last_record(emulator, plan_
     assert not emu.controller.watchdog_tripped
 
 
+def test_a_programme_that_cannot_see_the_patient_at_its_start_moves_nothing(emulator,
+                                                                          schedule_file):
+    """The tracker silent from the start: where the patient lies cannot be measured, so the
+    programme does not begin (exit 5, one line saying so and what to check; it was a plain
+    error, exit 1, a code the CLI does not document), no drive enabled."""
+    emulator.tracker.mute = True
+    code, out, err = run_cradle(["schedule", str(schedule_file), "--tracker",
+                                 emulator.tracker_path, "--motors", emulator.motors_path,
+                                 "--yes", "--patient", PATIENT_FILE, "--json"])
+    assert code == 5 and out == "" and err.count("\n") == 1, (code, err)
+    msg = json.loads(err)["error"]
+    assert "could not be measured at the programme's start, nothing has moved" in msg
+    assert "no tracker record" in msg and "check the tracker" in msg
+    assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
+
+
 @pytest.mark.slow
 def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     """``cradle schedule --tracker --motors --yes`` on the emulated bed: plans the left turn,
