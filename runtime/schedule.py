@@ -143,6 +143,40 @@ def programme_record(schedule) -> dict:
         for st in schedule.steps]}
 
 
+MIN_LEFT_S = 60.0
+"""A step with less than this left of its dwell [s] (the shortest dwell,
+:data:`DWELL_MIN_S`) is not resumed: the programme goes on at the next
+step, that much early (found on the virtual bed: resumed with 3 s left of a turn to the
+left, the patient was turned and returned at once)."""
+
+
+def step_due_at(schedule, elapsed_s: float) -> tuple[int, float]:
+    """The step ``k`` (counting the repeats) of the timetable under way at programme time
+    ``elapsed_s`` [s], and its due time ``due_k`` [s] (:mod:`runtime.schedule_resume`):
+    ``due_k <= elapsed_s < due_k + dwell_k``."""
+    dwells = [st.dwell for st in schedule.steps]
+    cycle = sum(dwells)
+    laps = math.floor(elapsed_s / cycle)
+    k, due = laps * len(dwells), laps * cycle
+    while due + dwells[k % len(dwells)] <= elapsed_s:
+        due += dwells[k % len(dwells)]
+        k += 1
+    return k, due
+
+
+def resume_step(schedule, elapsed_s: float) -> tuple[int, float] | None:
+    """The step a programme interrupted goes on at, at programme time ``elapsed_s`` [s]:
+    :func:`step_due_at`'s, or the next one when less than :data:`MIN_LEFT_S` is left of it;
+    None when that lies at or past the programme's duration (nothing to go on with)."""
+    if elapsed_s >= schedule.duration:
+        return None
+    k, due = step_due_at(schedule, elapsed_s)
+    dwell = schedule.steps[k % len(schedule.steps)].dwell
+    if due + dwell - elapsed_s < MIN_LEFT_S:      # the next step, a little early
+        k, due = k + 1, due + dwell
+    return None if due >= schedule.duration else (k, due)
+
+
 def step_label(step: Step) -> str:
     """``supine``, or ``left 30 deg``: what a step holds, in words."""
     return "supine" if step.position == "supine" else f"{step.position} {step_angle_deg(step):g} deg"
@@ -367,11 +401,11 @@ class SerialSession:
             tr = bed.read_tracker()
         if bed.faults:
             raise WatchError(f"while watching the patient: {bed.fault_reason}",
-                              hint="check the cable; cradle status")
+                             hint="check the cable; cradle status")
         if tr is not None and stale(tr):
             raise WatchError(f"the tracker's newest record is {bed.now() - tr.t:.1f} s old: "
-                              "it has fallen silent, and where the patient lies is not known",
-                              hint="check the tracker's cable and power; cradle status")
+                             "it has fallen silent, and where the patient lies is not known",
+                             hint="check the tracker's cable and power; cradle status")
         return None if tr is None else chest_to_centre(tr, self.mount)
 
     def pass_time(self, t: float, stopped: Callable[[], bool]) -> None:
@@ -519,9 +553,10 @@ class ScheduleRunner:
         self._last_doc: dict | None = None
         """The plan of the last motion done (a return to supine starts where it ended)."""
         self._held_phi: float | None = None
+        """The inclination the last motion ended at [rad] (what a dwell's watch expects), or
+        the one measured at the programme's start."""
         self._held_since = "of the last motion's end"
         """Where :attr:`_held_phi` came from, in the watch's words."""
-        """The inclination the last motion ended at [rad] (what a dwell's watch expects)."""
         self.position = "supine"
         self.angle = 0.0
 
@@ -617,12 +652,12 @@ class ScheduleRunner:
         return (cfg if isinstance(cfg, SupervisorConfig) else SupervisorConfig()).start_tolerance_rad
 
     def _measured(self) -> np.ndarray:
-        """The measured ``(x_c, y_c, phi)``; no tracker record is a :class:`CradleError`."""
+        """The measured ``(x_c, y_c, phi)``; no tracker record is a :class:`WatchError`."""
         assert self.session is not None
         pose = self.session.measure()
         if pose is None:
             raise WatchError("no tracker record to see where the patient is",
-                              hint="check the tracker; cradle status")
+                             hint="check the tracker; cradle status")
         return np.asarray(pose, float)
 
     def _now(self) -> float:
@@ -793,6 +828,20 @@ class ScheduleRunner:
         except BaseException:           # the watching ports closed (nothing has moved)
             session.close()
             raise
+        resume = self.resume
+        if resume is not None and session.time_scale_fixed is not None:
+            # a real-time bed: programme time is the wall clock since the programme's first
+            # start, now (the planning and the question took their time since the resume
+            # point was read: it would otherwise run late by that much)
+            elapsed = time.time() - resume.start_wall
+            at = resume_step(self.schedule, elapsed)
+            if at is None:
+                session.close()
+                raise DataError("the programme's duration passed while it was prepared: "
+                                "there is nothing to resume", hint="start it anew")
+            resume = self.resume = dataclasses.replace(resume, step=at[0], due_s=at[1],
+                                                       elapsed_s=elapsed)
+            self._offset = elapsed - session.now()
         report.bed = session.name
         if session.slip_mm() is None:    # the real bed: the slip is not measured (found by a
             report.max_slip_mm = None    # hostile test: 0.0 when the first motion was refused)

@@ -4,7 +4,7 @@ where the patient was held over the programme's hours, against its timetable.
 The held position is the signed tilt [deg], left positive (the sign of ``phi``,
 :attr:`planner.tasks.Task.sign`), supine 0: from each step's record (the time it was
 reached, after its motion) to the next record or the programme's end. The timetable is the
-programme's own (:func:`runtime.schedule_resume.step_due_at`: step ``k`` due at the sum of
+programme's own (:func:`runtime.schedule.step_due_at`: step ``k`` due at the sum of
 the dwells before it), from the programme's start, or from the step a resumed programme went
 on at. A step reached more than :data:`runtime.schedule.OVERDUE_S` after its due time is
 marked late. matplotlib is imported lazily (:func:`planner.plots.pyplot`).

@@ -12,7 +12,7 @@ and the programme ends at its duration, whenever the steps were really reached (
 step does not shift the next ones: the runner adds each dwell to the due time, not to the
 clock). So a programme that a crash, a pulled plug or the operator's stop ended goes on at
 the step its timetable holds now, until that step's due end (with less than
-:data:`MIN_LEFT_S` of it left, at the next step, early):
+:data:`runtime.schedule.MIN_LEFT_S` of it left, at the next step, early):
 
 * on the serial bed programme time is the wall clock: ``elapsed = now - start`` with
   ``start`` the wall clock at the programme's first start (carried through every resume);
@@ -34,31 +34,10 @@ from pathlib import Path
 from planner.errors import DataError
 
 from .recorder import read_log
-from .schedule import ResumePoint, programme_record
+from .schedule import ResumePoint, programme_record, resume_step
 
 EVENT_LOG = "schedule.jsonl"
 """The runner's event log in its log folder."""
-MIN_LEFT_S = 60.0
-"""A step with less than this left of its dwell [s] (the shortest dwell,
-:data:`runtime.schedule.DWELL_MIN_S`) is not resumed: the programme goes on at the next
-step, that much early (found on the virtual bed: resumed with 3 s left of a turn to the
-left, the patient was turned and returned at once)."""
-
-
-def step_due_at(schedule, elapsed_s: float) -> tuple[int, float]:
-    """The step ``k`` (counting the repeats) of the timetable under way at programme time
-    ``elapsed_s`` [s], and its due time ``due_k`` [s] (the module docstring):
-    ``due_k <= elapsed_s < due_k + dwell_k``."""
-    dwells = [st.dwell for st in schedule.steps]
-    cycle = sum(dwells)
-    laps = math.floor(elapsed_s / cycle)
-    k, due = laps * len(dwells), laps * cycle
-    while due + dwells[k % len(dwells)] <= elapsed_s:
-        due += dwells[k % len(dwells)]
-        k += 1
-    return k, due
-
-
 def _number(value, what: str, path: Path) -> float:
     """``value`` as a finite float, else a :class:`DataError` naming ``what`` in ``path``
     (an edited or damaged log)."""
@@ -129,14 +108,12 @@ def resume_point(log_dir: str | Path, schedule, patient_fingerprint: str, bed: s
         raise DataError(f"the programme of {path} ended {(elapsed - schedule.duration) / 60:.0f} "
                         f"min ago (its duration, {schedule.duration / 3600:g} h, has passed)",
                         hint="start the programme anew (without --resume)")
-    k, due = step_due_at(schedule, elapsed)
-    dwell = schedule.steps[k % len(schedule.steps)].dwell
-    if due + dwell - elapsed < MIN_LEFT_S:      # the next step, a little early
-        k, due = k + 1, due + dwell
-        if due >= schedule.duration:
-            raise DataError(f"the programme of {path} ends within a minute: there is "
-                            "nothing to resume", hint="start the programme anew (without "
-                                                      "--resume)")
+    at = resume_step(schedule, elapsed)
+    if at is None:
+        raise DataError(f"the programme of {path} ends within a minute: there is "
+                        "nothing to resume", hint="start the programme anew (without "
+                                                  "--resume)")
+    k, due = at
     before = head.get("resumed_from")
     resumes = 0 if not isinstance(before, dict) else \
         int(_number(before.get("resumes", 0), "resumed_from.resumes", path)) + 1

@@ -14,8 +14,8 @@ from planner import planfile
 from planner.errors import DataError
 from planner.params import Bed, Patient
 from runtime.recorder import read_log
-from runtime.schedule import Schedule, ScheduleRunner, Step
-from runtime.schedule_resume import resume_point, step_due_at
+from runtime.schedule import Schedule, ScheduleRunner, Step, step_due_at
+from runtime.schedule_resume import resume_point
 
 DEG = math.pi / 180
 PROGRAMME = Schedule((Step("supine", 30 * DEG, 120.0), Step("left", 30 * DEG, 120.0)), 600.0)

@@ -136,6 +136,38 @@ def test_a_programme_that_cannot_see_the_patient_at_its_start_moves_nothing(emul
     assert emulator.controller.stats.requests.get("ENABLE", 0) == 0
 
 
+def test_a_resumed_programme_on_the_serial_bed_goes_on_at_the_wall_clocks_step(emulator,
+                                                                              plan_doc,
+                                                                              planner,
+                                                                              tmp_path):
+    """On the serial bed programme time is the wall clock since the programme's first start,
+    taken when the programme begins, not when the resume point was read (the planning and
+    the question take their time): a point read 30 s into a programme that began 100 s ago
+    goes on at step 2 (its step 1 has less than a minute left), turning the patient left."""
+    from runtime.schedule import ResumePoint, Schedule, ScheduleRunner, Step
+
+    programme = Schedule((Step("supine", math.radians(30), 120.0),
+                          Step("left", math.radians(TURN_DEG), 120.0)), 600.0)
+    stale = ResumePoint(step=0, due_s=0.0, elapsed_s=30.0, start_wall=time.time() - 100.0,
+                        log=str(tmp_path / "old" / "schedule.jsonl"))
+    session = SerialSession(emulator.tracker_path, emulator.motors_path,
+                            (0.0, plan_objects(plan_doc)[0].b))
+    runner = ScheduleRunner(programme, time_scale=1.0, log_dir=tmp_path, planner=planner,
+                            session=session, resume=stale)
+
+    def progress(message: str) -> None:
+        if "resumed)" in message:
+            runner.request_stop("operator stop (test)")
+
+    runner.progress = progress
+    report = runner.run()
+    assert report.resumed_at_step == 2 and not report.halted, report.halt_reason
+    assert [e["task"] for e in report.events] == ["turn"] and report.overdue == 0
+    head = read_log(tmp_path / "schedule.jsonl")[0]
+    assert head["resumed_from"]["step"] == 1 and 100.0 < 3600 * head["t_h"] < 130.0
+    assert head["programme_start_wall"] == stale.start_wall
+
+
 @pytest.mark.slow
 def test_serial_schedule_turns_then_stops_on_sigint_in_the_dwell(schedule_file):
     """``cradle schedule --tracker --motors --yes`` on the emulated bed: plans the left turn,
