@@ -517,8 +517,8 @@ def cmd_replay(args) -> int:
     if first and "programme" in first[0]:     # a schedule's event log: its timeline
         from .schedule_plot import schedule_figure, schedule_timeline
 
-        out = schedule_figure(first, args.output, title=f"{args.log}:")
         tl = schedule_timeline(first)
+        out = schedule_figure(first, args.output, title=f"{args.log}:", timeline=tl)
         steps = sum(1 for r in first if "step" in r and "position" in r)
         print(f"wrote {out} (a programme's {steps} steps over {tl['start_h']:.2f} to "
               f"{tl['end_h']:.2f} h: {tl['ended']})")

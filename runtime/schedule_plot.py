@@ -81,10 +81,12 @@ def schedule_timeline(records: list[dict]) -> dict:
             "late": np.array(late), "start_h": start_h, "end_h": end_h, "ended": ended}
 
 
-def schedule_figure(records: list[dict], path: str | Path, title: str = "") -> Path:
+def schedule_figure(records: list[dict], path: str | Path, title: str = "",
+                    timeline: dict | None = None) -> Path:
     """The held tilt against the timetable over the programme's hours (the module
-    docstring), saved to ``path``."""
-    tl = schedule_timeline(records)
+    docstring), saved to ``path``; ``timeline``: :func:`schedule_timeline` of ``records``
+    when the caller has it already."""
+    tl = timeline or schedule_timeline(records)
     # hours, or minutes for a programme shorter than two hours
     scale, unit = (1.0, "h") if float(tl["timetable"][0][-1]) >= 2.0 else (60.0, "min")
     plt = pyplot()

@@ -2,8 +2,8 @@
 
 The runner (:class:`runtime.schedule.ScheduleRunner`) writes its event log
 ``schedule.jsonl`` as it goes: a first record naming the patient and the programme
-(:func:`runtime.schedule.programme_record`) with the wall clock at the programme's start, a record for each
-step reached, and a last record when it ends. A programme is a fixed timetable in programme
+(:func:`runtime.schedule.programme_record`) with the wall clock at the programme's start,
+a record for each step reached, and a last record when it ends. A programme is a fixed timetable in programme
 time: its step ``k`` (counting the repeats) is due at
 
     due_k = sum_{j < k} dwell_(j mod n)          [s]
@@ -21,9 +21,11 @@ the step its timetable holds now, until that step's due end (with less than
 
 Where the patient lies is measured then, as at any start
 (:meth:`runtime.schedule.ScheduleRunner.take_the_start`): a step already held is not moved
-to again. Refused (:class:`planner.errors.DataError`, exit 2, before anything moves): a
-folder without an event log, a log of another programme or another patient, a programme
-that completed, one whose duration has passed.
+to again. On the serial bed the runner takes the programme time from the wall clock
+again when it begins (the planning and the serial bed's question take their time).
+Refused (:class:`planner.errors.DataError`, exit 2, before anything moves): a folder without
+an event log, a log of another programme, another patient or another bed, a programme that
+completed, one whose duration has passed or ends within a minute, an edited or damaged log.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ from .schedule import ResumePoint, programme_record, resume_step
 
 EVENT_LOG = "schedule.jsonl"
 """The runner's event log in its log folder."""
+
+
 def _number(value, what: str, path: Path) -> float:
     """``value`` as a finite float, else a :class:`DataError` naming ``what`` in ``path``
     (an edited or damaged log)."""
