@@ -703,9 +703,12 @@ def _resume_text(point, schedule) -> str:
 
     step = schedule.steps[point.step % len(schedule.steps)]
     left = min(point.due_s + step.dwell - point.elapsed_s, step.dwell)
+    missed = point.steps_missed
     return (f": at step {point.step + 1} ({step_label(step)}) at "
             f"{point.elapsed_s / 3600:.2f} h of the programme, {duration_text(left)} of its "
-            f"{step.dwell / 60:.0f} min left")
+            f"{step.dwell / 60:.0f} min left"
+            + (f"; {missed} step{'s' if missed > 1 else ''} of the timetable passed while it "
+               "was interrupted (the patient stayed where they were)" if missed else ""))
 
 
 def _check_schedule_log_dir(log_dir: str, programme: str) -> None:
@@ -749,8 +752,10 @@ def schedule_text(d: dict) -> str:
              f"HALTED: {d['halt_reason']}" if d["halted"] else "completed")
     slip = ("max slip not measured on the real bed" if d["max_slip_mm"] is None
             else f"max slip {d['max_slip_mm']:.3f} mm")
-    resumed = (f" (resumed at step {d['resumed_at_step']})" if d.get("resumed_at_step")
-               else "")
+    missed = d.get("steps_missed") or 0
+    resumed = (f" (resumed at step {d['resumed_at_step']}"
+               + (f"; {missed} step{'s' if missed > 1 else ''} of the timetable passed while it "
+                  "was interrupted" if missed else "") + ")" if d.get("resumed_at_step") else "")
     return (f"schedule {state}{resumed}"
             f" after {d['bed_time_h']:.2f} h of bed time on the {d['bed']} bed: {d['turns_done']} "
             f"of {d['turns_due']} turns done ({d['overdue']} overdue), {d['recenterings']} "

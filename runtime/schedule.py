@@ -114,8 +114,8 @@ class ResumePoint:
     """Where a programme goes on: its step ``step`` (counting the repeats from 0), due at
     programme time ``due_s`` [s], programme time now ``elapsed_s`` [s], the wall clock at the
     programme's first start ``start_wall`` [s since the epoch], the event log it was read
-    from (``log``) and how many times the programme had been resumed before
-    (``resumes``)."""
+    from (``log``), how many times the programme had been resumed before (``resumes``) and
+    the last step it had reached (``last_step``, None: none)."""
 
     step: int
     due_s: float
@@ -123,10 +123,18 @@ class ResumePoint:
     start_wall: float
     log: str
     resumes: int = 0
+    last_step: int | None = None
+
+    @property
+    def steps_missed(self) -> int:
+        """The timetable's steps that came and went while the programme was interrupted
+        (a patient left in one position through them: said in the report)."""
+        return max(self.step - (-1 if self.last_step is None else self.last_step) - 1, 0)
 
     def to_dict(self) -> dict:
         return {"log": self.log, "step": self.step, "due_h": self.due_s / 3600,
-                "elapsed_h": self.elapsed_s / 3600, "resumes": self.resumes}
+                "elapsed_h": self.elapsed_s / 3600, "resumes": self.resumes,
+                "last_step": self.last_step, "steps_missed": self.steps_missed}
 
 
 def duration_text(seconds: float) -> str:
@@ -285,6 +293,9 @@ class ScheduleReport:
     resumed_at_step: int | None = None
     """The step (counting from 1, with the repeats) a resumed programme went on at
     (:mod:`runtime.schedule_resume`); None for a programme run from its start."""
+    steps_missed: int | None = None
+    """The timetable's steps that came and went while a resumed programme was interrupted
+    (:attr:`ResumePoint.steps_missed`); None for a programme run from its start."""
     events: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -859,6 +870,7 @@ class ScheduleRunner:
                        "programme_start_wall": wall if resume is None else resume.start_wall,
                        **({} if resume is None else {"resumed_from": resume.to_dict()})})
         report.resumed_at_step = None if resume is None else resume.step + 1
+        report.steps_missed = None if resume is None else resume.steps_missed
         wall0 = time.monotonic()
         due = 0.0 if resume is None else resume.due_s
         k = 0 if resume is None else resume.step

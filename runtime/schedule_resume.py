@@ -121,4 +121,7 @@ def resume_point(log_dir: str | Path, schedule, patient_fingerprint: str, bed: s
     before = head.get("resumed_from")
     resumes = 0 if not isinstance(before, dict) else \
         int(_number(before.get("resumes", 0), "resumed_from.resumes", path)) + 1
-    return ResumePoint(k, due, elapsed, start, str(path), resumes)
+    reached = [int(_number(r["step"], f"step of record {i + 1}", path))
+               for i, r in enumerate(records) if "step" in r and "position" in r]
+    return ResumePoint(k, due, elapsed, start, str(path), resumes,
+                       max(reached) if reached else None)

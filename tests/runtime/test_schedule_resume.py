@@ -60,11 +60,12 @@ def test_a_stopped_programme_goes_on_at_its_timetable_on_the_virtual_bed(planner
     point = resume_point(logs, PROGRAMME, FINGERPRINT, "sim", 0.0)
     assert point.step == 2 and point.due_s == 240.0
     assert 240.0 < point.elapsed_s < 260.0 and point.resumes == 0
+    assert point.last_step == 2 and point.steps_missed == 0
     report = ScheduleRunner(PROGRAMME, time_scale=1e9, log_dir=tmp_path, planner=planner,
                             resume=point).run()
     assert not report.halted and not report.stopped, report.halt_reason
     assert report.resumed_at_step == 3 and report.turns_due == 3 and report.turns_done == 3
-    assert report.overdue == 0 and report.limit_violations == 0
+    assert report.overdue == 0 and report.limit_violations == 0 and report.steps_missed == 0
     assert report.bed_time_h * 60 == pytest.approx(10.0, abs=0.01)
     assert [e["task"] for e in report.events] == ["turn", "supine"]
     log = read_log(tmp_path / "schedule.jsonl")
@@ -72,6 +73,12 @@ def test_a_stopped_programme_goes_on_at_its_timetable_on_the_virtual_bed(planner
     assert log[0]["t_h"] * 3600 == pytest.approx(point.elapsed_s, abs=0.1)   # + the first look
     assert [r["step"] for r in log if "step" in r] == [2, 3, 4]
     assert log[1]["late_s"] == 0.0
+    from runtime.commands import schedule_text
+
+    words = schedule_text({**report.to_dict(), "log_dir": str(tmp_path)})
+    assert "completed (resumed at step 3) after 0.17 h" in words and "passed while" not in words
+    assert "(resumed at step 3; 12 steps of the timetable passed while it was interrupted)" in \
+        schedule_text({**report.to_dict(), "log_dir": str(tmp_path), "steps_missed": 12})
     # a programme that completed has nothing to resume
     with pytest.raises(DataError, match="completed: there is nothing to resume"):
         resume_point(tmp_path, PROGRAMME, FINGERPRINT, "sim", 0.0)
@@ -162,6 +169,10 @@ def test_on_the_serial_bed_the_timetable_runs_on_the_wall_clock(stopped, tmp_pat
     (serial / "schedule.jsonl").write_text("\n".join([json.dumps(head), *text[1:]]) + "\n")
     point = resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1250.0)
     assert (point.step, point.due_s, point.elapsed_s, point.start_wall) == (2, 240.0, 250.0, 1000.0)
+    assert point.steps_missed == 0           # step 3 (index 2) was reached before the stop
+    # 8 minutes in: step 5; step 4 came and went while the programme was interrupted
+    point = resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1490.0)
+    assert (point.step, point.last_step, point.steps_missed) == (4, 2, 1)
     # less than a minute left of the step: the next one, a little early
     point = resume_point(serial, PROGRAMME, FINGERPRINT, "serial", 1185.0)
     assert (point.step, point.due_s) == (2, 240.0)
