@@ -55,7 +55,13 @@ def _records(log_dir: str | Path) -> tuple[Path, list[dict]]:
     folder = Path(log_dir)
     path = folder / EVENT_LOG if folder.is_dir() else folder
     if not path.is_file():
-        raise DataError(f"{log_dir} holds no event log of a programme ({EVENT_LOG})",
+        # a programme started again in the same folder moved the earlier one's files into
+        # earlier-<time> (runtime.schedule.move_earlier_logs): name the newest there
+        earlier = sorted(folder.glob(f"earlier-*/{EVENT_LOG}"),
+                         key=lambda p: p.stat().st_mtime) if folder.is_dir() else []
+        raise DataError(f"{log_dir} holds no event log of a programme ({EVENT_LOG})"
+                        + (f"; the newest earlier programme's is in {earlier[-1].parent}"
+                           if earlier else ""),
                         hint="give the log folder of the programme to resume (its path is "
                              "in the schedule's last line and in audit.jsonl)")
     return path, read_log(path)

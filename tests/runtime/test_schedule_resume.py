@@ -118,6 +118,12 @@ def test_what_cannot_be_resumed_is_refused_before_anything_moves(stopped, tmp_pa
     assert "another patient" in _refusal([str(prog), "--resume", str(logs), "--patient",
                                           str(heavy)], tmp_path)
     assert "holds no event log" in _refusal([str(prog), "--resume", str(tmp_path)], tmp_path)
+    # a programme started again in that folder moved the first one's log aside: named
+    moved = tmp_path / "again" / "earlier-20261225-120000"
+    moved.mkdir(parents=True)
+    shutil.copy(logs / "schedule.jsonl", moved / "schedule.jsonl")
+    msg = _refusal([str(prog), "--resume", str(tmp_path / "again")], tmp_path)
+    assert f"the newest earlier programme's is in {moved}" in msg
     run_log = sorted(logs.glob("run_*.jsonl"))[0]
     assert "not the event log of a programme" in _refusal([str(prog), "--resume",
                                                            str(run_log)], tmp_path)
