@@ -484,8 +484,9 @@ class WatchError(CradleError):
     """The patient could not be seen: no tracker record, a record too old, a device fault
     while watching. During a dwell the programme halts on it (exit 5); at the programme's
     start nothing has moved and it ends the command, exit 5 as a tracker's failure
-    (:class:`runtime.drivers.flock_of_birds.TrackerError`): before session 27 it was a
-    plain :class:`CradleError`, exit 1, a code the CLI does not document."""
+    (:class:`runtime.drivers.flock_of_birds.TrackerError`); raised as a plain
+    :class:`CradleError` (the start's measurement as first written, session 27) it was exit 1,
+    a code the CLI does not document."""
 
     exit_code = 5
 

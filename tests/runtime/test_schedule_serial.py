@@ -123,8 +123,9 @@ def test_a_dwell_watch_never_takes_a_silent_trackers_last_record(emulator, plan_
 def test_a_programme_that_cannot_see_the_patient_at_its_start_moves_nothing(emulator,
                                                                           schedule_file):
     """The tracker silent from the start: where the patient lies cannot be measured, so the
-    programme does not begin (exit 5, one line saying so and what to check; it was a plain
-    error, exit 1, a code the CLI does not document), no drive enabled."""
+    programme does not begin (exit 5, one line saying so and what to check; as the start's
+    measurement was first written, a plain error, exit 1, a code the CLI does not document),
+    no drive enabled."""
     emulator.tracker.mute = True
     code, out, err = run_cradle(["schedule", str(schedule_file), "--tracker",
                                  emulator.tracker_path, "--motors", emulator.motors_path,
