@@ -656,12 +656,8 @@ class ScheduleRunner:
                                          [step_label(st) for st in turns.values()])
 
     def _start_tolerance(self) -> float:
-        """The supervisor's ``start_tolerance_rad`` [rad], the session's configured one where
-        it has one (as :meth:`_phi_tolerance`)."""
-        from .supervisor import SupervisorConfig
-
-        cfg = getattr(self.session, "supervisor", None)
-        return (cfg if isinstance(cfg, SupervisorConfig) else SupervisorConfig()).start_tolerance_rad
+        """The supervisor's ``start_tolerance_rad`` [rad] (:meth:`_supervisor_config`)."""
+        return self._supervisor_config().start_tolerance_rad
 
     def _measured(self) -> np.ndarray:
         """The measured ``(x_c, y_c, phi)``; no tracker record is a :class:`WatchError`."""
@@ -801,12 +797,17 @@ class ScheduleRunner:
 
     def _phi_tolerance(self) -> float:
         """How far the measured inclination may move during a dwell from the last motion's
-        end [rad]: the supervisor's pose tolerance (``max_pose_error_rad``), the session's
-        configured one where it has one."""
+        end [rad]: the supervisor's pose tolerance (``max_pose_error_rad``,
+        :meth:`_supervisor_config`)."""
+        return self._supervisor_config().max_pose_error_rad
+
+    def _supervisor_config(self):
+        """The session's configured :class:`~runtime.supervisor.SupervisorConfig` where it
+        has one (the serial bed's), else the default one."""
         from .supervisor import SupervisorConfig
 
         cfg = getattr(self.session, "supervisor", None)
-        return (cfg if isinstance(cfg, SupervisorConfig) else SupervisorConfig()).max_pose_error_rad
+        return cfg if isinstance(cfg, SupervisorConfig) else SupervisorConfig()
 
     def _pace(self, wall0: float) -> None:
         if self.session is not None and self.session.time_scale_fixed is not None:
